@@ -237,7 +237,14 @@ impl ManoModel {
     }
 
     /// Skin vertex `v` (linear blend skinning with pose correctives) given the posed joints.
-    fn skin_vertex(&self, v: usize, betas: &[f64], rest: &[Vec3], posed: &PosedHand, pf: &[f64]) -> Vec3 {
+    fn skin_vertex(
+        &self,
+        v: usize,
+        betas: &[f64],
+        rest: &[Vec3],
+        posed: &PosedHand,
+        pf: &[f64],
+    ) -> Vec3 {
         let a = &self.arrays;
         let mut p = self.shaped_vertex(v, betas);
         for c in 0..3 {
@@ -327,12 +334,16 @@ pub(crate) mod tests {
         let b = 10;
         let mut s = seed;
         let mut rnd = move || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         };
         let v_template: Vec<f64> = (0..v * 3).map(|_| 0.1 * rnd()).collect();
         let shapedirs = (0..v * 3 * b).map(|_| 0.01 * rnd()).collect();
-        let posedirs = (0..v * 3 * POSE_FEATURES).map(|_| posedirs_scale * rnd()).collect();
+        let posedirs = (0..v * 3 * POSE_FEATURES)
+            .map(|_| posedirs_scale * rnd())
+            .collect();
         let mut j_regressor = vec![0.0; NUM_JOINTS * v];
         let mut weights = vec![0.0; v * NUM_JOINTS];
         for vi in 0..v {
@@ -418,7 +429,10 @@ pub(crate) mod tests {
         let without = ManoModel::new(b, true).unwrap();
         let mut pose = HandPose::rest();
         pose.theta[4] = 0.8;
-        let (pw, po) = (with.forward(Side::Right, &[], &pose), without.forward(Side::Right, &[], &pose));
+        let (pw, po) = (
+            with.forward(Side::Right, &[], &pose),
+            without.forward(Side::Right, &[], &pose),
+        );
         assert_eq!(pw.keypoints[..NUM_JOINTS], po.keypoints[..NUM_JOINTS]);
         assert!((pw.keypoints[17] - po.keypoints[17]).norm() > 1e-6);
     }
@@ -429,7 +443,12 @@ pub(crate) mod tests {
         let flat = ManoModel::new(a.clone(), true).unwrap();
         let mean = ManoModel::new(a.clone(), false).unwrap();
         let theta: Vec<f64> = (0..45).map(|i| i as f64 * 0.01).collect();
-        assert_eq!(flat.full_theta(&theta, PoseSpace::AxisAngle).unwrap().to_vec(), theta);
+        assert_eq!(
+            flat.full_theta(&theta, PoseSpace::AxisAngle)
+                .unwrap()
+                .to_vec(),
+            theta
+        );
         let with_mean = mean.full_theta(&theta, PoseSpace::AxisAngle).unwrap();
         for i in 0..45 {
             assert!((with_mean[i] - theta[i] - a.hands_mean[i]).abs() < 1e-15);
@@ -465,6 +484,11 @@ pub(crate) mod tests {
         assert!(err.to_string().contains("weights"), "{err}");
         let mut b = toy_arrays(6, 0.0);
         b.parents[3] = 0;
-        assert!(ManoModel::new(b, true).unwrap_err().to_string().contains("kintree"));
+        assert!(
+            ManoModel::new(b, true)
+                .unwrap_err()
+                .to_string()
+                .contains("kintree")
+        );
     }
 }

@@ -222,7 +222,13 @@ mod tests {
             Err(GeomError::Degenerate6d { eps })
         );
         assert!(matrix_from_6d(&[1.0, 0.0, 0.0, 2.0, 0.0, 0.0], Rot6Convention::Columns).is_err());
-        assert!(matrix_from_6d(&[f64::NAN, 0.0, 0.0, 0.0, 1.0, 0.0], Rot6Convention::Columns).is_err());
+        assert!(
+            matrix_from_6d(
+                &[f64::NAN, 0.0, 0.0, 0.0, 1.0, 0.0],
+                Rot6Convention::Columns
+            )
+            .is_err()
+        );
     }
 
     #[test]

@@ -94,7 +94,9 @@ mod tests {
         // Small deterministic LCG; the test only needs a spread-out, non-collinear set.
         let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
         let mut next = move || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         };
         (0..n).map(|_| Vec3::new(next(), next(), next())).collect()
@@ -127,7 +129,11 @@ mod tests {
         let fit = umeyama(&x, &y, Fit::Similarity).unwrap();
         assert!((fit.rotation.determinant() - 1.0).abs() < 1e-12);
         // And the residual is worse than zero, as a reflection cannot be matched.
-        let res: f64 = x.iter().zip(&y).map(|(a, b)| (fit.apply(a) - b).norm()).sum();
+        let res: f64 = x
+            .iter()
+            .zip(&y)
+            .map(|(a, b)| (fit.apply(a) - b).norm())
+            .sum();
         assert!(res > 1e-3);
     }
 

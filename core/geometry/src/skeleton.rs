@@ -135,10 +135,30 @@ const ABD: (f64, f64) = (-0.261799, 0.261799);
 /// The MyoHand finger hinges (hand-skeleton.md §3), in MANO joint numbering. Joints with two
 /// hinges apply them in the listed order (MuJoCo semantics: each about the body's local axis).
 pub const HINGES: [Hinge; 20] = [
-    h(13, "cmc_abduction", [-0.042399, -0.665286, 0.745384], (-0.5, 0.78)),
-    h(13, "cmc_flexion", [0.495557, 0.731736, 0.467959], (-0.78, 0.7)),
-    h(14, "mp_flexion", [-0.084295, -0.203488, 0.975442], (-0.785398, 0.698132)),
-    h(15, "ip_flexion", [-0.050102, -0.479623, 0.876043], (-1.309, 0.436332)),
+    h(
+        13,
+        "cmc_abduction",
+        [-0.042399, -0.665286, 0.745384],
+        (-0.5, 0.78),
+    ),
+    h(
+        13,
+        "cmc_flexion",
+        [0.495557, 0.731736, 0.467959],
+        (-0.78, 0.7),
+    ),
+    h(
+        14,
+        "mp_flexion",
+        [-0.084295, -0.203488, 0.975442],
+        (-0.785398, 0.698132),
+    ),
+    h(
+        15,
+        "ip_flexion",
+        [-0.050102, -0.479623, 0.876043],
+        (-1.309, 0.436332),
+    ),
     h(1, "mcp2_flexion", [0.995013, 0.09975, 0.0], FLEX),
     h(1, "mcp2_abduction", [-0.054999, 0.085899, 0.994785], ABD),
     h(2, "pm2_flexion", [0.97517, 0.0998334, -0.197677], FLEX),

@@ -220,7 +220,11 @@ mod tests {
         assert!(finger_error_mm(&obs, &gt, &r, &Mat3::identity()) < 1e-9);
         // A 2 mm offset of every finger joint (not the wrist) is exactly 2 mm of error.
         let shifted: [Vec3; 16] = std::array::from_fn(|k| {
-            if k == 0 { gt[0] } else { gt[k] + Vec3::new(0.0, 0.0, 0.002) }
+            if k == 0 {
+                gt[0]
+            } else {
+                gt[k] + Vec3::new(0.0, 0.0, 0.002)
+            }
         });
         let e = finger_error_mm(&shifted, &gt, &Mat3::identity(), &Mat3::identity());
         assert!((e - 2.0).abs() < 1e-9);
@@ -244,7 +248,10 @@ mod tests {
         // Errors 1..=1000 mm: by construction 20 % (± one sample) fall below q = 0.1.
         let errors: Vec<f64> = (1..=1000).map(|i| i as f64 * 0.37).collect();
         let sigma = calibrate_sigma(&errors, "wrist").unwrap();
-        let low = errors.iter().filter(|&&e| rbf_quality(e, sigma) < LOW_QUALITY).count();
+        let low = errors
+            .iter()
+            .filter(|&&e| rbf_quality(e, sigma) < LOW_QUALITY)
+            .count();
         assert!((199..=201).contains(&low), "{low}");
         // q at the p80 error is exactly 0.1.
         let p80 = percentile(&errors, 80.0).unwrap();
@@ -262,7 +269,9 @@ mod tests {
     fn empty_or_invalid_calibration_is_an_error() {
         assert_eq!(
             calibrate_sigma(&[], "fingers"),
-            Err(QualityError::EmptyCalibration { component: "fingers" })
+            Err(QualityError::EmptyCalibration {
+                component: "fingers"
+            })
         );
         assert!(calibrate_sigma(&[f64::NAN, f64::INFINITY], "wrist").is_err());
         assert!(calibrate_sigma(&[0.0, 0.0], "wrist").is_err());
@@ -271,7 +280,10 @@ mod tests {
 
     #[test]
     fn missing_frames_get_zero_quality() {
-        let s = Sigma { wrist_mm: 20.0, fingers_mm: 5.0 };
+        let s = Sigma {
+            wrist_mm: 20.0,
+            fingers_mm: 5.0,
+        };
         let q = s.quality(&[Some(0.0), None, Some(20.0), Some(f64::NAN)]);
         assert_eq!(q[0], 1.0);
         assert_eq!(q[1], 0.0);
@@ -285,7 +297,9 @@ mod tests {
             .map(|i| [Some(i as f64), Some(1.0), Some(100.0 + i as f64), None])
             .collect();
         let s = Sigma::calibrate(&frames).unwrap();
-        let pooled: Vec<f64> = (0..100).flat_map(|i| [i as f64, 100.0 + i as f64]).collect();
+        let pooled: Vec<f64> = (0..100)
+            .flat_map(|i| [i as f64, 100.0 + i as f64])
+            .collect();
         assert!((s.wrist_mm - percentile(&pooled, 80.0).unwrap() / 10f64.ln()).abs() < 1e-12);
         assert!((s.fingers_mm - 1.0 / 10f64.ln()).abs() < 1e-12);
     }
