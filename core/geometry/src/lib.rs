@@ -4,6 +4,7 @@
 //! Everything here is a deterministic function of its inputs: no files, no threads, no I/O.
 //! Units are metres and radians unless a name says otherwise (`_mm`).
 
+pub mod camera;
 pub mod kinematics;
 pub mod mano;
 pub mod rotation;
@@ -11,6 +12,7 @@ pub mod sim3;
 pub mod skeleton;
 pub mod state;
 
+pub use camera::{CameraPose, Intrinsics};
 pub use kinematics::{HandModel, HandPose, PosedHand};
 pub use mano::{ManoArrays, ManoHands, ManoModel, PoseSpace};
 pub use rotation::{Rot6Convention, geodesic_angle};

@@ -1,1 +1,117 @@
+//! A deterministic synthetic egocentric corpus for tests, the demo and CPU training.
+//!
+//! **This is a synthetic test corpus, not a benchmark.** Numbers measured on it say whether the
+//! system works, not how it compares on HOT3D or ARCTIC.
+//!
+//! Each clip is a pure function of (corpus seed, clip index, config): a scripted bimanual
+//! tabletop task (reach, grasp, move, release, handover) in a z-up world, seen by a walking,
+//! head-turning egocentric camera, observed by a simulated per-frame estimator ([`observe`]) and
+//! a drifting camera tracker. Ground truth rides along.
 
+pub mod config;
+pub mod motion;
+pub mod observe;
+pub mod rng;
+pub mod stats;
+
+pub use config::{Difficulty, SynthConfig};
+pub use stats::CorpusStats;
+
+use observe::{Events, INTRINSICS, Observations};
+use rng::Rng;
+use stablehand_geometry::camera::{CameraPose, Intrinsics};
+use stablehand_geometry::state::HandState;
+
+/// One synthetic clip. Per-frame arrays have one entry per frame; `[_; 2]` is (left, right).
+#[derive(Clone, Debug)]
+pub struct Clip {
+    pub id: String,
+    pub fps: f64,
+    /// Ground-truth world states (wrist position, 6D columns, θ45), metres.
+    pub gt: Vec<[HandState; 2]>,
+    /// GT validity (the metric mask). The generator knows the truth everywhere, so all true.
+    pub gt_valid: Vec<[bool; 2]>,
+    pub cam_gt: Vec<CameraPose>,
+    pub intrinsics: Intrinsics,
+    pub observations: Observations,
+}
+
+impl Clip {
+    pub fn frames(&self) -> usize {
+        self.gt.len()
+    }
+
+    pub fn events(&self) -> &[[Events; 2]] {
+        &self.observations.events
+    }
+}
+
+/// Clip ids are `synth-<seed>-<index>` so corpora with different seeds never collide.
+pub fn clip_id(seed: u64, index: usize) -> String {
+    format!("synth-{seed}-{index:05}")
+}
+
+/// Generate clip `index` of the corpus described by `cfg`.
+pub fn generate_clip(cfg: &SynthConfig, index: usize) -> Clip {
+    let mut rng = Rng::derive(cfg.seed, index as u64);
+    let gt = motion::hand_motion(&mut rng, cfg.frames, cfg.fps);
+    let d = &cfg.difficulty;
+    let cam_gt = motion::camera_motion(&mut rng, &gt, cfg.fps, d.walk_speed, d.head_turn_rate);
+    let observations = observe::observe(&mut rng, &gt, &cam_gt, cfg.fps, d);
+    Clip {
+        id: clip_id(cfg.seed, index),
+        fps: cfg.fps,
+        gt_valid: vec![[true; 2]; gt.len()],
+        gt,
+        cam_gt,
+        intrinsics: INTRINSICS,
+        observations,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clips_are_deterministic_and_distinct() {
+        let cfg = SynthConfig {
+            seed: 5,
+            frames: 60,
+            ..SynthConfig::default()
+        };
+        let (a, b, c) = (
+            generate_clip(&cfg, 0),
+            generate_clip(&cfg, 0),
+            generate_clip(&cfg, 1),
+        );
+        assert_eq!(a.gt, b.gt);
+        assert_eq!(a.observations.obs_cam, b.observations.obs_cam);
+        assert_ne!(a.gt, c.gt);
+        assert_eq!(a.id, "synth-5-00000");
+    }
+
+    #[test]
+    fn undetected_frames_are_zero_and_detected_are_finite() {
+        let cfg = SynthConfig {
+            seed: 9,
+            ..SynthConfig::default()
+        };
+        for i in 0..4 {
+            let clip = generate_clip(&cfg, i);
+            let o = &clip.observations;
+            for t in 0..clip.frames() {
+                for h in 0..2 {
+                    let s = &o.obs_cam[t][h].0;
+                    if o.detected[t][h] {
+                        assert!(s.iter().all(|v| v.is_finite()));
+                        assert!(o.confidence[t][h] > 0.0);
+                    } else {
+                        assert!(s.iter().all(|&v| v == 0.0));
+                        assert_eq!(o.confidence[t][h], 0.0);
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,109 @@
+//! Corpus size and difficulty knobs.
+
+/// How hard the simulated upstream estimator and camera tracker are. Rates are expected events
+/// per hand (or per clip for head turns) in a 150-frame clip; scales are standard deviations.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Difficulty {
+    /// Per-hand depth-scale error of the monocular estimator (fraction of depth).
+    pub depth_scale_sd: f64,
+    /// Wrist-rotation jitter, radians.
+    pub wrist_rot_jitter: f64,
+    /// Finger axis-angle noise, radians per component.
+    pub finger_noise: f64,
+    /// Expected finger lock-in spans (estimator stuck on an old articulation) per hand.
+    pub lock_in_rate: f64,
+    /// Expected handedness flips (left/right observations swapped) per clip.
+    pub flip_rate: f64,
+    /// Expected detection dropouts per hand.
+    pub dropout_rate: f64,
+    /// Expected object occlusions per hand (fingers degraded).
+    pub occlusion_rate: f64,
+    /// Expected fast head turns per clip (hands leave the frustum).
+    pub head_turn_rate: f64,
+    /// Camera-tracker translation drift, m/√s.
+    pub camera_drift: f64,
+    /// Camera-tracker rotation drift, rad/√s.
+    pub camera_rot_drift: f64,
+    /// Walking speed of the wearer, m/s (upper bound).
+    pub walk_speed: f64,
+}
+
+impl Difficulty {
+    pub fn easy() -> Self {
+        Self {
+            depth_scale_sd: 0.04,
+            wrist_rot_jitter: 0.03,
+            finger_noise: 0.05,
+            lock_in_rate: 0.2,
+            flip_rate: 0.05,
+            dropout_rate: 0.3,
+            occlusion_rate: 0.3,
+            head_turn_rate: 0.3,
+            camera_drift: 0.01,
+            camera_rot_drift: 0.005,
+            walk_speed: 0.05,
+        }
+    }
+
+    pub fn medium() -> Self {
+        Self {
+            depth_scale_sd: 0.08,
+            wrist_rot_jitter: 0.06,
+            finger_noise: 0.08,
+            lock_in_rate: 0.5,
+            flip_rate: 0.2,
+            dropout_rate: 0.8,
+            occlusion_rate: 0.8,
+            head_turn_rate: 0.8,
+            camera_drift: 0.02,
+            camera_rot_drift: 0.01,
+            walk_speed: 0.15,
+        }
+    }
+
+    pub fn hard() -> Self {
+        Self {
+            depth_scale_sd: 0.14,
+            wrist_rot_jitter: 0.10,
+            finger_noise: 0.12,
+            lock_in_rate: 1.0,
+            flip_rate: 0.5,
+            dropout_rate: 1.5,
+            occlusion_rate: 1.5,
+            head_turn_rate: 1.5,
+            camera_drift: 0.04,
+            camera_rot_drift: 0.02,
+            walk_speed: 0.3,
+        }
+    }
+
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "easy" => Some(Self::easy()),
+            "medium" => Some(Self::medium()),
+            "hard" => Some(Self::hard()),
+            _ => None,
+        }
+    }
+}
+
+/// What to generate.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SynthConfig {
+    pub seed: u64,
+    /// Frames per clip (the paper's T = 150).
+    pub frames: usize,
+    pub fps: f64,
+    pub difficulty: Difficulty,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            frames: 150,
+            fps: 30.0,
+            difficulty: Difficulty::medium(),
+        }
+    }
+}

@@ -1,0 +1,231 @@
+//! A simulated off-the-shelf estimator and camera tracker: turns ground truth into the
+//! observations a WiLoR-like per-frame hand estimator and a SLAM/geometry model would give,
+//! with the paper's two failure modes — hands out of view for long spans, and occlusions that
+//! degrade one hand's fingers — plus depth-scale error, wrist jitter, finger lock-in, handedness
+//! flips and dropouts.
+
+use crate::config::Difficulty;
+use crate::rng::Rng;
+use nalgebra::{Rotation3, UnitQuaternion};
+use stablehand_geometry::Vec3;
+use stablehand_geometry::camera::{CameraPose, Intrinsics};
+use stablehand_geometry::kinematics::{HandModel, HandPose};
+use stablehand_geometry::skeleton::{OpenSkeleton, Side};
+use stablehand_geometry::state::{HandState, THETA};
+
+/// Aria-like egocentric pinhole camera (wide field of view, ~95° horizontally).
+pub const INTRINSICS: Intrinsics = Intrinsics {
+    fx: 240.0,
+    fy: 240.0,
+    cx: 256.0,
+    cy: 256.0,
+    width: 512.0,
+    height: 512.0,
+};
+
+/// Per-frame, per-hand flags describing what happened to an observation.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Events {
+    pub in_view: bool,
+    pub occluded: bool,
+    pub locked: bool,
+    pub dropped: bool,
+}
+
+/// What the simulated estimator and tracker produce for a clip.
+#[derive(Clone, Debug)]
+pub struct Observations {
+    /// Camera-frame hand states (state layout; all-zero where undetected).
+    pub obs_cam: Vec<[HandState; 2]>,
+    pub detected: Vec<[bool; 2]>,
+    pub confidence: Vec<[f64; 2]>,
+    pub events: Vec<[Events; 2]>,
+    /// Frames whose left/right observations were swapped.
+    pub flipped: Vec<bool>,
+    /// Estimated camera track (anchored to the GT pose at frame 0).
+    pub cam_est: Vec<CameraPose>,
+}
+
+/// Random spans [start, end) in frames: `rate` expected spans, durations in seconds.
+fn spans(rng: &mut Rng, frames: usize, fps: f64, rate: f64, dur: (f64, f64)) -> Vec<bool> {
+    let mut mask = vec![false; frames];
+    for _ in 0..rng.poisson(rate) {
+        let start = rng.range(0.0, frames as f64) as usize;
+        let len = (rng.range(dur.0, dur.1) * fps).round().max(1.0) as usize;
+        mask[start..(start + len).min(frames)].fill(true);
+    }
+    mask
+}
+
+/// AR(1) process with stationary standard deviation `sd` and lag-1 correlation `rho`.
+fn ar1(rng: &mut Rng, frames: usize, sd: f64, rho: f64) -> Vec<f64> {
+    let innov = sd * (1.0 - rho * rho).sqrt();
+    let mut x = sd * rng.normal();
+    (0..frames)
+        .map(|_| {
+            x = rho * x + innov * rng.normal();
+            x
+        })
+        .collect()
+}
+
+fn visible(cam: &CameraPose, hand: &HandState, side: Side) -> (bool, bool) {
+    let Ok(pose) = HandPose::from_state(hand) else {
+        return (false, false);
+    };
+    let kp = OpenSkeleton.forward(side, &[], &pose).keypoints;
+    let uv: Vec<Option<(f64, f64)>> = kp
+        .iter()
+        .map(|p| INTRINSICS.project(&cam.world_to_camera(p)))
+        .collect();
+    let inside = uv
+        .iter()
+        .filter(|p| p.is_some_and(|p| INTRINSICS.contains(p)))
+        .count();
+    let wrist_in = uv[0].is_some_and(|p| INTRINSICS.contains(p));
+    // ARCTIC's rule (datasets.md §1.1): root inside and ≥ 3 of 21 keypoints inside.
+    let near_edge = uv[0].is_some_and(|(u, v)| {
+        let m = 40.0;
+        u < m || v < m || u > INTRINSICS.width - m || v > INTRINSICS.height - m
+    });
+    (wrist_in && inside >= 3, near_edge)
+}
+
+/// Simulate the estimator on ground truth `gt` seen by the GT camera track `cam`.
+pub fn observe(
+    rng: &mut Rng,
+    gt: &[[HandState; 2]],
+    cam: &[CameraPose],
+    fps: f64,
+    d: &Difficulty,
+) -> Observations {
+    let n = gt.len();
+    let dt = 1.0 / fps;
+    let mut obs_cam = vec![[HandState([0.0; 54]); 2]; n];
+    let mut detected = vec![[false; 2]; n];
+    let mut confidence = vec![[0.0; 2]; n];
+    let mut events = vec![[Events::default(); 2]; n];
+
+    for side in Side::BOTH {
+        let h = side.index();
+        let occl = spans(rng, n, fps, d.occlusion_rate, (0.3, 1.5));
+        let occl_drops = rng.chance(0.3);
+        let lock = spans(rng, n, fps, d.lock_in_rate, (0.5, 2.0));
+        let drop = spans(rng, n, fps, d.dropout_rate, (0.07, 0.6));
+        let depth_bias = d.depth_scale_sd * rng.normal();
+        let depth = ar1(rng, n, d.depth_scale_sd * 0.5, 0.97);
+        let jit: [Vec<f64>; 3] = std::array::from_fn(|_| ar1(rng, n, d.wrist_rot_jitter, 0.9));
+        let finger_bias: Vec<f64> = (0..45)
+            .map(|_| 0.5 * d.finger_noise * rng.normal())
+            .collect();
+        let mut locked_theta: Option<[f64; 45]> = None;
+        for t in 0..n {
+            let (in_view, near_edge) = visible(&cam[t], &gt[t][h], side);
+            // Hand over hand: when both wrists project close together, the far hand's fingers
+            // are hidden behind the near one.
+            let other = &gt[t][1 - h];
+            let (pc, po) = (
+                cam[t].world_to_camera(&gt[t][h].wrist()),
+                cam[t].world_to_camera(&other.wrist()),
+            );
+            let overlap = match (INTRINSICS.project(&pc), INTRINSICS.project(&po)) {
+                (Some(a), Some(b)) => {
+                    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt() < 60.0 && pc.z > po.z
+                }
+                _ => false,
+            };
+            let occluded = in_view && (occl[t] || overlap);
+            let dropped = drop[t] || (occl[t] && occl_drops);
+            let is_locked = lock[t];
+            events[t][h] = Events {
+                in_view,
+                occluded,
+                locked: is_locked,
+                dropped,
+            };
+            if !is_locked {
+                locked_theta = None;
+            }
+            if !in_view || dropped {
+                continue;
+            }
+            detected[t][h] = true;
+            let Ok(truth) = cam[t].hand_to_camera(&gt[t][h]) else {
+                continue;
+            };
+            let Ok(true_rot) = truth.rotation() else {
+                continue;
+            };
+            let boost = if occluded { 3.0 } else { 1.0 };
+            // Depth-scale error scales the whole camera-frame position along its viewing ray.
+            let scale = (1.0 + depth_bias + depth[t]).clamp(0.6, 1.5);
+            let wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
+            let xi = Vec3::new(jit[0][t], jit[1][t], jit[2][t]) * boost
+                + Vec3::from_fn(|_, _| 0.3 * d.wrist_rot_jitter * rng.normal());
+            let rotation = Rotation3::new(xi).into_inner() * true_rot;
+            let mut theta = truth.theta();
+            for (i, th) in theta.iter_mut().enumerate() {
+                *th += finger_bias[i] + boost * d.finger_noise * rng.normal();
+            }
+            if is_locked {
+                theta = *locked_theta.get_or_insert(theta);
+            }
+            obs_cam[t][h] = HandState::new(&wrist, &rotation, &theta);
+            let c = 0.92 - if occluded { 0.35 } else { 0.0 } - if near_edge { 0.15 } else { 0.0 }
+                + 0.04 * rng.normal();
+            confidence[t][h] = c.clamp(0.05, 1.0);
+        }
+    }
+
+    // Handedness flips: the estimator swaps the two labels for a few frames.
+    let mut flipped = vec![false; n];
+    for _ in 0..rng.poisson(d.flip_rate) {
+        let start = rng.range(0.0, n as f64) as usize;
+        let len = rng.range(3.0, 12.0) as usize;
+        for t in start..(start + len).min(n) {
+            flipped[t] = true;
+            obs_cam[t].swap(0, 1);
+            detected[t].swap(0, 1);
+            confidence[t].swap(0, 1);
+        }
+    }
+    debug_assert!(
+        obs_cam
+            .iter()
+            .flatten()
+            .all(|s| s.0[THETA].iter().all(|v| v.is_finite()))
+    );
+
+    Observations {
+        obs_cam,
+        detected,
+        confidence,
+        events,
+        flipped,
+        cam_est: track_camera(rng, cam, dt, d),
+    }
+}
+
+/// A drifting camera tracker: random-walk translation and rotation drift from an exact frame 0,
+/// with extra rotation error during fast head motion.
+fn track_camera(rng: &mut Rng, cam: &[CameraPose], dt: f64, d: &Difficulty) -> Vec<CameraPose> {
+    let mut drift_t = Vec3::zeros();
+    let mut drift_r = UnitQuaternion::identity();
+    let bias = Vec3::from_fn(|_, _| 0.3 * d.camera_drift * rng.normal());
+    let mut out = Vec::with_capacity(cam.len());
+    for (t, c) in cam.iter().enumerate() {
+        if t > 0 {
+            let ang_speed =
+                stablehand_geometry::geodesic_angle(&cam[t - 1].rotation, &c.rotation) / dt;
+            drift_t += bias * dt + Vec3::from_fn(|_, _| d.camera_drift * dt.sqrt() * rng.normal());
+            let sd = d.camera_rot_drift * dt.sqrt() * (1.0 + 0.5 * ang_speed);
+            drift_r =
+                UnitQuaternion::from_scaled_axis(Vec3::from_fn(|_, _| sd * rng.normal())) * drift_r;
+        }
+        out.push(CameraPose {
+            rotation: drift_r.to_rotation_matrix().into_inner() * c.rotation,
+            centre: c.centre + drift_t,
+        });
+    }
+    out
+}
