@@ -1,1 +1,44 @@
+//! File formats for stablehand: NumPy `.npy`/`.npz`, Python pickles (the MANO model files), and
+//! the clip format written by `stablehand synth`. The embedded default data set lives beside this
+//! crate in `data/` (see `data/README.md`).
 
+pub mod clip_file;
+pub mod mano_file;
+pub mod npy;
+pub mod npz;
+pub mod pickle;
+
+pub use clip_file::ClipFile;
+pub use npz::{Npz, write_atomic};
+
+use std::path::Path;
+
+/// Errors name the file, and where it applies the key, so a user can find what is wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    #[error("{file}: {why}")]
+    Format { file: String, why: String },
+    #[error("{file}: missing key '{key}'")]
+    MissingKey { file: String, key: String },
+    #[error("{file}: key '{key}': {why}")]
+    Field {
+        file: String,
+        key: String,
+        why: String,
+    },
+    #[error("{file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl DataError {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        DataError::Io {
+            file: path.display().to_string(),
+            source,
+        }
+    }
+}

@@ -1,0 +1,301 @@
+//! The on-disk clip format: one `.npz` per clip, written by `stablehand synth` and read by the
+//! pipeline. Layout (T frames; `[_, 2]` is left, right; state layout in `stablehand-geometry`):
+//!
+//! | key | dtype, shape | meaning |
+//! |---|---|---|
+//! | `format` | str | `"stablehand-clip"` |
+//! | `version` | int64 [] | [`CLIP_FORMAT_VERSION`] |
+//! | `clip_id` | str | clip id |
+//! | `fps` | float64 [] | frames per second |
+//! | `gt_state` | float64 [T, 108] | GT world state (wrist, 6D columns, θ45 per hand) |
+//! | `gt_valid` | bool [T, 2] | GT validity (the metric mask) |
+//! | `obs_cam` | float64 [T, 108] | estimator output in the camera frame; 0 where undetected |
+//! | `detected` | bool [T, 2] | detection flag δ |
+//! | `confidence` | float32 [T, 2] | estimator confidence, 0 where undetected |
+//! | `cam_gt`, `cam_est` | float64 [T, 9] | camera-to-world pose g = [R_wc cols 0–1, centre] |
+//! | `intrinsics` | float64 [6] | fx, fy, cx, cy, width, height (pixels) |
+//! | `in_view`, `occluded`, `locked` | bool [T, 2] | what the simulator did (synthetic only) |
+//! | `flipped` | bool [T] | handedness swapped this frame (synthetic only) |
+
+use crate::DataError;
+use crate::npy::{Array, Dtype};
+use crate::npz::Npz;
+use stablehand_geometry::camera::{CAMERA_DIM, CameraPose, Intrinsics};
+use stablehand_geometry::state::STATE_DIM;
+use stablehand_synth::Clip;
+use std::path::Path;
+
+pub const CLIP_FORMAT: &str = "stablehand-clip";
+pub const CLIP_FORMAT_VERSION: i64 = 1;
+
+/// A clip as stored: plain arrays, validated on read.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClipFile {
+    pub clip_id: String,
+    pub fps: f64,
+    pub gt_state: Vec<[f64; STATE_DIM]>,
+    pub gt_valid: Vec<[bool; 2]>,
+    pub obs_cam: Vec<[f64; STATE_DIM]>,
+    pub detected: Vec<[bool; 2]>,
+    pub confidence: Vec<[f64; 2]>,
+    pub cam_gt: Vec<[f64; CAMERA_DIM]>,
+    pub cam_est: Vec<[f64; CAMERA_DIM]>,
+    pub intrinsics: Intrinsics,
+    pub in_view: Vec<[bool; 2]>,
+    pub occluded: Vec<[bool; 2]>,
+    pub locked: Vec<[bool; 2]>,
+    pub flipped: Vec<bool>,
+}
+
+impl ClipFile {
+    pub fn frames(&self) -> usize {
+        self.gt_state.len()
+    }
+
+    pub fn from_synth(c: &Clip) -> Self {
+        let o = &c.observations;
+        let ev = |f: fn(&stablehand_synth::observe::Events) -> bool| -> Vec<[bool; 2]> {
+            o.events.iter().map(|e| [f(&e[0]), f(&e[1])]).collect()
+        };
+        let join = |p: &[stablehand_geometry::HandState; 2]| {
+            stablehand_geometry::state::join_hands(&p[0], &p[1])
+        };
+        Self {
+            clip_id: c.id.clone(),
+            fps: c.fps,
+            gt_state: c.gt.iter().map(join).collect(),
+            gt_valid: c.gt_valid.clone(),
+            obs_cam: o.obs_cam.iter().map(join).collect(),
+            detected: o.detected.clone(),
+            confidence: o.confidence.clone(),
+            cam_gt: c.cam_gt.iter().map(CameraPose::to_features).collect(),
+            cam_est: o.cam_est.iter().map(CameraPose::to_features).collect(),
+            intrinsics: c.intrinsics,
+            in_view: ev(|e| e.in_view),
+            occluded: ev(|e| e.occluded),
+            locked: ev(|e| e.locked),
+            flipped: o.flipped.clone(),
+        }
+    }
+
+    pub fn to_npz(&self) -> Npz {
+        let t = self.frames();
+        let mut z = Npz::new(format!("{}.npz", self.clip_id));
+        let rows = |v: &[[f64; STATE_DIM]]| v.iter().flatten().copied().collect::<Vec<_>>();
+        let cams = |v: &[[f64; CAMERA_DIM]]| v.iter().flatten().copied().collect::<Vec<_>>();
+        let pairs = |v: &[[bool; 2]]| {
+            Array::bools(&[t, 2], &v.iter().flatten().copied().collect::<Vec<_>>())
+        };
+        let k = &self.intrinsics;
+        z.insert("format", Array::string(CLIP_FORMAT));
+        z.insert(
+            "version",
+            Array::num(&[], Dtype::I64, vec![CLIP_FORMAT_VERSION as f64]),
+        );
+        z.insert("clip_id", Array::string(&self.clip_id));
+        z.insert("fps", Array::f64(&[], vec![self.fps]));
+        z.insert(
+            "gt_state",
+            Array::f64(&[t, STATE_DIM], rows(&self.gt_state)),
+        );
+        z.insert("gt_valid", pairs(&self.gt_valid));
+        z.insert("obs_cam", Array::f64(&[t, STATE_DIM], rows(&self.obs_cam)));
+        z.insert("detected", pairs(&self.detected));
+        z.insert(
+            "confidence",
+            Array::num(
+                &[t, 2],
+                Dtype::F32,
+                self.confidence.iter().flatten().copied().collect(),
+            ),
+        );
+        z.insert("cam_gt", Array::f64(&[t, CAMERA_DIM], cams(&self.cam_gt)));
+        z.insert("cam_est", Array::f64(&[t, CAMERA_DIM], cams(&self.cam_est)));
+        z.insert(
+            "intrinsics",
+            Array::f64(&[6], vec![k.fx, k.fy, k.cx, k.cy, k.width, k.height]),
+        );
+        z.insert("in_view", pairs(&self.in_view));
+        z.insert("occluded", pairs(&self.occluded));
+        z.insert("locked", pairs(&self.locked));
+        z.insert("flipped", Array::bools(&[t], &self.flipped));
+        z
+    }
+
+    pub fn write(&self, path: &Path) -> Result<(), DataError> {
+        self.to_npz().write(path)
+    }
+
+    pub fn read(path: &Path) -> Result<Self, DataError> {
+        Self::from_npz(&Npz::read(path)?)
+    }
+
+    /// Validate and decode. Errors name the file and the key.
+    pub fn from_npz(z: &Npz) -> Result<Self, DataError> {
+        let format = z.get("format")?.as_str().unwrap_or_default().to_string();
+        if format != CLIP_FORMAT {
+            return Err(z.field_error(
+                "format",
+                format!("expected '{CLIP_FORMAT}', got '{format}'"),
+            ));
+        }
+        let version = z.numbers("version", &[])?[0] as i64;
+        if version != CLIP_FORMAT_VERSION {
+            return Err(z.field_error(
+                "version",
+                format!("unsupported clip format version {version} (this build reads {CLIP_FORMAT_VERSION})"),
+            ));
+        }
+        let clip_id = z
+            .get("clip_id")?
+            .as_str()
+            .ok_or_else(|| z.field_error("clip_id", "expected a string".into()))?
+            .to_string();
+        let gt = z.numbers("gt_state", &[usize::MAX, STATE_DIM])?;
+        let t = gt.len() / STATE_DIM;
+        let finite = |key: &str, v: &[f64]| -> Result<(), DataError> {
+            match v.iter().position(|x| !x.is_finite()) {
+                Some(i) => Err(z.field_error(key, format!("non-finite value at flat index {i}"))),
+                None => Ok(()),
+            }
+        };
+        let rows = |key: &str| -> Result<Vec<[f64; STATE_DIM]>, DataError> {
+            let v = z.numbers(key, &[t, STATE_DIM])?;
+            finite(key, v)?;
+            Ok(v.chunks(STATE_DIM)
+                .map(|c| c.try_into().expect("chunk of STATE_DIM"))
+                .collect())
+        };
+        let cams = |key: &str| -> Result<Vec<[f64; CAMERA_DIM]>, DataError> {
+            let v = z.numbers(key, &[t, CAMERA_DIM])?;
+            finite(key, v)?;
+            Ok(v.chunks(CAMERA_DIM)
+                .map(|c| c.try_into().expect("chunk of CAMERA_DIM"))
+                .collect())
+        };
+        let pairs = |key: &str| -> Result<Vec<[bool; 2]>, DataError> {
+            Ok(z.numbers(key, &[t, 2])?
+                .chunks(2)
+                .map(|c| [c[0] != 0.0, c[1] != 0.0])
+                .collect())
+        };
+        let fps = z.numbers("fps", &[])?[0];
+        if !(fps > 0.0 && fps.is_finite()) {
+            return Err(z.field_error("fps", format!("must be positive, got {fps}")));
+        }
+        let conf = z.numbers("confidence", &[t, 2])?;
+        finite("confidence", conf)?;
+        let k = z.numbers("intrinsics", &[6])?;
+        finite("intrinsics", k)?;
+        Ok(Self {
+            clip_id,
+            fps,
+            gt_state: rows("gt_state")?,
+            gt_valid: pairs("gt_valid")?,
+            obs_cam: rows("obs_cam")?,
+            detected: pairs("detected")?,
+            confidence: conf.chunks(2).map(|c| [c[0], c[1]]).collect(),
+            cam_gt: cams("cam_gt")?,
+            cam_est: cams("cam_est")?,
+            intrinsics: Intrinsics {
+                fx: k[0],
+                fy: k[1],
+                cx: k[2],
+                cy: k[3],
+                width: k[4],
+                height: k[5],
+            },
+            in_view: pairs("in_view")?,
+            occluded: pairs("occluded")?,
+            locked: pairs("locked")?,
+            flipped: z
+                .numbers("flipped", &[t])?
+                .iter()
+                .map(|&v| v != 0.0)
+                .collect(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_synth::{SynthConfig, generate_clip};
+
+    fn sample() -> ClipFile {
+        let cfg = SynthConfig {
+            seed: 3,
+            frames: 40,
+            ..SynthConfig::default()
+        };
+        ClipFile::from_synth(&generate_clip(&cfg, 0))
+    }
+
+    #[test]
+    fn round_trip_through_bytes() {
+        let c = sample();
+        let z = Npz::from_bytes(&c.to_npz().to_bytes().unwrap(), "c.npz").unwrap();
+        let back = ClipFile::from_npz(&z).unwrap();
+        // confidence is stored as float32.
+        for (a, b) in back.confidence.iter().zip(&c.confidence) {
+            assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6);
+        }
+        assert_eq!(
+            ClipFile {
+                confidence: c.confidence.clone(),
+                ..back
+            },
+            c
+        );
+    }
+
+    #[test]
+    fn malformed_clips_name_the_field() {
+        let base = sample().to_npz();
+        let cases: Vec<(&str, Box<dyn Fn(&mut Npz)>)> = vec![
+            (
+                "gt_state",
+                Box::new(|z: &mut Npz| {
+                    z.arrays.remove("gt_state");
+                }),
+            ),
+            (
+                "obs_cam",
+                Box::new(|z: &mut Npz| {
+                    z.insert("obs_cam", Array::f64(&[40, 107], vec![0.0; 40 * 107]))
+                }),
+            ),
+            (
+                "cam_est",
+                Box::new(|z: &mut Npz| {
+                    let mut v = vec![0.0; 40 * 9];
+                    v[5] = f64::NAN;
+                    z.insert("cam_est", Array::f64(&[40, 9], v));
+                }),
+            ),
+            (
+                "version",
+                Box::new(|z: &mut Npz| {
+                    z.insert("version", Array::num(&[], Dtype::I64, vec![99.0]))
+                }),
+            ),
+            (
+                "format",
+                Box::new(|z: &mut Npz| z.insert("format", Array::string("other"))),
+            ),
+            (
+                "fps",
+                Box::new(|z: &mut Npz| z.insert("fps", Array::f64(&[], vec![0.0]))),
+            ),
+        ];
+        for (key, mutate) in cases {
+            let mut z = base.clone();
+            mutate(&mut z);
+            let err = ClipFile::from_npz(&z).unwrap_err().to_string();
+            assert!(
+                err.contains(key) && err.contains("synth-3-00000"),
+                "{key}: {err}"
+            );
+        }
+    }
+}

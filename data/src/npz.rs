@@ -1,0 +1,205 @@
+//! NumPy `.npz` archives (zip of `.npy` members, stored or deflated) and atomic file writes.
+
+use crate::DataError;
+use crate::npy::{Array, read_npy, write_npy};
+use std::collections::BTreeMap;
+use std::io::{Cursor, Read, Write};
+use std::path::Path;
+
+/// The arrays of one archive by key (member name without `.npy`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Npz {
+    pub file: String,
+    pub arrays: BTreeMap<String, Array>,
+}
+
+impl Npz {
+    pub fn new(file: impl Into<String>) -> Self {
+        Self {
+            file: file.into(),
+            arrays: BTreeMap::new(),
+        }
+    }
+
+    pub fn insert(&mut self, key: &str, a: Array) {
+        self.arrays.insert(key.to_string(), a);
+    }
+
+    /// An array that must exist, with an error naming the file and the key.
+    pub fn get(&self, key: &str) -> Result<&Array, DataError> {
+        self.arrays.get(key).ok_or_else(|| DataError::MissingKey {
+            file: self.file.clone(),
+            key: key.to_string(),
+        })
+    }
+
+    /// A numeric array that must have exactly `shape` (use `usize::MAX` as a wildcard).
+    pub fn numbers(&self, key: &str, shape: &[usize]) -> Result<&[f64], DataError> {
+        let a = self.get(key)?;
+        let ok = a.shape.len() == shape.len()
+            && a.shape
+                .iter()
+                .zip(shape)
+                .all(|(&g, &e)| e == usize::MAX || g == e);
+        if !ok {
+            let show = |s: &[usize]| {
+                s.iter()
+                    .map(|&d| {
+                        if d == usize::MAX {
+                            "*".into()
+                        } else {
+                            d.to_string()
+                        }
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            return Err(self.field_error(
+                key,
+                format!("expected shape [{}], got [{}]", show(shape), show(&a.shape)),
+            ));
+        }
+        a.as_f64()
+            .ok_or_else(|| self.field_error(key, "expected a numeric array, got strings".into()))
+    }
+
+    pub fn field_error(&self, key: &str, why: String) -> DataError {
+        DataError::Field {
+            file: self.file.clone(),
+            key: key.to_string(),
+            why,
+        }
+    }
+
+    /// Parse archive bytes; `name` is used in errors.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, DataError> {
+        let bad = |why: String| DataError::Format {
+            file: name.to_string(),
+            why,
+        };
+        let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
+            .map_err(|e| bad(format!("not a readable .npz (zip) archive: {e}")))?;
+        let mut out = Npz::new(name);
+        for i in 0..zip.len() {
+            let mut member = zip
+                .by_index(i)
+                .map_err(|e| bad(format!("member {i}: {e}")))?;
+            let member_name = member
+                .name()
+                .map_err(|e| bad(format!("member {i}: {e}")))?
+                .to_string();
+            let mut buf = Vec::with_capacity(member.size().min(1 << 30) as usize);
+            member
+                .read_to_end(&mut buf)
+                .map_err(|e| bad(format!("member {member_name}: {e}")))?;
+            let key = member_name
+                .strip_suffix(".npy")
+                .unwrap_or(&member_name)
+                .to_string();
+            let array = read_npy(&buf, &format!("{name}:{member_name}"))?;
+            out.arrays.insert(key, array);
+        }
+        Ok(out)
+    }
+
+    pub fn read(path: &Path) -> Result<Self, DataError> {
+        let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+        Self::from_bytes(&bytes, &path.display().to_string())
+    }
+
+    /// Serialise as a deflate-compressed archive (what `np.savez_compressed` writes).
+    pub fn to_bytes(&self) -> Result<Vec<u8>, DataError> {
+        let mut zip = zip::ZipWriter::new(Cursor::new(Vec::new()));
+        let opts = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated);
+        let err = |e: String| DataError::Format {
+            file: self.file.clone(),
+            why: e,
+        };
+        for (key, a) in &self.arrays {
+            zip.start_file(format!("{key}.npy"), opts)
+                .map_err(|e| err(e.to_string()))?;
+            zip.write_all(&write_npy(a))
+                .map_err(|e| err(e.to_string()))?;
+        }
+        Ok(zip.finish().map_err(|e| err(e.to_string()))?.into_inner())
+    }
+
+    /// Write atomically: a temporary file beside `path`, then a rename.
+    pub fn write(&self, path: &Path) -> Result<(), DataError> {
+        write_atomic(path, &self.to_bytes()?)
+    }
+}
+
+/// Write `bytes` to `path` so that readers see either the old file or the whole new one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        DataError::io(path, e)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_named_errors() {
+        let mut z = Npz::new("clip.npz");
+        z.insert("a", Array::f64(&[2, 2], vec![1.0, 2.0, 3.0, 4.0]));
+        z.insert("id", Array::string("x"));
+        let back = Npz::from_bytes(&z.to_bytes().unwrap(), "clip.npz").unwrap();
+        assert_eq!(back, z);
+        assert_eq!(
+            back.numbers("a", &[2, usize::MAX]).unwrap(),
+            &[1.0, 2.0, 3.0, 4.0]
+        );
+        let e = back.numbers("a", &[3, 2]).unwrap_err().to_string();
+        assert!(
+            e.contains("clip.npz") && e.contains("'a'") && e.contains("[3, 2]"),
+            "{e}"
+        );
+        let e = back.get("missing").unwrap_err().to_string();
+        assert!(e.contains("missing"), "{e}");
+    }
+
+    #[test]
+    fn truncated_archive_is_an_error() {
+        let mut z = Npz::new("t.npz");
+        z.insert("a", Array::f64(&[100], vec![0.5; 100]));
+        let b = z.to_bytes().unwrap();
+        assert!(Npz::from_bytes(&b[..b.len() / 2], "t.npz").is_err());
+    }
+
+    #[test]
+    fn atomic_write_leaves_no_temporaries() {
+        let dir = std::env::temp_dir().join(format!("sh-npz-{}", std::process::id()));
+        let p = dir.join("x.npz");
+        let mut z = Npz::new("x.npz");
+        z.insert("v", Array::f64(&[1], vec![1.0]));
+        z.write(&p).unwrap();
+        assert_eq!(Npz::read(&p).unwrap().arrays, z.arrays);
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
