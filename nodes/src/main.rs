@@ -1,1 +1,48 @@
-fn main() {}
+//! `stablehand`: one multi-call binary. Each subcommand is thin wiring over the `core` crates.
+
+mod cmd;
+mod progress;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "stablehand",
+    version,
+    about = "Quality-aware world-space motion of both hands from egocentric observations."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the embedded-default demo: synthetic clips → SLAM-projection baseline → metrics.
+    Demo(cmd::demo::Args),
+    /// Generate a synthetic egocentric corpus (test/demo/training data, not a benchmark).
+    Synth(cmd::synth::Args),
+    /// Score one hand of one clip from a JSON case file under a named protocol.
+    Metrics(cmd::metrics::Args),
+    /// Benchmarks that print ratios against a baseline measured in the same run.
+    Bench(cmd::bench::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(a) => cmd::demo::run(a),
+        Command::Synth(a) => cmd::synth::run(a),
+        Command::Metrics(a) => cmd::metrics::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            // One line for the user: the whole context chain, outermost first.
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -11,6 +11,7 @@ pub mod rotation;
 pub mod sim3;
 pub mod skeleton;
 pub mod state;
+pub mod world;
 
 pub use camera::{CameraPose, Intrinsics};
 pub use kinematics::{HandModel, HandPose, PosedHand};

@@ -1,0 +1,198 @@
+//! `stablehand demo`: the embedded-default job until the streaming pipeline lands — a
+//! synthetic evaluation set, the SLAM-projection baseline on it, and every metric under every
+//! protocol, written to `out/demo/`.
+
+use crate::cmd::synth::write_corpus;
+use crate::progress::bar;
+use anyhow::Result;
+use stablehand_geometry::skeleton::{NUM_JOINTS, OpenSkeleton, Side};
+use stablehand_geometry::world::{GapFill, fill_gaps, lift_to_world};
+use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
+use stablehand_metrics::{ClipMetrics, Protocol, Summary, Track, aggregate, evaluate_clip};
+use stablehand_synth::{Clip, CorpusStats, SynthConfig};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Output directory.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Number of synthetic evaluation clips.
+    #[arg(long, default_value_t = 24)]
+    pub clips: usize,
+    /// Corpus seed.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+/// A method's per-frame world-space prediction for both hands, `None` where it has nothing.
+type Prediction = Vec<[Option<HandState>; 2]>;
+
+fn slam_projection(clip: &Clip, fill: GapFill) -> Prediction {
+    let o = &clip.observations;
+    let hands: Vec<Vec<Option<HandState>>> = Side::BOTH
+        .iter()
+        .map(|s| {
+            let h = s.index();
+            let obs: Vec<HandState> = o.obs_cam.iter().map(|p| p[h]).collect();
+            let det: Vec<bool> = o.detected.iter().map(|d| d[h]).collect();
+            let lifted = lift_to_world(&obs, &det, &o.cam_est);
+            match fill_gaps(&lifted, fill) {
+                Some(filled) => filled.into_iter().map(Some).collect(),
+                None => vec![None; clip.frames()],
+            }
+        })
+        .collect();
+    (0..clip.frames())
+        .map(|t| [hands[0][t], hands[1][t]])
+        .collect()
+}
+
+fn joints(side: Side, s: &HandState) -> Option<[Vec3; NUM_JOINTS]> {
+    let pose = HandPose::from_state(s).ok()?;
+    let k = OpenSkeleton.forward(side, &[], &pose).keypoints;
+    Some(std::array::from_fn(|i| k[i]))
+}
+
+fn score(clip: &Clip, pred: &Prediction, protocol: Protocol) -> ClipMetrics {
+    let per_hand: Vec<Option<(Vec<Vec3>, Vec<Vec3>, Vec<bool>)>> = Side::BOTH
+        .iter()
+        .map(|&side| {
+            let h = side.index();
+            let (mut p, mut g, mut v) = (Vec::new(), Vec::new(), Vec::new());
+            for t in 0..clip.frames() {
+                let gt = joints(side, &clip.gt[t][h])?;
+                let pr = pred[t][h].and_then(|s| joints(side, &s));
+                g.extend(gt);
+                p.extend(pr.unwrap_or(gt));
+                // A frame the method cannot predict at all is not scorable for it.
+                v.push(clip.gt_valid[t][h] && pr.is_some());
+            }
+            Some((p, g, v))
+        })
+        .collect();
+    let track = |i: usize| {
+        per_hand[i].as_ref().map(|(p, g, v)| Track {
+            pred: p,
+            gt: g,
+            valid: v,
+            joints: NUM_JOINTS,
+            transl: None,
+        })
+    };
+    let (l, r) = (track(0), track(1));
+    evaluate_clip(protocol, &clip.id, l.as_ref(), r.as_ref(), clip.fps)
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let cfg = SynthConfig {
+        seed: a.seed,
+        ..SynthConfig::default()
+    };
+    let clips = write_corpus(&cfg, a.clips, &a.out.join("clips"))?;
+    let methods: [(&str, GapFill); 2] = [
+        ("slam_projection", GapFill::Hold),
+        ("slam_projection_interp", GapFill::Interpolate),
+    ];
+    let pb = bar(methods.len() * clips.len(), "score");
+    let mut results: Vec<(String, Vec<Summary>)> = Vec::new();
+    for (name, fill) in methods {
+        let mut per_protocol: Vec<Vec<ClipMetrics>> = vec![Vec::new(); Protocol::ALL.len()];
+        for clip in &clips {
+            let pred = slam_projection(clip, fill);
+            for (i, p) in Protocol::ALL.iter().enumerate() {
+                per_protocol[i].push(score(clip, &pred, *p));
+            }
+            pb.inc(1);
+        }
+        let summaries = Protocol::ALL
+            .iter()
+            .zip(&per_protocol)
+            .map(|(p, c)| aggregate(*p, c, &[0, 1]))
+            .collect();
+        results.push((name.to_string(), summaries));
+    }
+    pb.finish_and_clear();
+
+    let stats = CorpusStats::compute(&clips);
+    let method_json = |i: usize| -> serde_json::Value {
+        results
+            .iter()
+            .map(|(name, s)| {
+                let s = &s[i];
+                (name.clone(), serde_json::json!({
+                    "pa_mpjpe_mm": s.pa_mpjpe_mm, "w_mpjpe_mm": s.w_mpjpe_mm, "wa_mpjpe_mm": s.wa_mpjpe_mm,
+                    "accel_err_m_s2": s.accel_err_m_s2, "mrrpe_mm": s.mrrpe_mm,
+                }))
+            })
+            .collect::<serde_json::Map<_, _>>()
+            .into()
+    };
+    let protocols: serde_json::Map<_, _> = Protocol::ALL
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            (
+                p.name().to_string(),
+                serde_json::json!({"methods": method_json(i)}),
+            )
+        })
+        .collect();
+    let doc = serde_json::json!({
+        "note": "synthetic evaluation set generated by `stablehand synth`; these are not benchmark results",
+        "protocol": "paper",
+        "methods": method_json(0),
+        "protocols": protocols,
+        "corpus": stats,
+    });
+    stablehand_data::write_atomic(
+        &a.out.join("metrics.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
+    let report = report(&results, &stats);
+    stablehand_data::write_atomic(&a.out.join("report.md"), report.as_bytes())?;
+    print!("{report}");
+    println!(
+        "\nwrote {}/{{metrics.json,report.md,clips/}}",
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn report(results: &[(String, Vec<Summary>)], stats: &CorpusStats) -> String {
+    let mut s = String::new();
+    let f = |v: Option<f64>| v.map_or("—".to_string(), |x| format!("{x:.1}"));
+    let _ = writeln!(s, "# stablehand demo — synthetic evaluation set\n");
+    let _ = writeln!(
+        s,
+        "{} synthetic clips × {} frames (missing: left {:.1} %, right {:.1} %). **Synthetic data: not a benchmark result.**\n",
+        stats.clips,
+        stats.frames / stats.clips.max(1),
+        100.0 * stats.missing_fraction[0],
+        100.0 * stats.missing_fraction[1]
+    );
+    for (i, p) in Protocol::ALL.iter().enumerate() {
+        let _ = writeln!(s, "## protocol `{}`\n", p.name());
+        let _ = writeln!(
+            s,
+            "| method | PA-MPJPE (mm) | W-MPJPE (mm) | WA-MPJPE (mm) | AccEr (m/s²) | MRRPE (mm) |"
+        );
+        let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|");
+        for (name, sums) in results {
+            let m = &sums[i];
+            let _ = writeln!(
+                s,
+                "| {name} | {} | {} | {} | {} | {} |",
+                f(m.pa_mpjpe_mm),
+                f(m.w_mpjpe_mm),
+                f(m.wa_mpjpe_mm),
+                f(m.accel_err_m_s2),
+                f(m.mrrpe_mm)
+            );
+        }
+        let _ = writeln!(s);
+    }
+    s
+}
