@@ -47,7 +47,7 @@ impl Difficulty {
 
     pub fn medium() -> Self {
         Self {
-            depth_scale_sd: 0.08,
+            depth_scale_sd: 0.06,
             wrist_rot_jitter: 0.06,
             finger_noise: 0.08,
             lock_in_rate: 0.5,
@@ -55,7 +55,7 @@ impl Difficulty {
             dropout_rate: 0.8,
             occlusion_rate: 0.8,
             head_turn_rate: 0.8,
-            camera_drift: 0.02,
+            camera_drift: 0.012,
             camera_rot_drift: 0.01,
             walk_speed: 0.15,
         }

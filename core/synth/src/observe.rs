@@ -130,7 +130,7 @@ pub fn observe(
             );
             let overlap = match (INTRINSICS.project(&pc), INTRINSICS.project(&po)) {
                 (Some(a), Some(b)) => {
-                    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt() < 60.0 && pc.z > po.z
+                    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt() < 45.0 && pc.z > po.z
                 }
                 _ => false,
             };
