@@ -252,7 +252,8 @@ mod tests {
     #[test]
     fn malformed_clips_name_the_field() {
         let base = sample().to_npz();
-        let cases: Vec<(&str, Box<dyn Fn(&mut Npz)>)> = vec![
+        type Mutation = Box<dyn Fn(&mut Npz)>;
+        let cases: Vec<(&str, Mutation)> = vec![
             (
                 "gt_state",
                 Box::new(|z: &mut Npz| {

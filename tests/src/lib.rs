@@ -5,7 +5,10 @@ use std::process::Command;
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
 }
 
 /// A fresh scratch directory for one test.
@@ -24,7 +27,9 @@ pub fn python(script: &str, args: &[&str]) -> String {
         .arg(&path)
         .args(args)
         .output()
-        .unwrap_or_else(|e| panic!("cannot run python3 ({e}); these tests need python3 with tests/requirements.txt"));
+        .unwrap_or_else(|e| {
+            panic!("cannot run python3 ({e}); these tests need python3 with tests/requirements.txt")
+        });
     assert!(
         out.status.success(),
         "{script} failed (pip install -r tests/requirements.txt?):\n{}",

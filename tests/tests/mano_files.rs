@@ -11,18 +11,27 @@ use stablehand_geometry::{HandModel, HandPose, Vec3};
 use stablehand_tests::{python, scratch};
 
 fn vec3(v: &Value) -> Vec3 {
-    Vec3::new(v[0].as_f64().unwrap(), v[1].as_f64().unwrap(), v[2].as_f64().unwrap())
+    Vec3::new(
+        v[0].as_f64().unwrap(),
+        v[1].as_f64().unwrap(),
+        v[2].as_f64().unwrap(),
+    )
 }
 
 fn floats(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 #[test]
 fn pickle_and_npz_models_match_the_numpy_reference() {
     let dir = scratch("mano");
     python("make_mano_pickle.py", &[dir.to_str().unwrap(), "3"]);
-    let expected: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap();
+    let expected: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap();
 
     let from_pkl = read_mano(&dir.join("MANO_RIGHT.pkl")).unwrap();
     let from_npz = read_mano(&dir.join("MANO_RIGHT.npz")).unwrap();
@@ -32,12 +41,19 @@ fn pickle_and_npz_models_match_the_numpy_reference() {
     // HOT3D convention: 15 PCA coefficients, flat_hand_mean = false.
     let model = ManoModel::new(from_pkl, false).unwrap();
     let betas = floats(&expected["betas"]);
-    let theta = model.full_theta(&floats(&expected["pca"]), PoseSpace::Pca(15)).unwrap();
+    let theta = model
+        .full_theta(&floats(&expected["pca"]), PoseSpace::Pca(15))
+        .unwrap();
     for (a, b) in theta.iter().zip(floats(&expected["full_pose"])) {
         assert!((a - b).abs() < 1e-12);
     }
     let rest = model.rest_joints(&betas);
-    for (k, j) in expected["rest_joints"].as_array().unwrap().iter().enumerate() {
+    for (k, j) in expected["rest_joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
         assert!((rest[k] - vec3(j)).norm() < 1e-12, "rest joint {k}");
     }
     // wrist = J0(β) + transl: the state stores the wrist, MANO stores transl.
@@ -49,7 +65,12 @@ fn pickle_and_npz_models_match_the_numpy_reference() {
     let posed = model.forward(Side::Right, &betas, &pose);
     for (k, p) in expected["keypoints"].as_array().unwrap().iter().enumerate() {
         // smplx offsets the Rodrigues norm by 1e-8; everything else is exact.
-        assert!((posed.keypoints[k] - vec3(p)).norm() < 1e-6, "keypoint {k}: {} vs {}", posed.keypoints[k], vec3(p));
+        assert!(
+            (posed.keypoints[k] - vec3(p)).norm() < 1e-6,
+            "keypoint {k}: {} vs {}",
+            posed.keypoints[k],
+            vec3(p)
+        );
     }
     std::fs::remove_dir_all(dir).unwrap();
 }
@@ -65,7 +86,11 @@ fn left_shapedirs_fix_and_missing_files() {
     let (l, r) = (hands.left.arrays(), hands.right.arrays());
     for i in 0..l.shapedirs.len() {
         let x_component = (i / 10) % 3 == 0;
-        let expect = if x_component { -r.shapedirs[i] } else { r.shapedirs[i] };
+        let expect = if x_component {
+            -r.shapedirs[i]
+        } else {
+            r.shapedirs[i]
+        };
         assert_eq!(l.shapedirs[i], expect);
     }
     assert!(hands.left.rest_joints(&[1.0; 10])[0] != hands.right.rest_joints(&[1.0; 10])[0]);

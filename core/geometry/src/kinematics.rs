@@ -186,8 +186,8 @@ mod tests {
         pose.rotation = rot;
         let rest = OpenSkeleton::rest_keypoints(Side::Left);
         let posed = OpenSkeleton.forward(Side::Left, &[], &pose);
-        for k in 0..NUM_KEYPOINTS {
-            assert!((posed.keypoints[k] - rot * rest[k]).norm() < 1e-12);
+        for (p, r) in posed.keypoints.iter().zip(&rest) {
+            assert!((p - rot * r).norm() < 1e-12);
         }
     }
 }

@@ -120,7 +120,7 @@ impl ManoModel {
         check("J_regressor", arrays.j_regressor.len(), NUM_JOINTS * v)?;
         check("weights", arrays.weights.len(), v * NUM_JOINTS)?;
         check("hands_mean", arrays.hands_mean.len(), 45)?;
-        if arrays.hands_components.len() % 45 != 0 {
+        if !arrays.hands_components.len().is_multiple_of(45) {
             return Err(shape_err(
                 "hands_components",
                 "[C, 45]",
@@ -252,11 +252,10 @@ impl ManoModel {
             p[c] += dirs.iter().zip(pf).map(|(d, f)| d * f).sum::<f64>();
         }
         let mut out = Vec3::zeros();
-        for j in 0..NUM_JOINTS {
-            let w = a.weights[v * NUM_JOINTS + j];
+        let weights = &a.weights[v * NUM_JOINTS..(v + 1) * NUM_JOINTS];
+        for (j, &w) in weights.iter().enumerate() {
             if w != 0.0 {
-                let r = posed.rotations[j];
-                out += (r * (p - rest[j]) + posed.keypoints[j]) * w;
+                out += (posed.rotations[j] * (p - rest[j]) + posed.keypoints[j]) * w;
             }
         }
         out
@@ -415,8 +414,8 @@ pub(crate) mod tests {
             ..HandPose::rest()
         };
         let p0 = m.forward(Side::Right, &[], &at_rest);
-        for k in 0..NUM_KEYPOINTS {
-            assert!((p0.keypoints[k] - rest[k]).norm() < 1e-12);
+        for (p, r) in p0.keypoints.iter().zip(&rest) {
+            assert!((p - r).norm() < 1e-12);
         }
     }
 

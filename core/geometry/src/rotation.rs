@@ -54,7 +54,7 @@ pub fn matrix_from_6d(v: &[f64; 6], convention: Rot6Convention) -> Result<Mat3, 
     let a1 = Vec3::new(v[0], v[1], v[2]);
     let a2 = Vec3::new(v[3], v[4], v[5]);
     let n1 = a1.norm();
-    if !(n1 > DEGENERATE_EPS) {
+    if n1.is_nan() || n1 <= DEGENERATE_EPS {
         return Err(GeomError::Degenerate6d {
             eps: DEGENERATE_EPS,
         });
@@ -62,7 +62,7 @@ pub fn matrix_from_6d(v: &[f64; 6], convention: Rot6Convention) -> Result<Mat3, 
     let b1 = a1 / n1;
     let r2 = a2 - b1 * b1.dot(&a2);
     let n2 = r2.norm();
-    if !(n2 > DEGENERATE_EPS) {
+    if n2.is_nan() || n2 <= DEGENERATE_EPS {
         return Err(GeomError::Degenerate6d {
             eps: DEGENERATE_EPS,
         });
@@ -91,7 +91,7 @@ pub fn matrix_to_axis_angle(r: &Mat3) -> Vec3 {
 /// quaternion is degenerate.
 pub fn quaternion_wxyz_to_matrix(q: &[f64; 4]) -> Result<Mat3, GeomError> {
     let quat = Quaternion::new(q[0], q[1], q[2], q[3]);
-    if !(quat.norm() > DEGENERATE_EPS) {
+    if quat.norm().is_nan() || quat.norm() <= DEGENERATE_EPS {
         return Err(GeomError::Model("zero quaternion".into()));
     }
     Ok(UnitQuaternion::from_quaternion(quat)

@@ -57,7 +57,7 @@ pub fn umeyama(source: &[Vec3], target: &[Vec3], fit: Fit) -> Option<Sim3> {
     }
     cov *= inv_n;
     var_x *= inv_n;
-    if !(var_x > 1e-18) || !cov.iter().all(|v| v.is_finite()) {
+    if var_x.is_nan() || var_x <= 1e-18 || !cov.iter().all(|v| v.is_finite()) {
         return None;
     }
     let svd = cov.svd(true, true);

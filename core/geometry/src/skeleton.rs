@@ -132,6 +132,8 @@ pub struct Hinge {
 const FLEX: (f64, f64) = (0.0, std::f64::consts::FRAC_PI_2);
 const ABD: (f64, f64) = (-0.261799, 0.261799);
 
+// Ranges are transcribed to six decimals from the spec table; some happen to be close to π/4.
+#[allow(clippy::approx_constant)]
 /// The MyoHand finger hinges (hand-skeleton.md §3), in MANO joint numbering. Joints with two
 /// hinges apply them in the listed order (MuJoCo semantics: each about the body's local axis).
 pub const HINGES: [Hinge; 20] = [

@@ -38,11 +38,11 @@ pub fn fill_gaps(track: &[Option<HandState>], fill: GapFill) -> Option<Vec<HandS
     let at = |t: usize| track[t].expect("index taken from the known frames");
     let mut out = Vec::with_capacity(track.len());
     let mut next = 0; // index into `known` of the first known frame ≥ t
-    for t in 0..track.len() {
+    for (t, slot) in track.iter().enumerate() {
         while next < known.len() && known[next] < t {
             next += 1;
         }
-        let s = match track[t] {
+        let s = match *slot {
             Some(s) => s,
             None if t < first => at(first),
             None if t > last => at(last),

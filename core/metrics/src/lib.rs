@@ -86,6 +86,41 @@ impl<'a> Track<'a> {
     }
 }
 
+/// An owned [`Track`], for callers that assemble joints frame by frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct JointTrack {
+    pub pred: Vec<Vec3>,
+    pub gt: Vec<Vec3>,
+    pub valid: Vec<bool>,
+    pub joints: usize,
+}
+
+impl JointTrack {
+    pub fn new(joints: usize) -> Self {
+        Self {
+            joints,
+            ..Self::default()
+        }
+    }
+
+    /// Append one frame.
+    pub fn push(&mut self, pred: &[Vec3], gt: &[Vec3], valid: bool) {
+        self.pred.extend_from_slice(pred);
+        self.gt.extend_from_slice(gt);
+        self.valid.push(valid);
+    }
+
+    pub fn view(&self) -> Track<'_> {
+        Track {
+            pred: &self.pred,
+            gt: &self.gt,
+            valid: &self.valid,
+            joints: self.joints,
+            transl: None,
+        }
+    }
+}
+
 /// A running mean: the metric value is `sum / count`, undefined when `count == 0`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Stat {

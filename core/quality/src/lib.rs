@@ -95,7 +95,7 @@ pub fn percentile(values: &[f64], pct: f64) -> Option<f64> {
 pub fn calibrate_sigma(errors_mm: &[f64], component: &'static str) -> Result<f64, QualityError> {
     let p80 = percentile(errors_mm, SIGMA_PERCENTILE)
         .ok_or(QualityError::EmptyCalibration { component })?;
-    if !(p80 > 0.0) {
+    if p80 <= 0.0 {
         return Err(QualityError::DegenerateCalibration { component, p80 });
     }
     Ok(p80 / std::f64::consts::LN_10)

@@ -8,7 +8,7 @@ use anyhow::Result;
 use stablehand_geometry::skeleton::{NUM_JOINTS, OpenSkeleton, Side};
 use stablehand_geometry::world::{GapFill, fill_gaps, lift_to_world};
 use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
-use stablehand_metrics::{ClipMetrics, Protocol, Summary, Track, aggregate, evaluate_clip};
+use stablehand_metrics::{ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip};
 use stablehand_synth::{Clip, CorpusStats, SynthConfig};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -57,32 +57,22 @@ fn joints(side: Side, s: &HandState) -> Option<[Vec3; NUM_JOINTS]> {
 }
 
 fn score(clip: &Clip, pred: &Prediction, protocol: Protocol) -> ClipMetrics {
-    let per_hand: Vec<Option<(Vec<Vec3>, Vec<Vec3>, Vec<bool>)>> = Side::BOTH
+    let per_hand: Vec<Option<JointTrack>> = Side::BOTH
         .iter()
         .map(|&side| {
             let h = side.index();
-            let (mut p, mut g, mut v) = (Vec::new(), Vec::new(), Vec::new());
-            for t in 0..clip.frames() {
-                let gt = joints(side, &clip.gt[t][h])?;
-                let pr = pred[t][h].and_then(|s| joints(side, &s));
-                g.extend(gt);
-                p.extend(pr.unwrap_or(gt));
+            let mut track = JointTrack::new(NUM_JOINTS);
+            for ((gt, p), valid) in clip.gt.iter().zip(pred).zip(&clip.gt_valid) {
+                let gt = joints(side, &gt[h])?;
+                let pr = p[h].and_then(|s| joints(side, &s));
                 // A frame the method cannot predict at all is not scorable for it.
-                v.push(clip.gt_valid[t][h] && pr.is_some());
+                track.push(&pr.unwrap_or(gt), &gt, valid[h] && pr.is_some());
             }
-            Some((p, g, v))
+            Some(track)
         })
         .collect();
-    let track = |i: usize| {
-        per_hand[i].as_ref().map(|(p, g, v)| Track {
-            pred: p,
-            gt: g,
-            valid: v,
-            joints: NUM_JOINTS,
-            transl: None,
-        })
-    };
-    let (l, r) = (track(0), track(1));
+    let view = |i: usize| per_hand[i].as_ref().map(JointTrack::view);
+    let (l, r) = (view(0), view(1));
     evaluate_clip(protocol, &clip.id, l.as_ref(), r.as_ref(), clip.fps)
 }
 

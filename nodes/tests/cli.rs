@@ -1,0 +1,229 @@
+//! The `stablehand` binary as a user runs it: outputs, determinism, and one-line errors.
+
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn stablehand(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(args)
+        .output()
+        .expect("run stablehand")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("stablehand-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn synth_is_deterministic_and_reports_statistics() {
+    let (a, b) = (scratch("synth-a"), scratch("synth-b"));
+    for d in [&a, &b] {
+        let out = stablehand(&[
+            "synth",
+            "--clips",
+            "3",
+            "--seed",
+            "11",
+            "--frames",
+            "60",
+            "--out",
+            d.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            text.contains("missing (no detection)") && text.contains("wrist e_W"),
+            "{text}"
+        );
+    }
+    for i in 0..3 {
+        let name = format!("synth-11-{i:05}.npz");
+        assert_eq!(
+            std::fs::read(a.join(&name)).unwrap(),
+            std::fs::read(b.join(&name)).unwrap(),
+            "{name}"
+        );
+    }
+    let corpus: Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("corpus.json")).unwrap()).unwrap();
+    assert_eq!(corpus["stats"]["clips"], 3);
+    let bad = stablehand(&[
+        "synth",
+        "--clips",
+        "1",
+        "--difficulty",
+        "brutal",
+        "--out",
+        a.to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--difficulty"));
+    for d in [a, b] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+fn frames(t: usize, j: usize, offset_mm: f64) -> Value {
+    (0..t)
+        .map(|f| {
+            (0..j)
+                .map(|k| {
+                    json!([
+                        10.0 * k as f64 + offset_mm,
+                        5.0 * (k * k) as f64 + f as f64,
+                        3.0 * ((k % 4) as f64) + 0.5 * f as f64
+                    ])
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect::<Vec<_>>()
+        .into()
+}
+
+#[test]
+fn metrics_prints_one_json_object() {
+    let d = scratch("metrics");
+    let case = json!({"pred_joints_mm": frames(20, 16, 7.0), "gt_joints_mm": frames(20, 16, 0.0), "valid": vec![true; 20]});
+    let p = d.join("case.json");
+    std::fs::write(&p, case.to_string()).unwrap();
+    let out = stablehand(&[
+        "metrics",
+        "--protocol",
+        "release",
+        "--input",
+        p.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    // A constant 7 mm offset: release W is exactly 7 mm, WA (wrist-relative) and AccEr 0.
+    assert!(
+        (v["w_mpjpe_mm"].as_f64().unwrap() - 7.0).abs() < 1e-9,
+        "{v}"
+    );
+    assert!(v["wa_mpjpe_mm"].as_f64().unwrap() < 1e-9);
+    assert!(v["accel_err_m_s2"].as_f64().unwrap() < 1e-9);
+    assert_eq!(v["n_frames_scored"], 20);
+    assert!(v.get("pa_mpjpe_mm").is_some());
+    // hawor needs a 16-frame run; the whole 20-frame case qualifies.
+    let out = stablehand(&[
+        "metrics",
+        "--protocol",
+        "hawor",
+        "--input",
+        p.to_str().unwrap(),
+    ]);
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        v["w_mpjpe_mm"].as_f64().unwrap() < 1e-6,
+        "a translation is absorbed by hawor's fit: {v}"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn malformed_cases_fail_with_one_line_naming_the_field() {
+    let d = scratch("metrics-bad");
+    let good = json!({"pred_joints_mm": frames(20, 16, 1.0), "gt_joints_mm": frames(20, 16, 0.0), "valid": vec![true; 20]});
+    let mut ragged = good.clone();
+    ragged["pred_joints_mm"][3].as_array_mut().unwrap().pop();
+    let mut nan = good.clone();
+    nan["gt_joints_mm"][2][1][0] = json!("NaN");
+    let mut short_xyz = good.clone();
+    short_xyz["pred_joints_mm"][0][0] = json!([1.0, 2.0]);
+    let mismatched_j = json!({"pred_joints_mm": frames(20, 21, 1.0), "gt_joints_mm": frames(20, 16, 0.0), "valid": vec![true; 20]});
+    let short_t = json!({"pred_joints_mm": frames(2, 16, 1.0), "gt_joints_mm": frames(2, 16, 0.0), "valid": [true, true]});
+    let mut valid_len = good.clone();
+    valid_len["valid"] = json!(vec![true; 19]);
+    let mut valid_type = good.clone();
+    valid_type["valid"][4] = json!("yes");
+    let mut missing = good.clone();
+    missing.as_object_mut().unwrap().remove("gt_joints_mm");
+    let mut fps = good.clone();
+    fps["fps"] = json!(-3);
+    let cases = [
+        (ragged, "pred_joints_mm[3]"),
+        (nan, "gt_joints_mm[2][1][0]"),
+        (short_xyz, "pred_joints_mm[0][0]"),
+        (mismatched_j, "gt_joints_mm"),
+        (short_t, "valid"),
+        (valid_len, "valid"),
+        (valid_type, "valid[4]"),
+        (missing, "gt_joints_mm"),
+        (fps, "fps"),
+    ];
+    for (i, (case, field)) in cases.iter().enumerate() {
+        let p = d.join(format!("bad{i}.json"));
+        std::fs::write(&p, case.to_string()).unwrap();
+        let out = stablehand(&[
+            "metrics",
+            "--protocol",
+            "paper",
+            "--input",
+            p.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "case {i} should fail");
+        assert_eq!(
+            err.trim_end().lines().count(),
+            1,
+            "case {i}: one line, got {err}"
+        );
+        assert!(err.contains(field), "case {i}: expected '{field}' in {err}");
+    }
+    std::fs::write(d.join("junk.json"), "{not json").unwrap();
+    let out = stablehand(&[
+        "metrics",
+        "--protocol",
+        "paper",
+        "--input",
+        d.join("junk.json").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("junk.json"));
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn demo_writes_metrics_and_report() {
+    let d = scratch("demo");
+    let out = stablehand(&["demo", "--clips", "3", "--out", d.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let m: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
+    let slam = &m["methods"]["slam_projection"];
+    for key in [
+        "pa_mpjpe_mm",
+        "w_mpjpe_mm",
+        "wa_mpjpe_mm",
+        "accel_err_m_s2",
+        "mrrpe_mm",
+    ] {
+        assert!(
+            slam[key]
+                .as_f64()
+                .is_some_and(|v| v.is_finite() && v >= 0.0),
+            "{key}: {slam}"
+        );
+    }
+    // PA removes everything W keeps: it can only be smaller.
+    assert!(slam["pa_mpjpe_mm"].as_f64() < slam["w_mpjpe_mm"].as_f64());
+    let report = std::fs::read_to_string(d.join("report.md")).unwrap();
+    assert!(report.contains("not a benchmark"));
+    assert_eq!(std::fs::read_dir(d.join("clips")).unwrap().count(), 3);
+    std::fs::remove_dir_all(d).unwrap();
+}
