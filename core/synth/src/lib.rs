@@ -11,16 +11,15 @@
 pub mod config;
 pub mod motion;
 pub mod observe;
-pub mod rng;
 pub mod stats;
 
 pub use config::{Difficulty, SynthConfig};
 pub use stats::CorpusStats;
 
 use observe::{Events, INTRINSICS, Observations};
-use rng::Rng;
 use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::state::HandState;
+use stablehand_rng::Rng;
 
 /// One synthetic clip. Per-frame arrays have one entry per frame; `[_; 2]` is (left, right).
 #[derive(Clone, Debug)]

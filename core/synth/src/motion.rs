@@ -3,13 +3,13 @@
 //! World frame: metres, +z up, the wearer at the origin facing +x, +y to their left; the work
 //! surface is the plane z = [`TABLE_Z`].
 
-use crate::rng::Rng;
 use nalgebra::{Rotation3, Unit, UnitQuaternion};
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::rotation::matrix_to_axis_angle;
 use stablehand_geometry::skeleton::{HINGES, Side};
 use stablehand_geometry::state::HandState;
 use stablehand_geometry::{Mat3, Vec3};
+use stablehand_rng::Rng;
 
 pub const TABLE_Z: f64 = 0.78;
 

@@ -5,13 +5,13 @@
 //! flips and dropouts.
 
 use crate::config::Difficulty;
-use crate::rng::Rng;
 use nalgebra::{Rotation3, UnitQuaternion};
 use stablehand_geometry::Vec3;
 use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::kinematics::{HandModel, HandPose};
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_geometry::state::{HandState, THETA};
+use stablehand_rng::Rng;
 
 /// Aria-like egocentric pinhole camera (wide field of view, ~95° horizontally).
 pub const INTRINSICS: Intrinsics = Intrinsics {

@@ -1,0 +1,360 @@
+//! The quality-aware flow-matching denoiser v_θ(x_τ, τ; c) (paper Sec. 3.3, "Denoiser
+//! architecture"; supplement A): a DiT over four tokens per frame — left wrist (p, r), left
+//! fingers θ, right wrist, right fingers — with RoPE self-attention over all 4T tokens (frame
+//! index as position), cross-attention to the per-frame conditioning bundle
+//! c_t = [s_t, g_t, z^L_t, z^R_t], a 4× GeGLU feed-forward, and AdaLN driven per token by
+//! m = MLP_τ(τ) + MLP_q(q̃ of that token's channel).
+//!
+//! Everything that does not change with τ — the conditioning tokens, every block's
+//! cross-attention keys and values, MLP_q(q̃), the RoPE tables — is computed once by
+//! [`Denoiser::prepare`] and reused for every ODE step.
+
+use crate::layers::{
+    Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Mlp, Rope, linear, modulate,
+    timestep_embedding,
+};
+use candle_core::{D, Module, Result, Tensor};
+use candle_nn::{Linear, VarBuilder};
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM, THETA};
+
+/// Wrist channels of one hand (p 3 + r 6) and finger channels (θ 45).
+const WRIST: usize = THETA.start;
+const FINGERS: usize = HAND_DIM - WRIST;
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DenoiserConfig {
+    pub hidden: usize,
+    pub depth: usize,
+    pub heads: usize,
+    /// GeGLU inner width = `ffn_mult · hidden`.
+    pub ffn_mult: usize,
+    /// Scene-geometry token width S (paper 3072, Depth Anything 3); 0 = no scene token.
+    pub scene_dim: usize,
+    /// Per-hand visual feature width (paper 1280, WiLoR); 0 = none.
+    pub visual_dim: usize,
+    pub time_embed_dim: usize,
+    pub rope_base: f64,
+}
+
+impl DenoiserConfig {
+    /// Paper sizes (supplement A): 8 blocks, width 512, 8 heads, 4× GeGLU, S = 3072, f = 1280.
+    pub fn paper() -> Self {
+        Self {
+            hidden: 512,
+            depth: 8,
+            heads: 8,
+            ffn_mult: 4,
+            scene_dim: 3072,
+            visual_dim: 1280,
+            time_embed_dim: 256,
+            rope_base: 10000.0,
+        }
+    }
+
+    /// A CPU-trainable size for tests and the embedded default (no scene token or visual
+    /// feature: the synthetic corpus has neither).
+    pub fn small() -> Self {
+        Self {
+            hidden: 96,
+            depth: 3,
+            heads: 4,
+            ffn_mult: 4,
+            scene_dim: 0,
+            visual_dim: 0,
+            time_embed_dim: 64,
+            rope_base: 10000.0,
+        }
+    }
+
+    fn head_dim(&self) -> usize {
+        self.hidden / self.heads
+    }
+}
+
+/// Per-frame conditioning inputs. Shapes: `camera` [B,T,9]; `obs` (ȳ, world frame) [B,T,108];
+/// `scene` [B,T,S]; `visual` [B,T,2,V].
+#[derive(Clone, Debug)]
+pub struct Conditioning {
+    pub camera: Tensor,
+    pub obs: Tensor,
+    pub scene: Option<Tensor>,
+    pub visual: Option<Tensor>,
+}
+
+/// Step-invariant state for one batch: see the module docs.
+pub struct Prepared {
+    quality_embedding: Tensor,
+    cross_kv: Vec<KeyValue>,
+    self_rope: Rope,
+    frames: usize,
+}
+
+struct Block {
+    norm: LayerNormNoAffine,
+    modulation: Linear,
+    attn: Attention,
+    cross: Attention,
+    ff: FeedForward,
+}
+
+impl Block {
+    fn new(cfg: &DenoiserConfig, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.hidden;
+        Ok(Self {
+            norm: LayerNormNoAffine::new(d, 1e-6, vb.device())?,
+            // adaLN-Zero (Peebles & Xie 2023): the modulation starts at zero, so every gate is 0
+            // and each block begins as the identity; the network grows from a residual stream
+            // that carries the token embeddings unchanged.
+            modulation: linear(d, 9 * d, true, InitKind::Zero, vb.pp("adaLN_modulation.1"))?,
+            attn: Attention::new(d, d, cfg.heads, false, vb.pp("attn"))?,
+            cross: Attention::new(d, d, cfg.heads, false, vb.pp("cross_attn"))?,
+            ff: FeedForward::geglu(d, cfg.ffn_mult * d, vb.pp("ff"))?,
+        })
+    }
+
+    /// `rope` holds the frame positions of the 4T tokens: it rotates self-attention q and k and
+    /// the cross-attention queries (the conditioning keys carry their own frame positions).
+    fn forward(
+        &self,
+        x: &Tensor,
+        m: &Tensor,
+        kv: &KeyValue,
+        rope: &Rope,
+        train: bool,
+    ) -> Result<Tensor> {
+        let mods = self
+            .modulation
+            .forward(&candle_nn::ops::silu(m)?)?
+            .chunk(9, D::Minus1)?;
+        let h = modulate(&self.norm.forward(x, train)?, &mods[0], &mods[1])?;
+        let x = (x + mods[2].mul(&self.attn.forward(&h, &h, Some(rope), Some(rope), train)?)?)?;
+        let h = modulate(&self.norm.forward(&x, train)?, &mods[3], &mods[4])?;
+        let x = (&x + mods[5].mul(&self.cross.attend(&h, kv, Some(rope), train)?)?)?;
+        let h = modulate(&self.norm.forward(&x, train)?, &mods[6], &mods[7])?;
+        &x + mods[8].mul(&self.ff.forward(&h)?)?
+    }
+}
+
+pub struct Denoiser {
+    cfg: DenoiserConfig,
+    wrist_in: Linear,
+    fingers_in: Linear,
+    token_embed: Tensor,
+    time_mlp: Mlp,
+    quality_mlp: Mlp,
+    camera_enc: Mlp,
+    obs_enc: Mlp,
+    scene_enc: Option<Mlp>,
+    cond_embed: Tensor,
+    blocks: Vec<Block>,
+    final_norm: LayerNormNoAffine,
+    final_modulation: Linear,
+    wrist_out: Linear,
+    fingers_out: Linear,
+}
+
+impl Denoiser {
+    pub fn new(cfg: &DenoiserConfig, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.hidden;
+        if d % cfg.heads != 0 || cfg.head_dim() % 2 != 0 {
+            candle_core::bail!(
+                "hidden {d} must split into {} heads of even width",
+                cfg.heads
+            );
+        }
+        let blocks = (0..cfg.depth)
+            .map(|i| Block::new(cfg, vb.pp(format!("blocks.{i}"))))
+            .collect::<Result<_>>()?;
+        let embed = candle_nn::Init::Randn {
+            mean: 0.0,
+            stdev: 0.02,
+        };
+        Ok(Self {
+            wrist_in: linear(WRIST, d, true, InitKind::Xavier, vb.pp("wrist_proj_in"))?,
+            fingers_in: linear(FINGERS, d, true, InitKind::Xavier, vb.pp("fingers_proj_in"))?,
+            token_embed: vb.get_with_hints((4, d), "modal_embed", embed)?,
+            time_mlp: Mlp::new(
+                cfg.time_embed_dim,
+                d,
+                d,
+                true,
+                InitKind::Normal(0.02),
+                vb.pp("time_embed"),
+            )?,
+            quality_mlp: Mlp::new(1, d, d, true, InitKind::Normal(0.02), vb.pp("q_embed"))?,
+            camera_enc: Mlp::new(9, d, d, false, InitKind::Xavier, vb.pp("camera_encoder"))?,
+            obs_enc: Mlp::new(
+                HAND_DIM + cfg.visual_dim,
+                d,
+                d,
+                false,
+                InitKind::Xavier,
+                vb.pp("obs_encoder"),
+            )?,
+            scene_enc: if cfg.scene_dim > 0 {
+                Some(Mlp::new(
+                    cfg.scene_dim,
+                    d,
+                    d,
+                    false,
+                    InitKind::Xavier,
+                    vb.pp("scene_encoder"),
+                )?)
+            } else {
+                None
+            },
+            cond_embed: vb.get_with_hints((4, d), "cond_embed", embed)?,
+            blocks,
+            final_norm: LayerNormNoAffine::new(d, 1e-6, vb.device())?,
+            final_modulation: linear(
+                d,
+                2 * d,
+                true,
+                InitKind::Zero,
+                vb.pp("final.adaLN_modulation.1"),
+            )?,
+            wrist_out: linear(d, WRIST, true, InitKind::Zero, vb.pp("wrist_proj_out"))?,
+            fingers_out: linear(d, FINGERS, true, InitKind::Zero, vb.pp("fingers_proj_out"))?,
+            cfg: cfg.clone(),
+        })
+    }
+
+    pub fn config(&self) -> &DenoiserConfig {
+        &self.cfg
+    }
+
+    /// Conditioning tokens per frame: camera, observed left hand, observed right hand, and the
+    /// scene token when configured, each plus a learned type embedding → [B, k·T, D] with the
+    /// frame index as RoPE position.
+    fn condition_tokens(&self, c: &Conditioning) -> Result<(Tensor, Rope)> {
+        let (b, t, _) = c.camera.dims3()?;
+        let hand = |h: usize| -> Result<Tensor> {
+            let y = c.obs.narrow(2, h * HAND_DIM, HAND_DIM)?;
+            let z = match &c.visual {
+                Some(v) => Tensor::cat(&[&y, &v.narrow(2, h, 1)?.squeeze(2)?], 2)?,
+                None => y,
+            };
+            self.obs_enc.forward(&z)
+        };
+        let mut parts = vec![self.camera_enc.forward(&c.camera)?, hand(0)?, hand(1)?];
+        if let (Some(enc), Some(s)) = (&self.scene_enc, &c.scene) {
+            parts.push(enc.forward(s)?);
+        }
+        let k = parts.len();
+        let parts: Vec<Tensor> = parts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p.broadcast_add(&self.cond_embed.get(i)?))
+            .collect::<Result<_>>()?;
+        let tokens = Tensor::stack(&parts, 2)?.reshape((b, k * t, self.cfg.hidden))?;
+        let pos: Vec<f32> = (0..t)
+            .flat_map(|f| std::iter::repeat_n(f as f32, k))
+            .collect();
+        let rope = Rope::new(
+            &pos,
+            self.cfg.head_dim(),
+            self.cfg.rope_base,
+            tokens.device(),
+        )?;
+        Ok((tokens, rope))
+    }
+
+    /// Everything that stays fixed while τ runs: MLP_q(q) per token, cross-attention K/V per
+    /// block, RoPE tables. `quality` is q [B,T,4] = [q^L_W, q^L_F, q^R_W, q^R_F], which is exactly
+    /// the q̃ of each token's channels in token order.
+    pub fn prepare(&self, quality: &Tensor, cond: &Conditioning, train: bool) -> Result<Prepared> {
+        let (b, t, four) = quality.dims3()?;
+        if four != 4 {
+            candle_core::bail!("quality must be [B, T, 4], got {:?}", quality.shape());
+        }
+        let quality_embedding = self.quality_mlp.forward(&quality.reshape((b, 4 * t, 1))?)?;
+        let (tokens, cross_rope) = self.condition_tokens(cond)?;
+        let cross_kv = self
+            .blocks
+            .iter()
+            .map(|blk| blk.cross.key_value(&tokens, Some(&cross_rope), train))
+            .collect::<Result<_>>()?;
+        let pos: Vec<f32> = (0..t)
+            .flat_map(|f| std::iter::repeat_n(f as f32, 4))
+            .collect();
+        let self_rope = Rope::new(
+            &pos,
+            self.cfg.head_dim(),
+            self.cfg.rope_base,
+            quality.device(),
+        )?;
+        Ok(Prepared {
+            quality_embedding,
+            cross_kv,
+            self_rope,
+            frames: t,
+        })
+    }
+
+    /// v_θ(x_τ, τ; c) for `x` [B,T,108] and `tau` [B] → velocity [B,T,108].
+    pub fn forward_prepared(
+        &self,
+        x: &Tensor,
+        tau: &Tensor,
+        p: &Prepared,
+        train: bool,
+    ) -> Result<Tensor> {
+        let (b, t, c) = x.dims3()?;
+        if c != STATE_DIM || t != p.frames {
+            candle_core::bail!(
+                "x must be [B, {}, {STATE_DIM}], got {:?}",
+                p.frames,
+                x.shape()
+            );
+        }
+        let d = self.cfg.hidden;
+        let wrist = |h: usize| self.wrist_in.forward(&x.narrow(2, h * HAND_DIM, WRIST)?);
+        let fingers = |h: usize| {
+            self.fingers_in
+                .forward(&x.narrow(2, h * HAND_DIM + WRIST, FINGERS)?)
+        };
+        let tokens = Tensor::stack(&[wrist(0)?, fingers(0)?, wrist(1)?, fingers(1)?], 2)?; // [B,T,4,D]
+        let tokens = tokens
+            .broadcast_add(&self.token_embed)?
+            .reshape((b, 4 * t, d))?;
+
+        let m = self
+            .time_mlp
+            .forward(&timestep_embedding(tau, self.cfg.time_embed_dim)?)?
+            .unsqueeze(1)?
+            .broadcast_add(&p.quality_embedding)?;
+        let mut h = tokens;
+        for (blk, kv) in self.blocks.iter().zip(&p.cross_kv) {
+            h = blk.forward(&h, &m, kv, &p.self_rope, train)?;
+        }
+        let mods = self
+            .final_modulation
+            .forward(&candle_nn::ops::silu(&m)?)?
+            .chunk(2, D::Minus1)?;
+        let h = modulate(&self.final_norm.forward(&h, train)?, &mods[0], &mods[1])?
+            .reshape((b, t, 4, d))?;
+        let token = |k: usize| h.narrow(2, k, 1)?.squeeze(2);
+        Tensor::cat(
+            &[
+                self.wrist_out.forward(&token(0)?)?,
+                self.fingers_out.forward(&token(1)?)?,
+                self.wrist_out.forward(&token(2)?)?,
+                self.fingers_out.forward(&token(3)?)?,
+            ],
+            2,
+        )
+    }
+
+    /// One-shot forward (training): `prepare` then `forward_prepared`.
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        tau: &Tensor,
+        quality: &Tensor,
+        cond: &Conditioning,
+        train: bool,
+    ) -> Result<Tensor> {
+        let p = self.prepare(quality, cond, train)?;
+        self.forward_prepared(x, tau, &p, train)
+    }
+}

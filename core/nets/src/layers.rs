@@ -1,0 +1,398 @@
+//! Shared building blocks. Every layer takes `train`: the training path uses only composed,
+//! differentiable ops; the inference path uses candle's fused kernels, which have **no
+//! backward** (`softmax_last_dim`, `ops::layer_norm`, `rotary_emb::rope` — see
+//! `shared/specs/candle.md` §1). A guard test checks that both paths agree to 1e-5.
+
+use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_nn::{Init, Linear, VarBuilder};
+
+/// How a Linear's weight starts.
+#[derive(Clone, Copy, Debug)]
+pub enum InitKind {
+    /// Xavier/Glorot uniform with zero bias (DiT's `initialize_weights`).
+    Xavier,
+    /// N(0, std²) weight, zero bias (DiT's timestep MLP uses std 0.02).
+    Normal(f64),
+    /// All zeros: adaLN-Zero modulation and output layers.
+    Zero,
+}
+
+/// A Linear under PyTorch names (`weight` [out, in], `bias` [out]) with an explicit init.
+pub fn linear(
+    in_dim: usize,
+    out_dim: usize,
+    bias: bool,
+    init: InitKind,
+    vb: VarBuilder,
+) -> Result<Linear> {
+    let winit = match init {
+        InitKind::Xavier => {
+            let bound = (6.0 / (in_dim + out_dim) as f64).sqrt();
+            Init::Uniform {
+                lo: -bound,
+                up: bound,
+            }
+        }
+        InitKind::Normal(std) => Init::Randn {
+            mean: 0.0,
+            stdev: std,
+        },
+        InitKind::Zero => Init::Const(0.0),
+    };
+    let w = vb.get_with_hints((out_dim, in_dim), "weight", winit)?;
+    let b = if bias {
+        Some(vb.get_with_hints(out_dim, "bias", Init::Const(0.0))?)
+    } else {
+        None
+    };
+    Ok(Linear::new(w, b))
+}
+
+/// LayerNorm without affine parameters (no Vars at all, unlike `candle_nn::layer_norm` with
+/// `affine: false`, which still creates a trainable weight).
+#[derive(Clone, Debug)]
+pub struct LayerNormNoAffine {
+    ones: Tensor,
+    zeros: Tensor,
+    eps: f64,
+}
+
+impl LayerNormNoAffine {
+    pub fn new(dim: usize, eps: f64, device: &Device) -> Result<Self> {
+        Ok(Self {
+            ones: Tensor::ones(dim, DType::F32, device)?,
+            zeros: Tensor::zeros(dim, DType::F32, device)?,
+            eps,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if train {
+            let mean = x.mean_keepdim(D::Minus1)?;
+            let xc = x.broadcast_sub(&mean)?;
+            let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
+            xc.broadcast_div(&(var + self.eps)?.sqrt()?)
+        } else {
+            candle_nn::ops::layer_norm(&x.contiguous()?, &self.ones, &self.zeros, self.eps as f32)
+        }
+    }
+}
+
+/// A LayerNorm with a learned scale and shift (PyTorch `nn.LayerNorm`), composed on both paths
+/// (the fused op would cut the gradient to its affine parameters).
+#[derive(Clone, Debug)]
+pub struct LayerNorm {
+    norm: LayerNormNoAffine,
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl LayerNorm {
+    pub fn new(dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            norm: LayerNormNoAffine::new(dim, 1e-5, vb.device())?,
+            weight: vb.get_with_hints(dim, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(dim, "bias", Init::Const(0.0))?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.norm
+            .forward(x, true)?
+            .broadcast_mul(&self.weight)?
+            .broadcast_add(&self.bias)
+    }
+}
+
+/// adaLN modulation h·(1 + scale) + shift.
+pub fn modulate(h: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
+    h.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(shift)
+}
+
+/// Sinusoidal embedding of τ ∈ [0, 1] (×1000, FLUX/DiT convention): [cos, sin] of
+/// 1000τ·exp(−ln(10⁴)·k/half), k < half; `tau` [B] → [B, dim].
+pub fn timestep_embedding(tau: &Tensor, dim: usize) -> Result<Tensor> {
+    let half = dim / 2;
+    let freqs: Vec<f32> = (0..half)
+        .map(|k| (-(10000f64.ln()) * k as f64 / half as f64).exp() as f32)
+        .collect();
+    let freqs = Tensor::from_vec(freqs, (1, half), tau.device())?;
+    let args = (tau.unsqueeze(1)? * 1000.0)?.broadcast_mul(&freqs)?;
+    Tensor::cat(&[args.cos()?, args.sin()?], 1)
+}
+
+/// Precomputed rotary tables (half-split "rotate-half" convention) for a list of positions.
+#[derive(Clone, Debug)]
+pub struct Rope {
+    cos: Tensor,
+    sin: Tensor,
+}
+
+impl Rope {
+    /// `positions` (one per token) → cos/sin [N, head_dim/2] with θ_i = base^(−2i/head_dim).
+    pub fn new(positions: &[f32], head_dim: usize, base: f64, device: &Device) -> Result<Self> {
+        let half = head_dim / 2;
+        let mut angles = Vec::with_capacity(positions.len() * half);
+        for &p in positions {
+            for i in 0..half {
+                angles.push(p * base.powf(-2.0 * i as f64 / head_dim as f64) as f32);
+            }
+        }
+        let a = Tensor::from_vec(angles, (positions.len(), half), device)?;
+        Ok(Self {
+            cos: a.cos()?,
+            sin: a.sin()?,
+        })
+    }
+
+    /// Rotate q or k, [B, H, N, head_dim].
+    pub fn apply(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let x = x.contiguous()?;
+        if train {
+            candle_nn::rotary_emb::rope_slow(&x, &self.cos, &self.sin)
+        } else {
+            candle_nn::rotary_emb::rope(&x, &self.cos, &self.sin)
+        }
+    }
+}
+
+/// Multi-head attention with bias-free `to_q/to_k/to_v/to_out` and optional RoPE on q and k.
+/// Self-attention passes the same tokens as context; cross-attention passes the conditioning.
+#[derive(Clone, Debug)]
+pub struct Attention {
+    to_q: Linear,
+    to_k: Linear,
+    to_v: Linear,
+    to_out: Linear,
+    heads: usize,
+}
+
+/// Keys and values of a context, computed once and reused (hoisted out of the ODE loop).
+#[derive(Clone, Debug)]
+pub struct KeyValue {
+    k: Tensor,
+    v: Tensor,
+}
+
+impl Attention {
+    pub fn new(
+        dim: usize,
+        ctx_dim: usize,
+        heads: usize,
+        bias: bool,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        Ok(Self {
+            to_q: linear(dim, dim, bias, InitKind::Xavier, vb.pp("to_q"))?,
+            to_k: linear(ctx_dim, dim, bias, InitKind::Xavier, vb.pp("to_k"))?,
+            to_v: linear(ctx_dim, dim, bias, InitKind::Xavier, vb.pp("to_v"))?,
+            to_out: linear(dim, dim, bias, InitKind::Xavier, vb.pp("to_out"))?,
+            heads,
+        })
+    }
+
+    /// [B, N, D] → [B, H, N, D/H].
+    fn split(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, n, d) = x.dims3()?;
+        x.reshape((b, n, self.heads, d / self.heads))?
+            .transpose(1, 2)?
+            .contiguous()
+    }
+
+    pub fn key_value(&self, ctx: &Tensor, rope: Option<&Rope>, train: bool) -> Result<KeyValue> {
+        let mut k = self.split(&self.to_k.forward(ctx)?)?;
+        if let Some(r) = rope {
+            k = r.apply(&k, train)?;
+        }
+        Ok(KeyValue {
+            k,
+            v: self.split(&self.to_v.forward(ctx)?)?,
+        })
+    }
+
+    /// softmax(q kᵀ/√d) v over precomputed keys and values.
+    pub fn attend(
+        &self,
+        x: &Tensor,
+        kv: &KeyValue,
+        rope: Option<&Rope>,
+        train: bool,
+    ) -> Result<Tensor> {
+        let (b, n, d) = x.dims3()?;
+        let mut q = self.split(&self.to_q.forward(x)?)?;
+        if let Some(r) = rope {
+            q = r.apply(&q, train)?;
+        }
+        let scale = 1.0 / ((d / self.heads) as f64).sqrt();
+        let scores = (q.matmul(&kv.k.t()?)? * scale)?;
+        let p = if train {
+            candle_nn::ops::softmax(&scores, D::Minus1)?
+        } else {
+            candle_nn::ops::softmax_last_dim(&scores)?
+        };
+        let out = p.matmul(&kv.v)?.transpose(1, 2)?.reshape((b, n, d))?;
+        self.to_out.forward(&out)
+    }
+
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        ctx: &Tensor,
+        q_rope: Option<&Rope>,
+        k_rope: Option<&Rope>,
+        train: bool,
+    ) -> Result<Tensor> {
+        let kv = self.key_value(ctx, k_rope, train)?;
+        self.attend(x, &kv, q_rope, train)
+    }
+}
+
+/// Feed-forward block: GeGLU (`proj` → chunk → a·gelu(b) → `out`, Shazeer 2020) or a plain
+/// GELU MLP (`linear1` → gelu → `linear2`).
+#[derive(Clone, Debug)]
+pub enum FeedForward {
+    GeGlu { proj: Linear, out: Linear },
+    Gelu { linear1: Linear, linear2: Linear },
+}
+
+impl FeedForward {
+    pub fn geglu(dim: usize, inner: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self::GeGlu {
+            proj: linear(dim, 2 * inner, true, InitKind::Xavier, vb.pp("proj"))?,
+            out: linear(inner, dim, true, InitKind::Xavier, vb.pp("out"))?,
+        })
+    }
+
+    pub fn gelu(dim: usize, inner: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self::Gelu {
+            linear1: linear(dim, inner, true, InitKind::Xavier, vb.pp("linear1"))?,
+            linear2: linear(inner, dim, true, InitKind::Xavier, vb.pp("linear2"))?,
+        })
+    }
+}
+
+impl Module for FeedForward {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        match self {
+            Self::GeGlu { proj, out } => {
+                let h = proj.forward(x)?;
+                let chunks = h.chunk(2, D::Minus1)?;
+                out.forward(&(&chunks[0] * chunks[1].gelu_erf()?)?)
+            }
+            Self::Gelu { linear1, linear2 } => linear2.forward(&linear1.forward(x)?.gelu_erf()?),
+        }
+    }
+}
+
+/// Linear → activation → Linear, the shape of every small embedding MLP here.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    fc1: Linear,
+    fc2: Linear,
+    silu: bool,
+}
+
+impl Mlp {
+    /// `silu`: SiLU between the layers (timestep/quality MLPs); otherwise exact GELU.
+    pub fn new(
+        in_dim: usize,
+        hidden: usize,
+        out_dim: usize,
+        silu: bool,
+        init: InitKind,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        Ok(Self {
+            fc1: linear(in_dim, hidden, true, init, vb.pp("0"))?,
+            fc2: linear(hidden, out_dim, true, init, vb.pp("2"))?,
+            silu,
+        })
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let h = self.fc1.forward(x)?;
+        let h = if self.silu {
+            candle_nn::ops::silu(&h)?
+        } else {
+            h.gelu_erf()?
+        };
+        self.fc2.forward(&h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::VarMap;
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    #[test]
+    fn fused_and_composed_paths_agree() {
+        let dev = Device::Cpu;
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let x = Tensor::randn(0f32, 1.0, (2, 12, 32), &dev).unwrap();
+        let ln = LayerNormNoAffine::new(32, 1e-5, &dev).unwrap();
+        assert!(
+            max_diff(
+                &ln.forward(&x, true).unwrap(),
+                &ln.forward(&x, false).unwrap()
+            ) < 1e-5
+        );
+        let attn = Attention::new(32, 32, 4, false, vb.pp("a")).unwrap();
+        let pos: Vec<f32> = (0..12).map(|i| (i / 4) as f32).collect();
+        let rope = Rope::new(&pos, 8, 10000.0, &dev).unwrap();
+        let a = attn
+            .forward(&x, &x, Some(&rope), Some(&rope), true)
+            .unwrap();
+        let b = attn
+            .forward(&x, &x, Some(&rope), Some(&rope), false)
+            .unwrap();
+        assert!(max_diff(&a, &b) < 1e-5);
+    }
+
+    #[test]
+    fn rope_is_relative() {
+        // Scores under RoPE depend only on the position difference.
+        let dev = Device::Cpu;
+        let q = Tensor::randn(0f32, 1.0, (1, 1, 1, 8), &dev).unwrap();
+        let k = Tensor::randn(0f32, 1.0, (1, 1, 1, 8), &dev).unwrap();
+        let score = |pq: f32, pk: f32| {
+            let (rq, rk) = (
+                Rope::new(&[pq], 8, 100.0, &dev).unwrap(),
+                Rope::new(&[pk], 8, 100.0, &dev).unwrap(),
+            );
+            rq.apply(&q, true)
+                .unwrap()
+                .matmul(&rk.apply(&k, true).unwrap().t().unwrap())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()[0]
+        };
+        assert!((score(3.0, 1.0) - score(7.0, 5.0)).abs() < 1e-4);
+        assert!((score(3.0, 1.0) - score(3.0, 2.0)).abs() > 1e-4);
+    }
+
+    #[test]
+    fn timestep_embedding_is_cos_then_sin() {
+        let t = Tensor::new(&[0f32], &Device::Cpu).unwrap();
+        let e = timestep_embedding(&t, 8).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(e[0], vec![1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+}

@@ -1,0 +1,14 @@
+//! The learned parts of StableHand in candle: the quality network, the quality-aware
+//! flow-matching DiT, the flow-matching equations and the training core.
+//!
+//! Model code follows candle-transformers: a serde `Config` with `paper()` / `small()` presets,
+//! `new(cfg, vb)` under stable PyTorch-like names, a short `forward` that takes `train` to pick
+//! differentiable composed ops (training) or fused kernels (inference).
+
+pub mod denoiser;
+pub mod flow;
+pub mod layers;
+pub mod quality_net;
+
+pub use denoiser::{Conditioning, Denoiser, DenoiserConfig};
+pub use quality_net::{QualityInput, QualityNet, QualityNetConfig};

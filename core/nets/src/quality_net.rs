@@ -1,0 +1,251 @@
+//! The quality network (paper Sec. 3.2, "Quality Network"; supplement A): per hand, a T-frame
+//! sequence of [ȳ^h_t (54), δ^h_t (1), g_t (9)] with a learnable [geo] token prepended, a
+//! temporal self-attention encoder with RoPE, camera-state cross-attention, and a per-frame
+//! two-layer MLP predicting log(1 + ê^h_t) for (wrist, fingers). Weights are shared between the
+//! hands (they run as two batch entries).
+
+use crate::layers::{Attention, FeedForward, InitKind, LayerNorm, Mlp, Rope};
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
+
+/// Per-hand, per-frame input width: ȳ (54) + δ (1) + g (9).
+pub const QN_INPUT: usize = HAND_DIM + 1 + 9;
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct QualityNetConfig {
+    pub hidden: usize,
+    pub layers: usize,
+    pub heads: usize,
+    pub ffn: usize,
+    pub head_hidden: usize,
+    /// Encoder layers that also cross-attend to the camera-state tokens.
+    pub camera_cross_layers: Vec<usize>,
+    pub rope_base: f64,
+}
+
+impl QualityNetConfig {
+    /// Paper sizes (supplement A): 4 layers, width 256, 4 heads; FFN 1024; one camera-state
+    /// cross-attention (in the first layer) — ≈ 3.6 M parameters.
+    pub fn paper() -> Self {
+        Self {
+            hidden: 256,
+            layers: 4,
+            heads: 4,
+            ffn: 1024,
+            head_hidden: 128,
+            camera_cross_layers: vec![0],
+            rope_base: 10000.0,
+        }
+    }
+
+    pub fn small() -> Self {
+        Self {
+            hidden: 64,
+            layers: 2,
+            heads: 4,
+            ffn: 128,
+            head_hidden: 64,
+            camera_cross_layers: vec![0],
+            rope_base: 10000.0,
+        }
+    }
+}
+
+struct EncoderLayer {
+    norm1: LayerNorm,
+    self_attn: Attention,
+    cross: Option<(LayerNorm, Attention)>,
+    norm2: LayerNorm,
+    ff: FeedForward,
+}
+
+impl EncoderLayer {
+    fn new(cfg: &QualityNetConfig, cross: bool, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.hidden;
+        Ok(Self {
+            norm1: LayerNorm::new(d, vb.pp("norm1"))?,
+            self_attn: Attention::new(d, d, cfg.heads, true, vb.pp("self_attn"))?,
+            cross: if cross {
+                Some((
+                    LayerNorm::new(d, vb.pp("norm_cam"))?,
+                    Attention::new(d, d, cfg.heads, true, vb.pp("cam_attn"))?,
+                ))
+            } else {
+                None
+            },
+            norm2: LayerNorm::new(d, vb.pp("norm2"))?,
+            ff: FeedForward::gelu(d, cfg.ffn, vb.pp("ff"))?,
+        })
+    }
+
+    /// Pre-norm: x += SA(LN x); x += CA(LN x, camera); x += FFN(LN x).
+    fn forward(
+        &self,
+        x: &Tensor,
+        cam: &Tensor,
+        rope: &Rope,
+        cam_rope: &Rope,
+        train: bool,
+    ) -> Result<Tensor> {
+        let h = self.norm1.forward(x)?;
+        let mut x = (x + self
+            .self_attn
+            .forward(&h, &h, Some(rope), Some(rope), train)?)?;
+        if let Some((norm, attn)) = &self.cross {
+            x = (&x + attn.forward(&norm.forward(&x)?, cam, Some(rope), Some(cam_rope), train)?)?;
+        }
+        &x + self.ff.forward(&self.norm2.forward(&x)?)?
+    }
+}
+
+pub struct QualityNet {
+    cfg: QualityNetConfig,
+    input_proj: Mlp,
+    camera_proj: Mlp,
+    geo_token: Tensor,
+    layers: Vec<EncoderLayer>,
+    head: Mlp,
+}
+
+/// Quality-network inputs: `obs` ȳ (world frame) [B,T,108], `detected` δ [B,T,2] (0/1),
+/// `camera` g [B,T,9].
+pub struct QualityInput<'a> {
+    pub obs: &'a Tensor,
+    pub detected: &'a Tensor,
+    pub camera: &'a Tensor,
+}
+
+impl QualityNet {
+    pub fn new(cfg: &QualityNetConfig, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.hidden;
+        let layers = (0..cfg.layers)
+            .map(|i| {
+                EncoderLayer::new(
+                    cfg,
+                    cfg.camera_cross_layers.contains(&i),
+                    vb.pp(format!("encoder.layers.{i}")),
+                )
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            input_proj: Mlp::new(QN_INPUT, d, d, false, InitKind::Xavier, vb.pp("input_proj"))?,
+            camera_proj: Mlp::new(9, d, d, false, InitKind::Xavier, vb.pp("camera_proj"))?,
+            geo_token: vb.get_with_hints(
+                (1, 1, d),
+                "geo_token",
+                candle_nn::Init::Randn {
+                    mean: 0.0,
+                    stdev: 0.02,
+                },
+            )?,
+            layers,
+            head: Mlp::new(
+                d,
+                cfg.head_hidden,
+                2,
+                false,
+                InitKind::Xavier,
+                vb.pp("q_head"),
+            )?,
+            cfg: cfg.clone(),
+        })
+    }
+
+    pub fn config(&self) -> &QualityNetConfig {
+        &self.cfg
+    }
+
+    /// o = log(1 + ê) for [e^L_W, e^L_F, e^R_W, e^R_F] (mm), shape [B,T,4].
+    pub fn forward(&self, input: &QualityInput, train: bool) -> Result<Tensor> {
+        let (b, t, c) = input.obs.dims3()?;
+        if c != STATE_DIM {
+            candle_core::bail!(
+                "obs must be [B, T, {STATE_DIM}], got {:?}",
+                input.obs.shape()
+            );
+        }
+        let d = self.cfg.hidden;
+        // Both hands as batch entries 0..B (left) and B..2B (right): shared weights.
+        let per_hand = |h: usize| -> Result<Tensor> {
+            Tensor::cat(
+                &[
+                    input.obs.narrow(2, h * HAND_DIM, HAND_DIM)?,
+                    input.detected.narrow(2, h, 1)?,
+                    input.camera.clone(),
+                ],
+                2,
+            )
+        };
+        let x = Tensor::cat(&[per_hand(0)?, per_hand(1)?], 0)?;
+        let x = self.input_proj.forward(&x)?;
+        let cam = self
+            .camera_proj
+            .forward(&Tensor::cat(&[input.camera, input.camera], 0)?)?;
+        let geo = self.geo_token.broadcast_as((2 * b, 1, d))?;
+        let mut h = Tensor::cat(&[&geo, &x], 1)?;
+        // [geo] sits at position 0, frames at 1..=T; camera tokens share their frame's position.
+        let pos: Vec<f32> = (0..=t).map(|i| i as f32).collect();
+        let head_dim = d / self.cfg.heads;
+        let rope = Rope::new(&pos, head_dim, self.cfg.rope_base, x.device())?;
+        let cam_rope = Rope::new(&pos[1..], head_dim, self.cfg.rope_base, x.device())?;
+        for layer in &self.layers {
+            h = layer.forward(&h, &cam, &rope, &cam_rope, train)?;
+        }
+        // The [geo] token's clip-level summary is broadcast back onto every frame.
+        let frames = h.narrow(1, 1, t)?.broadcast_add(&h.narrow(1, 0, 1)?)?;
+        let o = self.head.forward(&frames)?; // [2B, T, 2]
+        Tensor::cat(&[o.narrow(0, 0, b)?, o.narrow(0, b, b)?], 2)
+    }
+}
+
+/// ê = max(exp(o) − 1, 0) in mm from the network output o = log(1 + ê).
+pub fn errors_from_output(o: &Tensor) -> Result<Tensor> {
+    (o.exp()? - 1.0)?.relu()
+}
+
+/// L_MSE = (1/|V|) Σ_{(t,h)∈V} ‖log(1+ê^h_t) − log(1+e^h_t)‖² (paper eq. qn_mse). `pred`,
+/// `target` [B,T,4] in log space; `valid` [B,T,2] marks annotated frame–hand pairs (0/1).
+pub fn qn_mse_loss(pred: &Tensor, target: &Tensor, valid: &Tensor) -> Result<Tensor> {
+    let (b, t, _) = pred.dims3()?;
+    let sq = (pred - target)?.sqr()?.reshape((b, t, 2, 2))?.sum(3)?; // per (t, h)
+    let n = valid.sum_all()?.maximum(1.0)?;
+    (sq * valid)?.sum_all()?.div(&n)
+}
+
+/// L_W = (1/N) Σ_i |sort_i(log(1+ê)) − sort_i(log(1+e))| over the N valid frame–hand–component
+/// entries of the batch (paper eq. qn_wasserstein). The sort is differentiable: candle's
+/// `sort_last_dim` gathers, and the gradient scatters back to each entry's original position.
+pub fn qn_wasserstein_loss(pred: &Tensor, target: &Tensor, valid: &Tensor) -> Result<Tensor> {
+    let idx = valid_entries(valid)?;
+    if idx.dim(0)? == 0 {
+        return pred.sum_all()?.affine(0.0, 0.0);
+    }
+    let pick = |x: &Tensor| -> Result<Tensor> {
+        x.flatten_all()?
+            .index_select(&idx, 0)?
+            .unsqueeze(0)?
+            .contiguous()
+    };
+    let (ps, _) = pick(pred)?.sort_last_dim(true)?;
+    let (ts, _) = pick(&target.detach())?.sort_last_dim(true)?;
+    (ps - ts)?.abs()?.mean_all()
+}
+
+/// L_QN = L_MSE + λ_W · L_W (paper eq. qn_loss; λ_W = 1.0).
+pub fn qn_loss(pred: &Tensor, target: &Tensor, valid: &Tensor, lambda_w: f64) -> Result<Tensor> {
+    qn_mse_loss(pred, target, valid)? + (qn_wasserstein_loss(pred, target, valid)? * lambda_w)?
+}
+
+/// Flat indices into [B,T,4] of the components of valid (t, h) pairs.
+fn valid_entries(valid: &Tensor) -> Result<Tensor> {
+    let v = valid.flatten_all()?.to_vec1::<f32>()?;
+    let idx: Vec<u32> = v
+        .iter()
+        .enumerate()
+        .filter(|(_, x)| **x > 0.5)
+        .flat_map(|(i, _)| [2 * i as u32, 2 * i as u32 + 1])
+        .collect();
+    let n = idx.len();
+    Tensor::from_vec(idx, n, valid.device())
+}
