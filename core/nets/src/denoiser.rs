@@ -9,6 +9,7 @@
 //! cross-attention keys and values, MLP_q(q̃), the RoPE tables — is computed once by
 //! [`Denoiser::prepare`] and reused for every ODE step.
 
+use crate::flow::{broadcast_quality, euler_solve, quality_aware_init};
 use crate::layers::{
     Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Mlp, Rope, linear, modulate,
     timestep_embedding,
@@ -34,6 +35,10 @@ pub struct DenoiserConfig {
     pub visual_dim: usize,
     pub time_embed_dim: usize,
     pub rope_base: f64,
+    /// Output v = (1 − q̃) ⊙ f_θ: the quality factor of the target u = (1 − q̃) ⊙ (x₁ − ε) is
+    /// applied analytically, so channels with q̃ = 1 are frozen exactly. `false` gives the
+    /// release's ungated head.
+    pub gate_velocity: bool,
 }
 
 impl DenoiserConfig {
@@ -48,6 +53,7 @@ impl DenoiserConfig {
             visual_dim: 1280,
             time_embed_dim: 256,
             rope_base: 10000.0,
+            gate_velocity: true,
         }
     }
 
@@ -63,6 +69,7 @@ impl DenoiserConfig {
             visual_dim: 0,
             time_embed_dim: 64,
             rope_base: 10000.0,
+            gate_velocity: true,
         }
     }
 
@@ -84,6 +91,8 @@ pub struct Conditioning {
 /// Step-invariant state for one batch: see the module docs.
 pub struct Prepared {
     quality_embedding: Tensor,
+    /// 1 − q̃ [B,T,108], the velocity gate.
+    gate: Tensor,
     cross_kv: Vec<KeyValue>,
     self_rope: Rope,
     frames: usize,
@@ -283,8 +292,10 @@ impl Denoiser {
             self.cfg.rope_base,
             quality.device(),
         )?;
+        let gate = broadcast_quality(quality)?.affine(-1.0, 1.0)?;
         Ok(Prepared {
             quality_embedding,
+            gate,
             cross_kv,
             self_rope,
             frames: t,
@@ -334,7 +345,7 @@ impl Denoiser {
         let h = modulate(&self.final_norm.forward(&h, train)?, &mods[0], &mods[1])?
             .reshape((b, t, 4, d))?;
         let token = |k: usize| h.narrow(2, k, 1)?.squeeze(2);
-        Tensor::cat(
+        let v = Tensor::cat(
             &[
                 self.wrist_out.forward(&token(0)?)?,
                 self.fingers_out.forward(&token(1)?)?,
@@ -342,7 +353,31 @@ impl Denoiser {
                 self.fingers_out.forward(&token(3)?)?,
             ],
             2,
-        )
+        )?;
+        if self.cfg.gate_velocity {
+            v * &p.gate
+        } else {
+            Ok(v)
+        }
+    }
+
+    /// Quality-aware sampling (paper Sec. 3.3, "Quality-aware inference initialization"):
+    /// x₀ = q̃ ⊙ ȳ + (1 − q̃) ⊙ ε (eq. qs_init), then deterministic Euler over τ ∈ [0, 1] in
+    /// `steps` steps, with all step-invariant work prepared once.
+    pub fn sample(
+        &self,
+        y_bar: &Tensor,
+        quality: &Tensor,
+        cond: &Conditioning,
+        eps: &Tensor,
+        steps: usize,
+    ) -> Result<Tensor> {
+        let p = self.prepare(quality, cond, false)?;
+        let x0 = quality_aware_init(y_bar, eps, &broadcast_quality(quality)?)?;
+        let (b, dev) = (y_bar.dim(0)?, y_bar.device().clone());
+        euler_solve(&x0, steps, |x, tau| {
+            self.forward_prepared(x, &Tensor::full(tau as f32, b, &dev)?, &p, false)
+        })
     }
 
     /// One-shot forward (training): `prepare` then `forward_prepared`.

@@ -3,11 +3,22 @@
 //! Shapes: states and q̃ are [B, T, 108]; τ is [B].
 
 use candle_core::{D, Result, Tensor};
-use stablehand_geometry::state::{HAND_DIM, P};
+use stablehand_geometry::state::{HAND_DIM, P, STATE_DIM};
 
 /// λ_smooth and λ_wrist of the total objective (paper eq. aux_losses).
 pub const LAMBDA_SMOOTH: f64 = 0.1;
 pub const LAMBDA_WRIST: f64 = 5.0;
+
+/// Broadcast q [B,T,4] onto q̃ [B,T,108] (paper Sec. 3.3): each channel takes its hand's wrist
+/// or finger component, by the one mapping `stablehand_quality::broadcast` defines.
+pub fn broadcast_quality(q: &Tensor) -> Result<Tensor> {
+    let component: Vec<u32> = stablehand_quality::broadcast(&[0.0, 1.0, 2.0, 3.0])
+        .iter()
+        .map(|&c| c as u32)
+        .collect();
+    let idx = Tensor::from_vec(component, STATE_DIM, q.device())?;
+    q.contiguous()?.index_select(&idx, 2)
+}
 
 fn tau_b(tau: &Tensor) -> Result<Tensor> {
     tau.reshape((tau.dim(0)?, 1, 1))

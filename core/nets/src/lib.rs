@@ -9,6 +9,7 @@ pub mod denoiser;
 pub mod flow;
 pub mod layers;
 pub mod quality_net;
+pub mod train;
 
 pub use denoiser::{Conditioning, Denoiser, DenoiserConfig};
 pub use quality_net::{QualityInput, QualityNet, QualityNetConfig};
