@@ -4,6 +4,8 @@
 //! the left, then the right hand ([`Component`] gives the index). Errors are in **millimetres**;
 //! joints and positions come in metres, as everywhere else.
 
+pub mod augment;
+
 use stablehand_geometry::kinematics::{HandModel, HandPose};
 use stablehand_geometry::skeleton::{NUM_JOINTS, Side};
 use stablehand_geometry::state::{HandState, STATE_DIM, is_wrist_channel};
@@ -177,6 +179,13 @@ pub fn hand_errors(
     ])
 }
 
+/// Predicted quality q̂ = exp(−ê/σ̂) (paper eq. e_to_q) with the hard override q̂^h = 0 where
+/// the hand is undetected (δ^h = 0). `errors_mm` is the quality network's ê.
+pub fn predicted_quality(errors_mm: &[f64; 4], detected: &[bool; 2], sigma: &Sigma) -> [f64; 4] {
+    let e: [Option<f64>; 4] = std::array::from_fn(|c| detected[c / 2].then_some(errors_mm[c]));
+    sigma.quality(&e)
+}
+
 /// Broadcast q (4 per frame) onto q̃ (108 per frame): q^h_W onto the (p, r) slots and q^h_F onto
 /// the θ slots of each hand (paper Sec. 3.3, "Per-channel forward process").
 pub fn broadcast(q: &[f64; 4]) -> [f64; STATE_DIM] {
@@ -302,6 +311,18 @@ mod tests {
             .collect();
         assert!((s.wrist_mm - percentile(&pooled, 80.0).unwrap() / 10f64.ln()).abs() < 1e-12);
         assert!((s.fingers_mm - 1.0 / 10f64.ln()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn undetected_hands_get_zero_predicted_quality() {
+        let s = Sigma {
+            wrist_mm: 10.0,
+            fingers_mm: 2.0,
+        };
+        let q = predicted_quality(&[0.0, 2.0, 5.0, 0.0], &[true, false], &s);
+        assert_eq!(q[0], 1.0);
+        assert!((q[1] - (-1.0f64).exp()).abs() < 1e-15);
+        assert_eq!(&q[2..], &[0.0, 0.0]);
     }
 
     #[test]
