@@ -98,16 +98,17 @@ pub struct Prepared {
     frames: usize,
 }
 
-struct Block {
+/// One DiT block: adaLN-modulated RoPE self-attention, cross-attention, GeGLU.
+pub struct Block {
     norm: LayerNormNoAffine,
     modulation: Linear,
     attn: Attention,
-    cross: Attention,
+    pub cross: Attention,
     ff: FeedForward,
 }
 
 impl Block {
-    fn new(cfg: &DenoiserConfig, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &DenoiserConfig, vb: VarBuilder) -> Result<Self> {
         let d = cfg.hidden;
         Ok(Self {
             norm: LayerNormNoAffine::new(d, 1e-6, vb.device())?,
@@ -123,7 +124,7 @@ impl Block {
 
     /// `rope` holds the frame positions of the 4T tokens: it rotates self-attention q and k and
     /// the cross-attention queries (the conditioning keys carry their own frame positions).
-    fn forward(
+    pub fn forward(
         &self,
         x: &Tensor,
         m: &Tensor,
@@ -165,7 +166,7 @@ pub struct Denoiser {
 impl Denoiser {
     pub fn new(cfg: &DenoiserConfig, vb: VarBuilder) -> Result<Self> {
         let d = cfg.hidden;
-        if d % cfg.heads != 0 || cfg.head_dim() % 2 != 0 {
+        if !d.is_multiple_of(cfg.heads) || !cfg.head_dim().is_multiple_of(2) {
             candle_core::bail!(
                 "hidden {d} must split into {} heads of even width",
                 cfg.heads

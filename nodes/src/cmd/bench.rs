@@ -27,6 +27,9 @@ pub enum What {
         #[arg(long)]
         json: bool,
     },
+    /// The networks at paper size: one DiT block, the full ODE solve, the quality network, one
+    /// training step of each; achieved GFLOP/s against an f32 matmul measured in the same run.
+    Model(crate::cmd::bench_model::Args),
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -37,6 +40,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             reps,
             json,
         } => bench_metrics(clips, frames, reps.max(1), json),
+        What::Model(m) => crate::cmd::bench_model::run(m),
     }
 }
 

@@ -1,4 +1,6 @@
 pub mod bench;
+pub mod bench_model;
 pub mod demo;
 pub mod metrics;
+pub mod model;
 pub mod synth;

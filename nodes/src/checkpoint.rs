@@ -1,0 +1,138 @@
+//! Training checkpoints on disk: `model.safetensors` (parameters), `optim.safetensors` (AdamW
+//! moments) and `train_state.json` (step, seed, configs, normalisation, σ). A checkpoint is
+//! written into a temporary sibling directory and renamed into place, so a crash never leaves a
+//! half-written one.
+
+use anyhow::{Context, Result};
+use candle_core::Device;
+use candle_nn::VarMap;
+use stablehand_nets::train::{AdamW, TrainState, load_params, param_tensors};
+use std::path::Path;
+
+pub fn save(dir: &Path, params: &VarMap, opt: &AdamW, state: &TrainState) -> Result<()> {
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "checkpoint".into());
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp)?;
+    candle_core::safetensors::save(&param_tensors(params)?, tmp.join("model.safetensors"))?;
+    candle_core::safetensors::save(&opt.state_tensors(), tmp.join("optim.safetensors"))?;
+    std::fs::write(
+        tmp.join("train_state.json"),
+        serde_json::to_string_pretty(state)?,
+    )?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("replacing {}", dir.display()))?;
+    }
+    std::fs::rename(&tmp, dir)
+        .with_context(|| format!("moving checkpoint into {}", dir.display()))?;
+    Ok(())
+}
+
+/// Load into an already-built model and optimiser; returns the JSON state.
+pub fn load(dir: &Path, params: &VarMap, opt: &mut AdamW) -> Result<TrainState> {
+    let state_path = dir.join("train_state.json");
+    let state: TrainState = serde_json::from_str(
+        &std::fs::read_to_string(&state_path)
+            .with_context(|| format!("reading {}", state_path.display()))?,
+    )
+    .with_context(|| format!("{}: not a train state", state_path.display()))?;
+    let model = dir.join("model.safetensors");
+    let tensors = candle_core::safetensors::load(&model, &Device::Cpu)
+        .with_context(|| format!("reading {}", model.display()))?;
+    load_params(params, &tensors).with_context(|| model.display().to_string())?;
+    let optim = dir.join("optim.safetensors");
+    let moments = candle_core::safetensors::load(&optim, &Device::Cpu)
+        .with_context(|| format!("reading {}", optim.display()))?;
+    opt.load_state_tensors(&moments, state.step)
+        .with_context(|| optim.display().to_string())?;
+    Ok(state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::DType;
+    use candle_nn::VarBuilder;
+    use stablehand_nets::train::OptimConfig;
+    use stablehand_nets::{QualityNet, QualityNetConfig};
+
+    fn net() -> (VarMap, QualityNet, AdamW) {
+        let vm = VarMap::new();
+        let cfg = QualityNetConfig {
+            hidden: 16,
+            layers: 1,
+            heads: 2,
+            ffn: 32,
+            head_hidden: 8,
+            ..QualityNetConfig::small()
+        };
+        let qn =
+            QualityNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+        let opt = AdamW::new(&vm, OptimConfig::paper(10)).unwrap();
+        (vm, qn, opt)
+    }
+
+    fn flat(vm: &VarMap) -> Vec<(String, Vec<f32>)> {
+        let mut v: Vec<_> = param_tensors(vm)
+            .unwrap()
+            .into_iter()
+            .map(|(k, t)| (k, t.flatten_all().unwrap().to_vec1().unwrap()))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    #[test]
+    fn save_then_load_is_exact() {
+        let (vm, _qn, mut opt) = net();
+        // Give the optimiser non-trivial moments.
+        let loss = vm
+            .all_vars()
+            .iter()
+            .map(|v| v.as_tensor().sqr().unwrap().sum_all().unwrap())
+            .reduce(|a, b| (a + b).unwrap())
+            .unwrap();
+        opt.step(&vm, &loss.backward().unwrap()).unwrap();
+        let dir = std::env::temp_dir()
+            .join(format!("sh-ckpt-{}", std::process::id()))
+            .join("step-1");
+        let state = TrainState {
+            step: opt.step,
+            seed: 42,
+            config: serde_json::json!({"net": "qn"}),
+            optim: opt.cfg.clone(),
+            normalization: None,
+            sigma: None,
+        };
+        save(&dir, &vm, &opt, &state).unwrap();
+        let (vm2, _qn2, mut opt2) = net();
+        let back = load(&dir, &vm2, &mut opt2).unwrap();
+        assert_eq!(back, state);
+        assert_eq!(flat(&vm2), flat(&vm));
+        assert_eq!(opt2.step, 1);
+        for (k, t) in opt.state_tensors() {
+            let u = &opt2.state_tensors()[&k];
+            assert_eq!(
+                t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                u.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                "{k}"
+            );
+        }
+        std::fs::remove_dir_all(dir.parent().unwrap()).unwrap();
+    }
+
+    #[test]
+    fn missing_files_are_named() {
+        let (vm, _qn, mut opt) = net();
+        let err = load(Path::new("/nonexistent/ckpt"), &vm, &mut opt).unwrap_err();
+        assert!(format!("{err:#}").contains("train_state.json"));
+    }
+}

@@ -1,0 +1,222 @@
+//! `stablehand bench model`: network speed at paper size, as achieved GFLOP/s and as a ratio to
+//! a plain f32 matmul measured in the same run (the machine's practical peak for this work).
+
+use anyhow::Result;
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use stablehand_nets::denoiser::Block;
+use stablehand_nets::flops;
+use stablehand_nets::layers::Rope;
+use stablehand_nets::train::{
+    AdamW, DenoiserBatch, OptimConfig, QualityBatch, denoiser_loss, quality_loss, rand_uniform,
+    randn,
+};
+use stablehand_nets::{
+    Conditioning, Denoiser, DenoiserConfig, QualityInput, QualityNet, QualityNetConfig,
+};
+use stablehand_rng::Rng;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Batch sizes for the full ODE solve.
+    #[arg(long, value_delimiter = ',', default_value = "1,8")]
+    pub batches: Vec<usize>,
+    /// ODE steps of the solve (the paper uses 20).
+    #[arg(long, default_value_t = 20)]
+    pub steps: usize,
+    /// Batch of the DiT training step (the paper trains at 16 on an H100; CPU memory and time
+    /// make a smaller default sensible here).
+    #[arg(long, default_value_t = 2)]
+    pub train_batch: usize,
+    /// Frames per clip.
+    #[arg(long, default_value_t = 150)]
+    pub frames: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+struct Row {
+    name: String,
+    seconds: f64,
+    gflop: f64,
+}
+
+/// Median seconds of `reps` runs after one warm-up run; `reps == 0` times a single cold run
+/// (for the minutes-long solves).
+fn time<T>(reps: usize, mut f: impl FnMut() -> Result<T>) -> Result<f64> {
+    if reps == 0 {
+        let s = Instant::now();
+        f()?;
+        return Ok(s.elapsed().as_secs_f64());
+    }
+    f()?;
+    let mut ts = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let s = Instant::now();
+        f()?;
+        ts.push(s.elapsed().as_secs_f64());
+    }
+    ts.sort_by(f64::total_cmp);
+    Ok(ts[ts.len() / 2])
+}
+
+fn conditioning(
+    rng: &mut Rng,
+    b: usize,
+    t: usize,
+    cfg: &DenoiserConfig,
+    dev: &Device,
+) -> Result<Conditioning> {
+    Ok(Conditioning {
+        camera: randn(rng, &[b, t, 9], dev)?,
+        obs: randn(rng, &[b, t, 108], dev)?,
+        scene: (cfg.scene_dim > 0)
+            .then(|| randn(rng, &[b, t, cfg.scene_dim], dev))
+            .transpose()?,
+        visual: (cfg.visual_dim > 0)
+            .then(|| randn(rng, &[b, t, 2, cfg.visual_dim], dev))
+            .transpose()?,
+    })
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let dev = Device::Cpu;
+    let t = a.frames;
+    let mut rng = Rng::new(42);
+    let mut rows = Vec::new();
+    eprintln!(
+        "bench model: paper presets on CPU, {t} frames (the full solve takes minutes on 2 cores)"
+    );
+
+    let n = 1024;
+    let (ma, mb) = (
+        randn(&mut rng, &[n, n], &dev)?,
+        randn(&mut rng, &[n, n], &dev)?,
+    );
+    let peak_s = time(5, || Ok(ma.matmul(&mb)?))?;
+    let peak = 2.0 * (n as f64).powi(3) / peak_s / 1e9;
+    rows.push(Row {
+        name: format!("f32 matmul {n}^3 (peak)"),
+        seconds: peak_s,
+        gflop: 2.0 * (n as f64).powi(3) / 1e9,
+    });
+
+    let dcfg = DenoiserConfig::paper();
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+    let block = Block::new(&dcfg, vb.pp("block"))?;
+    let tokens = 4 * t;
+    let x = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
+    let m = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
+    let ctx = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
+    let pos: Vec<f32> = (0..tokens).map(|i| (i / 4) as f32).collect();
+    let rope = Rope::new(&pos, dcfg.hidden / dcfg.heads, dcfg.rope_base, &dev)?;
+    let kv = block.cross.key_value(&ctx, Some(&rope), false)?;
+    let s = time(3, || Ok(block.forward(&x, &m, &kv, &rope, false)?))?;
+    rows.push(Row {
+        name: format!("DiT block (1, {tokens}, {})", dcfg.hidden),
+        seconds: s,
+        gflop: flops::denoiser_block(&dcfg, 1, tokens, tokens) / 1e9,
+    });
+
+    let vm = VarMap::new();
+    let dit = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+    for &b in &a.batches {
+        let cond = conditioning(&mut rng, b, t, &dcfg, &dev)?;
+        let y = randn(&mut rng, &[b, t, 108], &dev)?;
+        let q = rand_uniform(&mut rng, &[b, t, 4], &dev)?;
+        let eps = randn(&mut rng, &[b, t, 108], &dev)?;
+        eprintln!("  solving {} steps at batch {b}…", a.steps);
+        let s = time(0, || Ok(dit.sample(&y, &q, &cond, &eps, a.steps)?))?;
+        rows.push(Row {
+            name: format!("{}-step solve, batch {b}", a.steps),
+            seconds: s,
+            gflop: a.steps as f64 * flops::denoiser_forward(&dcfg, b, t) / 1e9,
+        });
+    }
+
+    let qcfg = QualityNetConfig::paper();
+    let vq = VarMap::new();
+    let qn = QualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, &dev))?;
+    let qb = QualityBatch {
+        obs: randn(&mut rng, &[1, t, 108], &dev)?,
+        detected: Tensor::ones((1, t, 2), DType::F32, &dev)?,
+        camera: randn(&mut rng, &[1, t, 9], &dev)?,
+        target_log1p: rand_uniform(&mut rng, &[1, t, 4], &dev)?,
+        valid: Tensor::ones((1, t, 2), DType::F32, &dev)?,
+    };
+    let input = QualityInput {
+        obs: &qb.obs,
+        detected: &qb.detected,
+        camera: &qb.camera,
+    };
+    let s = time(5, || Ok(qn.forward(&input, false)?))?;
+    rows.push(Row {
+        name: format!("quality network, T = {t}"),
+        seconds: s,
+        gflop: flops::quality_forward(&qcfg, 1, t) / 1e9,
+    });
+
+    // Training steps: forward + backward + AdamW; backward ≈ 2× forward in FLOPs.
+    let qb16 = QualityBatch {
+        obs: randn(&mut rng, &[16, t, 108], &dev)?,
+        detected: Tensor::ones((16, t, 2), DType::F32, &dev)?,
+        camera: randn(&mut rng, &[16, t, 9], &dev)?,
+        target_log1p: rand_uniform(&mut rng, &[16, t, 4], &dev)?,
+        valid: Tensor::ones((16, t, 2), DType::F32, &dev)?,
+    };
+    let mut opt = AdamW::new(&vq, OptimConfig::paper(1000))?;
+    let s = time(2, || {
+        let loss = quality_loss(&qn, &qb16)?;
+        Ok(opt.step(&vq, &loss.backward()?)?)
+    })?;
+    rows.push(Row {
+        name: "QN train step, batch 16".into(),
+        seconds: s,
+        gflop: 3.0 * flops::quality_forward(&qcfg, 16, t) / 1e9,
+    });
+
+    let tb = a.train_batch;
+    let batch = DenoiserBatch {
+        x1: randn(&mut rng, &[tb, t, 108], &dev)?,
+        quality: rand_uniform(&mut rng, &[tb, t, 4], &dev)?,
+        cond: conditioning(&mut rng, tb, t, &dcfg, &dev)?,
+    };
+    let mut opt = AdamW::new(&vm, OptimConfig::paper(1000))?;
+    eprintln!("  DiT training step at batch {tb}…");
+    let s = time(1, || {
+        let loss = denoiser_loss(&dit, &batch, &mut rng.clone())?;
+        Ok(opt.step(&vm, &loss.total.backward()?)?)
+    })?;
+    rows.push(Row {
+        name: format!("DiT train step, batch {tb}"),
+        seconds: s,
+        gflop: 3.0 * flops::denoiser_forward(&dcfg, tb, t) / 1e9,
+    });
+
+    println!(
+        "{:<30} {:>11} {:>9} {:>9} {:>8}",
+        "what", "time (ms)", "GFLOP", "GFLOP/s", "x peak"
+    );
+    for r in &rows {
+        let rate = r.gflop / r.seconds;
+        println!(
+            "{:<30} {:>11.1} {:>9.2} {:>9.1} {:>8.2}",
+            r.name,
+            r.seconds * 1e3,
+            r.gflop,
+            rate,
+            rate / peak
+        );
+    }
+    if a.json {
+        let recs: Vec<_> = rows
+            .iter()
+            .map(|r| serde_json::json!({"name": r.name, "ms": r.seconds * 1e3, "gflop": r.gflop, "gflop_s": r.gflop / r.seconds, "ratio_to_matmul_peak": r.gflop / r.seconds / peak}))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&recs)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}
