@@ -1,7 +1,7 @@
 //! `stablehand`: one multi-call binary. Each subcommand is thin wiring over the `core` crates.
 
-#[allow(dead_code)] // used by the training node (next); tested here
 mod checkpoint;
+mod clips;
 mod cmd;
 mod progress;
 
@@ -27,6 +27,8 @@ enum Command {
     Synth(cmd::synth::Args),
     /// Score one hand of one clip from a JSON case file under a named protocol.
     Metrics(cmd::metrics::Args),
+    /// Train the quality network, then the denoiser, from a directory of clips.
+    Train(cmd::train::Args),
     /// Facts about the networks (parameter counts of a preset).
     Model(cmd::model::Args),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -39,6 +41,7 @@ fn main() -> ExitCode {
         Command::Demo(a) => cmd::demo::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Metrics(a) => cmd::metrics::run(a),
+        Command::Train(a) => cmd::train::run(a),
         Command::Model(a) => cmd::model::run(a),
         Command::Bench(a) => cmd::bench::run(a),
     };

@@ -6,6 +6,7 @@
 //! differentiable composed ops (training) or fused kernels (inference).
 
 pub mod denoiser;
+pub mod examples;
 pub mod flops;
 pub mod flow;
 pub mod layers;

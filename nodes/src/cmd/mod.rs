@@ -4,3 +4,4 @@ pub mod demo;
 pub mod metrics;
 pub mod model;
 pub mod synth;
+pub mod train;

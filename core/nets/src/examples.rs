@@ -1,0 +1,352 @@
+//! Training and inference examples from clips: world-frame observations ȳ, δ, g, GT and GT
+//! errors, assembled into the tensors both networks take. Pure functions of their inputs.
+
+use crate::denoiser::Conditioning;
+use crate::train::{Normalization, QualityBatch};
+use candle_core::{Device, Result, Tensor};
+use stablehand_geometry::HandModel;
+use stablehand_geometry::camera::{CAMERA_DIM, CameraPose};
+use stablehand_geometry::skeleton::Side;
+use stablehand_geometry::state::{HAND_DIM, HandState, STATE_DIM, join_hands};
+use stablehand_geometry::world::lift_to_world;
+use stablehand_quality::augment::{HandClip, augment_hand};
+use stablehand_quality::{Sigma, hand_errors};
+use stablehand_rng::Rng;
+
+/// One clip in the world frame, as the networks see it.
+#[derive(Clone, Debug)]
+pub struct WorldClip {
+    pub id: String,
+    /// ȳ: observations lifted to the world with the *estimated* camera; zero where undetected.
+    pub obs: Vec<[HandState; 2]>,
+    pub detected: Vec<[bool; 2]>,
+    /// The estimated camera track (the g the networks see).
+    pub camera: Vec<CameraPose>,
+    pub gt: Vec<[HandState; 2]>,
+    pub gt_valid: Vec<[bool; 2]>,
+}
+
+const ZERO: HandState = HandState([0.0; HAND_DIM]);
+
+impl WorldClip {
+    /// Lift camera-frame observations with the estimated camera track (paper Sec. 3, "the
+    /// camera pose rigidly transforms each observation into the world frame").
+    pub fn from_camera_frame(
+        id: &str,
+        obs_cam: &[[HandState; 2]],
+        detected: &[[bool; 2]],
+        camera: &[CameraPose],
+        gt: &[[HandState; 2]],
+        gt_valid: &[[bool; 2]],
+    ) -> Self {
+        let hand = |h: usize| {
+            let o: Vec<HandState> = obs_cam.iter().map(|p| p[h]).collect();
+            let d: Vec<bool> = detected.iter().map(|p| p[h]).collect();
+            lift_to_world(&o, &d, camera)
+        };
+        let (l, r) = (hand(0), hand(1));
+        let obs: Vec<[HandState; 2]> = l
+            .iter()
+            .zip(&r)
+            .map(|(a, b)| [a.unwrap_or(ZERO), b.unwrap_or(ZERO)])
+            .collect();
+        let detected = l
+            .iter()
+            .zip(&r)
+            .map(|(a, b)| [a.is_some(), b.is_some()])
+            .collect();
+        Self {
+            id: id.to_string(),
+            obs,
+            detected,
+            camera: camera.to_vec(),
+            gt: gt.to_vec(),
+            gt_valid: gt_valid.to_vec(),
+        }
+    }
+
+    pub fn frames(&self) -> usize {
+        self.obs.len()
+    }
+
+    /// Frames [start, start + len) of this clip (clamped to its length).
+    pub fn window(&self, start: usize, len: usize) -> Self {
+        let end = (start + len).min(self.frames());
+        let start = start.min(end);
+        Self {
+            id: format!("{}[{start}..{end}]", self.id),
+            obs: self.obs[start..end].to_vec(),
+            detected: self.detected[start..end].to_vec(),
+            camera: self.camera[start..end].to_vec(),
+            gt: self.gt[start..end].to_vec(),
+            gt_valid: self.gt_valid[start..end].to_vec(),
+        }
+    }
+
+    /// GT errors e = [e^L_W, e^L_F, e^R_W, e^R_F] (mm) of the observations; `None` where the
+    /// hand is undetected or unannotated.
+    pub fn errors(&self, model: &dyn HandModel) -> Vec<[Option<f64>; 4]> {
+        (0..self.frames())
+            .map(|t| {
+                let mut e = [None; 4];
+                for side in Side::BOTH {
+                    let h = side.index();
+                    if self.detected[t][h]
+                        && self.gt_valid[t][h]
+                        && let Some([w, f]) =
+                            hand_errors(model, side, &[], &self.obs[t][h], &self.gt[t][h])
+                    {
+                        e[2 * h] = Some(w);
+                        e[2 * h + 1] = Some(f);
+                    }
+                }
+                e
+            })
+            .collect()
+    }
+
+    /// A copy with the augmentation operator 𝒜 applied independently to each hand.
+    pub fn augmented(&self, rng: &mut Rng, sigma: &Sigma, model: &dyn HandModel) -> Self {
+        let mut out = self.clone();
+        for side in Side::BOTH {
+            let h = side.index();
+            let mut obs: Vec<HandState> = out.obs.iter().map(|p| p[h]).collect();
+            let mut det: Vec<bool> = out.detected.iter().map(|p| p[h]).collect();
+            let mut q = vec![[1.0, 1.0]; obs.len()];
+            let gt: Vec<HandState> = out.gt.iter().map(|p| p[h]).collect();
+            let mut clip = HandClip {
+                side,
+                obs: &mut obs,
+                detected: &mut det,
+                quality: &mut q,
+                gt: &gt,
+                cameras: &out.camera,
+            };
+            augment_hand(rng, &mut clip, sigma, model);
+            for t in 0..obs.len() {
+                out.obs[t][h] = obs[t];
+                out.detected[t][h] = det[t];
+            }
+        }
+        out
+    }
+
+    fn rows(states: &[[HandState; 2]]) -> Vec<f32> {
+        states
+            .iter()
+            .flat_map(|p| join_hands(&p[0], &p[1]))
+            .map(|v| v as f32)
+            .collect()
+    }
+}
+
+/// Stack per-clip rows into a [B, T, width] tensor.
+fn stack(rows: Vec<Vec<f32>>, t: usize, width: usize, device: &Device) -> Result<Tensor> {
+    let b = rows.len();
+    Tensor::from_vec(rows.concat(), (b, t, width), device)
+}
+
+/// Quality-network inputs of a batch of equal-length clips: ȳ [B,T,108], δ [B,T,2], g [B,T,9].
+pub fn quality_inputs(clips: &[&WorldClip], device: &Device) -> Result<(Tensor, Tensor, Tensor)> {
+    let t = clips[0].frames();
+    let obs = stack(
+        clips.iter().map(|c| WorldClip::rows(&c.obs)).collect(),
+        t,
+        STATE_DIM,
+        device,
+    )?;
+    let det = stack(
+        clips
+            .iter()
+            .map(|c| {
+                c.detected
+                    .iter()
+                    .flat_map(|d| d.map(|x| f32::from(u8::from(x))))
+                    .collect()
+            })
+            .collect(),
+        t,
+        2,
+        device,
+    )?;
+    let cam = stack(
+        clips
+            .iter()
+            .map(|c| {
+                c.camera
+                    .iter()
+                    .flat_map(|g| g.to_features())
+                    .map(|v| v as f32)
+                    .collect()
+            })
+            .collect(),
+        t,
+        CAMERA_DIM,
+        device,
+    )?;
+    Ok((obs, det, cam))
+}
+
+/// A quality-network training batch: targets log(1 + e) and the valid (t, h) mask.
+pub fn quality_batch(
+    clips: &[&WorldClip],
+    model: &dyn HandModel,
+    device: &Device,
+) -> Result<QualityBatch> {
+    let (obs, detected, camera) = quality_inputs(clips, device)?;
+    let t = clips[0].frames();
+    let (mut target, mut valid) = (Vec::new(), Vec::new());
+    for c in clips {
+        for e in c.errors(model) {
+            target.extend(e.map(|x| x.map_or(0.0, |v| v.ln_1p() as f32)));
+            valid.extend([e[0].is_some(), e[2].is_some()].map(|v| f32::from(u8::from(v))));
+        }
+    }
+    let b = clips.len();
+    Ok(QualityBatch {
+        obs,
+        detected,
+        camera,
+        target_log1p: Tensor::from_vec(target, (b, t, 4), device)?,
+        valid: Tensor::from_vec(valid, (b, t, 2), device)?,
+    })
+}
+
+/// Denoiser inputs in normalised state space: x₁ (normalised GT) and the conditioning, with the
+/// observation zeroed (after normalisation) where a hand is undetected.
+pub fn denoiser_inputs(
+    clips: &[&WorldClip],
+    norm: &Normalization,
+    device: &Device,
+) -> Result<(Tensor, Conditioning)> {
+    let t = clips[0].frames();
+    let (obs, det, camera) = quality_inputs(clips, device)?;
+    let x1 = norm.normalize(&stack(
+        clips.iter().map(|c| WorldClip::rows(&c.gt)).collect(),
+        t,
+        STATE_DIM,
+        device,
+    )?)?;
+    let mask = broadcast_detected(&det)?;
+    let obs = (norm.normalize(&obs)? * mask)?;
+    Ok((
+        x1,
+        Conditioning {
+            camera,
+            obs,
+            scene: None,
+            visual: None,
+        },
+    ))
+}
+
+/// δ [B,T,2] → a [B,T,108] mask over each hand's 54 channels.
+pub fn broadcast_detected(det: &Tensor) -> Result<Tensor> {
+    let idx: Vec<u32> = (0..STATE_DIM).map(|c| (c / HAND_DIM) as u32).collect();
+    det.contiguous()?
+        .index_select(&Tensor::from_vec(idx, STATE_DIM, det.device())?, 2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_geometry::OpenSkeleton;
+    use stablehand_geometry::rotation::axis_angle_to_matrix;
+    use stablehand_geometry::{Mat3, Vec3};
+
+    fn clip() -> WorldClip {
+        let cam = CameraPose {
+            rotation: axis_angle_to_matrix(&Vec3::new(0.1, 0.2, 0.3)),
+            centre: Vec3::new(0.0, 0.0, 1.5),
+        };
+        let hand = |x: f64| HandState::new(&Vec3::new(x, 0.1, 0.8), &Mat3::identity(), &[0.1; 45]);
+        let gt: Vec<[HandState; 2]> = (0..6)
+            .map(|i| [hand(0.3 + 0.01 * i as f64), hand(0.5)])
+            .collect();
+        let obs_cam: Vec<[HandState; 2]> = gt
+            .iter()
+            .map(|p| {
+                [
+                    cam.hand_to_camera(&p[0]).unwrap(),
+                    cam.hand_to_camera(&p[1]).unwrap(),
+                ]
+            })
+            .collect();
+        let mut det = vec![[true, true]; 6];
+        det[2][1] = false;
+        WorldClip::from_camera_frame(
+            "c",
+            &obs_cam,
+            &det,
+            &vec![cam; 6],
+            &gt,
+            &vec![[true, true]; 6],
+        )
+    }
+
+    #[test]
+    fn lifting_with_the_true_camera_gives_zero_error() {
+        let c = clip();
+        let e = c.errors(&OpenSkeleton);
+        assert!(e[0][0].unwrap() < 1e-6 && e[0][1].unwrap() < 1e-6);
+        assert_eq!(e[2][2], None, "undetected hand has no error");
+        assert!(c.obs[2][1].0.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn batches_have_the_documented_shapes() {
+        let c = clip();
+        let b = quality_batch(&[&c, &c], &OpenSkeleton, &Device::Cpu).unwrap();
+        assert_eq!(b.obs.dims(), &[2, 6, 108]);
+        assert_eq!(b.target_log1p.dims(), &[2, 6, 4]);
+        assert_eq!(b.valid.to_vec3::<f32>().unwrap()[0][2], vec![1.0, 0.0]);
+        let norm = Normalization {
+            mean: vec![0.5; 108],
+            std: vec![2.0; 108],
+        };
+        let (x1, cond) = denoiser_inputs(&[&c], &norm, &Device::Cpu).unwrap();
+        assert_eq!(x1.dims(), &[1, 6, 108]);
+        let o = cond.obs.to_vec3::<f32>().unwrap();
+        assert!(
+            o[0][2][54..].iter().all(|&v| v == 0.0),
+            "undetected hand stays zero after normalisation"
+        );
+        assert!(o[0][2][..54].iter().any(|&v| v != 0.0));
+    }
+}
+
+/// The frozen quality network's ê (mm) for a batch of clips: [clip][frame] → [L_W, L_F, R_W, R_F].
+pub fn predicted_errors(
+    qn: &crate::QualityNet,
+    clips: &[&WorldClip],
+    device: &Device,
+) -> Result<Vec<Vec<[f64; 4]>>> {
+    let (obs, detected, camera) = quality_inputs(clips, device)?;
+    let o = qn.forward(
+        &crate::QualityInput {
+            obs: &obs,
+            detected: &detected,
+            camera: &camera,
+        },
+        false,
+    )?;
+    let e = crate::quality_net::errors_from_output(&o)?.to_vec3::<f32>()?;
+    Ok(e.into_iter()
+        .map(|c| {
+            c.into_iter()
+                .map(|f| [f[0] as f64, f[1] as f64, f[2] as f64, f[3] as f64])
+                .collect()
+        })
+        .collect())
+}
+
+/// q̂ [B,T,4] as a tensor from per-frame quality rows.
+pub fn quality_tensor(q: &[Vec<[f64; 4]>], device: &Device) -> Result<Tensor> {
+    let t = q[0].len();
+    let flat: Vec<f32> = q
+        .iter()
+        .flatten()
+        .flat_map(|r| r.map(|v| v as f32))
+        .collect();
+    Tensor::from_vec(flat, (q.len(), t, 4), device)
+}

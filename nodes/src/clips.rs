@@ -1,0 +1,66 @@
+//! Reading a directory of clip files, reporting and skipping malformed ones.
+
+use stablehand_data::ClipFile;
+use stablehand_geometry::camera::CameraPose;
+use stablehand_geometry::state::{HandState, split_hands};
+use stablehand_nets::examples::WorldClip;
+use std::path::{Path, PathBuf};
+
+/// The clips that loaded, and one line per file that did not.
+pub struct Loaded {
+    pub clips: Vec<ClipFile>,
+    pub failures: Vec<String>,
+}
+
+pub fn read_dir(dir: &Path) -> anyhow::Result<Loaded> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "npz"))
+        .collect();
+    paths.sort();
+    let mut out = Loaded {
+        clips: Vec::new(),
+        failures: Vec::new(),
+    };
+    for p in paths {
+        match ClipFile::read(&p) {
+            Ok(c) => out.clips.push(c),
+            Err(e) => {
+                eprintln!("skipping clip: {e}");
+                out.failures.push(e.to_string());
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A clip file in the world frame with its estimated camera (cameras with a degenerate rotation
+/// make the clip unusable and are reported).
+pub fn world_clip(c: &ClipFile) -> Result<WorldClip, String> {
+    let cams = |v: &[[f64; 9]], key: &str| -> Result<Vec<CameraPose>, String> {
+        v.iter()
+            .enumerate()
+            .map(|(t, g)| {
+                CameraPose::from_features(g).map_err(|e| format!("{}: {key}[{t}]: {e}", c.clip_id))
+            })
+            .collect()
+    };
+    let hands = |v: &[[f64; 108]]| -> Vec<[HandState; 2]> {
+        v.iter()
+            .map(|x| {
+                let (l, r) = split_hands(x);
+                [l, r]
+            })
+            .collect()
+    };
+    let cam = cams(&c.cam_est, "cam_est")?;
+    Ok(WorldClip::from_camera_frame(
+        &c.clip_id,
+        &hands(&c.obs_cam),
+        &c.detected,
+        &cam,
+        &hands(&c.gt_state),
+        &c.gt_valid,
+    ))
+}
