@@ -36,18 +36,28 @@ pub fn save(dir: &Path, params: &VarMap, opt: &AdamW, state: &TrainState) -> Res
     Ok(())
 }
 
-/// Load into an already-built model and optimiser; returns the JSON state.
-pub fn load(dir: &Path, params: &VarMap, opt: &mut AdamW) -> Result<TrainState> {
+/// Read only `train_state.json` (to learn the configuration before building the model).
+pub fn read_state(dir: &Path) -> Result<TrainState> {
     let state_path = dir.join("train_state.json");
-    let state: TrainState = serde_json::from_str(
-        &std::fs::read_to_string(&state_path)
-            .with_context(|| format!("reading {}", state_path.display()))?,
-    )
-    .with_context(|| format!("{}: not a train state", state_path.display()))?;
+    let text = std::fs::read_to_string(&state_path)
+        .with_context(|| format!("reading {}", state_path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a train state", state_path.display()))
+}
+
+/// Load parameters only (inference; `optim.safetensors` need not exist).
+pub fn load_weights(dir: &Path, params: &VarMap) -> Result<()> {
     let model = dir.join("model.safetensors");
     let tensors = candle_core::safetensors::load(&model, &Device::Cpu)
         .with_context(|| format!("reading {}", model.display()))?;
     load_params(params, &tensors).with_context(|| model.display().to_string())?;
+    Ok(())
+}
+
+/// Load into an already-built model and optimiser; returns the JSON state.
+pub fn load(dir: &Path, params: &VarMap, opt: &mut AdamW) -> Result<TrainState> {
+    let state = read_state(dir)?;
+    load_weights(dir, params)?;
     let optim = dir.join("optim.safetensors");
     let moments = candle_core::safetensors::load(&optim, &Device::Cpu)
         .with_context(|| format!("reading {}", optim.display()))?;

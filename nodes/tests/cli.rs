@@ -227,3 +227,65 @@ fn demo_writes_metrics_and_report() {
     assert_eq!(std::fs::read_dir(d.join("clips")).unwrap().count(), 3);
     std::fs::remove_dir_all(d).unwrap();
 }
+
+#[test]
+fn interrupted_training_resumes_bit_identically() {
+    let d = scratch("train");
+    let clips = d.join("clips");
+    let out = stablehand(&[
+        "synth",
+        "--clips",
+        "2",
+        "--frames",
+        "40",
+        "--seed",
+        "3",
+        "--out",
+        clips.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let train = |dir: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--clips",
+            clips.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+            "--qn-steps",
+            "3",
+            "--dit-steps",
+            "4",
+            "--batch",
+            "2",
+            "--window",
+            "16",
+            "--lr",
+            "1e-3",
+            "--warmup",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        let o = stablehand(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let (straight, split) = (d.join("straight"), d.join("split"));
+    train(&straight, &[]);
+    train(&split, &["--stop-after", "5"]); // 3 QN steps + 2 of the 4 DiT steps
+    let state: Value =
+        serde_json::from_str(&std::fs::read_to_string(split.join("dit/train_state.json")).unwrap())
+            .unwrap();
+    assert_eq!(state["step"], 2);
+    train(&split, &["--resume"]);
+    for f in [
+        "qn/model.safetensors",
+        "dit/model.safetensors",
+        "dit/optim.safetensors",
+    ] {
+        assert_eq!(
+            std::fs::read(straight.join(f)).unwrap(),
+            std::fs::read(split.join(f)).unwrap(),
+            "{f} differs after resume"
+        );
+    }
+    std::fs::remove_dir_all(d).unwrap();
+}

@@ -9,8 +9,10 @@ pub mod denoiser;
 pub mod examples;
 pub mod flops;
 pub mod flow;
+pub mod infer;
 pub mod layers;
 pub mod quality_net;
+pub mod seeded;
 pub mod train;
 
 pub use denoiser::{Conditioning, Denoiser, DenoiserConfig};

@@ -3,12 +3,14 @@
 //! protocol, written to `out/demo/`.
 
 use crate::cmd::synth::write_corpus;
+use crate::cmd::weights::Trained;
 use crate::progress::bar;
 use anyhow::Result;
 use stablehand_geometry::skeleton::{NUM_JOINTS, OpenSkeleton, Side};
 use stablehand_geometry::world::{GapFill, fill_gaps, lift_to_world};
 use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
 use stablehand_metrics::{ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip};
+use stablehand_nets::infer::Pipeline;
 use stablehand_synth::{Clip, CorpusStats, SynthConfig};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -25,6 +27,36 @@ pub struct Args {
     /// Corpus seed.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// Trained weights (`qn/`, `dit/`); the embedded default when present.
+    #[arg(long, default_value = "data/weights/small")]
+    pub weights: PathBuf,
+    /// ODE steps of the sampler.
+    #[arg(long, default_value_t = 20)]
+    pub steps: usize,
+}
+
+/// The method itself: quality network → q̂ → quality-aware solve, per clip.
+fn stablehand(clip: &Clip, trained: &Trained, steps: usize, index: usize) -> Result<Prediction> {
+    let file = stablehand_data::ClipFile::from_synth(clip);
+    let world = crate::clips::world_clip(&file).map_err(anyhow::Error::msg)?;
+    let pipe = Pipeline {
+        qn: &trained.qn,
+        dit: &trained.dit,
+        sigma: trained.sigma,
+        norm: &trained.norm,
+        window: trained.window,
+        steps,
+        device: candle_core::Device::Cpu,
+    };
+    let out = pipe.run(&world, 42 + index as u64)?;
+    Ok(out
+        .states
+        .iter()
+        .map(|x| {
+            let (l, r) = stablehand_geometry::state::split_hands(x);
+            [Some(l), Some(r)]
+        })
+        .collect())
 }
 
 /// A method's per-frame world-space prediction for both hands, `None` where it has nothing.
@@ -82,18 +114,43 @@ pub fn run(a: Args) -> Result<ExitCode> {
         ..SynthConfig::default()
     };
     let clips = write_corpus(&cfg, a.clips, &a.out.join("clips"))?;
-    let methods: [(&str, GapFill); 2] = [
-        ("slam_projection", GapFill::Hold),
-        ("slam_projection_interp", GapFill::Interpolate),
+    let trained = if a.weights.join("dit").exists() {
+        Some(crate::cmd::weights::load(&a.weights)?)
+    } else {
+        eprintln!(
+            "no weights at {}: scoring the baselines only",
+            a.weights.display()
+        );
+        None
+    };
+    let mut methods: Vec<(String, Box<dyn Fn(usize, &Clip) -> Result<Prediction> + '_>)> = vec![
+        (
+            "slam_projection".into(),
+            Box::new(|_, c| Ok(slam_projection(c, GapFill::Hold))),
+        ),
+        (
+            "slam_projection_interp".into(),
+            Box::new(|_, c| Ok(slam_projection(c, GapFill::Interpolate))),
+        ),
     ];
+    if let Some(t) = &trained {
+        methods.insert(
+            0,
+            (
+                "stablehand".into(),
+                Box::new(move |i, c| stablehand(c, t, a.steps, i)),
+            ),
+        );
+    }
     let pb = bar(methods.len() * clips.len(), "score");
     let mut results: Vec<(String, Vec<Summary>)> = Vec::new();
-    for (name, fill) in methods {
+    for (name, predict) in &methods {
+        pb.set_message(name.clone());
         let mut per_protocol: Vec<Vec<ClipMetrics>> = vec![Vec::new(); Protocol::ALL.len()];
-        for clip in &clips {
-            let pred = slam_projection(clip, fill);
-            for (i, p) in Protocol::ALL.iter().enumerate() {
-                per_protocol[i].push(score(clip, &pred, *p));
+        for (i, clip) in clips.iter().enumerate() {
+            let pred = predict(i, clip)?;
+            for (k, p) in Protocol::ALL.iter().enumerate() {
+                per_protocol[k].push(score(clip, &pred, *p));
             }
             pb.inc(1);
         }
@@ -102,7 +159,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             .zip(&per_protocol)
             .map(|(p, c)| aggregate(*p, c, &[0, 1]))
             .collect();
-        results.push((name.to_string(), summaries));
+        results.push((name.clone(), summaries));
     }
     pb.finish_and_clear();
 

@@ -5,3 +5,4 @@ pub mod metrics;
 pub mod model;
 pub mod synth;
 pub mod train;
+pub mod weights;

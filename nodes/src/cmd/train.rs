@@ -6,12 +6,13 @@ use crate::clips::{read_dir, world_clip};
 use crate::cmd::model::presets;
 use crate::progress::bar;
 use anyhow::{Result, bail};
-use candle_core::{DType, Device};
-use candle_nn::{VarBuilder, VarMap};
+use candle_core::Device;
+use candle_nn::VarMap;
 use stablehand_geometry::OpenSkeleton;
 use stablehand_nets::examples::{
     WorldClip, denoiser_inputs, predicted_errors, quality_batch, quality_tensor,
 };
+use stablehand_nets::seeded::seeded_var_builder;
 use stablehand_nets::train::{
     AdamW, DenoiserBatch, Normalization, OptimConfig, TrainState, denoiser_loss, quality_loss,
 };
@@ -51,6 +52,26 @@ pub struct Args {
     /// Linear warm-up steps before the cosine decay (paper 1000).
     #[arg(long, default_value_t = 1000)]
     pub warmup: usize,
+    /// Continue from the checkpoints in `--out` (bit-identical to an uninterrupted run).
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop after this many optimiser steps in this invocation (both stages together), writing a
+    /// checkpoint; continue later with `--resume`. For time-limited jobs.
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+    /// Write a checkpoint every this many steps of each stage.
+    #[arg(long, default_value_t = 200)]
+    pub checkpoint_every: usize,
+}
+
+/// The step to start a stage from: a resumed checkpoint's, or 0.
+fn resume(a: &Args, dir: &std::path::Path, vm: &VarMap, opt: &mut AdamW) -> Result<usize> {
+    if a.resume && dir.join("train_state.json").exists() {
+        let state = checkpoint::load(dir, vm, opt)?;
+        eprintln!("resuming {} at step {}", dir.display(), state.step);
+        return Ok(state.step);
+    }
+    Ok(0)
 }
 
 fn optim(a: &Args, steps: usize) -> OptimConfig {
@@ -115,11 +136,29 @@ pub fn run(a: Args) -> Result<ExitCode> {
 
     // Stage 1: the quality network on GT errors of augmented observations.
     let vq = VarMap::new();
-    let qn = QualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, &dev))?;
+    let qn = QualityNet::new(&qcfg, seeded_var_builder(&vq, a.seed, &dev))?;
     let mut opt = AdamW::new(&vq, optim(&a, a.qn_steps))?;
+    let qdir = a.out.join("qn");
+    let first = resume(&a, &qdir, &vq, &mut opt)?;
+    let qn_state = |opt: &AdamW, sigma| TrainState {
+        step: opt.step,
+        seed: a.seed,
+        config: serde_json::to_value(&qcfg).unwrap_or_default(),
+        optim: opt.cfg.clone(),
+        normalization: None,
+        sigma,
+    };
+    let mut budget = a.stop_after.unwrap_or(usize::MAX);
     let pb = bar(a.qn_steps, "QN");
+    pb.set_position(first as u64);
     let start = Instant::now();
-    for step in 0..a.qn_steps {
+    for step in first..a.qn_steps {
+        if budget == 0 {
+            checkpoint::save(&qdir, &vq, &opt, &qn_state(&opt, None))?;
+            eprintln!("stopped at QN step {step} (--stop-after); continue with --resume");
+            return Ok(ExitCode::SUCCESS);
+        }
+        budget -= 1;
         let mut rng = Rng::derive(a.seed, step as u64);
         let batch = pick(&mut rng, &clips, a.batch, a.window, &sigma_train);
         let loss = quality_loss(
@@ -131,9 +170,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
             "loss {:.4} lr {:.2e} {:.1} it/s",
             loss.to_scalar::<f32>()?,
             stats.lr,
-            (step + 1) as f64 / start.elapsed().as_secs_f64()
+            (step + 1 - first) as f64 / start.elapsed().as_secs_f64()
         ));
         pb.inc(1);
+        if (step + 1) % a.checkpoint_every.max(1) == 0 {
+            checkpoint::save(&qdir, &vq, &opt, &qn_state(&opt, None))?;
+        }
     }
     pb.finish_and_clear();
 
@@ -162,15 +204,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         sigma_hat.wrist_mm,
         sigma_hat.fingers_mm
     );
-    let qn_state = TrainState {
-        step: opt.step,
-        seed: a.seed,
-        config: serde_json::to_value(&qcfg)?,
-        optim: opt.cfg.clone(),
-        normalization: None,
-        sigma: Some(sigma_hat),
-    };
-    checkpoint::save(&a.out.join("qn"), &vq, &opt, &qn_state)?;
+    checkpoint::save(&qdir, &vq, &opt, &qn_state(&opt, Some(sigma_hat)))?;
 
     // Stage 2: the denoiser, conditioned on the frozen network's q̂.
     let rows: Vec<[f64; 108]> = clips
@@ -182,11 +216,28 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .collect();
     let norm = Normalization::fit(&rows);
     let vd = VarMap::new();
-    let dit = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vd, DType::F32, &dev))?;
+    let dit = Denoiser::new(&dcfg, seeded_var_builder(&vd, a.seed ^ 0xD17, &dev))?;
     let mut opt = AdamW::new(&vd, optim(&a, a.dit_steps))?;
+    let ddir = a.out.join("dit");
+    let first = resume(&a, &ddir, &vd, &mut opt)?;
+    let dit_state = |opt: &AdamW| TrainState {
+        step: opt.step,
+        seed: a.seed,
+        config: serde_json::json!({"denoiser": dcfg, "window": a.window}),
+        optim: opt.cfg.clone(),
+        normalization: Some(norm.clone()),
+        sigma: Some(sigma_hat),
+    };
     let pb = bar(a.dit_steps, "DiT");
+    pb.set_position(first as u64);
     let start = Instant::now();
-    for step in 0..a.dit_steps {
+    for step in first..a.dit_steps {
+        if budget == 0 {
+            checkpoint::save(&ddir, &vd, &opt, &dit_state(&opt))?;
+            eprintln!("stopped at DiT step {step} (--stop-after); continue with --resume");
+            return Ok(ExitCode::SUCCESS);
+        }
+        budget -= 1;
         let mut rng = Rng::derive(a.seed ^ 0xD17, step as u64);
         let batch = pick(&mut rng, &clips, a.batch, a.window, &sigma_train);
         let refs: Vec<&WorldClip> = batch.iter().collect();
@@ -213,20 +264,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
             loss.total.to_scalar::<f32>()?,
             loss.fm.to_scalar::<f32>()?,
             stats.lr,
-            (step + 1) as f64 / start.elapsed().as_secs_f64()
+            (step + 1 - first) as f64 / start.elapsed().as_secs_f64()
         ));
         pb.inc(1);
+        if (step + 1) % a.checkpoint_every.max(1) == 0 {
+            checkpoint::save(&ddir, &vd, &opt, &dit_state(&opt))?;
+        }
     }
     pb.finish_and_clear();
-    let dit_state = TrainState {
-        step: opt.step,
-        seed: a.seed,
-        config: serde_json::json!({"denoiser": dcfg, "window": a.window}),
-        optim: opt.cfg.clone(),
-        normalization: Some(norm),
-        sigma: Some(sigma_hat),
-    };
-    checkpoint::save(&a.out.join("dit"), &vd, &opt, &dit_state)?;
+    checkpoint::save(&ddir, &vd, &opt, &dit_state(&opt))?;
     eprintln!(
         "DiT done in {:.0} s; checkpoints in {}",
         start.elapsed().as_secs_f64(),

@@ -1,0 +1,159 @@
+//! Inference over whole clips: overlapping windows of the training length, batched through the
+//! quality network and the quality-aware sampler, blended back into one trajectory per clip.
+
+use crate::examples::{
+    WorldClip, broadcast_detected, predicted_errors, quality_inputs, quality_tensor,
+};
+use crate::train::{Normalization, randn};
+use crate::{Conditioning, Denoiser, QualityNet};
+use candle_core::{Device, Result, Tensor};
+use stablehand_quality::{Sigma, predicted_quality};
+use stablehand_rng::Rng;
+
+/// Windows of `len` frames covering [0, frames) with at most `len − stride` overlap; the last
+/// window is aligned to the end. One window when the clip is no longer than `len`.
+pub fn windows(frames: usize, len: usize, stride: usize) -> Vec<std::ops::Range<usize>> {
+    if len == 0 || frames <= len {
+        return vec![0..frames];
+    }
+    let mut out: Vec<_> = (0..)
+        .map(|k| k * stride.max(1))
+        .take_while(|&s| s + len < frames)
+        .map(|s| s..s + len)
+        .collect();
+    out.push(frames - len..frames);
+    out
+}
+
+/// Blend per-window rows back onto the clip axis with triangular weights (highest mid-window),
+/// so frames near a window's edge defer to the neighbouring window.
+pub fn blend<const N: usize>(
+    frames: usize,
+    parts: &[(std::ops::Range<usize>, Vec<[f64; N]>)],
+) -> Vec<[f64; N]> {
+    let mut acc = vec![[0.0; N]; frames];
+    let mut wsum = vec![0.0; frames];
+    for (r, rows) in parts {
+        let len = r.len();
+        for (i, row) in rows.iter().enumerate() {
+            let w = (i + 1).min(len - i) as f64;
+            let t = r.start + i;
+            for (a, v) in acc[t].iter_mut().zip(row) {
+                *a += w * v;
+            }
+            wsum[t] += w;
+        }
+    }
+    for (a, w) in acc.iter_mut().zip(&wsum) {
+        a.iter_mut().for_each(|v| *v /= w.max(1e-12));
+    }
+    acc
+}
+
+/// The trained pair and how to run it.
+pub struct Pipeline<'a> {
+    pub qn: &'a QualityNet,
+    pub dit: &'a Denoiser,
+    pub sigma: Sigma,
+    pub norm: &'a Normalization,
+    /// Window length (the training window); 0 = whole clip.
+    pub window: usize,
+    pub steps: usize,
+    pub device: Device,
+}
+
+/// What the pipeline produces for one clip, per frame.
+pub struct ClipOutput {
+    /// World-space state x (108), metres / 6D / axis-angle.
+    pub states: Vec<[f64; 108]>,
+    /// ê (mm) and q̂ = [L_W, L_F, R_W, R_F].
+    pub errors: Vec<[f64; 4]>,
+    pub quality: Vec<[f64; 4]>,
+}
+
+fn rows<const N: usize>(t: &Tensor) -> Result<Vec<Vec<[f64; N]>>> {
+    Ok(t.to_vec3::<f32>()?
+        .into_iter()
+        .map(|b| {
+            b.into_iter()
+                .map(|r| std::array::from_fn(|i| r[i] as f64))
+                .collect()
+        })
+        .collect())
+}
+
+impl Pipeline<'_> {
+    /// Quality network → q̂ (with σ̂ and the δ override) → quality-aware solve, seeded per clip.
+    pub fn run(&self, clip: &WorldClip, seed: u64) -> Result<ClipOutput> {
+        let t = clip.frames();
+        let ranges = windows(t, self.window, (self.window / 2).max(1));
+        let parts: Vec<WorldClip> = ranges
+            .iter()
+            .map(|r| clip.window(r.start, r.len()))
+            .collect();
+        // Windows share a length except when the clip is shorter than one window.
+        let refs: Vec<&WorldClip> = parts.iter().collect();
+        let e = predicted_errors(self.qn, &refs, &self.device)?;
+        let errors = blend(t, &ranges.iter().cloned().zip(e).collect::<Vec<_>>());
+        let quality: Vec<[f64; 4]> = errors
+            .iter()
+            .zip(&clip.detected)
+            .map(|(e, d)| predicted_quality(e, d, &self.sigma))
+            .collect();
+
+        let q_windows: Vec<Vec<[f64; 4]>> =
+            ranges.iter().map(|r| quality[r.clone()].to_vec()).collect();
+        let q = quality_tensor(&q_windows, &self.device)?;
+        let (obs, det, camera) = quality_inputs(&refs, &self.device)?;
+        let y_bar = (self.norm.normalize(&obs)? * broadcast_detected(&det)?)?;
+        let cond = Conditioning {
+            camera,
+            obs: y_bar.clone(),
+            scene: None,
+            visual: None,
+        };
+        let mut rng = Rng::new(seed);
+        let eps = randn(&mut rng, y_bar.dims(), &self.device)?;
+        let x = self.dit.sample(&y_bar, &q, &cond, &eps, self.steps)?;
+        let states = blend(
+            t,
+            &ranges
+                .into_iter()
+                .zip(rows::<108>(&self.norm.denormalize(&x)?)?)
+                .collect::<Vec<_>>(),
+        );
+        Ok(ClipOutput {
+            states,
+            errors,
+            quality,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windows_cover_the_clip() {
+        assert_eq!(windows(150, 64, 32), vec![0..64, 32..96, 64..128, 86..150]);
+        assert_eq!(windows(50, 64, 32), vec![0..50]);
+        assert_eq!(windows(64, 64, 32), vec![0..64]);
+    }
+
+    #[test]
+    fn blending_constant_windows_is_exact_and_weights_the_middle() {
+        let r = windows(10, 6, 3);
+        let parts: Vec<_> = r
+            .iter()
+            .map(|w| (w.clone(), vec![[2.0]; w.len()]))
+            .collect();
+        assert!(blend(10, &parts).iter().all(|v| (v[0] - 2.0).abs() < 1e-12));
+        // Two windows disagreeing: a frame in the middle of window A leans to A.
+        let parts = vec![(0..6, vec![[0.0]; 6]), (4..10, vec![[1.0]; 6])];
+        let b = blend(10, &parts);
+        assert_eq!(b[0][0], 0.0);
+        assert!(b[4][0] < 0.5 && b[5][0] > 0.0);
+        assert_eq!(b[9][0], 1.0);
+    }
+}
