@@ -11,11 +11,11 @@
 
 use crate::flow::{broadcast_quality, euler_solve, quality_aware_init};
 use crate::layers::{
-    Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Mlp, Rope, linear, modulate,
-    timestep_embedding,
+    Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Linear, Mlp, Rope, linear,
+    modulate, timestep_embedding,
 };
-use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder};
+use candle_core::{D, DType, Module, Result, Tensor};
+use candle_nn::VarBuilder;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM, THETA};
 
 /// Wrist channels of one hand (p 3 + r 6) and finger channels (θ 45).
@@ -88,6 +88,21 @@ pub struct Conditioning {
     pub visual: Option<Tensor>,
 }
 
+impl Conditioning {
+    pub fn to_dtype(&self, dtype: DType) -> Result<Self> {
+        Ok(Self {
+            camera: self.camera.to_dtype(dtype)?,
+            obs: self.obs.to_dtype(dtype)?,
+            scene: self.scene.as_ref().map(|t| t.to_dtype(dtype)).transpose()?,
+            visual: self
+                .visual
+                .as_ref()
+                .map(|t| t.to_dtype(dtype))
+                .transpose()?,
+        })
+    }
+}
+
 /// Step-invariant state for one batch: see the module docs.
 pub struct Prepared {
     quality_embedding: Tensor,
@@ -147,6 +162,9 @@ impl Block {
 
 pub struct Denoiser {
     cfg: DenoiserConfig,
+    /// f32, or bf16 on CUDA: parameters stay f32 Vars and are cast on use; norms, softmax and
+    /// the returned velocity are f32.
+    compute_dtype: DType,
     wrist_in: Linear,
     fingers_in: Linear,
     token_embed: Tensor,
@@ -226,11 +244,18 @@ impl Denoiser {
             wrist_out: linear(d, WRIST, true, InitKind::Zero, vb.pp("wrist_proj_out"))?,
             fingers_out: linear(d, FINGERS, true, InitKind::Zero, vb.pp("fingers_proj_out"))?,
             cfg: cfg.clone(),
+            compute_dtype: DType::F32,
         })
     }
 
     pub fn config(&self) -> &DenoiserConfig {
         &self.cfg
+    }
+
+    /// Compute in `dtype` (bf16 for CUDA; f32 is the default and the only sensible CPU choice).
+    pub fn with_compute_dtype(mut self, dtype: DType) -> Self {
+        self.compute_dtype = dtype;
+        self
     }
 
     /// Conditioning tokens per frame: camera, observed left hand, observed right hand, and the
@@ -254,7 +279,7 @@ impl Denoiser {
         let parts: Vec<Tensor> = parts
             .iter()
             .enumerate()
-            .map(|(i, p)| p.broadcast_add(&self.cond_embed.get(i)?))
+            .map(|(i, p)| p.broadcast_add(&self.cond_embed.get(i)?.to_dtype(p.dtype())?))
             .collect::<Result<_>>()?;
         let tokens = Tensor::stack(&parts, 2)?.reshape((b, k * t, self.cfg.hidden))?;
         let pos: Vec<f32> = (0..t)
@@ -277,8 +302,9 @@ impl Denoiser {
         if four != 4 {
             candle_core::bail!("quality must be [B, T, 4], got {:?}", quality.shape());
         }
+        let quality = &quality.to_dtype(self.compute_dtype)?;
         let quality_embedding = self.quality_mlp.forward(&quality.reshape((b, 4 * t, 1))?)?;
-        let (tokens, cross_rope) = self.condition_tokens(cond)?;
+        let (tokens, cross_rope) = self.condition_tokens(&cond.to_dtype(self.compute_dtype)?)?;
         let cross_kv = self
             .blocks
             .iter()
@@ -320,6 +346,7 @@ impl Denoiser {
             );
         }
         let d = self.cfg.hidden;
+        let x = &x.to_dtype(self.compute_dtype)?;
         let wrist = |h: usize| self.wrist_in.forward(&x.narrow(2, h * HAND_DIM, WRIST)?);
         let fingers = |h: usize| {
             self.fingers_in
@@ -327,12 +354,14 @@ impl Denoiser {
         };
         let tokens = Tensor::stack(&[wrist(0)?, fingers(0)?, wrist(1)?, fingers(1)?], 2)?; // [B,T,4,D]
         let tokens = tokens
-            .broadcast_add(&self.token_embed)?
+            .broadcast_add(&self.token_embed.to_dtype(self.compute_dtype)?)?
             .reshape((b, 4 * t, d))?;
 
         let m = self
             .time_mlp
-            .forward(&timestep_embedding(tau, self.cfg.time_embed_dim)?)?
+            .forward(
+                &timestep_embedding(tau, self.cfg.time_embed_dim)?.to_dtype(self.compute_dtype)?,
+            )?
             .unsqueeze(1)?
             .broadcast_add(&p.quality_embedding)?;
         let mut h = tokens;
@@ -355,11 +384,12 @@ impl Denoiser {
             ],
             2,
         )?;
-        if self.cfg.gate_velocity {
-            v * &p.gate
+        let v = if self.cfg.gate_velocity {
+            (v * &p.gate)?
         } else {
-            Ok(v)
-        }
+            v
+        };
+        v.to_dtype(DType::F32)
     }
 
     /// Quality-aware sampling (paper Sec. 3.3, "Quality-aware inference initialization"):

@@ -4,7 +4,7 @@
 //! `shared/specs/candle.md` §1). A guard test checks that both paths agree to 1e-5.
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder};
+use candle_nn::{Init, VarBuilder};
 
 /// How a Linear's weight starts.
 #[derive(Clone, Copy, Debug)]
@@ -15,6 +15,29 @@ pub enum InitKind {
     Normal(f64),
     /// All zeros: adaLN-Zero modulation and output layers.
     Zero,
+}
+
+/// A Linear whose parameters stay f32 Vars and are cast to the input's dtype on use, so the
+/// same model computes in f32 or, on CUDA, in bf16 (`to_dtype` is differentiable; there is no
+/// autocast in candle, `shared/specs/candle.md` §4).
+#[derive(Clone, Debug)]
+pub struct Linear {
+    inner: candle_nn::Linear,
+}
+
+impl Module for Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if self.inner.weight().dtype() == x.dtype() {
+            return self.inner.forward(x);
+        }
+        let w = self.inner.weight().to_dtype(x.dtype())?;
+        let b = self
+            .inner
+            .bias()
+            .map(|b| b.to_dtype(x.dtype()))
+            .transpose()?;
+        candle_nn::Linear::new(w, b).forward(x)
+    }
 }
 
 /// A Linear under PyTorch names (`weight` [out, in], `bias` [out]) with an explicit init.
@@ -45,7 +68,9 @@ pub fn linear(
     } else {
         None
     };
-    Ok(Linear::new(w, b))
+    Ok(Linear {
+        inner: candle_nn::Linear::new(w, b),
+    })
 }
 
 /// LayerNorm without affine parameters (no Vars at all, unlike `candle_nn::layer_norm` with
@@ -66,15 +91,19 @@ impl LayerNormNoAffine {
         })
     }
 
+    /// Normalises in f32 whatever the compute dtype (norms stay in full precision).
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        if train {
+        let dtype = x.dtype();
+        let x = &x.to_dtype(DType::F32)?;
+        let y = if train {
             let mean = x.mean_keepdim(D::Minus1)?;
             let xc = x.broadcast_sub(&mean)?;
             let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
-            xc.broadcast_div(&(var + self.eps)?.sqrt()?)
+            xc.broadcast_div(&(var + self.eps)?.sqrt()?)?
         } else {
-            candle_nn::ops::layer_norm(&x.contiguous()?, &self.ones, &self.zeros, self.eps as f32)
-        }
+            candle_nn::ops::layer_norm(&x.contiguous()?, &self.ones, &self.zeros, self.eps as f32)?
+        };
+        y.to_dtype(dtype)
     }
 }
 
@@ -148,10 +177,11 @@ impl Rope {
     /// Rotate q or k, [B, H, N, head_dim].
     pub fn apply(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let x = x.contiguous()?;
+        let (cos, sin) = (self.cos.to_dtype(x.dtype())?, self.sin.to_dtype(x.dtype())?);
         if train {
-            candle_nn::rotary_emb::rope_slow(&x, &self.cos, &self.sin)
+            candle_nn::rotary_emb::rope_slow(&x, &cos, &sin)
         } else {
-            candle_nn::rotary_emb::rope(&x, &self.cos, &self.sin)
+            candle_nn::rotary_emb::rope(&x, &cos, &sin)
         }
     }
 }
@@ -224,12 +254,14 @@ impl Attention {
             q = r.apply(&q, train)?;
         }
         let scale = 1.0 / ((d / self.heads) as f64).sqrt();
-        let scores = (q.matmul(&kv.k.t()?)? * scale)?;
+        // Scores and softmax in f32 whatever the compute dtype.
+        let scores = (q.matmul(&kv.k.t()?)? * scale)?.to_dtype(DType::F32)?;
         let p = if train {
             candle_nn::ops::softmax(&scores, D::Minus1)?
         } else {
             candle_nn::ops::softmax_last_dim(&scores)?
-        };
+        }
+        .to_dtype(q.dtype())?;
         let out = p.matmul(&kv.v)?.transpose(1, 2)?.reshape((b, n, d))?;
         self.to_out.forward(&out)
     }

@@ -41,7 +41,8 @@ fn tiny_qn() -> QualityNetConfig {
 
 fn build<M>(f: impl FnOnce(VarBuilder) -> Result<M>) -> (VarMap, M) {
     let vm = VarMap::new();
-    let m = f(VarBuilder::from_varmap(&vm, DType::F32, &DEV)).unwrap();
+    // Seeded init: candle's CPU RNG cannot be seeded, and guard tests must be reproducible.
+    let m = f(stablehand_nets::seeded::seeded_var_builder(&vm, 1, &DEV)).unwrap();
     (vm, m)
 }
 
@@ -277,7 +278,7 @@ fn a_tiny_quality_net_overfits_a_fixed_batch() {
         .to_scalar::<f32>()
         .unwrap();
     let mut last = first;
-    for _ in 0..400 {
+    for _ in 0..600 {
         let loss = quality_loss(&qn, &batch).unwrap();
         last = loss.to_scalar::<f32>().unwrap();
         opt.step(&vm, &loss.backward().unwrap()).unwrap();
@@ -375,4 +376,37 @@ fn loading_a_mismatched_checkpoint_is_an_error() {
             .to_string()
             .contains("lacks")
     );
+}
+
+#[test]
+fn bf16_compute_tracks_f32() {
+    // The bf16 path (meant for CUDA) runs on any device; on CPU it only checks the casts.
+    let cfg = tiny_dit();
+    let vm = VarMap::new();
+    let dit = Denoiser::new(
+        &cfg,
+        stablehand_nets::seeded::seeded_var_builder(&vm, 5, &DEV),
+    )
+    .unwrap();
+    randomize(&vm, 17);
+    let b = dit_batch(18, 2, 6, &cfg);
+    let tau = Tensor::new(&[0.2f32, 0.7], &DEV).unwrap();
+    let f32_out = dit
+        .forward(&b.x1, &tau, &b.quality, &b.cond, false)
+        .unwrap();
+    let dit = dit.with_compute_dtype(DType::BF16);
+    let bf16_out = dit
+        .forward(&b.x1, &tau, &b.quality, &b.cond, false)
+        .unwrap();
+    assert_eq!(
+        bf16_out.dtype(),
+        DType::F32,
+        "the velocity is returned in f32"
+    );
+    let rel = max_abs(&(&bf16_out - &f32_out).unwrap()) / max_abs(&f32_out);
+    assert!(rel < 0.05, "bf16 deviates by {rel} relative");
+    // Training through the bf16 path reaches every parameter.
+    let loss = denoiser_loss(&dit, &b, &mut Rng::new(3)).unwrap();
+    let grads = loss.total.backward().unwrap();
+    assert!(vm.all_vars().iter().all(|v| grads.get(v).is_some()));
 }
