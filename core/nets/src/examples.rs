@@ -247,74 +247,6 @@ pub fn broadcast_detected(det: &Tensor) -> Result<Tensor> {
         .index_select(&Tensor::from_vec(idx, STATE_DIM, det.device())?, 2)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use stablehand_geometry::OpenSkeleton;
-    use stablehand_geometry::rotation::axis_angle_to_matrix;
-    use stablehand_geometry::{Mat3, Vec3};
-
-    fn clip() -> WorldClip {
-        let cam = CameraPose {
-            rotation: axis_angle_to_matrix(&Vec3::new(0.1, 0.2, 0.3)),
-            centre: Vec3::new(0.0, 0.0, 1.5),
-        };
-        let hand = |x: f64| HandState::new(&Vec3::new(x, 0.1, 0.8), &Mat3::identity(), &[0.1; 45]);
-        let gt: Vec<[HandState; 2]> = (0..6)
-            .map(|i| [hand(0.3 + 0.01 * i as f64), hand(0.5)])
-            .collect();
-        let obs_cam: Vec<[HandState; 2]> = gt
-            .iter()
-            .map(|p| {
-                [
-                    cam.hand_to_camera(&p[0]).unwrap(),
-                    cam.hand_to_camera(&p[1]).unwrap(),
-                ]
-            })
-            .collect();
-        let mut det = vec![[true, true]; 6];
-        det[2][1] = false;
-        WorldClip::from_camera_frame(
-            "c",
-            &obs_cam,
-            &det,
-            &vec![cam; 6],
-            &gt,
-            &vec![[true, true]; 6],
-        )
-    }
-
-    #[test]
-    fn lifting_with_the_true_camera_gives_zero_error() {
-        let c = clip();
-        let e = c.errors(&OpenSkeleton);
-        assert!(e[0][0].unwrap() < 1e-6 && e[0][1].unwrap() < 1e-6);
-        assert_eq!(e[2][2], None, "undetected hand has no error");
-        assert!(c.obs[2][1].0.iter().all(|&v| v == 0.0));
-    }
-
-    #[test]
-    fn batches_have_the_documented_shapes() {
-        let c = clip();
-        let b = quality_batch(&[&c, &c], &OpenSkeleton, &Device::Cpu).unwrap();
-        assert_eq!(b.obs.dims(), &[2, 6, 108]);
-        assert_eq!(b.target_log1p.dims(), &[2, 6, 4]);
-        assert_eq!(b.valid.to_vec3::<f32>().unwrap()[0][2], vec![1.0, 0.0]);
-        let norm = Normalization {
-            mean: vec![0.5; 108],
-            std: vec![2.0; 108],
-        };
-        let (x1, cond) = denoiser_inputs(&[&c], &norm, &Device::Cpu).unwrap();
-        assert_eq!(x1.dims(), &[1, 6, 108]);
-        let o = cond.obs.to_vec3::<f32>().unwrap();
-        assert!(
-            o[0][2][54..].iter().all(|&v| v == 0.0),
-            "undetected hand stays zero after normalisation"
-        );
-        assert!(o[0][2][..54].iter().any(|&v| v != 0.0));
-    }
-}
-
 /// The frozen quality network's ê (mm) for a batch of clips: [clip][frame] → [L_W, L_F, R_W, R_F].
 pub fn predicted_errors(
     qn: &crate::QualityNet,
@@ -349,4 +281,65 @@ pub fn quality_tensor(q: &[Vec<[f64; 4]>], device: &Device) -> Result<Tensor> {
         .flat_map(|r| r.map(|v| v as f32))
         .collect();
     Tensor::from_vec(flat, (q.len(), t, 4), device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_geometry::OpenSkeleton;
+    use stablehand_geometry::rotation::axis_angle_to_matrix;
+    use stablehand_geometry::{Mat3, Vec3};
+
+    fn clip() -> WorldClip {
+        let cam = CameraPose {
+            rotation: axis_angle_to_matrix(&Vec3::new(0.1, 0.2, 0.3)),
+            centre: Vec3::new(0.0, 0.0, 1.5),
+        };
+        let hand = |x: f64| HandState::new(&Vec3::new(x, 0.1, 0.8), &Mat3::identity(), &[0.1; 45]);
+        let gt: Vec<[HandState; 2]> = (0..6)
+            .map(|i| [hand(0.3 + 0.01 * i as f64), hand(0.5)])
+            .collect();
+        let obs_cam: Vec<[HandState; 2]> = gt
+            .iter()
+            .map(|p| {
+                [
+                    cam.hand_to_camera(&p[0]).unwrap(),
+                    cam.hand_to_camera(&p[1]).unwrap(),
+                ]
+            })
+            .collect();
+        let mut det = vec![[true, true]; 6];
+        det[2][1] = false;
+        WorldClip::from_camera_frame("c", &obs_cam, &det, &vec![cam; 6], &gt, &[[true, true]; 6])
+    }
+
+    #[test]
+    fn lifting_with_the_true_camera_gives_zero_error() {
+        let c = clip();
+        let e = c.errors(&OpenSkeleton);
+        assert!(e[0][0].unwrap() < 1e-6 && e[0][1].unwrap() < 1e-6);
+        assert_eq!(e[2][2], None, "undetected hand has no error");
+        assert!(c.obs[2][1].0.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn batches_have_the_documented_shapes() {
+        let c = clip();
+        let b = quality_batch(&[&c, &c], &OpenSkeleton, &Device::Cpu).unwrap();
+        assert_eq!(b.obs.dims(), &[2, 6, 108]);
+        assert_eq!(b.target_log1p.dims(), &[2, 6, 4]);
+        assert_eq!(b.valid.to_vec3::<f32>().unwrap()[0][2], vec![1.0, 0.0]);
+        let norm = Normalization {
+            mean: vec![0.5; 108],
+            std: vec![2.0; 108],
+        };
+        let (x1, cond) = denoiser_inputs(&[&c], &norm, &Device::Cpu).unwrap();
+        assert_eq!(x1.dims(), &[1, 6, 108]);
+        let o = cond.obs.to_vec3::<f32>().unwrap();
+        assert!(
+            o[0][2][54..].iter().all(|&v| v == 0.0),
+            "undetected hand stays zero after normalisation"
+        );
+        assert!(o[0][2][..54].iter().any(|&v| v != 0.0));
+    }
 }

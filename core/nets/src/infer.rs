@@ -14,7 +14,7 @@ use stablehand_rng::Rng;
 /// window is aligned to the end. One window when the clip is no longer than `len`.
 pub fn windows(frames: usize, len: usize, stride: usize) -> Vec<std::ops::Range<usize>> {
     if len == 0 || frames <= len {
-        return vec![0..frames];
+        return std::iter::once(0..frames).collect();
     }
     let mut out: Vec<_> = (0..)
         .map(|k| k * stride.max(1))

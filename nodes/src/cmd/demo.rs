@@ -59,6 +59,9 @@ fn stablehand(clip: &Clip, trained: &Trained, steps: usize, index: usize) -> Res
         .collect())
 }
 
+/// A method: clip index and clip → prediction.
+type Method<'a> = Box<dyn Fn(usize, &Clip) -> Result<Prediction> + 'a>;
+
 /// A method's per-frame world-space prediction for both hands, `None` where it has nothing.
 type Prediction = Vec<[Option<HandState>; 2]>;
 
@@ -123,7 +126,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         );
         None
     };
-    let mut methods: Vec<(String, Box<dyn Fn(usize, &Clip) -> Result<Prediction> + '_>)> = vec![
+    let mut methods: Vec<(String, Method)> = vec![
         (
             "slam_projection".into(),
             Box::new(|_, c| Ok(slam_projection(c, GapFill::Hold))),
