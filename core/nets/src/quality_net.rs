@@ -249,3 +249,95 @@ fn valid_entries(valid: &Tensor) -> Result<Tensor> {
     let n = idx.len();
     Tensor::from_vec(idx, n, valid.device())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn wasserstein_is_the_sorted_l1_and_its_gradient_matches_finite_differences() {
+        let dev = Device::Cpu;
+        // One frame, one valid hand → 2 entries per frame; 3 frames → 6 pooled entries (the
+        // right hand of each frame is invalid and must be ignored).
+        let p: Vec<f32> = vec![0.9, 0.1, 5.0, 5.0, 0.4, 0.7, 5.0, 5.0, 0.2, 1.3, 5.0, 5.0];
+        let t: Vec<f32> = vec![0.5, 0.0, 9.0, 9.0, 1.0, 0.3, 9.0, 9.0, 0.6, 0.8, 9.0, 9.0];
+        let valid = Tensor::from_vec(vec![1f32, 0.0, 1.0, 0.0, 1.0, 0.0], (1, 3, 2), &dev).unwrap();
+        let pred =
+            Var::from_tensor(&Tensor::from_vec(p.clone(), (1, 3, 4), &dev).unwrap()).unwrap();
+        let target = Tensor::from_vec(t.clone(), (1, 3, 4), &dev).unwrap();
+        let loss = qn_wasserstein_loss(pred.as_tensor(), &target, &valid).unwrap();
+        // Closed form: sort both pooled sets and average |difference|.
+        let pick = |v: &[f32]| -> Vec<f32> {
+            let mut x: Vec<f32> = (0..3).flat_map(|f| [v[4 * f], v[4 * f + 1]]).collect();
+            x.sort_by(f32::total_cmp);
+            x
+        };
+        let expect: f32 = pick(&p)
+            .iter()
+            .zip(pick(&t))
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f32>()
+            / 6.0;
+        assert!((loss.to_scalar::<f32>().unwrap() - expect).abs() < 1e-6);
+        // Central finite differences of the same loss, entry by entry.
+        let grad = loss
+            .backward()
+            .unwrap()
+            .get(&pred)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let f = |v: &[f32]| {
+            let x = Tensor::from_vec(v.to_vec(), (1, 3, 4), &dev).unwrap();
+            qn_wasserstein_loss(&x, &target, &valid)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        for i in 0..p.len() {
+            let h = 1e-3;
+            let (mut up, mut dn) = (p.clone(), p.clone());
+            up[i] += h;
+            dn[i] -= h;
+            let fd = (f(&up) - f(&dn)) / (2.0 * h);
+            assert!(
+                (fd - grad[i]).abs() < 1e-3,
+                "entry {i}: autograd {} vs finite difference {fd}",
+                grad[i]
+            );
+        }
+        assert!(
+            grad.iter()
+                .enumerate()
+                .filter(|(i, _)| i % 4 >= 2)
+                .all(|(_, g)| *g == 0.0),
+            "invalid entries get no gradient"
+        );
+    }
+
+    #[test]
+    fn mse_counts_only_valid_pairs() {
+        let dev = Device::Cpu;
+        let pred = Tensor::zeros((1, 2, 4), candle_core::DType::F32, &dev).unwrap();
+        let target = Tensor::from_vec(
+            vec![1f32, 2.0, 100.0, 100.0, 3.0, 0.0, 100.0, 100.0],
+            (1, 2, 4),
+            &dev,
+        )
+        .unwrap();
+        let valid = Tensor::from_vec(vec![1f32, 0.0, 1.0, 0.0], (1, 2, 2), &dev).unwrap();
+        // (1² + 2²) + (3² + 0²) over 2 valid pairs = 7.
+        assert!(
+            (qn_mse_loss(&pred, &target, &valid)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+                - 7.0)
+                .abs()
+                < 1e-6
+        );
+    }
+}
