@@ -100,6 +100,29 @@ impl Pipeline<'_> {
             .zip(&clip.detected)
             .map(|(e, d)| predicted_quality(e, d, &self.sigma))
             .collect();
+        let states = self.solve(clip, &quality, seed)?;
+        Ok(ClipOutput {
+            states,
+            errors,
+            quality,
+        })
+    }
+
+    /// The quality-aware solve alone, with a given per-frame q (ablations: binary detection
+    /// mask, constant, oracle).
+    pub fn solve(
+        &self,
+        clip: &WorldClip,
+        quality: &[[f64; 4]],
+        seed: u64,
+    ) -> Result<Vec<[f64; 108]>> {
+        let t = clip.frames();
+        let ranges = windows(t, self.window, (self.window / 2).max(1));
+        let parts: Vec<WorldClip> = ranges
+            .iter()
+            .map(|r| clip.window(r.start, r.len()))
+            .collect();
+        let refs: Vec<&WorldClip> = parts.iter().collect();
 
         let q_windows: Vec<Vec<[f64; 4]>> =
             ranges.iter().map(|r| quality[r.clone()].to_vec()).collect();
@@ -122,11 +145,7 @@ impl Pipeline<'_> {
                 .zip(rows::<108>(&self.norm.denormalize(&x)?)?)
                 .collect::<Vec<_>>(),
         );
-        Ok(ClipOutput {
-            states,
-            errors,
-            quality,
-        })
+        Ok(states)
     }
 }
 

@@ -35,8 +35,22 @@ pub struct Args {
     pub steps: usize,
 }
 
-/// The method itself: quality network → q̂ → quality-aware solve, per clip.
-fn stablehand(clip: &Clip, trained: &Trained, steps: usize, index: usize) -> Result<Prediction> {
+/// Which q drives the solve: the quality network's q̂ (the method), or an ablation's.
+#[derive(Clone, Copy)]
+enum QualitySource {
+    Network,
+    /// The binary detection flag δ as q (paper Table 3).
+    DetectionMask,
+}
+
+/// The method: quality network → q̂ → quality-aware solve, per clip (or an ablation's q).
+fn stablehand(
+    clip: &Clip,
+    trained: &Trained,
+    steps: usize,
+    index: usize,
+    source: QualitySource,
+) -> Result<Prediction> {
     let file = stablehand_data::ClipFile::from_synth(clip);
     let world = crate::clips::world_clip(&file).map_err(anyhow::Error::msg)?;
     let pipe = Pipeline {
@@ -48,9 +62,18 @@ fn stablehand(clip: &Clip, trained: &Trained, steps: usize, index: usize) -> Res
         steps,
         device: candle_core::Device::Cpu,
     };
-    let out = pipe.run(&world, 42 + index as u64)?;
-    Ok(out
-        .states
+    let states = match source {
+        QualitySource::Network => pipe.run(&world, 42 + index as u64)?.states,
+        QualitySource::DetectionMask => {
+            let q: Vec<[f64; 4]> = world
+                .detected
+                .iter()
+                .map(|d| [d[0], d[0], d[1], d[1]].map(|x| f64::from(u8::from(x))))
+                .collect();
+            pipe.solve(&world, &q, 42 + index as u64)?
+        }
+    };
+    Ok(states
         .iter()
         .map(|x| {
             let (l, r) = stablehand_geometry::state::split_hands(x);
@@ -141,9 +164,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
             0,
             (
                 "stablehand".into(),
-                Box::new(move |i, c| stablehand(c, t, a.steps, i)),
+                Box::new(move |i, c| stablehand(c, t, a.steps, i, QualitySource::Network)),
             ),
         );
+        methods.push((
+            "ablation_binary_q".into(),
+            Box::new(move |i, c| stablehand(c, t, a.steps, i, QualitySource::DetectionMask)),
+        ));
     }
     let pb = bar(methods.len() * clips.len(), "score");
     let mut results: Vec<(String, Vec<Summary>)> = Vec::new();
