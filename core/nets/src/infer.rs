@@ -83,17 +83,22 @@ fn rows<const N: usize>(t: &Tensor) -> Result<Vec<Vec<[f64; N]>>> {
 }
 
 impl Pipeline<'_> {
-    /// Quality network → q̂ (with σ̂ and the δ override) → quality-aware solve, seeded per clip.
-    pub fn run(&self, clip: &WorldClip, seed: u64) -> Result<ClipOutput> {
-        let t = clip.frames();
-        let ranges = windows(t, self.window, (self.window / 2).max(1));
-        let parts: Vec<WorldClip> = ranges
+    /// Half-overlapping windows of the training length (all equal in length, except a single
+    /// window for a clip shorter than one), so they batch together.
+    fn split(&self, clip: &WorldClip) -> (Vec<std::ops::Range<usize>>, Vec<WorldClip>) {
+        let ranges = windows(clip.frames(), self.window, (self.window / 2).max(1));
+        let parts = ranges
             .iter()
             .map(|r| clip.window(r.start, r.len()))
             .collect();
-        // Windows share a length except when the clip is shorter than one window.
-        let refs: Vec<&WorldClip> = parts.iter().collect();
-        let e = predicted_errors(self.qn, &refs, &self.device)?;
+        (ranges, parts)
+    }
+
+    /// Quality network → q̂ (with σ̂ and the δ override) → quality-aware solve, seeded per clip.
+    pub fn run(&self, clip: &WorldClip, seed: u64) -> Result<ClipOutput> {
+        let t = clip.frames();
+        let (ranges, parts) = self.split(clip);
+        let e = predicted_errors(self.qn, &parts.iter().collect::<Vec<_>>(), &self.device)?;
         let errors = blend(t, &ranges.iter().cloned().zip(e).collect::<Vec<_>>());
         let quality: Vec<[f64; 4]> = errors
             .iter()

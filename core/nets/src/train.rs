@@ -257,6 +257,11 @@ impl Normalization {
     }
 }
 
+/// max |x| over a tensor (diagnostics and tests).
+pub fn max_abs(t: &Tensor) -> Result<f32> {
+    t.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+}
+
 /// Standard-normal and uniform tensors from our portable RNG (bit-identical across runs).
 pub fn randn(rng: &mut Rng, shape: &[usize], device: &Device) -> Result<Tensor> {
     let n = shape.iter().product();
@@ -410,16 +415,7 @@ mod tests {
         )
         .unwrap();
         let back = n.denormalize(&n.normalize(&x).unwrap()).unwrap();
-        let d = (back - &x)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = max_abs(&(back - &x).unwrap()).unwrap();
         assert!(d < 1e-4);
     }
 }

@@ -97,14 +97,7 @@ fn randomize(vm: &VarMap, seed: u64) {
 }
 
 fn max_abs(t: &Tensor) -> f32 {
-    t.abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
+    stablehand_nets::train::max_abs(t).unwrap()
 }
 
 #[test]
