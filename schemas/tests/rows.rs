@@ -1,0 +1,229 @@
+//! Round trips of every stream through RecordBatch and IPC bytes; zero-copy decoding; one clear
+//! error per kind of bad input.
+
+use arrow_array::{FixedSizeListArray, Float32Array, RecordBatch};
+use arrow_buffer::Buffer;
+use stablehand_schemas::ipc::{decode_stream, encode_stream};
+use stablehand_schemas::rows::*;
+use stablehand_schemas::{SchemaError, Stream};
+use std::sync::Arc;
+
+fn obs(i: u32, clip: &str) -> Observation {
+    let hand = |d: bool, s: f32| HandObservation {
+        detected: d,
+        confidence: if d { 0.9 } else { 0.0 },
+        pose_cam: std::array::from_fn(|k| s + k as f32 * 0.01),
+        visual: d.then(|| vec![s; 5]),
+    };
+    Observation {
+        clip_id: clip.into(),
+        frame: i,
+        timestamp_ns: i as i64 * 33_333_333,
+        hands: [hand(true, 1.0), hand(!i.is_multiple_of(3), 2.0)],
+        camera_pose: std::array::from_fn(|k| k as f32),
+        scene_token: i.is_multiple_of(2).then(|| vec![0.5; 7]),
+        gt_state: (i % 4 != 1).then(|| std::array::from_fn(|k| k as f32 * 0.1)),
+        gt_valid: (i % 4 != 1).then_some([true, i.is_multiple_of(2)]),
+    }
+}
+
+fn round_trip<R: Rows + PartialEq + std::fmt::Debug>(rows: Vec<R>) {
+    let batch = R::to_batch(&rows).unwrap();
+    assert_eq!(R::from_batch(&batch).unwrap(), rows);
+    let bytes = encode_stream(std::slice::from_ref(&batch)).unwrap();
+    let decoded = decode_stream(Buffer::from_vec(bytes)).unwrap();
+    assert_eq!(decoded.len(), 1);
+    assert_eq!(R::from_batch(&decoded[0]).unwrap(), rows);
+}
+
+#[test]
+fn every_stream_round_trips() {
+    round_trip((0..9).map(|i| obs(i, "clip-000001")).collect());
+    round_trip(
+        (0..5)
+            .map(|i| WorldObservation {
+                clip_id: "c".into(),
+                frame: i,
+                y_bar: [i as f32; 108],
+                detected: [true, i.is_multiple_of(2)],
+                camera_pose: [0.5; 9],
+                gt_state: (i > 1).then_some([1.0; 108]),
+            })
+            .collect(),
+    );
+    round_trip(
+        (0..4)
+            .map(|i| QualityRow {
+                clip_id: "c".into(),
+                frame: i,
+                error_mm: [i as f32, 2.0, 3.0, 4.0],
+                quality: [0.1, 0.2, 0.3, 1.0],
+            })
+            .collect(),
+    );
+    round_trip(
+        (0..3)
+            .map(|i| MotionRow {
+                clip_id: "c".into(),
+                frame: i,
+                method: "stablehand".into(),
+                state: [0.25; 108],
+                joints: [i as f32; 96],
+            })
+            .collect(),
+    );
+    round_trip(vec![MetricsRow {
+        clip_id: "c".into(),
+        hand: "left".into(),
+        protocol: "paper".into(),
+        method: "stablehand".into(),
+        pa_mpjpe_mm: Some(6.5),
+        w_mpjpe_mm: None,
+        wa_mpjpe_mm: Some(40.0),
+        accel_err_m_s2: None,
+        rte_pct: None,
+        n_frames: 150,
+    }]);
+    round_trip(vec![
+        Control::EndOfClip {
+            clip_id: "c".into(),
+        },
+        Control::EndOfStream,
+    ]);
+}
+
+#[test]
+fn decoding_is_zero_copy() {
+    let rows: Vec<_> = (0..64).map(|i| obs(i, "clip")).collect();
+    let bytes = encode_stream(&[Observation::to_batch(&rows).unwrap()]).unwrap();
+    let buffer = Buffer::from_vec(bytes);
+    let (start, len) = (buffer.as_ptr() as usize, buffer.len());
+    let batch = &decode_stream(buffer.clone()).unwrap()[0];
+    let pose = batch
+        .column_by_name("left_pose_cam")
+        .unwrap()
+        .as_any()
+        .downcast_ref::<FixedSizeListArray>()
+        .unwrap();
+    let values = pose
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .unwrap();
+    let p = values.values().as_ptr() as usize;
+    assert!(
+        p >= start && p < start + len,
+        "decoded column does not alias the input buffer"
+    );
+    assert_eq!(
+        p % 64,
+        start % 64 % 64,
+        "body buffers keep the stream's 64-byte alignment"
+    );
+}
+
+fn expect_err<R: Rows + std::fmt::Debug>(batch: &RecordBatch, needles: &[&str]) {
+    let e = R::from_batch(batch).unwrap_err().to_string();
+    for n in needles {
+        assert!(e.contains(n), "expected '{n}' in: {e}");
+    }
+}
+
+#[test]
+fn bad_input_names_stream_field_clip_and_frame() {
+    // NaN in a detected hand's pose: refused, with clip and frame.
+    let mut rows: Vec<_> = (0..4).map(|i| obs(i, "clip-000007")).collect();
+    rows[2].hands[0].pose_cam[10] = f32::NAN;
+    expect_err::<Observation>(
+        &Observation::to_batch(&rows).unwrap(),
+        &["observations", "left_pose_cam", "clip-000007", "frame 2"],
+    );
+    // …but NaN in an undetected hand's pose is allowed (some estimators emit it).
+    let mut ok: Vec<_> = (0..4).map(|i| obs(i, "c")).collect();
+    ok[0].hands[1].pose_cam[0] = f32::NAN; // frame 0: right hand undetected
+    assert!(Observation::from_batch(&Observation::to_batch(&ok).unwrap()).is_ok());
+    // Confidence out of range.
+    let mut rows: Vec<_> = (0..2).map(|i| obs(i, "c")).collect();
+    rows[1].hands[0].confidence = 1.5;
+    expect_err::<Observation>(
+        &Observation::to_batch(&rows).unwrap(),
+        &["left_confidence", "frame 1"],
+    );
+    // Quality outside [0, 1] and negative errors.
+    let q = |e: f32, q: f32| {
+        vec![QualityRow {
+            clip_id: "c".into(),
+            frame: 3,
+            error_mm: [e, 0.0, 0.0, 0.0],
+            quality: [q, 0.0, 0.0, 0.0],
+        }]
+    };
+    expect_err::<QualityRow>(
+        &QualityRow::to_batch(&q(1.0, 1.2)).unwrap(),
+        &["quality", "frame 3"],
+    );
+    expect_err::<QualityRow>(&QualityRow::to_batch(&q(-1.0, 0.5)).unwrap(), &["error_mm"]);
+    // A batch of another stream, and one from a future schema version.
+    let motion = MotionRow::to_batch(&[MotionRow {
+        clip_id: "c".into(),
+        frame: 0,
+        method: "m".into(),
+        state: [0.0; 108],
+        joints: [0.0; 96],
+    }])
+    .unwrap();
+    expect_err::<QualityRow>(&motion, &["quality", "expected stream"]);
+    let mut meta = motion.schema().metadata().clone();
+    meta.insert("stablehand.version".to_string(), "2".to_string());
+    let future = RecordBatch::try_new(
+        Arc::new(motion.schema().as_ref().clone().with_metadata(meta)),
+        motion.columns().to_vec(),
+    )
+    .unwrap();
+    expect_err::<MotionRow>(&future, &["motion", "version"]);
+    // Unknown control kind.
+    let bogus = RecordBatch::try_new(
+        Stream::Control.schema(),
+        vec![
+            Arc::new(arrow_array::StringArray::from(vec!["pause"])),
+            Arc::new(arrow_array::StringArray::from(vec![None::<&str>])),
+            Arc::new(arrow_array::StringArray::from(vec![None::<&str>])),
+        ],
+    )
+    .unwrap();
+    expect_err::<Control>(&bogus, &["control", "kind", "pause"]);
+}
+
+#[test]
+fn wrong_width_is_a_schema_error() {
+    let good = Stream::Quality.schema();
+    let fields: Vec<_> = good
+        .fields()
+        .iter()
+        .map(|f| {
+            if f.name() == "quality" {
+                Arc::new(quality_of_width(3))
+            } else {
+                f.clone()
+            }
+        })
+        .collect();
+    let schema = arrow_schema::Schema::new_with_metadata(fields, good.metadata().clone());
+    let e = Stream::Quality.check(&schema).unwrap_err();
+    assert!(matches!(e, SchemaError::Schema { .. }));
+    assert!(e.to_string().contains("quality"), "{e}");
+}
+
+fn quality_of_width(n: i32) -> arrow_schema::Field {
+    use arrow_schema::{DataType, Field};
+    let item = Arc::new(Field::new_list_field(DataType::Float32, false));
+    Field::new("quality", DataType::FixedSizeList(item, n), false)
+}
+
+#[test]
+fn corrupt_ipc_bytes_are_an_error() {
+    let bytes = encode_stream(&[Control::to_batch(&[Control::EndOfStream]).unwrap()]).unwrap();
+    let cut = bytes[..bytes.len() / 2].to_vec();
+    assert!(decode_stream(Buffer::from_vec(cut)).is_err());
+    assert!(decode_stream(Buffer::from_vec(vec![0xff; 64])).is_err());
+}
