@@ -29,6 +29,8 @@ enum Command {
     Metrics(cmd::metrics::Args),
     /// Train the quality network, then the denoiser, from a directory of clips.
     Train(cmd::train::Args),
+    /// Validate or show a graph file.
+    Graph(cmd::graph::Args),
     /// Facts about the networks (parameter counts of a preset).
     Model(cmd::model::Args),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -42,6 +44,7 @@ fn main() -> ExitCode {
         Command::Synth(a) => cmd::synth::run(a),
         Command::Metrics(a) => cmd::metrics::run(a),
         Command::Train(a) => cmd::train::run(a),
+        Command::Graph(a) => cmd::graph::run(a),
         Command::Model(a) => cmd::model::run(a),
         Command::Bench(a) => cmd::bench::run(a),
     };

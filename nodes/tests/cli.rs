@@ -289,3 +289,41 @@ fn interrupted_training_resumes_bit_identically() {
     }
     std::fs::remove_dir_all(d).unwrap();
 }
+
+#[test]
+fn graph_check_accepts_the_default_graph_and_names_what_is_wrong() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../graph/infer.yaml");
+    let ok = stablehand(&[
+        "graph",
+        "check",
+        root,
+        "--set",
+        "CLIPS=data/eval",
+        "--shm-bytes",
+        "1073741824",
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let unset = stablehand(&["graph", "check", root]);
+    assert!(!unset.status.success());
+    let err = String::from_utf8_lossy(&unset.stderr);
+    assert!(
+        err.contains("infer.yaml:") && err.contains("CLIPS"),
+        "{err}"
+    );
+    let tight = stablehand(&[
+        "graph",
+        "check",
+        root,
+        "--set",
+        "CLIPS=x",
+        "--shm-bytes",
+        "1024",
+    ]);
+    assert!(
+        !tight.status.success() && String::from_utf8_lossy(&tight.stderr).contains("shared memory")
+    );
+}

@@ -1,6 +1,7 @@
 pub mod bench;
 pub mod bench_model;
 pub mod demo;
+pub mod graph;
 pub mod metrics;
 pub mod model;
 pub mod synth;

@@ -1,0 +1,597 @@
+//! Graph file model, loading and validation.
+//!
+//! ```yaml
+//! graph: infer
+//! hosts: { capture: {zenoh: "tcp/10.0.0.2:7447"} }   # optional; nodes default to `local`
+//! nodes:
+//!   - id: ingest
+//!     kind: ingest                    # built-in node (`stablehand node ingest`) …
+//!     args: ["--clips", "${CLIPS}"]
+//!     outputs: { obs: {schema: observations, max_bytes: 2MiB, history: 1} }
+//!   - id: world
+//!     exec: /usr/local/bin/my-world   # … or any executable
+//!     host: capture
+//!     inputs: { obs: {from: ingest/obs, queue: 4, policy: lossless, timeout_ms: 500} }
+//!     outputs: { world: {schema: world_observations, max_bytes: 256KiB} }
+//! record: { path: "runs/${RUN_ID}.mcap", topics: [ingest/obs] }
+//! ```
+//!
+//! Rules: ids are unique, non-empty and contain no `/`; every input names a declared
+//! `node/output`; an input that states a schema must match its producer's; nodes run on declared
+//! hosts; an edge between nodes of one host is carried by iceoryx2 shared memory, otherwise by
+//! Zenoh under the key `sh/{graph}/{node}/{output}`; the shared memory a host needs (per output
+//! ≈ max_bytes × (subscribers × (queue + 1) + history + 1)) must fit its budget. `${NAME}` is
+//! replaced from `--set NAME=value`; an unset name is an error.
+
+use serde::Deserialize;
+use stablehand_schemas::Stream;
+use std::collections::{BTreeMap, HashMap};
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum GraphError {
+    /// `file:line: node 'id': message` (line and node when known).
+    #[error("{file}{}: {}{why}", .line.map(|l| format!(":{l}")).unwrap_or_default(), .node.as_ref().map(|n| format!("node '{n}': ")).unwrap_or_default())]
+    Invalid {
+        file: String,
+        line: Option<usize>,
+        node: Option<String>,
+        why: String,
+    },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGraph {
+    graph: String,
+    #[serde(default)]
+    hosts: BTreeMap<String, RawHost>,
+    nodes: Vec<RawNode>,
+    #[serde(default)]
+    record: Option<RawRecord>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHost {
+    zenoh: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNode {
+    id: String,
+    kind: Option<String>,
+    exec: Option<String>,
+    #[serde(default)]
+    args: Vec<String>,
+    #[serde(default)]
+    env: BTreeMap<String, String>,
+    host: Option<String>,
+    #[serde(default)]
+    restart: Restart,
+    #[serde(default)]
+    outputs: BTreeMap<String, RawOutput>,
+    #[serde(default)]
+    inputs: BTreeMap<String, RawInput>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawOutput {
+    schema: String,
+    max_bytes: ByteSize,
+    #[serde(default)]
+    history: usize,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum RawInput {
+    Short(String),
+    Long(RawInputLong),
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawInputLong {
+    from: String,
+    #[serde(default = "default_queue")]
+    queue: usize,
+    #[serde(default)]
+    policy: Policy,
+    timeout_ms: Option<u64>,
+    schema: Option<String>,
+}
+
+fn default_queue() -> usize {
+    2
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRecord {
+    path: String,
+    topics: Vec<String>,
+}
+
+/// What a supervisor does when a node exits with an error.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    #[default]
+    Never,
+    OnFailure,
+    Always,
+}
+
+/// Lossy edges drop the oldest message when the queue is full (and count drops); lossless edges
+/// apply backpressure and never drop.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Policy {
+    #[default]
+    Lossy,
+    Lossless,
+}
+
+/// A size such as `2MiB`, `256KiB`, `64kB`, `4MB` or a plain byte count.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ByteSize(pub u64);
+
+impl<'de> Deserialize<'de> for ByteSize {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum V {
+            N(u64),
+            S(String),
+        }
+        match V::deserialize(d)? {
+            V::N(n) => Ok(ByteSize(n)),
+            V::S(s) => parse_size(&s).map(ByteSize).ok_or_else(|| {
+                serde::de::Error::custom(format!("invalid size '{s}' (e.g. 2MiB, 256KiB, 4096)"))
+            }),
+        }
+    }
+}
+
+fn parse_size(s: &str) -> Option<u64> {
+    let s = s.trim();
+    let split = s.find(|c: char| !c.is_ascii_digit()).unwrap_or(s.len());
+    let (num, unit) = s.split_at(split);
+    let n: u64 = num.parse().ok()?;
+    let mul = match unit.trim() {
+        "" | "B" => 1,
+        "kB" | "KB" => 1000,
+        "KiB" => 1 << 10,
+        "MB" => 1_000_000,
+        "MiB" => 1 << 20,
+        "GB" => 1_000_000_000,
+        "GiB" => 1 << 30,
+        _ => return None,
+    };
+    n.checked_mul(mul)
+}
+
+/// How an edge is carried.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Transport {
+    /// iceoryx2 publish–subscribe on one host; the service name.
+    Iceoryx2 { service: String },
+    /// Zenoh between hosts; the key expression.
+    Zenoh { key: String },
+}
+
+/// A node's output.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Output {
+    pub name: String,
+    pub schema: Stream,
+    pub max_bytes: u64,
+    pub history: usize,
+}
+
+/// A node's input.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Input {
+    pub name: String,
+    pub from_node: String,
+    pub from_output: String,
+    pub queue: usize,
+    pub policy: Policy,
+    pub timeout_ms: Option<u64>,
+}
+
+/// How a node is started.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Program {
+    /// `stablehand node <kind>`.
+    BuiltIn(String),
+    Exec(String),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Node {
+    pub id: String,
+    pub program: Program,
+    pub args: Vec<String>,
+    pub env: BTreeMap<String, String>,
+    pub host: String,
+    pub restart: Restart,
+    pub outputs: Vec<Output>,
+    pub inputs: Vec<Input>,
+}
+
+/// One producer → consumer connection.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Edge {
+    pub from_node: String,
+    pub output: String,
+    pub to_node: String,
+    pub input: String,
+    pub transport: Transport,
+    pub policy: Policy,
+    pub queue: usize,
+}
+
+/// A validated graph.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Graph {
+    pub name: String,
+    /// Host name → Zenoh endpoint (`local` has none).
+    pub hosts: BTreeMap<String, Option<String>>,
+    pub nodes: Vec<Node>,
+    pub edges: Vec<Edge>,
+    pub record: Option<(String, Vec<String>)>,
+}
+
+/// The host nodes run on when they name none.
+pub const LOCAL_HOST: &str = "local";
+
+impl Graph {
+    /// Shared memory each host needs for the iceoryx2 services of its outputs, bytes.
+    pub fn shm_budget(&self) -> BTreeMap<String, u64> {
+        let mut out: BTreeMap<String, u64> = BTreeMap::new();
+        for n in &self.nodes {
+            for o in &n.outputs {
+                let local: Vec<&Edge> = self
+                    .edges
+                    .iter()
+                    .filter(|e| {
+                        e.from_node == n.id
+                            && e.output == o.name
+                            && matches!(e.transport, Transport::Iceoryx2 { .. })
+                    })
+                    .collect();
+                let slots: u64 =
+                    local.iter().map(|e| e.queue as u64 + 1).sum::<u64>() + o.history as u64 + 1;
+                *out.entry(n.host.clone()).or_default() += o.max_bytes * slots;
+            }
+        }
+        out
+    }
+}
+
+/// Replace `${NAME}` from `vars`; an unset name is an error naming it and its line.
+fn substitute(
+    text: &str,
+    vars: &HashMap<String, String>,
+    file: &str,
+) -> Result<String, GraphError> {
+    let mut out = String::with_capacity(text.len());
+    for (i, line) in text.lines().enumerate() {
+        let mut rest = line;
+        while let Some(start) = rest.find("${") {
+            out.push_str(&rest[..start]);
+            let Some(end) = rest[start..].find('}') else {
+                return Err(GraphError::Invalid {
+                    file: file.into(),
+                    line: Some(i + 1),
+                    node: None,
+                    why: "unterminated ${…}".into(),
+                });
+            };
+            let name = &rest[start + 2..start + end];
+            match vars.get(name) {
+                Some(v) => out.push_str(v),
+                None => {
+                    return Err(GraphError::Invalid {
+                        file: file.into(),
+                        line: Some(i + 1),
+                        node: None,
+                        why: format!("variable ${{{name}}} is not set (pass --set {name}=VALUE)"),
+                    });
+                }
+            }
+            rest = &rest[start + end + 1..];
+        }
+        out.push_str(rest);
+        out.push('\n');
+    }
+    Ok(out)
+}
+
+/// Parse and validate a graph file. `shm_limit`: bytes of shared memory available per host
+/// (`None` skips the check).
+pub fn load(
+    text: &str,
+    file: &str,
+    vars: &HashMap<String, String>,
+    shm_limit: Option<u64>,
+) -> Result<Graph, GraphError> {
+    let text = substitute(text, vars, file)?;
+    let raw: RawGraph = serde_yaml::from_str(&text).map_err(|e| GraphError::Invalid {
+        file: file.into(),
+        line: e.location().map(|l| l.line()),
+        node: None,
+        why: e
+            .to_string()
+            .split(" at line")
+            .next()
+            .unwrap_or_default()
+            .to_string(),
+    })?;
+    let line_of = |id: &str| {
+        text.lines()
+            .position(|l| {
+                let t = l.trim_start().trim_start_matches("- ").trim_start();
+                t.strip_prefix("id:")
+                    .is_some_and(|v| v.trim().trim_matches(|c| c == '"' || c == '\'') == id)
+            })
+            .map(|i| i + 1)
+    };
+    let fail = |node: Option<&str>, why: String| GraphError::Invalid {
+        file: file.into(),
+        line: node.and_then(line_of),
+        node: node.map(str::to_string),
+        why,
+    };
+
+    if raw.graph.is_empty() || raw.graph.contains('/') {
+        return Err(fail(
+            None,
+            format!(
+                "graph name '{}' must be non-empty and contain no '/'",
+                raw.graph
+            ),
+        ));
+    }
+    let mut hosts: BTreeMap<String, Option<String>> = raw
+        .hosts
+        .into_iter()
+        .map(|(k, v)| (k, Some(v.zenoh)))
+        .collect();
+    hosts.entry(LOCAL_HOST.to_string()).or_insert(None);
+
+    let mut nodes = Vec::new();
+    let mut seen = HashMap::new();
+    for n in &raw.nodes {
+        let id = n.id.as_str();
+        if id.is_empty() || id.contains('/') {
+            return Err(fail(
+                Some(id),
+                "ids must be non-empty and contain no '/'".into(),
+            ));
+        }
+        if seen.insert(id, ()).is_some() {
+            return Err(fail(Some(id), "duplicate node id".into()));
+        }
+        let program =
+            match (&n.kind, &n.exec) {
+                (Some(k), None) => Program::BuiltIn(k.clone()),
+                (None, Some(e)) => Program::Exec(e.clone()),
+                _ => return Err(fail(
+                    Some(id),
+                    "exactly one of `kind` (built-in node) or `exec` (any executable) is required"
+                        .into(),
+                )),
+            };
+        let host = n.host.clone().unwrap_or_else(|| LOCAL_HOST.to_string());
+        if !hosts.contains_key(&host) {
+            return Err(fail(
+                Some(id),
+                format!(
+                    "unknown host '{host}' (declared: {})",
+                    hosts.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            ));
+        }
+        let mut outputs = Vec::new();
+        for (name, o) in &n.outputs {
+            let schema = Stream::ALL
+                .into_iter()
+                .find(|s| s.name() == o.schema)
+                .ok_or_else(|| {
+                    fail(
+                        Some(id),
+                        format!(
+                            "output '{name}': unknown schema '{}' (known: {})",
+                            o.schema,
+                            schema_names()
+                        ),
+                    )
+                })?;
+            if o.max_bytes.0 == 0 {
+                return Err(fail(
+                    Some(id),
+                    format!("output '{name}': max_bytes must be > 0"),
+                ));
+            }
+            outputs.push(Output {
+                name: name.clone(),
+                schema,
+                max_bytes: o.max_bytes.0,
+                history: o.history,
+            });
+        }
+        let mut inputs = Vec::new();
+        for (name, i) in &n.inputs {
+            let (from, queue, policy, timeout_ms) = match i {
+                RawInput::Short(f) => (f.clone(), default_queue(), Policy::default(), None),
+                RawInput::Long(l) => (l.from.clone(), l.queue, l.policy, l.timeout_ms),
+            };
+            let Some((fn_, fo)) = from
+                .split_once('/')
+                .filter(|(a, b)| !a.is_empty() && !b.is_empty() && !b.contains('/'))
+            else {
+                return Err(fail(
+                    Some(id),
+                    format!("input '{name}': `from: {from}` must be `node/output`"),
+                ));
+            };
+            if queue == 0 {
+                return Err(fail(Some(id), format!("input '{name}': queue must be ≥ 1")));
+            }
+            inputs.push(Input {
+                name: name.clone(),
+                from_node: fn_.into(),
+                from_output: fo.into(),
+                queue,
+                policy,
+                timeout_ms,
+            });
+        }
+        nodes.push(Node {
+            id: id.into(),
+            program,
+            args: n.args.clone(),
+            env: n.env.clone(),
+            host,
+            restart: n.restart,
+            outputs,
+            inputs,
+        });
+    }
+
+    let mut edges = Vec::new();
+    for (raw_node, node) in raw.nodes.iter().zip(&nodes) {
+        for input in &node.inputs {
+            let producer = nodes
+                .iter()
+                .find(|p| p.id == input.from_node)
+                .ok_or_else(|| {
+                    fail(
+                        Some(&node.id),
+                        format!("input '{}': no node '{}'", input.name, input.from_node),
+                    )
+                })?;
+            let output = producer
+                .outputs
+                .iter()
+                .find(|o| o.name == input.from_output)
+                .ok_or_else(|| {
+                    fail(
+                        Some(&node.id),
+                        format!(
+                            "input '{}': node '{}' has no output '{}' (it has: {})",
+                            input.name,
+                            producer.id,
+                            input.from_output,
+                            producer
+                                .outputs
+                                .iter()
+                                .map(|o| o.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    )
+                })?;
+            if let Some(RawInput::Long(RawInputLong {
+                schema: Some(s), ..
+            })) = raw_node.inputs.get(&input.name)
+                && s != output.schema.name()
+            {
+                return Err(fail(
+                    Some(&node.id),
+                    format!(
+                        "input '{}' expects schema '{s}' but {}/{} produces '{}'",
+                        input.name,
+                        producer.id,
+                        output.name,
+                        output.schema.name()
+                    ),
+                ));
+            }
+            let transport = if producer.host == node.host {
+                Transport::Iceoryx2 {
+                    service: format!("sh/{}/{}/{}", raw.graph, producer.id, output.name),
+                }
+            } else {
+                Transport::Zenoh {
+                    key: format!("sh/{}/{}/{}", raw.graph, producer.id, output.name),
+                }
+            };
+            edges.push(Edge {
+                from_node: producer.id.clone(),
+                output: output.name.clone(),
+                to_node: node.id.clone(),
+                input: input.name.clone(),
+                transport,
+                policy: input.policy,
+                queue: input.queue,
+            });
+        }
+    }
+
+    let record = match raw.record {
+        Some(r) => {
+            for t in &r.topics {
+                let ok = t.split_once('/').is_some_and(|(n, o)| {
+                    nodes
+                        .iter()
+                        .any(|x| x.id == n && x.outputs.iter().any(|y| y.name == o))
+                });
+                if !ok {
+                    return Err(fail(
+                        None,
+                        format!("record: topic '{t}' is not a declared node/output"),
+                    ));
+                }
+            }
+            Some((r.path, r.topics))
+        }
+        None => None,
+    };
+    let graph = Graph {
+        name: raw.graph,
+        hosts,
+        nodes,
+        edges,
+        record,
+    };
+    if let Some(limit) = shm_limit {
+        for (host, need) in graph.shm_budget() {
+            if need > limit {
+                return Err(fail(
+                    None,
+                    format!(
+                        "host '{host}' needs {need} bytes of shared memory for its outputs, more than the {limit} available (/dev/shm); lower max_bytes or queue depths"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(graph)
+}
+
+fn schema_names() -> String {
+    Stream::ALL
+        .iter()
+        .map(|s| s.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes() {
+        assert_eq!(parse_size("2MiB"), Some(2 << 20));
+        assert_eq!(parse_size("256KiB"), Some(256 << 10));
+        assert_eq!(parse_size("4096"), Some(4096));
+        assert_eq!(parse_size("5 MB"), Some(5_000_000));
+        assert_eq!(parse_size("2 parsecs"), None);
+    }
+}

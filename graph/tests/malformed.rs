@@ -1,0 +1,166 @@
+//! Graph files: the default one loads; each kind of mistake gives one clear error that names
+//! the file and, where it applies, the line and the node.
+
+use stablehand_graph::{GraphError, Transport, load};
+use std::collections::HashMap;
+
+const GOOD: &str = r#"
+graph: t
+hosts: { gpu: {zenoh: "tcp/10.0.0.3:7447"} }
+nodes:
+  - id: ingest
+    kind: ingest
+    outputs:
+      obs: { schema: observations, max_bytes: 1MiB, history: 1 }
+  - id: world
+    exec: /bin/true
+    inputs:
+      obs: { from: ingest/obs, queue: 3, policy: lossless, schema: observations }
+    outputs:
+      world: { schema: world_observations, max_bytes: 64KiB }
+  - id: quality
+    kind: quality
+    host: gpu
+    inputs:
+      world: world/world
+    outputs:
+      q: { schema: quality, max_bytes: 4KiB }
+"#;
+
+fn vars() -> HashMap<String, String> {
+    HashMap::new()
+}
+
+#[test]
+fn a_good_graph_loads_with_transports_and_budget() {
+    let g = load(GOOD, "good.yaml", &vars(), Some(1 << 30)).unwrap();
+    assert_eq!(g.nodes.len(), 3);
+    let local = g.edges.iter().find(|e| e.to_node == "world").unwrap();
+    assert_eq!(
+        local.transport,
+        Transport::Iceoryx2 {
+            service: "sh/t/ingest/obs".into()
+        }
+    );
+    let remote = g.edges.iter().find(|e| e.to_node == "quality").unwrap();
+    assert_eq!(
+        remote.transport,
+        Transport::Zenoh {
+            key: "sh/t/world/world".into()
+        }
+    );
+    // ingest/obs: 1 MiB × ((queue 3 + 1) + history 1 + one loan); world/world has no local
+    // subscriber and no history: one loan of 64 KiB.
+    assert_eq!(g.shm_budget()["local"], (1 << 20) * 6 + (64 << 10));
+}
+
+#[test]
+fn the_default_graph_file_is_valid() {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/infer.yaml")).unwrap();
+    let v = HashMap::from([("CLIPS".to_string(), "data/eval".to_string())]);
+    let g = load(&text, "infer.yaml", &v, None).unwrap();
+    assert_eq!(g.nodes.len(), 6);
+    assert!(
+        g.edges
+            .iter()
+            .all(|e| matches!(e.transport, Transport::Iceoryx2 { .. }))
+    );
+}
+
+fn err(text: &str) -> (String, GraphError) {
+    let e = load(text, "bad.yaml", &vars(), Some(64 << 20)).unwrap_err();
+    (e.to_string(), e)
+}
+
+#[test]
+fn each_mistake_gives_one_clear_error() {
+    let cases: Vec<(String, Vec<&str>)> = vec![
+        (
+            GOOD.replace("    kind: quality\n", "    kind: quality\n  oops: [\n"),
+            vec!["bad.yaml:"],
+        ),
+        (
+            GOOD.replace("history: 1", "histroy: 1"),
+            vec!["bad.yaml:", "histroy"],
+        ),
+        (
+            GOOD.replace("id: world", "id: ingest"),
+            vec!["node 'ingest'", "duplicate"],
+        ),
+        (
+            GOOD.replace("id: quality", "id: qual/ity"),
+            vec!["qual/ity", "no '/'"],
+        ),
+        (
+            GOOD.replace("from: ingest/obs", "from: ingest"),
+            vec!["node 'world'", "node/output"],
+        ),
+        (
+            GOOD.replace("from: ingest/obs", "from: nowhere/obs"),
+            vec!["node 'world'", "no node 'nowhere'"],
+        ),
+        (
+            GOOD.replace("from: ingest/obs", "from: ingest/frames"),
+            vec!["node 'world'", "no output 'frames'", "obs"],
+        ),
+        (
+            GOOD.replace("    exec: /bin/true\n", ""),
+            vec!["node 'world'", "exactly one of"],
+        ),
+        (
+            GOOD.replace("host: gpu", "host: tpu"),
+            vec!["node 'quality'", "unknown host 'tpu'"],
+        ),
+        (
+            GOOD.replace("schema: quality,", "schema: qualty,"),
+            vec!["node 'quality'", "unknown schema 'qualty'"],
+        ),
+        (
+            GOOD.replace(
+                "policy: lossless, schema: observations",
+                "policy: lossless, schema: motion",
+            ),
+            vec!["node 'world'", "expects schema 'motion'"],
+        ),
+        (
+            GOOD.replace("max_bytes: 4KiB", "max_bytes: 4 furlongs"),
+            vec!["bad.yaml:", "invalid size"],
+        ),
+        (
+            GOOD.replace("max_bytes: 1MiB", "max_bytes: 1GiB"),
+            vec!["host 'local'", "shared memory"],
+        ),
+        (
+            format!("{GOOD}record: {{ path: x.mcap, topics: [ingest/nope] }}\n"),
+            vec!["record", "ingest/nope"],
+        ),
+        (
+            GOOD.replace("kind: ingest", "kind: ${SOURCE}"),
+            vec!["bad.yaml:6", "SOURCE", "--set"],
+        ),
+        (
+            GOOD.replace("queue: 3", "queue: 0"),
+            vec!["node 'world'", "queue"],
+        ),
+    ];
+    assert!(cases.len() >= 10);
+    for (text, needles) in cases {
+        let (msg, _) = err(&text);
+        assert_eq!(msg.lines().count(), 1, "one line: {msg}");
+        for n in needles {
+            assert!(msg.contains(n), "expected '{n}' in: {msg}");
+        }
+    }
+}
+
+#[test]
+fn semantic_errors_point_at_the_node_line() {
+    let text = GOOD.replace("host: gpu", "host: tpu");
+    let GraphError::Invalid { line, .. } = load(&text, "bad.yaml", &vars(), None).unwrap_err();
+    let expected = text
+        .lines()
+        .position(|l| l.contains("id: quality"))
+        .unwrap()
+        + 1;
+    assert_eq!(line, Some(expected));
+}

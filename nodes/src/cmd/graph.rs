@@ -1,0 +1,117 @@
+//! `stablehand graph check|show FILE`: validate a graph file and show what it would run.
+
+use anyhow::{Context, Result};
+use stablehand_graph::{Transport, load};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub what: What,
+}
+
+#[derive(clap::Subcommand)]
+pub enum What {
+    /// Validate; exit non-zero with one line naming the file, line and node on error.
+    Check(File),
+    /// Nodes, edges with their transports, and the shared memory each host needs.
+    Show(File),
+}
+
+#[derive(clap::Args)]
+pub struct File {
+    pub file: PathBuf,
+    /// Replace ${KEY} in the file.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Shared memory available per host in bytes (default: the size of /dev/shm, when known).
+    #[arg(long)]
+    pub shm_bytes: Option<u64>,
+}
+
+/// Size of /dev/shm from `df`-free sources: the tmpfs mount options in /proc/mounts.
+fn dev_shm_bytes() -> Option<u64> {
+    let mounts = std::fs::read_to_string("/proc/mounts").ok()?;
+    let line = mounts
+        .lines()
+        .find(|l| l.split_whitespace().nth(1) == Some("/dev/shm"))?;
+    let opts = line.split_whitespace().nth(3)?;
+    let size = opts.split(',').find_map(|o| o.strip_prefix("size="))?;
+    let (n, unit) = size.split_at(
+        size.find(|c: char| !c.is_ascii_digit())
+            .unwrap_or(size.len()),
+    );
+    let mul = match unit {
+        "k" => 1 << 10,
+        "m" => 1 << 20,
+        "g" => 1 << 30,
+        _ => 1,
+    };
+    n.parse::<u64>().ok().map(|v| v * mul)
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let (f, show) = match a.what {
+        What::Check(f) => (f, false),
+        What::Show(f) => (f, true),
+    };
+    let text = std::fs::read_to_string(&f.file)
+        .with_context(|| format!("reading {}", f.file.display()))?;
+    let vars: HashMap<String, String> = f
+        .set
+        .iter()
+        .map(|kv| {
+            kv.split_once('=')
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .with_context(|| format!("--set {kv}: expected KEY=VALUE"))
+        })
+        .collect::<Result<_>>()?;
+    let g = load(
+        &text,
+        &f.file.display().to_string(),
+        &vars,
+        f.shm_bytes.or_else(dev_shm_bytes),
+    )?;
+    if !show {
+        println!(
+            "{}: ok ({} nodes, {} edges)",
+            f.file.display(),
+            g.nodes.len(),
+            g.edges.len()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!("graph {}", g.name);
+    for n in &g.nodes {
+        let outs: Vec<String> = n
+            .outputs
+            .iter()
+            .map(|o| format!("{} [{}, ≤{} B]", o.name, o.schema.name(), o.max_bytes))
+            .collect();
+        println!(
+            "  node {:<10} host {:<8} outputs: {}",
+            n.id,
+            n.host,
+            outs.join(", ")
+        );
+    }
+    for e in &g.edges {
+        let t = match &e.transport {
+            Transport::Iceoryx2 { service } => format!("iceoryx2 {service}"),
+            Transport::Zenoh { key } => format!("zenoh {key}"),
+        };
+        println!(
+            "  edge {}/{} -> {}.{}  {:?} queue {}  via {t}",
+            e.from_node, e.output, e.to_node, e.input, e.policy, e.queue
+        );
+    }
+    for (host, bytes) in g.shm_budget() {
+        println!(
+            "  shared memory on {host}: {:.1} MiB",
+            bytes as f64 / (1 << 20) as f64
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
