@@ -60,6 +60,13 @@ pub fn fixed<const N: usize>(rows: &[Option<[f32; N]>]) -> Result<ArrayRef, Sche
     )?))
 }
 
+/// FixedSizeList<Float32, N> without nulls.
+pub fn fixed_all<const N: usize>(
+    rows: impl IntoIterator<Item = [f32; N]>,
+) -> Result<ArrayRef, SchemaError> {
+    fixed(&rows.into_iter().map(Some).collect::<Vec<_>>())
+}
+
 /// List<Float32> of any width per row; `None` rows are null.
 pub fn var(rows: &[Option<Vec<f32>>]) -> Result<ArrayRef, SchemaError> {
     let offsets = OffsetBuffer::from_lengths(rows.iter().map(|r| r.as_ref().map_or(0, Vec::len)));
@@ -196,6 +203,22 @@ impl<'a> Reader<'a> {
                 })
             })
             .collect())
+    }
+
+    /// FixedSizeList<Float32, N> rows that must be present and finite.
+    pub fn required_finite<const N: usize>(
+        &self,
+        name: &str,
+    ) -> Result<Vec<[f32; N]>, SchemaError> {
+        self.fixed::<N>(name)?
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| {
+                let v = v.ok_or_else(|| self.err(name, Some(i), "null".into()))?;
+                self.finite(name, i, &v)?;
+                Ok(v)
+            })
+            .collect()
     }
 
     /// List<Float32> rows of any width.

@@ -59,11 +59,8 @@ impl Rows for Observation {
             cols.push(columns::f32s(
                 rows.iter().map(|r| r.hands[h].confidence).collect(),
             ));
-            cols.push(columns::fixed(
-                &rows
-                    .iter()
-                    .map(|r| Some(r.hands[h].pose_cam))
-                    .collect::<Vec<_>>(),
+            cols.push(columns::fixed_all(
+                rows.iter().map(|r| r.hands[h].pose_cam),
             )?);
             cols.push(columns::var(
                 &rows
@@ -72,9 +69,7 @@ impl Rows for Observation {
                     .collect::<Vec<_>>(),
             )?);
         }
-        cols.push(columns::fixed(
-            &rows.iter().map(|r| Some(r.camera_pose)).collect::<Vec<_>>(),
-        )?);
+        cols.push(columns::fixed_all(rows.iter().map(|r| r.camera_pose))?);
         cols.push(columns::var(
             &rows
                 .iter()
@@ -132,15 +127,12 @@ impl Rows for Observation {
                 .collect()
         };
         let (left, right) = (hand("left")?, hand("right")?);
-        let cam = r.fixed::<9>("camera_pose")?;
+        let cam = r.required_finite::<9>("camera_pose")?;
         let scene = r.var("scene_token")?;
         let gt = r.fixed::<108>("gt_state")?;
         let (gl, gr) = (r.bools("gt_left_valid")?, r.bools("gt_right_valid")?);
         (0..r.rows())
             .map(|i| {
-                let camera_pose =
-                    cam[i].ok_or_else(|| r.err("camera_pose", Some(i), "null".into()))?;
-                r.finite("camera_pose", i, &camera_pose)?;
                 if let Some(g) = &gt[i] {
                     r.finite("gt_state", i, g)?;
                 }
@@ -149,7 +141,7 @@ impl Rows for Observation {
                     frame: frame[i],
                     timestamp_ns: ts[i],
                     hands: [left[i].clone(), right[i].clone()],
-                    camera_pose,
+                    camera_pose: cam[i],
                     scene_token: scene[i].clone(),
                     gt_state: gt[i],
                     gt_valid: gl[i].zip(gr[i]).map(|(a, b)| [a, b]),
@@ -179,10 +171,10 @@ impl Rows for WorldObservation {
             vec![
                 columns::strings(rows.iter().map(|r| &r.clip_id)),
                 columns::u32s(rows.iter().map(|r| r.frame).collect()),
-                columns::fixed(&rows.iter().map(|r| Some(r.y_bar)).collect::<Vec<_>>())?,
+                columns::fixed_all(rows.iter().map(|r| r.y_bar))?,
                 columns::bools(rows.iter().map(|r| r.detected[0]).collect()),
                 columns::bools(rows.iter().map(|r| r.detected[1]).collect()),
-                columns::fixed(&rows.iter().map(|r| Some(r.camera_pose)).collect::<Vec<_>>())?,
+                columns::fixed_all(rows.iter().map(|r| r.camera_pose))?,
                 columns::fixed(&rows.iter().map(|r| r.gt_state).collect::<Vec<_>>())?,
             ],
         )
@@ -192,24 +184,19 @@ impl Rows for WorldObservation {
         let r = Reader::new(b, Self::STREAM)?;
         let (clip, frame) = (r.required_strings("clip_id")?, r.u32s("frame")?);
         let (y, cam, gt) = (
-            r.fixed::<108>("y_bar")?,
-            r.fixed::<9>("camera_pose")?,
+            r.required_finite::<108>("y_bar")?,
+            r.required_finite::<9>("camera_pose")?,
             r.fixed::<108>("gt_state")?,
         );
         let (dl, dr) = (r.bools("left_detected")?, r.bools("right_detected")?);
         (0..r.rows())
             .map(|i| {
-                let y_bar = y[i].ok_or_else(|| r.err("y_bar", Some(i), "null".into()))?;
-                r.finite("y_bar", i, &y_bar)?;
-                let camera_pose =
-                    cam[i].ok_or_else(|| r.err("camera_pose", Some(i), "null".into()))?;
-                r.finite("camera_pose", i, &camera_pose)?;
                 Ok(WorldObservation {
                     clip_id: clip[i].clone(),
                     frame: frame[i],
-                    y_bar,
+                    y_bar: y[i],
                     detected: [dl[i].unwrap_or(false), dr[i].unwrap_or(false)],
-                    camera_pose,
+                    camera_pose: cam[i],
                     gt_state: gt[i],
                 })
             })
@@ -235,8 +222,8 @@ impl Rows for QualityRow {
             vec![
                 columns::strings(rows.iter().map(|r| &r.clip_id)),
                 columns::u32s(rows.iter().map(|r| r.frame).collect()),
-                columns::fixed(&rows.iter().map(|r| Some(r.error_mm)).collect::<Vec<_>>())?,
-                columns::fixed(&rows.iter().map(|r| Some(r.quality)).collect::<Vec<_>>())?,
+                columns::fixed_all(rows.iter().map(|r| r.error_mm))?,
+                columns::fixed_all(rows.iter().map(|r| r.quality))?,
             ],
         )
     }
@@ -295,8 +282,8 @@ impl Rows for MotionRow {
                 columns::strings(rows.iter().map(|r| &r.clip_id)),
                 columns::u32s(rows.iter().map(|r| r.frame).collect()),
                 columns::strings(rows.iter().map(|r| &r.method)),
-                columns::fixed(&rows.iter().map(|r| Some(r.state)).collect::<Vec<_>>())?,
-                columns::fixed(&rows.iter().map(|r| Some(r.joints)).collect::<Vec<_>>())?,
+                columns::fixed_all(rows.iter().map(|r| r.state))?,
+                columns::fixed_all(rows.iter().map(|r| r.joints))?,
             ],
         )
     }
@@ -308,19 +295,18 @@ impl Rows for MotionRow {
             r.u32s("frame")?,
             r.required_strings("method")?,
         );
-        let (s, j) = (r.fixed::<108>("state")?, r.fixed::<96>("joints")?);
+        let (s, j) = (
+            r.required_finite::<108>("state")?,
+            r.required_finite::<96>("joints")?,
+        );
         (0..r.rows())
             .map(|i| {
-                let state = s[i].ok_or_else(|| r.err("state", Some(i), "null".into()))?;
-                r.finite("state", i, &state)?;
-                let joints = j[i].ok_or_else(|| r.err("joints", Some(i), "null".into()))?;
-                r.finite("joints", i, &joints)?;
                 Ok(MotionRow {
                     clip_id: clip[i].clone(),
                     frame: frame[i],
                     method: method[i].clone(),
-                    state,
-                    joints,
+                    state: s[i],
+                    joints: j[i],
                 })
             })
             .collect()
