@@ -2,6 +2,7 @@
 //! nodes, their outputs and inputs, where each runs, and how each edge is carried — with a
 //! loader that validates everything and points at the offending line and node.
 
+pub mod launch;
 pub mod spec;
 
 pub use spec::{Edge, Graph, GraphError, Transport, load};

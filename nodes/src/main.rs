@@ -29,6 +29,15 @@ enum Command {
     Metrics(cmd::metrics::Args),
     /// Train the quality network, then the denoiser, from a directory of clips.
     Train(cmd::train::Args),
+    /// Run a graph: every node its own supervised process.
+    Run(cmd::run::Args),
+    /// Run a built-in node (started by `stablehand run`).
+    Node {
+        /// ingest, world, quality, sampler, metrics, parquet, record, train.
+        kind: String,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Validate or show a graph file.
     Graph(cmd::graph::Args),
     /// Facts about the networks (parameter counts of a preset).
@@ -45,6 +54,10 @@ fn main() -> ExitCode {
         Command::Metrics(a) => cmd::metrics::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Graph(a) => cmd::graph::run(a),
+        Command::Run(a) => cmd::run::run(a),
+        Command::Node { kind, .. } => Err(anyhow::anyhow!(
+            "built-in node '{kind}' is not implemented yet (the pipeline nodes are the next step); use an `exec:` node"
+        )),
         Command::Model(a) => cmd::model::run(a),
         Command::Bench(a) => cmd::bench::run(a),
     };

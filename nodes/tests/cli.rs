@@ -327,3 +327,74 @@ fn graph_check_accepts_the_default_graph_and_names_what_is_wrong() {
         !tight.status.success() && String::from_utf8_lossy(&tight.stderr).contains("shared memory")
     );
 }
+
+fn alive(pid: i32) -> bool {
+    // A zombie still answers kill(0); check /proc for a live, non-zombie process.
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
+}
+
+fn wait_for_pid(path: &std::path::Path) -> i32 {
+    for _ in 0..400 {
+        if let Ok(s) = std::fs::read_to_string(path)
+            && let Ok(p) = s.trim().parse()
+        {
+            return p;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    panic!("node never wrote {}", path.display());
+}
+
+fn sleeper_graph(d: &std::path::Path) -> PathBuf {
+    let g = d.join("g.yaml");
+    std::fs::write(
+        &g,
+        format!("graph: s\nnodes:\n  - id: sleeper\n    exec: /bin/sh\n    args: [\"-c\", \"echo $$ > {}/pid; exec sleep 60\"]\n", d.display()),
+    )
+    .unwrap();
+    g
+}
+
+#[test]
+fn ctrl_c_stops_the_graph_without_orphans() {
+    let d = scratch("sigint");
+    let g = sleeper_graph(&d);
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["run", g.to_str().unwrap()])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = wait_for_pid(&d.join("pid"));
+    assert!(alive(pid));
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
+    let status = launcher.wait().unwrap();
+    assert!(!status.success(), "an interrupted run exits non-zero");
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    assert!(!alive(pid), "node {pid} survived Ctrl-C");
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn nodes_die_with_a_killed_launcher() {
+    let d = scratch("kill-launcher");
+    let g = sleeper_graph(&d);
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["run", g.to_str().unwrap()])
+        .spawn()
+        .unwrap();
+    let pid = wait_for_pid(&d.join("pid"));
+    launcher.kill().unwrap(); // SIGKILL: no chance to clean up
+    launcher.wait().unwrap();
+    for _ in 0..100 {
+        if !alive(pid) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(
+        !alive(pid),
+        "node {pid} was orphaned by a SIGKILLed launcher"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}

@@ -4,6 +4,7 @@ pub mod demo;
 pub mod graph;
 pub mod metrics;
 pub mod model;
+pub mod run;
 pub mod synth;
 pub mod train;
 pub mod weights;

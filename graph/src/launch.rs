@@ -1,0 +1,233 @@
+//! The launcher/supervisor behind `stablehand run`: every node is its own process in its own
+//! process group, its output is prefixed with its id, failures are restarted per the node's
+//! policy, and Ctrl-C (SIGINT/SIGTERM) or a failed node stops the whole graph with no orphans —
+//! each child also dies with the launcher (`PR_SET_PDEATHSIG`), even when the launcher is
+//! killed with SIGKILL. (The death signal reaches the node's own process; a node that forks
+//! helpers of its own must make them follow it, e.g. with `exec` or its own death signal.)
+
+use crate::spec::{Graph, Node, Program, Restart};
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Restarts allowed per node under `on-failure`/`always` before the graph gives up.
+pub const MAX_RESTARTS: usize = 3;
+/// How long children get to exit after SIGTERM before SIGKILL.
+pub const GRACE: Duration = Duration::from_secs(2);
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    #[error("node '{node}': cannot start {program}: {source}")]
+    Spawn {
+        node: String,
+        program: String,
+        source: std::io::Error,
+    },
+    #[error("node '{node}' failed: {status} (after {restarts} restart(s))")]
+    NodeFailed {
+        node: String,
+        status: String,
+        restarts: usize,
+    },
+    #[error("interrupted: stopped {0} running node(s)")]
+    Interrupted(usize),
+}
+
+/// What happened to each node, in graph order.
+#[derive(Debug, Default)]
+pub struct RunReport {
+    pub restarts: Vec<(String, usize)>,
+}
+
+struct Running<'a> {
+    node: &'a Node,
+    child: Option<Child>,
+    restarts: usize,
+    done: bool,
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => "unknown status".into(),
+    }
+}
+
+/// Forward a child's stream line by line with the node id in front.
+fn prefix(id: String, stream: impl std::io::Read + Send + 'static, to_stderr: bool) {
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines().map_while(Result::ok) {
+            if to_stderr {
+                let _ = writeln!(std::io::stderr().lock(), "[{id}] {line}");
+            } else {
+                let _ = writeln!(std::io::stdout().lock(), "[{id}] {line}");
+            }
+        }
+    });
+}
+
+fn spawn(
+    graph: &Graph,
+    node: &Node,
+    self_exe: &std::path::Path,
+    run_id: &str,
+) -> Result<Child, LaunchError> {
+    let (program, mut args) = match &node.program {
+        Program::BuiltIn(kind) => (
+            self_exe.display().to_string(),
+            vec!["node".to_string(), kind.clone()],
+        ),
+        Program::Exec(path) => (path.clone(), vec![]),
+    };
+    args.extend(node.args.iter().cloned());
+    let mut cmd = Command::new(&program);
+    cmd.args(&args)
+        .envs(&node.env)
+        .env("STABLEHAND_GRAPH", &graph.name)
+        .env("STABLEHAND_NODE_ID", &node.id)
+        .env("STABLEHAND_RUN_ID", run_id)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0);
+    // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn {
+        node: node.id.clone(),
+        program: program.clone(),
+        source,
+    })?;
+    if let Some(out) = child.stdout.take() {
+        prefix(node.id.clone(), out, false);
+    }
+    if let Some(err) = child.stderr.take() {
+        prefix(node.id.clone(), err, true);
+    }
+    Ok(child)
+}
+
+/// SIGTERM every running node's process group, wait up to [`GRACE`], then SIGKILL, and reap.
+fn stop_all(running: &mut [Running]) -> usize {
+    let mut n = 0;
+    for r in running.iter() {
+        if let Some(c) = &r.child {
+            n += 1;
+            // SAFETY: plain syscall on a pid we own; negative pid = the child's process group.
+            unsafe { libc::kill(-(c.id() as i32), libc::SIGTERM) };
+        }
+    }
+    let deadline = Instant::now() + GRACE;
+    for r in running.iter_mut() {
+        if let Some(mut c) = r.child.take() {
+            while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if matches!(c.try_wait(), Ok(None)) {
+                // SAFETY: as above.
+                unsafe { libc::kill(-(c.id() as i32), libc::SIGKILL) };
+            }
+            let _ = c.wait();
+        }
+    }
+    n
+}
+
+/// Run every node of `graph` until all have exited successfully.
+pub fn run(graph: &Graph, run_id: &str) -> Result<RunReport, LaunchError> {
+    STOP.store(false, Ordering::SeqCst);
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+    let self_exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("stablehand"));
+    let mut running: Vec<Running> = Vec::new();
+    for node in &graph.nodes {
+        match spawn(graph, node, &self_exe, run_id) {
+            Ok(child) => running.push(Running {
+                node,
+                child: Some(child),
+                restarts: 0,
+                done: false,
+            }),
+            Err(e) => {
+                stop_all(&mut running);
+                return Err(e);
+            }
+        }
+    }
+    loop {
+        if STOP.load(Ordering::SeqCst) {
+            return Err(LaunchError::Interrupted(stop_all(&mut running)));
+        }
+        let mut failure = None;
+        for r in running.iter_mut().filter(|r| !r.done) {
+            let Some(child) = r.child.as_mut() else {
+                continue;
+            };
+            let Ok(Some(status)) = child.try_wait() else {
+                continue;
+            };
+            r.child = None;
+            if status.success() {
+                r.done = true;
+                continue;
+            }
+            let may_restart = matches!(r.node.restart, Restart::OnFailure | Restart::Always)
+                && r.restarts < MAX_RESTARTS;
+            if may_restart {
+                r.restarts += 1;
+                eprintln!(
+                    "[launcher] node '{}' {}; restarting ({}/{MAX_RESTARTS})",
+                    r.node.id,
+                    describe(status),
+                    r.restarts
+                );
+                match spawn(graph, r.node, &self_exe, run_id) {
+                    Ok(c) => r.child = Some(c),
+                    Err(e) => failure = Some(e),
+                }
+            } else {
+                failure = Some(LaunchError::NodeFailed {
+                    node: r.node.id.clone(),
+                    status: describe(status),
+                    restarts: r.restarts,
+                });
+            }
+            if failure.is_some() {
+                break;
+            }
+        }
+        if let Some(e) = failure {
+            stop_all(&mut running);
+            return Err(e);
+        }
+        if running.iter().all(|r| r.done) {
+            return Ok(RunReport {
+                restarts: running
+                    .iter()
+                    .map(|r| (r.node.id.clone(), r.restarts))
+                    .collect(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}

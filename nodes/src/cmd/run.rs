@@ -1,0 +1,48 @@
+//! `stablehand run GRAPH.yaml`: start every node of a graph and supervise it to the end.
+
+use anyhow::{Context, Result};
+use stablehand_graph::launch;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {
+    pub graph: PathBuf,
+    /// Replace ${KEY} in the graph file.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Run id passed to every node (STABLEHAND_RUN_ID); default: the launcher's pid and time.
+    #[arg(long)]
+    pub run_id: Option<String>,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let text = std::fs::read_to_string(&a.graph)
+        .with_context(|| format!("reading {}", a.graph.display()))?;
+    let vars: HashMap<String, String> = a
+        .set
+        .iter()
+        .map(|kv| {
+            kv.split_once('=')
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .with_context(|| format!("--set {kv}: expected KEY=VALUE"))
+        })
+        .collect::<Result<_>>()?;
+    let graph = stablehand_graph::load(&text, &a.graph.display().to_string(), &vars, None)?;
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let run_id = a
+        .run_id
+        .unwrap_or_else(|| format!("{}-{secs}", std::process::id()));
+    let report = launch::run(&graph, &run_id)?;
+    let restarts: usize = report.restarts.iter().map(|(_, n)| n).sum();
+    eprintln!(
+        "[launcher] graph '{}' finished: {} node(s), {restarts} restart(s)",
+        graph.name,
+        graph.nodes.len()
+    );
+    Ok(ExitCode::SUCCESS)
+}
