@@ -398,3 +398,28 @@ fn nodes_die_with_a_killed_launcher() {
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+#[test]
+fn run_prefixes_node_output_and_names_a_failing_node() {
+    let d = scratch("run-logs");
+    let g = d.join("g.yaml");
+    std::fs::write(&g, "graph: l\nnodes:\n  - id: greeter\n    exec: /bin/sh\n    args: [\"-c\", \"echo hello; echo oops >&2\"]\n").unwrap();
+    let out = stablehand(&["run", g.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("[greeter] hello"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("[greeter] oops"));
+    std::fs::write(
+        &g,
+        "graph: l\nnodes:\n  - id: grumpy\n    exec: /bin/sh\n    args: [\"-c\", \"exit 7\"]\n",
+    )
+    .unwrap();
+    let out = stablehand(&["run", g.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("node 'grumpy' failed: exit status 7"), "{err}");
+    std::fs::remove_dir_all(d).unwrap();
+}
