@@ -11,6 +11,7 @@ use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Restarts allowed per node under `on-failure`/`always` before the graph gives up.
@@ -48,9 +49,28 @@ pub struct RunReport {
     pub restarts: Vec<(String, usize)>,
 }
 
+/// A started node process and the threads forwarding its output (joined when it is reaped, so
+/// no line is lost at exit).
+struct Proc {
+    child: Child,
+    forwarders: Vec<JoinHandle<()>>,
+}
+
+impl Proc {
+    /// After the node's process has exited: end whatever it left behind in its process group
+    /// (helpers holding its output pipes open), then drain the forwarders.
+    fn reap(self) {
+        // SAFETY: plain syscall; the group id is the exited node's pid.
+        unsafe { libc::kill(-(self.child.id() as i32), libc::SIGKILL) };
+        self.forwarders.into_iter().for_each(|t| {
+            let _ = t.join();
+        });
+    }
+}
+
 struct Running<'a> {
     node: &'a Node,
-    child: Option<Child>,
+    child: Option<Proc>,
     restarts: usize,
     done: bool,
 }
@@ -65,7 +85,11 @@ fn describe(status: ExitStatus) -> String {
 }
 
 /// Forward a child's stream line by line with the node id in front.
-fn prefix(id: String, stream: impl std::io::Read + Send + 'static, to_stderr: bool) {
+fn prefix(
+    id: String,
+    stream: impl std::io::Read + Send + 'static,
+    to_stderr: bool,
+) -> JoinHandle<()> {
     std::thread::spawn(move || {
         for line in BufReader::new(stream).lines().map_while(Result::ok) {
             if to_stderr {
@@ -74,7 +98,7 @@ fn prefix(id: String, stream: impl std::io::Read + Send + 'static, to_stderr: bo
                 let _ = writeln!(std::io::stdout().lock(), "[{id}] {line}");
             }
         }
-    });
+    })
 }
 
 fn spawn(
@@ -82,7 +106,7 @@ fn spawn(
     node: &Node,
     self_exe: &std::path::Path,
     run_id: &str,
-) -> Result<Child, LaunchError> {
+) -> Result<Proc, LaunchError> {
     let (program, mut args) = match &node.program {
         Program::BuiltIn(kind) => (
             self_exe.display().to_string(),
@@ -115,36 +139,38 @@ fn spawn(
         program: program.clone(),
         source,
     })?;
+    let mut forwarders = Vec::new();
     if let Some(out) = child.stdout.take() {
-        prefix(node.id.clone(), out, false);
+        forwarders.push(prefix(node.id.clone(), out, false));
     }
     if let Some(err) = child.stderr.take() {
-        prefix(node.id.clone(), err, true);
+        forwarders.push(prefix(node.id.clone(), err, true));
     }
-    Ok(child)
+    Ok(Proc { child, forwarders })
 }
 
 /// SIGTERM every running node's process group, wait up to [`GRACE`], then SIGKILL, and reap.
 fn stop_all(running: &mut [Running]) -> usize {
     let mut n = 0;
     for r in running.iter() {
-        if let Some(c) = &r.child {
+        if let Some(p) = &r.child {
             n += 1;
             // SAFETY: plain syscall on a pid we own; negative pid = the child's process group.
-            unsafe { libc::kill(-(c.id() as i32), libc::SIGTERM) };
+            unsafe { libc::kill(-(p.child.id() as i32), libc::SIGTERM) };
         }
     }
     let deadline = Instant::now() + GRACE;
     for r in running.iter_mut() {
-        if let Some(mut c) = r.child.take() {
-            while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
+        if let Some(mut p) = r.child.take() {
+            while Instant::now() < deadline && matches!(p.child.try_wait(), Ok(None)) {
                 std::thread::sleep(Duration::from_millis(20));
             }
-            if matches!(c.try_wait(), Ok(None)) {
+            if matches!(p.child.try_wait(), Ok(None)) {
                 // SAFETY: as above.
-                unsafe { libc::kill(-(c.id() as i32), libc::SIGKILL) };
+                unsafe { libc::kill(-(p.child.id() as i32), libc::SIGKILL) };
             }
-            let _ = c.wait();
+            let _ = p.child.wait();
+            p.reap();
         }
     }
     n
@@ -180,13 +206,15 @@ pub fn run(graph: &Graph, run_id: &str) -> Result<RunReport, LaunchError> {
         }
         let mut failure = None;
         for r in running.iter_mut().filter(|r| !r.done) {
-            let Some(child) = r.child.as_mut() else {
+            let Some(p) = r.child.as_mut() else {
                 continue;
             };
-            let Ok(Some(status)) = child.try_wait() else {
+            let Ok(Some(status)) = p.child.try_wait() else {
                 continue;
             };
-            r.child = None;
+            if let Some(p) = r.child.take() {
+                p.reap();
+            }
             if status.success() {
                 r.done = true;
                 continue;
