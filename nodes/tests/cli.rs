@@ -423,3 +423,59 @@ fn run_prefixes_node_output_and_names_a_failing_node() {
     assert!(err.contains("node 'grumpy' failed: exit status 7"), "{err}");
     std::fs::remove_dir_all(d).unwrap();
 }
+
+#[test]
+fn training_skips_a_malformed_clip_reports_it_and_keeps_the_rest() {
+    let d = scratch("train-bad");
+    let clips = d.join("clips");
+    assert!(
+        stablehand(&[
+            "synth",
+            "--clips",
+            "3",
+            "--frames",
+            "40",
+            "--seed",
+            "4",
+            "--out",
+            clips.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
+    let victim = clips.join("synth-4-00001.npz");
+    let bytes = std::fs::read(&victim).unwrap();
+    std::fs::write(&victim, &bytes[..bytes.len() / 2]).unwrap(); // truncated npz
+    let out_dir = d.join("w");
+    let out = stablehand(&[
+        "train",
+        "--clips",
+        clips.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--qn-steps",
+        "1",
+        "--dit-steps",
+        "1",
+        "--batch",
+        "2",
+        "--window",
+        "16",
+        "--warmup",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "a skipped clip makes the run exit non-zero"
+    );
+    assert!(
+        err.contains("synth-4-00001.npz") && err.contains("skipped"),
+        "{err}"
+    );
+    assert!(
+        out_dir.join("dit/model.safetensors").exists(),
+        "the other clips were still trained on"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}

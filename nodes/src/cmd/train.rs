@@ -197,7 +197,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 .map(|(e, d)| std::array::from_fn(|k| d[k / 2].then_some(e[k])))
         })
         .collect();
-    let sigma_hat = Sigma::calibrate(&masked)?;
+    // An undertrained network can predict ê ≈ 0 everywhere, leaving σ̂ undefined: say so and fall
+    // back to the corpus's GT σ rather than failing after the QN stage.
+    let sigma_hat = Sigma::calibrate(&masked).unwrap_or_else(|e| {
+        eprintln!("warning: {e}; using the training corpus's GT σ for q̂");
+        sigma_train
+    });
     eprintln!(
         "QN done in {:.0} s; deployment σ̂: wrist {:.2} mm, fingers {:.2} mm",
         start.elapsed().as_secs_f64(),
