@@ -3,6 +3,7 @@
 //! loader that validates everything and points at the offending line and node.
 
 pub mod launch;
+pub mod shm;
 pub mod spec;
 
 pub use spec::{Edge, Graph, GraphError, Transport, load};
