@@ -43,6 +43,13 @@ pub struct EdgeConfig {
     pub max_borrowed: usize,
 }
 
+/// iceoryx2 warns on stderr when no config file exists; keep its own logs to errors unless
+/// `IOX2_LOG_LEVEL` says otherwise.
+fn quiet_logs() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
+}
+
 fn open(
     node: &Node<Svc>,
     cfg: &EdgeConfig,
@@ -73,6 +80,7 @@ pub struct ShmPublisher {
 
 impl ShmPublisher {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
+        quiet_logs();
         let node = NodeBuilder::new()
             .create::<Svc>()
             .map_err(|e| err(&cfg.service, e))?;
@@ -137,6 +145,7 @@ pub struct Received {
 
 impl ShmSubscriber {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
+        quiet_logs();
         let node = NodeBuilder::new()
             .create::<Svc>()
             .map_err(|e| err(&cfg.service, e))?;

@@ -30,6 +30,8 @@ pub enum What {
     /// The networks at paper size: one DiT block, the full ODE solve, the quality network, one
     /// training step of each; achieved GFLOP/s against an f32 matmul measured in the same run.
     Model(crate::cmd::bench_model::Args),
+    /// Arrow frames of 4 KB … 16 MB over a local iceoryx2 edge against memcpy of the same bytes.
+    Transport(crate::cmd::bench_transport::Args),
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -41,6 +43,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             json,
         } => bench_metrics(clips, frames, reps.max(1), json),
         What::Model(m) => crate::cmd::bench_model::run(m),
+        What::Transport(t) => crate::cmd::bench_transport::run(t),
     }
 }
 

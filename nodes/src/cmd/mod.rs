@@ -1,5 +1,6 @@
 pub mod bench;
 pub mod bench_model;
+pub mod bench_transport;
 pub mod demo;
 pub mod graph;
 pub mod metrics;
