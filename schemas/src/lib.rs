@@ -41,6 +41,8 @@ pub enum Stream {
     Metrics,
     /// End of clip / end of stream.
     Control,
+    /// The motion dataset written to Parquet: one row per clip × frame × hand.
+    Dataset,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -93,13 +95,14 @@ fn var_f32_list(name: &str) -> Field {
 }
 
 impl Stream {
-    pub const ALL: [Stream; 6] = [
+    pub const ALL: [Stream; 7] = [
         Stream::Observations,
         Stream::WorldObservations,
         Stream::Quality,
         Stream::Motion,
         Stream::Metrics,
         Stream::Control,
+        Stream::Dataset,
     ];
 
     pub fn name(self) -> &'static str {
@@ -110,6 +113,7 @@ impl Stream {
             Stream::Motion => "motion",
             Stream::Metrics => "metrics",
             Stream::Control => "control",
+            Stream::Dataset => "motion_dataset",
         }
     }
 
@@ -131,6 +135,10 @@ impl Stream {
                 "protocols paper | release | hawor (shared/specs/metrics.md)",
             ),
             Stream::Control => ("", ""),
+            Stream::Dataset => (
+                "m, rad; error mm; quality in [0,1]",
+                "world frame; one row per clip x frame x hand; joints are the 16 MANO joints",
+            ),
         }
     }
 
@@ -142,7 +150,7 @@ impl Stream {
             ]
         };
         let mut f = match self {
-            Stream::Control => vec![],
+            Stream::Control | Stream::Dataset => vec![],
             _ => key(),
         };
         match self {
@@ -201,6 +209,22 @@ impl Stream {
                     f.push(Field::new(m, DataType::Float64, true));
                 }
                 f.push(Field::new("n_frames", DataType::UInt32, false));
+            }
+            Stream::Dataset => {
+                f = vec![
+                    Field::new("clip_id", DataType::Utf8, false),
+                    Field::new("frame", DataType::UInt32, false),
+                    Field::new("hand", DataType::Utf8, false),
+                    Field::new("method", DataType::Utf8, false),
+                    Field::new("run_id", DataType::Utf8, false),
+                    Field::new("detected", DataType::Boolean, false),
+                    f32_list("wrist_m", 3, false),
+                    f32_list("rot6d", 6, false),
+                    f32_list("theta", 45, false),
+                    f32_list("joints_m", 48, false),
+                    Field::new("quality_wrist", DataType::Float32, false),
+                    Field::new("quality_fingers", DataType::Float32, false),
+                ];
             }
             Stream::Control => {
                 f.push(Field::new("kind", DataType::Utf8, false));

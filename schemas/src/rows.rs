@@ -427,3 +427,87 @@ impl Rows for Control {
             .collect()
     }
 }
+
+/// One row of the motion dataset: one hand of one frame of one clip, world space.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HandFrame {
+    pub clip_id: String,
+    pub frame: u32,
+    /// `left` or `right`.
+    pub hand: String,
+    pub method: String,
+    pub run_id: String,
+    /// Whether the upstream estimator saw this hand in this frame.
+    pub detected: bool,
+    pub wrist_m: [f32; 3],
+    pub rot6d: [f32; 6],
+    pub theta: [f32; 45],
+    /// 16 MANO joints × xyz, metres.
+    pub joints_m: [f32; 48],
+    pub quality_wrist: f32,
+    pub quality_fingers: f32,
+}
+
+impl Rows for HandFrame {
+    const STREAM: Stream = Stream::Dataset;
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
+        let s = |f: fn(&HandFrame) -> &String| columns::strings(rows.iter().map(f));
+        batch(
+            Self::STREAM,
+            vec![
+                s(|r| &r.clip_id),
+                columns::u32s(rows.iter().map(|r| r.frame).collect()),
+                s(|r| &r.hand),
+                s(|r| &r.method),
+                s(|r| &r.run_id),
+                columns::bools(rows.iter().map(|r| r.detected).collect()),
+                columns::fixed_all(rows.iter().map(|r| r.wrist_m))?,
+                columns::fixed_all(rows.iter().map(|r| r.rot6d))?,
+                columns::fixed_all(rows.iter().map(|r| r.theta))?,
+                columns::fixed_all(rows.iter().map(|r| r.joints_m))?,
+                columns::f32s(rows.iter().map(|r| r.quality_wrist).collect()),
+                columns::f32s(rows.iter().map(|r| r.quality_fingers).collect()),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
+        let r = Reader::new(b, Self::STREAM)?;
+        let s = |k| r.required_strings(k);
+        let (clip, hand, method, run) = (s("clip_id")?, s("hand")?, s("method")?, s("run_id")?);
+        let (frame, det) = (r.u32s("frame")?, r.bools("detected")?);
+        let (w, rot, th, j) = (
+            r.required_finite::<3>("wrist_m")?,
+            r.required_finite::<6>("rot6d")?,
+            r.required_finite::<45>("theta")?,
+            r.required_finite::<48>("joints_m")?,
+        );
+        let (qw, qf) = (r.f32s("quality_wrist")?, r.f32s("quality_fingers")?);
+        (0..r.rows())
+            .map(|i| {
+                if hand[i] != "left" && hand[i] != "right" {
+                    return Err(r.err(
+                        "hand",
+                        Some(i),
+                        format!("'{}' is neither left nor right", hand[i]),
+                    ));
+                }
+                Ok(HandFrame {
+                    clip_id: clip[i].clone(),
+                    frame: frame[i],
+                    hand: hand[i].clone(),
+                    method: method[i].clone(),
+                    run_id: run[i].clone(),
+                    detected: det[i].unwrap_or(false),
+                    wrist_m: w[i],
+                    rot6d: rot[i],
+                    theta: th[i],
+                    joints_m: j[i],
+                    quality_wrist: qw[i],
+                    quality_fingers: qf[i],
+                })
+            })
+            .collect()
+    }
+}
