@@ -50,17 +50,21 @@ fn quiet_logs() {
     ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
-fn open(
-    node: &Node<Svc>,
-    cfg: &EdgeConfig,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>, ShmError>
-{
+type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>;
+
+/// An iceoryx2 node and the edge's service, opened or created with every limit of `cfg`.
+fn open(cfg: &EdgeConfig) -> Result<(Node<Svc>, Factory), ShmError> {
+    quiet_logs();
+    let node = NodeBuilder::new()
+        .create::<Svc>()
+        .map_err(|e| err(&cfg.service, e))?;
     let name: ServiceName = cfg
         .service
         .as_str()
         .try_into()
         .map_err(|e| err(&cfg.service, e))?;
-    node.service_builder(&name)
+    let service = node
+        .service_builder(&name)
         .publish_subscribe::<[u8]>()
         .payload_alignment(Alignment::new(64).expect("64 is a power of two"))
         .max_publishers(1)
@@ -69,7 +73,8 @@ fn open(
         .subscriber_max_borrowed_samples(cfg.max_borrowed)
         .history_size(cfg.history)
         .open_or_create()
-        .map_err(|e| err(&cfg.service, e))
+        .map_err(|e| err(&cfg.service, e))?;
+    Ok((node, service))
 }
 
 pub struct ShmPublisher {
@@ -80,11 +85,7 @@ pub struct ShmPublisher {
 
 impl ShmPublisher {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
-        quiet_logs();
-        let node = NodeBuilder::new()
-            .create::<Svc>()
-            .map_err(|e| err(&cfg.service, e))?;
-        let service = open(&node, &cfg)?;
+        let (node, service) = open(&cfg)?;
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(cfg.max_bytes)
@@ -145,11 +146,7 @@ pub struct Received {
 
 impl ShmSubscriber {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
-        quiet_logs();
-        let node = NodeBuilder::new()
-            .create::<Svc>()
-            .map_err(|e| err(&cfg.service, e))?;
-        let service = open(&node, &cfg)?;
+        let (node, service) = open(&cfg)?;
         let subscriber = service
             .subscriber_builder()
             .create()

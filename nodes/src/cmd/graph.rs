@@ -1,7 +1,7 @@
 //! `stablehand graph check|show FILE`: validate a graph file and show what it would run.
 
 use anyhow::{Context, Result};
-use stablehand_graph::{Transport, load};
+use stablehand_graph::{Graph, Transport, load};
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -52,15 +52,11 @@ fn dev_shm_bytes() -> Option<u64> {
     n.parse::<u64>().ok().map(|v| v * mul)
 }
 
-pub fn run(a: Args) -> Result<ExitCode> {
-    let (f, show) = match a.what {
-        What::Check(f) => (f, false),
-        What::Show(f) => (f, true),
-    };
-    let text = std::fs::read_to_string(&f.file)
-        .with_context(|| format!("reading {}", f.file.display()))?;
-    let vars: HashMap<String, String> = f
-        .set
+/// Read, substitute (`--set KEY=VALUE`) and validate a graph file; shared by `graph` and `run`.
+pub fn read_graph(path: &std::path::Path, set: &[String], shm_limit: Option<u64>) -> Result<Graph> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let vars: HashMap<String, String> = set
         .iter()
         .map(|kv| {
             kv.split_once('=')
@@ -68,12 +64,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 .with_context(|| format!("--set {kv}: expected KEY=VALUE"))
         })
         .collect::<Result<_>>()?;
-    let g = load(
-        &text,
-        &f.file.display().to_string(),
-        &vars,
-        f.shm_bytes.or_else(dev_shm_bytes),
-    )?;
+    Ok(load(&text, &path.display().to_string(), &vars, shm_limit)?)
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let (f, show) = match a.what {
+        What::Check(f) => (f, false),
+        What::Show(f) => (f, true),
+    };
+    let g = read_graph(&f.file, &f.set, f.shm_bytes.or_else(dev_shm_bytes))?;
     if !show {
         println!(
             "{}: ok ({} nodes, {} edges)",

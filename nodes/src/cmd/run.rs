@@ -1,8 +1,7 @@
 //! `stablehand run GRAPH.yaml`: start every node of a graph and supervise it to the end.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use stablehand_graph::launch;
-use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -18,18 +17,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let text = std::fs::read_to_string(&a.graph)
-        .with_context(|| format!("reading {}", a.graph.display()))?;
-    let vars: HashMap<String, String> = a
-        .set
-        .iter()
-        .map(|kv| {
-            kv.split_once('=')
-                .map(|(k, v)| (k.to_string(), v.to_string()))
-                .with_context(|| format!("--set {kv}: expected KEY=VALUE"))
-        })
-        .collect::<Result<_>>()?;
-    let graph = stablehand_graph::load(&text, &a.graph.display().to_string(), &vars, None)?;
+    let graph = crate::cmd::graph::read_graph(&a.graph, &a.set, None)?;
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
