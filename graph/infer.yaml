@@ -1,42 +1,54 @@
-# The default inference pipeline (nodes land with the pipeline issue; `stablehand graph check`
-# validates this file today). Run: stablehand run graph/infer.yaml --set CLIPS=data/eval
+# The default inference pipeline: synthetic clips → world frame → quality network → quality-aware
+# flow-matching sampler, with the SLAM-projection baseline beside it → metrics and the Parquet
+# motion dataset. Every node is its own process; every edge is iceoryx2 shared memory.
+#   stablehand run graph/infer.yaml [--set CLIPS=24 --set OUT=out/demo --set WEIGHTS=DIR]
 graph: infer
 nodes:
   - id: ingest
     kind: ingest
-    args: ["--clips", "${CLIPS}"]
+    args: ["--synth", "${CLIPS:-24}", "--seed", "${SEED:-7}"]
     outputs:
-      obs: { schema: observations, max_bytes: 4MiB, history: 1 }
-      control: { schema: control, max_bytes: 4KiB }
+      obs: { schema: observations, max_bytes: 4MiB }
   - id: world
     kind: world
     inputs:
-      obs: { from: ingest/obs, queue: 4, policy: lossless }
+      obs: { from: ingest/obs, queue: 4 }
     outputs:
       world: { schema: world_observations, max_bytes: 2MiB }
   - id: quality
     kind: quality
+    args: ["--weights", "${WEIGHTS:-data/weights/small}"]
     inputs:
-      world: { from: world/world, queue: 4, policy: lossless, schema: world_observations }
+      world: { from: world/world, queue: 4, schema: world_observations }
     outputs:
       q: { schema: quality, max_bytes: 256KiB }
   - id: sampler
     kind: sampler
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}"]
     inputs:
-      world: { from: world/world, queue: 4, policy: lossless }
-      q: { from: quality/q, queue: 4, policy: lossless }
+      world: { from: world/world, queue: 4 }
+      q: { from: quality/q, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
+  - id: slam
+    kind: baseline
+    args: ["--fill", "hold"]
+    inputs:
+      world: { from: world/world, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
   - id: metrics
     kind: metrics
+    args: ["--out", "${OUT:-out/demo}", "--note", "Synthetic evaluation set (stablehand synth); not a benchmark result."]
     inputs:
-      motion: sampler/motion
-      world: world/world
-    outputs:
-      rows: { schema: metrics, max_bytes: 64KiB }
+      world: { from: world/world, queue: 8 }
+      stablehand: { from: sampler/motion, queue: 8 }
+      slam_projection: { from: slam/motion, queue: 8 }
   - id: parquet
     kind: parquet
+    args: ["--out", "${OUT:-out/demo}/dataset"]
     inputs:
-      motion: { from: sampler/motion, queue: 16, policy: lossless }
-      q: { from: quality/q, queue: 16, policy: lossless }
-record: { path: "out/demo/run.mcap", topics: [ingest/obs, quality/q, sampler/motion] }
+      world: { from: world/world, queue: 8 }
+      q: { from: quality/q, queue: 8 }
+      stablehand: { from: sampler/motion, queue: 8 }
+      slam_projection: { from: slam/motion, queue: 8 }

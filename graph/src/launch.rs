@@ -5,7 +5,9 @@
 //! killed with SIGKILL. (The death signal reaches the node's own process; a node that forks
 //! helpers of its own must make them follow it, e.g. with `exec` or its own death signal.)
 
+use crate::shm::remove_stale_resources;
 use crate::spec::{Graph, Node, Program, Restart};
+use crate::wiring::{WIRING_ENV, Wiring};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
@@ -16,6 +18,9 @@ use std::time::{Duration, Instant};
 
 /// Restarts allowed per node under `on-failure`/`always` before the graph gives up.
 pub const MAX_RESTARTS: usize = 3;
+/// A node's exit code for "finished, but reported and skipped some inputs": the graph runs on
+/// to the end, then the run fails naming the node.
+pub const EXIT_PARTIAL: u8 = 3;
 /// How long children get to exit after SIGTERM before SIGKILL.
 pub const GRACE: Duration = Duration::from_secs(2);
 
@@ -41,6 +46,8 @@ pub enum LaunchError {
     },
     #[error("interrupted: stopped {0} running node(s)")]
     Interrupted(usize),
+    #[error("the graph finished, but node(s) {} skipped some clips (see their logs above)", .0.join(", "))]
+    Partial(Vec<String>),
 }
 
 /// What happened to each node, in graph order.
@@ -73,6 +80,7 @@ struct Running<'a> {
     child: Option<Proc>,
     restarts: usize,
     done: bool,
+    partial: bool,
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -121,6 +129,12 @@ fn spawn(
         .env("STABLEHAND_GRAPH", &graph.name)
         .env("STABLEHAND_NODE_ID", &node.id)
         .env("STABLEHAND_RUN_ID", run_id)
+        .env(
+            WIRING_ENV,
+            Wiring::for_node(graph, &node.id, run_id)
+                .map(|w| w.to_json())
+                .unwrap_or_default(),
+        )
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -176,8 +190,10 @@ fn stop_all(running: &mut [Running]) -> usize {
     n
 }
 
-/// Run every node of `graph` until all have exited successfully.
-pub fn run(graph: &Graph, run_id: &str) -> Result<RunReport, LaunchError> {
+/// Run the nodes of `graph` on `host` (every node when `None`) until all have exited
+/// successfully. Shared memory left by dead nodes of an earlier run is removed first, and after
+/// every node exit (a restarted consumer must not find its dead predecessor's full queue).
+pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport, LaunchError> {
     STOP.store(false, Ordering::SeqCst);
     // SAFETY: the handler only stores to an atomic.
     unsafe {
@@ -185,14 +201,23 @@ pub fn run(graph: &Graph, run_id: &str) -> Result<RunReport, LaunchError> {
         libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
     }
     let self_exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("stablehand"));
+    let stale = remove_stale_resources();
+    if stale > 0 {
+        eprintln!("[launcher] removed shared memory of {stale} dead node(s) of an earlier run");
+    }
     let mut running: Vec<Running> = Vec::new();
-    for node in &graph.nodes {
+    for node in graph
+        .nodes
+        .iter()
+        .filter(|n| host.is_none_or(|h| n.host == h))
+    {
         match spawn(graph, node, &self_exe, run_id) {
             Ok(child) => running.push(Running {
                 node,
                 child: Some(child),
                 restarts: 0,
                 done: false,
+                partial: false,
             }),
             Err(e) => {
                 stop_all(&mut running);
@@ -215,8 +240,10 @@ pub fn run(graph: &Graph, run_id: &str) -> Result<RunReport, LaunchError> {
             if let Some(p) = r.child.take() {
                 p.reap();
             }
-            if status.success() {
+            remove_stale_resources();
+            if status.success() || status.code() == Some(i32::from(EXIT_PARTIAL)) {
                 r.done = true;
+                r.partial = !status.success();
                 continue;
             }
             let may_restart = matches!(r.node.restart, Restart::OnFailure | Restart::Always)
@@ -249,6 +276,14 @@ pub fn run(graph: &Graph, run_id: &str) -> Result<RunReport, LaunchError> {
             return Err(e);
         }
         if running.iter().all(|r| r.done) {
+            let partial: Vec<String> = running
+                .iter()
+                .filter(|r| r.partial)
+                .map(|r| r.node.id.clone())
+                .collect();
+            if !partial.is_empty() {
+                return Err(LaunchError::Partial(partial));
+            }
             return Ok(RunReport {
                 restarts: running
                     .iter()

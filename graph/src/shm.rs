@@ -1,18 +1,29 @@
 //! Local edges over iceoryx2 shared memory: one `[u8]` publish–subscribe service per output,
-//! 64-byte payload alignment, a static slice of `max_bytes`; each message is one Arrow IPC
-//! stream (the wire format of `stablehand-schemas`). The receiver decodes **zero-copy**: the
-//! `RecordBatch` buffers point into the shared-memory sample, which stays borrowed until the
-//! last array referencing it is dropped.
+//! 64-byte payload alignment, a static slice of `max_bytes`, a `u64` user header carrying the
+//! message's sequence number (so a lossy receiver can count what it lost); each message is one
+//! Arrow IPC stream (the wire format of `stablehand-schemas`).
+//!
+//! - **Send: one copy.** The stream's parts (framing plus the batch's own column buffers) are
+//!   sized first, the loan is exactly that size, and the parts are copied straight into it.
+//! - **Receive: zero copies.** The `RecordBatch` buffers point into the shared-memory sample,
+//!   which stays borrowed until the last array referencing it is dropped.
+//! - **Wake-ups** go through an iceoryx2 event service beside the data service: the publisher
+//!   notifies after each send; a waiting subscriber sleeps in its listener, not in a poll loop.
+//! - **Policies.** A lossless service has safe overflow off and its publisher retries until
+//!   delivered (backpressure); a lossy one overwrites the oldest queued message.
 
 use arrow_array::RecordBatch;
 use arrow_buffer::Buffer;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use stablehand_schemas::ipc::{decode_stream, encode_stream};
+use stablehand_schemas::ipc::{decode_stream, encode_parts, parts_len, write_parts};
 use std::ptr::NonNull;
 use std::sync::Arc;
+use std::time::Duration;
 
 type Svc = ipc_threadsafe::Service;
 
@@ -30,8 +41,9 @@ fn err(service: &str, why: impl std::fmt::Debug) -> ShmError {
     }
 }
 
-/// Every queue depth, size and policy of a service, spelled out where it is created.
-#[derive(Clone, Debug)]
+/// Every queue depth, size and policy of a service, spelled out where it is created. The
+/// publisher and every subscriber derive the same values from the graph file.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct EdgeConfig {
     pub service: String,
     pub max_bytes: usize,
@@ -41,6 +53,8 @@ pub struct EdgeConfig {
     pub history: usize,
     /// How many received messages a subscriber may hold at once (live RecordBatches).
     pub max_borrowed: usize,
+    /// Backpressure instead of overwriting the oldest message.
+    pub lossless: bool,
 }
 
 /// iceoryx2 warns on stderr when no config file exists; keep its own logs to errors unless
@@ -50,23 +64,26 @@ fn quiet_logs() {
     ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
-type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>;
+type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], u64>;
+type Events = iceoryx2::service::port_factory::event::PortFactory<Svc>;
 
-/// An iceoryx2 node and the edge's service, opened or created with every limit of `cfg`.
-fn open(cfg: &EdgeConfig) -> Result<(Node<Svc>, Factory), ShmError> {
+fn service_name(service: &str) -> Result<ServiceName, ShmError> {
+    service.try_into().map_err(|e| err(service, e))
+}
+
+/// An iceoryx2 node, the edge's data service and its wake-up event service, opened or created
+/// with every limit of `cfg`.
+fn open(cfg: &EdgeConfig) -> Result<(Node<Svc>, Factory, Events), ShmError> {
     quiet_logs();
     let node = NodeBuilder::new()
         .create::<Svc>()
         .map_err(|e| err(&cfg.service, e))?;
-    let name: ServiceName = cfg
-        .service
-        .as_str()
-        .try_into()
-        .map_err(|e| err(&cfg.service, e))?;
-    let service = node
-        .service_builder(&name)
+    let data = node
+        .service_builder(&service_name(&cfg.service)?)
         .publish_subscribe::<[u8]>()
+        .user_header::<u64>()
         .payload_alignment(Alignment::new(64).expect("64 is a power of two"))
+        .enable_safe_overflow(!cfg.lossless)
         .max_publishers(1)
         .max_subscribers(cfg.max_subscribers)
         .subscriber_max_buffer_size(cfg.queue)
@@ -74,86 +91,136 @@ fn open(cfg: &EdgeConfig) -> Result<(Node<Svc>, Factory), ShmError> {
         .history_size(cfg.history)
         .open_or_create()
         .map_err(|e| err(&cfg.service, e))?;
-    Ok((node, service))
+    let events = node
+        .service_builder(&service_name(&format!("{}/wake", cfg.service))?)
+        .event()
+        .max_notifiers(1)
+        .max_listeners(cfg.max_subscribers)
+        .open_or_create()
+        .map_err(|e| err(&cfg.service, e))?;
+    Ok((node, data, events))
 }
 
 pub struct ShmPublisher {
     cfg: EdgeConfig,
-    publisher: Publisher<Svc, [u8], ()>,
+    publisher: Publisher<Svc, [u8], u64>,
+    notifier: Notifier<Svc>,
+    data: Factory,
+    seq: std::cell::Cell<u64>,
     _node: Node<Svc>,
 }
 
 impl ShmPublisher {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
-        let (node, service) = open(&cfg)?;
-        let publisher = service
+        let (node, data, events) = open(&cfg)?;
+        let backpressure = if cfg.lossless {
+            BackpressureStrategy::RetryUntilDelivered
+        } else {
+            BackpressureStrategy::DiscardData
+        };
+        let publisher = data
             .publisher_builder()
             .initial_max_slice_len(cfg.max_bytes)
             .allocation_strategy(AllocationStrategy::Static)
+            .backpressure_strategy(backpressure)
+            .create()
+            .map_err(|e| err(&cfg.service, e))?;
+        let notifier = events
+            .notifier_builder()
             .create()
             .map_err(|e| err(&cfg.service, e))?;
         Ok(Self {
             cfg,
             publisher,
+            notifier,
+            data,
+            seq: std::cell::Cell::new(0),
             _node: node,
         })
     }
 
-    /// Send batches as one IPC stream. A message over `max_bytes` is an error naming the edge.
-    /// (The stream is encoded into a buffer and copied once into the loan.)
+    pub fn service(&self) -> &str {
+        &self.cfg.service
+    }
+
+    /// Subscribers connected now.
+    pub fn subscribers(&self) -> usize {
+        self.data.dynamic_config().number_of_subscribers()
+    }
+
+    /// Send batches as one IPC stream, written straight into the loaned sample (one copy). A
+    /// message over `max_bytes` is an error naming the edge.
     pub fn send(&self, batches: &[RecordBatch]) -> Result<(), ShmError> {
-        let bytes = encode_stream(batches).map_err(|e| err(&self.cfg.service, e))?;
-        if bytes.len() > self.cfg.max_bytes {
+        let parts = encode_parts(batches).map_err(|e| err(&self.cfg.service, e))?;
+        self.send_parts(&parts)
+    }
+
+    /// Send an already encoded stream (see [`encode_parts`]).
+    pub fn send_parts(&self, parts: &[Buffer]) -> Result<(), ShmError> {
+        let len = parts_len(parts);
+        if len > self.cfg.max_bytes {
             return Err(err(
                 &self.cfg.service,
                 format!(
-                    "message of {} bytes exceeds max_bytes {}",
-                    bytes.len(),
+                    "message of {len} bytes exceeds max_bytes {}",
                     self.cfg.max_bytes
                 ),
             ));
         }
-        let sample = self
+        let mut sample = self
             .publisher
-            .loan_slice_uninit(bytes.len())
+            .loan_slice_uninit(len)
             .map_err(|e| err(&self.cfg.service, e))?;
-        sample
-            .write_from_slice(&bytes)
-            .send()
+        write_parts(parts, sample.payload_mut()).map_err(|e| err(&self.cfg.service, e))?;
+        *sample.user_header_mut() = self.seq.get();
+        self.seq.set(self.seq.get() + 1);
+        // SAFETY: write_parts initialised every byte of the payload.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| err(&self.cfg.service, e))?;
+        self.notifier
+            .notify()
             .map_err(|e| err(&self.cfg.service, e))?;
         Ok(())
     }
 }
 
 /// Keeps a received sample alive for as long as any Arrow buffer points into it.
-struct SampleOwner(#[allow(dead_code)] Sample<Svc, [u8], ()>);
+struct SampleOwner(#[allow(dead_code)] Sample<Svc, [u8], u64>);
 // SAFETY: the owner is only kept alive and dropped, never read through a shared reference.
 unsafe impl Sync for SampleOwner {}
 impl std::panic::RefUnwindSafe for SampleOwner {}
 
 pub struct ShmSubscriber {
     cfg: EdgeConfig,
-    subscriber: Subscriber<Svc, [u8], ()>,
+    subscriber: Subscriber<Svc, [u8], u64>,
+    listener: Listener<Svc>,
     _node: Node<Svc>,
 }
 
 /// A received message: its batches alias the shared-memory sample.
 pub struct Received {
     pub batches: Vec<RecordBatch>,
+    /// The publisher's sequence number of this message (0, 1, 2, … per publisher).
+    pub seq: u64,
     /// Address range of the sample, for zero-copy checks.
     pub sample_range: std::ops::Range<usize>,
 }
 
 impl ShmSubscriber {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
-        let (node, service) = open(&cfg)?;
-        let subscriber = service
+        let (node, data, events) = open(&cfg)?;
+        let subscriber = data
             .subscriber_builder()
+            .create()
+            .map_err(|e| err(&cfg.service, e))?;
+        let listener = events
+            .listener_builder()
             .create()
             .map_err(|e| err(&cfg.service, e))?;
         Ok(Self {
             cfg,
             subscriber,
+            listener,
             _node: node,
         })
     }
@@ -167,6 +234,7 @@ impl ShmSubscriber {
         else {
             return Ok(None);
         };
+        let seq = *sample.user_header();
         let payload = sample.payload();
         let (ptr, len) = (payload.as_ptr(), payload.len());
         let ptr =
@@ -177,7 +245,43 @@ impl ShmSubscriber {
         let batches = decode_stream(buffer).map_err(|e| err(&self.cfg.service, e))?;
         Ok(Some(Received {
             batches,
+            seq,
             sample_range: ptr.as_ptr() as usize..ptr.as_ptr() as usize + len,
         }))
     }
+
+    /// The next message, sleeping on the edge's wake-up event for at most `timeout`.
+    pub fn receive_timeout(&self, timeout: Duration) -> Result<Option<Received>, ShmError> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(r) = self.receive()? {
+                return Ok(Some(r));
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            // Wake on the publisher's notification; the cap covers a notification that raced
+            // the check above.
+            self.listener
+                .timed_wait(|_| {}, left.min(Duration::from_millis(50)))
+                .map_err(|e| err(&self.cfg.service, e))?;
+        }
+    }
+}
+
+/// Remove what dead iceoryx2 nodes left behind (a killed process cannot clean up after itself);
+/// returns how many dead nodes were cleaned.
+pub fn remove_stale_resources() -> usize {
+    quiet_logs();
+    let mut cleaned = 0;
+    let _ = Node::<Svc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
 }

@@ -21,7 +21,8 @@
 //! hosts; an edge between nodes of one host is carried by iceoryx2 shared memory, otherwise by
 //! Zenoh under the key `sh/{graph}/{node}/{output}`; the shared memory a host needs (per output
 //! ≈ max_bytes × (subscribers × (queue + 1) + history + 1)) must fit its budget. `${NAME}` is
-//! replaced from `--set NAME=value`; an unset name is an error.
+//! replaced from `--set NAME=value`, `${NAME:-default}` falls back to `default`; an unset name
+//! without a default is an error.
 
 use serde::Deserialize;
 use stablehand_schemas::Stream;
@@ -129,8 +130,10 @@ pub enum Restart {
 #[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Policy {
-    #[default]
+    /// Drop the oldest queued message when the consumer falls behind (live views).
     Lossy,
+    /// Never drop: the producer waits (backpressure). The default.
+    #[default]
     Lossless,
 }
 
@@ -291,8 +294,11 @@ fn substitute(
                     why: "unterminated ${…}".into(),
                 });
             };
-            let name = &rest[start + 2..start + end];
-            match vars.get(name) {
+            let (name, default) = match rest[start + 2..start + end].split_once(":-") {
+                Some((n, d)) => (n, Some(d)),
+                None => (&rest[start + 2..start + end], None),
+            };
+            match vars.get(name).map(String::as_str).or(default) {
                 Some(v) => out.push_str(v),
                 None => {
                     return Err(GraphError::Invalid {

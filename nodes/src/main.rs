@@ -3,6 +3,8 @@
 mod checkpoint;
 mod clips;
 mod cmd;
+mod eval;
+mod node;
 mod progress;
 
 use clap::{Parser, Subcommand};
@@ -33,7 +35,7 @@ enum Command {
     Run(cmd::run::Args),
     /// Run a built-in node (started by `stablehand run`).
     Node {
-        /// ingest, world, quality, sampler, metrics, parquet, record, train.
+        /// ingest, world, quality, sampler, baseline, metrics, parquet.
         kind: String,
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
@@ -55,9 +57,7 @@ fn main() -> ExitCode {
         Command::Train(a) => cmd::train::run(a),
         Command::Graph(a) => cmd::graph::run(a),
         Command::Run(a) => cmd::run::run(a),
-        Command::Node { kind, .. } => Err(anyhow::anyhow!(
-            "built-in node '{kind}' is not implemented yet (the pipeline nodes are the next step); use an `exec:` node"
-        )),
+        Command::Node { kind, args } => node::run(&kind, args),
         Command::Model(a) => cmd::model::run(a),
         Command::Bench(a) => cmd::bench::run(a),
     };

@@ -182,6 +182,8 @@ impl Stream {
                 f.push(Field::new("right_detected", DataType::Boolean, false));
                 f.push(f32_list("camera_pose", CAMERA_DIM, false));
                 f.push(f32_list("gt_state", STATE_DIM, true));
+                f.push(Field::new("gt_left_valid", DataType::Boolean, true));
+                f.push(Field::new("gt_right_valid", DataType::Boolean, true));
             }
             Stream::Quality => {
                 f.push(f32_list("error_mm", QUALITY_DIM, false));

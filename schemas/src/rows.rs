@@ -160,6 +160,7 @@ pub struct WorldObservation {
     pub detected: [bool; 2],
     pub camera_pose: [f32; 9],
     pub gt_state: Option<[f32; 108]>,
+    pub gt_valid: Option<[bool; 2]>,
 }
 
 impl Rows for WorldObservation {
@@ -176,6 +177,8 @@ impl Rows for WorldObservation {
                 columns::bools(rows.iter().map(|r| r.detected[1]).collect()),
                 columns::fixed_all(rows.iter().map(|r| r.camera_pose))?,
                 columns::fixed(&rows.iter().map(|r| r.gt_state).collect::<Vec<_>>())?,
+                columns::opt_bools(rows.iter().map(|r| r.gt_valid.map(|v| v[0])).collect()),
+                columns::opt_bools(rows.iter().map(|r| r.gt_valid.map(|v| v[1])).collect()),
             ],
         )
     }
@@ -183,6 +186,7 @@ impl Rows for WorldObservation {
     fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
         let r = Reader::new(b, Self::STREAM)?;
         let (clip, frame) = (r.required_strings("clip_id")?, r.u32s("frame")?);
+        let (gl, gr) = (r.bools("gt_left_valid")?, r.bools("gt_right_valid")?);
         let (y, cam, gt) = (
             r.required_finite::<108>("y_bar")?,
             r.required_finite::<9>("camera_pose")?,
@@ -198,6 +202,7 @@ impl Rows for WorldObservation {
                     detected: [dl[i].unwrap_or(false), dr[i].unwrap_or(false)],
                     camera_pose: cam[i],
                     gt_state: gt[i],
+                    gt_valid: gl[i].zip(gr[i]).map(|(a, b)| [a, b]),
                 })
             })
             .collect()

@@ -48,6 +48,7 @@ fn every_stream_round_trips() {
                 detected: [true, i.is_multiple_of(2)],
                 camera_pose: [0.5; 9],
                 gt_state: (i > 1).then_some([1.0; 108]),
+                gt_valid: (i > 1).then_some([true, i != 3]),
             })
             .collect(),
     );
@@ -226,4 +227,38 @@ fn corrupt_ipc_bytes_are_an_error() {
     let cut = bytes[..bytes.len() / 2].to_vec();
     assert!(decode_stream(Buffer::from_vec(cut)).is_err());
     assert!(decode_stream(Buffer::from_vec(vec![0xff; 64])).is_err());
+}
+
+/// The parts a transport writes into shared memory are byte for byte the stream arrow's own
+/// `StreamWriter` produces with the same options, and `write_parts` fills the destination exactly.
+#[test]
+fn encoded_parts_are_the_arrow_stream_writer_bytes() {
+    use arrow_ipc::writer::{IpcWriteOptions, StreamWriter};
+    use stablehand_schemas::ipc::{ALIGNMENT, encode_parts, parts_len, write_parts};
+    let batches = [
+        Observation::to_batch(&(0..7).map(|i| obs(i, "a")).collect::<Vec<_>>()).unwrap(),
+        Observation::to_batch(&(7..20).map(|i| obs(i, "a")).collect::<Vec<_>>()).unwrap(),
+    ];
+    let opts = IpcWriteOptions::try_new(ALIGNMENT, false, arrow_ipc::MetadataVersion::V5).unwrap();
+    let mut w =
+        StreamWriter::try_new_with_options(Vec::new(), batches[0].schema_ref(), opts).unwrap();
+    for b in &batches {
+        w.write(b).unwrap();
+    }
+    w.finish().unwrap();
+    let reference = w.into_inner().unwrap();
+
+    let parts = encode_parts(&batches).unwrap();
+    assert_eq!(parts_len(&parts), reference.len());
+    let mut dst = vec![std::mem::MaybeUninit::<u8>::uninit(); reference.len()];
+    write_parts(&parts, &mut dst).unwrap();
+    let dst: Vec<u8> = dst
+        .into_iter()
+        .map(|b| unsafe { b.assume_init() })
+        .collect();
+    assert_eq!(dst, reference);
+    assert!(write_parts(&parts, &mut vec![std::mem::MaybeUninit::uninit(); 3]).is_err());
+    // A column buffer of the batch is one of the parts, uncopied.
+    let values = batches[1].column(1).to_data().buffers()[0].as_ptr();
+    assert!(parts.iter().any(|p| p.as_ptr() == values));
 }

@@ -94,17 +94,25 @@ impl Pipeline<'_> {
         (ranges, parts)
     }
 
-    /// Quality network → q̂ (with σ̂ and the δ override) → quality-aware solve, seeded per clip.
-    pub fn run(&self, clip: &WorldClip, seed: u64) -> Result<ClipOutput> {
-        let t = clip.frames();
+    /// Quality network → ê (windows blended) → q̂ (with σ̂ and the δ override), per frame.
+    pub fn quality(&self, clip: &WorldClip) -> Result<(Vec<[f64; 4]>, Vec<[f64; 4]>)> {
         let (ranges, parts) = self.split(clip);
         let e = predicted_errors(self.qn, &parts.iter().collect::<Vec<_>>(), &self.device)?;
-        let errors = blend(t, &ranges.iter().cloned().zip(e).collect::<Vec<_>>());
-        let quality: Vec<[f64; 4]> = errors
+        let errors = blend(
+            clip.frames(),
+            &ranges.iter().cloned().zip(e).collect::<Vec<_>>(),
+        );
+        let quality = errors
             .iter()
             .zip(&clip.detected)
             .map(|(e, d)| predicted_quality(e, d, &self.sigma))
             .collect();
+        Ok((errors, quality))
+    }
+
+    /// Quality network → q̂ → quality-aware solve, seeded per clip.
+    pub fn run(&self, clip: &WorldClip, seed: u64) -> Result<ClipOutput> {
+        let (errors, quality) = self.quality(clip)?;
         let states = self.solve(clip, &quality, seed)?;
         Ok(ClipOutput {
             states,

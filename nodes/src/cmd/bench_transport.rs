@@ -52,6 +52,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             queue: 4,
             history: 0,
             max_borrowed: 2,
+            lossless: true,
         };
         let sub = ShmSubscriber::new(cfg.clone())?;
         let publisher = ShmPublisher::new(cfg)?;

@@ -43,3 +43,16 @@ pub fn load(dir: &Path) -> Result<Trained> {
         _maps: (vq, vd),
     })
 }
+
+/// The trained pair at `dir`, or `None` (said on stderr, naming `node`) when there is none.
+pub fn load_if_present(dir: &Path, node: &str) -> Result<Option<Trained>> {
+    if dir.join("dit").exists() && dir.join("qn").exists() {
+        Ok(Some(load(dir)?))
+    } else {
+        eprintln!(
+            "{node}: no trained weights at {} (run `stablehand train` or `stablehand run graph/train.yaml`)",
+            dir.display()
+        );
+        Ok(None)
+    }
+}

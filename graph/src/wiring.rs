@@ -1,0 +1,228 @@
+//! What one node needs to know to join its graph: its id, the run id, and for every output and
+//! input the transport that carries it with every limit spelled out. The launcher derives it
+//! from the graph file and hands it to the node as JSON in `STABLEHAND_WIRING`; a node in any
+//! language reads that variable (documented in `graph/README.md`).
+//!
+//! Zenoh endpoints are explicit (no scouting): the `n`-th node of a host that publishes across
+//! hosts listens on the host's endpoint with the port raised by `n`; a consumer connects to the
+//! endpoints of the producers it reads from.
+
+use crate::shm::EdgeConfig;
+use crate::spec::{Edge, Graph, Policy, Transport};
+use serde::{Deserialize, Serialize};
+
+/// Environment variable holding a node's wiring as JSON.
+pub const WIRING_ENV: &str = "STABLEHAND_WIRING";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Wiring {
+    pub graph: String,
+    pub node: String,
+    pub run_id: String,
+    /// Zenoh endpoints of this node's session; `None` when it has no cross-host edge.
+    pub zenoh: Option<ZenohPeer>,
+    pub outputs: Vec<OutputWire>,
+    pub inputs: Vec<InputWire>,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ZenohPeer {
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+}
+
+/// A remote (Zenoh) side of an edge.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ZenohEdge {
+    pub key: String,
+    /// Subscribers the publisher waits for before its first message.
+    pub subscribers: usize,
+    pub queue: usize,
+    pub lossless: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OutputWire {
+    pub name: String,
+    pub schema: String,
+    pub max_bytes: usize,
+    /// Consumers on this host, through iceoryx2.
+    pub shm: Option<EdgeConfig>,
+    /// Consumers on other hosts, through Zenoh.
+    pub zenoh: Option<ZenohEdge>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Link {
+    Shm(EdgeConfig),
+    Zenoh(ZenohEdge),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InputWire {
+    pub name: String,
+    /// `node/output` it reads.
+    pub from: String,
+    pub schema: String,
+    pub link: Link,
+    pub lossless: bool,
+    pub timeout_ms: Option<u64>,
+}
+
+/// The listen endpoint of `node` when it publishes across hosts.
+fn listen_endpoint(graph: &Graph, node: &str) -> Option<String> {
+    let n = graph.nodes.iter().find(|n| n.id == node)?;
+    let base = graph.hosts.get(&n.host)?.as_ref()?;
+    let publishers: Vec<&str> = graph
+        .nodes
+        .iter()
+        .filter(|m| m.host == n.host)
+        .filter(|m| {
+            graph
+                .edges
+                .iter()
+                .any(|e| e.from_node == m.id && matches!(e.transport, Transport::Zenoh { .. }))
+        })
+        .map(|m| m.id.as_str())
+        .collect();
+    let index = publishers.iter().position(|m| *m == node)?;
+    let (head, port) = base.rsplit_once(':')?;
+    let port: u32 = port.parse().ok()?;
+    Some(format!("{head}:{}", port + index as u32))
+}
+
+fn edges_of<'a>(graph: &'a Graph, node: &'a str, output: &'a str) -> Vec<&'a Edge> {
+    graph
+        .edges
+        .iter()
+        .filter(|e| e.from_node == node && e.output == output)
+        .collect()
+}
+
+/// The iceoryx2 and Zenoh sides of one output, as both ends derive them.
+fn output_links(
+    graph: &Graph,
+    node: &str,
+    output: &str,
+) -> (Option<EdgeConfig>, Option<ZenohEdge>) {
+    let Some(out) = graph
+        .nodes
+        .iter()
+        .find(|n| n.id == node)
+        .and_then(|n| n.outputs.iter().find(|o| o.name == output))
+    else {
+        return (None, None);
+    };
+    let edges = edges_of(graph, node, output);
+    let (local, remote): (Vec<&Edge>, Vec<&Edge>) = edges
+        .into_iter()
+        .partition(|e| matches!(e.transport, Transport::Iceoryx2 { .. }));
+    let lossless = |es: &[&Edge]| es.iter().any(|e| e.policy == Policy::Lossless);
+    let queue = |es: &[&Edge]| es.iter().map(|e| e.queue).max().unwrap_or(1).max(1);
+    let shm = local.first().map(|e| {
+        let Transport::Iceoryx2 { service } = &e.transport else {
+            unreachable!("partitioned on the transport")
+        };
+        EdgeConfig {
+            service: service.clone(),
+            max_bytes: out.max_bytes as usize,
+            max_subscribers: local.len(),
+            queue: queue(&local),
+            history: out.history,
+            // A consumer may hold every queued message of a clip plus the one it works on.
+            max_borrowed: queue(&local) + 2,
+            lossless: lossless(&local),
+        }
+    });
+    let zenoh = remote.first().map(|e| {
+        let Transport::Zenoh { key } = &e.transport else {
+            unreachable!("partitioned on the transport")
+        };
+        ZenohEdge {
+            key: key.clone(),
+            subscribers: remote.len(),
+            queue: queue(&remote),
+            lossless: lossless(&remote),
+        }
+    });
+    (shm, zenoh)
+}
+
+impl Wiring {
+    /// The wiring of node `id` of `graph`; `None` when the graph has no such node.
+    pub fn for_node(graph: &Graph, id: &str, run_id: &str) -> Option<Wiring> {
+        let node = graph.nodes.iter().find(|n| n.id == id)?;
+        let outputs = node
+            .outputs
+            .iter()
+            .map(|o| {
+                let (shm, zenoh) = output_links(graph, id, &o.name);
+                OutputWire {
+                    name: o.name.clone(),
+                    schema: o.schema.name().to_string(),
+                    max_bytes: o.max_bytes as usize,
+                    shm,
+                    zenoh,
+                }
+            })
+            .collect::<Vec<_>>();
+        let mut connect = Vec::new();
+        let mut inputs = Vec::new();
+        for e in graph.edges.iter().filter(|e| e.to_node == id) {
+            let (shm, zenoh) = output_links(graph, &e.from_node, &e.output);
+            let link = match &e.transport {
+                Transport::Iceoryx2 { .. } => Link::Shm(shm?),
+                Transport::Zenoh { .. } => {
+                    if let Some(ep) = listen_endpoint(graph, &e.from_node)
+                        && !connect.contains(&ep)
+                    {
+                        connect.push(ep);
+                    }
+                    Link::Zenoh(zenoh?)
+                }
+            };
+            let input = node.inputs.iter().find(|i| i.name == e.input)?;
+            let schema = graph
+                .nodes
+                .iter()
+                .find(|n| n.id == e.from_node)?
+                .outputs
+                .iter()
+                .find(|o| o.name == e.output)?
+                .schema;
+            inputs.push(InputWire {
+                name: e.input.clone(),
+                from: format!("{}/{}", e.from_node, e.output),
+                schema: schema.name().to_string(),
+                link,
+                lossless: e.policy == Policy::Lossless,
+                timeout_ms: input.timeout_ms,
+            });
+        }
+        let listen: Vec<String> = listen_endpoint(graph, id).into_iter().collect();
+        let zenoh =
+            (!listen.is_empty() || !connect.is_empty()).then_some(ZenohPeer { listen, connect });
+        Some(Wiring {
+            graph: graph.name.clone(),
+            node: id.to_string(),
+            run_id: run_id.to_string(),
+            zenoh,
+            outputs,
+            inputs,
+        })
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("wiring is plain data")
+    }
+
+    /// Read the wiring the launcher passed in `STABLEHAND_WIRING`.
+    pub fn from_env() -> Result<Wiring, String> {
+        let text = std::env::var(WIRING_ENV).map_err(|_| {
+            format!(
+                "{WIRING_ENV} is not set: built-in nodes are started by `stablehand run GRAPH.yaml`"
+            )
+        })?;
+        serde_json::from_str(&text).map_err(|e| format!("{WIRING_ENV} is not valid wiring: {e}"))
+    }
+}

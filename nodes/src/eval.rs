@@ -1,0 +1,187 @@
+//! Scoring methods on world-frame clips: the SLAM-projection baseline, every metric under every
+//! protocol, the summary table and `metrics.json`. Shared by the metrics node and the benches.
+
+use serde::Serialize;
+use stablehand_geometry::skeleton::{NUM_JOINTS, OpenSkeleton, Side};
+use stablehand_geometry::world::{GapFill, fill_gaps};
+use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
+use stablehand_metrics::{ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip};
+use stablehand_nets::examples::WorldClip;
+use std::fmt::Write as _;
+
+/// A method's per-frame world-space prediction for both hands, `None` where it has nothing.
+pub type Prediction = Vec<[Option<HandState>; 2]>;
+
+/// Observations lifted to the world with the estimated camera, no prior; gaps held or
+/// interpolated (paper Table 1's SLAM-projection baseline).
+pub fn slam_projection(clip: &WorldClip, fill: GapFill) -> Prediction {
+    let hands: Vec<Vec<Option<HandState>>> = Side::BOTH
+        .iter()
+        .map(|s| {
+            let h = s.index();
+            let track: Vec<Option<HandState>> = clip
+                .obs
+                .iter()
+                .zip(&clip.detected)
+                .map(|(o, d)| d[h].then_some(o[h]))
+                .collect();
+            match fill_gaps(&track, fill) {
+                Some(filled) => filled.into_iter().map(Some).collect(),
+                None => vec![None; clip.frames()],
+            }
+        })
+        .collect();
+    (0..clip.frames())
+        .map(|t| [hands[0][t], hands[1][t]])
+        .collect()
+}
+
+/// The 16 MANO-order joints of one hand state on the open skeleton.
+pub fn joints(side: Side, s: &HandState) -> Option<[Vec3; NUM_JOINTS]> {
+    let pose = HandPose::from_state(s).ok()?;
+    let k = OpenSkeleton.forward(side, &[], &pose).keypoints;
+    Some(std::array::from_fn(|i| k[i]))
+}
+
+/// Every metric of one clip under `protocol`.
+pub fn score(clip: &WorldClip, pred: &Prediction, protocol: Protocol, fps: f64) -> ClipMetrics {
+    let per_hand: Vec<Option<JointTrack>> = Side::BOTH
+        .iter()
+        .map(|&side| {
+            let h = side.index();
+            let mut track = JointTrack::new(NUM_JOINTS);
+            for ((gt, p), valid) in clip.gt.iter().zip(pred).zip(&clip.gt_valid) {
+                let gt = joints(side, &gt[h])?;
+                let pr = p[h].and_then(|s| joints(side, &s));
+                // A frame the method cannot predict at all is not scorable for it.
+                track.push(&pr.unwrap_or(gt), &gt, valid[h] && pr.is_some());
+            }
+            Some(track)
+        })
+        .collect();
+    let view = |i: usize| per_hand[i].as_ref().map(JointTrack::view);
+    let (l, r) = (view(0), view(1));
+    evaluate_clip(protocol, &clip.id, l.as_ref(), r.as_ref(), fps)
+}
+
+/// One method's per-clip metrics under every protocol (in `Protocol::ALL` order).
+#[derive(Default)]
+pub struct MethodScores {
+    pub per_protocol: Vec<Vec<ClipMetrics>>,
+}
+
+impl MethodScores {
+    pub fn add(&mut self, clip: &WorldClip, pred: &Prediction, fps: f64) {
+        if self.per_protocol.is_empty() {
+            self.per_protocol = vec![Vec::new(); Protocol::ALL.len()];
+        }
+        for (k, p) in Protocol::ALL.iter().enumerate() {
+            self.per_protocol[k].push(score(clip, pred, *p, fps));
+        }
+    }
+
+    /// Summaries per protocol over `hands` (0 left, 1 right).
+    pub fn summaries(&self, hands: &[usize]) -> Vec<Summary> {
+        Protocol::ALL
+            .iter()
+            .enumerate()
+            .map(|(k, p)| aggregate(*p, self.per_protocol.get(k).map_or(&[][..], |v| v), hands))
+            .collect()
+    }
+}
+
+#[derive(Serialize)]
+struct MethodJson {
+    pa_mpjpe_mm: Option<f64>,
+    w_mpjpe_mm: Option<f64>,
+    wa_mpjpe_mm: Option<f64>,
+    accel_err_m_s2: Option<f64>,
+    mrrpe_mm: Option<f64>,
+    clips: usize,
+}
+
+fn method_json(s: &Summary) -> MethodJson {
+    MethodJson {
+        pa_mpjpe_mm: s.pa_mpjpe_mm,
+        w_mpjpe_mm: s.w_mpjpe_mm,
+        wa_mpjpe_mm: s.wa_mpjpe_mm,
+        accel_err_m_s2: s.accel_err_m_s2,
+        mrrpe_mm: s.mrrpe_mm,
+        clips: s.n_clips,
+    }
+}
+
+/// `metrics.json`: `methods` under the `paper` protocol, then every protocol, per hand too.
+pub fn metrics_json(
+    results: &[(String, Vec<Summary>, [Vec<Summary>; 2])],
+    note: &str,
+) -> serde_json::Value {
+    let at = |k: usize| -> serde_json::Map<String, serde_json::Value> {
+        results
+            .iter()
+            .map(|(name, s, _)| (name.clone(), serde_json::json!(method_json(&s[k]))))
+            .collect()
+    };
+    let per_hand = |k: usize| -> serde_json::Value {
+        results
+            .iter()
+            .map(|(name, _, hands)| {
+                (
+                    name.clone(),
+                    serde_json::json!({"left": method_json(&hands[0][k]), "right": method_json(&hands[1][k])}),
+                )
+            })
+            .collect::<serde_json::Map<_, _>>()
+            .into()
+    };
+    let protocols: serde_json::Map<_, _> = Protocol::ALL
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            (
+                p.name().to_string(),
+                serde_json::json!({"methods": at(k), "per_hand": per_hand(k)}),
+            )
+        })
+        .collect();
+    serde_json::json!({
+        "note": note,
+        "protocol": Protocol::ALL[0].name(),
+        "methods": at(0),
+        "protocols": protocols,
+    })
+}
+
+/// The summary table, one section per protocol, in the paper's column order.
+pub fn report(
+    title: &str,
+    preamble: &str,
+    results: &[(String, Vec<Summary>, [Vec<Summary>; 2])],
+) -> String {
+    let mut s = String::new();
+    let f = |v: Option<f64>| v.map_or("—".to_string(), |x| format!("{x:.1}"));
+    let _ = writeln!(s, "# {title}\n\n{preamble}\n");
+    for (k, p) in Protocol::ALL.iter().enumerate() {
+        let _ = writeln!(s, "## protocol `{}`\n", p.name());
+        let _ = writeln!(
+            s,
+            "| method | PA-MPJPE (mm) | W-MPJPE (mm) | WA-MPJPE (mm) | AccEr (m/s²) | MRRPE (mm) | clips |"
+        );
+        let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|");
+        for (name, sums, _) in results {
+            let m = &sums[k];
+            let _ = writeln!(
+                s,
+                "| {name} | {} | {} | {} | {} | {} | {} |",
+                f(m.pa_mpjpe_mm),
+                f(m.w_mpjpe_mm),
+                f(m.wa_mpjpe_mm),
+                f(m.accel_err_m_s2),
+                f(m.mrrpe_mm),
+                m.n_clips
+            );
+        }
+        let _ = writeln!(s);
+    }
+    s
+}

@@ -1,0 +1,50 @@
+//! `baseline`: SLAM projection — observations in the world frame, no prior, gaps held or
+//! linearly interpolated (paper Table 1).
+
+use super::Skipped;
+use super::convert::{motion_rows, world_clip_from_rows};
+use crate::eval::slam_projection;
+use anyhow::Result;
+use stablehand_geometry::world::GapFill;
+use stablehand_graph::node::NodeContext;
+use stablehand_schemas::rows::WorldObservation;
+use std::process::ExitCode;
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Fill {
+    Hold,
+    Interp,
+}
+
+#[derive(clap::Parser)]
+pub struct Args {
+    /// How gaps (undetected frames) are filled.
+    #[arg(long, value_enum, default_value = "hold")]
+    fill: Fill,
+    /// Method name on the motion rows (default: `slam_projection`, `slam_projection_interp`).
+    #[arg(long)]
+    method: Option<String>,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let mut ctx = NodeContext::from_env()?;
+    let mut input = ctx.input("world")?;
+    let mut out = ctx.output("motion")?;
+    let (fill, default) = match a.fill {
+        Fill::Hold => (GapFill::Hold, "slam_projection"),
+        Fill::Interp => (GapFill::Interpolate, "slam_projection_interp"),
+    };
+    let method = a.method.unwrap_or_else(|| default.to_string());
+    let mut skipped = Skipped::default();
+    while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
+        match world_clip_from_rows(&clip, &rows) {
+            Ok(w) => {
+                out.send_rows(&motion_rows(&clip, &method, &slam_projection(&w, fill)))?;
+                out.end_clip(&clip)?;
+            }
+            Err(e) => skipped.report(ctx.id(), e),
+        }
+    }
+    out.end()?;
+    Ok(skipped.exit(ctx.id()))
+}

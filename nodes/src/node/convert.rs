@@ -1,0 +1,183 @@
+//! Between stream rows and the clip structures of the core crates. A clip's rows must be its
+//! frames 0, 1, 2, … in order; anything else is an error naming the clip and frame.
+
+use crate::eval::joints;
+use stablehand_data::ClipFile;
+use stablehand_geometry::camera::CameraPose;
+use stablehand_geometry::skeleton::Side;
+use stablehand_geometry::state::{HandState, join_hands, split_hands};
+use stablehand_nets::examples::WorldClip;
+use stablehand_schemas::rows::{HandObservation, MotionRow, Observation, WorldObservation};
+
+fn f32s<const N: usize>(v: &[f64]) -> [f32; N] {
+    std::array::from_fn(|i| v[i] as f32)
+}
+
+fn f64s<const N: usize>(v: &[f32]) -> [f64; N] {
+    std::array::from_fn(|i| f64::from(v[i]))
+}
+
+fn hands(x: &[f64; 108]) -> [HandState; 2] {
+    let (l, r) = split_hands(x);
+    [l, r]
+}
+
+/// Frames must be 0..n in order.
+fn check_frames(clip: &str, frames: impl Iterator<Item = u32>) -> Result<(), String> {
+    for (i, f) in frames.enumerate() {
+        if f as usize != i {
+            return Err(format!(
+                "clip '{clip}': frame {f} arrived at position {i} (frames must be 0, 1, 2, … in order)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A clip file as observation rows.
+pub fn observations(c: &ClipFile) -> Vec<Observation> {
+    (0..c.frames())
+        .map(|t| Observation {
+            clip_id: c.clip_id.clone(),
+            frame: t as u32,
+            timestamp_ns: (t as f64 / c.fps * 1e9).round() as i64,
+            hands: std::array::from_fn(|h| HandObservation {
+                detected: c.detected[t][h],
+                confidence: c.confidence[t][h] as f32,
+                pose_cam: f32s(&c.obs_cam[t][h * 54..(h + 1) * 54]),
+                visual: None,
+            }),
+            camera_pose: f32s(&c.cam_est[t]),
+            scene_token: None,
+            gt_state: Some(f32s(&c.gt_state[t])),
+            gt_valid: Some(c.gt_valid[t]),
+        })
+        .collect()
+}
+
+fn camera(clip: &str, t: usize, g: &[f32; 9]) -> Result<CameraPose, String> {
+    CameraPose::from_features(&f64s(g))
+        .map_err(|e| format!("clip '{clip}': camera_pose at frame {t}: {e}"))
+}
+
+fn gt(state: Option<[f32; 108]>, valid: Option<[bool; 2]>) -> ([HandState; 2], [bool; 2]) {
+    match state {
+        Some(s) => (hands(&f64s(&s)), valid.unwrap_or([true, true])),
+        None => (hands(&[0.0; 108]), [false, false]),
+    }
+}
+
+/// Camera-frame observations → the world frame with the camera track (the world node).
+pub fn world_clip(clip: &str, rows: &[Observation]) -> Result<WorldClip, String> {
+    check_frames(clip, rows.iter().map(|r| r.frame))?;
+    let obs: Vec<[HandState; 2]> = rows
+        .iter()
+        .map(|r| {
+            let mut x = [0.0; 108];
+            for h in 0..2 {
+                for (k, v) in r.hands[h].pose_cam.iter().enumerate() {
+                    x[h * 54 + k] = if r.hands[h].detected {
+                        f64::from(*v)
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            hands(&x)
+        })
+        .collect();
+    let detected: Vec<[bool; 2]> = rows
+        .iter()
+        .map(|r| r.hands.each_ref().map(|h| h.detected))
+        .collect();
+    let cams = rows
+        .iter()
+        .enumerate()
+        .map(|(t, r)| camera(clip, t, &r.camera_pose))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (gts, valid): (Vec<_>, Vec<_>) = rows.iter().map(|r| gt(r.gt_state, r.gt_valid)).unzip();
+    Ok(WorldClip::from_camera_frame(
+        clip, &obs, &detected, &cams, &gts, &valid,
+    ))
+}
+
+/// A world clip as world-observation rows.
+pub fn world_rows(w: &WorldClip) -> Vec<WorldObservation> {
+    (0..w.frames())
+        .map(|t| WorldObservation {
+            clip_id: w.id.clone(),
+            frame: t as u32,
+            y_bar: f32s(&join_hands(&w.obs[t][0], &w.obs[t][1])),
+            detected: w.detected[t],
+            camera_pose: f32s(&w.camera[t].to_features()),
+            gt_state: w.gt_valid[t]
+                .iter()
+                .any(|v| *v)
+                .then(|| f32s(&join_hands(&w.gt[t][0], &w.gt[t][1]))),
+            gt_valid: Some(w.gt_valid[t]),
+        })
+        .collect()
+}
+
+/// World-observation rows back into a world clip.
+pub fn world_clip_from_rows(clip: &str, rows: &[WorldObservation]) -> Result<WorldClip, String> {
+    check_frames(clip, rows.iter().map(|r| r.frame))?;
+    let camera = rows
+        .iter()
+        .enumerate()
+        .map(|(t, r)| camera(clip, t, &r.camera_pose))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (gts, gt_valid): (Vec<_>, Vec<_>) = rows.iter().map(|r| gt(r.gt_state, r.gt_valid)).unzip();
+    Ok(WorldClip {
+        id: clip.to_string(),
+        obs: rows.iter().map(|r| hands(&f64s(&r.y_bar))).collect(),
+        detected: rows.iter().map(|r| r.detected).collect(),
+        camera,
+        gt: gts,
+        gt_valid,
+    })
+}
+
+/// A method's states as motion rows (joints from the open skeleton).
+pub fn motion_rows(clip: &str, method: &str, states: &[[Option<HandState>; 2]]) -> Vec<MotionRow> {
+    states
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s[0].is_some() && s[1].is_some())
+        .map(|(t, s)| {
+            let (l, r) = (s[0].expect("filtered"), s[1].expect("filtered"));
+            let mut j = [0.0f32; 96];
+            for (h, (side, st)) in [(Side::Left, &l), (Side::Right, &r)]
+                .into_iter()
+                .enumerate()
+            {
+                if let Some(k) = joints(side, st) {
+                    for (i, p) in k.iter().enumerate() {
+                        for a in 0..3 {
+                            j[h * 48 + i * 3 + a] = p[a] as f32;
+                        }
+                    }
+                }
+            }
+            MotionRow {
+                clip_id: clip.to_string(),
+                frame: t as u32,
+                method: method.to_string(),
+                state: f32s(&join_hands(&l, &r)),
+                joints: j,
+            }
+        })
+        .collect()
+}
+
+/// Motion rows as a per-frame prediction over `frames` frames (frames without a row: `None`).
+pub fn prediction(rows: &[MotionRow], frames: usize) -> crate::eval::Prediction {
+    let mut out = vec![[None, None]; frames];
+    for r in rows {
+        if let Some(slot) = out.get_mut(r.frame as usize) {
+            let h = hands(&f64s(&r.state));
+            *slot = [Some(h[0]), Some(h[1])];
+        }
+    }
+    out
+}

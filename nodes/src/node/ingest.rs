@@ -1,0 +1,82 @@
+//! `ingest`: stream clips as observation frames — from a directory of clip files, or a freshly
+//! generated synthetic corpus. Each clip is sent in chunks of `--chunk` frames, then its
+//! end-of-clip marker; a malformed clip file is reported and skipped.
+
+use super::Skipped;
+use super::convert::observations;
+use anyhow::Result;
+use stablehand_data::ClipFile;
+use stablehand_graph::node::NodeContext;
+use stablehand_synth::SynthConfig;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Parser)]
+pub struct Args {
+    /// A directory of clip files (`*.npz`, as written by `stablehand synth`).
+    #[arg(long, conflicts_with = "synth")]
+    clips: Option<PathBuf>,
+    /// Generate this many synthetic clips instead.
+    #[arg(long)]
+    synth: Option<usize>,
+    /// Seed of the synthetic corpus.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Frames per message (0: a whole clip per message).
+    #[arg(long, default_value_t = 0)]
+    chunk: usize,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let ctx = NodeContext::from_env()?;
+    let mut out = ctx.output("obs")?;
+    let mut skipped = Skipped::default();
+    let mut send = |c: &ClipFile| -> Result<()> {
+        let rows = observations(c);
+        let chunk = if a.chunk == 0 {
+            rows.len().max(1)
+        } else {
+            a.chunk
+        };
+        for part in rows.chunks(chunk) {
+            out.send_rows(part)?;
+        }
+        out.end_clip(&c.clip_id)?;
+        Ok(())
+    };
+    let mut n = 0;
+    match (&a.clips, a.synth) {
+        (Some(dir), _) => {
+            let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map_err(|e| anyhow::anyhow!("--clips {}: {e}", dir.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "npz"))
+                .collect();
+            paths.sort();
+            for p in paths {
+                match ClipFile::read(&p) {
+                    Ok(c) => {
+                        send(&c)?;
+                        n += 1;
+                    }
+                    Err(e) => skipped.report(ctx.id(), e),
+                }
+            }
+        }
+        (None, Some(count)) => {
+            let cfg = SynthConfig {
+                seed: a.seed,
+                ..SynthConfig::default()
+            };
+            for i in 0..count {
+                let clip = stablehand_synth::generate_clip(&cfg, i);
+                send(&ClipFile::from_synth(&clip))?;
+                n += 1;
+            }
+        }
+        (None, None) => anyhow::bail!("ingest: give --clips DIR or --synth N"),
+    }
+    out.end()?;
+    eprintln!("{}: sent {n} clip(s) in {} message(s)", ctx.id(), out.sent);
+    Ok(skipped.exit(ctx.id()))
+}

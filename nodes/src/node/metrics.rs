@@ -1,0 +1,82 @@
+//! `metrics`: scores every method against the GT carried by the world stream, per clip and
+//! hand, under every protocol; at the end of the stream writes `metrics.json` and `report.md`.
+//! Input `world` carries the GT; every other input is one method's motion, named by the input.
+
+use super::Skipped;
+use super::convert::{prediction, world_clip_from_rows};
+use crate::eval::{MethodScores, metrics_json, report};
+use anyhow::Result;
+use stablehand_graph::node::NodeContext;
+use stablehand_schemas::rows::{MotionRow, WorldObservation};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Parser)]
+pub struct Args {
+    /// Where `metrics.json` and `report.md` go.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Frame rate of the clips (for AccEr).
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// A line under the report's title (say what the data is).
+    #[arg(long, default_value = "")]
+    note: String,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let mut ctx = NodeContext::from_env()?;
+    let mut world = ctx.input("world")?;
+    let names = ctx.input_names();
+    let mut methods = names
+        .iter()
+        .map(|n| Ok((n.clone(), ctx.input(n)?, MethodScores::default())))
+        .collect::<Result<Vec<_>>>()?;
+    let mut skipped = Skipped::default();
+    let mut clips = 0;
+    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
+        let w = match world_clip_from_rows(&clip, &rows) {
+            Ok(w) => w,
+            Err(e) => {
+                skipped.report(ctx.id(), e);
+                continue;
+            }
+        };
+        clips += 1;
+        for (_, input, scores) in &mut methods {
+            let rows = input
+                .take_clip_rows::<MotionRow>(&clip)?
+                .unwrap_or_default();
+            scores.add(&w, &prediction(&rows, w.frames()), a.fps);
+        }
+    }
+    let results: Vec<_> = methods
+        .iter()
+        .map(|(n, _, s)| {
+            (
+                n.clone(),
+                s.summaries(&[0, 1]),
+                [s.summaries(&[0]), s.summaries(&[1])],
+            )
+        })
+        .collect();
+    std::fs::create_dir_all(&a.out)?;
+    let doc = metrics_json(&results, &a.note);
+    stablehand_data::write_atomic(
+        &a.out.join("metrics.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
+    let table = report(
+        &format!("stablehand — {} clip(s)", clips),
+        &a.note,
+        &results,
+    );
+    stablehand_data::write_atomic(&a.out.join("report.md"), table.as_bytes())?;
+    println!("{table}");
+    eprintln!(
+        "{}: wrote {}/metrics.json and report.md",
+        ctx.id(),
+        a.out.display()
+    );
+    Ok(skipped.exit(ctx.id()))
+}

@@ -1,0 +1,102 @@
+//! `parquet`: the motion dataset — one Parquet file per clip × method directory, one row per
+//! frame × hand (world-space state, 16 joints, quality, method and run ids), each file written
+//! atomically; a clip already on disk is skipped, so a re-run adds no duplicates.
+//! Inputs: `world` (clip order and detection flags), `q` (optional: quality columns), and
+//! every other input one method's motion.
+
+use super::Skipped;
+use anyhow::Result;
+use stablehand_data::parquet_out::{Written, write_clip};
+use stablehand_graph::node::NodeContext;
+use stablehand_schemas::rows::{HandFrame, MotionRow, QualityRow, WorldObservation};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Parser)]
+pub struct Args {
+    /// Dataset directory (`<out>/<method>/<clip>.parquet`).
+    #[arg(long, default_value = "out/demo/dataset")]
+    out: PathBuf,
+}
+
+fn hand_frames(
+    run_id: &str,
+    motion: &[MotionRow],
+    q: &HashMap<u32, [f32; 4]>,
+    detected: &HashMap<u32, [bool; 2]>,
+) -> Vec<HandFrame> {
+    motion
+        .iter()
+        .flat_map(|m| {
+            (0..2).map(move |h| {
+                let s = &m.state[h * 54..(h + 1) * 54];
+                let qq = q.get(&m.frame).copied().unwrap_or([0.0; 4]);
+                HandFrame {
+                    clip_id: m.clip_id.clone(),
+                    frame: m.frame,
+                    hand: ["left", "right"][h].to_string(),
+                    method: m.method.clone(),
+                    run_id: run_id.to_string(),
+                    detected: detected.get(&m.frame).is_some_and(|d| d[h]),
+                    wrist_m: std::array::from_fn(|i| s[i]),
+                    rot6d: std::array::from_fn(|i| s[3 + i]),
+                    theta: std::array::from_fn(|i| s[9 + i]),
+                    joints_m: std::array::from_fn(|i| m.joints[h * 48 + i]),
+                    quality_wrist: qq[2 * h],
+                    quality_fingers: qq[2 * h + 1],
+                }
+            })
+        })
+        .collect()
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let mut ctx = NodeContext::from_env()?;
+    let mut world = ctx.input("world")?;
+    let mut q_in = ctx
+        .input_names()
+        .contains(&"q".to_string())
+        .then(|| ctx.input("q"))
+        .transpose()?;
+    let mut motions = ctx
+        .input_names()
+        .iter()
+        .map(|n| ctx.input(n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let run_id = ctx.run_id().to_string();
+    let mut skipped = Skipped::default();
+    let (mut new, mut kept) = (0, 0);
+    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
+        let detected: HashMap<u32, [bool; 2]> =
+            rows.iter().map(|r| (r.frame, r.detected)).collect();
+        let q: HashMap<u32, [f32; 4]> = match &mut q_in {
+            Some(i) => i.take_clip_rows::<QualityRow>(&clip)?.unwrap_or_default(),
+            None => vec![],
+        }
+        .into_iter()
+        .map(|r| (r.frame, r.quality))
+        .collect();
+        for input in &mut motions {
+            let rows = input
+                .take_clip_rows::<MotionRow>(&clip)?
+                .unwrap_or_default();
+            let Some(method) = rows.first().map(|r| r.method.clone()) else {
+                continue;
+            };
+            let dir = a.out.join(&method);
+            std::fs::create_dir_all(&dir)?;
+            match write_clip(&dir, &clip, &hand_frames(&run_id, &rows, &q, &detected)) {
+                Ok(Written::New(_)) => new += 1,
+                Ok(Written::Skipped(_)) => kept += 1,
+                Err(e) => skipped.report(ctx.id(), e),
+            }
+        }
+    }
+    eprintln!(
+        "{}: {new} clip file(s) written, {kept} already present, under {}",
+        ctx.id(),
+        a.out.display()
+    );
+    Ok(skipped.exit(ctx.id()))
+}

@@ -1,0 +1,164 @@
+//! `sampler`: the quality-aware flow-matching solve per clip (windows of the training length,
+//! blended back into one trajectory), driven by the q of `--method`:
+//!
+//! | method | q̃ |
+//! |---|---|
+//! | `stablehand` | the quality network's q̂ (the `q` input) |
+//! | `standard_fm` | 0 everywhere (plain conditional flow matching, Table 3) |
+//! | `scalar_q` | one q per hand: the mean of its wrist and finger q̂ |
+//! | `binary_q` | the detection flag δ |
+//! | `median_q` | the median q̂ per component, over the clip (`--median-q` fixes it per corpus) |
+//! | `oracle_q` | q from the GT errors (eqs. e_W, e_F with σ̂) |
+
+use super::Skipped;
+use super::convert::{motion_rows, world_clip_from_rows};
+use super::quality::pipeline;
+use crate::cmd::weights::load_if_present;
+use anyhow::{Result, bail};
+use stablehand_geometry::skeleton::{OpenSkeleton, Side};
+use stablehand_geometry::state::split_hands;
+use stablehand_graph::node::NodeContext;
+use stablehand_nets::examples::WorldClip;
+use stablehand_quality::{hand_errors, predicted_quality};
+use stablehand_schemas::rows::{QualityRow, WorldObservation};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+pub const METHODS: &[&str] = &[
+    "stablehand",
+    "standard_fm",
+    "scalar_q",
+    "binary_q",
+    "median_q",
+    "oracle_q",
+];
+
+#[derive(clap::Parser)]
+pub struct Args {
+    #[arg(long, default_value = "data/weights/small")]
+    weights: PathBuf,
+    /// Which q drives the solve (see the table in the module docs).
+    #[arg(long, default_value = "stablehand")]
+    method: String,
+    /// ODE steps.
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    /// Noise seed (per clip: seed + clip index).
+    #[arg(long, default_value_t = 42)]
+    seed: u64,
+    /// A fixed per-corpus median q for `median_q`: `LW,LF,RW,RF`.
+    #[arg(long, value_delimiter = ',')]
+    median_q: Option<Vec<f64>>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() { 0.0 } else { v[v.len() / 2] }
+}
+
+/// The per-frame q of `method` for clip `w`, given the network's q̂.
+fn method_quality(
+    method: &str,
+    w: &WorldClip,
+    q_hat: &[[f64; 4]],
+    sigma: &stablehand_quality::Sigma,
+    fixed_median: Option<&[f64]>,
+) -> Vec<[f64; 4]> {
+    let t = w.frames();
+    match method {
+        "stablehand" => q_hat.to_vec(),
+        "standard_fm" => vec![[0.0; 4]; t],
+        "scalar_q" => q_hat
+            .iter()
+            .map(|q| {
+                let (l, r) = ((q[0] + q[1]) / 2.0, (q[2] + q[3]) / 2.0);
+                [l, l, r, r]
+            })
+            .collect(),
+        "binary_q" => w
+            .detected
+            .iter()
+            .map(|d| [d[0], d[0], d[1], d[1]].map(|x| f64::from(u8::from(x))))
+            .collect(),
+        "median_q" => {
+            let m: [f64; 4] = match fixed_median {
+                Some(m) => std::array::from_fn(|c| m[c]),
+                None => std::array::from_fn(|c| {
+                    median(&mut q_hat.iter().map(|q| q[c]).collect::<Vec<_>>())
+                }),
+            };
+            w.detected
+                .iter()
+                .map(|d| std::array::from_fn(|c| if d[c / 2] { m[c] } else { 0.0 }))
+                .collect()
+        }
+        _ => (0..t)
+            .map(|f| {
+                let e: [f64; 4] = std::array::from_fn(|c| {
+                    let side = if c < 2 { Side::Left } else { Side::Right };
+                    let h = side.index();
+                    hand_errors(&OpenSkeleton, side, &[], &w.obs[f][h], &w.gt[f][h])
+                        .map_or(f64::INFINITY, |e| e[c % 2])
+                });
+                predicted_quality(&e, &w.detected[f], sigma)
+            })
+            .collect(),
+    }
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    if !METHODS.contains(&a.method.as_str()) {
+        bail!(
+            "--method {}: expected one of {}",
+            a.method,
+            METHODS.join(", ")
+        );
+    }
+    if a.median_q.as_ref().is_some_and(|m| m.len() != 4) {
+        bail!("--median-q takes four values LW,LF,RW,RF");
+    }
+    let mut ctx = NodeContext::from_env()?;
+    let mut world = ctx.input("world")?;
+    let mut q_in = ctx.input("q")?;
+    let mut out = ctx.output("motion")?;
+    let trained = load_if_present(&a.weights, ctx.id())?;
+    let mut skipped = Skipped::default();
+    let mut index = 0u64;
+    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
+        index += 1;
+        let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
+        let w = match world_clip_from_rows(&clip, &rows) {
+            Ok(w) => w,
+            Err(e) => {
+                skipped.report(ctx.id(), e);
+                continue;
+            }
+        };
+        let Some(t) = &trained else {
+            // Nothing to solve with; the clip ends empty for this method.
+            out.end_clip(&clip)?;
+            continue;
+        };
+        let Some(q_rows) = q_rows.filter(|q| q.len() == w.frames()) else {
+            skipped.report(
+                ctx.id(),
+                format!("clip '{clip}': no quality for every frame"),
+            );
+            continue;
+        };
+        let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
+        let q = method_quality(&a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
+        let states = pipeline(t, a.steps).solve(&w, &q, a.seed + index)?;
+        let pred: Vec<_> = states
+            .iter()
+            .map(|x| {
+                let (l, r) = split_hands(x);
+                [Some(l), Some(r)]
+            })
+            .collect();
+        out.send_rows(&motion_rows(&clip, &a.method, &pred))?;
+        out.end_clip(&clip)?;
+    }
+    out.end()?;
+    Ok(skipped.exit(ctx.id()))
+}
