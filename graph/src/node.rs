@@ -33,6 +33,8 @@ use std::time::{Duration, Instant};
 
 /// How long a sender waits for the graph's consumers to connect.
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(60);
+/// How long a finished sender waits for its consumers to acknowledge the end of the stream.
+pub const END_TIMEOUT: Duration = Duration::from_secs(600);
 
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
@@ -208,15 +210,13 @@ impl Sender {
         }
         let deadline = Instant::now() + CONNECT_TIMEOUT;
         if let Some((p, n)) = &self.shm {
-            while p.subscribers() < *n {
-                if Instant::now() > deadline {
-                    return Err(NodeError::Wiring(format!(
-                        "{}: {} of {n} local consumer(s) connected after {CONNECT_TIMEOUT:?}",
-                        self.edge,
-                        p.subscribers()
-                    )));
-                }
-                std::thread::sleep(Duration::from_millis(5));
+            let ready =
+                p.wait_until_connected(deadline.saturating_duration_since(Instant::now()))?;
+            if ready < *n {
+                return Err(NodeError::Wiring(format!(
+                    "{}: {ready} of {n} local consumer(s) connected after {CONNECT_TIMEOUT:?}",
+                    self.edge
+                )));
             }
         }
         if let Some(z) = &mut self.zenoh {
@@ -278,9 +278,31 @@ impl Sender {
         })
     }
 
-    /// Nothing more will be sent.
+    /// Nothing more will be sent. Returns once every consumer has received everything (a
+    /// message still queued when its sender exits would be lost), or after [`END_TIMEOUT`] with a
+    /// warning naming the edge (a consumer that died is the launcher's business).
     pub fn end(&mut self) -> Result<(), NodeError> {
-        self.control(Control::EndOfStream)
+        self.control(Control::EndOfStream)?;
+        if let Some((p, n)) = &self.shm {
+            let acked = p.wait_for_acks(END_TIMEOUT)?;
+            if acked < *n {
+                eprintln!(
+                    "{}: {acked} of {n} local consumer(s) acknowledged the end",
+                    self.edge
+                );
+            }
+        }
+        if let Some(z) = &self.zenoh {
+            let n = z.subscribers_expected();
+            let acked = z.wait_for_acks(n, END_TIMEOUT)?;
+            if acked < n {
+                eprintln!(
+                    "{}: {acked} of {n} remote consumer(s) acknowledged the end",
+                    self.edge
+                );
+            }
+        }
+        Ok(())
     }
 }
 
@@ -326,7 +348,9 @@ impl Receiver {
         node: &str,
     ) -> Result<Self, NodeError> {
         let link = match (&w.link, session) {
-            (Link::Shm(c), _) => InputLink::Shm(ShmSubscriber::new(c.clone())?, c.max_borrowed),
+            (Link::Shm(c), _) => {
+                InputLink::Shm(ShmSubscriber::new(c.clone(), w.ack_index)?, c.max_borrowed)
+            }
             (Link::Zenoh(z), Some(s)) => {
                 InputLink::Zenoh(ZenohSubscriber::new(s, z.clone(), node)?)
             }
@@ -364,10 +388,10 @@ impl Receiver {
     }
 
     fn count(&mut self, seq: Option<u64>) {
-        if let (Some(last), Some(seq)) = (self.last_seq, seq)
-            && seq > last + 1
-        {
-            self.dropped += seq - last - 1;
+        // Sequence numbers start at 0: a gap before the first message or between two is loss.
+        if let Some(seq) = seq {
+            let expected = self.last_seq.map_or(0, |l| l + 1);
+            self.dropped += seq.saturating_sub(expected);
         }
         if seq.is_some() {
             self.last_seq = seq;
@@ -405,7 +429,13 @@ impl Receiver {
                         Control::EndOfClip { clip_id } => {
                             self.pending.push_back(Message::EndOfClip(clip_id))
                         }
-                        Control::EndOfStream => self.ended = true,
+                        Control::EndOfStream => {
+                            self.ended = true;
+                            match &self.link {
+                                InputLink::Shm(s, _) => s.acknowledge_end()?,
+                                InputLink::Zenoh(z) => z.acknowledge_end()?,
+                            }
+                        }
                     }
                 }
             } else {

@@ -6,7 +6,9 @@
 //!
 //! Every subscriber declares a liveliness token `{key}/sub/{node}`; a publisher waits until it
 //! sees as many tokens as the graph has consumers before its first message, so nothing sent at
-//! start-up is lost to a subscriber that was not declared yet.
+//! start-up is lost to a subscriber that was not declared yet. At the end a subscriber puts an
+//! (empty) acknowledgement on `{key}/ack/{node}`, and a finishing publisher waits for them all
+//! before its session closes, so nothing still in flight is lost either.
 
 use crate::wiring::{ZenohEdge, ZenohPeer};
 use arrow_array::RecordBatch;
@@ -61,6 +63,7 @@ pub struct ZenohPublisher {
     edge: ZenohEdge,
     session: zenoh::Session,
     publisher: zenoh::pubsub::Publisher<'static>,
+    acks: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
     seq: u64,
     ready: bool,
 }
@@ -77,13 +80,24 @@ impl ZenohPublisher {
             .congestion_control(congestion)
             .wait()
             .map_err(|e| err(&edge.key, e))?;
+        let acks = session
+            .declare_subscriber(format!("{}/ack/*", edge.key))
+            .with(zenoh::handlers::FifoChannel::new(64))
+            .wait()
+            .map_err(|e| err(&edge.key, e))?;
         Ok(Self {
             edge,
             session: session.clone(),
             publisher,
+            acks,
             seq: 0,
             ready: false,
         })
+    }
+
+    /// Subscribers the graph names for this edge.
+    pub fn subscribers_expected(&self) -> usize {
+        self.edge.subscribers
     }
 
     /// Subscribers whose liveliness token is visible now.
@@ -124,6 +138,21 @@ impl ZenohPublisher {
         Ok(())
     }
 
+    /// Wait until `n` distinct subscribers have acknowledged the end of the stream; returns how
+    /// many did within `timeout`.
+    pub fn wait_for_acks(&self, n: usize, timeout: Duration) -> Result<usize, ZenohError> {
+        let deadline = Instant::now() + timeout;
+        let mut seen = std::collections::BTreeSet::new();
+        while seen.len() < n {
+            match self.acks.recv_deadline(deadline) {
+                Ok(Some(s)) => _ = seen.insert(s.key_expr().to_string()),
+                Ok(None) => break,
+                Err(e) => return Err(err(&self.edge.key, e)),
+            }
+        }
+        Ok(seen.len())
+    }
+
     pub fn send(&mut self, batches: &[RecordBatch]) -> Result<(), ZenohError> {
         let parts = encode_parts(batches).map_err(|e| err(&self.edge.key, e))?;
         self.send_parts(&parts)
@@ -152,6 +181,8 @@ enum Handler {
 
 pub struct ZenohSubscriber {
     edge: ZenohEdge,
+    session: zenoh::Session,
+    node: String,
     handler: Handler,
     _token: zenoh::liveliness::LivelinessToken,
 }
@@ -187,9 +218,23 @@ impl ZenohSubscriber {
             .map_err(|e| err(&edge.key, e))?;
         Ok(Self {
             edge,
+            session: session.clone(),
+            node: node.to_string(),
             handler,
             _token: token,
         })
+    }
+
+    /// Acknowledge the end of the stream to the publisher.
+    pub fn acknowledge_end(&self) -> Result<(), ZenohError> {
+        self.session
+            .put(
+                format!("{}/ack/{}", self.edge.key, self.node),
+                Vec::<u8>::new(),
+            )
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| err(&self.edge.key, e))
     }
 
     pub fn receive_timeout(&self, timeout: Duration) -> Result<Option<RemoteReceived>, ZenohError> {

@@ -11,6 +11,13 @@
 //!   notifies after each send; a waiting subscriber sleeps in its listener, not in a poll loop.
 //! - **Policies.** A lossless service has safe overflow off and its publisher retries until
 //!   delivered (backpressure); a lossy one overwrites the oldest queued message.
+//! - **Handshakes.** iceoryx2 only applies backpressure on a connection both sides have
+//!   attached (a subscriber attaches when it first looks for samples after the publisher
+//!   appeared); before that a full queue discards. And a sample still queued when its publisher
+//!   goes away is lost. So each subscriber signals on a third (event) service — with its own
+//!   event ids — once when it has attached ("ready", id `max_subscribers + index`) and once when
+//!   it has received the end of the stream ("ack", id `index`); a lossless publisher waits for
+//!   every ready before its first message and for every ack before it drops.
 
 use arrow_array::RecordBatch;
 use arrow_buffer::Buffer;
@@ -67,17 +74,24 @@ fn quiet_logs() {
 type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], u64>;
 type Events = iceoryx2::service::port_factory::event::PortFactory<Svc>;
 
+/// The data service, its wake-up events (publisher → subscribers) and its acknowledgements
+/// (subscribers → publisher).
+struct Services {
+    node: Node<Svc>,
+    data: Factory,
+    wake: Events,
+    acks: Events,
+}
+
 fn service_name(service: &str) -> Result<ServiceName, ShmError> {
     service.try_into().map_err(|e| err(service, e))
 }
 
-/// An iceoryx2 node, the edge's data service and its wake-up event service, opened or created
-/// with every limit of `cfg`.
-fn open(cfg: &EdgeConfig) -> Result<(Node<Svc>, Factory, Events), ShmError> {
+/// An iceoryx2 node and the edge's services, opened or created with every limit of `cfg`.
+fn open(cfg: &EdgeConfig) -> Result<Services, ShmError> {
     quiet_logs();
-    let node = NodeBuilder::new()
-        .create::<Svc>()
-        .map_err(|e| err(&cfg.service, e))?;
+    let e = |why: &dyn std::fmt::Debug| err(&cfg.service, format!("{why:?}"));
+    let node = NodeBuilder::new().create::<Svc>().map_err(|x| e(&x))?;
     let data = node
         .service_builder(&service_name(&cfg.service)?)
         .publish_subscribe::<[u8]>()
@@ -90,21 +104,35 @@ fn open(cfg: &EdgeConfig) -> Result<(Node<Svc>, Factory, Events), ShmError> {
         .subscriber_max_borrowed_samples(cfg.max_borrowed)
         .history_size(cfg.history)
         .open_or_create()
-        .map_err(|e| err(&cfg.service, e))?;
-    let events = node
+        .map_err(|x| e(&x))?;
+    let wake = node
         .service_builder(&service_name(&format!("{}/wake", cfg.service))?)
         .event()
         .max_notifiers(1)
         .max_listeners(cfg.max_subscribers)
         .open_or_create()
-        .map_err(|e| err(&cfg.service, e))?;
-    Ok((node, data, events))
+        .map_err(|x| e(&x))?;
+    let acks = node
+        .service_builder(&service_name(&format!("{}/ack", cfg.service))?)
+        .event()
+        .max_notifiers(cfg.max_subscribers)
+        .max_listeners(1)
+        .event_id_max_value(2 * cfg.max_subscribers)
+        .open_or_create()
+        .map_err(|x| e(&x))?;
+    Ok(Services {
+        node,
+        data,
+        wake,
+        acks,
+    })
 }
 
 pub struct ShmPublisher {
     cfg: EdgeConfig,
     publisher: Publisher<Svc, [u8], u64>,
     notifier: Notifier<Svc>,
+    acks: Listener<Svc>,
     data: Factory,
     seq: std::cell::Cell<u64>,
     _node: Node<Svc>,
@@ -112,7 +140,12 @@ pub struct ShmPublisher {
 
 impl ShmPublisher {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
-        let (node, data, events) = open(&cfg)?;
+        let Services {
+            node,
+            data,
+            wake,
+            acks,
+        } = open(&cfg)?;
         let backpressure = if cfg.lossless {
             BackpressureStrategy::RetryUntilDelivered
         } else {
@@ -125,14 +158,19 @@ impl ShmPublisher {
             .backpressure_strategy(backpressure)
             .create()
             .map_err(|e| err(&cfg.service, e))?;
-        let notifier = events
+        let notifier = wake
             .notifier_builder()
+            .create()
+            .map_err(|e| err(&cfg.service, e))?;
+        let acks = acks
+            .listener_builder()
             .create()
             .map_err(|e| err(&cfg.service, e))?;
         Ok(Self {
             cfg,
             publisher,
             notifier,
+            acks,
             data,
             seq: std::cell::Cell::new(0),
             _node: node,
@@ -146,6 +184,43 @@ impl ShmPublisher {
     /// Subscribers connected now.
     pub fn subscribers(&self) -> usize {
         self.data.dynamic_config().number_of_subscribers()
+    }
+
+    /// Collect distinct subscriber signals with ids in `range` until every subscriber has sent
+    /// one or `timeout` passes; returns how many did.
+    fn collect(&self, range: std::ops::Range<usize>, timeout: Duration) -> Result<usize, ShmError> {
+        let deadline = std::time::Instant::now() + timeout;
+        let mut seen = std::collections::BTreeSet::new();
+        while seen.len() < range.len() {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            self.acks
+                .timed_wait(
+                    |a| {
+                        if range.contains(&a.id.as_value()) {
+                            seen.insert(a.id.as_value());
+                        }
+                    },
+                    left,
+                )
+                .map_err(|e| err(&self.cfg.service, e))?;
+        }
+        Ok(seen.len())
+    }
+
+    /// Wait until every subscriber has attached (see the module docs); returns how many did
+    /// within `timeout`.
+    pub fn wait_until_connected(&self, timeout: Duration) -> Result<usize, ShmError> {
+        let n = self.cfg.max_subscribers;
+        self.collect(n..2 * n, timeout)
+    }
+
+    /// Wait until every subscriber has acknowledged the end of the stream; returns how many
+    /// did within `timeout`.
+    pub fn wait_for_acks(&self, timeout: Duration) -> Result<usize, ShmError> {
+        self.collect(0..self.cfg.max_subscribers, timeout)
     }
 
     /// Send batches as one IPC stream, written straight into the loaned sample (one copy). A
@@ -192,8 +267,13 @@ impl std::panic::RefUnwindSafe for SampleOwner {}
 
 pub struct ShmSubscriber {
     cfg: EdgeConfig,
+    /// This subscriber's index among the service's subscribers (its signal ids).
+    index: usize,
     subscriber: Subscriber<Svc, [u8], u64>,
     listener: Listener<Svc>,
+    ack: Notifier<Svc>,
+    data: Factory,
+    ready: std::cell::Cell<bool>,
     _node: Node<Svc>,
 }
 
@@ -207,26 +287,74 @@ pub struct Received {
 }
 
 impl ShmSubscriber {
-    pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
-        let (node, data, events) = open(&cfg)?;
+    /// Subscriber `index` (0-based, distinct per subscriber of the service) of `cfg`'s service.
+    pub fn new(cfg: EdgeConfig, index: usize) -> Result<Self, ShmError> {
+        if index >= cfg.max_subscribers {
+            return Err(err(
+                &cfg.service,
+                format!(
+                    "subscriber index {index} ≥ max_subscribers {}",
+                    cfg.max_subscribers
+                ),
+            ));
+        }
+        let Services {
+            node,
+            data,
+            wake,
+            acks,
+        } = open(&cfg)?;
         let subscriber = data
             .subscriber_builder()
             .create()
             .map_err(|e| err(&cfg.service, e))?;
-        let listener = events
+        let listener = wake
             .listener_builder()
+            .create()
+            .map_err(|e| err(&cfg.service, e))?;
+        let ack = acks
+            .notifier_builder()
             .create()
             .map_err(|e| err(&cfg.service, e))?;
         Ok(Self {
             cfg,
+            index,
             subscriber,
             listener,
+            ack,
+            data,
+            ready: std::cell::Cell::new(false),
             _node: node,
         })
     }
 
+    fn signal(&self, id: usize) -> Result<(), ShmError> {
+        self.ack
+            .notify_with_custom_event_id(EventId::new(id))
+            .map(|_| ())
+            .map_err(|e| err(&self.cfg.service, e))
+    }
+
+    /// Once the publisher exists: attach to it and tell it so.
+    fn attach(&self) -> Result<(), ShmError> {
+        if !self.ready.get() && self.data.dynamic_config().number_of_publishers() > 0 {
+            self.subscriber
+                .has_samples()
+                .map_err(|e| err(&self.cfg.service, e))?;
+            self.signal(self.cfg.max_subscribers + self.index)?;
+            self.ready.set(true);
+        }
+        Ok(())
+    }
+
+    /// Acknowledge the end of the stream to the publisher.
+    pub fn acknowledge_end(&self) -> Result<(), ShmError> {
+        self.signal(self.index)
+    }
+
     /// The next message, decoded without copying, or `None` when the queue is empty.
     pub fn receive(&self) -> Result<Option<Received>, ShmError> {
+        self.attach()?;
         let Some(sample) = self
             .subscriber
             .receive()
@@ -261,10 +389,11 @@ impl ShmSubscriber {
             if left.is_zero() {
                 return Ok(None);
             }
-            // Wake on the publisher's notification; the cap covers a notification that raced
-            // the check above.
+            // Sleep until the publisher's notification. Notifications queue up in the listener,
+            // so one sent between the check above and this wait is not lost (it only makes a
+            // later wait return at once, and the loop looks again).
             self.listener
-                .timed_wait(|_| {}, left.min(Duration::from_millis(50)))
+                .timed_wait(|_| {}, left)
                 .map_err(|e| err(&self.cfg.service, e))?;
         }
     }

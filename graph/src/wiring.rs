@@ -67,6 +67,8 @@ pub struct InputWire {
     pub link: Link,
     pub lossless: bool,
     pub timeout_ms: Option<u64>,
+    /// This consumer's index among the producer's local subscribers (its acknowledgement id).
+    pub ack_index: usize,
 }
 
 /// The listen endpoint of `node` when it publishes across hosts.
@@ -190,7 +192,13 @@ impl Wiring {
                 .iter()
                 .find(|o| o.name == e.output)?
                 .schema;
+            let ack_index = edges_of(graph, &e.from_node, &e.output)
+                .into_iter()
+                .filter(|x| x.transport == e.transport)
+                .position(|x| x.to_node == e.to_node && x.input == e.input)
+                .unwrap_or(0);
             inputs.push(InputWire {
+                ack_index,
                 name: e.input.clone(),
                 from: format!("{}/{}", e.from_node, e.output),
                 schema: schema.name().to_string(),

@@ -33,7 +33,7 @@ fn all_nodes_complete_and_see_their_identity() {
         ],
         &d,
     );
-    let report = run(&g, "r1").unwrap();
+    let report = run(&g, "r1", None).unwrap();
     assert_eq!(std::fs::read_to_string(d.join("a")).unwrap().trim(), "a");
     assert_eq!(std::fs::read_to_string(d.join("b")).unwrap().trim(), "t");
     assert!(report.restarts.iter().all(|(_, n)| *n == 0));
@@ -45,16 +45,16 @@ fn a_failing_node_is_named_and_stops_the_others() {
     let g = graph(
         &[
             ("slow", "never", "echo $$ > ${DIR}/pid; sleep 30"),
-            ("broken", "never", "sleep 0.2; exit 3"),
+            ("broken", "never", "sleep 0.2; exit 5"),
         ],
         &d,
     );
-    let err = run(&g, "r2").unwrap_err();
+    let err = run(&g, "r2", None).unwrap_err();
     assert!(
         matches!(&err, LaunchError::NodeFailed { node, .. } if node == "broken"),
         "{err}"
     );
-    assert!(err.to_string().contains("exit status 3"));
+    assert!(err.to_string().contains("exit status 5"));
     let pid: i32 = std::fs::read_to_string(d.join("pid"))
         .unwrap()
         .trim()
@@ -74,7 +74,7 @@ fn on_failure_restarts_until_success() {
     // Fails on the first two starts, succeeds on the third.
     let script =
         "n=$(cat ${DIR}/n 2>/dev/null || echo 0); n=$((n+1)); echo $n > ${DIR}/n; [ $n -ge 3 ]";
-    let report = run(&graph(&[("flaky", "on-failure", script)], &d), "r3").unwrap();
+    let report = run(&graph(&[("flaky", "on-failure", script)], &d), "r3", None).unwrap();
     assert_eq!(report.restarts, vec![("flaky".to_string(), 2)]);
     let never = dir("never");
     assert!(
@@ -87,7 +87,8 @@ fn on_failure_restarts_until_success() {
                 )],
                 &never
             ),
-            "r4"
+            "r4",
+            None
         )
         .is_err()
     );
@@ -113,7 +114,27 @@ fn a_node_killed_mid_stream_is_restarted() {
         }
         false
     });
-    let report = run(&g, "r5").unwrap();
+    let report = run(&g, "r5", None).unwrap();
     assert!(killer.join().unwrap(), "the node never started");
     assert_eq!(report.restarts, vec![("victim".to_string(), 1)]);
+}
+
+/// A node that skipped some inputs (exit code 3) lets the rest of the graph finish; the run then
+/// fails naming it.
+#[test]
+fn a_node_that_skipped_inputs_lets_the_graph_finish_and_is_named() {
+    let d = dir("partial");
+    let g = graph(
+        &[
+            ("skipper", "on-failure", "exit 3"),
+            ("worker", "never", "sleep 0.5; touch ${DIR}/finished"),
+        ],
+        &d,
+    );
+    let err = run(&g, "r6", None).unwrap_err();
+    assert!(
+        matches!(&err, LaunchError::Partial(nodes) if nodes == &["skipper".to_string()]),
+        "{err}"
+    );
+    assert!(d.join("finished").exists(), "the other node was stopped");
 }

@@ -57,14 +57,59 @@ fn a_good_graph_loads_with_transports_and_budget() {
 #[test]
 fn the_default_graph_file_is_valid() {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/infer.yaml")).unwrap();
-    let v = HashMap::from([("CLIPS".to_string(), "data/eval".to_string())]);
-    let g = load(&text, "infer.yaml", &v, None).unwrap();
-    assert_eq!(g.nodes.len(), 6);
+    // Every variable has a default.
+    let g = load(&text, "infer.yaml", &HashMap::new(), None).unwrap();
+    assert_eq!(g.nodes.len(), 7);
     assert!(
         g.edges
             .iter()
             .all(|e| matches!(e.transport, Transport::Iceoryx2 { .. }))
     );
+    let ingest = g.nodes.iter().find(|n| n.id == "ingest").unwrap();
+    assert_eq!(ingest.args, ["--synth", "24", "--seed", "7"]);
+    let v = HashMap::from([("CLIPS".to_string(), "3".to_string())]);
+    let g = load(&text, "infer.yaml", &v, None).unwrap();
+    assert_eq!(g.nodes[0].args[1], "3");
+}
+
+/// The two-host graph: edges between hosts are Zenoh, inside a host iceoryx2; each node that
+/// publishes across hosts listens on its own port, and consumers dial exactly those.
+#[test]
+fn the_two_host_graph_splits_its_edges_and_endpoints() {
+    use stablehand_graph::wiring::{Link, Wiring};
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/two-hosts.yaml")).unwrap();
+    let v = HashMap::from([
+        ("CAPTURE".to_string(), "10.77.0.1".to_string()),
+        ("GPU".to_string(), "10.77.0.2".to_string()),
+    ]);
+    let g = load(&text, "two-hosts.yaml", &v, None).unwrap();
+    for e in &g.edges {
+        let host = |id: &str| g.nodes.iter().find(|n| n.id == id).unwrap().host.clone();
+        let remote = host(&e.from_node) != host(&e.to_node);
+        assert_eq!(
+            remote,
+            matches!(e.transport, Transport::Zenoh { .. }),
+            "{e:?}"
+        );
+    }
+    let world = Wiring::for_node(&g, "world", "r").unwrap();
+    assert_eq!(world.zenoh.as_ref().unwrap().listen, ["tcp/10.77.0.1:7447"]);
+    let out = &world.outputs[0];
+    assert_eq!(out.shm.as_ref().unwrap().max_subscribers, 3); // slam, metrics, parquet
+    assert_eq!(out.zenoh.as_ref().unwrap().subscribers, 2); // quality, sampler
+    let sampler = Wiring::for_node(&g, "sampler", "r").unwrap();
+    let z = sampler.zenoh.as_ref().unwrap();
+    // quality and sampler both publish across hosts: ports 7457 and 7458.
+    assert_eq!(z.listen, ["tcp/10.77.0.2:7458"]);
+    assert_eq!(z.connect, ["tcp/10.77.0.1:7447"]);
+    let by_name = |w: &Wiring, n: &str| w.inputs.iter().find(|i| i.name == n).unwrap().link.clone();
+    assert!(matches!(by_name(&sampler, "world"), Link::Zenoh(_)));
+    assert!(matches!(by_name(&sampler, "q"), Link::Shm(_)));
+    let parquet = Wiring::for_node(&g, "parquet", "r").unwrap();
+    let pz = parquet.zenoh.as_ref().unwrap();
+    assert!(pz.listen.is_empty());
+    assert_eq!(pz.connect, ["tcp/10.77.0.2:7457", "tcp/10.77.0.2:7458"]);
 }
 
 fn err(text: &str) -> (String, GraphError) {

@@ -15,6 +15,7 @@ fn cfg(name: &str) -> EdgeConfig {
         queue: 64,
         history: 0,
         max_borrowed: 4,
+        lossless: true,
     }
 }
 
@@ -43,7 +44,7 @@ fn receive(sub: &ShmSubscriber) -> stablehand_graph::shm::Received {
 #[test]
 fn frames_arrive_in_order_and_zero_copy() {
     let c = cfg("local");
-    let sub = ShmSubscriber::new(c.clone()).unwrap();
+    let sub = ShmSubscriber::new(c.clone(), 0).unwrap();
     let publisher = ShmPublisher::new(c).unwrap();
     for k in 0..50u32 {
         publisher
@@ -109,7 +110,7 @@ fn another_process_publishes() {
         return;
     }
     let c = cfg("cross");
-    let sub = ShmSubscriber::new(c.clone()).unwrap();
+    let sub = ShmSubscriber::new(c.clone(), 0).unwrap();
     let mut child = std::process::Command::new(std::env::current_exe().unwrap())
         .args(["another_process_publishes", "--exact", "--nocapture"])
         .env("SH_SHM_CHILD_SERVICE", &c.service)

@@ -224,7 +224,13 @@ fn demo_writes_metrics_and_report() {
     assert!(slam["pa_mpjpe_mm"].as_f64() < slam["w_mpjpe_mm"].as_f64());
     let report = std::fs::read_to_string(d.join("report.md")).unwrap();
     assert!(report.contains("not a benchmark"));
-    assert_eq!(std::fs::read_dir(d.join("clips")).unwrap().count(), 3);
+    // The Parquet dataset: one file per clip for the baseline (the method's needs weights).
+    assert_eq!(
+        std::fs::read_dir(d.join("dataset/slam_projection"))
+            .unwrap()
+            .count(),
+        3
+    );
     std::fs::remove_dir_all(d).unwrap();
 }
 
@@ -307,13 +313,19 @@ fn graph_check_accepts_the_default_graph_and_names_what_is_wrong() {
         "{}",
         String::from_utf8_lossy(&ok.stderr)
     );
-    let unset = stablehand(&["graph", "check", root]);
+    // Variables without a default must be set; the error names the file, line and variable.
+    let d = scratch("graph-unset");
+    let file = d.join("g.yaml");
+    std::fs::write(
+        &file,
+        "graph: g\nnodes:\n  - id: a\n    exec: /bin/true\n    args: [\"${NOPE}\"]\n",
+    )
+    .unwrap();
+    let unset = stablehand(&["graph", "check", file.to_str().unwrap()]);
     assert!(!unset.status.success());
     let err = String::from_utf8_lossy(&unset.stderr);
-    assert!(
-        err.contains("infer.yaml:") && err.contains("CLIPS"),
-        "{err}"
-    );
+    assert!(err.contains("g.yaml:5") && err.contains("NOPE"), "{err}");
+    std::fs::remove_dir_all(d).unwrap();
     let tight = stablehand(&[
         "graph",
         "check",

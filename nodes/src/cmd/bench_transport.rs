@@ -1,10 +1,12 @@
-//! `stablehand bench transport`: latency of Arrow frames over a local iceoryx2 edge against a
-//! plain memcpy of the same bytes (the floor), measured in the same run. The Zenoh leg is not
-//! built yet and is reported as such.
+//! `stablehand bench transport`: one-way latency of Arrow frames over (a) a local iceoryx2
+//! edge, (b) a Zenoh TCP edge on loopback between two sessions (Zenoh shared memory off), and
+//! (c) a plain memcpy of the same bytes (the floor), all measured in the same run.
 
 use anyhow::Result;
 use arrow_array::{Array, FixedSizeListArray, Float32Array};
+use stablehand_graph::remote::{ZenohPublisher, ZenohSubscriber, open_session};
 use stablehand_graph::shm::{EdgeConfig, ShmPublisher, ShmSubscriber};
+use stablehand_graph::wiring::{ZenohEdge, ZenohPeer};
 use stablehand_schemas::ipc::encode_stream;
 use stablehand_schemas::rows::{MotionRow, Rows};
 use std::process::ExitCode;
@@ -29,8 +31,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let row_bytes = (108 + 96) * 4 + 16;
     let mut records = Vec::new();
     println!(
-        "{:>9} {:>10} {:>10} {:>11} {:>12} {:>10} {:>8}",
-        "size", "p50 (us)", "p99 (us)", "p99.9 (us)", "memcpy p50", "x memcpy", "copies"
+        "{:>20} {:>9} {:>10} {:>10} {:>11} {:>12} {:>10} {:>8}",
+        "transport",
+        "bytes",
+        "p50 (us)",
+        "p99 (us)",
+        "p99.9 (us)",
+        "memcpy p50",
+        "x memcpy",
+        "copies"
     );
     for &size in &sizes {
         let n = (size / row_bytes).max(1);
@@ -54,8 +63,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             max_borrowed: 2,
             lossless: true,
         };
-        let sub = ShmSubscriber::new(cfg.clone())?;
+        let sub = ShmSubscriber::new(cfg.clone(), 0)?;
         let publisher = ShmPublisher::new(cfg)?;
+        sub.receive()?; // attach to the publisher
+        publisher.wait_until_connected(std::time::Duration::from_secs(10))?;
         let (mut lat, mut copies) = (Vec::with_capacity(a.iterations), 0usize);
         for _ in 0..a.iterations {
             let t = Instant::now();
@@ -87,27 +98,73 @@ pub fn run(a: Args) -> Result<ExitCode> {
             std::hint::black_box(&dst);
             floor.push(t.elapsed().as_secs_f64() * 1e6);
         }
-        let (p50, p99, p999) = (
-            pct(&mut lat, 0.5),
-            pct(&mut lat, 0.99),
-            pct(&mut lat, 0.999),
-        );
         let f50 = pct(&mut floor, 0.5);
-        let copies_on_receive = copies as f64 / a.iterations as f64;
-        println!(
-            "{:>9} {p50:>10.1} {p99:>10.1} {p999:>11.1} {f50:>12.2} {:>10.1} {copies_on_receive:>8.0}",
-            bytes,
-            p50 / f50.max(1e-3)
-        );
-        records.push(serde_json::json!({
-            "transport": "iceoryx2", "bytes": bytes, "p50_us": p50, "p99_us": p99, "p999_us": p999,
-            "floor_p50_us": f50, "copies_on_receive": copies_on_receive,
-            "throughput_mb_s": bytes as f64 / p50,
-        }));
+        let zenoh_lat = zenoh_leg(&batch, a.iterations, size)?;
+        for (transport, mut lat, copies) in [
+            ("iceoryx2", lat, copies as f64 / a.iterations as f64),
+            // Zenoh hands the receiver its own buffer; decoding copies it once into an
+            // aligned Arrow buffer.
+            ("zenoh-tcp-loopback", zenoh_lat, 1.0),
+        ] {
+            let (p50, p99, p999) = (
+                pct(&mut lat, 0.5),
+                pct(&mut lat, 0.99),
+                pct(&mut lat, 0.999),
+            );
+            println!(
+                "{transport:>20} {:>9} {p50:>10.1} {p99:>10.1} {p999:>11.1} {f50:>12.2} {:>10.1} {copies:>8.0}",
+                bytes,
+                p50 / f50.max(1e-3)
+            );
+            records.push(serde_json::json!({
+                "transport": transport, "bytes": bytes, "p50_us": p50, "p99_us": p99,
+                "p999_us": p999, "floor_p50_us": f50, "copies_on_receive": copies,
+                "throughput_mb_s": bytes as f64 / p50,
+            }));
+        }
     }
-    println!("zenoh: not measured (the Zenoh transport is not built yet)");
+    println!(
+        "zenoh: TCP on loopback between two sessions of this process (not across network namespaces); \
+         the cross-namespace path is exercised by the two-host test"
+    );
     if a.json {
         println!("{}", serde_json::to_string_pretty(&records)?);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// One-way latencies of `batch` over Zenoh TCP between two peer sessions on loopback.
+fn zenoh_leg(batch: &arrow_array::RecordBatch, iterations: usize, size: usize) -> Result<Vec<f64>> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let a = open_session(&ZenohPeer {
+        listen: vec![endpoint.clone()],
+        connect: vec![],
+    })?;
+    let b = open_session(&ZenohPeer {
+        listen: vec![],
+        connect: vec![endpoint],
+    })?;
+    let edge = ZenohEdge {
+        key: format!("sh/bench/{}/{size}", std::process::id()),
+        subscribers: 1,
+        queue: 4,
+        lossless: true,
+    };
+    let sub = ZenohSubscriber::new(&b, edge.clone(), "bench")?;
+    let mut publisher = ZenohPublisher::new(&a, edge)?;
+    publisher.wait_for_subscribers(std::time::Duration::from_secs(20))?;
+    let mut lat = Vec::with_capacity(iterations);
+    for _ in 0..iterations {
+        let t = Instant::now();
+        publisher.send(std::slice::from_ref(batch))?;
+        let r = sub
+            .receive_timeout(std::time::Duration::from_secs(20))?
+            .ok_or_else(|| anyhow::anyhow!("zenoh: a {size}-byte message did not arrive"))?;
+        lat.push(t.elapsed().as_secs_f64() * 1e6);
+        drop(r);
+    }
+    Ok(lat)
 }

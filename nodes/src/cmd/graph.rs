@@ -56,6 +56,16 @@ fn dev_shm_bytes() -> Option<u64> {
 pub fn read_graph(path: &std::path::Path, set: &[String], shm_limit: Option<u64>) -> Result<Graph> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    parse_graph(&text, &path.display().to_string(), set, shm_limit)
+}
+
+/// Substitute and validate graph-file text (`name` is what errors call the file).
+pub fn parse_graph(
+    text: &str,
+    name: &str,
+    set: &[String],
+    shm_limit: Option<u64>,
+) -> Result<Graph> {
     let vars: HashMap<String, String> = set
         .iter()
         .map(|kv| {
@@ -64,7 +74,7 @@ pub fn read_graph(path: &std::path::Path, set: &[String], shm_limit: Option<u64>
                 .with_context(|| format!("--set {kv}: expected KEY=VALUE"))
         })
         .collect::<Result<_>>()?;
-    Ok(load(&text, &path.display().to_string(), &vars, shm_limit)?)
+    Ok(load(text, name, &vars, shm_limit)?)
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {

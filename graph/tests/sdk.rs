@@ -1,0 +1,243 @@
+//! The node SDK end to end with real processes: a three-node graph started by the real
+//! launcher, every node this test binary in a node role, thousands of frames through iceoryx2,
+//! checked at the sink (counts, order per clip, contents); lossy edges drop the oldest and count
+//! it, lossless edges hold the sender back and lose nothing; a waiting receiver is woken by the
+//! publisher's event.
+
+use stablehand_graph::load;
+use stablehand_graph::node::{Message, NodeContext};
+use stablehand_graph::shm::{EdgeConfig, ShmPublisher, ShmSubscriber};
+use stablehand_schemas::rows::{QualityRow, Rows};
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+const CLIPS: u32 = 40;
+const FRAMES: u32 = 100;
+const CHUNK: usize = 25;
+
+fn rows(clip: u32, frames: std::ops::Range<u32>) -> Vec<QualityRow> {
+    frames
+        .map(|f| QualityRow {
+            clip_id: format!("clip-{clip:03}"),
+            frame: f,
+            error_mm: [clip as f32, f as f32, 1.0, 2.0],
+            quality: [0.5, 0.25, 1.0, 0.0],
+        })
+        .collect()
+}
+
+/// The node roles, run when the launcher starts this binary with `SDK_ROLE` set.
+fn node_role(role: &str) {
+    let mut ctx = NodeContext::from_env().unwrap();
+    match role {
+        "source" => {
+            let mut out = ctx.output("q").unwrap();
+            for c in 0..CLIPS {
+                let all = rows(c, 0..FRAMES);
+                for part in all.chunks(CHUNK) {
+                    out.send_rows(part).unwrap();
+                }
+                out.end_clip(&format!("clip-{c:03}")).unwrap();
+            }
+            out.end().unwrap();
+        }
+        "relay" => {
+            let mut input = ctx.input("q").unwrap();
+            let mut out = ctx.output("q").unwrap();
+            while let Some(m) = input.recv().unwrap() {
+                match m {
+                    Message::Data(b) => {
+                        let mut r = QualityRow::from_batch(&b).unwrap();
+                        r.iter_mut().for_each(|r| r.error_mm[2] += 10.0);
+                        out.send_rows(&r).unwrap();
+                    }
+                    Message::EndOfClip(c) => out.end_clip(&c).unwrap(),
+                }
+            }
+            out.end().unwrap();
+        }
+        "sink" => {
+            let mut input = ctx.input("q").unwrap();
+            let mut clips = Vec::new();
+            let mut frames = 0usize;
+            let mut bad = Vec::new();
+            while let Some((clip, r)) = input.next_clip_rows::<QualityRow>().unwrap() {
+                let c: u32 = clip[5..].parse().unwrap();
+                let mut want = rows(c, 0..FRAMES);
+                want.iter_mut().for_each(|r| r.error_mm[2] += 10.0);
+                if r != want {
+                    bad.push(clip.clone());
+                }
+                frames += r.len();
+                clips.push(clip);
+            }
+            let summary = serde_json::json!({
+                "clips": clips, "frames": frames, "bad": bad,
+                "dropped": input.dropped, "node": ctx.id(), "run": ctx.run_id(),
+            });
+            std::fs::write(std::env::var("SDK_OUT").unwrap(), summary.to_string()).unwrap();
+        }
+        _ => panic!("unknown role {role}"),
+    }
+}
+
+#[test]
+fn a_three_process_graph_carries_thousands_of_frames_in_order() {
+    if let Ok(role) = std::env::var("SDK_ROLE") {
+        node_role(&role);
+        return;
+    }
+    let exe = std::env::current_exe().unwrap();
+    let out = std::env::temp_dir().join(format!("sh-sdk-{}.json", std::process::id()));
+    let _ = std::fs::remove_file(&out);
+    let node = |id: &str, extra: &str| {
+        format!(
+            "  - id: {id}\n    exec: {exe:?}\n    args: [a_three_process_graph_carries_thousands_of_frames_in_order, --exact, --nocapture]\n    env: {{ SDK_ROLE: {id}, SDK_OUT: {out:?} }}\n{extra}",
+            exe = exe.display().to_string(),
+            out = out.display().to_string(),
+        )
+    };
+    let text = format!(
+        "graph: sdk{pid}\nnodes:\n{}{}{}",
+        node(
+            "source",
+            "    outputs: { q: { schema: quality, max_bytes: 64KiB } }\n"
+        ),
+        node(
+            "relay",
+            "    inputs: { q: { from: source/q, queue: 2 } }\n    outputs: { q: { schema: quality, max_bytes: 64KiB } }\n"
+        ),
+        node("sink", "    inputs: { q: { from: relay/q, queue: 2 } }\n"),
+        pid = std::process::id()
+    );
+    let graph = load(&text, "sdk.yaml", &HashMap::new(), None).unwrap();
+    stablehand_graph::launch::run(&graph, "run-sdk", None).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let want: Vec<String> = (0..CLIPS).map(|c| format!("clip-{c:03}")).collect();
+    assert_eq!(
+        s["clips"],
+        serde_json::json!(want),
+        "clips out of order or lost"
+    );
+    assert_eq!(s["frames"], (CLIPS * FRAMES) as u64);
+    assert_eq!(
+        s["bad"],
+        serde_json::json!([]),
+        "contents changed in transit"
+    );
+    assert_eq!(s["dropped"], 0, "a lossless edge dropped");
+    assert_eq!(s["node"], "sink");
+    assert_eq!(s["run"], "run-sdk");
+    let _ = std::fs::remove_file(&out);
+}
+
+fn edge(name: &str, lossless: bool, queue: usize) -> EdgeConfig {
+    EdgeConfig {
+        service: format!("sh/sdk-test/{name}/{}", std::process::id()),
+        max_bytes: 1 << 16,
+        max_subscribers: 1,
+        queue,
+        history: 0,
+        max_borrowed: 2,
+        lossless,
+    }
+}
+
+#[test]
+fn a_lossy_edge_keeps_the_newest_and_the_gap_shows_in_the_sequence() {
+    let c = edge("lossy", false, 3);
+    let sub = ShmSubscriber::new(c.clone(), 0).unwrap();
+    let publisher = ShmPublisher::new(c).unwrap();
+    for k in 0..20 {
+        publisher
+            .send(&[QualityRow::to_batch(&rows(k, 0..2)).unwrap()])
+            .unwrap();
+    }
+    let mut got = Vec::new();
+    while let Some(r) = sub.receive().unwrap() {
+        got.push((
+            r.seq,
+            QualityRow::from_batch(&r.batches[0]).unwrap()[0].error_mm[0],
+        ));
+    }
+    assert_eq!(
+        got,
+        vec![(17, 17.0), (18, 18.0), (19, 19.0)],
+        "the oldest are dropped"
+    );
+}
+
+#[test]
+fn a_lossless_edge_holds_the_sender_back_and_loses_nothing() {
+    let c = edge("lossless", true, 2);
+    let sub = ShmSubscriber::new(c.clone(), 0).unwrap();
+    let sent = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(0));
+    let counter = sent.clone();
+    let sender = std::thread::spawn(move || {
+        let publisher = ShmPublisher::new(c).unwrap();
+        assert_eq!(
+            publisher
+                .wait_until_connected(Duration::from_secs(10))
+                .unwrap(),
+            1
+        );
+        for k in 0..12 {
+            publisher
+                .send(&[QualityRow::to_batch(&rows(k, 0..2)).unwrap()])
+                .unwrap();
+            counter.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
+        // Samples still queued die with their publisher: keep it until the receiver is done.
+        publisher
+    });
+    // Attach (look for samples until the publisher exists and has started), then stop reading.
+    let id = |r: stablehand_graph::shm::Received| {
+        QualityRow::from_batch(&r.batches[0]).unwrap()[0].error_mm[0] as u32
+    };
+    let mut got = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while sent.load(std::sync::atomic::Ordering::SeqCst) == 0 {
+        assert!(
+            Instant::now() < deadline,
+            "the publisher never saw the subscriber attach"
+        );
+        got.extend(sub.receive().unwrap().map(id));
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    std::thread::sleep(Duration::from_millis(400));
+    let before = sent.load(std::sync::atomic::Ordering::SeqCst);
+    assert!(
+        before < 12,
+        "the sender was not held back ({before} sent into a queue of 2)"
+    );
+    while got.len() < 12 {
+        match sub.receive_timeout(Duration::from_secs(5)).unwrap() {
+            Some(r) => got.push(id(r)),
+            None => panic!("stalled after {} messages", got.len()),
+        }
+    }
+    assert_eq!(got, (0..12).collect::<Vec<_>>());
+    drop(sender.join().unwrap());
+}
+
+#[test]
+fn a_waiting_receiver_is_woken_by_the_publishers_event() {
+    let c = edge("wake", true, 4);
+    let sub = ShmSubscriber::new(c.clone(), 0).unwrap();
+    let publisher = ShmPublisher::new(c).unwrap();
+    let t = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(300));
+        let sent = Instant::now();
+        publisher
+            .send(&[QualityRow::to_batch(&rows(1, 0..1)).unwrap()])
+            .unwrap();
+        sent
+    });
+    let r = sub.receive_timeout(Duration::from_secs(10)).unwrap();
+    let woke = Instant::now();
+    let sent = t.join().unwrap();
+    assert!(r.is_some(), "nothing arrived");
+    // Woken by the notification, not by the 10 s timeout.
+    assert!(woke.duration_since(sent) < Duration::from_secs(2));
+}
