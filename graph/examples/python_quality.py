@@ -13,6 +13,8 @@ The contract (graph/README.md, "Writing a node in any language"):
 - End of clip / end of stream are messages of the `control` schema on the same key.
 - A subscriber declares the liveliness token `<key>/sub/<node id>`; a publisher waits until it
   sees one token per consumer before its first message.
+- A subscriber that has received the end of the stream puts an empty acknowledgement on
+  `<key>/ack/<node id>`; a publisher waits for one per consumer before it closes its session.
 """
 
 import io
@@ -98,6 +100,7 @@ in_key, out_key = inp["link"]["Zenoh"]["key"], out["zenoh"]["key"]
 subscriber = session.declare_subscriber(in_key, zenoh.handlers.FifoChannel(16))
 token = session.liveliness().declare_token(f"{in_key}/sub/{node}")
 publisher = session.declare_publisher(out_key, congestion_control=zenoh.CongestionControl.BLOCK)
+acks = session.declare_subscriber(f"{out_key}/ack/*", zenoh.handlers.FifoChannel(64))
 
 # Wait for our consumers before the first message (nothing is lost to a late subscriber).
 want = out["zenoh"]["subscribers"]
@@ -133,6 +136,8 @@ while True:
                     send(control("end_of_clip", clip))
                 elif kind == "end_of_stream":
                     done = True
+                    # Acknowledge: our producer may now finish.
+                    session.put(f"{in_key}/ack/{node}", b"", congestion_control=zenoh.CongestionControl.BLOCK)
             continue
         if stream != "world_observations":
             sys.exit(f"{node}: input world: expected world_observations, got {stream!r}")
@@ -154,7 +159,11 @@ while True:
         break
 
 send(control("end_of_stream"))
-log(f"published quality for {frames} frame(s)")
-time.sleep(0.5)  # let the last messages leave before the session closes
+# Wait until every consumer has received everything before the session closes.
+acked, deadline = set(), time.time() + 600
+while len(acked) < want and time.time() < deadline:
+    s = acks.recv()
+    acked.add(str(s.key_expr))
+log(f"published quality for {frames} frame(s); {len(acked)} of {want} consumer(s) acknowledged the end")
 del token
 session.close()

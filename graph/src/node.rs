@@ -306,6 +306,16 @@ impl Sender {
     }
 }
 
+/// A node that stops reading an input before its end (it has what it needs, or it failed)
+/// releases the producer, which would otherwise wait for its acknowledgement.
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        if let Err(e) = self.release() {
+            eprintln!("input '{}': {e}", self.name);
+        }
+    }
+}
+
 enum InputLink {
     /// With the most messages the subscriber may hold at once.
     Shm(ShmSubscriber, usize),
@@ -429,13 +439,7 @@ impl Receiver {
                         Control::EndOfClip { clip_id } => {
                             self.pending.push_back(Message::EndOfClip(clip_id))
                         }
-                        Control::EndOfStream => {
-                            self.ended = true;
-                            match &self.link {
-                                InputLink::Shm(s, _) => s.acknowledge_end()?,
-                                InputLink::Zenoh(z) => z.acknowledge_end()?,
-                            }
-                        }
+                        Control::EndOfStream => self.release()?,
                     }
                 }
             } else {
@@ -523,6 +527,18 @@ impl Receiver {
             rows.extend(R::from_batch(b).map_err(|e| self.schema_err(e))?);
         }
         Ok(Some(rows))
+    }
+
+    /// Tell the producer not to wait for this input's end (it is done with it).
+    fn release(&mut self) -> Result<(), NodeError> {
+        if !self.ended {
+            self.ended = true;
+            match &self.link {
+                InputLink::Shm(s, _) => s.acknowledge_end()?,
+                InputLink::Zenoh(z) => z.acknowledge_end()?,
+            }
+        }
+        Ok(())
     }
 
     /// The rows of the next clip (see [`Receiver::next_clip`]).

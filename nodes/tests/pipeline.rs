@@ -1,0 +1,193 @@
+//! Whole graphs through the real launcher: an external Python node (eclipse-zenoh + pyarrow)
+//! replacing the quality network, and the two-host graph split across two Linux network
+//! namespaces joined by a veth pair, Zenoh shared memory off, bytes counted on the link.
+
+use stablehand_data::parquet_out::read_clip;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sh-pipe-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Every Parquet row's quality equals its detection flag: the stream the binary-mask node
+/// published reached the writer intact.
+fn assert_quality_is_detection(dir: &Path, clips: usize) {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), clips, "{files:?}");
+    let mut detected = 0;
+    for f in files {
+        let rows = read_clip(&f).unwrap();
+        assert_eq!(rows.len(), 2 * 150);
+        for r in rows {
+            let want = if r.detected { 1.0 } else { 0.0 };
+            assert_eq!((r.quality_wrist, r.quality_fingers), (want, want), "{r:?}");
+            detected += usize::from(r.detected);
+        }
+    }
+    assert!(detected > 0);
+}
+
+#[test]
+fn a_python_node_replaces_the_quality_network() {
+    let d = scratch("python");
+    let (main, py) = (free_port(), free_port());
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/examples/python-quality.yaml", "--set"])
+        .arg(format!("OUT={}", d.display()))
+        .args(["--set", &format!("MAIN_PORT={main}")])
+        .args(["--set", &format!("PY_PORT={py}")])
+        .args(["--set", "CLIPS=3"])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(
+        log.contains("[pyquality] pyquality: published quality for 450 frame(s)"),
+        "{log}"
+    );
+    assert_quality_is_detection(&d.join("slam_projection"), 3);
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+fn ip(args: &[&str]) -> bool {
+    Command::new("ip")
+        .args(args)
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// Two network namespaces joined by a veth pair; removed on drop.
+struct Link {
+    ns: [String; 2],
+    dev: [String; 2],
+    addr: [String; 2],
+}
+
+impl Link {
+    fn new() -> Option<Link> {
+        let id = std::process::id();
+        let net = id % 250 + 1;
+        let l = Link {
+            ns: [format!("shA{id}"), format!("shB{id}")],
+            dev: [format!("va{id}"), format!("vb{id}")],
+            addr: [format!("10.77.{net}.1"), format!("10.77.{net}.2")],
+        };
+        let ok = ip(&["netns", "add", &l.ns[0]])
+            && ip(&["netns", "add", &l.ns[1]])
+            && ip(&[
+                "link", "add", &l.dev[0], "type", "veth", "peer", "name", &l.dev[1],
+            ])
+            && (0..2).all(|i| {
+                ip(&["link", "set", &l.dev[i], "netns", &l.ns[i]])
+                    && ip(&[
+                        "-n",
+                        &l.ns[i],
+                        "addr",
+                        "add",
+                        &format!("{}/24", l.addr[i]),
+                        "dev",
+                        &l.dev[i],
+                    ])
+                    && ip(&["-n", &l.ns[i], "link", "set", &l.dev[i], "up"])
+                    && ip(&["-n", &l.ns[i], "link", "set", "lo", "up"])
+            });
+        ok.then_some(l)
+    }
+
+    fn rx_bytes(&self, i: usize) -> u64 {
+        let out = Command::new("ip")
+            .args(["netns", "exec", &self.ns[i], "cat"])
+            .arg(format!(
+                "/sys/class/net/{}/statistics/rx_bytes",
+                self.dev[i]
+            ))
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).trim().parse().unwrap()
+    }
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        for ns in &self.ns {
+            ip(&["netns", "del", ns]);
+        }
+    }
+}
+
+#[test]
+fn the_two_host_graph_runs_across_network_namespaces() {
+    let Some(link) = Link::new() else {
+        // Needs root and iproute2 (CI has both); say so loudly rather than pass silently.
+        panic!("cannot create network namespaces (root and iproute2 are required for this test)");
+    };
+    let d = scratch("two-hosts");
+    let launcher = |host: &str, ns: &str| {
+        Command::new("ip")
+            .current_dir(ROOT)
+            .args(["netns", "exec", ns, env!("CARGO_BIN_EXE_stablehand")])
+            .args(["run", "graph/two-hosts.yaml", "--host", host])
+            .args(["--set", &format!("CAPTURE={}", link.addr[0])])
+            .args(["--set", &format!("GPU={}", link.addr[1])])
+            .args(["--set", &format!("OUT={}", d.display())])
+            .args(["--set", "CLIPS=3"])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let before = [link.rx_bytes(0), link.rx_bytes(1)];
+    let (capture, gpu) = (
+        launcher("capture", &link.ns[0]),
+        launcher("gpu", &link.ns[1]),
+    );
+    let (c, g) = (
+        capture.wait_with_output().unwrap(),
+        gpu.wait_with_output().unwrap(),
+    );
+    let (cl, gl) = (
+        String::from_utf8_lossy(&c.stderr),
+        String::from_utf8_lossy(&g.stderr),
+    );
+    assert!(
+        c.status.success() && g.status.success(),
+        "capture:\n{cl}\ngpu:\n{gl}"
+    );
+    // The quality stream was computed on the gpu host and written on the capture host.
+    assert_quality_is_detection(&d.join("dataset/slam_projection"), 3);
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
+    assert!(
+        m["methods"]["slam_projection"]["w_mpjpe_mm"]
+            .as_f64()
+            .is_some()
+    );
+    // World observations (3 clips × 150 frames × 225 floats) went to two gpu nodes: over 800 kB
+    // must have crossed the veth into the gpu namespace; quality came back the other way.
+    let into_gpu = link.rx_bytes(1) - before[1];
+    let into_capture = link.rx_bytes(0) - before[0];
+    eprintln!("veth: {into_gpu} bytes into the gpu namespace, {into_capture} back");
+    assert!(
+        into_gpu > 800_000,
+        "only {into_gpu} bytes reached the gpu namespace"
+    );
+    assert!(into_capture > 10_000, "only {into_capture} bytes came back");
+    std::fs::remove_dir_all(d).unwrap();
+}
