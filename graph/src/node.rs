@@ -318,7 +318,7 @@ impl Drop for Receiver {
 
 enum InputLink {
     /// With the most messages the subscriber may hold at once.
-    Shm(ShmSubscriber, usize),
+    Shm(Box<ShmSubscriber>, usize),
     Zenoh(ZenohSubscriber),
 }
 
@@ -358,9 +358,10 @@ impl Receiver {
         node: &str,
     ) -> Result<Self, NodeError> {
         let link = match (&w.link, session) {
-            (Link::Shm(c), _) => {
-                InputLink::Shm(ShmSubscriber::new(c.clone(), w.ack_index)?, c.max_borrowed)
-            }
+            (Link::Shm(c), _) => InputLink::Shm(
+                Box::new(ShmSubscriber::new(c.clone(), w.ack_index)?),
+                c.max_borrowed,
+            ),
             (Link::Zenoh(z), Some(s)) => {
                 InputLink::Zenoh(ZenohSubscriber::new(s, z.clone(), node)?)
             }

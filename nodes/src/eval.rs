@@ -90,6 +90,23 @@ impl MethodScores {
     }
 }
 
+/// One method's summaries per protocol: both hands, and each hand alone.
+pub struct MethodResult {
+    pub name: String,
+    pub both: Vec<Summary>,
+    pub per_hand: [Vec<Summary>; 2],
+}
+
+impl MethodResult {
+    pub fn new(name: &str, scores: &MethodScores) -> Self {
+        Self {
+            name: name.to_string(),
+            both: scores.summaries(&[0, 1]),
+            per_hand: [scores.summaries(&[0]), scores.summaries(&[1])],
+        }
+    }
+}
+
 #[derive(Serialize)]
 struct MethodJson {
     pa_mpjpe_mm: Option<f64>,
@@ -112,23 +129,20 @@ fn method_json(s: &Summary) -> MethodJson {
 }
 
 /// `metrics.json`: `methods` under the `paper` protocol, then every protocol, per hand too.
-pub fn metrics_json(
-    results: &[(String, Vec<Summary>, [Vec<Summary>; 2])],
-    note: &str,
-) -> serde_json::Value {
+pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
     let at = |k: usize| -> serde_json::Map<String, serde_json::Value> {
         results
             .iter()
-            .map(|(name, s, _)| (name.clone(), serde_json::json!(method_json(&s[k]))))
+            .map(|r| (r.name.clone(), serde_json::json!(method_json(&r.both[k]))))
             .collect()
     };
     let per_hand = |k: usize| -> serde_json::Value {
         results
             .iter()
-            .map(|(name, _, hands)| {
+            .map(|r| {
                 (
-                    name.clone(),
-                    serde_json::json!({"left": method_json(&hands[0][k]), "right": method_json(&hands[1][k])}),
+                    r.name.clone(),
+                    serde_json::json!({"left": method_json(&r.per_hand[0][k]), "right": method_json(&r.per_hand[1][k])}),
                 )
             })
             .collect::<serde_json::Map<_, _>>()
@@ -153,11 +167,7 @@ pub fn metrics_json(
 }
 
 /// The summary table, one section per protocol, in the paper's column order.
-pub fn report(
-    title: &str,
-    preamble: &str,
-    results: &[(String, Vec<Summary>, [Vec<Summary>; 2])],
-) -> String {
+pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
     let mut s = String::new();
     let f = |v: Option<f64>| v.map_or("—".to_string(), |x| format!("{x:.1}"));
     let _ = writeln!(s, "# {title}\n\n{preamble}\n");
@@ -168,8 +178,8 @@ pub fn report(
             "| method | PA-MPJPE (mm) | W-MPJPE (mm) | WA-MPJPE (mm) | AccEr (m/s²) | MRRPE (mm) | clips |"
         );
         let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|");
-        for (name, sums, _) in results {
-            let m = &sums[k];
+        for r in results {
+            let (name, m) = (&r.name, &r.both[k]);
             let _ = writeln!(
                 s,
                 "| {name} | {} | {} | {} | {} | {} | {} |",

@@ -257,7 +257,7 @@ fn encoded_parts_are_the_arrow_stream_writer_bytes() {
         .map(|b| unsafe { b.assume_init() })
         .collect();
     assert_eq!(dst, reference);
-    assert!(write_parts(&parts, &mut vec![std::mem::MaybeUninit::uninit(); 3]).is_err());
+    assert!(write_parts(&parts, &mut [std::mem::MaybeUninit::uninit(); 3]).is_err());
     // A column buffer of the batch is one of the parts, uncopied.
     let values = batches[1].column(1).to_data().buffers()[0].as_ptr();
     assert!(parts.iter().any(|p| p.as_ptr() == values));

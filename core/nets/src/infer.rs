@@ -62,6 +62,9 @@ pub struct Pipeline<'a> {
     pub device: Device,
 }
 
+/// ê (mm) and q̂ per frame, [L_W, L_F, R_W, R_F].
+pub type ClipQuality = (Vec<[f64; 4]>, Vec<[f64; 4]>);
+
 /// What the pipeline produces for one clip, per frame.
 pub struct ClipOutput {
     /// World-space state x (108), metres / 6D / axis-angle.
@@ -95,7 +98,7 @@ impl Pipeline<'_> {
     }
 
     /// Quality network → ê (windows blended) → q̂ (with σ̂ and the δ override), per frame.
-    pub fn quality(&self, clip: &WorldClip) -> Result<(Vec<[f64; 4]>, Vec<[f64; 4]>)> {
+    pub fn quality(&self, clip: &WorldClip) -> Result<ClipQuality> {
         let (ranges, parts) = self.split(clip);
         let e = predicted_errors(self.qn, &parts.iter().collect::<Vec<_>>(), &self.device)?;
         let errors = blend(

@@ -219,8 +219,14 @@ pub struct Normalization {
     pub std: Vec<f32>,
 }
 
+/// The smallest per-channel scale of [`Normalization`]: 5 cm or 0.05 rad (≈ 3°), the order of an
+/// estimator's noise, so normalised observations stay O(1) on every channel.
+pub const STD_FLOOR: f64 = 0.05;
+
 impl Normalization {
-    /// Fit on rows of a corpus; std is floored at 1e-3 so constant channels stay finite.
+    /// Fit on rows of a corpus; std is floored at [`STD_FLOOR`]. Without a real floor, a channel
+    /// the GT never moves (a hinge's unused axes) would turn observation noise on it into huge
+    /// normalised inputs — seen as a denoiser that ignores its conditioning.
     pub fn fit(rows: &[[f64; 108]]) -> Self {
         let n = rows.len().max(1) as f64;
         let mean: Vec<f64> = (0..108)
@@ -230,7 +236,7 @@ impl Normalization {
             .map(|c| {
                 ((rows.iter().map(|r| (r[c] - mean[c]).powi(2)).sum::<f64>() / n)
                     .sqrt()
-                    .max(1e-3)) as f32
+                    .max(STD_FLOOR)) as f32
             })
             .collect();
         Self {
@@ -400,6 +406,22 @@ mod tests {
             .unwrap() as f64
             / (1.0 - 0.9);
         assert!((norm - 1.0).abs() < 1e-4, "{norm}");
+    }
+
+    /// A channel the corpus never moves gets the floor, so noise of an estimator's size on it
+    /// stays a small normalised value instead of blowing up.
+    #[test]
+    fn a_constant_channel_gets_the_floor() {
+        let rows: Vec<[f64; 108]> = (0..10)
+            .map(|i| std::array::from_fn(|c| if c == 17 { 0.0 } else { i as f64 }))
+            .collect();
+        let n = Normalization::fit(&rows);
+        assert_eq!(n.std[17], STD_FLOOR as f32);
+        let mut noisy = [0.0f32; 108];
+        noisy[17] = 0.02; // 0.02 rad of observation noise
+        let x = Tensor::from_vec(noisy.to_vec(), (1, 108), &Device::Cpu).unwrap();
+        let z = n.normalize(&x).unwrap().to_vec2::<f32>().unwrap()[0][17];
+        assert!((z - 0.4).abs() < 1e-6, "{z}");
     }
 
     #[test]

@@ -4,7 +4,7 @@
 
 use super::Skipped;
 use super::convert::{prediction, world_clip_from_rows};
-use crate::eval::{MethodScores, metrics_json, report};
+use crate::eval::{MethodResult, MethodScores, metrics_json, report};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::{MotionRow, WorldObservation};
@@ -52,13 +52,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let results: Vec<_> = methods
         .iter()
-        .map(|(n, _, s)| {
-            (
-                n.clone(),
-                s.summaries(&[0, 1]),
-                [s.summaries(&[0]), s.summaries(&[1])],
-            )
-        })
+        .map(|(n, _, s)| MethodResult::new(n, s))
         .collect();
     std::fs::create_dir_all(&a.out)?;
     let doc = metrics_json(&results, &a.note);
