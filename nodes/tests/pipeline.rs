@@ -191,3 +191,98 @@ fn the_two_host_graph_runs_across_network_namespaces() {
     assert!(into_capture > 10_000, "only {into_capture} bytes came back");
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// Malformed clip files among good ones, through the whole default graph: each is reported with
+/// its file and field and skipped, the good clips are all scored and written, and the run exits
+/// non-zero naming the node that skipped them.
+#[test]
+fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
+    use stablehand_data::ClipFile;
+    use stablehand_data::npy::{Array, Dtype};
+    let d = scratch("malformed");
+    let clips = d.join("clips");
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["synth", "--clips", "3", "--seed", "5", "--out"])
+        .arg(&clips)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let good: Vec<PathBuf> = {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&clips)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "npz"))
+            .collect();
+        v.sort();
+        v
+    };
+    let base = ClipFile::read(&good[0]).unwrap();
+    let t = base.frames();
+    let bad = |name: &str, edit: &dyn Fn(&mut stablehand_data::npz::Npz)| {
+        let mut z = base.to_npz();
+        edit(&mut z);
+        z.insert("clip_id", Array::string(name));
+        z.write(&clips.join(format!("{name}.npz"))).unwrap();
+    };
+    bad("bad-nan", &|z| {
+        let mut v = base.obs_cam.iter().flatten().copied().collect::<Vec<_>>();
+        v[7] = f64::NAN;
+        z.insert("obs_cam", Array::f64(&[t, 108], v));
+    });
+    bad("bad-shape", &|z| {
+        z.insert("cam_est", Array::f64(&[t, 7], vec![0.0; t * 7]));
+    });
+    bad("bad-missing", &|z| {
+        z.arrays.remove("detected");
+    });
+    bad("bad-version", &|z| {
+        z.insert("version", Array::num(&[], Dtype::I64, vec![99.0]));
+    });
+    let bytes = std::fs::read(&good[1]).unwrap();
+    std::fs::write(clips.join("bad-truncated.npz"), &bytes[..bytes.len() / 2]).unwrap();
+
+    let graph = d.join("g.yaml");
+    let text = std::fs::read_to_string(format!("{ROOT}/graph/infer.yaml"))
+        .unwrap()
+        .replace(
+            r#"args: ["--synth", "${CLIPS:-24}", "--seed", "${SEED:-7}"]"#,
+            r#"args: ["--clips", "${CLIPS}"]"#,
+        );
+    std::fs::write(&graph, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .arg("run")
+        .arg(&graph)
+        .args(["--set", &format!("CLIPS={}", clips.display())])
+        .args(["--set", &format!("OUT={}", d.join("out").display())])
+        .args(["--set", &format!("WEIGHTS={}", d.join("none").display())])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{log}");
+    assert!(log.contains("node(s) ingest skipped some clips"), "{log}");
+    for (file, field) in [
+        ("bad-nan.npz", "obs_cam"),
+        ("bad-shape.npz", "cam_est"),
+        ("bad-missing.npz", "detected"),
+        ("bad-version.npz", "version"),
+        ("bad-truncated.npz", ""),
+    ] {
+        let line = log
+            .lines()
+            .find(|l| l.contains("skipping") && l.contains(file))
+            .unwrap_or_else(|| panic!("no report for {file}:\n{log}"));
+        assert!(line.contains(field), "{line}");
+    }
+    // Every good clip went all the way through.
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/metrics.json")).unwrap())
+            .unwrap();
+    assert_eq!(m["methods"]["slam_projection"]["clips"], 3);
+    assert_eq!(
+        std::fs::read_dir(d.join("out/dataset/slam_projection"))
+            .unwrap()
+            .count(),
+        3
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
