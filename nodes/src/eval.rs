@@ -64,10 +64,15 @@ pub fn score(clip: &WorldClip, pred: &Prediction, protocol: Protocol, fps: f64) 
     evaluate_clip(protocol, &clip.id, l.as_ref(), r.as_ref(), fps)
 }
 
-/// One method's per-clip metrics under every protocol (in `Protocol::ALL` order).
+/// Missing-hand fraction bins of the stratified table (paper Fig. 4a), [lo, hi).
+pub const MISSING_BINS: [(f64, f64); 4] = [(0.0, 0.1), (0.1, 0.25), (0.25, 0.5), (0.5, 1.01)];
+
+/// One method's per-clip metrics under every protocol (in `Protocol::ALL` order), with each
+/// clip's missing-hand fraction per hand.
 #[derive(Default)]
 pub struct MethodScores {
     pub per_protocol: Vec<Vec<ClipMetrics>>,
+    pub missing: Vec<[f64; 2]>,
 }
 
 impl MethodScores {
@@ -75,9 +80,35 @@ impl MethodScores {
         if self.per_protocol.is_empty() {
             self.per_protocol = vec![Vec::new(); Protocol::ALL.len()];
         }
+        let t = clip.frames().max(1) as f64;
+        self.missing.push(std::array::from_fn(|h| {
+            clip.detected.iter().filter(|d| !d[h]).count() as f64 / t
+        }));
         for (k, p) in Protocol::ALL.iter().enumerate() {
             self.per_protocol[k].push(score(clip, pred, *p, fps));
         }
+    }
+
+    /// Mean W-MPJPE (mm) of the (clip, hand) entries in each [`MISSING_BINS`] bin under
+    /// protocol `k`, with the number of entries.
+    pub fn stratified(&self, k: usize) -> Vec<(Option<f64>, usize)> {
+        let clips = self.per_protocol.get(k).map_or(&[][..], |v| v);
+        MISSING_BINS
+            .iter()
+            .map(|&(lo, hi)| {
+                let v: Vec<f64> = clips
+                    .iter()
+                    .zip(&self.missing)
+                    .flat_map(|(c, m)| (0..2).map(move |h| (c, m[h], h)))
+                    .filter(|(_, m, _)| (lo..hi).contains(m))
+                    .filter_map(|(c, _, h)| c.hands[h].as_ref())
+                    .filter(|hm| hm.w_mpjpe_mm.count > 0)
+                    .map(|hm| hm.w_mpjpe_mm.sum / hm.w_mpjpe_mm.count as f64)
+                    .collect();
+                let mean = (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+                (mean, v.len())
+            })
+            .collect()
     }
 
     /// Summaries per protocol over `hands` (0 left, 1 right).
@@ -95,6 +126,8 @@ pub struct MethodResult {
     pub name: String,
     pub both: Vec<Summary>,
     pub per_hand: [Vec<Summary>; 2],
+    /// Per protocol: W-MPJPE by missing-hand fraction bin.
+    pub stratified: Vec<Vec<(Option<f64>, usize)>>,
 }
 
 impl MethodResult {
@@ -103,6 +136,9 @@ impl MethodResult {
             name: name.to_string(),
             both: scores.summaries(&[0, 1]),
             per_hand: [scores.summaries(&[0]), scores.summaries(&[1])],
+            stratified: (0..Protocol::ALL.len())
+                .map(|k| scores.stratified(k))
+                .collect(),
         }
     }
 }
@@ -148,13 +184,29 @@ pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
             .collect::<serde_json::Map<_, _>>()
             .into()
     };
+    let stratified = |k: usize| -> serde_json::Value {
+        results
+            .iter()
+            .map(|r| {
+                let bins: Vec<serde_json::Value> = MISSING_BINS
+                    .iter()
+                    .zip(&r.stratified[k])
+                    .map(|((lo, hi), (v, n))| {
+                        serde_json::json!({"missing_from": lo, "missing_to": hi.min(1.0), "w_mpjpe_mm": v, "hands": n})
+                    })
+                    .collect();
+                (r.name.clone(), serde_json::Value::from(bins))
+            })
+            .collect::<serde_json::Map<_, _>>()
+            .into()
+    };
     let protocols: serde_json::Map<_, _> = Protocol::ALL
         .iter()
         .enumerate()
         .map(|(k, p)| {
             (
                 p.name().to_string(),
-                serde_json::json!({"methods": at(k), "per_hand": per_hand(k)}),
+                serde_json::json!({"methods": at(k), "per_hand": per_hand(k), "stratified_by_missing": stratified(k)}),
             )
         })
         .collect();
@@ -192,6 +244,26 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
             );
         }
         let _ = writeln!(s);
+        if k == 0 {
+            let _ = writeln!(
+                s,
+                "W-MPJPE (mm) by the fraction of frames a hand is missing (paper Fig. 4a; hands in the bin):\n"
+            );
+            let head: Vec<String> = MISSING_BINS
+                .iter()
+                .map(|(lo, hi)| format!("{:.0}–{:.0} %", lo * 100.0, hi.min(1.0) * 100.0))
+                .collect();
+            let _ = writeln!(s, "| method | {} |", head.join(" | "));
+            let _ = writeln!(s, "|---|{}", "---:|".repeat(head.len()));
+            for r in results {
+                let cells: Vec<String> = r.stratified[k]
+                    .iter()
+                    .map(|(v, n)| format!("{} ({n})", f(*v)))
+                    .collect();
+                let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
+            }
+            let _ = writeln!(s);
+        }
     }
     s
 }
