@@ -12,13 +12,19 @@ pub struct Loaded {
     pub failures: Vec<String>,
 }
 
-pub fn read_dir(dir: &Path) -> anyhow::Result<Loaded> {
+/// The clip files (`*.npz`) in `dir`, sorted by name.
+pub fn npz_paths(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "npz"))
         .collect();
     paths.sort();
+    Ok(paths)
+}
+
+pub fn read_dir(dir: &Path) -> anyhow::Result<Loaded> {
+    let paths = npz_paths(dir)?;
     let mut out = Loaded {
         clips: Vec::new(),
         failures: Vec::new(),

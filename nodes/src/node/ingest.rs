@@ -47,13 +47,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut n = 0;
     match (&a.clips, a.synth) {
         (Some(dir), _) => {
-            let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-                .map_err(|e| anyhow::anyhow!("--clips {}: {e}", dir.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x == "npz"))
-                .collect();
-            paths.sort();
-            for p in paths {
+            for p in crate::clips::npz_paths(dir)? {
                 match ClipFile::read(&p) {
                     Ok(c) => {
                         send(&c)?;
