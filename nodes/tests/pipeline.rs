@@ -286,3 +286,61 @@ fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// `graph/train.yaml` fits both networks from the streams and writes checkpoints that the
+/// default graph then runs: the method gets scores of its own.
+#[test]
+fn the_train_graph_writes_weights_the_infer_graph_runs() {
+    let d = scratch("train-graph");
+    let w = d.join("weights");
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/train.yaml", "--set"])
+        .arg(format!("OUT={}", w.display()))
+        .args([
+            "--set",
+            "CLIPS=3",
+            "--set",
+            "QN_STEPS=3",
+            "--set",
+            "DIT_STEPS=4",
+        ])
+        .args(["--set", "BATCH=2", "--set", "WINDOW=16"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(w.join("dit/train_state.json")).unwrap())
+            .unwrap();
+    assert_eq!(state["step"], 4);
+    let demo = d.join("demo");
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["demo", "--clips", "2", "--steps", "2", "--out"])
+        .arg(&demo)
+        .arg("--weights")
+        .arg(&w)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(demo.join("metrics.json")).unwrap()).unwrap();
+    assert!(
+        m["methods"]["stablehand"]["w_mpjpe_mm"].as_f64().is_some(),
+        "{m}"
+    );
+    assert_eq!(
+        std::fs::read_dir(demo.join("dataset/stablehand"))
+            .unwrap()
+            .count(),
+        2
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}

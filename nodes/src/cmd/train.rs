@@ -28,6 +28,14 @@ pub struct Args {
     /// Directory of clip files (`stablehand synth` output, or any source in the clip format).
     #[arg(long)]
     pub clips: PathBuf,
+    #[command(flatten)]
+    pub opts: Opts,
+}
+
+/// Everything about a training run but where its clips come from (shared with the streaming
+/// `train` node).
+#[derive(clap::Args, Clone)]
+pub struct Opts {
     /// Output directory: `qn/` and `dit/` checkpoints.
     #[arg(long)]
     pub out: PathBuf,
@@ -65,7 +73,7 @@ pub struct Args {
 }
 
 /// The step to start a stage from: a resumed checkpoint's, or 0.
-fn resume(a: &Args, dir: &std::path::Path, vm: &VarMap, opt: &mut AdamW) -> Result<usize> {
+fn resume(a: &Opts, dir: &std::path::Path, vm: &VarMap, opt: &mut AdamW) -> Result<usize> {
     if a.resume && dir.join("train_state.json").exists() {
         let state = checkpoint::load(dir, vm, opt)?;
         eprintln!("resuming {} at step {}", dir.display(), state.step);
@@ -74,7 +82,7 @@ fn resume(a: &Args, dir: &std::path::Path, vm: &VarMap, opt: &mut AdamW) -> Resu
     Ok(0)
 }
 
-fn optim(a: &Args, steps: usize) -> OptimConfig {
+fn optim(a: &Opts, steps: usize) -> OptimConfig {
     OptimConfig {
         lr: a.lr,
         warmup_steps: a.warmup.min(steps / 2),
@@ -105,7 +113,6 @@ fn pick(
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let (dcfg, qcfg) = presets(&a.preset)?;
     let loaded = read_dir(&a.clips)?;
     let mut failures = loaded.failures;
     let mut clips = Vec::new();
@@ -118,10 +125,21 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         }
     }
+    fit(&a.opts, clips, &a.clips.display().to_string(), failures)
+}
+
+/// Fit both networks on `clips` (from `source`); `failures` are the clips already skipped.
+pub fn fit(
+    a: &Opts,
+    mut clips: Vec<WorldClip>,
+    source: &str,
+    failures: Vec<String>,
+) -> Result<ExitCode> {
+    let (dcfg, qcfg) = presets(&a.preset)?;
     let frames = clips.first().map(WorldClip::frames).unwrap_or(0);
     clips.retain(|c| c.frames() == frames);
     if clips.is_empty() {
-        bail!("{}: no usable clips", a.clips.display());
+        bail!("{source}: no usable clips");
     }
     let dev = Device::Cpu;
     let model = OpenSkeleton;

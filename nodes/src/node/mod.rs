@@ -12,6 +12,7 @@ mod metrics;
 mod parquet;
 mod quality;
 mod sampler;
+mod train;
 mod world;
 
 use anyhow::Result;
@@ -19,7 +20,7 @@ use stablehand_graph::launch::EXIT_PARTIAL;
 use std::process::ExitCode;
 
 pub const KINDS: &[&str] = &[
-    "ingest", "world", "quality", "sampler", "baseline", "metrics", "parquet",
+    "ingest", "world", "quality", "sampler", "baseline", "metrics", "parquet", "train",
 ];
 
 fn parse<A: clap::Parser>(kind: &str, args: Vec<String>) -> Result<A> {
@@ -61,6 +62,7 @@ pub fn run(kind: &str, args: Vec<String>) -> Result<ExitCode> {
         "baseline" => baseline::run(parse(kind, args)?),
         "metrics" => metrics::run(parse(kind, args)?),
         "parquet" => parquet::run(parse(kind, args)?),
+        "train" => train::run(parse(kind, args)?),
         other => anyhow::bail!(
             "unknown built-in node '{other}' (built-in: {})",
             KINDS.join(", ")

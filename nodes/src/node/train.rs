@@ -1,0 +1,36 @@
+//! `train`: fits both networks from the streams — the world observations (with their GT) of
+//! every clip, collected to the end of the stream — in the paper's order: the quality network on
+//! GT errors of 𝒜-augmented observations, then the denoiser on the frozen network's q̂. Same
+//! options, checkpoints and `--resume` as `stablehand train`.
+
+use super::convert::world_clip_from_rows;
+use crate::cmd::train::{Opts, fit};
+use anyhow::Result;
+use stablehand_graph::node::NodeContext;
+use stablehand_schemas::rows::WorldObservation;
+use std::process::ExitCode;
+
+#[derive(clap::Parser)]
+pub struct Args {
+    #[command(flatten)]
+    opts: Opts,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let mut ctx = NodeContext::from_env()?;
+    let mut input = ctx.input("world")?;
+    let (mut clips, mut failures) = (Vec::new(), Vec::new());
+    while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
+        match world_clip_from_rows(&clip, &rows) {
+            Ok(w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => clips.push(w),
+            Ok(_) => failures.push(format!("clip '{clip}': no ground truth to train on")),
+            Err(e) => failures.push(e),
+        }
+    }
+    drop(input);
+    for f in &failures {
+        eprintln!("{}: skipping: {f}", ctx.id());
+    }
+    eprintln!("{}: {} clip(s) received", ctx.id(), clips.len());
+    fit(&a.opts, clips, "input 'world'", failures)
+}
