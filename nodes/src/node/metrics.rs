@@ -27,7 +27,15 @@ pub struct Args {
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
-    let names = ctx.input_names();
+    // The paper's layout: the method, then the baselines, then the ablations.
+    let mut names = ctx.input_names();
+    let rank = |n: &str| match n {
+        "stablehand" => 0,
+        _ if n.starts_with("slam") => 1,
+        _ if n.starts_with("ablation") => 2,
+        _ => 3,
+    };
+    names.sort_by_key(|n| (rank(n), n.clone()));
     let mut methods = names
         .iter()
         .map(|n| Ok((n.clone(), ctx.input(n)?, MethodScores::default())))
