@@ -100,6 +100,7 @@ impl NodeContext {
                 Receiver::open(w, session.as_ref(), &wiring.node)?,
             );
         }
+        attach_in_background(inputs.values());
         Ok(Self {
             wiring,
             session,
@@ -157,6 +158,29 @@ impl NodeContext {
             })?;
         Sender::open(&self.wiring.node, w, self.session.as_ref())
     }
+}
+
+/// Attach every shared-memory input to its producer as soon as both exist, from a helper
+/// thread: a node reads its inputs in its own order, and a producer must not wait for the
+/// consumer to get round to one (see `shm`'s handshakes). The thread ends when all are attached
+/// or dropped.
+fn attach_in_background<'a>(inputs: impl Iterator<Item = &'a Receiver>) {
+    let pending: Vec<std::sync::Weak<ShmSubscriber>> = inputs
+        .filter_map(|r| match &r.link {
+            InputLink::Shm(s, _) => Some(std::sync::Arc::downgrade(s)),
+            InputLink::Zenoh(_) => None,
+        })
+        .collect();
+    if pending.is_empty() {
+        return;
+    }
+    std::thread::spawn(move || {
+        let mut pending = pending;
+        while !pending.is_empty() {
+            pending.retain(|w| w.upgrade().is_some_and(|s| !s.attach().unwrap_or(false)));
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
 }
 
 /// The sending end of one output: to local consumers through iceoryx2, to remote ones through
@@ -318,7 +342,7 @@ impl Drop for Receiver {
 
 enum InputLink {
     /// With the most messages the subscriber may hold at once.
-    Shm(Box<ShmSubscriber>, usize),
+    Shm(std::sync::Arc<ShmSubscriber>, usize),
     Zenoh(ZenohSubscriber),
 }
 
@@ -359,7 +383,7 @@ impl Receiver {
     ) -> Result<Self, NodeError> {
         let link = match (&w.link, session) {
             (Link::Shm(c), _) => InputLink::Shm(
-                Box::new(ShmSubscriber::new(c.clone(), w.ack_index)?),
+                std::sync::Arc::new(ShmSubscriber::new(c.clone(), w.ack_index)?),
                 c.max_borrowed,
             ),
             (Link::Zenoh(z), Some(s)) => {

@@ -151,6 +151,12 @@ impl ShmPublisher {
         } else {
             BackpressureStrategy::DiscardData
         };
+        // The handshake listener exists before the publisher does: a subscriber signals as soon
+        // as it sees the publisher, and a signal with no listener yet would be lost.
+        let acks = acks
+            .listener_builder()
+            .create()
+            .map_err(|e| err(&cfg.service, e))?;
         let publisher = data
             .publisher_builder()
             .initial_max_slice_len(cfg.max_bytes)
@@ -160,10 +166,6 @@ impl ShmPublisher {
             .map_err(|e| err(&cfg.service, e))?;
         let notifier = wake
             .notifier_builder()
-            .create()
-            .map_err(|e| err(&cfg.service, e))?;
-        let acks = acks
-            .listener_builder()
             .create()
             .map_err(|e| err(&cfg.service, e))?;
         Ok(Self {
@@ -189,6 +191,7 @@ impl ShmPublisher {
     /// Collect distinct subscriber signals with ids in `range` until every subscriber has sent
     /// one or `timeout` passes; returns how many did.
     fn collect(&self, range: std::ops::Range<usize>, timeout: Duration) -> Result<usize, ShmError> {
+        let start = range.start;
         let deadline = std::time::Instant::now() + timeout;
         let mut seen = std::collections::BTreeSet::new();
         while seen.len() < range.len() {
@@ -206,6 +209,16 @@ impl ShmPublisher {
                     left,
                 )
                 .map_err(|e| err(&self.cfg.service, e))?;
+        }
+        if seen.len() < range.len() {
+            let missing: Vec<usize> = range
+                .filter(|i| !seen.contains(i))
+                .map(|i| i - start)
+                .collect();
+            eprintln!(
+                "{}: no signal yet from subscriber(s) {missing:?}",
+                self.cfg.service
+            );
         }
         Ok(seen.len())
     }
@@ -273,7 +286,7 @@ pub struct ShmSubscriber {
     listener: Listener<Svc>,
     ack: Notifier<Svc>,
     data: Factory,
-    ready: std::cell::Cell<bool>,
+    ready: std::sync::atomic::AtomicBool,
     _node: Node<Svc>,
 }
 
@@ -323,7 +336,7 @@ impl ShmSubscriber {
             listener,
             ack,
             data,
-            ready: std::cell::Cell::new(false),
+            ready: std::sync::atomic::AtomicBool::new(false),
             _node: node,
         })
     }
@@ -335,16 +348,23 @@ impl ShmSubscriber {
             .map_err(|e| err(&self.cfg.service, e))
     }
 
-    /// Once the publisher exists: attach to it and tell it so.
-    fn attach(&self) -> Result<(), ShmError> {
-        if !self.ready.get() && self.data.dynamic_config().number_of_publishers() > 0 {
-            self.subscriber
-                .has_samples()
-                .map_err(|e| err(&self.cfg.service, e))?;
-            self.signal(self.cfg.max_subscribers + self.index)?;
-            self.ready.set(true);
+    /// Once the publisher exists: attach to it and tell it so. Returns whether attached.
+    /// Called on every receive, and by the node SDK from a helper thread so that a consumer
+    /// busy with another input does not hold this producer back.
+    pub fn attach(&self) -> Result<bool, ShmError> {
+        use std::sync::atomic::Ordering;
+        if !self.ready.load(Ordering::Acquire)
+            && self.data.dynamic_config().number_of_publishers() > 0
+        {
+            // A publisher that is still setting up cannot be connected yet: try again later.
+            if self.subscriber.has_samples().is_err() {
+                return Ok(false);
+            }
+            if !self.ready.swap(true, Ordering::AcqRel) {
+                self.signal(self.cfg.max_subscribers + self.index)?;
+            }
         }
-        Ok(())
+        Ok(self.ready.load(Ordering::Acquire))
     }
 
     /// Acknowledge the end of the stream to the publisher.
