@@ -5,6 +5,7 @@ mod clips;
 mod cmd;
 mod eval;
 mod node;
+mod plot;
 mod progress;
 
 use clap::{Parser, Subcommand};

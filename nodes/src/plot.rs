@@ -20,7 +20,9 @@ fn header(title: &str) -> String {
 }
 
 fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 fn legend(s: &mut String, names: &[String]) {
@@ -94,13 +96,21 @@ pub fn bars(title: &str, metrics: &[&str], methods: &[(String, Vec<Option<f64>>)
             escape(m)
         );
     }
-    legend(&mut s, &methods.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>());
+    legend(
+        &mut s,
+        &methods.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>(),
+    );
     s.push_str("</svg>\n");
     s
 }
 
 /// Lines over categories: one polyline per method (missing points skipped).
-pub fn lines(title: &str, xs: &[String], methods: &[(String, Vec<Option<f64>>)], y_label: &str) -> String {
+pub fn lines(
+    title: &str,
+    xs: &[String],
+    methods: &[(String, Vec<Option<f64>>)],
+    y_label: &str,
+) -> String {
     let mut s = header(title);
     let max = methods
         .iter()
@@ -123,7 +133,9 @@ pub fn lines(title: &str, xs: &[String], methods: &[(String, Vec<Option<f64>>)],
         let pts: Vec<String> = v
             .iter()
             .enumerate()
-            .filter_map(|(i, p)| p.map(|p| format!("{:.1},{:.1}", x(i), H - PAD - (H - 2.0 * PAD) * p / max)))
+            .filter_map(|(i, p)| {
+                p.map(|p| format!("{:.1},{:.1}", x(i), H - PAD - (H - 2.0 * PAD) * p / max))
+            })
             .collect();
         let _ = writeln!(
             s,
@@ -132,7 +144,10 @@ pub fn lines(title: &str, xs: &[String], methods: &[(String, Vec<Option<f64>>)],
             COLORS[k % COLORS.len()]
         );
     }
-    legend(&mut s, &methods.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>());
+    legend(
+        &mut s,
+        &methods.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>(),
+    );
     s.push_str("</svg>\n");
     s
 }
@@ -145,9 +160,14 @@ pub fn paths(title: &str, series: &[(String, Vec<[f64; 2]>)]) -> String {
         s.push_str("</svg>\n");
         return s;
     }
-    let (lo, hi) = all.iter().fold(([f64::MAX; 2], [f64::MIN; 2]), |(lo, hi), p| {
-        ([lo[0].min(p[0]), lo[1].min(p[1])], [hi[0].max(p[0]), hi[1].max(p[1])])
-    });
+    let (lo, hi) = all
+        .iter()
+        .fold(([f64::MAX; 2], [f64::MIN; 2]), |(lo, hi), p| {
+            (
+                [lo[0].min(p[0]), lo[1].min(p[1])],
+                [hi[0].max(p[0]), hi[1].max(p[1])],
+            )
+        });
     let span = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-3);
     let size = H - 2.0 * PAD;
     let map = |p: [f64; 2]| {
@@ -177,7 +197,10 @@ pub fn paths(title: &str, series: &[(String, Vec<[f64; 2]>)]) -> String {
         H - 12.0,
         span
     );
-    legend(&mut s, &series.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>());
+    legend(
+        &mut s,
+        &series.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>(),
+    );
     s.push_str("</svg>\n");
     s
 }

@@ -224,6 +224,22 @@ fn demo_writes_metrics_and_report() {
     assert!(slam["pa_mpjpe_mm"].as_f64() < slam["w_mpjpe_mm"].as_f64());
     let report = std::fs::read_to_string(d.join("report.md")).unwrap();
     assert!(report.contains("not a benchmark"));
+    for fig in ["bars.svg", "stratified.svg", "trajectory.svg"] {
+        let svg = std::fs::read_to_string(d.join(fig)).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+            "{fig}"
+        );
+        assert!(
+            svg.contains("slam_projection"),
+            "{fig} has no legend entry for the baseline"
+        );
+    }
+    assert!(
+        std::fs::read_to_string(d.join("trajectory.svg"))
+            .unwrap()
+            .contains("<polyline")
+    );
     // The Parquet dataset: one file per clip for the baseline (the method's needs weights).
     assert_eq!(
         std::fs::read_dir(d.join("dataset/slam_projection"))

@@ -42,6 +42,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .collect::<Result<Vec<_>>>()?;
     let mut skipped = Skipped::default();
     let mut clips = 0;
+    // The first clip's left-wrist paths (top-down x, y) for the trajectory figure.
+    let mut paths: Vec<(String, Vec<[f64; 2]>)> = Vec::new();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let w = match world_clip_from_rows(&clip, &rows) {
             Ok(w) => w,
@@ -51,11 +53,26 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         };
         clips += 1;
-        for (_, input, scores) in &mut methods {
+        let first = paths.is_empty();
+        if first {
+            paths.push((
+                "GT".into(),
+                w.gt.iter().map(|g| [g[0].0[0], g[0].0[1]]).collect(),
+            ));
+        }
+        for (name, input, scores) in &mut methods {
             let rows = input
                 .take_clip_rows::<MotionRow>(&clip)?
                 .unwrap_or_default();
-            scores.add(&w, &prediction(&rows, w.frames()), a.fps);
+            let pred = prediction(&rows, w.frames());
+            if first {
+                let p = pred
+                    .iter()
+                    .flat_map(|p| p[0].map(|h| [h.0[0], h.0[1]]))
+                    .collect();
+                paths.push((name.clone(), p));
+            }
+            scores.add(&w, &pred, a.fps);
         }
     }
     let results: Vec<_> = methods
@@ -74,6 +91,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         &results,
     );
     stablehand_data::write_atomic(&a.out.join("report.md"), table.as_bytes())?;
+    write_figures(&a.out, &results, &paths)?;
     println!("{table}");
     eprintln!(
         "{}: wrote {}/metrics.json and report.md",
@@ -81,4 +99,54 @@ pub fn run(a: Args) -> Result<ExitCode> {
         a.out.display()
     );
     Ok(skipped.exit(ctx.id()))
+}
+
+/// `bars.svg` (paper protocol, per method), `stratified.svg` (W-MPJPE by missing fraction) and
+/// `trajectory.svg` (the first clip's left wrist, GT vs every method).
+fn write_figures(
+    out: &std::path::Path,
+    results: &[crate::eval::MethodResult],
+    paths: &[(String, Vec<[f64; 2]>)],
+) -> Result<()> {
+    use crate::eval::MISSING_BINS;
+    use crate::plot;
+    let bars: Vec<(String, Vec<Option<f64>>)> = results
+        .iter()
+        .map(|r| {
+            let s = &r.both[0];
+            (
+                r.name.clone(),
+                vec![s.pa_mpjpe_mm, s.w_mpjpe_mm, s.wa_mpjpe_mm, s.mrrpe_mm],
+            )
+        })
+        .collect();
+    let fig = plot::bars(
+        "Per-method errors (paper protocol; synthetic data)",
+        &["PA-MPJPE", "W-MPJPE", "WA-MPJPE", "MRRPE"],
+        &bars,
+    );
+    stablehand_data::write_atomic(&out.join("bars.svg"), fig.as_bytes())?;
+    let bins: Vec<String> = MISSING_BINS
+        .iter()
+        .map(|(lo, hi)| format!("{:.0}–{:.0} %", lo * 100.0, hi.min(1.0) * 100.0))
+        .collect();
+    let lines: Vec<(String, Vec<Option<f64>>)> = results
+        .iter()
+        .map(|r| {
+            (
+                r.name.clone(),
+                r.stratified[0].iter().map(|(v, _)| *v).collect(),
+            )
+        })
+        .collect();
+    let fig = plot::lines(
+        "W-MPJPE by missing-hand fraction (paper Fig. 4a layout)",
+        &bins,
+        &lines,
+        "W-MPJPE (mm)",
+    );
+    stablehand_data::write_atomic(&out.join("stratified.svg"), fig.as_bytes())?;
+    let fig = plot::paths("Left wrist, first clip, top-down (x, y)", paths);
+    stablehand_data::write_atomic(&out.join("trajectory.svg"), fig.as_bytes())?;
+    Ok(())
 }
