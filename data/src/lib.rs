@@ -6,6 +6,7 @@ pub mod clip_file;
 pub mod mano_file;
 pub mod npy;
 pub mod npz;
+pub mod official;
 pub mod parquet_out;
 pub mod pickle;
 

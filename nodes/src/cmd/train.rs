@@ -155,9 +155,9 @@ pub fn fit(
     // Stage 1: the quality network on GT errors of augmented observations.
     let vq = VarMap::new();
     let qn = QualityNet::new(&qcfg, seeded_var_builder(&vq, a.seed, &dev))?;
-    let mut opt = AdamW::new(&vq, optim(&a, a.qn_steps))?;
+    let mut opt = AdamW::new(&vq, optim(a, a.qn_steps))?;
     let qdir = a.out.join("qn");
-    let first = resume(&a, &qdir, &vq, &mut opt)?;
+    let first = resume(a, &qdir, &vq, &mut opt)?;
     let qn_state = |opt: &AdamW, sigma| TrainState {
         step: opt.step,
         seed: a.seed,
@@ -240,9 +240,9 @@ pub fn fit(
     let norm = Normalization::fit(&rows);
     let vd = VarMap::new();
     let dit = Denoiser::new(&dcfg, seeded_var_builder(&vd, a.seed ^ 0xD17, &dev))?;
-    let mut opt = AdamW::new(&vd, optim(&a, a.dit_steps))?;
+    let mut opt = AdamW::new(&vd, optim(a, a.dit_steps))?;
     let ddir = a.out.join("dit");
-    let first = resume(&a, &ddir, &vd, &mut opt)?;
+    let first = resume(a, &ddir, &vd, &mut opt)?;
     let dit_state = |opt: &AdamW| TrainState {
         step: opt.step,
         seed: a.seed,

@@ -1,5 +1,5 @@
-//! `ingest`: stream clips as observation frames — from a directory of clip files, or a freshly
-//! generated synthetic corpus. Each clip is sent in chunks of `--chunk` frames, then its
+//! `ingest`: stream clips as observation frames — from a directory of clip files, the
+//! StableHand release caches (`--release`), or a freshly generated synthetic corpus. Each clip is sent in chunks of `--chunk` frames, then its
 //! end-of-clip marker; a malformed clip file is reported and skipped.
 
 use super::Skipped;
@@ -17,8 +17,15 @@ pub struct Args {
     #[arg(long, conflicts_with = "synth")]
     clips: Option<PathBuf>,
     /// Generate this many synthetic clips instead.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "release")]
     synth: Option<usize>,
+    /// A release data directory: `<DIR>/clips_gt/<clip>.npz` (GT and camera), proposals from
+    /// `<DIR>/wilor/<clip>.npz` (or `--wilor`) where present.
+    #[arg(long, conflicts_with = "clips")]
+    release: Option<PathBuf>,
+    /// The WiLoR proposal cache directory of `--release` (default `<DIR>/wilor`).
+    #[arg(long, requires = "release")]
+    wilor: Option<PathBuf>,
     /// Seed of the synthetic corpus.
     #[arg(long, default_value_t = 7)]
     seed: u64,
@@ -46,6 +53,20 @@ pub fn run(a: Args) -> Result<ExitCode> {
     };
     let mut n = 0;
     match (&a.clips, a.synth) {
+        (None, None) if a.release.is_some() => {
+            let dir = a.release.as_ref().expect("checked");
+            let wilor = a.wilor.clone().unwrap_or_else(|| dir.join("wilor"));
+            for p in crate::clips::npz_paths(&dir.join("clips_gt"))? {
+                let proposals = p.file_name().map(|f| wilor.join(f)).filter(|w| w.exists());
+                match stablehand_data::official::read_release_clip(&p, proposals.as_deref()) {
+                    Ok(c) => {
+                        send(&c)?;
+                        n += 1;
+                    }
+                    Err(e) => skipped.report(ctx.id(), e),
+                }
+            }
+        }
         (Some(dir), _) => {
             for p in crate::clips::npz_paths(dir)? {
                 match ClipFile::read(&p) {
@@ -68,7 +89,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 n += 1;
             }
         }
-        (None, None) => anyhow::bail!("ingest: give --clips DIR or --synth N"),
+        (None, None) => anyhow::bail!("ingest: give --clips DIR, --release DIR or --synth N"),
     }
     out.end()?;
     eprintln!("{}: sent {n} clip(s) in {} message(s)", ctx.id(), out.sent);

@@ -1,0 +1,183 @@
+//! The StableHand release's per-clip caches (`../shared/specs/datasets.md` §3): a GT clip NPZ
+//! (`clips_gt/<clip>.npz`) and, optionally, the WiLoR proposals of the same clip, read into the
+//! clip format every source produces.
+//!
+//! - GT: `{left,right}_rot_6d` [T,6] are **row** 6D (an all-zero row = absent), `_aa` [T,45],
+//!   `_trans` [T,3] MANO `transl`, `_valid` [T]; `cam_rot_6d` [T,6] (R_wc, rows), `cam_trans`
+//!   [T,3], `image_intrinsics` [4].
+//! - Proposals: `{L,R}_present` [T] (detected iff > 0.5), `_t` [T,3] and `_q` [T,4] (w,x,y,z, used
+//!   as stored: the matrix formula without renormalising), `_poses` [T,15,3] or [T,45], optional
+//!   `_conf` [T] (else the presence mask). Camera frame.
+//! - Without a MANO model the wrist is taken as the MANO `transl` (J0(β) unknown): exact for the
+//!   open skeleton, a constant per-clip offset for MANO. Without a camera cache the estimated
+//!   camera is the GT camera. The canonical gravity frame is not applied here (the world stays the
+//!   dataset's). fps is 30.
+
+use crate::npz::Npz;
+use crate::{ClipFile, DataError};
+use stablehand_geometry::camera::{CameraPose, Intrinsics};
+use stablehand_geometry::rotation::{Rot6Convention, matrix_from_6d};
+use stablehand_geometry::state::{HandState, STATE_DIM, join_hands};
+use stablehand_geometry::{Mat3, Vec3};
+use std::path::Path;
+
+const FPS: f64 = 30.0;
+
+/// `key` as [t, w], every value finite.
+fn rows<'a>(z: &'a Npz, key: &str, t: usize, w: usize) -> Result<&'a [f64], DataError> {
+    let v = z.numbers(key, &[t, w])?;
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(z.field_error(key, format!("non-finite value at frame {}", i / w))),
+        None => Ok(v),
+    }
+}
+
+/// Frames of a clip: the length of `left_valid`.
+fn frames(z: &Npz) -> Result<usize, DataError> {
+    let a = z.get("left_valid")?;
+    Ok(a.len())
+}
+
+/// The (w, x, y, z) quaternion → matrix formula, applied to the stored values as they are.
+fn quaternion_as_stored(q: &[f64]) -> Mat3 {
+    let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
+    Mat3::new(
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    )
+}
+
+fn hand_gt(z: &Npz, side: &str, t: usize) -> Result<(Vec<HandState>, Vec<bool>), DataError> {
+    let r6 = rows(z, &format!("{side}_rot_6d"), t, 6)?;
+    let aa = rows(z, &format!("{side}_aa"), t, 45)?;
+    let tr = rows(z, &format!("{side}_trans"), t, 3)?;
+    let valid = z.numbers(&format!("{side}_valid"), &[t])?;
+    let mut states = Vec::with_capacity(t);
+    let mut ok = Vec::with_capacity(t);
+    for f in 0..t {
+        let v: [f64; 6] = std::array::from_fn(|i| r6[f * 6 + i]);
+        let theta: [f64; 45] = std::array::from_fn(|i| aa[f * 45 + i]);
+        let wrist = Vec3::new(tr[f * 3], tr[f * 3 + 1], tr[f * 3 + 2]);
+        match (v.iter().any(|x| *x != 0.0), valid[f] > 0.5) {
+            (true, valid) => {
+                let r = matrix_from_6d(&v, Rot6Convention::Rows).map_err(|e| {
+                    z.field_error(&format!("{side}_rot_6d"), format!("frame {f}: {e}"))
+                })?;
+                states.push(HandState::new(&wrist, &r, &theta));
+                ok.push(valid);
+            }
+            (false, _) => {
+                states.push(HandState::new(&wrist, &Mat3::identity(), &theta));
+                ok.push(false);
+            }
+        }
+    }
+    Ok((states, ok))
+}
+
+/// One hand's proposals over a clip.
+#[derive(Default)]
+struct Proposals {
+    states: Vec<HandState>,
+    detected: Vec<bool>,
+    confidence: Vec<f64>,
+}
+
+fn proposals(z: &Npz, side: &str, t: usize) -> Result<Proposals, DataError> {
+    let present = z.numbers(&format!("{side}_present"), &[t])?;
+    let tr = rows(z, &format!("{side}_t"), t, 3)?;
+    let q = rows(z, &format!("{side}_q"), t, 4)?;
+    let key = format!("{side}_poses");
+    let poses = z
+        .numbers(&key, &[t, 15, 3])
+        .or_else(|_| z.numbers(&key, &[t, 45]))?;
+    let conf = z.numbers(&format!("{side}_conf"), &[t]).ok();
+    let mut out = Proposals::default();
+    for f in 0..t {
+        let det = present[f] > 0.5;
+        let theta: [f64; 45] = std::array::from_fn(|i| poses[f * 45 + i]);
+        let r = quaternion_as_stored(&q[f * 4..f * 4 + 4]);
+        let p = Vec3::new(tr[f * 3], tr[f * 3 + 1], tr[f * 3 + 2]);
+        out.states.push(HandState::new(&p, &r, &theta));
+        out.detected.push(det);
+        out.confidence
+            .push(conf.map_or(if det { 1.0 } else { 0.0 }, |c| c[f]));
+    }
+    Ok(out)
+}
+
+/// A release clip: `gt` (the `clips_gt` NPZ) and optionally `wilor` (its proposals; without
+/// them the clip has no observations, every frame undetected).
+pub fn read_release_clip(gt: &Path, wilor: Option<&Path>) -> Result<ClipFile, DataError> {
+    let z = Npz::read(gt)?;
+    let t = frames(&z)?;
+    let (left, lv) = hand_gt(&z, "left", t)?;
+    let (right, rv) = hand_gt(&z, "right", t)?;
+    let cr = rows(&z, "cam_rot_6d", t, 6)?;
+    let ct = rows(&z, "cam_trans", t, 3)?;
+    let mut cams = Vec::with_capacity(t);
+    for f in 0..t {
+        let v: [f64; 6] = std::array::from_fn(|i| cr[f * 6 + i]);
+        let rotation = matrix_from_6d(&v, Rot6Convention::Rows)
+            .map_err(|e| z.field_error("cam_rot_6d", format!("frame {f}: {e}")))?;
+        let pose = CameraPose {
+            rotation,
+            centre: Vec3::new(ct[f * 3], ct[f * 3 + 1], ct[f * 3 + 2]),
+        };
+        cams.push(pose.to_features());
+    }
+    let k = z.numbers("image_intrinsics", &[4])?;
+    let (obs, detected, confidence) = match wilor {
+        Some(p) => {
+            let w = Npz::read(p)?;
+            let (l, r) = (proposals(&w, "L", t)?, proposals(&w, "R", t)?);
+            (
+                (0..t)
+                    .map(|f| join_hands(&l.states[f], &r.states[f]))
+                    .collect(),
+                (0..t).map(|f| [l.detected[f], r.detected[f]]).collect(),
+                (0..t).map(|f| [l.confidence[f], r.confidence[f]]).collect(),
+            )
+        }
+        None => (
+            vec![[0.0; STATE_DIM]; t],
+            vec![[false; 2]; t],
+            vec![[0.0; 2]; t],
+        ),
+    };
+    let clip_id = gt
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let c = ClipFile {
+        clip_id,
+        fps: FPS,
+        gt_state: (0..t).map(|f| join_hands(&left[f], &right[f])).collect(),
+        gt_valid: (0..t).map(|f| [lv[f], rv[f]]).collect(),
+        obs_cam: obs,
+        detected,
+        confidence,
+        cam_gt: cams.clone(),
+        cam_est: cams,
+        intrinsics: Intrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+            width: 2.0 * k[2],
+            height: 2.0 * k[3],
+        },
+        in_view: vec![[true; 2]; t],
+        occluded: vec![[false; 2]; t],
+        locked: vec![[false; 2]; t],
+        flipped: vec![false; t],
+    };
+    Ok(c)
+}

@@ -1,0 +1,66 @@
+"""Write a StableHand release-format clip (clips_gt + wilor NPZ, keys as in
+shared/specs/datasets.md §3) from random but valid values, and the values a reader must recover,
+computed independently with scipy: world wrist, rotation columns, θ, camera features, detection.
+
+usage: make_release_clip.py OUT_DIR CLIP_ID T SEED
+"""
+
+import json
+import os
+import sys
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def main():
+    out, clip, t, seed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    rng = np.random.default_rng(seed)
+    os.makedirs(os.path.join(out, "clips_gt"), exist_ok=True)
+    os.makedirs(os.path.join(out, "wilor"), exist_ok=True)
+    gt, expect = {}, {"frames": t}
+    for side in ["left", "right"]:
+        r = Rotation.random(t, random_state=rng.integers(1 << 31)).as_matrix()
+        rot6 = r[:, :2, :].reshape(t, 6)  # first two ROWS
+        valid = rng.random(t) > 0.2
+        absent = rng.random(t) < 0.1
+        rot6[absent] = 0.0
+        gt[f"{side}_rot_6d"] = rot6
+        gt[f"{side}_aa"] = rng.normal(0, 0.3, (t, 45))
+        gt[f"{side}_trans"] = rng.normal(0, 0.3, (t, 3))
+        gt[f"{side}_betas"] = rng.normal(0, 1, 10)
+        gt[f"{side}_valid"] = valid.astype(np.int64)
+        expect[side] = {
+            "rot_columns": [r[f][:, :2].T.reshape(6).tolist() for f in range(t)],  # [col0, col1]
+            "wrist": gt[f"{side}_trans"].tolist(),
+            "theta": gt[f"{side}_aa"].tolist(),
+            "valid": (valid & ~absent).tolist(),
+        }
+    rc = Rotation.random(t, random_state=rng.integers(1 << 31)).as_matrix()
+    gt["cam_rot_6d"] = rc[:, :2, :].reshape(t, 6)
+    gt["cam_trans"] = rng.normal(0, 1, (t, 3))
+    gt["image_intrinsics"] = np.array([600.0, 600.0, 320.0, 240.0])
+    expect["camera"] = [rc[f][:, :2].T.reshape(6).tolist() + gt["cam_trans"][f].tolist() for f in range(t)]
+    np.savez(os.path.join(out, "clips_gt", f"{clip}.npz"), **gt)
+
+    wilor = {}
+    for side, s in [("left", "L"), ("right", "R")]:
+        q = rng.normal(0, 1, (t, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        present = (rng.random(t) > 0.3).astype(np.float32)
+        wilor[f"{s}_present"] = present
+        wilor[f"{s}_t"] = rng.normal(0, 0.2, (t, 3)).astype(np.float32)
+        wilor[f"{s}_q"] = q.astype(np.float32)
+        wilor[f"{s}_poses"] = rng.normal(0, 0.3, (t, 15, 3)).astype(np.float32)
+        wilor[f"{s}_conf"] = rng.random(t).astype(np.float32)
+        rcam = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # scipy is scalar-last
+        expect[side]["obs_rot_columns"] = [rcam[f][:, :2].T.reshape(6).tolist() for f in range(t)]
+        expect[side]["obs_t"] = wilor[f"{s}_t"].astype(np.float64).tolist()
+        expect[side]["detected"] = (present > 0.5).tolist()
+        expect[side]["conf"] = wilor[f"{s}_conf"].astype(np.float64).tolist()
+    np.savez(os.path.join(out, "wilor", f"{clip}.npz"), **wilor)
+    print(json.dumps(expect))
+
+
+if __name__ == "__main__":
+    main()
