@@ -67,7 +67,7 @@ fn a_release_clip_reads_back_what_numpy_wrote() {
                 close(&gt.r6(), &floats(&x["rot_columns"][f]), 1e-9, "gt rotation");
             }
             close(
-                &gt.wrist().as_slice().to_vec(),
+                gt.wrist().as_slice(),
                 &floats(&x["wrist"][f]),
                 1e-12,
                 "gt wrist",
@@ -81,7 +81,7 @@ fn a_release_clip_reads_back_what_numpy_wrote() {
                 "obs rotation",
             );
             close(
-                &obs.wrist().as_slice().to_vec(),
+                obs.wrist().as_slice(),
                 &floats(&x["obs_t"][f]),
                 1e-6,
                 "obs t",
