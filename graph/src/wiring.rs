@@ -3,7 +3,9 @@
 //! from the graph file and hands it to the node as JSON in `STABLEHAND_WIRING`; a node in any
 //! language reads that variable (documented in `graph/README.md`).
 //!
-//! Zenoh endpoints are explicit (no scouting): the `n`-th node of a host that publishes across
+//! iceoryx2 service names carry the run id (`{run}/sh/{graph}/{node}/{output}`), so concurrent
+//! runs of one graph on one host stay apart; Zenoh keys do not (every host's launcher must agree
+//! on them). Zenoh endpoints are explicit (no scouting): the `n`-th node of a host that publishes across
 //! hosts listens on the host's endpoint with the port raised by `n`; a consumer connects to the
 //! endpoints of the producers it reads from.
 
@@ -103,6 +105,7 @@ fn edges_of<'a>(graph: &'a Graph, node: &'a str, output: &'a str) -> Vec<&'a Edg
 
 /// The iceoryx2 and Zenoh sides of one output, as both ends derive them.
 fn output_links(
+    run_id: &str,
     graph: &Graph,
     node: &str,
     output: &str,
@@ -126,7 +129,8 @@ fn output_links(
             unreachable!("partitioned on the transport")
         };
         EdgeConfig {
-            service: service.clone(),
+            // Per run: two runs of one graph on a host never share a service.
+            service: format!("{run_id}/{service}"),
             max_bytes: out.max_bytes as usize,
             max_subscribers: local.len(),
             queue: queue(&local),
@@ -158,7 +162,7 @@ impl Wiring {
             .outputs
             .iter()
             .map(|o| {
-                let (shm, zenoh) = output_links(graph, id, &o.name);
+                let (shm, zenoh) = output_links(run_id, graph, id, &o.name);
                 OutputWire {
                     name: o.name.clone(),
                     schema: o.schema.name().to_string(),
@@ -171,7 +175,7 @@ impl Wiring {
         let mut connect = Vec::new();
         let mut inputs = Vec::new();
         for e in graph.edges.iter().filter(|e| e.to_node == id) {
-            let (shm, zenoh) = output_links(graph, &e.from_node, &e.output);
+            let (shm, zenoh) = output_links(run_id, graph, &e.from_node, &e.output);
             let link = match &e.transport {
                 Transport::Iceoryx2 { .. } => Link::Shm(shm?),
                 Transport::Zenoh { .. } => {
