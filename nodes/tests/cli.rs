@@ -493,9 +493,10 @@ fn training_skips_a_malformed_clip_reports_it_and_keeps_the_rest() {
         "1",
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "a skipped clip makes the run exit non-zero"
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "a skipped clip makes the run exit 3 (finished, inputs skipped)"
     );
     assert!(
         err.contains("synth-4-00001.npz") && err.contains("skipped"),

@@ -304,7 +304,8 @@ pub fn fit(
     if !failures.is_empty() {
         eprintln!("{} clip(s) were skipped:", failures.len());
         failures.iter().for_each(|f| eprintln!("  {f}"));
-        return Ok(ExitCode::FAILURE);
+        // Trained, but not on everything: the launcher's "finished with skipped inputs".
+        return Ok(ExitCode::from(stablehand_graph::launch::EXIT_PARTIAL));
     }
     Ok(ExitCode::SUCCESS)
 }
