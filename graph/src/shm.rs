@@ -133,7 +133,6 @@ pub struct ShmPublisher {
     publisher: Publisher<Svc, [u8], u64>,
     notifier: Notifier<Svc>,
     acks: Listener<Svc>,
-    data: Factory,
     seq: std::cell::Cell<u64>,
     _node: Node<Svc>,
 }
@@ -173,19 +172,9 @@ impl ShmPublisher {
             publisher,
             notifier,
             acks,
-            data,
             seq: std::cell::Cell::new(0),
             _node: node,
         })
-    }
-
-    pub fn service(&self) -> &str {
-        &self.cfg.service
-    }
-
-    /// Subscribers connected now.
-    pub fn subscribers(&self) -> usize {
-        self.data.dynamic_config().number_of_subscribers()
     }
 
     /// Collect distinct subscriber signals with ids in `range` until every subscriber has sent

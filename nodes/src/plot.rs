@@ -62,14 +62,19 @@ fn y_axis(s: &mut String, max: f64, label: &str) {
     );
 }
 
-/// Grouped bars: one group per metric in `metrics`, one bar per method.
-pub fn bars(title: &str, metrics: &[&str], methods: &[(String, Vec<Option<f64>>)]) -> String {
-    let mut s = header(title);
-    let max = methods
+/// The top of the y axis: 10 % above the largest value (at least 1).
+fn y_max(methods: &[(String, Vec<Option<f64>>)]) -> f64 {
+    methods
         .iter()
         .flat_map(|(_, v)| v.iter().flatten())
         .fold(1.0f64, |a, b| a.max(*b))
-        * 1.1;
+        * 1.1
+}
+
+/// Grouped bars: one group per metric in `metrics`, one bar per method.
+pub fn bars(title: &str, metrics: &[&str], methods: &[(String, Vec<Option<f64>>)]) -> String {
+    let mut s = header(title);
+    let max = y_max(methods);
     y_axis(&mut s, max, "mm");
     let group = (W - 180.0 - PAD) / metrics.len() as f64;
     let bar = group * 0.8 / methods.len().max(1) as f64;
@@ -112,11 +117,7 @@ pub fn lines(
     y_label: &str,
 ) -> String {
     let mut s = header(title);
-    let max = methods
-        .iter()
-        .flat_map(|(_, v)| v.iter().flatten())
-        .fold(1.0f64, |a, b| a.max(*b))
-        * 1.1;
+    let max = y_max(methods);
     y_axis(&mut s, max, y_label);
     let step = (W - 180.0 - PAD - 20.0) / (xs.len().max(2) - 1) as f64;
     let x = |i: usize| PAD + 10.0 + step * i as f64;
