@@ -1,6 +1,7 @@
 # The default inference pipeline: synthetic clips → world frame → quality network → quality-aware
-# flow-matching sampler, with the SLAM-projection baseline beside it → metrics and the Parquet
-# motion dataset. Every node is its own process; every edge is iceoryx2 shared memory.
+# flow-matching sampler, with the SLAM-projection baseline beside it → metrics, the Parquet
+# motion dataset and an MCAP recording. Every node is its own process; every edge is iceoryx2
+# shared memory.
 #   stablehand run graph/infer.yaml [--set CLIPS=24 --set OUT=out/demo --set WEIGHTS=DIR]
 graph: infer
 nodes:
@@ -52,3 +53,6 @@ nodes:
       q: { from: quality/q, queue: 8 }
       stablehand: { from: sampler/motion, queue: 8 }
       slam_projection: { from: slam/motion, queue: 8 }
+# An MCAP recording of the run: Arrow channels for these streams, Foxglove pose channels for
+# the motion; `stablehand node ingest --mcap FILE` replays its observations.
+record: { path: "${OUT:-out/demo}/run.mcap", topics: [ingest/obs, quality/q, sampler/motion, slam/motion] }

@@ -1,14 +1,19 @@
-//! File formats for stablehand: NumPy `.npy`/`.npz`, Python pickles (the MANO model files), and
-//! the clip format written by `stablehand synth`. The embedded default data set lives beside this
+//! File formats for stablehand: NumPy `.npy`/`.npz`, Python pickles (the MANO model files), the
+//! clip format written by `stablehand synth`, the dataset sources (StableHand release caches, raw
+//! ARCTIC, HOT3D-Clips tars), MCAP recordings and the Parquet motion dataset. The embedded default data set lives beside this
 //! crate in `data/` (see `data/README.md`).
 
+pub mod arctic;
 pub mod clip_file;
+pub mod hot3d;
 pub mod mano_file;
 pub mod npy;
 pub mod npz;
 pub mod official;
 pub mod parquet_out;
 pub mod pickle;
+pub mod recording;
+pub mod tar;
 
 pub use clip_file::ClipFile;
 pub use npz::{Npz, write_atomic};

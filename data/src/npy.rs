@@ -326,14 +326,10 @@ fn encode_num(dtype: Dtype, x: f64, out: &mut Vec<u8>) {
 
 const MAGIC: &[u8] = b"\x93NUMPY";
 
-/// Parse a `.npy` file's bytes. `name` goes into error messages.
-pub fn read_npy(bytes: &[u8], name: &str) -> Result<Array, DataError> {
-    let bad = |why: String| DataError::Format {
-        file: name.to_string(),
-        why,
-    };
+/// A `.npy` file's header dict text and the data after it.
+fn header(bytes: &[u8]) -> Result<(String, &[u8]), String> {
     if bytes.len() < 10 || &bytes[..6] != MAGIC {
-        return Err(bad("not a .npy file (bad magic)".into()));
+        return Err("not a .npy file (bad magic)".into());
     }
     let (hlen, start) = match bytes[6] {
         1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
@@ -341,12 +337,22 @@ pub fn read_npy(bytes: &[u8], name: &str) -> Result<Array, DataError> {
             u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
             12,
         ),
-        v => return Err(bad(format!("unsupported .npy version {v}"))),
+        v => return Err(format!("unsupported .npy version {v}")),
     };
-    let header = bytes
-        .get(start..start + hlen)
-        .ok_or_else(|| bad("truncated header".into()))?;
-    let header = String::from_utf8_lossy(header);
+    let header = bytes.get(start..start + hlen).ok_or("truncated header")?;
+    Ok((
+        String::from_utf8_lossy(header).into_owned(),
+        &bytes[start + hlen..],
+    ))
+}
+
+/// Parse a `.npy` file's bytes. `name` goes into error messages.
+pub fn read_npy(bytes: &[u8], name: &str) -> Result<Array, DataError> {
+    let bad = |why: String| DataError::Format {
+        file: name.to_string(),
+        why,
+    };
+    let (header, data) = header(bytes).map_err(bad)?;
     let descr = header_value(&header, "descr")
         .ok_or_else(|| bad(format!("no 'descr' in header {header}")))?;
     let descr = descr.trim_matches(|c| c == '\'' || c == '"');
@@ -365,7 +371,23 @@ pub fn read_npy(bytes: &[u8], name: &str) -> Result<Array, DataError> {
                 .map_err(|_| bad(format!("bad shape {shape_s}")))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    Array::from_raw(shape, dtype, big, fortran, &bytes[start + hlen..]).map_err(bad)
+    Array::from_raw(shape, dtype, big, fortran, data).map_err(bad)
+}
+
+/// A `.npy` file of `dtype=object` (what `np.save` writes for a dict or a list of objects): the
+/// pickled array, decoded by the safe reader; [`crate::pickle::Value::object_items`] gives its
+/// elements.
+pub fn read_object_npy(bytes: &[u8], name: &str) -> Result<crate::pickle::Value, DataError> {
+    let bad = |why: String| DataError::Format {
+        file: name.to_string(),
+        why,
+    };
+    let (header, data) = header(bytes).map_err(bad)?;
+    let descr = header_value(&header, "descr").unwrap_or_default();
+    if descr.trim_matches(|c| c == '\'' || c == '"') != "|O" {
+        return Err(bad(format!("not an object array (dtype {descr})")));
+    }
+    crate::pickle::load(data).map_err(|e| bad(format!("pickle: {e}")))
 }
 
 /// The value text of `key` in a numpy header dict (`{'descr': '<f8', 'shape': (2, 3), }`).

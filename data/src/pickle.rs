@@ -66,6 +66,11 @@ impl Value {
         }
     }
 
+    /// A nested dict entry by dotted path (`right.rot` is `dict["right"]["rot"]`).
+    pub fn get_path(&self, path: &str) -> Option<Value> {
+        path.split('.').try_fold(self.clone(), |v, key| v.get(key))
+    }
+
     /// Keys of a dict, as strings.
     pub fn keys(&self) -> Vec<String> {
         match self {
@@ -103,6 +108,22 @@ impl Value {
         match self {
             Value::Object(o) => o.borrow().state.clone(),
             _ => None,
+        }
+    }
+
+    /// The elements of a numpy object array (`dtype=object`, e.g. the 0-d array `np.save` makes
+    /// of a dict), in C order.
+    pub fn object_items(&self) -> Result<Vec<Value>, String> {
+        if !self.class_name().unwrap_or_default().ends_with("ndarray") {
+            return Err("not a numpy array".into());
+        }
+        let mut items = self
+            .state()
+            .and_then(|s| s.items())
+            .ok_or("ndarray without a state tuple")?;
+        match items.pop() {
+            Some(Value::List(l)) => Ok(l.borrow().clone()),
+            _ => Err("not an object array (its data is not a list)".into()),
         }
     }
 

@@ -437,16 +437,7 @@ impl Receiver {
     /// Wait for one transport message (up to the input's timeout; forever without one).
     fn fill(&mut self) -> Result<(), NodeError> {
         let start = Instant::now();
-        let slice = Duration::from_millis(200);
-        let batches = loop {
-            let got = match &self.link {
-                InputLink::Shm(s, _) => s.receive_timeout(slice)?.map(|r| (r.batches, Some(r.seq))),
-                InputLink::Zenoh(z) => z.receive_timeout(slice)?.map(|r| (r.batches, r.seq)),
-            };
-            if let Some((batches, seq)) = got {
-                self.count(seq);
-                break batches;
-            }
+        while !self.poll(Duration::from_millis(200))? {
             if let Some(ms) = self.timeout_ms
                 && start.elapsed() >= Duration::from_millis(ms)
             {
@@ -456,7 +447,20 @@ impl Receiver {
                     ms,
                 });
             }
+        }
+        Ok(())
+    }
+
+    /// Take one transport message if one comes within `wait`; whether one did.
+    fn poll(&mut self, wait: Duration) -> Result<bool, NodeError> {
+        let got = match &self.link {
+            InputLink::Shm(s, _) => s.receive_timeout(wait)?.map(|r| (r.batches, Some(r.seq))),
+            InputLink::Zenoh(z) => z.receive_timeout(wait)?.map(|r| (r.batches, r.seq)),
         };
+        let Some((batches, seq)) = got else {
+            return Ok(false);
+        };
+        self.count(seq);
         for b in batches {
             if Stream::Control.check(b.schema_ref()).is_ok() {
                 for c in Control::from_batch(&b).map_err(|e| self.schema_err(e))? {
@@ -474,7 +478,22 @@ impl Receiver {
                 self.pending.push_back(Message::Data(b));
             }
         }
-        Ok(())
+        Ok(true)
+    }
+
+    /// The next message if one comes within `wait` (`None` if none did, or at the end of the
+    /// stream: [`Receiver::is_ended`] tells which). For nodes that serve several inputs as
+    /// messages arrive.
+    pub fn try_recv(&mut self, wait: Duration) -> Result<Option<Message>, NodeError> {
+        if self.pending.is_empty() && !self.ended {
+            self.poll(wait)?;
+        }
+        Ok(self.pending.pop_front())
+    }
+
+    /// Whether the producer ended the stream and every message was taken.
+    pub fn is_ended(&self) -> bool {
+        self.ended && self.pending.is_empty()
     }
 
     /// The next message; `None` once the producer has ended the stream.

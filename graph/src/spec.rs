@@ -13,7 +13,7 @@
 //!     host: capture
 //!     inputs: { obs: {from: ingest/obs, queue: 4, policy: lossless, timeout_ms: 500} }
 //!     outputs: { world: {schema: world_observations, max_bytes: 256KiB} }
-//! record: { path: "runs/${RUN_ID}.mcap", topics: [ingest/obs] }
+//! record: { path: "runs/${RUN_ID}.mcap", topics: [ingest/obs] }   # adds node `record`
 //! ```
 //!
 //! Rules: ids are unique, non-empty and contain no `/`; every input names a declared
@@ -113,7 +113,11 @@ fn default_queue() -> usize {
 struct RawRecord {
     path: String,
     topics: Vec<String>,
+    host: Option<String>,
 }
+
+/// The id of the recorder node a graph's `record:` section adds.
+pub const RECORD_NODE: &str = "record";
 
 /// What a supervisor does when a node exits with an error.
 #[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
@@ -326,7 +330,7 @@ pub fn load(
     shm_limit: Option<u64>,
 ) -> Result<Graph, GraphError> {
     let text = substitute(text, vars, file)?;
-    let raw: RawGraph = serde_yaml::from_str(&text).map_err(|e| GraphError::Invalid {
+    let mut raw: RawGraph = serde_yaml::from_str(&text).map_err(|e| GraphError::Invalid {
         file: file.into(),
         line: e.location().map(|l| l.line()),
         node: None,
@@ -362,6 +366,59 @@ pub fn load(
             ),
         ));
     }
+    // `record:` is a recorder node (`stablehand node record`) subscribed to every topic, so
+    // its edges, transports and memory are those of any other node.
+    let record = match raw.record.take() {
+        Some(r) => {
+            for t in &r.topics {
+                let ok = t.split_once('/').is_some_and(|(n, o)| {
+                    raw.nodes
+                        .iter()
+                        .any(|x| x.id == n && x.outputs.contains_key(o))
+                });
+                if !ok {
+                    return Err(fail(
+                        None,
+                        format!("record: topic '{t}' is not a declared node/output"),
+                    ));
+                }
+            }
+            if raw.nodes.iter().any(|n| n.id == RECORD_NODE) {
+                return Err(fail(
+                    Some(RECORD_NODE),
+                    format!(
+                        "the id '{RECORD_NODE}' is taken by the recorder of the record: section"
+                    ),
+                ));
+            }
+            raw.nodes.push(RawNode {
+                id: RECORD_NODE.into(),
+                kind: Some("record".into()),
+                exec: None,
+                args: vec!["--out".into(), r.path.clone()],
+                env: BTreeMap::new(),
+                host: r.host,
+                restart: Restart::Never,
+                outputs: BTreeMap::new(),
+                inputs: r
+                    .topics
+                    .iter()
+                    .map(|t| {
+                        let input = RawInputLong {
+                            from: t.clone(),
+                            queue: 8,
+                            policy: Policy::Lossless,
+                            timeout_ms: None,
+                            schema: None,
+                        };
+                        (t.replace('/', "."), RawInput::Long(input))
+                    })
+                    .collect(),
+            });
+            Some((r.path, r.topics))
+        }
+        None => None,
+    };
     let mut hosts: BTreeMap<String, Option<String>> = raw
         .hosts
         .into_iter()
@@ -539,25 +596,6 @@ pub fn load(
         }
     }
 
-    let record = match raw.record {
-        Some(r) => {
-            for t in &r.topics {
-                let ok = t.split_once('/').is_some_and(|(n, o)| {
-                    nodes
-                        .iter()
-                        .any(|x| x.id == n && x.outputs.iter().any(|y| y.name == o))
-                });
-                if !ok {
-                    return Err(fail(
-                        None,
-                        format!("record: topic '{t}' is not a declared node/output"),
-                    ));
-                }
-            }
-            Some((r.path, r.topics))
-        }
-        None => None,
-    };
     let graph = Graph {
         name: raw.graph,
         hosts,

@@ -3,6 +3,7 @@
 //! namespaces joined by a veth pair, Zenoh shared memory off, bytes counted on the link.
 
 use stablehand_data::parquet_out::read_clip;
+use stablehand_graph::netns::Link;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -67,86 +68,17 @@ fn a_python_node_replaces_the_quality_network() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
-fn ip(args: &[&str]) -> bool {
-    Command::new("ip")
-        .args(args)
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-/// Two network namespaces joined by a veth pair; removed on drop.
-struct Link {
-    ns: [String; 2],
-    dev: [String; 2],
-    addr: [String; 2],
-}
-
-impl Link {
-    fn new() -> Option<Link> {
-        let id = std::process::id();
-        let net = id % 250 + 1;
-        let l = Link {
-            ns: [format!("shA{id}"), format!("shB{id}")],
-            dev: [format!("va{id}"), format!("vb{id}")],
-            addr: [format!("10.77.{net}.1"), format!("10.77.{net}.2")],
-        };
-        let ok = ip(&["netns", "add", &l.ns[0]])
-            && ip(&["netns", "add", &l.ns[1]])
-            && ip(&[
-                "link", "add", &l.dev[0], "type", "veth", "peer", "name", &l.dev[1],
-            ])
-            && (0..2).all(|i| {
-                ip(&["link", "set", &l.dev[i], "netns", &l.ns[i]])
-                    && ip(&[
-                        "-n",
-                        &l.ns[i],
-                        "addr",
-                        "add",
-                        &format!("{}/24", l.addr[i]),
-                        "dev",
-                        &l.dev[i],
-                    ])
-                    && ip(&["-n", &l.ns[i], "link", "set", &l.dev[i], "up"])
-                    && ip(&["-n", &l.ns[i], "link", "set", "lo", "up"])
-            });
-        ok.then_some(l)
-    }
-
-    fn rx_bytes(&self, i: usize) -> u64 {
-        let out = Command::new("ip")
-            .args(["netns", "exec", &self.ns[i], "cat"])
-            .arg(format!(
-                "/sys/class/net/{}/statistics/rx_bytes",
-                self.dev[i]
-            ))
-            .output()
-            .unwrap();
-        String::from_utf8_lossy(&out.stdout).trim().parse().unwrap()
-    }
-}
-
-impl Drop for Link {
-    fn drop(&mut self) {
-        for ns in &self.ns {
-            ip(&["netns", "del", ns]);
-        }
-    }
-}
-
 #[test]
 fn the_two_host_graph_runs_across_network_namespaces() {
-    let Some(link) = Link::new() else {
-        // Needs root and iproute2 (CI has both); say so loudly rather than pass silently.
-        panic!("cannot create network namespaces (root and iproute2 are required for this test)");
-    };
+    // Needs root and iproute2 (CI has both); fails loudly rather than passing silently.
+    let link = Link::between_new_namespaces(&format!("sh{}", std::process::id())).unwrap();
     let d = scratch("two-hosts");
-    let launcher = |host: &str, ns: &str| {
-        Command::new("ip")
+    let launcher = |host: &str, end: usize| {
+        link.command(end, env!("CARGO_BIN_EXE_stablehand"))
             .current_dir(ROOT)
-            .args(["netns", "exec", ns, env!("CARGO_BIN_EXE_stablehand")])
             .args(["run", "graph/two-hosts.yaml", "--host", host])
-            .args(["--set", &format!("CAPTURE={}", link.addr[0])])
-            .args(["--set", &format!("GPU={}", link.addr[1])])
+            .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
+            .args(["--set", &format!("GPU={}", link.ends[1].addr)])
             .args(["--set", &format!("OUT={}", d.display())])
             .args(["--set", "CLIPS=3"])
             .stderr(std::process::Stdio::piped())
@@ -154,10 +86,7 @@ fn the_two_host_graph_runs_across_network_namespaces() {
             .unwrap()
     };
     let before = [link.rx_bytes(0), link.rx_bytes(1)];
-    let (capture, gpu) = (
-        launcher("capture", &link.ns[0]),
-        launcher("gpu", &link.ns[1]),
-    );
+    let (capture, gpu) = (launcher("capture", 0), launcher("gpu", 1));
     let (c, g) = (
         capture.wait_with_output().unwrap(),
         gpu.wait_with_output().unwrap(),

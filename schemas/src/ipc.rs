@@ -88,3 +88,52 @@ pub fn decode_stream(buffer: Buffer) -> Result<Vec<RecordBatch>, SchemaError> {
     decoder.finish()?;
     Ok(out)
 }
+
+/// The end-of-stream marker: continuation token then a zero length.
+const EOS: [u8; 8] = [0xff, 0xff, 0xff, 0xff, 0, 0, 0, 0];
+
+/// The encapsulated IPC Schema message alone (what an MCAP `arrow` channel's schema record
+/// holds): a stream of no batches without its end-of-stream marker.
+pub fn encode_schema_message(schema: &arrow_schema::Schema) -> Result<Vec<u8>, SchemaError> {
+    let opts = IpcWriteOptions::try_new(ALIGNMENT, false, arrow_ipc::MetadataVersion::V5)?;
+    let encoder = StreamEncoder::try_new_with_options(schema, opts)?;
+    let mut out: Vec<u8> = encoder
+        .finish()?
+        .iter()
+        .flat_map(|p| p.as_slice().iter().copied())
+        .collect();
+    strip_eos(&mut out)?;
+    Ok(out)
+}
+
+/// One encapsulated IPC RecordBatch message (what an MCAP `arrow` channel's message holds);
+/// after its schema message it forms a stream.
+pub fn encode_batch_message(batch: &RecordBatch) -> Result<Vec<u8>, SchemaError> {
+    let schema_len = encode_schema_message(batch.schema_ref())?.len();
+    let mut out = encode_stream(std::slice::from_ref(batch))?;
+    strip_eos(&mut out)?;
+    out.drain(..schema_len);
+    Ok(out)
+}
+
+/// Decode one batch message against its schema message (the inverse of the two above).
+pub fn decode_batch_message(
+    schema: &[u8],
+    message: &[u8],
+) -> Result<Vec<RecordBatch>, SchemaError> {
+    let mut bytes = arrow_buffer::MutableBuffer::with_capacity(schema.len() + message.len() + 8);
+    bytes.extend_from_slice(schema);
+    bytes.extend_from_slice(message);
+    bytes.extend_from_slice(&EOS);
+    decode_stream(bytes.into())
+}
+
+fn strip_eos(stream: &mut Vec<u8>) -> Result<(), SchemaError> {
+    if !stream.ends_with(&EOS) {
+        return Err(SchemaError::Arrow(
+            "IPC stream without its end-of-stream marker".into(),
+        ));
+    }
+    stream.truncate(stream.len() - EOS.len());
+    Ok(())
+}

@@ -30,8 +30,12 @@ pub enum What {
     /// The networks at paper size: one DiT block, the full ODE solve, the quality network, one
     /// training step of each; achieved GFLOP/s against an f32 matmul measured in the same run.
     Model(crate::cmd::bench_model::Args),
-    /// Arrow frames of 4 KB … 16 MB over a local iceoryx2 edge against memcpy of the same bytes.
+    /// Arrow frames of 4 KB … 16 MB over a local iceoryx2 edge and Zenoh TCP between two network
+    /// namespaces, against memcpy of the same bytes.
     Transport(crate::cmd::bench_transport::Args),
+    /// The peer process of `bench transport`'s Zenoh leg (started by the benchmark).
+    #[command(hide = true)]
+    ZenohPeer(crate::cmd::bench_transport::PeerArgs),
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -44,6 +48,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         } => bench_metrics(clips, frames, reps.max(1), json),
         What::Model(m) => crate::cmd::bench_model::run(m),
         What::Transport(t) => crate::cmd::bench_transport::run(t),
+        What::ZenohPeer(p) => crate::cmd::bench_transport::peer(p),
     }
 }
 

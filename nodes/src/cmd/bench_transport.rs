@@ -1,9 +1,12 @@
 //! `stablehand bench transport`: one-way latency of Arrow frames over (a) a local iceoryx2
-//! edge, (b) a Zenoh TCP edge on loopback between two sessions (Zenoh shared memory off), and
+//! edge, (b) a Zenoh TCP edge between two network namespaces joined by a veth pair (Zenoh shared
+//! memory off; a peer process in the second namespace decodes each message and replies with the
+//! time it had it, so the latency is one-way; on loopback when namespaces cannot be made), and
 //! (c) a plain memcpy of the same bytes (the floor), all measured in the same run.
 
 use anyhow::Result;
 use arrow_array::{Array, FixedSizeListArray, Float32Array};
+use stablehand_graph::netns::Link;
 use stablehand_graph::remote::{ZenohPublisher, ZenohSubscriber, open_session};
 use stablehand_graph::shm::{EdgeConfig, ShmPublisher, ShmSubscriber};
 use stablehand_graph::wiring::{ZenohEdge, ZenohPeer};
@@ -11,6 +14,7 @@ use stablehand_schemas::ipc::encode_stream;
 use stablehand_schemas::rows::{MotionRow, Rows};
 use std::process::ExitCode;
 use std::time::Instant;
+use zenoh::Wait;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -19,6 +23,19 @@ pub struct Args {
     pub iterations: usize,
     #[arg(long)]
     pub json: bool,
+    /// Measure Zenoh on loopback instead of across two network namespaces.
+    #[arg(long)]
+    pub loopback: bool,
+}
+
+/// The hidden peer of the Zenoh leg: run in the second namespace by the benchmark itself.
+#[derive(clap::Args)]
+pub struct PeerArgs {
+    /// Endpoint to listen on, e.g. `tcp/10.77.3.2:7447`.
+    #[arg(long)]
+    pub listen: String,
+    #[arg(long)]
+    pub key: String,
 }
 
 fn pct(v: &mut [f64], p: f64) -> f64 {
@@ -27,6 +44,7 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let mut zenoh = ZenohLeg::start(a.loopback)?;
     let sizes = [4usize << 10, 64 << 10, 1 << 20, 4 << 20, 16 << 20];
     let row_bytes = (108 + 96) * 4 + 16;
     let mut records = Vec::new();
@@ -99,12 +117,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
             floor.push(t.elapsed().as_secs_f64() * 1e6);
         }
         let f50 = pct(&mut floor, 0.5);
-        let zenoh_lat = zenoh_leg(&batch, a.iterations, size)?;
+        let zenoh_lat = zenoh.latencies(&batch, a.iterations)?;
         for (transport, mut lat, copies) in [
             ("iceoryx2", lat, copies as f64 / a.iterations as f64),
             // Zenoh hands the receiver its own buffer; decoding copies it once into an
             // aligned Arrow buffer.
-            ("zenoh-tcp-loopback", zenoh_lat, 1.0),
+            (zenoh.name, zenoh_lat, 1.0),
         ] {
             let (p50, p99, p999) = (
                 pct(&mut lat, 0.5),
@@ -123,48 +141,169 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }));
         }
     }
-    println!(
-        "zenoh: TCP on loopback between two sessions of this process (not across network namespaces); \
-         the cross-namespace path is exercised by the two-host test"
-    );
+    println!("zenoh: {}", zenoh.path);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&records)?);
     }
     Ok(ExitCode::SUCCESS)
 }
 
-/// One-way latencies of `batch` over Zenoh TCP between two peer sessions on loopback.
-fn zenoh_leg(batch: &arrow_array::RecordBatch, iterations: usize, size: usize) -> Result<Vec<f64>> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let a = open_session(&ZenohPeer {
-        listen: vec![endpoint.clone()],
-        connect: vec![],
-    })?;
-    let b = open_session(&ZenohPeer {
-        listen: vec![],
-        connect: vec![endpoint],
-    })?;
-    let edge = ZenohEdge {
-        key: format!("sh/bench/{}/{size}", std::process::id()),
+/// Microseconds since the Unix epoch: one clock for both namespaces of one machine.
+fn now_us() -> f64 {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH);
+    t.map_or(0.0, |d| d.as_nanos() as f64 / 1e3)
+}
+
+/// The Zenoh leg: this process publishes, a peer process (in a second network namespace when
+/// one can be made) decodes each message and puts back the time it had it.
+struct ZenohLeg {
+    name: &'static str,
+    path: String,
+    publisher: ZenohPublisher,
+    echo: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    peer: std::process::Child,
+    _session: zenoh::Session,
+    _link: Option<Link>,
+}
+
+impl ZenohLeg {
+    fn start(loopback: bool) -> Result<ZenohLeg> {
+        let tag = format!("shb{}", std::process::id());
+        let link = if loopback {
+            None
+        } else {
+            Link::to_new_namespace(&tag)
+                .inspect_err(|e| eprintln!("{e}; measuring Zenoh on loopback instead"))
+                .ok()
+        };
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let (addr, name, path) = match &link {
+            Some(l) => (
+                l.ends[1].addr.clone(),
+                "zenoh-tcp-netns",
+                format!(
+                    "TCP over a veth pair into network namespace {} (peer process there), Zenoh \
+                     shared memory off; one-way latency from the peer's receive time",
+                    l.ends[1].ns.as_deref().unwrap_or("?")
+                ),
+            ),
+            None => (
+                "127.0.0.1".to_string(),
+                "zenoh-tcp-loopback",
+                "TCP on loopback to a peer process in this network namespace (no namespace \
+                 could be made), Zenoh shared memory off"
+                    .to_string(),
+            ),
+        };
+        let endpoint = format!("tcp/{addr}:{port}");
+        let key = format!("sh/bench/{}", std::process::id());
+        let exe = std::env::current_exe()?;
+        let mut cmd = match &link {
+            Some(l) => l.command(1, &exe),
+            None => std::process::Command::new(&exe),
+        };
+        let peer = cmd
+            .args(["bench", "zenoh-peer", "--listen", &endpoint, "--key", &key])
+            .stdin(std::process::Stdio::piped())
+            .spawn()?;
+        let session = open_session(&ZenohPeer {
+            listen: vec![],
+            connect: vec![endpoint],
+        })?;
+        let echo = session
+            .declare_subscriber(format!("{key}/echo"))
+            .with(zenoh::handlers::FifoChannel::new(16))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh echo subscriber: {e}"))?;
+        let mut publisher = ZenohPublisher::new(&session, edge(&key))?;
+        publisher.wait_for_subscribers(std::time::Duration::from_secs(30))?;
+        Ok(ZenohLeg {
+            name,
+            path,
+            publisher,
+            echo,
+            peer,
+            _session: session,
+            _link: link,
+        })
+    }
+
+    /// One-way latencies (µs) of `batch`, one message in flight at a time.
+    fn latencies(
+        &mut self,
+        batch: &arrow_array::RecordBatch,
+        iterations: usize,
+    ) -> Result<Vec<f64>> {
+        let mut lat = Vec::with_capacity(iterations);
+        for _ in 0..iterations {
+            let sent = now_us();
+            self.publisher.send(std::slice::from_ref(batch))?;
+            let reply = self
+                .echo
+                .recv_timeout(std::time::Duration::from_secs(20))
+                .map_err(|e| anyhow::anyhow!("zenoh echo: {e}"))?
+                .ok_or_else(|| anyhow::anyhow!("zenoh: no reply from the peer within 20 s"))?;
+            let bytes = reply.payload().to_bytes();
+            let had = f64::from_le_bytes(bytes.as_ref().try_into()?);
+            lat.push(had - sent);
+        }
+        Ok(lat)
+    }
+}
+
+impl Drop for ZenohLeg {
+    fn drop(&mut self) {
+        // The peer exits when its stdin closes; kill it should it not.
+        drop(self.peer.stdin.take());
+        let deadline = Instant::now() + std::time::Duration::from_secs(5);
+        while matches!(self.peer.try_wait(), Ok(None)) && Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let _ = self.peer.kill();
+        let _ = self.peer.wait();
+    }
+}
+
+fn edge(key: &str) -> ZenohEdge {
+    ZenohEdge {
+        key: format!("{key}/data"),
         subscribers: 1,
         queue: 4,
         lossless: true,
-    };
-    let sub = ZenohSubscriber::new(&b, edge.clone(), "bench")?;
-    let mut publisher = ZenohPublisher::new(&a, edge)?;
-    publisher.wait_for_subscribers(std::time::Duration::from_secs(20))?;
-    let mut lat = Vec::with_capacity(iterations);
-    for _ in 0..iterations {
-        let t = Instant::now();
-        publisher.send(std::slice::from_ref(batch))?;
-        let r = sub
-            .receive_timeout(std::time::Duration::from_secs(20))?
-            .ok_or_else(|| anyhow::anyhow!("zenoh: a {size}-byte message did not arrive"))?;
-        lat.push(t.elapsed().as_secs_f64() * 1e6);
-        drop(r);
     }
-    Ok(lat)
+}
+
+/// `stablehand bench zenoh-peer`: decode every message, put back the time it was decoded;
+/// exit when stdin closes (the benchmark ended or died).
+pub fn peer(a: PeerArgs) -> Result<ExitCode> {
+    let session = open_session(&ZenohPeer {
+        listen: vec![a.listen],
+        connect: vec![],
+    })?;
+    let sub = ZenohSubscriber::new(&session, edge(&a.key), "bench-peer")?;
+    let echo = session
+        .declare_publisher(format!("{}/echo", a.key))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh echo publisher: {e}"))?;
+    let (done_tx, done) = std::sync::mpsc::channel::<()>();
+    std::thread::spawn(move || {
+        let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut Vec::new());
+        let _ = done_tx.send(());
+    });
+    while done.try_recv().is_err() {
+        if let Some(r) = sub.receive_timeout(std::time::Duration::from_millis(50))? {
+            let had = now_us();
+            anyhow::ensure!(
+                r.batches.first().is_some_and(|b| b.num_rows() > 0),
+                "empty message"
+            );
+            echo.put(had.to_le_bytes().to_vec())
+                .wait()
+                .map_err(|e| anyhow::anyhow!("zenoh echo: {e}"))?;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }

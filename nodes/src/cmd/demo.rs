@@ -1,6 +1,7 @@
 //! `stablehand demo`: the embedded default — `graph/infer.yaml` (compiled into the binary)
 //! run through the launcher on a synthetic evaluation set: every node its own process, every
-//! edge shared memory; writes `metrics.json`, `report.md` and the Parquet dataset to `--out`.
+//! edge shared memory; writes `metrics.json`, `report.md`, the plots, the Parquet dataset and
+//! an MCAP recording (`run.mcap`) to `--out`.
 
 use anyhow::Result;
 use stablehand_graph::launch;
@@ -46,7 +47,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     );
     launch::run(&graph, &format!("demo-{}", std::process::id()), None)?;
     println!(
-        "\nwrote {0}/metrics.json, {0}/report.md, {0}/dataset/ (synthetic data: not a benchmark result)",
+        "\nwrote {0}/metrics.json, {0}/report.md, {0}/dataset/, {0}/run.mcap (synthetic data: not a benchmark result)",
         a.out.display()
     );
     Ok(ExitCode::SUCCESS)

@@ -11,6 +11,7 @@ mod ingest;
 mod metrics;
 mod parquet;
 mod quality;
+mod record;
 mod sampler;
 mod train;
 mod world;
@@ -20,7 +21,7 @@ use stablehand_graph::launch::EXIT_PARTIAL;
 use std::process::ExitCode;
 
 pub const KINDS: &[&str] = &[
-    "ingest", "world", "quality", "sampler", "baseline", "metrics", "parquet", "train",
+    "ingest", "world", "quality", "sampler", "baseline", "metrics", "parquet", "record", "train",
 ];
 
 fn parse<A: clap::Parser>(kind: &str, args: Vec<String>) -> Result<A> {
@@ -62,6 +63,7 @@ pub fn run(kind: &str, args: Vec<String>) -> Result<ExitCode> {
         "baseline" => baseline::run(parse(kind, args)?),
         "metrics" => metrics::run(parse(kind, args)?),
         "parquet" => parquet::run(parse(kind, args)?),
+        "record" => record::run(parse(kind, args)?),
         "train" => train::run(parse(kind, args)?),
         other => anyhow::bail!(
             "unknown built-in node '{other}' (built-in: {})",

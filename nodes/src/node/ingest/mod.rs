@@ -1,0 +1,133 @@
+//! `ingest`: stream clips as observation frames. Each source is a module yielding clips (or the
+//! reason one was skipped) behind one trait, [`Source`]:
+//! - `--synth N`: a freshly generated synthetic corpus;
+//! - `--clips DIR`: clip files as written by `stablehand synth`;
+//! - `--release DIR`: the StableHand release caches (`clips_gt` + WiLoR proposals);
+//! - `--arctic DIR`: raw ARCTIC sequences (`*.mano.npy` + `*.egocam.dist.npy`);
+//! - `--hot3d DIR`: HOT3D-Clips shards (`clip-*.tar`);
+//! - `--mcap FILE`: the observations of a recorded run, replayed.
+//!
+//! Raw ARCTIC and HOT3D carry no hand-estimator output: their frames go out undetected, GT and
+//! camera filled, for an estimator node (any language, see `graph/README.md`) to add proposals.
+//!
+//! Each clip is sent in chunks of `--chunk` frames, then its end-of-clip marker; a malformed
+//! clip is reported and skipped, and the others go on.
+
+mod datasets;
+mod files;
+mod replay;
+
+use super::Skipped;
+use anyhow::Result;
+use stablehand_graph::node::NodeContext;
+use stablehand_schemas::rows::Observation;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Parser)]
+#[command(group = clap::ArgGroup::new("source").required(true))]
+pub struct Args {
+    /// A directory of clip files (`*.npz`, as written by `stablehand synth`).
+    #[arg(long, group = "source")]
+    clips: Option<PathBuf>,
+    /// Generate this many synthetic clips.
+    #[arg(long, group = "source")]
+    synth: Option<usize>,
+    /// A release data directory: `<DIR>/clips_gt/<clip>.npz` (GT and camera), proposals from
+    /// `<DIR>/wilor/<clip>.npz` (or `--wilor`) where present.
+    #[arg(long, group = "source")]
+    release: Option<PathBuf>,
+    /// The WiLoR proposal cache directory of `--release` (default `<DIR>/wilor`).
+    #[arg(long, requires = "release")]
+    wilor: Option<PathBuf>,
+    /// Raw ARCTIC sequences: `*.mano.npy` (with `*.egocam.dist.npy` beside each) under DIR.
+    #[arg(long, group = "source")]
+    arctic: Option<PathBuf>,
+    /// HOT3D-Clips shards: the `*.tar` files in DIR.
+    #[arg(long, group = "source")]
+    hot3d: Option<PathBuf>,
+    /// A MANO model directory (`MANO_LEFT.pkl`, `MANO_RIGHT.pkl`) for `--arctic` / `--hot3d`:
+    /// wrists at J0(β) + transl, HOT3D's PCA articulation decoded. Without it wrists are MANO's
+    /// transl and HOT3D fingers stay at rest.
+    #[arg(long)]
+    mano: Option<PathBuf>,
+    /// Replay the observations of an MCAP recording (`record:` in a graph file).
+    #[arg(long, group = "source")]
+    mcap: Option<PathBuf>,
+    /// The recorded topic to replay from `--mcap`.
+    #[arg(long, default_value = "ingest/obs", requires = "mcap")]
+    topic: String,
+    /// Seed of the synthetic corpus.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Frames per message (0: a whole clip per message).
+    #[arg(long, default_value_t = 0)]
+    chunk: usize,
+}
+
+/// One clip's observation frames in order, or why the clip was skipped (naming its file and
+/// field).
+pub type Clip = Result<(String, Vec<Observation>), String>;
+
+/// A source of clips.
+pub trait Source {
+    fn next_clip(&mut self) -> Option<Clip>;
+}
+
+fn open(a: &Args) -> Result<Box<dyn Source>> {
+    let mano = || -> Result<Option<std::rc::Rc<_>>> {
+        let Some(dir) = &a.mano else {
+            eprintln!("ingest: no --mano: wrists are MANO's transl (J0(β) unknown)");
+            return Ok(None);
+        };
+        // ARCTIC and HOT3D both use flat_hand_mean=False; HOT3D patches the left shapedirs.
+        let patch_left = a.hot3d.is_some();
+        let hands = stablehand_data::mano_file::read_mano_hands(dir, false, patch_left)?;
+        Ok(Some(std::rc::Rc::new(hands)))
+    };
+    Ok(if let Some(dir) = &a.clips {
+        Box::new(files::ClipDir::open(dir)?)
+    } else if let Some(n) = a.synth {
+        Box::new(files::Synthetic::new(n, a.seed))
+    } else if let Some(dir) = &a.release {
+        Box::new(files::Release::open(dir, a.wilor.as_deref())?)
+    } else if let Some(dir) = &a.arctic {
+        Box::new(datasets::arctic(dir, mano()?)?)
+    } else if let Some(dir) = &a.hot3d {
+        Box::new(datasets::hot3d(dir, mano()?)?)
+    } else if let Some(file) = &a.mcap {
+        Box::new(replay::Replay::open(file, &a.topic)?)
+    } else {
+        anyhow::bail!("ingest: give one of --clips, --synth, --release, --arctic, --hot3d, --mcap")
+    })
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let ctx = NodeContext::from_env()?;
+    let mut out = ctx.output("obs")?;
+    let mut skipped = Skipped::default();
+    let mut source = open(&a)?;
+    let mut n = 0;
+    while let Some(clip) = source.next_clip() {
+        let (id, rows) = match clip {
+            Ok(c) => c,
+            Err(e) => {
+                skipped.report(ctx.id(), e);
+                continue;
+            }
+        };
+        let chunk = if a.chunk == 0 {
+            rows.len().max(1)
+        } else {
+            a.chunk
+        };
+        for part in rows.chunks(chunk) {
+            out.send_rows(part)?;
+        }
+        out.end_clip(&id)?;
+        n += 1;
+    }
+    out.end()?;
+    eprintln!("{}: sent {n} clip(s) in {} message(s)", ctx.id(), out.sent);
+    Ok(skipped.exit(ctx.id()))
+}
