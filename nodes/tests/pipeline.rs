@@ -273,3 +273,198 @@ fn the_train_graph_writes_weights_the_infer_graph_runs() {
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// The default graph's MCAP recording opens in the Python `mcap` package and pyarrow (Arrow
+/// channels in the proposed layout, Foxglove pose channels as JSON), and replaying its
+/// observations through `ingest --mcap` scores the baseline exactly as the recorded run did.
+#[test]
+fn a_recorded_run_reads_in_python_and_replays_to_the_same_scores() {
+    let d = scratch("record");
+    let demo = d.join("demo");
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["demo", "--clips", "3", "--out"])
+        .arg(&demo)
+        .args(["--weights", "/nonexistent"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rec = demo.join("run.mcap");
+    let out = Command::new("python3")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../tests/python/read_recording.py"
+        ))
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let c: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for (topic, stream) in [
+        ("ingest/obs", "observations"),
+        ("quality/q", "quality"),
+        ("slam/motion", "motion"),
+    ] {
+        assert_eq!(c[topic]["message_encoding"], "arrow", "{c}");
+        assert_eq!(c[topic]["stream"], stream, "{c}");
+        assert_eq!(c[topic]["rows"], 450, "{topic}: 3 clips × 150 frames");
+    }
+    for (topic, poses) in [("slam/motion/wrists", 2), ("slam/motion/joints", 32)] {
+        assert_eq!(c[topic]["schema"], "foxglove.PosesInFrame", "{c}");
+        assert_eq!(c[topic]["schema_encoding"], "jsonschema");
+        assert_eq!(c[topic]["messages"], 450, "one per frame");
+        assert_eq!(c[topic]["first_poses"], poses);
+    }
+
+    let graph = d.join("replay.yaml");
+    std::fs::write(
+        &graph,
+        format!(
+            r#"graph: replay
+nodes:
+  - id: ingest
+    kind: ingest
+    args: ["--mcap", "{rec}"]
+    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}
+  - id: world
+    kind: world
+    inputs: {{ obs: ingest/obs }}
+    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}
+  - id: slam
+    kind: baseline
+    args: ["--fill", "hold"]
+    inputs: {{ world: world/world }}
+    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
+  - id: metrics
+    kind: metrics
+    args: ["--out", "{out}"]
+    inputs: {{ world: world/world, slam_projection: slam/motion }}
+"#,
+            rec = rec.display(),
+            out = d.join("replayed").display()
+        ),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .arg("run")
+        .arg(&graph)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let score = |dir: &Path| -> serde_json::Value {
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap())
+                .unwrap();
+        m["methods"]["slam_projection"].clone()
+    };
+    let (a, b) = (score(&demo), score(&d.join("replayed")));
+    assert!(a["w_mpjpe_mm"].as_f64().is_some(), "{a}");
+    for k in [
+        "pa_mpjpe_mm",
+        "w_mpjpe_mm",
+        "wa_mpjpe_mm",
+        "accel_err_m_s2",
+        "mrrpe_mm",
+    ] {
+        assert_eq!(a[k], b[k], "{k}: recorded run vs replay");
+    }
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// The canonical gravity frame is a rigid change of world applied to cameras and GT alike: every
+/// metric of the baseline is unchanged, while the written motion moved (first camera at the
+/// origin, gravity along −y).
+#[test]
+fn the_canonical_frame_moves_the_world_and_leaves_every_metric_unchanged() {
+    let d = scratch("canonical");
+    let run = |name: &str, world_args: &str| -> (serde_json::Value, PathBuf) {
+        let out_dir = d.join(name);
+        let graph = d.join(format!("{name}.yaml"));
+        std::fs::write(
+            &graph,
+            format!(
+                r#"graph: canonical-{name}
+nodes:
+  - id: ingest
+    kind: ingest
+    args: ["--synth", "2", "--seed", "3"]
+    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}
+  - id: world
+    kind: world
+    args: [{world_args}]
+    inputs: {{ obs: ingest/obs }}
+    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}
+  - id: slam
+    kind: baseline
+    inputs: {{ world: world/world }}
+    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
+  - id: metrics
+    kind: metrics
+    args: ["--out", "{out}"]
+    inputs: {{ world: world/world, slam_projection: slam/motion }}
+  - id: parquet
+    kind: parquet
+    args: ["--out", "{out}/dataset"]
+    inputs: {{ world: world/world, slam_projection: slam/motion }}
+"#,
+                out = out_dir.display()
+            ),
+        )
+        .unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+            .arg("run")
+            .arg(&graph)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out_dir.join("metrics.json")).unwrap())
+                .unwrap();
+        (m["methods"]["slam_projection"].clone(), out_dir)
+    };
+    let (plain, plain_dir) = run("plain", "");
+    let (canon, canon_dir) = run("canon", r#""--gravity", "0,0,-1""#);
+    for k in [
+        "pa_mpjpe_mm",
+        "w_mpjpe_mm",
+        "wa_mpjpe_mm",
+        "accel_err_m_s2",
+        "mrrpe_mm",
+    ] {
+        let (a, b) = (plain[k].as_f64().unwrap(), canon[k].as_f64().unwrap());
+        assert!((a - b).abs() < 1e-3 * a.abs().max(1.0), "{k}: {a} vs {b}");
+    }
+    let wrists = |dir: &Path| -> Vec<[f32; 3]> {
+        let f = std::fs::read_dir(dir.join("dataset/slam_projection"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .min()
+            .unwrap();
+        read_clip(&f).unwrap().iter().map(|r| r.wrist_m).collect()
+    };
+    let (a, b) = (wrists(&plain_dir), wrists(&canon_dir));
+    let moved = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| (0..3).map(|i| (x[i] - y[i]).powi(2)).sum::<f32>() > 1e-4);
+    assert!(
+        moved.count() > a.len() / 2,
+        "the canonical frame moved the motion"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}

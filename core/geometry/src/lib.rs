@@ -5,6 +5,7 @@
 //! Units are metres and radians unless a name says otherwise (`_mm`).
 
 pub mod camera;
+pub mod canonical;
 pub mod kinematics;
 pub mod mano;
 pub mod rotation;
@@ -14,6 +15,7 @@ pub mod state;
 pub mod world;
 
 pub use camera::{CameraPose, Intrinsics};
+pub use canonical::CanonicalFrame;
 pub use kinematics::{HandModel, HandPose, PosedHand};
 pub use mano::{ManoArrays, ManoHands, ManoModel, PoseSpace};
 pub use rotation::{Rot6Convention, geodesic_angle};

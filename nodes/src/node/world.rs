@@ -1,22 +1,79 @@
-//! `world`: camera-frame proposals → the world frame with the camera track (ȳ, δ, g), per clip.
+//! `world`: camera-frame proposals → the world frame with the camera track (ȳ, δ, g), per clip;
+//! with `--gravity`, first into the clip's canonical gravity-aligned frame (origin at the frame-0
+//! camera, gravity along −y; `../shared/specs/datasets.md` §3.4): HOT3D `0,-1,0`, ARCTIC
+//! `0,0,-1`. The frame is built from the frame-0 camera of the track the observations carry
+//! (the release anchors its estimated camera to the GT one at frame 0, so the two agree).
 
 use super::Skipped;
 use super::convert::{world_clip, world_rows};
 use anyhow::Result;
+use stablehand_geometry::state::{join_hands, split_hands};
+use stablehand_geometry::{CameraPose, CanonicalFrame, Vec3};
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::Observation;
 use std::process::ExitCode;
 
 #[derive(clap::Parser)]
-pub struct Args {}
+pub struct Args {
+    /// World gravity direction `x,y,z` (HOT3D `0,-1,0`, ARCTIC `0,0,-1`): canonicalise each clip.
+    /// Without it the world stays the source's.
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    gravity: Option<Vec3>,
+}
 
-pub fn run(_: Args) -> Result<ExitCode> {
+fn parse_vec3(s: &str) -> Result<Vec3, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("'{s}': {e} (expected x,y,z)"))?;
+    match v[..] {
+        [x, y, z] => Ok(Vec3::new(x, y, z)),
+        _ => Err(format!("'{s}': expected three numbers x,y,z")),
+    }
+}
+
+fn f64s<const N: usize>(v: &[f32]) -> [f64; N] {
+    std::array::from_fn(|i| v[i] as f64)
+}
+
+/// Move a clip's camera track and GT into its canonical frame (camera-frame proposals need no
+/// change: they are lifted with the moved camera).
+fn canonicalise(rows: &mut [Observation], gravity: &Vec3) -> Result<(), String> {
+    let Some(first) = rows.first() else {
+        return Ok(());
+    };
+    let clip = first.clip_id.clone();
+    let err = |f: u32, e: &dyn std::fmt::Display| format!("clip {clip} frame {f}: {e}");
+    let cam0 =
+        CameraPose::from_features(&f64s(&first.camera_pose)).map_err(|e| err(first.frame, &e))?;
+    let frame = CanonicalFrame::new(&cam0, gravity).map_err(|e| err(first.frame, &e))?;
+    for r in rows {
+        let cam = CameraPose::from_features(&f64s(&r.camera_pose)).map_err(|e| err(r.frame, &e))?;
+        r.camera_pose = frame.camera(&cam).to_features().map(|x| x as f32);
+        if let Some(gt) = &mut r.gt_state {
+            let (l, rt) = split_hands(&f64s(gt));
+            let valid = r.gt_valid.unwrap_or([true; 2]);
+            // An absent GT hand (degenerate rotation) stays as it is: it is masked anyway.
+            let map = |h, ok: bool| if ok { frame.hand(&h).unwrap_or(h) } else { h };
+            *gt = join_hands(&map(l, valid[0]), &map(rt, valid[1])).map(|x| x as f32);
+        }
+    }
+    Ok(())
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let gravity = a.gravity;
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("obs")?;
     let mut out = ctx.output("world")?;
     let mut skipped = Skipped::default();
-    while let Some((clip, rows)) = input.next_clip_rows::<Observation>()? {
-        match world_clip(&clip, &rows) {
+    while let Some((clip, mut rows)) = input.next_clip_rows::<Observation>()? {
+        let canonical = match &gravity {
+            Some(g) => canonicalise(&mut rows, g),
+            None => Ok(()),
+        };
+        match canonical.and_then(|()| world_clip(&clip, &rows)) {
             Ok(w) => {
                 out.send_rows(&world_rows(&w))?;
                 out.end_clip(&clip)?;
