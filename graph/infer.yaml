@@ -25,7 +25,8 @@ nodes:
       q: { schema: quality, max_bytes: 256KiB }
   - id: sampler
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}",
+           "--temperature", "${TEMPERATURE:-1}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }

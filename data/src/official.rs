@@ -9,12 +9,15 @@
 //!   as stored: the matrix formula without renormalising), `_poses` [T,15,3] or [T,45], optional
 //!   `_conf` [T] (else the presence mask). Camera frame.
 //! - Without a MANO model the wrist is taken as the MANO `transl` (J0(β) unknown): exact for the
-//!   open skeleton, a constant per-clip offset for MANO. Without a camera cache the estimated
-//!   camera is the GT camera. The canonical gravity frame is not applied here (the world stays the
+//!   open skeleton, a constant per-clip offset for MANO.
+//! - Estimated camera (VGGT-Omega cache, §3.5): `camera_extrinsics` [T,3,4] or [T,4,4]
+//!   world-to-camera, rebased on frame 0, inverted, rolled by 90° about z and anchored at the GT
+//!   frame-0 pose, with no scale correction. Without the cache the estimated camera is the GT one. The canonical gravity frame is not applied here (the world stays the
 //!   dataset's). fps is 30.
 
 use crate::npz::Npz;
 use crate::{ClipFile, DataError};
+use nalgebra::Matrix4;
 use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::rotation::{Rot6Convention, matrix_from_6d};
 use stablehand_geometry::state::{HandState, STATE_DIM, join_hands};
@@ -113,9 +116,70 @@ fn proposals(z: &Npz, side: &str, t: usize) -> Result<Proposals, DataError> {
     Ok(out)
 }
 
-/// A release clip: `gt` (the `clips_gt` NPZ) and optionally `wilor` (its proposals; without
-/// them the clip has no observations, every frame undetected).
-pub fn read_release_clip(gt: &Path, wilor: Option<&Path>) -> Result<ClipFile, DataError> {
+/// The estimated camera track of §3.5 from a VGGT-Omega cache, anchored at `gt0` (the GT pose of
+/// frame 0, in the same world as the GT).
+fn estimated_cameras(z: &Npz, t: usize, gt0: &CameraPose) -> Result<Vec<CameraPose>, DataError> {
+    let key = "camera_extrinsics";
+    let (rows_per, e) = match z.numbers(key, &[t, 3, 4]) {
+        Ok(e) => (3, e),
+        Err(_) => (4, z.numbers(key, &[t, 4, 4])?),
+    };
+    if let Some(i) = e.iter().position(|x| !x.is_finite()) {
+        return Err(z.field_error(key, format!("non-finite value at frame {}", i / 12)));
+    }
+    let w2c = |f: usize| {
+        let mut m = Matrix4::<f64>::identity();
+        for r in 0..3 {
+            for c in 0..4 {
+                m[(r, c)] = e[f * rows_per * 4 + r * 4 + c];
+            }
+        }
+        m
+    };
+    // 1. Rebase on frame 0 unless it is already the identity (atol 1e-6).
+    let first = w2c(0);
+    let rebase = (first - Matrix4::identity()).amax() > 1e-6;
+    let inv0 = rigid_inverse(&first);
+    // 3. The 90° roll R̄ = [[0,−1,0],[1,0,0],[0,0,1]] between the two camera conventions.
+    let roll = Mat3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    (0..t)
+        .map(|f| {
+            let w = if rebase { w2c(f) * inv0 } else { w2c(f) };
+            // 2. Camera-to-world, then R̄ᵀ·C2W·R̄ on its rotation and translation.
+            let c2w = rigid_inverse(&w);
+            let r: Mat3 = roll.transpose() * c2w.fixed_view::<3, 3>(0, 0) * roll;
+            let c: Vec3 = roll.transpose() * c2w.fixed_view::<3, 1>(0, 3);
+            // 4. Anchored: T = [R_wc(0) | c(0)]_GT · C2W.
+            let rotation = gt0.rotation * r;
+            if rotation.determinant() < 0.5 {
+                return Err(z.field_error(key, format!("frame {f}: not a rotation")));
+            }
+            Ok(CameraPose {
+                rotation,
+                centre: gt0.rotation * c + gt0.centre,
+            })
+        })
+        .collect()
+}
+
+/// [R | t]⁻¹ = [Rᵀ | −Rᵀt] of a rigid 4×4 (the bottom row is taken to be 0 0 0 1).
+fn rigid_inverse(m: &Matrix4<f64>) -> Matrix4<f64> {
+    let r = m.fixed_view::<3, 3>(0, 0).transpose();
+    let t = -(r * m.fixed_view::<3, 1>(0, 3));
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+    out
+}
+
+/// A release clip: `gt` (the `clips_gt` NPZ), optionally `wilor` (its proposals; without them
+/// the clip has no observations, every frame undetected) and `camera` (its VGGT-Omega camera
+/// cache, the estimated camera; without it the GT camera).
+pub fn read_release_clip(
+    gt: &Path,
+    wilor: Option<&Path>,
+    camera: Option<&Path>,
+) -> Result<ClipFile, DataError> {
     let z = Npz::read(gt)?;
     let t = frames(&z)?;
     let (left, lv) = hand_gt(&z, "left", t)?;
@@ -131,8 +195,12 @@ pub fn read_release_clip(gt: &Path, wilor: Option<&Path>) -> Result<ClipFile, Da
             rotation,
             centre: Vec3::new(ct[f * 3], ct[f * 3 + 1], ct[f * 3 + 2]),
         };
-        cams.push(pose.to_features());
+        cams.push(pose);
     }
+    let estimated = match camera {
+        Some(p) => estimated_cameras(&Npz::read(p)?, t, &cams[0])?,
+        None => cams.clone(),
+    };
     let k = z.numbers("image_intrinsics", &[4])?;
     let (obs, detected, confidence) = match wilor {
         Some(p) => {
@@ -164,8 +232,8 @@ pub fn read_release_clip(gt: &Path, wilor: Option<&Path>) -> Result<ClipFile, Da
         obs_cam: obs,
         detected,
         confidence,
-        cam_gt: cams.clone(),
-        cam_est: cams,
+        cam_gt: cams.iter().map(CameraPose::to_features).collect(),
+        cam_est: estimated.iter().map(CameraPose::to_features).collect(),
         intrinsics: Intrinsics {
             fx: k[0],
             fy: k[1],

@@ -137,3 +137,58 @@ fn strip_eos(stream: &mut Vec<u8>) -> Result<(), SchemaError> {
     stream.truncate(stream.len() - EOS.len());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow_array::{Float32Array, Int64Array};
+    use arrow_schema::{DataType, Field, Schema};
+    use std::sync::Arc;
+
+    fn batch(offset: i64) -> RecordBatch {
+        let schema = Schema::new(vec![
+            Field::new("frame", DataType::Int64, false),
+            Field::new("x", DataType::Float32, true),
+        ])
+        .with_metadata(std::collections::HashMap::from([(
+            "version".to_string(),
+            "1".to_string(),
+        )]));
+        RecordBatch::try_new(
+            Arc::new(schema),
+            vec![
+                Arc::new(Int64Array::from_iter_values(offset..offset + 5)),
+                Arc::new(Float32Array::from(vec![
+                    Some(0.5),
+                    None,
+                    Some(2.0),
+                    None,
+                    Some(-1.0),
+                ])),
+            ],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn schema_and_batch_messages_are_the_stream_cut_at_its_message_boundaries() {
+        let b = batch(3);
+        let mut joined = encode_schema_message(b.schema_ref()).unwrap();
+        joined.extend(encode_batch_message(&b).unwrap());
+        joined.extend(EOS);
+        assert_eq!(joined, encode_stream(std::slice::from_ref(&b)).unwrap());
+    }
+
+    #[test]
+    fn each_batch_message_decodes_on_its_own_against_the_schema_message() {
+        let schema = encode_schema_message(batch(0).schema_ref()).unwrap();
+        for offset in [0, 100] {
+            let message = encode_batch_message(&batch(offset)).unwrap();
+            let back = decode_batch_message(&schema, &message).unwrap();
+            assert_eq!(back, vec![batch(offset)]);
+            assert_eq!(back[0].schema().metadata()["version"], "1");
+        }
+        let truncated = encode_batch_message(&batch(0)).unwrap();
+        assert!(decode_batch_message(&schema, &truncated[..truncated.len() / 2]).is_err());
+    }
+}

@@ -1,6 +1,7 @@
-"""Write a StableHand release-format clip (clips_gt + wilor NPZ, keys as in
+"""Write a StableHand release-format clip (clips_gt + wilor + VGGT-Omega camera NPZ, keys as in
 shared/specs/datasets.md §3) from random but valid values, and the values a reader must recover,
-computed independently with scipy: world wrist, rotation columns, θ, camera features, detection.
+computed independently with scipy/numpy: world wrist, rotation columns, θ, camera features,
+detection, and the estimated camera of §3.5 (rebase, invert, 90° roll, anchor at GT frame 0).
 
 usage: make_release_clip.py OUT_DIR CLIP_ID T SEED
 """
@@ -59,6 +60,20 @@ def main():
         expect[side]["detected"] = (present > 0.5).tolist()
         expect[side]["conf"] = wilor[f"{s}_conf"].astype(np.float64).tolist()
     np.savez(os.path.join(out, "wilor", f"{clip}.npz"), **wilor)
+
+    # VGGT-Omega world-to-camera extrinsics [T,3,4], frame 0 not the identity.
+    os.makedirs(os.path.join(out, "camera"), exist_ok=True)
+    w2c = np.tile(np.eye(4), (t, 1, 1))
+    w2c[:, :3, :3] = Rotation.random(t, random_state=rng.integers(1 << 31)).as_matrix()
+    w2c[:, :3, 3] = rng.normal(0, 1, (t, 3))
+    np.savez(os.path.join(out, "camera", f"{clip}.npz"), camera_extrinsics=w2c[:, :3, :])
+    c2w = np.linalg.inv(w2c @ np.linalg.inv(w2c[0]))
+    roll = np.eye(4)
+    roll[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    g0 = np.eye(4)
+    g0[:3, :3], g0[:3, 3] = rc[0], gt["cam_trans"][0]
+    est = g0 @ roll.T @ c2w @ roll
+    expect["camera_est"] = [est[f][:3, :2].T.reshape(6).tolist() + est[f][:3, 3].tolist() for f in range(t)]
     print(json.dumps(expect))
 
 

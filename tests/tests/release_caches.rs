@@ -50,6 +50,7 @@ fn a_release_clip_reads_back_what_numpy_wrote() {
     let c = read_release_clip(
         &dir.join("clips_gt/clip-000007.npz"),
         Some(&dir.join("wilor/clip-000007.npz")),
+        None,
     )
     .unwrap();
     assert_eq!((c.clip_id.as_str(), c.frames()), ("clip-000007", t));
@@ -100,13 +101,50 @@ fn a_release_clip_reads_back_what_numpy_wrote() {
 }
 
 #[test]
+fn the_estimated_camera_is_rebased_rolled_and_anchored_at_the_gt_frame_0() {
+    let t = 12;
+    let (dir, e) = fixture("camera", t);
+    let c = read_release_clip(
+        &dir.join("clips_gt/clip-000007.npz"),
+        None,
+        Some(&dir.join("camera/clip-000007.npz")),
+    )
+    .unwrap();
+    for f in 0..t {
+        close(
+            &c.cam_est[f],
+            &floats(&e["camera_est"][f]),
+            1e-9,
+            "estimated camera",
+        );
+    }
+    close(&c.cam_est[0], &c.cam_gt[0], 1e-9, "anchored at frame 0");
+    assert!(
+        c.cam_est[1] != c.cam_gt[1],
+        "the track is the estimate's, not the GT"
+    );
+    // A cache of another clip length names its key.
+    let other = fixture("camera-short", 5).0;
+    let err = read_release_clip(
+        &dir.join("clips_gt/clip-000007.npz"),
+        None,
+        Some(&other.join("camera/clip-000007.npz")),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("camera_extrinsics"), "{err}");
+    std::fs::remove_dir_all(dir).unwrap();
+    std::fs::remove_dir_all(other).unwrap();
+}
+
+#[test]
 fn a_malformed_release_cache_names_its_key() {
     let (dir, _) = fixture("bad", 8);
     // Proposals with the wrong number of frames.
     let wilor = dir.join("wilor/clip-000007.npz");
     let short = fixture("short", 5).0;
     std::fs::copy(short.join("wilor/clip-000007.npz"), &wilor).unwrap();
-    let e = read_release_clip(&dir.join("clips_gt/clip-000007.npz"), Some(&wilor))
+    let e = read_release_clip(&dir.join("clips_gt/clip-000007.npz"), Some(&wilor), None)
         .unwrap_err()
         .to_string();
     assert!(
@@ -117,7 +155,7 @@ fn a_malformed_release_cache_names_its_key() {
     let gt = dir.join("clips_gt/clip-000007.npz");
     let bytes = std::fs::read(&gt).unwrap();
     std::fs::write(&gt, &bytes[..bytes.len() / 3]).unwrap();
-    let e = read_release_clip(&gt, None).unwrap_err().to_string();
+    let e = read_release_clip(&gt, None, None).unwrap_err().to_string();
     assert!(e.contains("clip-000007.npz"), "{e}");
     std::fs::remove_dir_all(dir).unwrap();
     std::fs::remove_dir_all(short).unwrap();

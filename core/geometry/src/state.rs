@@ -70,6 +70,13 @@ impl HandState {
         Vec3::from_column_slice(&self.0[P])
     }
 
+    /// Move the wrist by `d` (m), leaving rotation and fingers as they are.
+    pub fn shift_wrist(&mut self, d: &Vec3) {
+        for (v, d) in self.0[P].iter_mut().zip(d.iter()) {
+            *v += d;
+        }
+    }
+
     /// Wrist rotation decoded from the 6D slot (error for a zero/degenerate slot).
     pub fn rotation(&self) -> Result<Mat3, GeomError> {
         matrix_from_6d(&self.r6(), Rot6Convention::Columns)

@@ -5,9 +5,11 @@ use crate::denoiser::Conditioning;
 use crate::train::{Normalization, QualityBatch};
 use candle_core::{Device, Result, Tensor};
 use stablehand_geometry::HandModel;
+use stablehand_geometry::Vec3;
 use stablehand_geometry::camera::{CAMERA_DIM, CameraPose};
 use stablehand_geometry::skeleton::Side;
-use stablehand_geometry::state::{HAND_DIM, HandState, STATE_DIM, join_hands};
+use stablehand_geometry::state::{HAND_DIM, HandState, P, STATE_DIM, join_hands};
+use stablehand_geometry::translation_base::{BaseConfig, smooth, translation_base};
 use stablehand_geometry::world::lift_to_world;
 use stablehand_quality::augment::{HandClip, augment_hand};
 use stablehand_quality::{Sigma, hand_errors};
@@ -105,6 +107,23 @@ impl WorldClip {
             .collect()
     }
 
+    /// At least `len` frames: a shorter clip is padded at the end with masked frames (hands
+    /// undetected and unannotated, the last camera and GT repeated), so windows of one length
+    /// batch together. A clip of `len` frames or more is returned as it is.
+    pub fn padded(&self, len: usize) -> Self {
+        let mut out = self.clone();
+        let (Some(&cam), Some(&gt)) = (self.camera.last(), self.gt.last()) else {
+            return out;
+        };
+        let extra = len.saturating_sub(self.frames());
+        out.obs.extend(std::iter::repeat_n([ZERO; 2], extra));
+        out.detected.extend(std::iter::repeat_n([false; 2], extra));
+        out.camera.extend(std::iter::repeat_n(cam, extra));
+        out.gt.extend(std::iter::repeat_n(gt, extra));
+        out.gt_valid.extend(std::iter::repeat_n([false; 2], extra));
+        out
+    }
+
     /// A copy with the augmentation operator 𝒜 applied independently to each hand.
     pub fn augmented(&self, rng: &mut Rng, sigma: &Sigma, model: &dyn HandModel) -> Self {
         let mut out = self.clone();
@@ -131,12 +150,67 @@ impl WorldClip {
         out
     }
 
+    /// The denoiser's view of this clip: wrist positions minus the residual translation base
+    /// built from its observations (official-release.md §7), on the GT everywhere and on the
+    /// observations where detected, with the base to add back after sampling. Built over the
+    /// whole clip, so a gap is bridged from both sides; a hand never detected in the clip is
+    /// based on the camera centre (the head), not on the world origin.
+    pub fn residual(&self, cfg: &BaseConfig) -> (Self, Vec<[Vec3; 2]>) {
+        let base = self.translation_base(cfg);
+        (self.minus_base(&base), base)
+    }
+
+    /// The per-frame base of [`WorldClip::residual`].
+    pub fn translation_base(&self, cfg: &BaseConfig) -> Vec<[Vec3; 2]> {
+        let wrists: Vec<[Option<Vec3>; 2]> = self
+            .obs
+            .iter()
+            .zip(&self.detected)
+            .map(|(o, d)| [0, 1].map(|h| d[h].then(|| o[h].wrist())))
+            .collect();
+        let mut base = translation_base(&wrists, cfg);
+        for h in 0..2 {
+            if self.detected.iter().all(|d| !d[h]) {
+                let head: Vec<Vec3> = self.camera.iter().map(|c| c.centre).collect();
+                for (b, c) in base.iter_mut().zip(smooth(&head, cfg.smooth_win)) {
+                    b[h] = c;
+                }
+            }
+        }
+        base
+    }
+
+    /// This clip with `base` subtracted from the GT wrists and the detected observed wrists.
+    pub fn minus_base(&self, base: &[[Vec3; 2]]) -> Self {
+        let mut out = self.clone();
+        for (t, b) in base.iter().enumerate().take(self.frames()) {
+            for h in 0..2 {
+                out.gt[t][h].shift_wrist(&-b[h]);
+                if self.detected[t][h] {
+                    out.obs[t][h].shift_wrist(&-b[h]);
+                }
+            }
+        }
+        out
+    }
+
     fn rows(states: &[[HandState; 2]]) -> Vec<f32> {
         states
             .iter()
             .flat_map(|p| join_hands(&p[0], &p[1]))
             .map(|v| v as f32)
             .collect()
+    }
+}
+
+/// Add a translation base back onto sampled state rows: the inverse of [`WorldClip::residual`].
+pub fn add_base(rows: &mut [[f64; STATE_DIM]], base: &[[Vec3; 2]]) {
+    for (x, b) in rows.iter_mut().zip(base) {
+        for (h, b) in b.iter().enumerate() {
+            for (v, d) in x[h * HAND_DIM..][P].iter_mut().zip(b.iter()) {
+                *v += d;
+            }
+        }
     }
 }
 
@@ -320,6 +394,22 @@ mod tests {
         assert!(e[0][0].unwrap() < 1e-6 && e[0][1].unwrap() < 1e-6);
         assert_eq!(e[2][2], None, "undetected hand has no error");
         assert!(c.obs[2][1].0.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn padding_masks_the_added_frames_and_keeps_the_rest() {
+        let c = clip();
+        let p = c.padded(9);
+        assert_eq!(p.frames(), 9);
+        assert_eq!(p.obs[..6], c.obs[..]);
+        assert_eq!(p.gt_valid[..6], c.gt_valid[..]);
+        assert!((6..9).all(|t| p.detected[t] == [false; 2] && p.gt_valid[t] == [false; 2]));
+        assert!(
+            p.errors(&OpenSkeleton)[6..]
+                .iter()
+                .all(|e| e.iter().all(Option::is_none))
+        );
+        assert_eq!(c.padded(4).frames(), 6, "never cut");
     }
 
     #[test]

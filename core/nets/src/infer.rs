@@ -2,11 +2,13 @@
 //! quality network and the quality-aware sampler, blended back into one trajectory per clip.
 
 use crate::examples::{
-    WorldClip, broadcast_detected, predicted_errors, quality_inputs, quality_tensor,
+    WorldClip, add_base, broadcast_detected, predicted_errors, quality_inputs, quality_tensor,
 };
 use crate::train::{Normalization, randn};
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
+use stablehand_geometry::Vec3;
+use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_quality::{Sigma, predicted_quality};
 use stablehand_rng::Rng;
 
@@ -35,7 +37,8 @@ pub fn blend<const N: usize>(
     let mut wsum = vec![0.0; frames];
     for (r, rows) in parts {
         let len = r.len();
-        for (i, row) in rows.iter().enumerate() {
+        // Rows past the range are a padded window's padding.
+        for (i, row) in rows.iter().take(len).enumerate() {
             let w = (i + 1).min(len - i) as f64;
             let t = r.start + i;
             for (a, v) in acc[t].iter_mut().zip(row) {
@@ -58,7 +61,12 @@ pub struct Pipeline<'a> {
     pub norm: &'a Normalization,
     /// Window length (the training window); 0 = whole clip.
     pub window: usize,
+    /// The residual translation base the denoiser was trained with, if any (per clip).
+    pub base: Option<BaseConfig>,
     pub steps: usize,
+    /// Scale of the noise ε at the ODE start: 1 is the paper's ε ~ N(0, I); below 1 the solve
+    /// leans from a sample of the motion prior toward its most likely trajectory.
+    pub temperature: f64,
     pub device: Device,
 }
 
@@ -86,13 +94,13 @@ fn rows<const N: usize>(t: &Tensor) -> Result<Vec<Vec<[f64; N]>>> {
 }
 
 impl Pipeline<'_> {
-    /// Half-overlapping windows of the training length (all equal in length, except a single
-    /// window for a clip shorter than one), so they batch together.
+    /// Half-overlapping windows of the training length, all equal in length so they batch
+    /// together: a clip shorter than one window is padded and masked.
     fn split(&self, clip: &WorldClip) -> (Vec<std::ops::Range<usize>>, Vec<WorldClip>) {
         let ranges = windows(clip.frames(), self.window, (self.window / 2).max(1));
         let parts = ranges
             .iter()
-            .map(|r| clip.window(r.start, r.len()))
+            .map(|r| clip.window(r.start, r.len()).padded(self.window))
             .collect();
         (ranges, parts)
     }
@@ -133,15 +141,23 @@ impl Pipeline<'_> {
         seed: u64,
     ) -> Result<Vec<[f64; 108]>> {
         let t = clip.frames();
-        let ranges = windows(t, self.window, (self.window / 2).max(1));
-        let parts: Vec<WorldClip> = ranges
-            .iter()
-            .map(|r| clip.window(r.start, r.len()))
-            .collect();
+        let (clip, base) = match &self.base {
+            Some(cfg) => clip.residual(cfg),
+            None => (clip.clone(), vec![[Vec3::zeros(); 2]; t]),
+        };
+        let (ranges, parts) = self.split(&clip);
         let refs: Vec<&WorldClip> = parts.iter().collect();
 
-        let q_windows: Vec<Vec<[f64; 4]>> =
-            ranges.iter().map(|r| quality[r.clone()].to_vec()).collect();
+        // q = 0 on padding: those frames are generated, and then dropped by the blend.
+        let q_windows: Vec<Vec<[f64; 4]>> = ranges
+            .iter()
+            .zip(&parts)
+            .map(|(r, p)| {
+                let mut q = quality[r.clone()].to_vec();
+                q.resize(p.frames(), [0.0; 4]);
+                q
+            })
+            .collect();
         let q = quality_tensor(&q_windows, &self.device)?;
         let (obs, det, camera) = quality_inputs(&refs, &self.device)?;
         let y_bar = (self.norm.normalize(&obs)? * broadcast_detected(&det)?)?;
@@ -152,15 +168,16 @@ impl Pipeline<'_> {
             visual: None,
         };
         let mut rng = Rng::new(seed);
-        let eps = randn(&mut rng, y_bar.dims(), &self.device)?;
+        let eps = (randn(&mut rng, y_bar.dims(), &self.device)? * self.temperature)?;
         let x = self.dit.sample(&y_bar, &q, &cond, &eps, self.steps)?;
-        let states = blend(
+        let mut states = blend(
             t,
             &ranges
                 .into_iter()
                 .zip(rows::<108>(&self.norm.denormalize(&x)?)?)
                 .collect::<Vec<_>>(),
         );
+        add_base(&mut states, &base);
         Ok(states)
     }
 }

@@ -145,14 +145,20 @@ fn bench_metrics(clips: usize, frames: usize, reps: usize, json: bool) -> Result
         rows.push((p.name(), t, w));
     }
     let hand_frames = (clips * 2 * frames) as f64;
-    println!(
+    table!(
+        json,
         "metrics benchmark: {clips} clips x 2 hands x {frames} frames x 16 joints, median of {reps} runs"
     );
-    println!(
+    table!(
+        json,
         "{:<22} {:>10} {:>14} {:>12}",
-        "what", "time (ms)", "hand-frames/s", "x baseline"
+        "what",
+        "time (ms)",
+        "hand-frames/s",
+        "x baseline"
     );
-    println!(
+    table!(
+        json,
         "{:<22} {:>10.2} {:>14.0} {:>12.1}",
         "baseline (plain MPJPE)",
         base * 1e3,
@@ -160,7 +166,8 @@ fn bench_metrics(clips: usize, frames: usize, reps: usize, json: bool) -> Result
         1.0
     );
     for (name, t, _) in &rows {
-        println!(
+        table!(
+            json,
             "{:<22} {:>10.2} {:>14.0} {:>12.1}",
             format!("all metrics, {name}"),
             t * 1e3,

@@ -196,13 +196,19 @@ pub fn run(a: Args) -> Result<ExitCode> {
         gflop: 3.0 * flops::denoiser_forward(&dcfg, tb, t) / 1e9,
     });
 
-    println!(
+    table!(
+        a.json,
         "{:<30} {:>11} {:>9} {:>9} {:>8}",
-        "what", "time (ms)", "GFLOP", "GFLOP/s", "x peak"
+        "what",
+        "time (ms)",
+        "GFLOP",
+        "GFLOP/s",
+        "x peak"
     );
     for r in &rows {
         let rate = r.gflop / r.seconds;
-        println!(
+        table!(
+            a.json,
             "{:<30} {:>11.1} {:>9.2} {:>9.1} {:>8.2}",
             r.name,
             r.seconds * 1e3,

@@ -48,7 +48,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let sizes = [4usize << 10, 64 << 10, 1 << 20, 4 << 20, 16 << 20];
     let row_bytes = (108 + 96) * 4 + 16;
     let mut records = Vec::new();
-    println!(
+    table!(
+        a.json,
         "{:>20} {:>9} {:>10} {:>10} {:>11} {:>12} {:>10} {:>8}",
         "transport",
         "bytes",
@@ -129,7 +130,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 pct(&mut lat, 0.99),
                 pct(&mut lat, 0.999),
             );
-            println!(
+            table!(
+                a.json,
                 "{transport:>20} {:>9} {p50:>10.1} {p99:>10.1} {p999:>11.1} {f50:>12.2} {:>10.1} {copies:>8.0}",
                 bytes,
                 p50 / f50.max(1e-3)
@@ -141,7 +143,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }));
         }
     }
-    println!("zenoh: {}", zenoh.path);
+    table!(a.json, "zenoh: {}", zenoh.path);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&records)?);
     }

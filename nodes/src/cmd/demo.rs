@@ -28,6 +28,9 @@ pub struct Args {
     /// ODE steps of the sampler.
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
+    /// Scale of the sampler's start noise (1: the paper's ε ~ N(0, I)).
+    #[arg(long, default_value_t = 1.0)]
+    pub temperature: f64,
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -37,6 +40,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         format!("SEED={}", a.seed),
         format!("WEIGHTS={}", a.weights.display()),
         format!("STEPS={}", a.steps),
+        format!("TEMPERATURE={}", a.temperature),
     ];
     let graph = crate::cmd::graph::parse_graph(INFER_GRAPH, "graph/infer.yaml", &set, None)?;
     eprintln!(

@@ -1,3 +1,15 @@
+/// A benchmark's table line: on stdout, or on stderr when `--json` owns stdout (so the JSON can be
+/// piped as it is).
+macro_rules! table {
+    ($json:expr, $($arg:tt)*) => {
+        if $json {
+            eprintln!($($arg)*)
+        } else {
+            println!($($arg)*)
+        }
+    };
+}
+
 pub mod bench;
 pub mod bench_model;
 pub mod bench_transport;

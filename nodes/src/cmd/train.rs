@@ -8,7 +8,8 @@ use crate::progress::bar;
 use anyhow::{Result, bail};
 use candle_core::Device;
 use candle_nn::VarMap;
-use stablehand_geometry::OpenSkeleton;
+use stablehand_geometry::translation_base::BaseConfig;
+use stablehand_geometry::{OpenSkeleton, Vec3};
 use stablehand_nets::examples::{
     WorldClip, denoiser_inputs, predicted_errors, quality_batch, quality_tensor,
 };
@@ -90,24 +91,28 @@ fn optim(a: &Opts, steps: usize) -> OptimConfig {
     }
 }
 
-/// `n` random training windows of `window` frames (whole clips when 0), each augmented by 𝒜.
+/// `n` random training windows of `window` frames (shorter clips padded and masked), each cut
+/// from a clip augmented by 𝒜, with that clip's translation base over the window.
 fn pick(
     rng: &mut Rng,
     clips: &[WorldClip],
     n: usize,
     window: usize,
     sigma: &Sigma,
-) -> Vec<WorldClip> {
+    base: &BaseConfig,
+) -> Vec<(WorldClip, Vec<[Vec3; 2]>)> {
     (0..n)
         .map(|_| {
             let c = &clips[(rng.uniform() * clips.len() as f64) as usize % clips.len()];
-            let w = if window == 0 || window >= c.frames() {
-                c.clone()
+            let c = c.augmented(rng, sigma, &OpenSkeleton);
+            let mut b = c.translation_base(base);
+            if window >= c.frames() {
+                b.resize(window, b.last().copied().unwrap_or_default());
+                (c.padded(window), b)
             } else {
                 let start = (rng.uniform() * (c.frames() - window + 1) as f64) as usize;
-                c.window(start, window)
-            };
-            w.augmented(rng, sigma, &OpenSkeleton)
+                (c.window(start, window), b[start..start + window].to_vec())
+            }
         })
         .collect()
 }
@@ -136,21 +141,27 @@ pub fn fit(
     failures: Vec<String>,
 ) -> Result<ExitCode> {
     let (dcfg, qcfg) = presets(&a.preset)?;
-    let frames = clips.first().map(WorldClip::frames).unwrap_or(0);
-    clips.retain(|c| c.frames() == frames);
+    clips.retain(|c| c.frames() > 0);
     if clips.is_empty() {
         bail!("{source}: no usable clips");
     }
+    // Whole clips (`--window 0`) train at the longest clip's length, the others padded.
+    let window = match a.window {
+        0 => clips.iter().map(WorldClip::frames).max().unwrap_or(0),
+        w => w,
+    };
     let dev = Device::Cpu;
     let model = OpenSkeleton;
     let errors: Vec<_> = clips.iter().flat_map(|c| c.errors(&model)).collect();
     let sigma_train = Sigma::calibrate(&errors)?;
     eprintln!(
-        "training on {} clips × {frames} frames; GT σ: wrist {:.2} mm, fingers {:.2} mm",
+        "training on {} clips, windows of {window} frames; GT σ: wrist {:.2} mm, fingers {:.2} mm",
         clips.len(),
         sigma_train.wrist_mm,
         sigma_train.fingers_mm
     );
+
+    let base = BaseConfig::default();
 
     // Stage 1: the quality network on GT errors of augmented observations.
     let vq = VarMap::new();
@@ -178,11 +189,9 @@ pub fn fit(
         }
         budget -= 1;
         let mut rng = Rng::derive(a.seed, step as u64);
-        let batch = pick(&mut rng, &clips, a.batch, a.window, &sigma_train);
-        let loss = quality_loss(
-            &qn,
-            &quality_batch(&batch.iter().collect::<Vec<_>>(), &model, &dev)?,
-        )?;
+        let batch = pick(&mut rng, &clips, a.batch, window, &sigma_train, &base);
+        let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
+        let loss = quality_loss(&qn, &quality_batch(&refs, &model, &dev)?)?;
         let stats = opt.step(&vq, &loss.backward()?)?;
         pb.set_message(format!(
             "loss {:.4} lr {:.2e} {:.1} it/s",
@@ -199,12 +208,9 @@ pub fn fit(
 
     // σ̂ from the frozen network's predictions on the (un-augmented) training clips (eq. deploy_sigma).
     let mut pred = Vec::new();
-    for chunk in clips.chunks(a.batch.max(1)) {
-        pred.extend(predicted_errors(
-            &qn,
-            &chunk.iter().collect::<Vec<_>>(),
-            &dev,
-        )?);
+    for c in &clips {
+        // One clip at a time: clips may differ in length.
+        pred.extend(predicted_errors(&qn, &[c], &dev)?);
     }
     let masked: Vec<[Option<f64>; 4]> = pred
         .iter()
@@ -230,12 +236,11 @@ pub fn fit(
     checkpoint::save(&qdir, &vq, &opt, &qn_state(&opt, Some(sigma_hat)))?;
 
     // Stage 2: the denoiser, conditioned on the frozen network's q̂.
+    // Wrists relative to each clip's translation base.
     let rows: Vec<[f64; 108]> = clips
         .iter()
-        .flat_map(|c| {
-            c.gt.iter()
-                .map(|p| stablehand_geometry::state::join_hands(&p[0], &p[1]))
-        })
+        .flat_map(|c| c.residual(&base).0.gt)
+        .map(|p| stablehand_geometry::state::join_hands(&p[0], &p[1]))
         .collect();
     let norm = Normalization::fit(&rows);
     let vd = VarMap::new();
@@ -246,7 +251,7 @@ pub fn fit(
     let dit_state = |opt: &AdamW| TrainState {
         step: opt.step,
         seed: a.seed,
-        config: serde_json::json!({"denoiser": dcfg, "window": a.window}),
+        config: serde_json::json!({"denoiser": dcfg, "window": window, "translation_base": base}),
         optim: opt.cfg.clone(),
         normalization: Some(norm.clone()),
         sigma: Some(sigma_hat),
@@ -262,11 +267,11 @@ pub fn fit(
         }
         budget -= 1;
         let mut rng = Rng::derive(a.seed ^ 0xD17, step as u64);
-        let batch = pick(&mut rng, &clips, a.batch, a.window, &sigma_train);
-        let refs: Vec<&WorldClip> = batch.iter().collect();
+        let batch = pick(&mut rng, &clips, a.batch, window, &sigma_train, &base);
+        let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let q: Vec<Vec<[f64; 4]>> = predicted_errors(&qn, &refs, &dev)?
             .iter()
-            .zip(&batch)
+            .zip(&refs)
             .map(|(e, c)| {
                 e.iter()
                     .zip(&c.detected)
@@ -274,7 +279,9 @@ pub fn fit(
                     .collect()
             })
             .collect();
-        let (x1, cond) = denoiser_inputs(&refs, &norm, &dev)?;
+        // The quality network saw the observations; the denoiser sees them relative to the base.
+        let residual: Vec<WorldClip> = batch.iter().map(|(c, b)| c.minus_base(b)).collect();
+        let (x1, cond) = denoiser_inputs(&residual.iter().collect::<Vec<_>>(), &norm, &dev)?;
         let db = DenoiserBatch {
             x1,
             quality: quality_tensor(&q, &dev)?,

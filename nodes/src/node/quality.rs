@@ -25,7 +25,9 @@ pub fn pipeline(t: &Trained, steps: usize) -> Pipeline<'_> {
         sigma: t.sigma,
         norm: &t.norm,
         window: t.window,
+        base: t.base,
         steps,
+        temperature: 1.0,
         device: candle_core::Device::Cpu,
     }
 }

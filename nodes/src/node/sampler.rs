@@ -19,6 +19,7 @@ use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_geometry::state::split_hands;
 use stablehand_graph::node::NodeContext;
 use stablehand_nets::examples::WorldClip;
+use stablehand_nets::infer::Pipeline;
 use stablehand_quality::{hand_errors, predicted_quality};
 use stablehand_schemas::rows::{QualityRow, WorldObservation};
 use std::path::PathBuf;
@@ -43,6 +44,9 @@ pub struct Args {
     /// ODE steps.
     #[arg(long, default_value_t = 20)]
     steps: usize,
+    /// Scale of the start noise ε (1: the paper's N(0, I); 0: start at q̃ ⊙ ȳ).
+    #[arg(long, default_value_t = 1.0)]
+    temperature: f64,
     /// Noise seed (per clip: seed + clip index).
     #[arg(long, default_value_t = 42)]
     seed: u64,
@@ -148,7 +152,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         };
         let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
         let q = method_quality(&a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
-        let states = pipeline(t, a.steps).solve(&w, &q, a.seed + index)?;
+        let p = Pipeline {
+            temperature: a.temperature,
+            ..pipeline(t, a.steps)
+        };
+        let states = p.solve(&w, &q, a.seed + index)?;
         let pred: Vec<_> = states
             .iter()
             .map(|x| {

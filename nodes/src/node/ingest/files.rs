@@ -35,17 +35,20 @@ impl Source for ClipDir {
     }
 }
 
-/// `--release DIR`: `clips_gt/*.npz` with the WiLoR proposals of the same name where present.
+/// `--release DIR`: `clips_gt/*.npz` with the WiLoR proposals of the same name where present,
+/// and the estimated camera of the same name from `--camera` when given (required then).
 pub struct Release {
     paths: std::vec::IntoIter<PathBuf>,
     wilor: PathBuf,
+    camera: Option<PathBuf>,
 }
 
 impl Release {
-    pub fn open(dir: &Path, wilor: Option<&Path>) -> anyhow::Result<Self> {
+    pub fn open(dir: &Path, wilor: Option<&Path>, camera: Option<&Path>) -> anyhow::Result<Self> {
         Ok(Self {
             paths: crate::clips::npz_paths(&dir.join("clips_gt"))?.into_iter(),
             wilor: wilor.map_or_else(|| dir.join("wilor"), Path::to_path_buf),
+            camera: camera.map(Path::to_path_buf),
         })
     }
 }
@@ -57,10 +60,23 @@ impl Source for Release {
             .file_name()
             .map(|f| self.wilor.join(f))
             .filter(|w| w.exists());
+        let name = p.file_name().unwrap_or_default();
+        let camera = self.camera.as_ref().map(|d| d.join(name));
+        if let Some(c) = camera.as_ref().filter(|c| !c.exists()) {
+            return Some(Err(format!(
+                "{}: no estimated camera {} (--camera)",
+                p.display(),
+                c.display()
+            )));
+        }
         Some(
-            stablehand_data::official::read_release_clip(&p, proposals.as_deref())
-                .map_err(|e| e.to_string())
-                .and_then(|c| clip(&c)),
+            stablehand_data::official::read_release_clip(
+                &p,
+                proposals.as_deref(),
+                camera.as_deref(),
+            )
+            .map_err(|e| e.to_string())
+            .and_then(|c| clip(&c)),
         )
     }
 }

@@ -40,6 +40,11 @@ pub struct Args {
     /// The WiLoR proposal cache directory of `--release` (default `<DIR>/wilor`).
     #[arg(long, requires = "release")]
     wilor: Option<PathBuf>,
+    /// The estimated-camera cache of `--release` (VGGT-Omega `camera_extrinsics`, one
+    /// `<clip>.npz` per clip; its directory is the checkpoint's `da3_train_dir`). Without it the
+    /// GT camera stands in for the estimated one.
+    #[arg(long, requires = "release")]
+    camera: Option<PathBuf>,
     /// Raw ARCTIC sequences: `*.mano.npy` (with `*.egocam.dist.npy` beside each) under DIR.
     #[arg(long, group = "source")]
     arctic: Option<PathBuf>,
@@ -90,7 +95,11 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
     } else if let Some(n) = a.synth {
         Box::new(files::Synthetic::new(n, a.seed))
     } else if let Some(dir) = &a.release {
-        Box::new(files::Release::open(dir, a.wilor.as_deref())?)
+        Box::new(files::Release::open(
+            dir,
+            a.wilor.as_deref(),
+            a.camera.as_deref(),
+        )?)
     } else if let Some(dir) = &a.arctic {
         Box::new(datasets::arctic(dir, mano()?)?)
     } else if let Some(dir) = &a.hot3d {
