@@ -59,7 +59,9 @@ fn the_default_graph_file_is_valid() {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/infer.yaml")).unwrap();
     // Every variable has a default.
     let g = load(&text, "infer.yaml", &HashMap::new(), None).unwrap();
-    assert_eq!(g.nodes.len(), 7);
+    // Seven pipeline nodes and the recorder its `record:` section adds.
+    assert_eq!(g.nodes.len(), 8);
+    assert!(g.nodes.iter().any(|n| n.id == "record"));
     assert!(
         g.edges
             .iter()

@@ -59,12 +59,7 @@ fn an_arctic_sequence_reads_back_what_numpy_wrote() {
         let (l, r) = split_hands(&c.gt_state[f]);
         for (side, h) in [("left", &l), ("right", &r)] {
             let x = &e[side];
-            close(
-                &h.wrist().as_slice().to_vec(),
-                &floats(&x["wrist"][f]),
-                1e-6,
-                "wrist",
-            );
+            close(h.wrist().as_slice(), &floats(&x["wrist"][f]), 1e-6, "wrist");
             close(
                 &h.r6(),
                 &floats(&x["rot_cols"][f]),
@@ -145,12 +140,7 @@ fn a_hot3d_clip_tar_reads_back_what_python_wrote() {
             } else {
                 assert!(c.gt_valid[f][i], "frame {f} {side}");
                 assert_eq!(c.in_view[f][i], hx["visible"].as_bool().unwrap());
-                close(
-                    &h.wrist().as_slice().to_vec(),
-                    &floats(&hx["wrist"]),
-                    1e-9,
-                    "wrist",
-                );
+                close(h.wrist().as_slice(), &floats(&hx["wrist"]), 1e-9, "wrist");
                 close(&h.r6(), &floats(&hx["rot_cols"]), 1e-9, "rotation");
                 seen[2] += 1;
             }

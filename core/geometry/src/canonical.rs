@@ -28,7 +28,8 @@ impl CanonicalFrame {
     /// R_grav = [x; y; z] (rows), R_cfw = R_grav R_cw0, origin c₀.
     pub fn new(camera0: &CameraPose, gravity: &Vec3) -> Result<Self, GeomError> {
         let g_norm = gravity.norm();
-        if !(g_norm > 1e-12) {
+        // Also refuses NaN.
+        if g_norm.is_nan() || g_norm <= 1e-12 {
             return Err(GeomError::Model(format!(
                 "gravity {gravity:?} has no direction"
             )));

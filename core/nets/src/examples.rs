@@ -184,10 +184,10 @@ impl WorldClip {
     pub fn minus_base(&self, base: &[[Vec3; 2]]) -> Self {
         let mut out = self.clone();
         for (t, b) in base.iter().enumerate().take(self.frames()) {
-            for h in 0..2 {
-                out.gt[t][h].shift_wrist(&-b[h]);
+            for (h, b) in b.iter().enumerate() {
+                out.gt[t][h].shift_wrist(&-b);
                 if self.detected[t][h] {
-                    out.obs[t][h].shift_wrist(&-b[h]);
+                    out.obs[t][h].shift_wrist(&-b);
                 }
             }
         }

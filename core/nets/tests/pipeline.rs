@@ -116,10 +116,10 @@ fn the_residual_moves_only_wrists_and_adds_back_exactly() {
     c.detected[4][1] = false;
     c.obs[4][1] = HandState([0.0; 54]);
     let (r, base) = c.residual(&BaseConfig::default());
-    for t in 0..20 {
-        for h in 0..2 {
+    for (t, b) in base.iter().enumerate() {
+        for (h, b) in b.iter().enumerate() {
             let mut g = r.gt[t][h];
-            g.shift_wrist(&base[t][h]);
+            g.shift_wrist(b);
             assert!((g.wrist() - c.gt[t][h].wrist()).norm() < 1e-12);
             assert_eq!(r.gt[t][h].0[3..], c.gt[t][h].0[3..], "only the wrist moves");
         }
