@@ -45,6 +45,69 @@ fn assert_quality_is_detection(dir: &Path, clips: usize) {
     assert!(detected > 0);
 }
 
+/// ingest (with `ingest_args`) → world (with `world_args`) → SLAM projection → metrics and the
+/// Parquet writer into `out`, as graph `name` written under `dir`; run to success, the
+/// baseline's scores returned.
+fn run_baseline_graph(
+    dir: &Path,
+    name: &str,
+    ingest_args: &str,
+    world_args: &str,
+    out: &Path,
+) -> serde_json::Value {
+    let graph = dir.join(format!("{name}.yaml"));
+    std::fs::write(
+        &graph,
+        format!(
+            r#"graph: {name}
+nodes:
+  - id: ingest
+    kind: ingest
+    args: [{ingest_args}]
+    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}
+  - id: world
+    kind: world
+    args: [{world_args}]
+    inputs: {{ obs: ingest/obs }}
+    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}
+  - id: slam
+    kind: baseline
+    args: ["--fill", "hold"]
+    inputs: {{ world: world/world }}
+    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
+  - id: metrics
+    kind: metrics
+    args: ["--out", "{out}"]
+    inputs: {{ world: world/world, slam_projection: slam/motion }}
+  - id: parquet
+    kind: parquet
+    args: ["--out", "{out}/dataset"]
+    inputs: {{ world: world/world, slam_projection: slam/motion }}
+"#,
+            out = out.display()
+        ),
+    )
+    .unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .arg("run")
+        .arg(&graph)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    slam_scores(out)
+}
+
+/// The SLAM-projection row of `dir/metrics.json`.
+fn slam_scores(dir: &Path) -> serde_json::Value {
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    m["methods"]["slam_projection"].clone()
+}
+
 #[test]
 fn a_python_node_replaces_the_quality_network() {
     let d = scratch("python");
@@ -323,52 +386,16 @@ fn a_recorded_run_reads_in_python_and_replays_to_the_same_scores() {
         assert_eq!(c[topic]["first_poses"], poses);
     }
 
-    let graph = d.join("replay.yaml");
-    std::fs::write(
-        &graph,
-        format!(
-            r#"graph: replay
-nodes:
-  - id: ingest
-    kind: ingest
-    args: ["--mcap", "{rec}"]
-    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}
-  - id: world
-    kind: world
-    inputs: {{ obs: ingest/obs }}
-    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}
-  - id: slam
-    kind: baseline
-    args: ["--fill", "hold"]
-    inputs: {{ world: world/world }}
-    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
-  - id: metrics
-    kind: metrics
-    args: ["--out", "{out}"]
-    inputs: {{ world: world/world, slam_projection: slam/motion }}
-"#,
-            rec = rec.display(),
-            out = d.join("replayed").display()
-        ),
-    )
-    .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-        .arg("run")
-        .arg(&graph)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let replayed = d.join("replayed");
+    let b = run_baseline_graph(
+        &d,
+        "replay",
+        &format!(r#""--mcap", "{}""#, rec.display()),
+        "",
+        &replayed,
     );
-    let score = |dir: &Path| -> serde_json::Value {
-        let m: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap())
-                .unwrap();
-        m["methods"]["slam_projection"].clone()
-    };
-    let (a, b) = (score(&demo), score(&d.join("replayed")));
+    let a = slam_scores(&demo);
+
     assert!(a["w_mpjpe_mm"].as_f64().is_some(), "{a}");
     for k in [
         "pa_mpjpe_mm",
@@ -389,53 +416,15 @@ nodes:
 fn the_canonical_frame_moves_the_world_and_leaves_every_metric_unchanged() {
     let d = scratch("canonical");
     let run = |name: &str, world_args: &str| -> (serde_json::Value, PathBuf) {
-        let out_dir = d.join(name);
-        let graph = d.join(format!("{name}.yaml"));
-        std::fs::write(
-            &graph,
-            format!(
-                r#"graph: canonical-{name}
-nodes:
-  - id: ingest
-    kind: ingest
-    args: ["--synth", "2", "--seed", "3"]
-    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}
-  - id: world
-    kind: world
-    args: [{world_args}]
-    inputs: {{ obs: ingest/obs }}
-    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}
-  - id: slam
-    kind: baseline
-    inputs: {{ world: world/world }}
-    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
-  - id: metrics
-    kind: metrics
-    args: ["--out", "{out}"]
-    inputs: {{ world: world/world, slam_projection: slam/motion }}
-  - id: parquet
-    kind: parquet
-    args: ["--out", "{out}/dataset"]
-    inputs: {{ world: world/world, slam_projection: slam/motion }}
-"#,
-                out = out_dir.display()
-            ),
-        )
-        .unwrap();
-        let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-            .arg("run")
-            .arg(&graph)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let out = d.join(name);
+        let scores = run_baseline_graph(
+            &d,
+            name,
+            r#""--synth", "2", "--seed", "3""#,
+            world_args,
+            &out,
         );
-        let m: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out_dir.join("metrics.json")).unwrap())
-                .unwrap();
-        (m["methods"]["slam_projection"].clone(), out_dir)
+        (scores, out)
     };
     let (plain, plain_dir) = run("plain", "");
     let (canon, canon_dir) = run("canon", r#""--gravity", "0,0,-1""#);

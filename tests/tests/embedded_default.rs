@@ -1,0 +1,56 @@
+//! The embedded default in `data/`: the synthetic evaluation set is the corpus the demo streams
+//! (`stablehand synth --clips 24 --seed 7`, regenerated here and compared value by value).
+
+use stablehand_data::ClipFile;
+use stablehand_synth::{SynthConfig, clip_id, generate_clip};
+use std::path::Path;
+
+const EVAL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/eval");
+
+fn close(a: &[f64], b: &[f64], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= 1e-9 * (1.0 + y.abs()),
+            "{what}[{i}]: {x} vs {y}"
+        );
+    }
+}
+
+#[test]
+fn the_evaluation_set_is_the_demo_corpus() {
+    let cfg = SynthConfig {
+        seed: 7,
+        ..SynthConfig::default()
+    };
+    let files = std::fs::read_dir(EVAL)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "npz")
+        })
+        .count();
+    assert_eq!(files, 24, "data/eval holds the demo's 24 clips");
+    for i in 0..24 {
+        let path = Path::new(EVAL).join(format!("{}.npz", clip_id(7, i)));
+        let stored = ClipFile::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        let fresh = ClipFile::from_synth(&generate_clip(&cfg, i));
+        assert_eq!(stored.clip_id, fresh.clip_id);
+        assert_eq!(stored.detected, fresh.detected, "{}", stored.clip_id);
+        assert_eq!(stored.gt_valid, fresh.gt_valid, "{}", stored.clip_id);
+        for (what, a, b) in [
+            ("gt_state", &stored.gt_state, &fresh.gt_state),
+            ("obs_cam", &stored.obs_cam, &fresh.obs_cam),
+        ] {
+            close(a.as_flattened(), b.as_flattened(), what);
+        }
+        close(
+            stored.cam_est.as_flattened(),
+            fresh.cam_est.as_flattened(),
+            "cam_est",
+        );
+    }
+}
