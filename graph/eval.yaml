@@ -26,7 +26,7 @@ nodes:
       q: { schema: quality, max_bytes: 256KiB }
   - id: stablehand
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-1}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }
@@ -34,7 +34,7 @@ nodes:
       motion: { schema: motion, max_bytes: 4MiB }
   - id: standard_fm
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "standard_fm", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-1}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "standard_fm", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }
@@ -42,7 +42,7 @@ nodes:
       motion: { schema: motion, max_bytes: 4MiB }
   - id: scalar_q
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "scalar_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-1}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "scalar_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }
@@ -50,7 +50,7 @@ nodes:
       motion: { schema: motion, max_bytes: 4MiB }
   - id: binary_q
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "binary_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-1}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "binary_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }
@@ -58,7 +58,7 @@ nodes:
       motion: { schema: motion, max_bytes: 4MiB }
   - id: median_q
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "median_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-1}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "median_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }
@@ -66,7 +66,7 @@ nodes:
       motion: { schema: motion, max_bytes: 4MiB }
   - id: oracle_q
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "oracle_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-1}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "oracle_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }

@@ -1,7 +1,7 @@
 # Training from the streams: a synthetic corpus → world frame → the train node, which fits the
 # quality network, then the denoiser on the frozen network's q̂ (paper order), with checkpoints
 # and --resume. The CPU-sized defaults below are what produced the numbers in the README.
-#   stablehand run graph/train.yaml --set OUT=out/weights [--set CLIPS=96 --set DIT_STEPS=2000]
+#   stablehand run graph/train.yaml --set OUT=out/weights [--set CLIPS=96 --set DIT_STEPS=3000]
 graph: train
 nodes:
   - id: ingest
@@ -18,7 +18,7 @@ nodes:
   - id: train
     kind: train
     args: ["--out", "${OUT:-out/weights}", "--preset", "${PRESET:-small}",
-           "--qn-steps", "${QN_STEPS:-400}", "--dit-steps", "${DIT_STEPS:-2000}",
+           "--qn-steps", "${QN_STEPS:-400}", "--dit-steps", "${DIT_STEPS:-3000}",
            "--batch", "${BATCH:-8}", "--window", "${WINDOW:-64}", "--lr", "${LR:-1e-3}",
            "--warmup", "${WARMUP:-100}", "--checkpoint-every", "250"]
     inputs:

@@ -34,7 +34,7 @@ nodes:
   - id: sampler
     kind: sampler
     host: gpu
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-1}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }

@@ -206,19 +206,21 @@ fn demo_writes_metrics_and_report() {
     let m: Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
     let slam = &m["methods"]["slam_projection"];
-    for key in [
-        "pa_mpjpe_mm",
-        "w_mpjpe_mm",
-        "wa_mpjpe_mm",
-        "accel_err_m_s2",
-        "mrrpe_mm",
-    ] {
-        assert!(
-            slam[key]
-                .as_f64()
-                .is_some_and(|v| v.is_finite() && v >= 0.0),
-            "{key}: {slam}"
-        );
+    // The method runs on the embedded weights (`data/weights/small`), found from any directory.
+    for method in ["slam_projection", "stablehand"] {
+        let row = &m["methods"][method];
+        for key in [
+            "pa_mpjpe_mm",
+            "w_mpjpe_mm",
+            "wa_mpjpe_mm",
+            "accel_err_m_s2",
+            "mrrpe_mm",
+        ] {
+            assert!(
+                row[key].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0),
+                "{method} {key}: {row}"
+            );
+        }
     }
     // PA removes everything W keeps: it can only be smaller.
     assert!(slam["pa_mpjpe_mm"].as_f64() < slam["w_mpjpe_mm"].as_f64());
@@ -240,13 +242,11 @@ fn demo_writes_metrics_and_report() {
             .unwrap()
             .contains("<polyline")
     );
-    // The Parquet dataset: one file per clip for the baseline (the method's needs weights).
-    assert_eq!(
-        std::fs::read_dir(d.join("dataset/slam_projection"))
-            .unwrap()
-            .count(),
-        3
-    );
+    // The Parquet dataset: one file per clip and method.
+    for method in ["slam_projection", "stablehand"] {
+        let dir = d.join("dataset").join(method);
+        assert_eq!(std::fs::read_dir(dir).unwrap().count(), 3, "{method}");
+    }
     std::fs::remove_dir_all(d).unwrap();
 }
 

@@ -54,3 +54,40 @@ fn the_evaluation_set_is_the_demo_corpus() {
         );
     }
 }
+
+#[test]
+fn the_embedded_weights_are_small_finished_and_say_how_they_were_trained() {
+    let dir = Path::new(EVAL).join("../weights/small");
+    let mut bytes = 0;
+    for part in ["qn", "dit"] {
+        for file in ["model.safetensors", "train_state.json"] {
+            let p = dir.join(part).join(file);
+            bytes += std::fs::metadata(&p)
+                .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+                .len();
+        }
+    }
+    assert!(bytes < 20 << 20, "{bytes} bytes");
+    let state = |part: &str| -> serde_json::Value {
+        let p = dir.join(part).join("train_state.json");
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    for part in ["qn", "dit"] {
+        let s = state(part);
+        assert_eq!(
+            s["step"], s["optim"]["total_steps"],
+            "{part}: the schedule ran to its end"
+        );
+        assert!(
+            s["sigma"]["wrist_mm"].as_f64().is_some_and(|v| v > 0.0),
+            "{part}"
+        );
+    }
+    let dit = state("dit");
+    assert_eq!(dit["config"]["denoiser"]["hidden"], 96, "the small preset");
+    assert!(dit["config"]["translation_base"].is_object());
+    assert_eq!(
+        dit["normalization"]["mean"].as_array().map(Vec::len),
+        Some(108)
+    );
+}

@@ -28,8 +28,8 @@ pub struct Args {
     /// ODE steps of the sampler.
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
-    /// Scale of the sampler's start noise (1: the paper's ε ~ N(0, I)).
-    #[arg(long, default_value_t = 1.0)]
+    /// Scale of the sampler's start noise (1: the paper's ε ~ N(0, I); 0: deterministic).
+    #[arg(long, default_value_t = 0.0)]
     pub temperature: f64,
 }
 

@@ -44,8 +44,9 @@ pub struct Args {
     /// ODE steps.
     #[arg(long, default_value_t = 20)]
     steps: usize,
-    /// Scale of the start noise ε (1: the paper's N(0, I); 0: start at q̃ ⊙ ȳ).
-    #[arg(long, default_value_t = 1.0)]
+    /// Scale of the start noise ε: 1 draws ε ~ N(0, I) as the paper does; 0 (the default) starts
+    /// at q̃ ⊙ ȳ, a deterministic solve that scores lower errors on our synthetic set.
+    #[arg(long, default_value_t = 0.0)]
     temperature: f64,
     /// Noise seed (per clip: seed + clip index).
     #[arg(long, default_value_t = 42)]
