@@ -108,6 +108,25 @@ fn slam_scores(dir: &Path) -> serde_json::Value {
     m["methods"]["slam_projection"].clone()
 }
 
+/// Every Parquet row's quality is a network's q̂: in [0, 1], exactly 0 where the hand is
+/// undetected (δ overrides), and strictly between 0 and 1 on some detected frames.
+fn assert_quality_is_the_networks(dir: &Path, clips: usize) {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), clips, "{files:?}");
+    let mut graded = 0;
+    for r in files.iter().flat_map(|f| read_clip(f).unwrap()) {
+        for q in [r.quality_wrist, r.quality_fingers] {
+            assert!((0.0..=1.0).contains(&q), "{r:?}");
+            assert!(r.detected || q == 0.0, "{r:?}");
+            graded += usize::from(r.detected && q > 0.0 && q < 1.0);
+        }
+    }
+    assert!(graded > 0);
+}
+
 #[test]
 fn a_python_node_replaces_the_quality_network() {
     let d = scratch("python");
@@ -162,8 +181,15 @@ fn the_two_host_graph_runs_across_network_namespaces() {
         c.status.success() && g.status.success(),
         "capture:\n{cl}\ngpu:\n{gl}"
     );
-    // The quality stream was computed on the gpu host and written on the capture host.
-    assert_quality_is_detection(&d.join("dataset/slam_projection"), 3);
+    // The quality stream was computed on the gpu host (the network on the embedded weights) and
+    // written on the capture host; the method's motion came back across the link too.
+    assert_quality_is_the_networks(&d.join("dataset/slam_projection"), 3);
+    assert_eq!(
+        std::fs::read_dir(d.join("dataset/stablehand"))
+            .unwrap()
+            .count(),
+        3
+    );
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
     assert!(
