@@ -12,8 +12,8 @@
 //!   open skeleton, a constant per-clip offset for MANO.
 //! - Estimated camera (VGGT-Omega cache, §3.5): `camera_extrinsics` [T,3,4] or [T,4,4]
 //!   world-to-camera, rebased on frame 0, inverted, rolled by 90° about z and anchored at the GT
-//!   frame-0 pose, with no scale correction. Without the cache the estimated camera is the GT one. The canonical gravity frame is not applied here (the world stays the
-//!   dataset's). fps is 30.
+//!   frame-0 pose, with no scale correction. Without the cache the estimated camera is the GT one.
+//! - The canonical gravity frame is not applied here (the world stays the dataset's). fps is 30.
 
 use crate::npz::Npz;
 use crate::{ClipFile, DataError};
@@ -125,7 +125,8 @@ fn estimated_cameras(z: &Npz, t: usize, gt0: &CameraPose) -> Result<Vec<CameraPo
         Err(_) => (4, z.numbers(key, &[t, 4, 4])?),
     };
     if let Some(i) = e.iter().position(|x| !x.is_finite()) {
-        return Err(z.field_error(key, format!("non-finite value at frame {}", i / 12)));
+        let frame = i / (rows_per * 4);
+        return Err(z.field_error(key, format!("non-finite value at frame {frame}")));
     }
     let w2c = |f: usize| {
         let mut m = Matrix4::<f64>::identity();
@@ -197,9 +198,10 @@ pub fn read_release_clip(
         };
         cams.push(pose);
     }
-    let estimated = match camera {
-        Some(p) => estimated_cameras(&Npz::read(p)?, t, &cams[0])?,
-        None => cams.clone(),
+    let estimated = match (camera, cams.first()) {
+        (Some(p), Some(gt0)) => estimated_cameras(&Npz::read(p)?, t, gt0)?,
+        // No frames: nothing to anchor, nothing to estimate.
+        _ => cams.clone(),
     };
     let k = z.numbers("image_intrinsics", &[4])?;
     let (obs, detected, confidence) = match wilor {

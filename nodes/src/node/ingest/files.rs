@@ -56,11 +56,8 @@ impl Release {
 impl Source for Release {
     fn next_clip(&mut self) -> Option<Clip> {
         let p = self.paths.next()?;
-        let proposals = p
-            .file_name()
-            .map(|f| self.wilor.join(f))
-            .filter(|w| w.exists());
         let name = p.file_name().unwrap_or_default();
+        let proposals = Some(self.wilor.join(name)).filter(|w| w.exists());
         let camera = self.camera.as_ref().map(|d| d.join(name));
         if let Some(c) = camera.as_ref().filter(|c| !c.exists()) {
             return Some(Err(format!(
