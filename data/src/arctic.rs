@@ -228,6 +228,8 @@ pub fn read_arctic_sequence(
         occluded: vec![[false; 2]; t],
         locked: vec![[false; 2]; t],
         flipped: vec![false; t],
+        scene: None,
+        visual: None,
     })
 }
 

@@ -45,6 +45,11 @@ pub struct ClipFile {
     pub occluded: Vec<[bool; 2]>,
     pub locked: Vec<[bool; 2]>,
     pub flipped: Vec<bool>,
+    /// The geometry model's scene token s_t per frame ([T][S]), when the source has one.
+    pub scene: Option<Vec<Vec<f32>>>,
+    /// The estimator's visual feature f per frame and hand ([T][2][V], left first), when the
+    /// source has one.
+    pub visual: Option<Vec<[Vec<f32>; 2]>>,
 }
 
 impl ClipFile {
@@ -75,6 +80,8 @@ impl ClipFile {
             occluded: ev(|e| e.occluded),
             locked: ev(|e| e.locked),
             flipped: o.flipped.clone(),
+            scene: None,
+            visual: None,
         }
     }
 
@@ -119,6 +126,21 @@ impl ClipFile {
         z.insert("occluded", pairs(&self.occluded));
         z.insert("locked", pairs(&self.locked));
         z.insert("flipped", Array::bools(&[t], &self.flipped));
+        if let Some(sc) = &self.scene {
+            let w = sc.first().map_or(0, Vec::len);
+            let v = sc.iter().flatten().map(|&x| f64::from(x)).collect();
+            z.insert("scene", Array::num(&[t, w], Dtype::F32, v));
+        }
+        if let Some(vi) = &self.visual {
+            let w = vi.first().map_or(0, |f| f[0].len());
+            let v = vi
+                .iter()
+                .flatten()
+                .flatten()
+                .map(|&x| f64::from(x))
+                .collect();
+            z.insert("visual", Array::num(&[t, 2, w], Dtype::F32, v));
+        }
         z
     }
 
@@ -187,6 +209,22 @@ impl ClipFile {
         finite("confidence", conf)?;
         let k = z.numbers("intrinsics", &[6])?;
         finite("intrinsics", k)?;
+        // Optional learned features: [T, W] (scene) or [T, 2, W] (visual).
+        let features =
+            |key: &str, shape: &[usize]| -> Result<Option<(Vec<f32>, usize)>, DataError> {
+                if z.arrays.contains_key(key) {
+                    z.features(key, shape).map(Some)
+                } else {
+                    Ok(None)
+                }
+            };
+        let scene = features("scene", &[t, usize::MAX])?
+            .map(|(v, w)| v.chunks(w).map(<[f32]>::to_vec).collect());
+        let visual = features("visual", &[t, 2, usize::MAX])?.map(|(v, w)| {
+            v.chunks(2 * w)
+                .map(|f| [f[..w].to_vec(), f[w..].to_vec()])
+                .collect()
+        });
         Ok(Self {
             clip_id,
             fps,
@@ -213,6 +251,8 @@ impl ClipFile {
                 .iter()
                 .map(|&v| v != 0.0)
                 .collect(),
+            scene,
+            visual,
         })
     }
 }
@@ -247,6 +287,33 @@ mod tests {
             },
             c
         );
+    }
+
+    #[test]
+    fn features_round_trip_and_bad_ones_name_the_key() {
+        let mut c = sample();
+        let t = c.frames();
+        // Values exact in f32, distinct per frame, hand and index.
+        c.scene = Some((0..t).map(|f| vec![f as f32, 0.5, -2.0]).collect());
+        c.visual = Some(
+            (0..t)
+                .map(|f| [vec![f as f32, 1.0], vec![-(f as f32), 2.0]])
+                .collect(),
+        );
+        let z = Npz::from_bytes(&c.to_npz().to_bytes().unwrap(), "c.npz").unwrap();
+        let back = ClipFile::from_npz(&z).unwrap();
+        assert_eq!(back.scene, c.scene);
+        assert_eq!(back.visual, c.visual);
+        for (key, a) in [
+            ("scene", Array::f64(&[t - 1, 3], vec![0.0; (t - 1) * 3])),
+            ("visual", Array::f64(&[t, 3, 2], vec![0.0; t * 6])),
+            ("scene", Array::f64(&[t, 0], vec![])),
+        ] {
+            let mut z = z.clone();
+            z.insert(key, a);
+            let err = ClipFile::from_npz(&z).unwrap_err().to_string();
+            assert!(err.contains(key), "{key}: {err}");
+        }
     }
 
     #[test]

@@ -219,5 +219,7 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
         occluded: vec![[false; 2]; t],
         locked: vec![[false; 2]; t],
         flipped: vec![false; t],
+        scene: None,
+        visual: None,
     })
 }

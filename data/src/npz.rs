@@ -63,6 +63,20 @@ impl Npz {
             .ok_or_else(|| self.field_error(key, "expected a numeric array, got strings".into()))
     }
 
+    /// A learned-feature array of `shape` (wildcards allowed): finite, with a last axis W > 0;
+    /// returned flat as f32 with W.
+    pub fn features(&self, key: &str, shape: &[usize]) -> Result<(Vec<f32>, usize), DataError> {
+        let v = self.numbers(key, shape)?;
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(self.field_error(key, format!("non-finite value at flat index {i}")));
+        }
+        let w = self.get(key)?.shape.last().copied().unwrap_or(0);
+        if w == 0 {
+            return Err(self.field_error(key, "feature width is 0".into()));
+        }
+        Ok((v.iter().map(|&x| x as f32).collect(), w))
+    }
+
     pub fn field_error(&self, key: &str, why: String) -> DataError {
         DataError::Field {
             file: self.file.clone(),

@@ -13,6 +13,8 @@
 //! - Estimated camera (VGGT-Omega cache, §3.5): `camera_extrinsics` [T,3,4] or [T,4,4]
 //!   world-to-camera, rebased on frame 0, inverted, rolled by 90° about z and anchored at the GT
 //!   frame-0 pose, with no scale correction. Without the cache the estimated camera is the GT one.
+//! - Learned features (§3.2, [`read_release_features`]): the scene cache (`scene_pooled` [N,S],
+//!   zero-padded to T) and the visual cache (`L_visual`, `R_visual` [T,V]).
 //! - The canonical gravity frame is not applied here (the world stays the dataset's). fps is 30.
 
 use crate::npz::Npz;
@@ -248,6 +250,48 @@ pub fn read_release_clip(
         occluded: vec![[false; 2]; t],
         locked: vec![[false; 2]; t],
         flipped: vec![false; t],
+        scene: None,
+        visual: None,
     };
     Ok(c)
+}
+
+/// The key of the scene-feature cache in the released models (`scene_feat_key`).
+pub const SCENE_KEY: &str = "scene_pooled";
+
+/// Add a release clip's learned features (datasets.md §3.2): the scene cache `scene` (`key`,
+/// [N,S] with N ≤ T, zero-padded to T) and the visual cache `visual` (`L_visual`, `R_visual`
+/// [T,V] each, stacked per frame as [left, right]).
+pub fn read_release_features(
+    c: &mut ClipFile,
+    scene: Option<(&Path, &str)>,
+    visual: Option<&Path>,
+) -> Result<(), DataError> {
+    let t = c.frames();
+    if let Some((path, key)) = scene {
+        let z = Npz::read(path)?;
+        let (v, w) = z.features(key, &[usize::MAX, usize::MAX])?;
+        let n = v.len() / w;
+        if n > t {
+            return Err(z.field_error(key, format!("{n} frames, but the clip has {t}")));
+        }
+        let mut rows: Vec<Vec<f32>> = v.chunks(w).map(<[f32]>::to_vec).collect();
+        rows.resize(t, vec![0.0; w]);
+        c.scene = Some(rows);
+    }
+    if let Some(path) = visual {
+        let z = Npz::read(path)?;
+        let (l, wl) = z.features("L_visual", &[t, usize::MAX])?;
+        let (r, wr) = z.features("R_visual", &[t, usize::MAX])?;
+        if wl != wr {
+            return Err(z.field_error("R_visual", format!("width {wr}, but L_visual has {wl}")));
+        }
+        c.visual = Some(
+            l.chunks(wl)
+                .zip(r.chunks(wr))
+                .map(|(a, b)| [a.to_vec(), b.to_vec()])
+                .collect(),
+        );
+    }
+    Ok(())
 }

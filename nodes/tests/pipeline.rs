@@ -360,6 +360,85 @@ fn the_train_graph_writes_weights_the_infer_graph_runs() {
             .count(),
         2
     );
+
+    // graph/calibrate.yaml: the sweep is k·σ̂_W of these weights, the choice is its lowest
+    // W-MPJPE (tolerance 0 here), and the quality node then uses it: q = exp(−ê/(kσ̂)) = q̂^(1/k)
+    // on the wrists of the same clips, fingers unchanged.
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/calibrate.yaml", "--set"])
+        .arg(format!("WEIGHTS={}", w.display()))
+        .args([
+            "--set",
+            "CLIPS=2",
+            "--set",
+            "SCALES=3,4",
+            "--set",
+            "STEPS=2",
+        ])
+        .args(["--set", "SEED=8", "--set", "TOLERANCE=0"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cal: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(w.join("calibration.json")).unwrap())
+            .unwrap();
+    let sigma_hat = state["sigma"]["wrist_mm"].as_f64().unwrap();
+    let sweep = cal["sweep"].as_array().unwrap();
+    assert_eq!(sweep.len(), 2, "{cal}");
+    for (p, k) in sweep.iter().zip([3.0, 4.0]) {
+        assert_eq!(p["wrist_scale"], k);
+        assert!((p["sigma_wrist_mm"].as_f64().unwrap() - k * sigma_hat).abs() < 1e-9);
+    }
+    let w_of = |p: &serde_json::Value| p["w_mpjpe_mm"].as_f64().unwrap();
+    let best = if w_of(&sweep[1]) < w_of(&sweep[0]) {
+        4.0
+    } else {
+        3.0
+    };
+    assert_eq!(cal["wrist_scale"], best, "{cal}");
+    assert!((cal["sigma"]["wrist_mm"].as_f64().unwrap() - best * sigma_hat).abs() < 1e-9);
+    assert_eq!(cal["sigma"]["fingers_mm"], state["sigma"]["fingers_mm"]);
+
+    let calibrated = d.join("demo-calibrated");
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["demo", "--clips", "2", "--steps", "2", "--out"])
+        .arg(&calibrated)
+        .arg("--weights")
+        .arg(&w)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows = |dir: &Path| -> Vec<_> {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("dataset/stablehand"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        files.iter().flat_map(|f| read_clip(f).unwrap()).collect()
+    };
+    let (before, after) = (rows(&demo), rows(&calibrated));
+    assert_eq!(before.len(), after.len());
+    let mut graded = 0;
+    for (b, a) in before.iter().zip(&after) {
+        assert_eq!(
+            (&b.clip_id, b.frame, &b.hand),
+            (&a.clip_id, a.frame, &a.hand)
+        );
+        let want = f64::from(b.quality_wrist).powf(1.0 / best) as f32;
+        assert!((a.quality_wrist - want).abs() < 1e-5, "{b:?} → {a:?}");
+        assert_eq!(a.quality_fingers, b.quality_fingers);
+        graded += usize::from(b.quality_wrist > 0.0 && b.quality_wrist < 1.0);
+    }
+    assert!(graded > 0);
     std::fs::remove_dir_all(d).unwrap();
 }
 

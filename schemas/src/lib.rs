@@ -184,6 +184,9 @@ impl Stream {
                 f.push(f32_list("gt_state", STATE_DIM, true));
                 f.push(Field::new("gt_left_valid", DataType::Boolean, true));
                 f.push(Field::new("gt_right_valid", DataType::Boolean, true));
+                f.push(var_f32_list("left_visual"));
+                f.push(var_f32_list("right_visual"));
+                f.push(var_f32_list("scene_token"));
             }
             Stream::Quality => {
                 f.push(f32_list("error_mm", QUALITY_DIM, false));

@@ -161,6 +161,10 @@ pub struct WorldObservation {
     pub camera_pose: [f32; 9],
     pub gt_state: Option<[f32; 108]>,
     pub gt_valid: Option<[bool; 2]>,
+    /// The observation's visual feature per hand (left, right) and the scene token, passed
+    /// through from the observation stream.
+    pub visual: [Option<Vec<f32>>; 2],
+    pub scene_token: Option<Vec<f32>>,
 }
 
 impl Rows for WorldObservation {
@@ -179,6 +183,14 @@ impl Rows for WorldObservation {
                 columns::fixed(&rows.iter().map(|r| r.gt_state).collect::<Vec<_>>())?,
                 columns::opt_bools(rows.iter().map(|r| r.gt_valid.map(|v| v[0])).collect()),
                 columns::opt_bools(rows.iter().map(|r| r.gt_valid.map(|v| v[1])).collect()),
+                columns::var(&rows.iter().map(|r| r.visual[0].clone()).collect::<Vec<_>>())?,
+                columns::var(&rows.iter().map(|r| r.visual[1].clone()).collect::<Vec<_>>())?,
+                columns::var(
+                    &rows
+                        .iter()
+                        .map(|r| r.scene_token.clone())
+                        .collect::<Vec<_>>(),
+                )?,
             ],
         )
     }
@@ -186,6 +198,11 @@ impl Rows for WorldObservation {
     fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
         let r = Reader::new(b, Self::STREAM)?;
         let (clip, frame) = (r.required_strings("clip_id")?, r.u32s("frame")?);
+        let (vl, vr, scene) = (
+            r.var("left_visual")?,
+            r.var("right_visual")?,
+            r.var("scene_token")?,
+        );
         let (gl, gr) = (r.bools("gt_left_valid")?, r.bools("gt_right_valid")?);
         let (y, cam, gt) = (
             r.required_finite::<108>("y_bar")?,
@@ -203,6 +220,8 @@ impl Rows for WorldObservation {
                     camera_pose: cam[i],
                     gt_state: gt[i],
                     gt_valid: gl[i].zip(gr[i]).map(|(a, b)| [a, b]),
+                    visual: [vl[i].clone(), vr[i].clone()],
+                    scene_token: scene[i].clone(),
                 })
             })
             .collect()

@@ -49,6 +49,8 @@ fn every_stream_round_trips() {
                 camera_pose: [0.5; 9],
                 gt_state: (i > 1).then_some([1.0; 108]),
                 gt_valid: (i > 1).then_some([true, i != 3]),
+                visual: [(i > 0).then(|| vec![i as f32; 3]), None],
+                scene_token: (i != 2).then(|| vec![0.25, i as f32]),
             })
             .collect(),
     );

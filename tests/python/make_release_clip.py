@@ -74,6 +74,19 @@ def main():
     g0[:3, :3], g0[:3, 3] = rc[0], gt["cam_trans"][0]
     est = g0 @ roll.T @ c2w @ roll
     expect["camera_est"] = [est[f][:3, :2].T.reshape(6).tolist() + est[f][:3, 3].tolist() for f in range(t)]
+
+    # Learned features (datasets.md §3.2): a scene cache shorter than the clip (zero-padded by
+    # the reader) and per-hand visual features, float32 as the release stores them.
+    for d in ("scene", "visual"):
+        os.makedirs(os.path.join(out, d), exist_ok=True)
+    scene = rng.normal(0, 1, (max(t - 3, 1), 7)).astype(np.float32)
+    np.savez(os.path.join(out, "scene", f"{clip}.npz"), scene_pooled=scene)
+    padded = np.zeros((t, 7), np.float32)
+    padded[: len(scene)] = scene
+    expect["scene"] = padded.astype(np.float64).tolist()
+    vis = {f"{s}_visual": rng.normal(0, 1, (t, 5)).astype(np.float32) for s in "LR"}
+    np.savez(os.path.join(out, "visual", f"{clip}.npz"), **vis)
+    expect["visual"] = [[vis["L_visual"][f].astype(np.float64).tolist(), vis["R_visual"][f].astype(np.float64).tolist()] for f in range(t)]
     print(json.dumps(expect))
 
 

@@ -91,3 +91,41 @@ fn the_embedded_weights_are_small_finished_and_say_how_they_were_trained() {
         Some(108)
     );
 }
+
+/// `calibration.json` (graph/calibrate.yaml) chose the wrist bandwidth on clips that are not the
+/// evaluation set, by its own rule: the smallest swept σ_W within the tolerance of the lowest
+/// W-MPJPE, as a multiple of the weights' σ̂.
+#[test]
+fn the_embedded_calibration_is_held_out_and_follows_its_rule() {
+    let dir = Path::new(EVAL).join("../weights/small");
+    let read = |p: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let cal = read(&dir.join("calibration.json"));
+    let dit = read(&dir.join("dit/train_state.json"));
+    assert_eq!(cal["sigma_hat"], dit["sigma"]);
+    let clips = cal["clips"].as_array().unwrap();
+    assert!(!clips.is_empty());
+    for c in clips {
+        let id = c.as_str().unwrap();
+        assert!(
+            !Path::new(EVAL).join(format!("{id}.npz")).exists(),
+            "{id} is in the evaluation set"
+        );
+    }
+    let sweep = cal["sweep"].as_array().unwrap();
+    let w = |p: &serde_json::Value| p["w_mpjpe_mm"].as_f64().unwrap();
+    let lowest = sweep.iter().map(w).fold(f64::INFINITY, f64::min);
+    let chosen = sweep
+        .iter()
+        .filter(|p| w(p) <= lowest * 1.01)
+        .map(|p| p["wrist_scale"].as_f64().unwrap())
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(cal["wrist_scale"].as_f64(), Some(chosen));
+    let hat = dit["sigma"]["wrist_mm"].as_f64().unwrap();
+    let sigma = cal["sigma"]["wrist_mm"].as_f64().unwrap();
+    assert!(
+        (sigma - chosen * hat).abs() < 1e-9 * hat,
+        "{sigma} vs {chosen}·{hat}"
+    );
+}

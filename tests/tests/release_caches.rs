@@ -3,7 +3,7 @@
 //! rotations become state columns, quaternions used as stored, validity from absent rows and
 //! `_valid`, camera features, detection and confidence. A malformed cache names its key.
 
-use stablehand_data::official::read_release_clip;
+use stablehand_data::official::{read_release_clip, read_release_features};
 use stablehand_geometry::state::split_hands;
 use std::path::PathBuf;
 use std::process::Command;
@@ -97,6 +97,50 @@ fn a_release_clip_reads_back_what_numpy_wrote() {
         close(&c.cam_gt[f], &floats(&e["camera"][f]), 1e-9, "camera");
         assert_eq!(c.cam_est[f], c.cam_gt[f]);
     }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn scene_and_visual_features_read_back_padded_and_per_hand() {
+    let t = 10;
+    let (dir, e) = fixture("features", t);
+    let mut c = read_release_clip(&dir.join("clips_gt/clip-000007.npz"), None, None).unwrap();
+    read_release_features(
+        &mut c,
+        Some((&dir.join("scene/clip-000007.npz"), "scene_pooled")),
+        Some(&dir.join("visual/clip-000007.npz")),
+    )
+    .unwrap();
+    let scene = c.scene.as_ref().unwrap();
+    let visual = c.visual.as_ref().unwrap();
+    assert_eq!((scene.len(), visual.len()), (t, t));
+    for f in 0..t {
+        let got: Vec<f64> = scene[f].iter().map(|&x| f64::from(x)).collect();
+        close(&got, &floats(&e["scene"][f]), 1e-12, "scene");
+        for h in 0..2 {
+            let got: Vec<f64> = visual[f][h].iter().map(|&x| f64::from(x)).collect();
+            close(&got, &floats(&e["visual"][f][h]), 1e-12, "visual");
+        }
+    }
+    assert!(
+        scene[t - 1].iter().all(|&x| x == 0.0),
+        "padded frames are zeros"
+    );
+    // A wrong key, and a visual cache for another clip length, name what is wrong.
+    let err = read_release_features(
+        &mut c,
+        Some((&dir.join("scene/clip-000007.npz"), "scene_tokens")),
+        None,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("scene_tokens"), "{err}");
+    let mut short = read_release_clip(&dir.join("clips_gt/clip-000007.npz"), None, None).unwrap();
+    short.gt_state.truncate(t - 1);
+    let err = read_release_features(&mut short, None, Some(&dir.join("visual/clip-000007.npz")))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("L_visual"), "{err}");
     std::fs::remove_dir_all(dir).unwrap();
 }
 

@@ -1,7 +1,7 @@
 //! Training and inference examples from clips: world-frame observations ȳ, δ, g, GT and GT
 //! errors, assembled into the tensors both networks take. Pure functions of their inputs.
 
-use crate::denoiser::Conditioning;
+use crate::denoiser::{Conditioning, DenoiserConfig};
 use crate::train::{Normalization, QualityBatch};
 use candle_core::{Device, Result, Tensor};
 use stablehand_geometry::HandModel;
@@ -26,6 +26,38 @@ pub struct WorldClip {
     pub camera: Vec<CameraPose>,
     pub gt: Vec<[HandState; 2]>,
     pub gt_valid: Vec<[bool; 2]>,
+    pub features: Features,
+}
+
+/// Learned per-frame features from upstream models, when the source has them (the paper's
+/// scene token s_t and the estimator's visual feature f^h_t).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Features {
+    /// s_t per frame, [T][S].
+    pub scene: Option<Vec<Vec<f32>>>,
+    /// f per frame and hand (left first), [T][2][V].
+    pub visual: Option<Vec<[Vec<f32>; 2]>>,
+}
+
+impl Features {
+    fn window(&self, r: std::ops::Range<usize>) -> Self {
+        Self {
+            scene: self.scene.as_ref().map(|v| v[r.clone()].to_vec()),
+            visual: self.visual.as_ref().map(|v| v[r].to_vec()),
+        }
+    }
+
+    /// `extra` zero frames at the end (the release's convention for a missing feature).
+    fn pad(&mut self, extra: usize) {
+        if let Some(v) = &mut self.scene {
+            let w = v.first().map_or(0, Vec::len);
+            v.extend(std::iter::repeat_n(vec![0.0; w], extra));
+        }
+        if let Some(v) = &mut self.visual {
+            let w = v.first().map_or(0, |f| f[0].len());
+            v.extend(std::iter::repeat_n([vec![0.0; w], vec![0.0; w]], extra));
+        }
+    }
 }
 
 const ZERO: HandState = HandState([0.0; HAND_DIM]);
@@ -64,6 +96,7 @@ impl WorldClip {
             camera: camera.to_vec(),
             gt: gt.to_vec(),
             gt_valid: gt_valid.to_vec(),
+            features: Features::default(),
         }
     }
 
@@ -82,6 +115,7 @@ impl WorldClip {
             camera: self.camera[start..end].to_vec(),
             gt: self.gt[start..end].to_vec(),
             gt_valid: self.gt_valid[start..end].to_vec(),
+            features: self.features.window(start..end),
         }
     }
 
@@ -121,6 +155,7 @@ impl WorldClip {
         out.camera.extend(std::iter::repeat_n(cam, extra));
         out.gt.extend(std::iter::repeat_n(gt, extra));
         out.gt_valid.extend(std::iter::repeat_n([false; 2], extra));
+        out.features.pad(extra);
         out
     }
 
@@ -286,11 +321,73 @@ pub fn quality_batch(
     })
 }
 
+/// The learned features a denoiser of `cfg` takes, for a batch of equal-length clips: scene
+/// [B,T,S] when S > 0 and visual [B,T,2,V] when V > 0, zeros for a clip without them (the
+/// release's convention for a missing feature). A clip whose features have another width is
+/// an error naming it.
+pub fn feature_inputs(
+    clips: &[&WorldClip],
+    cfg: &DenoiserConfig,
+    device: &Device,
+) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    let t = clips[0].frames();
+    let width = |c: &WorldClip, what: &str, got: usize, want: usize| -> Result<()> {
+        if got != want {
+            candle_core::bail!(
+                "clip '{}': {what} features are {got} wide, the denoiser takes {want}",
+                c.id
+            );
+        }
+        Ok(())
+    };
+    let scene = if cfg.scene_dim == 0 {
+        None
+    } else {
+        let mut rows = Vec::with_capacity(clips.len());
+        for c in clips {
+            rows.push(match &c.features.scene {
+                Some(v) => {
+                    for f in v {
+                        width(c, "scene", f.len(), cfg.scene_dim)?;
+                    }
+                    v.concat()
+                }
+                None => vec![0.0; t * cfg.scene_dim],
+            });
+        }
+        Some(stack(rows, t, cfg.scene_dim, device)?)
+    };
+    let visual = if cfg.visual_dim == 0 {
+        None
+    } else {
+        let mut rows = Vec::with_capacity(clips.len());
+        for c in clips {
+            rows.push(match &c.features.visual {
+                Some(v) => {
+                    for f in v.iter().flatten() {
+                        width(c, "visual", f.len(), cfg.visual_dim)?;
+                    }
+                    v.iter().flatten().flatten().copied().collect()
+                }
+                None => vec![0.0; t * 2 * cfg.visual_dim],
+            });
+        }
+        Some(stack(rows, t, 2 * cfg.visual_dim, device)?.reshape((
+            clips.len(),
+            t,
+            2,
+            cfg.visual_dim,
+        ))?)
+    };
+    Ok((scene, visual))
+}
+
 /// Denoiser inputs in normalised state space: x₁ (normalised GT) and the conditioning, with the
 /// observation zeroed (after normalisation) where a hand is undetected.
 pub fn denoiser_inputs(
     clips: &[&WorldClip],
     norm: &Normalization,
+    cfg: &DenoiserConfig,
     device: &Device,
 ) -> Result<(Tensor, Conditioning)> {
     let t = clips[0].frames();
@@ -303,13 +400,14 @@ pub fn denoiser_inputs(
     )?)?;
     let mask = broadcast_detected(&det)?;
     let obs = (norm.normalize(&obs)? * mask)?;
+    let (scene, visual) = feature_inputs(clips, cfg, device)?;
     Ok((
         x1,
         Conditioning {
             camera,
             obs,
-            scene: None,
-            visual: None,
+            scene,
+            visual,
         },
     ))
 }
@@ -388,6 +486,54 @@ mod tests {
     }
 
     #[test]
+    fn features_follow_windows_and_padding_into_the_conditioning() {
+        let mut c = clip();
+        c.features = Features {
+            scene: Some((0..6).map(|t| vec![t as f32, 1.0, 2.0]).collect()),
+            visual: Some(
+                (0..6)
+                    .map(|t| [vec![t as f32, 0.5], vec![-1.0, t as f32]])
+                    .collect(),
+            ),
+        };
+        let cfg = DenoiserConfig {
+            scene_dim: 3,
+            visual_dim: 2,
+            ..DenoiserConfig::small()
+        };
+        // Frames 2..6, padded to 6: the last two frames are zeros.
+        let w = c.window(2, 4).padded(6);
+        let plain = clip();
+        let (scene, visual) = feature_inputs(&[&w, &plain], &cfg, &Device::Cpu).unwrap();
+        let scene = scene.unwrap().to_vec3::<f32>().unwrap();
+        assert_eq!(scene[0][0], vec![2.0, 1.0, 2.0]);
+        assert_eq!(scene[0][3], vec![5.0, 1.0, 2.0]);
+        assert_eq!(scene[0][4], vec![0.0; 3]);
+        assert_eq!(
+            scene[1],
+            vec![vec![0.0; 3]; 6],
+            "a clip without features gets zeros"
+        );
+        let visual = visual.unwrap();
+        assert_eq!(visual.dims(), &[2, 6, 2, 2]);
+        let v = visual.get(0).unwrap().to_vec3::<f32>().unwrap();
+        assert_eq!(v[1], vec![vec![3.0, 0.5], vec![-1.0, 3.0]]);
+        // The small preset takes no features; a wrong width is refused with the clip named.
+        assert!(matches!(
+            feature_inputs(&[&w], &DenoiserConfig::small(), &Device::Cpu).unwrap(),
+            (None, None)
+        ));
+        let wide = DenoiserConfig {
+            scene_dim: 4,
+            ..cfg
+        };
+        let err = feature_inputs(&[&w], &wide, &Device::Cpu)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("c[2..6]") && err.contains("scene"), "{err}");
+    }
+
+    #[test]
     fn lifting_with_the_true_camera_gives_zero_error() {
         let c = clip();
         let e = c.errors(&OpenSkeleton);
@@ -423,7 +569,8 @@ mod tests {
             mean: vec![0.5; 108],
             std: vec![2.0; 108],
         };
-        let (x1, cond) = denoiser_inputs(&[&c], &norm, &Device::Cpu).unwrap();
+        let (x1, cond) =
+            denoiser_inputs(&[&c], &norm, &DenoiserConfig::small(), &Device::Cpu).unwrap();
         assert_eq!(x1.dims(), &[1, 6, 108]);
         let o = cond.obs.to_vec3::<f32>().unwrap();
         assert!(

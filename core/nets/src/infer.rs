@@ -2,7 +2,8 @@
 //! quality network and the quality-aware sampler, blended back into one trajectory per clip.
 
 use crate::examples::{
-    WorldClip, add_base, broadcast_detected, predicted_errors, quality_inputs, quality_tensor,
+    WorldClip, add_base, broadcast_detected, feature_inputs, predicted_errors, quality_inputs,
+    quality_tensor,
 };
 use crate::train::{Normalization, randn};
 use crate::{Conditioning, Denoiser, QualityNet};
@@ -161,11 +162,12 @@ impl Pipeline<'_> {
         let q = quality_tensor(&q_windows, &self.device)?;
         let (obs, det, camera) = quality_inputs(&refs, &self.device)?;
         let y_bar = (self.norm.normalize(&obs)? * broadcast_detected(&det)?)?;
+        let (scene, visual) = feature_inputs(&refs, self.dit.config(), &self.device)?;
         let cond = Conditioning {
             camera,
             obs: y_bar.clone(),
-            scene: None,
-            visual: None,
+            scene,
+            visual,
         };
         let mut rng = Rng::new(seed);
         let eps = (randn(&mut rng, y_bar.dims(), &self.device)? * self.temperature)?;

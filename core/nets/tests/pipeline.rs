@@ -50,6 +50,7 @@ fn clip() -> WorldClip {
         ],
         gt,
         gt_valid: vec![[true, true]; 20],
+        features: Default::default(),
     }
 }
 

@@ -281,7 +281,7 @@ pub fn fit(
             .collect();
         // The quality network saw the observations; the denoiser sees them relative to the base.
         let residual: Vec<WorldClip> = batch.iter().map(|(c, b)| c.minus_base(b)).collect();
-        let (x1, cond) = denoiser_inputs(&residual.iter().collect::<Vec<_>>(), &norm, &dev)?;
+        let (x1, cond) = denoiser_inputs(&residual.iter().collect::<Vec<_>>(), &norm, &dcfg, &dev)?;
         let db = DenoiserBatch {
             x1,
             quality: quality_tensor(&q, &dev)?,

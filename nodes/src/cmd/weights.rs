@@ -13,7 +13,11 @@ use std::path::Path;
 pub struct Trained {
     pub qn: QualityNet,
     pub dit: Denoiser,
+    /// The bandwidth q̂ = exp(−ê/σ) is computed with: the calibrated one (`calibration.json`,
+    /// written by the calibrate node) when present, else `sigma_hat`.
     pub sigma: Sigma,
+    /// The paper's deployment σ̂ = p80(ê)/ln 10 (eq. deploy_sigma), recorded at training.
+    pub sigma_hat: Sigma,
     pub norm: Normalization,
     pub window: usize,
     pub base: Option<BaseConfig>,
@@ -41,10 +45,16 @@ pub fn load(dir: &Path) -> Result<Trained> {
     let dit = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vd, DType::F32, &dev))?;
     load_weights(&dir.join("qn"), &vq)?;
     load_weights(&dir.join("dit"), &vd)?;
+    let sigma_hat = ds.sigma.context("dit/train_state.json: no sigma")?;
+    let sigma = match read_calibration(dir)? {
+        Some(c) => c.sigma,
+        None => sigma_hat,
+    };
     Ok(Trained {
         qn,
         dit,
-        sigma: ds.sigma.context("dit/train_state.json: no sigma")?,
+        sigma,
+        sigma_hat,
         norm: ds
             .normalization
             .context("dit/train_state.json: no normalization")?,
@@ -54,12 +64,59 @@ pub fn load(dir: &Path) -> Result<Trained> {
     })
 }
 
+/// `calibration.json` beside the checkpoints: the deployment bandwidth chosen on a calibration
+/// set (see the calibrate node), with the sweep that chose it.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct Calibration {
+    pub sigma: Sigma,
+    /// σ̂ of the weights, and `sigma.wrist_mm / sigma_hat.wrist_mm`.
+    pub sigma_hat: Sigma,
+    pub wrist_scale: f64,
+    pub selected_by: String,
+    /// The calibration clips' ids.
+    pub clips: Vec<String>,
+    pub sweep: Vec<SweepPoint>,
+}
+
+/// One bandwidth of the calibration sweep, scored under the paper protocol.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct SweepPoint {
+    pub wrist_scale: f64,
+    pub sigma_wrist_mm: f64,
+    pub pa_mpjpe_mm: Option<f64>,
+    pub w_mpjpe_mm: Option<f64>,
+    pub wa_mpjpe_mm: Option<f64>,
+    pub accel_err_m_s2: Option<f64>,
+}
+
+pub const CALIBRATION: &str = "calibration.json";
+
+/// The calibration beside the weights at `dir`, if there is one.
+pub fn read_calibration(dir: &Path) -> Result<Option<Calibration>> {
+    let path = dir.join(CALIBRATION);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let c: Calibration = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a calibration", path.display()))?;
+    if !(c.sigma.wrist_mm > 0.0 && c.sigma.fingers_mm > 0.0) {
+        anyhow::bail!(
+            "{}: sigma must be positive, got {:?}",
+            path.display(),
+            c.sigma
+        );
+    }
+    Ok(Some(c))
+}
+
 /// Where the embedded default weights live, relative to a checkout.
 pub const DEFAULT: &str = "data/weights/small";
 
 /// `dir` as given, except that the default path, when it is not under the working directory,
 /// falls back to the checkout this binary was built from (so the demo runs from anywhere).
-fn resolve(dir: &Path) -> std::path::PathBuf {
+pub fn resolve(dir: &Path) -> std::path::PathBuf {
     let built = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("..")
         .join(DEFAULT);

@@ -6,7 +6,7 @@ use stablehand_data::ClipFile;
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::skeleton::Side;
 use stablehand_geometry::state::{HandState, join_hands, split_hands};
-use stablehand_nets::examples::WorldClip;
+use stablehand_nets::examples::{Features, WorldClip};
 use stablehand_schemas::rows::{HandObservation, MotionRow, Observation, WorldObservation};
 
 fn f32s<const N: usize>(v: &[f64]) -> [f32; N] {
@@ -45,10 +45,10 @@ pub fn observations(c: &ClipFile) -> Vec<Observation> {
                 detected: c.detected[t][h],
                 confidence: c.confidence[t][h] as f32,
                 pose_cam: f32s(&c.obs_cam[t][h * 54..(h + 1) * 54]),
-                visual: None,
+                visual: c.visual.as_ref().map(|v| v[t][h].clone()),
             }),
             camera_pose: f32s(&c.cam_est[t]),
-            scene_token: None,
+            scene_token: c.scene.as_ref().map(|v| v[t].clone()),
             gt_state: Some(f32s(&c.gt_state[t])),
             gt_valid: Some(c.gt_valid[t]),
         })
@@ -96,9 +96,61 @@ pub fn world_clip(clip: &str, rows: &[Observation]) -> Result<WorldClip, String>
         .map(|(t, r)| camera(clip, t, &r.camera_pose))
         .collect::<Result<Vec<_>, _>>()?;
     let (gts, valid): (Vec<_>, Vec<_>) = rows.iter().map(|r| gt(r.gt_state, r.gt_valid)).unzip();
-    Ok(WorldClip::from_camera_frame(
-        clip, &obs, &detected, &cams, &gts, &valid,
-    ))
+    let mut w = WorldClip::from_camera_frame(clip, &obs, &detected, &cams, &gts, &valid);
+    w.features = features(
+        clip,
+        rows.iter().map(|r| {
+            (
+                r.hands.each_ref().map(|h| h.visual.as_ref()),
+                r.scene_token.as_ref(),
+            )
+        }),
+    )?;
+    Ok(w)
+}
+
+/// A clip's per-frame learned features from rows that carry them, one width each (another width
+/// is an error naming the clip and frame); frames without one get zeros, the release's
+/// convention for a missing feature.
+fn features<'a>(
+    clip: &str,
+    rows: impl Iterator<Item = ([Option<&'a Vec<f32>>; 2], Option<&'a Vec<f32>>)>,
+) -> Result<Features, String> {
+    let (visual, scene): (Vec<_>, Vec<_>) = rows.unzip();
+    let all = |v: Vec<Option<&Vec<f32>>>, what: &str| -> Result<Option<Vec<Vec<f32>>>, String> {
+        if v.iter().all(Option::is_none) {
+            return Ok(None);
+        }
+        let w = v.iter().flatten().next().map_or(0, |x| x.len());
+        v.into_iter()
+            .enumerate()
+            .map(|(t, x)| match x {
+                Some(x) if x.len() == w => Ok(x.clone()),
+                Some(x) => Err(format!(
+                    "clip '{clip}': {what} at frame {t} is {} wide, frame 0's {w}",
+                    x.len()
+                )),
+                None => Ok(vec![0.0; w]),
+            })
+            .collect::<Result<_, _>>()
+            .map(Some)
+    };
+    let scene = all(scene, "scene_token")?;
+    let left = all(visual.iter().map(|v| v[0]).collect(), "left_visual")?;
+    let right = all(visual.iter().map(|v| v[1]).collect(), "right_visual")?;
+    let zeros =
+        |other: &[Vec<f32>]| vec![vec![0.0; other.first().map_or(0, Vec::len)]; other.len()];
+    let visual = match (left, right) {
+        (None, None) => None,
+        (Some(l), None) => {
+            let z = zeros(&l);
+            Some((l, z))
+        }
+        (None, Some(r)) => Some((zeros(&r), r)),
+        (Some(l), Some(r)) => Some((l, r)),
+    }
+    .map(|(l, r)| l.into_iter().zip(r).map(|(a, b)| [a, b]).collect());
+    Ok(Features { scene, visual })
 }
 
 /// A world clip as world-observation rows.
@@ -115,6 +167,8 @@ pub fn world_rows(w: &WorldClip) -> Vec<WorldObservation> {
                 .any(|v| *v)
                 .then(|| f32s(&join_hands(&w.gt[t][0], &w.gt[t][1]))),
             gt_valid: Some(w.gt_valid[t]),
+            visual: std::array::from_fn(|h| w.features.visual.as_ref().map(|v| v[t][h].clone())),
+            scene_token: w.features.scene.as_ref().map(|v| v[t].clone()),
         })
         .collect()
 }
@@ -135,6 +189,15 @@ pub fn world_clip_from_rows(clip: &str, rows: &[WorldObservation]) -> Result<Wor
         camera,
         gt: gts,
         gt_valid,
+        features: features(
+            clip,
+            rows.iter().map(|r| {
+                (
+                    r.visual.each_ref().map(Option::as_ref),
+                    r.scene_token.as_ref(),
+                )
+            }),
+        )?,
     })
 }
 
@@ -180,4 +243,50 @@ pub fn prediction(rows: &[MotionRow], frames: usize) -> crate::eval::Prediction 
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_synth::{SynthConfig, generate_clip};
+
+    /// A clip file's features ride the observation rows into the world clip, out as world rows
+    /// and back, frame by frame and hand by hand.
+    #[test]
+    fn features_pass_from_the_clip_file_through_both_streams() {
+        let cfg = SynthConfig {
+            frames: 8,
+            ..SynthConfig::default()
+        };
+        let mut c = ClipFile::from_synth(&generate_clip(&cfg, 0));
+        c.scene = Some((0..8).map(|t| vec![t as f32, -1.0, 0.5]).collect());
+        c.visual = Some(
+            (0..8)
+                .map(|t| [vec![t as f32; 2], vec![-(t as f32); 2]])
+                .collect(),
+        );
+        let want = Features {
+            scene: c.scene.clone(),
+            visual: c.visual.clone(),
+        };
+        let w = world_clip(&c.clip_id, &observations(&c)).unwrap();
+        assert_eq!(w.features, want);
+        let back = world_clip_from_rows(&c.clip_id, &world_rows(&w)).unwrap();
+        assert_eq!(back.features, want);
+        // Without features, none appear; a frame of another width is named.
+        let mut plain = c.clone();
+        plain.scene = None;
+        plain.visual = None;
+        let w = world_clip(&c.clip_id, &observations(&plain)).unwrap();
+        assert_eq!(w.features, Features::default());
+        let mut rows = observations(&c);
+        rows[3].scene_token = Some(vec![0.0; 5]);
+        let err = world_clip(&c.clip_id, &rows).unwrap_err();
+        assert!(err.contains("scene_token at frame 3"), "{err}");
+        // A hand without visual features on some frames gets zeros there.
+        let mut rows = observations(&c);
+        rows[2].hands[1].visual = None;
+        let w = world_clip(&c.clip_id, &rows).unwrap();
+        assert_eq!(w.features.visual.unwrap()[2][1], vec![0.0; 2]);
+    }
 }

@@ -6,6 +6,7 @@
 //! listing them).
 
 mod baseline;
+mod calibrate;
 mod convert;
 mod ingest;
 mod metrics;
@@ -21,7 +22,16 @@ use stablehand_graph::launch::EXIT_PARTIAL;
 use std::process::ExitCode;
 
 pub const KINDS: &[&str] = &[
-    "ingest", "world", "quality", "sampler", "baseline", "metrics", "parquet", "record", "train",
+    "ingest",
+    "world",
+    "quality",
+    "sampler",
+    "baseline",
+    "metrics",
+    "parquet",
+    "record",
+    "train",
+    "calibrate",
 ];
 
 fn parse<A: clap::Parser>(kind: &str, args: Vec<String>) -> Result<A> {
@@ -65,6 +75,7 @@ pub fn run(kind: &str, args: Vec<String>) -> Result<ExitCode> {
         "parquet" => parquet::run(parse(kind, args)?),
         "record" => record::run(parse(kind, args)?),
         "train" => train::run(parse(kind, args)?),
+        "calibrate" => calibrate::run(parse(kind, args)?),
         other => anyhow::bail!(
             "unknown built-in node '{other}' (built-in: {})",
             KINDS.join(", ")

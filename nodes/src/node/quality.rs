@@ -1,5 +1,6 @@
-//! `quality`: the quality network → ê, q̂ per frame (σ̂ from training, δ overrides). Without
-//! weights it says so and emits the detection mask as q (the binary-q ablation), ê = 0.
+//! `quality`: the quality network → ê, q̂ per frame (σ from the weights' `calibration.json`, else
+//! the σ̂ recorded at training; δ overrides). Without weights it says so and emits the detection
+//! mask as q (the binary-q ablation), ê = 0.
 
 use super::Skipped;
 use super::convert::world_clip_from_rows;

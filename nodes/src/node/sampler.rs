@@ -8,7 +8,7 @@
 //! | `scalar_q` | one q per hand: the mean of its wrist and finger q̂ |
 //! | `binary_q` | the detection flag δ |
 //! | `median_q` | the median q̂ per component, over the clip (`--median-q` fixes it per corpus) |
-//! | `oracle_q` | q from the GT errors (eqs. e_W, e_F with σ̂) |
+//! | `oracle_q` | q from the GT errors (eqs. e_W, e_F with the σ the quality node uses) |
 
 use super::Skipped;
 use super::convert::{motion_rows, world_clip_from_rows};

@@ -3,7 +3,7 @@
 
 use super::{Clip, Source};
 use crate::node::convert::observations;
-use stablehand_data::ClipFile;
+use stablehand_data::{ClipFile, official};
 use stablehand_synth::SynthConfig;
 use std::path::{Path, PathBuf};
 
@@ -35,46 +35,69 @@ impl Source for ClipDir {
     }
 }
 
-/// `--release DIR`: `clips_gt/*.npz` with the WiLoR proposals of the same name where present,
-/// and the estimated camera of the same name from `--camera` when given (required then).
+/// Where a release clip's caches are, beside `clips_gt`: each `<clip>.npz` by the GT clip's name.
+pub struct ReleaseCaches {
+    /// WiLoR proposals (default `<DIR>/wilor`; a clip without them has no observations).
+    pub wilor: Option<PathBuf>,
+    /// The estimated camera (required per clip when given; else the GT camera).
+    pub camera: Option<PathBuf>,
+    /// Scene features under `scene_key`, and visual features (required per clip when given).
+    pub scene: Option<PathBuf>,
+    pub scene_key: String,
+    pub visual: Option<PathBuf>,
+}
+
+/// `--release DIR`: `clips_gt/*.npz` with the caches of [`ReleaseCaches`].
 pub struct Release {
     paths: std::vec::IntoIter<PathBuf>,
     wilor: PathBuf,
-    camera: Option<PathBuf>,
+    caches: ReleaseCaches,
 }
 
 impl Release {
-    pub fn open(dir: &Path, wilor: Option<&Path>, camera: Option<&Path>) -> anyhow::Result<Self> {
+    pub fn open(dir: &Path, caches: ReleaseCaches) -> anyhow::Result<Self> {
         Ok(Self {
             paths: crate::clips::npz_paths(&dir.join("clips_gt"))?.into_iter(),
-            wilor: wilor.map_or_else(|| dir.join("wilor"), Path::to_path_buf),
-            camera: camera.map(Path::to_path_buf),
+            wilor: caches.wilor.clone().unwrap_or_else(|| dir.join("wilor")),
+            caches,
         })
+    }
+
+    fn read(&self, gt: &Path) -> Result<ClipFile, String> {
+        let name = gt.file_name().unwrap_or_default();
+        // A cache given on the command line must hold every clip.
+        let required = |dir: &Option<PathBuf>, flag: &str| -> Result<Option<PathBuf>, String> {
+            match dir.as_ref().map(|d| d.join(name)) {
+                Some(p) if !p.exists() => Err(format!(
+                    "{}: no {flag} cache file {}",
+                    gt.display(),
+                    p.display()
+                )),
+                p => Ok(p),
+            }
+        };
+        let camera = required(&self.caches.camera, "--camera")?;
+        let scene = required(&self.caches.scene, "--scene")?;
+        let visual = required(&self.caches.visual, "--visual")?;
+        let proposals = Some(self.wilor.join(name)).filter(|w| w.exists());
+        let mut c = official::read_release_clip(gt, proposals.as_deref(), camera.as_deref())
+            .map_err(|e| e.to_string())?;
+        official::read_release_features(
+            &mut c,
+            scene
+                .as_deref()
+                .map(|p| (p, self.caches.scene_key.as_str())),
+            visual.as_deref(),
+        )
+        .map_err(|e| e.to_string())?;
+        Ok(c)
     }
 }
 
 impl Source for Release {
     fn next_clip(&mut self) -> Option<Clip> {
         let p = self.paths.next()?;
-        let name = p.file_name().unwrap_or_default();
-        let proposals = Some(self.wilor.join(name)).filter(|w| w.exists());
-        let camera = self.camera.as_ref().map(|d| d.join(name));
-        if let Some(c) = camera.as_ref().filter(|c| !c.exists()) {
-            return Some(Err(format!(
-                "{}: no estimated camera {} (--camera)",
-                p.display(),
-                c.display()
-            )));
-        }
-        Some(
-            stablehand_data::official::read_release_clip(
-                &p,
-                proposals.as_deref(),
-                camera.as_deref(),
-            )
-            .map_err(|e| e.to_string())
-            .and_then(|c| clip(&c)),
-        )
+        Some(self.read(&p).and_then(|c| clip(&c)))
     }
 }
 

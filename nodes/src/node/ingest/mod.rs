@@ -2,7 +2,8 @@
 //! reason one was skipped) behind one trait, [`Source`]:
 //! - `--synth N`: a freshly generated synthetic corpus;
 //! - `--clips DIR`: clip files as written by `stablehand synth`;
-//! - `--release DIR`: the StableHand release caches (`clips_gt` + WiLoR proposals);
+//! - `--release DIR`: the StableHand release caches (`clips_gt` + WiLoR proposals, and the
+//!   estimated camera, scene and visual feature caches when given);
 //! - `--arctic DIR`: raw ARCTIC sequences (`*.mano.npy` + `*.egocam.dist.npy`);
 //! - `--hot3d DIR`: HOT3D-Clips shards (`clip-*.tar`);
 //! - `--mcap FILE`: the observations of a recorded run, replayed.
@@ -45,6 +46,17 @@ pub struct Args {
     /// GT camera stands in for the estimated one.
     #[arg(long, requires = "release")]
     camera: Option<PathBuf>,
+    /// The scene-feature cache of `--release` (`<clip>.npz` per clip, the checkpoint's
+    /// `scene_feat_dir`): [N,S] under `--scene-key`, zero-padded to the clip's T.
+    #[arg(long, requires = "release")]
+    scene: Option<PathBuf>,
+    /// The key of the scene feature in the `--scene` cache (`scene_feat_key`).
+    #[arg(long, default_value = stablehand_data::official::SCENE_KEY)]
+    scene_key: String,
+    /// The visual-feature cache of `--release` (`L_visual`, `R_visual` [T,V], the checkpoint's
+    /// `visual_feat_dir`).
+    #[arg(long, requires = "release")]
+    visual: Option<PathBuf>,
     /// Raw ARCTIC sequences: `*.mano.npy` (with `*.egocam.dist.npy` beside each) under DIR.
     #[arg(long, group = "source")]
     arctic: Option<PathBuf>,
@@ -97,8 +109,13 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
     } else if let Some(dir) = &a.release {
         Box::new(files::Release::open(
             dir,
-            a.wilor.as_deref(),
-            a.camera.as_deref(),
+            files::ReleaseCaches {
+                wilor: a.wilor.clone(),
+                camera: a.camera.clone(),
+                scene: a.scene.clone(),
+                scene_key: a.scene_key.clone(),
+                visual: a.visual.clone(),
+            },
         )?)
     } else if let Some(dir) = &a.arctic {
         Box::new(datasets::arctic(dir, mano()?)?)

@@ -1,0 +1,223 @@
+//! `calibrate`: the deployment bandwidth of q̂ = exp(−ê/σ) for a trained pair, chosen on clips
+//! with ground truth by the joint-position metric — the selection rule of the paper's bandwidth
+//! sweep (supplement, "Sensitivity to the RBF bandwidth σ": select σ on W-MPJPE, report AccEr
+//! beside it). The sweep starts from the σ̂ = p80(ê)/ln 10 recorded with the weights (eq.
+//! deploy_sigma) and scales its wrist bandwidth by each of `--scales` (the fingers keep σ̂_F);
+//! every clip is solved at each bandwidth and scored under the `paper` protocol. The best goes to
+//! `calibration.json` beside the weights, written atomically; the quality and sampler nodes use
+//! it in place of σ̂ from then on. Calibrate on clips that are not the evaluation set.
+
+use super::convert::world_clip_from_rows;
+use crate::cmd::weights::{CALIBRATION, Calibration, SweepPoint, load, resolve};
+use crate::eval::score;
+use crate::progress::bar;
+use anyhow::{Result, bail};
+use stablehand_geometry::state::split_hands;
+use stablehand_graph::node::NodeContext;
+use stablehand_metrics::{Protocol, aggregate};
+use stablehand_nets::examples::WorldClip;
+use stablehand_quality::{Sigma, predicted_quality};
+use stablehand_schemas::rows::WorldObservation;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Parser)]
+pub struct Args {
+    /// Trained weights (`qn/`, `dit/`); `calibration.json` is written here.
+    #[arg(long, default_value = "data/weights/small")]
+    weights: PathBuf,
+    /// Multiples of σ̂_W to try.
+    #[arg(long, value_delimiter = ',', default_value = "1,1.5,2,3,4,6,8")]
+    scales: Vec<f64>,
+    /// Where W-MPJPE is flat, take the smallest bandwidth within this fraction of the best
+    /// (closest to the paper's σ̂, and smoother: AccEr grows with σ).
+    #[arg(long, default_value_t = 0.01)]
+    tolerance: f64,
+    /// ODE steps of the sampler (as it will run).
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    /// Frame rate of the clips (for AccEr).
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+}
+
+/// Solve every clip with q̂ under `sigma` (ê given per clip) and score under `paper`.
+fn sweep_point(
+    p: &stablehand_nets::infer::Pipeline,
+    clips: &[(WorldClip, Vec<[f64; 4]>)],
+    sigma: &Sigma,
+    fps: f64,
+    progress: &indicatif::ProgressBar,
+) -> Result<stablehand_metrics::Summary> {
+    let mut scored = Vec::with_capacity(clips.len());
+    for (w, errors) in clips {
+        let q: Vec<[f64; 4]> = errors
+            .iter()
+            .zip(&w.detected)
+            .map(|(e, d)| predicted_quality(e, d, sigma))
+            .collect();
+        let pred: Vec<_> = p
+            .solve(w, &q, 0)?
+            .iter()
+            .map(|x| {
+                let (l, r) = split_hands(x);
+                [Some(l), Some(r)]
+            })
+            .collect();
+        scored.push(score(w, &pred, Protocol::Paper, fps));
+        progress.inc(1);
+    }
+    Ok(aggregate(Protocol::Paper, &scored, &[0, 1]))
+}
+
+/// The smallest bandwidth whose W-MPJPE is within `tolerance` (relative) of the lowest.
+fn select(sweep: &[SweepPoint], tolerance: f64) -> Option<&SweepPoint> {
+    let lowest = sweep
+        .iter()
+        .filter_map(|s| s.w_mpjpe_mm)
+        .min_by(f64::total_cmp)?;
+    sweep
+        .iter()
+        .filter(|s| {
+            s.w_mpjpe_mm
+                .is_some_and(|w| w <= lowest * (1.0 + tolerance))
+        })
+        .min_by(|a, b| a.wrist_scale.total_cmp(&b.wrist_scale))
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    if !(a.tolerance.is_finite() && a.tolerance >= 0.0) {
+        bail!("--tolerance: a fraction ≥ 0, e.g. 0.01");
+    }
+    if a.scales.is_empty() || a.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        bail!("--scales: positive multiples of σ̂_W, e.g. 1,2,4");
+    }
+    let mut ctx = NodeContext::from_env()?;
+    let mut input = ctx.input("world")?;
+    let dir = resolve(&a.weights);
+    let trained = load(&dir)?;
+    let p = stablehand_nets::infer::Pipeline {
+        temperature: 0.0,
+        ..super::quality::pipeline(&trained, a.steps)
+    };
+    let mut clips = Vec::new();
+    let mut skipped = super::Skipped::default();
+    while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
+        match world_clip_from_rows(&clip, &rows) {
+            Ok(w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => {
+                let (errors, _) = p.quality(&w)?;
+                clips.push((w, errors));
+            }
+            Ok(_) => skipped.report(ctx.id(), format!("clip '{clip}': no ground truth")),
+            Err(e) => skipped.report(ctx.id(), e),
+        }
+    }
+    drop(input);
+    if clips.is_empty() {
+        bail!("{}: no clips with ground truth to calibrate on", ctx.id());
+    }
+
+    let sigma_hat = trained.sigma_hat;
+    let progress = bar(a.scales.len() * clips.len(), "calibrate");
+    let mut sweep = Vec::new();
+    for &k in &a.scales {
+        let sigma = Sigma {
+            wrist_mm: k * sigma_hat.wrist_mm,
+            ..sigma_hat
+        };
+        progress.set_message(format!("σ_W = {:.1} mm", sigma.wrist_mm));
+        let s = sweep_point(&p, &clips, &sigma, a.fps, &progress)?;
+        sweep.push(SweepPoint {
+            wrist_scale: k,
+            sigma_wrist_mm: sigma.wrist_mm,
+            pa_mpjpe_mm: s.pa_mpjpe_mm,
+            w_mpjpe_mm: s.w_mpjpe_mm,
+            wa_mpjpe_mm: s.wa_mpjpe_mm,
+            accel_err_m_s2: s.accel_err_m_s2,
+        });
+    }
+    progress.finish_and_clear();
+
+    let Some(best) = select(&sweep, a.tolerance).cloned() else {
+        bail!(
+            "{}: no W-MPJPE on any clip (no valid ground truth)",
+            ctx.id()
+        );
+    };
+    let fmt = |v: Option<f64>| v.map_or("—".into(), |v| format!("{v:.1}"));
+    println!("| σ_W / σ̂_W | σ_W (mm) | PA | W | WA | AccEr |");
+    println!("|---:|---:|---:|---:|---:|---:|");
+    for s in &sweep {
+        println!(
+            "| {}{} | {:.1} | {} | {} | {} | {} |",
+            s.wrist_scale,
+            if s.wrist_scale == best.wrist_scale {
+                " ←"
+            } else {
+                ""
+            },
+            s.sigma_wrist_mm,
+            fmt(s.pa_mpjpe_mm),
+            fmt(s.w_mpjpe_mm),
+            fmt(s.wa_mpjpe_mm),
+            fmt(s.accel_err_m_s2),
+        );
+    }
+    let calibration = Calibration {
+        sigma: Sigma {
+            wrist_mm: best.sigma_wrist_mm,
+            ..sigma_hat
+        },
+        sigma_hat,
+        wrist_scale: best.wrist_scale,
+        selected_by: format!(
+            "w_mpjpe_mm (paper protocol): the smallest σ_W within {} % of the lowest",
+            100.0 * a.tolerance
+        ),
+        clips: clips.iter().map(|(w, _)| w.id.clone()).collect(),
+        sweep,
+    };
+    let path = dir.join(CALIBRATION);
+    stablehand_data::write_atomic(&path, &serde_json::to_vec_pretty(&calibration)?)?;
+    eprintln!(
+        "{}: σ_W = {:.1} mm ({}× σ̂_W) on {} clip(s) → {}",
+        ctx.id(),
+        calibration.sigma.wrist_mm,
+        best.wrist_scale,
+        calibration.clips.len(),
+        path.display()
+    );
+    Ok(skipped.exit(ctx.id()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(k: f64, w: Option<f64>) -> SweepPoint {
+        SweepPoint {
+            wrist_scale: k,
+            sigma_wrist_mm: 10.0 * k,
+            pa_mpjpe_mm: None,
+            w_mpjpe_mm: w,
+            wa_mpjpe_mm: None,
+            accel_err_m_s2: None,
+        }
+    }
+
+    #[test]
+    fn selection_takes_the_smallest_bandwidth_on_the_flat_part() {
+        let sweep = [
+            point(4.0, Some(68.3)),
+            point(1.0, Some(81.1)),
+            point(3.0, Some(68.8)),
+            point(6.0, Some(68.2)),
+            point(2.0, None),
+        ];
+        assert_eq!(select(&sweep, 0.0).map(|s| s.wrist_scale), Some(6.0));
+        // 68.2 · 1.01 = 68.88: 3, 4 and 6 qualify; 3 is the smallest.
+        assert_eq!(select(&sweep, 0.01).map(|s| s.wrist_scale), Some(3.0));
+        assert_eq!(select(&sweep, 1.0).map(|s| s.wrist_scale), Some(1.0));
+        assert!(select(&[point(1.0, None)], 0.01).is_none());
+    }
+}
