@@ -335,19 +335,23 @@ fn the_train_graph_writes_weights_the_infer_graph_runs() {
         serde_json::from_str(&std::fs::read_to_string(w.join("dit/train_state.json")).unwrap())
             .unwrap();
     assert_eq!(state["step"], 4);
+    // The default graph on two clips with these weights, into `out`.
+    let run_demo = |out: &Path| {
+        let run = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+            .args(["demo", "--clips", "2", "--steps", "2", "--out"])
+            .arg(out)
+            .arg("--weights")
+            .arg(&w)
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    };
     let demo = d.join("demo");
-    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-        .args(["demo", "--clips", "2", "--steps", "2", "--out"])
-        .arg(&demo)
-        .arg("--weights")
-        .arg(&w)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_demo(&demo);
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(demo.join("metrics.json")).unwrap()).unwrap();
     assert!(
@@ -405,18 +409,7 @@ fn the_train_graph_writes_weights_the_infer_graph_runs() {
     assert_eq!(cal["sigma"]["fingers_mm"], state["sigma"]["fingers_mm"]);
 
     let calibrated = d.join("demo-calibrated");
-    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-        .args(["demo", "--clips", "2", "--steps", "2", "--out"])
-        .arg(&calibrated)
-        .arg("--weights")
-        .arg(&w)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_demo(&calibrated);
     let rows = |dir: &Path| -> Vec<_> {
         let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("dataset/stablehand"))
             .unwrap()

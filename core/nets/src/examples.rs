@@ -331,54 +331,48 @@ pub fn feature_inputs(
     device: &Device,
 ) -> Result<(Option<Tensor>, Option<Tensor>)> {
     let t = clips[0].frames();
-    let width = |c: &WorldClip, what: &str, got: usize, want: usize| -> Result<()> {
-        if got != want {
-            candle_core::bail!(
-                "clip '{}': {what} features are {got} wide, the denoiser takes {want}",
-                c.id
-            );
-        }
-        Ok(())
-    };
-    let scene = if cfg.scene_dim == 0 {
-        None
-    } else {
-        let mut rows = Vec::with_capacity(clips.len());
-        for c in clips {
-            rows.push(match &c.features.scene {
-                Some(v) => {
-                    for f in v {
-                        width(c, "scene", f.len(), cfg.scene_dim)?;
+    // [B, T, k·w] from each clip's per-frame vectors (k per frame), zeros where a clip has none.
+    let per_clip =
+        |what: &str, w: usize, k: usize, get: &dyn Fn(&WorldClip) -> Option<Vec<&[f32]>>| {
+            let mut rows = Vec::with_capacity(clips.len());
+            for c in clips {
+                rows.push(match get(c) {
+                    Some(v) => {
+                        if let Some(f) = v.iter().find(|f| f.len() != w) {
+                            candle_core::bail!(
+                                "clip '{}': {what} features are {} wide, the denoiser takes {w}",
+                                c.id,
+                                f.len()
+                            );
+                        }
+                        v.concat()
                     }
-                    v.concat()
-                }
-                None => vec![0.0; t * cfg.scene_dim],
-            });
-        }
-        Some(stack(rows, t, cfg.scene_dim, device)?)
-    };
-    let visual = if cfg.visual_dim == 0 {
-        None
-    } else {
-        let mut rows = Vec::with_capacity(clips.len());
-        for c in clips {
-            rows.push(match &c.features.visual {
-                Some(v) => {
-                    for f in v.iter().flatten() {
-                        width(c, "visual", f.len(), cfg.visual_dim)?;
-                    }
-                    v.iter().flatten().flatten().copied().collect()
-                }
-                None => vec![0.0; t * 2 * cfg.visual_dim],
-            });
-        }
-        Some(stack(rows, t, 2 * cfg.visual_dim, device)?.reshape((
-            clips.len(),
-            t,
-            2,
-            cfg.visual_dim,
-        ))?)
-    };
+                    None => vec![0.0; t * k * w],
+                });
+            }
+            stack(rows, t, k * w, device)
+        };
+    let scene = (cfg.scene_dim > 0)
+        .then(|| {
+            per_clip("scene", cfg.scene_dim, 1, &|c| {
+                c.features
+                    .scene
+                    .as_ref()
+                    .map(|v| v.iter().map(Vec::as_slice).collect())
+            })
+        })
+        .transpose()?;
+    let visual = (cfg.visual_dim > 0)
+        .then(|| {
+            per_clip("visual", cfg.visual_dim, 2, &|c| {
+                c.features
+                    .visual
+                    .as_ref()
+                    .map(|v| v.iter().flatten().map(Vec::as_slice).collect())
+            })?
+            .reshape((clips.len(), t, 2, cfg.visual_dim))
+        })
+        .transpose()?;
     Ok((scene, visual))
 }
 
