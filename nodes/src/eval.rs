@@ -12,6 +12,17 @@ use std::fmt::Write as _;
 /// A method's per-frame world-space prediction for both hands, `None` where it has nothing.
 pub type Prediction = Vec<[Option<HandState>; 2]>;
 
+/// A sampler's per-frame states (108 each) as a prediction for both hands on every frame.
+pub fn from_states(states: &[[f64; 108]]) -> Prediction {
+    states
+        .iter()
+        .map(|x| {
+            let (l, r) = stablehand_geometry::state::split_hands(x);
+            [Some(l), Some(r)]
+        })
+        .collect()
+}
+
 /// Observations lifted to the world with the estimated camera, no prior; gaps held or
 /// interpolated (paper Table 1's SLAM-projection baseline).
 pub fn slam_projection(clip: &WorldClip, fill: GapFill) -> Prediction {

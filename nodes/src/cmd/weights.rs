@@ -46,10 +46,7 @@ pub fn load(dir: &Path) -> Result<Trained> {
     load_weights(&dir.join("qn"), &vq)?;
     load_weights(&dir.join("dit"), &vd)?;
     let sigma_hat = ds.sigma.context("dit/train_state.json: no sigma")?;
-    let sigma = match read_calibration(dir)? {
-        Some(c) => c.sigma,
-        None => sigma_hat,
-    };
+    let sigma = deployed_sigma(dir, sigma_hat)?;
     Ok(Trained {
         qn,
         dit,
@@ -69,8 +66,9 @@ pub fn load(dir: &Path) -> Result<Trained> {
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Calibration {
     pub sigma: Sigma,
-    /// σ̂ of the weights, and `sigma.wrist_mm / sigma_hat.wrist_mm`.
+    /// The σ̂ of the weights it was made for.
     pub sigma_hat: Sigma,
+    /// `sigma.wrist_mm / sigma_hat.wrist_mm`.
     pub wrist_scale: f64,
     pub selected_by: String,
     /// The calibration clips' ids.
@@ -111,6 +109,23 @@ pub fn read_calibration(dir: &Path) -> Result<Option<Calibration>> {
     Ok(Some(c))
 }
 
+/// The bandwidth to deploy the weights at `dir` (σ̂ = `sigma_hat`) with: their calibration's, or
+/// σ̂ when there is none. A calibration made for other weights (another σ̂: retrained since) is
+/// refused rather than applied.
+fn deployed_sigma(dir: &Path, sigma_hat: Sigma) -> Result<Sigma> {
+    match read_calibration(dir)? {
+        None => Ok(sigma_hat),
+        Some(c) if c.sigma_hat == sigma_hat => Ok(c.sigma),
+        Some(c) => anyhow::bail!(
+            "{}: made for weights with σ̂ {:?}, these have {:?} (retrained since?); rerun \
+             graph/calibrate.yaml or delete it",
+            dir.join(CALIBRATION).display(),
+            c.sigma_hat,
+            sigma_hat
+        ),
+    }
+}
+
 /// Where the embedded default weights live, relative to a checkout.
 pub const DEFAULT: &str = "data/weights/small";
 
@@ -138,5 +153,47 @@ pub fn load_if_present(dir: &Path, node: &str) -> Result<Option<Trained>> {
             dir.display()
         );
         Ok(None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_calibration_applies_only_to_the_weights_it_was_made_for() {
+        let dir = std::env::temp_dir().join(format!("sh-calibration-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let hat = Sigma {
+            wrist_mm: 40.0,
+            fingers_mm: 2.0,
+        };
+        assert_eq!(deployed_sigma(&dir, hat).unwrap(), hat, "none: σ̂");
+        let cal = Calibration {
+            sigma: Sigma {
+                wrist_mm: 120.0,
+                ..hat
+            },
+            sigma_hat: hat,
+            wrist_scale: 3.0,
+            selected_by: "test".into(),
+            clips: vec![],
+            sweep: vec![],
+        };
+        std::fs::write(dir.join(CALIBRATION), serde_json::to_vec(&cal).unwrap()).unwrap();
+        assert_eq!(deployed_sigma(&dir, hat).unwrap(), cal.sigma);
+        let other = Sigma {
+            wrist_mm: 41.0,
+            ..hat
+        };
+        let err = deployed_sigma(&dir, other).unwrap_err().to_string();
+        assert!(
+            err.contains(CALIBRATION) && err.contains("retrained"),
+            "{err}"
+        );
+        std::fs::write(dir.join(CALIBRATION), b"{\"sigma\": 1}").unwrap();
+        let err = deployed_sigma(&dir, hat).unwrap_err().to_string();
+        assert!(err.contains("not a calibration"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 }

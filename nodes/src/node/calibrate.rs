@@ -5,14 +5,14 @@
 //! deploy_sigma) and scales its wrist bandwidth by each of `--scales` (the fingers keep σ̂_F);
 //! every clip is solved at each bandwidth and scored under the `paper` protocol. The best goes to
 //! `calibration.json` beside the weights, written atomically; the quality and sampler nodes use
-//! it in place of σ̂ from then on. Calibrate on clips that are not the evaluation set.
+//! it in place of σ̂ from then on. Calibrate on clips that are not the evaluation set. The solve
+//! is the sampler's default (start noise temperature 0).
 
 use super::convert::world_clip_from_rows;
 use crate::cmd::weights::{CALIBRATION, Calibration, SweepPoint, load, resolve};
-use crate::eval::score;
+use crate::eval::{from_states, score};
 use crate::progress::bar;
 use anyhow::{Result, bail};
-use stablehand_geometry::state::split_hands;
 use stablehand_graph::node::NodeContext;
 use stablehand_metrics::{Protocol, aggregate};
 use stablehand_nets::examples::WorldClip;
@@ -56,14 +56,7 @@ fn sweep_point(
             .zip(&w.detected)
             .map(|(e, d)| predicted_quality(e, d, sigma))
             .collect();
-        let pred: Vec<_> = p
-            .solve(w, &q, 0)?
-            .iter()
-            .map(|x| {
-                let (l, r) = split_hands(x);
-                [Some(l), Some(r)]
-            })
-            .collect();
+        let pred = from_states(&p.solve(w, &q, 0)?);
         scored.push(score(w, &pred, Protocol::Paper, fps));
         progress.inc(1);
     }

@@ -117,39 +117,37 @@ fn features<'a>(
     rows: impl Iterator<Item = ([Option<&'a Vec<f32>>; 2], Option<&'a Vec<f32>>)>,
 ) -> Result<Features, String> {
     let (visual, scene): (Vec<_>, Vec<_>) = rows.unzip();
-    let all = |v: Vec<Option<&Vec<f32>>>, what: &str| -> Result<Option<Vec<Vec<f32>>>, String> {
-        if v.iter().all(Option::is_none) {
-            return Ok(None);
-        }
-        let w = v.iter().flatten().next().map_or(0, |x| x.len());
+    // Every frame at width `w`, zeros where one is missing.
+    let fill = |v: Vec<Option<&Vec<f32>>>, w: usize, what: &str| -> Result<Vec<Vec<f32>>, String> {
         v.into_iter()
             .enumerate()
             .map(|(t, x)| match x {
                 Some(x) if x.len() == w => Ok(x.clone()),
                 Some(x) => Err(format!(
-                    "clip '{clip}': {what} at frame {t} is {} wide, frame 0's {w}",
+                    "clip '{clip}': {what} at frame {t} is {} wide, the clip's first is {w}",
                     x.len()
                 )),
                 None => Ok(vec![0.0; w]),
             })
-            .collect::<Result<_, _>>()
-            .map(Some)
+            .collect()
     };
-    let scene = all(scene, "scene_token")?;
-    let left = all(visual.iter().map(|v| v[0]).collect(), "left_visual")?;
-    let right = all(visual.iter().map(|v| v[1]).collect(), "right_visual")?;
-    let zeros =
-        |other: &[Vec<f32>]| vec![vec![0.0; other.first().map_or(0, Vec::len)]; other.len()];
-    let visual = match (left, right) {
-        (None, None) => None,
-        (Some(l), None) => {
-            let z = zeros(&l);
-            Some((l, z))
-        }
-        (None, Some(r)) => Some((zeros(&r), r)),
-        (Some(l), Some(r)) => Some((l, r)),
-    }
-    .map(|(l, r)| l.into_iter().zip(r).map(|(a, b)| [a, b]).collect());
+    let width = |v: &[Option<&Vec<f32>>]| v.iter().flatten().next().map(|x| x.len());
+    let scene = match width(&scene) {
+        Some(w) => Some(fill(scene, w, "scene_token")?),
+        None => None,
+    };
+    let hand = |h: usize| visual.iter().map(|v| v[h]).collect::<Vec<_>>();
+    let (left, right) = (hand(0), hand(1));
+    let visual = match width(&left).or(width(&right)) {
+        Some(w) => Some(
+            fill(left, w, "left_visual")?
+                .into_iter()
+                .zip(fill(right, w, "right_visual")?)
+                .map(|(a, b)| [a, b])
+                .collect(),
+        ),
+        None => None,
+    };
     Ok(Features { scene, visual })
 }
 

@@ -16,7 +16,6 @@ use super::quality::pipeline;
 use crate::cmd::weights::load_if_present;
 use anyhow::{Result, bail};
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
-use stablehand_geometry::state::split_hands;
 use stablehand_graph::node::NodeContext;
 use stablehand_nets::examples::WorldClip;
 use stablehand_nets::infer::Pipeline;
@@ -158,13 +157,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             ..pipeline(t, a.steps)
         };
         let states = p.solve(&w, &q, a.seed + index)?;
-        let pred: Vec<_> = states
-            .iter()
-            .map(|x| {
-                let (l, r) = split_hands(x);
-                [Some(l), Some(r)]
-            })
-            .collect();
+        let pred = crate::eval::from_states(&states);
         out.send_rows(&motion_rows(&clip, &a.method, &pred))?;
         out.end_clip(&clip)?;
     }
