@@ -54,6 +54,35 @@ pub enum LaunchError {
 #[derive(Debug, Default)]
 pub struct RunReport {
     pub restarts: Vec<(String, usize)>,
+    /// CPU time (user + system) of each node's processes over all its starts, from the kernel's
+    /// accounting at exit (`wait4`), in graph order.
+    pub cpu: Vec<NodeCpu>,
+}
+
+/// One node's CPU time, with its kind (`None` for an `exec` node).
+#[derive(Clone, Debug)]
+pub struct NodeCpu {
+    pub node: String,
+    pub kind: Option<String>,
+    pub cpu: Duration,
+}
+
+/// Reap `pid` if it has exited (without blocking), with the CPU time it and the children it
+/// waited for used. The `Child` handle is then stale and must not be waited on again.
+fn try_reap(pid: u32) -> Option<(ExitStatus, Duration)> {
+    use std::os::unix::process::ExitStatusExt;
+    let mut status = 0;
+    // SAFETY: rusage is plain old data, zero-initialised; wait4 writes it and `status`.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let r = unsafe { libc::wait4(pid as i32, &mut status, libc::WNOHANG, &mut usage) };
+    if r != pid as i32 {
+        return None;
+    }
+    let tv = |t: libc::timeval| Duration::new(t.tv_sec as u64, t.tv_usec as u32 * 1000);
+    Some((
+        ExitStatus::from_raw(status),
+        tv(usage.ru_utime) + tv(usage.ru_stime),
+    ))
 }
 
 /// A started node process and the threads forwarding its output (joined when it is reaped, so
@@ -81,6 +110,7 @@ struct Running<'a> {
     restarts: usize,
     done: bool,
     partial: bool,
+    cpu: Duration,
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -218,6 +248,7 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
                 restarts: 0,
                 done: false,
                 partial: false,
+                cpu: Duration::ZERO,
             }),
             Err(e) => {
                 stop_all(&mut running);
@@ -234,9 +265,10 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
             let Some(p) = r.child.as_mut() else {
                 continue;
             };
-            let Ok(Some(status)) = p.child.try_wait() else {
+            let Some((status, cpu)) = try_reap(p.child.id()) else {
                 continue;
             };
+            r.cpu += cpu;
             if let Some(p) = r.child.take() {
                 p.reap();
             }
@@ -288,6 +320,17 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
                 restarts: running
                     .iter()
                     .map(|r| (r.node.id.clone(), r.restarts))
+                    .collect(),
+                cpu: running
+                    .iter()
+                    .map(|r| NodeCpu {
+                        node: r.node.id.clone(),
+                        kind: match &r.node.program {
+                            Program::BuiltIn(k) => Some(k.clone()),
+                            Program::Exec(_) => None,
+                        },
+                        cpu: r.cpu,
+                    })
                     .collect(),
             });
         }

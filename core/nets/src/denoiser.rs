@@ -10,11 +10,12 @@
 //! [`Denoiser::prepare`] and reused for every ODE step.
 
 use crate::flow::{broadcast_quality, euler_solve, quality_aware_init};
+use crate::fused;
 use crate::layers::{
     Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Linear, Mlp, Rope, linear,
     modulate, timestep_embedding,
 };
-use candle_core::{D, DType, Module, Result, Tensor};
+use candle_core::{D, DType, Result, Tensor};
 use candle_nn::VarBuilder;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM, THETA};
 
@@ -113,6 +114,64 @@ pub struct Prepared {
     frames: usize,
 }
 
+/// The adaLN stages of a block. Each owns three consecutive chunks of width D of the modulation
+/// projection — shift, scale, gate — in this order, so the projection's 9·D outputs are
+/// [shift, scale, gate] × [self-attention, cross-attention, feed-forward]; the final layer has one
+/// stage of [shift, scale].
+#[derive(Clone, Copy, Debug)]
+enum Stage {
+    SelfAttention = 0,
+    CrossAttention = 1,
+    FeedForward = 2,
+}
+
+impl Stage {
+    fn shift(self) -> usize {
+        3 * self as usize
+    }
+    fn gate(self) -> usize {
+        3 * self as usize + 2
+    }
+}
+
+/// Chunk `i` (width `d`) of the last axis of `mods`.
+fn chunk(mods: &Tensor, i: usize, d: usize) -> Result<Tensor> {
+    mods.narrow(D::Minus1, i * d, d)
+}
+
+/// LayerNorm(x)·(1 + scale) + shift with shift = chunk `shift` of `mods`, scale the next chunk.
+fn norm_modulate(
+    norm: &LayerNormNoAffine,
+    x: &Tensor,
+    mods: &Tensor,
+    shift: usize,
+    train: bool,
+) -> Result<Tensor> {
+    if fused::applies(x, train) {
+        return fused::norm_modulate(x, mods, shift, norm.eps());
+    }
+    let d = x.dim(D::Minus1)?;
+    modulate(
+        &norm.forward(x, train)?,
+        &chunk(mods, shift, d)?,
+        &chunk(mods, shift + 1, d)?,
+    )
+}
+
+/// x + gate ⊙ y with gate = chunk `gate` of `mods` (adaLN-Zero residual).
+fn gated_residual(
+    x: &Tensor,
+    mods: &Tensor,
+    gate: usize,
+    y: &Tensor,
+    train: bool,
+) -> Result<Tensor> {
+    if fused::applies(x, train) {
+        return fused::gated_residual(x, mods, gate, y);
+    }
+    x + chunk(mods, gate, x.dim(D::Minus1)?)?.mul(y)?
+}
+
 /// One DiT block: adaLN-modulated RoPE self-attention, cross-attention, GeGLU.
 pub struct Block {
     norm: LayerNormNoAffine,
@@ -137,26 +196,30 @@ impl Block {
         })
     }
 
-    /// `rope` holds the frame positions of the 4T tokens: it rotates self-attention q and k and
-    /// the cross-attention queries (the conditioning keys carry their own frame positions).
+    /// `x` [B,4T,D]; `m_act` = SiLU(m) [B,4T,D], the activated modulation input (the same for
+    /// every block, so computed once per step); `rope` holds the frame positions of the 4T
+    /// tokens: it rotates self-attention q and k and the cross-attention queries (the
+    /// conditioning keys carry their own frame positions).
     pub fn forward(
         &self,
         x: &Tensor,
-        m: &Tensor,
+        m_act: &Tensor,
         kv: &KeyValue,
         rope: &Rope,
         train: bool,
     ) -> Result<Tensor> {
-        let mods = self
-            .modulation
-            .forward(&candle_nn::ops::silu(m)?)?
-            .chunk(9, D::Minus1)?;
-        let h = modulate(&self.norm.forward(x, train)?, &mods[0], &mods[1])?;
-        let x = (x + mods[2].mul(&self.attn.forward(&h, &h, Some(rope), Some(rope), train)?)?)?;
-        let h = modulate(&self.norm.forward(&x, train)?, &mods[3], &mods[4])?;
-        let x = (&x + mods[5].mul(&self.cross.attend(&h, kv, Some(rope), train)?)?)?;
-        let h = modulate(&self.norm.forward(&x, train)?, &mods[6], &mods[7])?;
-        &x + mods[8].mul(&self.ff.forward(&h)?)?
+        let mods = self.modulation.forward_t(m_act, train)?; // [B,4T,9D]
+        let stage = |x: &Tensor, s: Stage, f: &dyn Fn(&Tensor) -> Result<Tensor>| {
+            let h = norm_modulate(&self.norm, x, &mods, s.shift(), train)?;
+            gated_residual(x, &mods, s.gate(), &f(&h)?, train)
+        };
+        let x = stage(x, Stage::SelfAttention, &|h| {
+            self.attn.forward(h, h, Some(rope), Some(rope), train)
+        })?;
+        let x = stage(&x, Stage::CrossAttention, &|h| {
+            self.cross.attend(h, kv, Some(rope), train)
+        })?;
+        stage(&x, Stage::FeedForward, &|h| self.ff.forward_t(h, train))
     }
 }
 
@@ -261,7 +324,7 @@ impl Denoiser {
     /// Conditioning tokens per frame: camera, observed left hand, observed right hand, and the
     /// scene token when configured, each plus a learned type embedding → [B, k·T, D] with the
     /// frame index as RoPE position.
-    fn condition_tokens(&self, c: &Conditioning) -> Result<(Tensor, Rope)> {
+    fn condition_tokens(&self, c: &Conditioning, train: bool) -> Result<(Tensor, Rope)> {
         let (b, t, _) = c.camera.dims3()?;
         let hand = |h: usize| -> Result<Tensor> {
             let y = c.obs.narrow(2, h * HAND_DIM, HAND_DIM)?;
@@ -269,11 +332,15 @@ impl Denoiser {
                 Some(v) => Tensor::cat(&[&y, &v.narrow(2, h, 1)?.squeeze(2)?], 2)?,
                 None => y,
             };
-            self.obs_enc.forward(&z)
+            self.obs_enc.forward_t(&z, train)
         };
-        let mut parts = vec![self.camera_enc.forward(&c.camera)?, hand(0)?, hand(1)?];
+        let mut parts = vec![
+            self.camera_enc.forward_t(&c.camera, train)?,
+            hand(0)?,
+            hand(1)?,
+        ];
         if let (Some(enc), Some(s)) = (&self.scene_enc, &c.scene) {
-            parts.push(enc.forward(s)?);
+            parts.push(enc.forward_t(s, train)?);
         }
         let k = parts.len();
         let parts: Vec<Tensor> = parts
@@ -303,8 +370,11 @@ impl Denoiser {
             candle_core::bail!("quality must be [B, T, 4], got {:?}", quality.shape());
         }
         let quality = &quality.to_dtype(self.compute_dtype)?;
-        let quality_embedding = self.quality_mlp.forward(&quality.reshape((b, 4 * t, 1))?)?;
-        let (tokens, cross_rope) = self.condition_tokens(&cond.to_dtype(self.compute_dtype)?)?;
+        let quality_embedding = self
+            .quality_mlp
+            .forward_t(&quality.reshape((b, 4 * t, 1))?, train)?;
+        let (tokens, cross_rope) =
+            self.condition_tokens(&cond.to_dtype(self.compute_dtype)?, train)?;
         let cross_kv = self
             .blocks
             .iter()
@@ -347,10 +417,13 @@ impl Denoiser {
         }
         let d = self.cfg.hidden;
         let x = &x.to_dtype(self.compute_dtype)?;
-        let wrist = |h: usize| self.wrist_in.forward(&x.narrow(2, h * HAND_DIM, WRIST)?);
+        let wrist = |h: usize| {
+            self.wrist_in
+                .forward_t(&x.narrow(2, h * HAND_DIM, WRIST)?, train)
+        };
         let fingers = |h: usize| {
             self.fingers_in
-                .forward(&x.narrow(2, h * HAND_DIM + WRIST, FINGERS)?)
+                .forward_t(&x.narrow(2, h * HAND_DIM + WRIST, FINGERS)?, train)
         };
         let tokens = Tensor::stack(&[wrist(0)?, fingers(0)?, wrist(1)?, fingers(1)?], 2)?; // [B,T,4,D]
         let tokens = tokens
@@ -359,28 +432,26 @@ impl Denoiser {
 
         let m = self
             .time_mlp
-            .forward(
+            .forward_t(
                 &timestep_embedding(tau, self.cfg.time_embed_dim)?.to_dtype(self.compute_dtype)?,
+                train,
             )?
             .unsqueeze(1)?
-            .broadcast_add(&p.quality_embedding)?;
+            .broadcast_add(&p.quality_embedding)?; // [B,4T,D]
+        let m_act = candle_nn::ops::silu(&m)?;
         let mut h = tokens;
         for (blk, kv) in self.blocks.iter().zip(&p.cross_kv) {
-            h = blk.forward(&h, &m, kv, &p.self_rope, train)?;
+            h = blk.forward(&h, &m_act, kv, &p.self_rope, train)?;
         }
-        let mods = self
-            .final_modulation
-            .forward(&candle_nn::ops::silu(&m)?)?
-            .chunk(2, D::Minus1)?;
-        let h = modulate(&self.final_norm.forward(&h, train)?, &mods[0], &mods[1])?
-            .reshape((b, t, 4, d))?;
+        let mods = self.final_modulation.forward_t(&m_act, train)?; // [B,4T,2D]: shift, scale
+        let h = norm_modulate(&self.final_norm, &h, &mods, 0, train)?.reshape((b, t, 4, d))?;
         let token = |k: usize| h.narrow(2, k, 1)?.squeeze(2);
         let v = Tensor::cat(
             &[
-                self.wrist_out.forward(&token(0)?)?,
-                self.fingers_out.forward(&token(1)?)?,
-                self.wrist_out.forward(&token(2)?)?,
-                self.fingers_out.forward(&token(3)?)?,
+                self.wrist_out.forward_t(&token(0)?, train)?,
+                self.fingers_out.forward_t(&token(1)?, train)?,
+                self.wrist_out.forward_t(&token(2)?, train)?,
+                self.fingers_out.forward_t(&token(3)?, train)?,
             ],
             2,
         )?;

@@ -1,10 +1,13 @@
 //! Shared building blocks. Every layer takes `train`: the training path uses only composed,
 //! differentiable ops; the inference path uses candle's fused kernels, which have **no
 //! backward** (`softmax_last_dim`, `ops::layer_norm`, `rotary_emb::rope` — see
-//! `shared/specs/candle.md` §1). A guard test checks that both paths agree to 1e-5.
+//! `shared/specs/candle.md` §1) and, on CPU f32, the one-pass kernels of [`crate::fused`]. Guard
+//! tests check that both paths agree to 1e-5.
 
+use crate::fused::{self, RopeTable};
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
+use std::sync::Arc;
 
 /// How a Linear's weight starts.
 #[derive(Clone, Copy, Debug)]
@@ -25,6 +28,17 @@ pub struct Linear {
     inner: candle_nn::Linear,
 }
 
+impl Linear {
+    /// x·Wᵀ + b; at inference on CPU f32 one gemm into the bias ([`fused::linear`]).
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if fused::applies(x, train) && self.inner.weight().dtype() == DType::F32 {
+            return fused::linear(x, self.inner.weight(), self.inner.bias());
+        }
+        self.forward(x)
+    }
+}
+
+/// The composed, differentiable path (training, CUDA, bf16).
 impl Module for Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if self.inner.weight().dtype() == x.dtype() {
@@ -91,6 +105,10 @@ impl LayerNormNoAffine {
         })
     }
 
+    pub fn eps(&self) -> f64 {
+        self.eps
+    }
+
     /// Normalises in f32 whatever the compute dtype (norms stay in full precision).
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let dtype = x.dtype();
@@ -125,7 +143,11 @@ impl LayerNorm {
         })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if fused::applies(x, train) {
+            let x = x.contiguous()?;
+            return candle_nn::ops::layer_norm(&x, &self.weight, &self.bias, self.norm.eps as f32);
+        }
         self.norm
             .forward(x, true)?
             .broadcast_mul(&self.weight)?
@@ -150,11 +172,13 @@ pub fn timestep_embedding(tau: &Tensor, dim: usize) -> Result<Tensor> {
     Tensor::cat(&[args.cos()?, args.sin()?], 1)
 }
 
-/// Precomputed rotary tables (half-split "rotate-half" convention) for a list of positions.
+/// Precomputed rotary tables (half-split "rotate-half" convention) for a list of positions, as
+/// tensors for the composed path and as rows for the fused kernels.
 #[derive(Clone, Debug)]
 pub struct Rope {
     cos: Tensor,
     sin: Tensor,
+    table: Arc<RopeTable>,
 }
 
 impl Rope {
@@ -167,11 +191,21 @@ impl Rope {
                 angles.push(p * base.powf(-2.0 * i as f64 / head_dim as f64) as f32);
             }
         }
-        let a = Tensor::from_vec(angles, (positions.len(), half), device)?;
+        let table = RopeTable {
+            cos: angles.iter().map(|a| a.cos()).collect(),
+            sin: angles.iter().map(|a| a.sin()).collect(),
+            half,
+        };
+        let n = positions.len();
         Ok(Self {
-            cos: a.cos()?,
-            sin: a.sin()?,
+            cos: Tensor::from_slice(&table.cos, (n, half), device)?,
+            sin: Tensor::from_slice(&table.sin, (n, half), device)?,
+            table: Arc::new(table),
         })
+    }
+
+    pub fn table(&self) -> &RopeTable {
+        &self.table
     }
 
     /// Rotate q or k, [B, H, N, head_dim].
@@ -197,11 +231,13 @@ pub struct Attention {
     heads: usize,
 }
 
-/// Keys and values of a context, computed once and reused (hoisted out of the ODE loop).
+/// Keys and values of a context, computed once and reused (hoisted out of the ODE loop): split
+/// into heads [B, H, M, d] for the composed path, or token-major [B, M, H·d] for the fused one.
 #[derive(Clone, Debug)]
 pub struct KeyValue {
     k: Tensor,
     v: Tensor,
+    token_major: bool,
 }
 
 impl Attention {
@@ -230,6 +266,18 @@ impl Attention {
     }
 
     pub fn key_value(&self, ctx: &Tensor, rope: Option<&Rope>, train: bool) -> Result<KeyValue> {
+        if fused::applies(ctx, train) {
+            let mut k = self.to_k.forward_t(ctx, false)?;
+            if let Some(r) = rope {
+                k = fused::rope_rows(&k, r.table(), self.heads)?;
+            }
+            let v = self.to_v.forward_t(ctx, false)?;
+            return Ok(KeyValue {
+                k,
+                v,
+                token_major: true,
+            });
+        }
         let mut k = self.split(&self.to_k.forward(ctx)?)?;
         if let Some(r) = rope {
             k = r.apply(&k, train)?;
@@ -237,6 +285,7 @@ impl Attention {
         Ok(KeyValue {
             k,
             v: self.split(&self.to_v.forward(ctx)?)?,
+            token_major: false,
         })
     }
 
@@ -248,6 +297,18 @@ impl Attention {
         rope: Option<&Rope>,
         train: bool,
     ) -> Result<Tensor> {
+        if kv.token_major && fused::applies(x, train) {
+            let mut q = self.to_q.forward_t(x, false)?;
+            if let Some(r) = rope {
+                q = fused::rope_rows(&q, r.table(), self.heads)?;
+            }
+            return self
+                .to_out
+                .forward_t(&fused::attention(&q, &kv.k, &kv.v, self.heads)?, false);
+        }
+        if kv.token_major {
+            candle_core::bail!("keys and values were prepared for the fused inference path");
+        }
         let (b, n, d) = x.dims3()?;
         let mut q = self.split(&self.to_q.forward(x)?)?;
         if let Some(r) = rope {
@@ -303,6 +364,22 @@ impl FeedForward {
     }
 }
 
+impl FeedForward {
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !fused::applies(x, train) {
+            return self.forward(x);
+        }
+        match self {
+            Self::GeGlu { proj, out } => {
+                out.forward_t(&fused::geglu(&proj.forward_t(x, false)?)?, false)
+            }
+            Self::Gelu { linear1, linear2 } => {
+                linear2.forward_t(&linear1.forward_t(x, false)?.gelu_erf()?, false)
+            }
+        }
+    }
+}
+
 impl Module for FeedForward {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         match self {
@@ -342,15 +419,21 @@ impl Mlp {
     }
 }
 
-impl Module for Mlp {
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let h = self.fc1.forward(x)?;
+impl Mlp {
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let h = self.fc1.forward_t(x, train)?;
         let h = if self.silu {
             candle_nn::ops::silu(&h)?
         } else {
             h.gelu_erf()?
         };
-        self.fc2.forward(&h)
+        self.fc2.forward_t(&h, train)
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_t(x, true)
     }
 }
 

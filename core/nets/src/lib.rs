@@ -9,6 +9,7 @@ pub mod denoiser;
 pub mod examples;
 pub mod flops;
 pub mod flow;
+pub mod fused;
 pub mod infer;
 pub mod layers;
 pub mod quality_net;

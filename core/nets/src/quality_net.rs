@@ -5,7 +5,7 @@
 //! hands (they run as two batch entries).
 
 use crate::layers::{Attention, FeedForward, InitKind, LayerNorm, Mlp, Rope};
-use candle_core::{Module, Result, Tensor};
+use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 
@@ -88,14 +88,15 @@ impl EncoderLayer {
         cam_rope: &Rope,
         train: bool,
     ) -> Result<Tensor> {
-        let h = self.norm1.forward(x)?;
+        let h = self.norm1.forward(x, train)?;
         let mut x = (x + self
             .self_attn
             .forward(&h, &h, Some(rope), Some(rope), train)?)?;
         if let Some((norm, attn)) = &self.cross {
-            x = (&x + attn.forward(&norm.forward(&x)?, cam, Some(rope), Some(cam_rope), train)?)?;
+            let h = norm.forward(&x, train)?;
+            x = (&x + attn.forward(&h, cam, Some(rope), Some(cam_rope), train)?)?;
         }
-        &x + self.ff.forward(&self.norm2.forward(&x)?)?
+        &x + self.ff.forward_t(&self.norm2.forward(&x, train)?, train)?
     }
 }
 
@@ -178,10 +179,10 @@ impl QualityNet {
             )
         };
         let x = Tensor::cat(&[per_hand(0)?, per_hand(1)?], 0)?;
-        let x = self.input_proj.forward(&x)?;
+        let x = self.input_proj.forward_t(&x, train)?;
         let cam = self
             .camera_proj
-            .forward(&Tensor::cat(&[input.camera, input.camera], 0)?)?;
+            .forward_t(&Tensor::cat(&[input.camera, input.camera], 0)?, train)?;
         let geo = self.geo_token.broadcast_as((2 * b, 1, d))?;
         let mut h = Tensor::cat(&[&geo, &x], 1)?;
         // [geo] sits at position 0, frames at 1..=T; camera tokens share their frame's position.
@@ -194,7 +195,7 @@ impl QualityNet {
         }
         // The [geo] token's clip-level summary is broadcast back onto every frame.
         let frames = h.narrow(1, 1, t)?.broadcast_add(&h.narrow(1, 0, 1)?)?;
-        let o = self.head.forward(&frames)?; // [2B, T, 2]
+        let o = self.head.forward_t(&frames, train)?; // [2B, T, 2]
         Tensor::cat(&[o.narrow(0, 0, b)?, o.narrow(0, b, b)?], 2)
     }
 }

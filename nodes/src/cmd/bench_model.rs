@@ -1,5 +1,7 @@
-//! `stablehand bench model`: network speed at paper size, as achieved GFLOP/s and as a ratio to
-//! a plain f32 matmul measured in the same run (the machine's practical peak for this work).
+//! `stablehand bench model`: network speed at paper size, as achieved GFLOP/s, as a ratio to a
+//! plain f32 1024³ matmul measured in the same run (the faster of candle's and, with `--torch`,
+//! PyTorch's: the machine's practical peak for this work), and with `--torch` beside the same
+//! architecture in PyTorch (`nodes/benches/torch_model.py`) on inputs of the same shapes.
 
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
@@ -15,8 +17,11 @@ use stablehand_nets::{
     Conditioning, Denoiser, DenoiserConfig, QualityInput, QualityNet, QualityNetConfig,
 };
 use stablehand_rng::Rng;
-use std::process::ExitCode;
+use std::process::{Command, ExitCode};
 use std::time::Instant;
+
+/// The PyTorch twin of the paper-size networks, run by `--torch`.
+const TORCH_MODEL: &str = include_str!("../../benches/torch_model.py");
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -35,12 +40,56 @@ pub struct Args {
     pub frames: usize,
     #[arg(long)]
     pub json: bool,
+    /// Also time the same architecture in PyTorch with this Python (one that can `import
+    /// torch`), on the same shapes and threads, and print the ratio.
+    #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
+    pub torch: Option<String>,
 }
 
 struct Row {
     name: String,
     seconds: f64,
     gflop: f64,
+    torch_seconds: Option<f64>,
+}
+
+/// Runs the PyTorch twin; its rows carry the names of ours. An import failure is reported with
+/// the interpreter named, and the bench goes on without the PyTorch column.
+fn torch_rows(python: &str, a: &Args) -> Result<Vec<(String, f64)>> {
+    let cfg = serde_json::json!({
+        "frames": a.frames,
+        "steps": a.steps,
+        "batches": a.batches,
+        "threads": rayon_threads(),
+    });
+    eprintln!("  PyTorch twin with {python}…");
+    let out = Command::new(python)
+        .args(["-c", TORCH_MODEL, &cfg.to_string()])
+        .output()
+        .map_err(|e| anyhow::anyhow!("--torch {python}: cannot start it: {e}"))?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "--torch {python}: the PyTorch twin failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
+    }
+    let recs: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout)?;
+    Ok(recs
+        .iter()
+        .filter_map(|r| Some((r["name"].as_str()?.to_string(), r["ms"].as_f64()? / 1e3)))
+        .collect())
+}
+
+/// The threads candle's CPU kernels use (rayon's global pool: `RAYON_NUM_THREADS` or the cores).
+fn rayon_threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
 /// Median seconds of `reps` runs after one warm-up run; `reps == 0` times a single cold run
@@ -98,9 +147,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let peak_s = time(5, || Ok(ma.matmul(&mb)?))?;
     let peak = 2.0 * (n as f64).powi(3) / peak_s / 1e9;
     rows.push(Row {
-        name: format!("f32 matmul {n}^3 (peak)"),
+        name: format!("f32 matmul {n}^3"),
         seconds: peak_s,
         gflop: 2.0 * (n as f64).powi(3) / 1e9,
+        torch_seconds: None,
     });
 
     let dcfg = DenoiserConfig::paper();
@@ -114,11 +164,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let pos: Vec<f32> = (0..tokens).map(|i| (i / 4) as f32).collect();
     let rope = Rope::new(&pos, dcfg.hidden / dcfg.heads, dcfg.rope_base, &dev)?;
     let kv = block.cross.key_value(&ctx, Some(&rope), false)?;
-    let s = time(3, || Ok(block.forward(&x, &m, &kv, &rope, false)?))?;
+    let m_act = candle_nn::ops::silu(&m)?;
+    let s = time(3, || Ok(block.forward(&x, &m_act, &kv, &rope, false)?))?;
     rows.push(Row {
         name: format!("DiT block (1, {tokens}, {})", dcfg.hidden),
         seconds: s,
         gflop: flops::denoiser_block(&dcfg, 1, tokens, tokens) / 1e9,
+        torch_seconds: None,
     });
 
     let vm = VarMap::new();
@@ -134,6 +186,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             name: format!("{}-step solve, batch {b}", a.steps),
             seconds: s,
             gflop: a.steps as f64 * flops::denoiser_forward(&dcfg, b, t) / 1e9,
+            torch_seconds: None,
         });
     }
 
@@ -157,6 +210,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         name: format!("quality network, T = {t}"),
         seconds: s,
         gflop: flops::quality_forward(&qcfg, 1, t) / 1e9,
+        torch_seconds: None,
     });
 
     // Training steps: forward + backward + AdamW; backward ≈ 2× forward in FLOPs.
@@ -176,6 +230,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         name: "QN train step, batch 16".into(),
         seconds: s,
         gflop: 3.0 * flops::quality_forward(&qcfg, 16, t) / 1e9,
+        torch_seconds: None,
     });
 
     let tb = a.train_batch;
@@ -194,33 +249,69 @@ pub fn run(a: Args) -> Result<ExitCode> {
         name: format!("DiT train step, batch {tb}"),
         seconds: s,
         gflop: 3.0 * flops::denoiser_forward(&dcfg, tb, t) / 1e9,
+        torch_seconds: None,
     });
 
+    let mut peak = peak;
+    if let Some(python) = &a.torch {
+        match torch_rows(python, &a) {
+            Ok(torch) => {
+                for r in rows.iter_mut() {
+                    r.torch_seconds = torch.iter().find(|(n, _)| *n == r.name).map(|(_, s)| *s);
+                }
+                if let Some(s) = rows[0].torch_seconds {
+                    peak = peak.max(rows[0].gflop / s);
+                }
+            }
+            Err(e) => eprintln!("  {e:#}"),
+        }
+    }
     table!(
         a.json,
-        "{:<30} {:>11} {:>9} {:>9} {:>8}",
+        "{:<30} {:>11} {:>9} {:>9} {:>8} {:>11} {:>9}",
         "what",
         "time (ms)",
         "GFLOP",
         "GFLOP/s",
-        "x peak"
+        "x peak",
+        "torch (ms)",
+        "x torch"
     );
     for r in &rows {
         let rate = r.gflop / r.seconds;
+        let (tms, speedup) = match r.torch_seconds {
+            Some(ts) => (format!("{:.1}", ts * 1e3), format!("{:.2}", ts / r.seconds)),
+            None => ("-".into(), "-".into()),
+        };
         table!(
             a.json,
-            "{:<30} {:>11.1} {:>9.2} {:>9.1} {:>8.2}",
+            "{:<30} {:>11.1} {:>9.2} {:>9.1} {:>8.2} {:>11} {:>9}",
             r.name,
             r.seconds * 1e3,
             r.gflop,
             rate,
-            rate / peak
+            rate / peak,
+            tms,
+            speedup
         );
     }
+    table!(
+        a.json,
+        "peak = the faster 1024^3 matmul ({peak:.1} GFLOP/s); x torch = PyTorch time / ours (> 1: we are faster); {} threads",
+        rayon_threads()
+    );
     if a.json {
         let recs: Vec<_> = rows
             .iter()
-            .map(|r| serde_json::json!({"name": r.name, "ms": r.seconds * 1e3, "gflop": r.gflop, "gflop_s": r.gflop / r.seconds, "ratio_to_matmul_peak": r.gflop / r.seconds / peak}))
+            .map(|r| {
+                let mut rec = serde_json::json!({"name": r.name, "ms": r.seconds * 1e3, "gflop": r.gflop, "gflop_s": r.gflop / r.seconds, "ratio_to_matmul_peak": r.gflop / r.seconds / peak});
+                if let Some(ts) = r.torch_seconds {
+                    rec["torch_ms"] = serde_json::json!(ts * 1e3);
+                    rec["torch_gflop_s"] = serde_json::json!(r.gflop / ts);
+                    rec["speedup_vs_torch"] = serde_json::json!(ts / r.seconds);
+                }
+                rec
+            })
             .collect();
         println!("{}", serde_json::to_string_pretty(&recs)?);
     }

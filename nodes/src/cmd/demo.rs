@@ -49,7 +49,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         graph.nodes.len(),
         a.out.display()
     );
-    launch::run(&graph, &format!("demo-{}", std::process::id()), None)?;
+    let report = launch::run(&graph, &format!("demo-{}", std::process::id()), None)?;
+    eprint!("{}", crate::cmd::run::cpu_summary(&report.cpu));
     println!(
         "\nwrote {0}/metrics.json, {0}/report.md, {0}/dataset/, {0}/run.mcap (synthetic data: not a benchmark result)",
         a.out.display()

@@ -44,5 +44,41 @@ pub fn run(a: Args) -> Result<ExitCode> {
         graph.name,
         graph.nodes.len()
     );
+    eprint!("{}", cpu_summary(&report.cpu));
     Ok(ExitCode::SUCCESS)
+}
+
+/// Node kinds whose CPU time is model compute (the networks and the solve); everything else
+/// built in — ingest, world frame, metrics, writers, recorder — is pipeline overhead, baselines
+/// (other methods) are shown apart, and `exec` nodes are the user's own.
+const MODEL_KINDS: &[&str] = &["quality", "sampler", "train", "calibrate"];
+
+/// The run summary's CPU lines: each node's CPU seconds and the pipeline overhead as a fraction
+/// of model compute (transport time inside the model nodes counts as model time, so this is a
+/// lower bound on the whole graph's cost of being a graph).
+pub fn cpu_summary(cpu: &[launch::NodeCpu]) -> String {
+    let secs = |pred: &dyn Fn(&launch::NodeCpu) -> bool| -> f64 {
+        cpu.iter()
+            .filter(|c| pred(c))
+            .map(|c| c.cpu.as_secs_f64())
+            .sum()
+    };
+    let is_model =
+        |c: &launch::NodeCpu| c.kind.as_deref().is_some_and(|k| MODEL_KINDS.contains(&k));
+    let is_method = |c: &launch::NodeCpu| c.kind.as_deref() == Some("baseline");
+    let model = secs(&is_model);
+    let overhead = secs(&|c| c.kind.is_some() && !is_model(c) && !is_method(c));
+    let mut out = String::from("[launcher] CPU time per node:");
+    for c in cpu {
+        out += &format!(" {} {:.2}s,", c.node, c.cpu.as_secs_f64());
+    }
+    out.pop();
+    out.push('\n');
+    if model > 0.0 {
+        out += &format!(
+            "[launcher] pipeline overhead (ingest, world, metrics, writers): {overhead:.2}s = {:.2}% of model compute ({model:.2}s)\n",
+            100.0 * overhead / model
+        );
+    }
+    out
 }

@@ -92,7 +92,7 @@ fn a_three_process_graph_carries_thousands_of_frames_in_order() {
     let _ = std::fs::remove_file(&out);
     let node = |id: &str, extra: &str| {
         format!(
-            "  - id: {id}\n    exec: {exe:?}\n    args: [a_three_process_graph_carries_thousands_of_frames_in_order, --exact, --nocapture]\n    env: {{ SDK_ROLE: {id}, SDK_OUT: {out:?} }}\n{extra}",
+            "  - id: {id}\n    exec: {exe:?}\n    args: [sdk::a_three_process_graph_carries_thousands_of_frames_in_order, --exact, --nocapture]\n    env: {{ SDK_ROLE: {id}, SDK_OUT: {out:?} }}\n{extra}",
             exe = exe.display().to_string(),
             out = out.display().to_string(),
         )

@@ -112,7 +112,7 @@ fn another_process_publishes() {
     let c = cfg("cross");
     let sub = ShmSubscriber::new(c.clone(), 0).unwrap();
     let mut child = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["another_process_publishes", "--exact", "--nocapture"])
+        .args(["shm::another_process_publishes", "--exact", "--nocapture"])
         .env("SH_SHM_CHILD_SERVICE", &c.service)
         .spawn()
         .unwrap();

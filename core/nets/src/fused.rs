@@ -1,0 +1,590 @@
+//! Fused CPU inference kernels: each is one pass over its data, multi-threaded over rows, on
+//! contiguous f32, with no materialised intermediates. They have **no backward**: the training
+//! path keeps candle's composed ops, and tests hold every kernel to its composed form (1e-5).
+//! [`applies`] says when a tensor may take them (CPU, f32, inference); elsewhere the callers fall
+//! back to the composed ops, so CUDA and bf16 keep working unchanged.
+//!
+//! What is fused (see `docs/performance.md` for the profile that chose them):
+//! - [`linear`]: x·Wᵀ + b as one gemm into a bias-filled output, W read in place (no transpose
+//!   copy, no separate serial bias pass).
+//! - [`norm_modulate`]: LayerNorm (no affine) then adaLN h·(1 + scale) + shift, reading shift and
+//!   scale straight out of the modulation projection (no chunk copies).
+//! - [`gated_residual`]: x + gate ⊙ y, the adaLN-Zero residual.
+//! - [`geglu`]: a · GELU(b) of the two halves of the projection.
+//! - [`rope_rows`]: rotary embedding of q or k in their token-major [B, N, H·d] layout.
+//! - [`attention`]: softmax(q kᵀ/√d) v per head and block of queries, reading q, k and v in the
+//!   token-major layout through strides and writing each head's output in place, so neither the
+//!   head split nor the merge back is ever copied.
+
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor, bail,
+};
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+/// Rows of queries one attention task handles: the scores of a block stay in cache.
+const QUERY_BLOCK: usize = 64;
+
+/// Whether `t` may take the fused kernels: CPU f32 at inference.
+pub fn applies(t: &Tensor, train: bool) -> bool {
+    !train && t.device().is_cpu() && t.dtype() == DType::F32
+}
+
+fn f32s<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        bail!("fused {what}: f32 input required")
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => bail!("fused {what}: contiguous input required"),
+    }
+}
+
+fn last_dim(l: &Layout) -> usize {
+    l.dims().last().copied().unwrap_or(1)
+}
+
+/// A raw output pointer shared by tasks that write disjoint parts of one buffer.
+#[derive(Clone, Copy)]
+struct Out(*mut f32);
+unsafe impl Send for Out {}
+unsafe impl Sync for Out {}
+
+fn threads(rows: usize) -> Parallelism {
+    let n = rayon::current_num_threads();
+    if n > 1 && rows >= 16 {
+        Parallelism::Rayon(n)
+    } else {
+        Parallelism::None
+    }
+}
+
+/// dst[m×n] (row stride `dst_rs`) = lhs[m×k] · rhs[k×n] (+ dst when `accumulate`), any strides.
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    dst_rs: usize,
+    accumulate: bool,
+    lhs: (*const f32, usize, usize),
+    rhs: (*const f32, usize, usize),
+    par: Parallelism,
+) {
+    // SAFETY: every caller passes pointers into buffers of at least the strided extents given,
+    // and `dst` does not alias `lhs` or `rhs`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            dst_rs as isize,
+            accumulate,
+            lhs.0,
+            lhs.2 as isize,
+            lhs.1 as isize,
+            rhs.0,
+            rhs.2 as isize,
+            rhs.1 as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
+
+struct LinearOp;
+
+impl CustomOp3 for LinearOp {
+    fn name(&self) -> &'static str {
+        "fused-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, w, b) = (
+            f32s(s1, l1, "linear")?,
+            f32s(s2, l2, "linear")?,
+            f32s(s3, l3, "linear")?,
+        );
+        let (out_dim, in_dim) = l2.shape().dims2()?;
+        if last_dim(l1) != in_dim || b.len() != out_dim {
+            bail!(
+                "fused linear: {:?} · {:?}ᵀ + {:?}",
+                l1.dims(),
+                l2.dims(),
+                l3.dims()
+            );
+        }
+        let rows = x.len() / in_dim;
+        let mut y: Vec<f32> = Vec::with_capacity(rows * out_dim);
+        for _ in 0..rows {
+            y.extend_from_slice(b);
+        }
+        // rhs = Wᵀ: element (k, n) is W[n, k], so row stride 1 and column stride `in_dim`.
+        matmul(
+            (rows, out_dim, in_dim),
+            y.as_mut_ptr(),
+            out_dim,
+            true,
+            (x.as_ptr(), in_dim, 1),
+            (w.as_ptr(), 1, in_dim),
+            threads(rows),
+        );
+        let mut dims = l1.dims().to_vec();
+        *dims.last_mut().expect("rank ≥ 1") = out_dim;
+        Ok((CpuStorage::F32(y), Shape::from(dims)))
+    }
+}
+
+/// x·Wᵀ + b for `x` [.., in], `weight` [out, in], `bias` [out] (zeros when `None`).
+pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    let zeros;
+    let bias = match bias {
+        Some(b) => b,
+        None => {
+            zeros = Tensor::zeros(weight.dim(0)?, DType::F32, weight.device())?;
+            &zeros
+        }
+    };
+    x.contiguous()?
+        .apply_op3_no_bwd(&weight.contiguous()?, bias, &LinearOp)
+}
+
+/// Shift and scale of adaLN stage `stage` are chunks `3·stage` and `3·stage + 1` of the
+/// modulation row; its gate is chunk `3·stage + 2` (see `denoiser::Stage`).
+struct NormModulateOp {
+    chunk: usize,
+    eps: f32,
+}
+
+impl CustomOp2 for NormModulateOp {
+    fn name(&self) -> &'static str {
+        "fused-norm-modulate"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, mods) = (
+            f32s(s1, l1, "norm-modulate")?,
+            f32s(s2, l2, "norm-modulate")?,
+        );
+        let d = last_dim(l1);
+        let width = last_dim(l2);
+        if x.len() / d != mods.len() / width || (self.chunk + 2) * d > width {
+            bail!(
+                "fused norm-modulate: x {:?}, modulation {:?}",
+                l1.dims(),
+                l2.dims()
+            );
+        }
+        let mut y = vec![0f32; x.len()];
+        y.par_chunks_mut(d)
+            .zip(x.par_chunks(d))
+            .zip(mods.par_chunks(width))
+            .for_each(|((y, x), m)| {
+                let shift = &m[self.chunk * d..(self.chunk + 1) * d];
+                let scale = &m[(self.chunk + 1) * d..(self.chunk + 2) * d];
+                let mean = x.iter().sum::<f32>() / d as f32;
+                let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+                let inv = 1.0 / (var + self.eps).sqrt();
+                for i in 0..d {
+                    y[i] = (x[i] - mean) * inv * (1.0 + scale[i]) + shift[i];
+                }
+            });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+}
+
+/// LayerNorm(x) · (1 + scale) + shift, with shift and scale chunks `chunk` and `chunk + 1` (of
+/// width D) of each row of `mods` [.., k·D].
+pub fn norm_modulate(x: &Tensor, mods: &Tensor, chunk: usize, eps: f64) -> Result<Tensor> {
+    x.contiguous()?.apply_op2_no_bwd(
+        &mods.contiguous()?,
+        &NormModulateOp {
+            chunk,
+            eps: eps as f32,
+        },
+    )
+}
+
+struct GatedResidualOp {
+    chunk: usize,
+}
+
+impl CustomOp3 for GatedResidualOp {
+    fn name(&self) -> &'static str {
+        "fused-gated-residual"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = f32s(s1, l1, "gated-residual")?;
+        let mods = f32s(s2, l2, "gated-residual")?;
+        let y = f32s(s3, l3, "gated-residual")?;
+        let (d, width) = (last_dim(l1), last_dim(l2));
+        if x.len() != y.len() || x.len() / d != mods.len() / width || (self.chunk + 1) * d > width {
+            bail!(
+                "fused gated-residual: x {:?}, modulation {:?}, y {:?}",
+                l1.dims(),
+                l2.dims(),
+                l3.dims()
+            );
+        }
+        let mut out = vec![0f32; x.len()];
+        out.par_chunks_mut(d)
+            .zip(x.par_chunks(d).zip(y.par_chunks(d)))
+            .zip(mods.par_chunks(width))
+            .for_each(|((o, (x, y)), m)| {
+                let g = &m[self.chunk * d..(self.chunk + 1) * d];
+                for i in 0..d {
+                    o[i] = x[i] + g[i] * y[i];
+                }
+            });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// x + gate ⊙ y with the gate chunk `chunk` (of width D) of each row of `mods` [.., k·D].
+pub fn gated_residual(x: &Tensor, mods: &Tensor, chunk: usize, y: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op3_no_bwd(
+        &mods.contiguous()?,
+        &y.contiguous()?,
+        &GatedResidualOp { chunk },
+    )
+}
+
+struct GegluOp;
+
+impl CustomOp1 for GegluOp {
+    fn name(&self) -> &'static str {
+        "fused-geglu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let h = f32s(s, l, "geglu")?;
+        let two = last_dim(l);
+        if !two.is_multiple_of(2) {
+            bail!("fused geglu: odd width {two}");
+        }
+        let inner = two / 2;
+        let mut out = vec![0f32; h.len() / 2];
+        out.par_chunks_mut(inner)
+            .zip(h.par_chunks(two))
+            .for_each(|(o, h)| {
+                let (a, b) = h.split_at(inner);
+                for i in 0..inner {
+                    let v = b[i];
+                    let gelu =
+                        (candle_core::cpu::erf::erf_f32(v * std::f32::consts::FRAC_1_SQRT_2) + 1.0)
+                            * 0.5
+                            * v;
+                    o[i] = a[i] * gelu;
+                }
+            });
+        let mut dims = l.dims().to_vec();
+        *dims.last_mut().expect("rank ≥ 1") = inner;
+        Ok((CpuStorage::F32(out), Shape::from(dims)))
+    }
+}
+
+/// a · GELU_erf(b) for `h` = [a | b] [.., 2I] → [.., I].
+pub fn geglu(h: &Tensor) -> Result<Tensor> {
+    h.contiguous()?.apply_op1_no_bwd(&GegluOp)
+}
+
+/// Rotary tables [N, d/2] (cos, sin) as plain rows, for the token-major kernels.
+#[derive(Clone, Debug)]
+pub struct RopeTable {
+    pub cos: Vec<f32>,
+    pub sin: Vec<f32>,
+    pub half: usize,
+}
+
+struct RopeRowsOp<'a> {
+    table: &'a RopeTable,
+    heads: usize,
+}
+
+impl CustomOp1 for RopeRowsOp<'_> {
+    fn name(&self) -> &'static str {
+        "fused-rope-rows"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32s(s, l, "rope")?;
+        let (_, n, d) = l.shape().dims3()?;
+        let half = self.table.half;
+        if d != self.heads * 2 * half || self.table.cos.len() != n * half {
+            bail!(
+                "fused rope: x {:?}, {} heads, table for {} tokens × {half}",
+                l.dims(),
+                self.heads,
+                self.table.cos.len() / half.max(1)
+            );
+        }
+        let mut out = vec![0f32; x.len()];
+        out.par_chunks_mut(d)
+            .zip(x.par_chunks(d))
+            .enumerate()
+            .for_each(|(row, (o, x))| {
+                let t = row % n;
+                let (cos, sin) = (
+                    &self.table.cos[t * half..(t + 1) * half],
+                    &self.table.sin[t * half..(t + 1) * half],
+                );
+                for h in 0..self.heads {
+                    let base = h * 2 * half;
+                    for j in 0..half {
+                        let (a, b) = (x[base + j], x[base + half + j]);
+                        o[base + j] = a * cos[j] - b * sin[j];
+                        o[base + half + j] = a * sin[j] + b * cos[j];
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+}
+
+/// Rotary embedding (rotate-half convention) of every head of `x` [B, N, H·d] at the table's
+/// N positions.
+pub fn rope_rows(x: &Tensor, table: &RopeTable, heads: usize) -> Result<Tensor> {
+    x.contiguous()?
+        .apply_op1_no_bwd(&RopeRowsOp { table, heads })
+}
+
+struct AttentionOp {
+    heads: usize,
+}
+
+impl CustomOp3 for AttentionOp {
+    fn name(&self) -> &'static str {
+        "fused-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (q, k, v) = (
+            f32s(s1, l1, "attention")?,
+            f32s(s2, l2, "attention")?,
+            f32s(s3, l3, "attention")?,
+        );
+        let (b, n, d) = l1.shape().dims3()?;
+        let (bk, m, dk) = l2.shape().dims3()?;
+        if bk != b || dk != d || l3.dims() != l2.dims() || !d.is_multiple_of(self.heads) {
+            bail!(
+                "fused attention: q {:?}, k {:?}, v {:?}, {} heads",
+                l1.dims(),
+                l2.dims(),
+                l3.dims(),
+                self.heads
+            );
+        }
+        let dh = d / self.heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+        let mut out = vec![0f32; b * n * d];
+        let dst = Out(out.as_mut_ptr());
+        let blocks = n.div_ceil(QUERY_BLOCK);
+        (0..b * self.heads * blocks).into_par_iter().for_each_init(
+            || vec![0f32; QUERY_BLOCK * m],
+            |scores, task| {
+                let (bh, blk) = (task / blocks, task % blocks);
+                let (bi, h) = (bh / self.heads, bh % self.heads);
+                let r0 = blk * QUERY_BLOCK;
+                let rows = QUERY_BLOCK.min(n - r0);
+                let q0 = &q[(bi * n + r0) * d + h * dh..];
+                let k0 = &k[bi * m * d + h * dh..];
+                let v0 = &v[bi * m * d + h * dh..];
+                // scores[rows×m] = q_h · k_hᵀ: k_hᵀ(kk, j) = k[j, kk], row stride 1, column d.
+                matmul(
+                    (rows, m, dh),
+                    scores.as_mut_ptr(),
+                    m,
+                    false,
+                    (q0.as_ptr(), d, 1),
+                    (k0.as_ptr(), 1, d),
+                    Parallelism::None,
+                );
+                for row in scores[..rows * m].chunks_mut(m) {
+                    let max = row.iter().fold(f32::NEG_INFINITY, |a, &s| a.max(s));
+                    let mut sum = 0.0;
+                    for s in row.iter_mut() {
+                        *s = ((*s - max) * scale).exp();
+                        sum += *s;
+                    }
+                    let inv = 1.0 / sum;
+                    row.iter_mut().for_each(|s| *s *= inv);
+                }
+                // out[b, r0.., h·dh..] = p · v_h, written in place with the token row stride.
+                let o = dst;
+                matmul(
+                    (rows, dh, m),
+                    // SAFETY: tasks write disjoint (rows, head) blocks of `out`.
+                    unsafe { o.0.add((bi * n + r0) * d + h * dh) },
+                    d,
+                    false,
+                    (scores.as_ptr(), m, 1),
+                    (v0.as_ptr(), d, 1),
+                    Parallelism::None,
+                );
+            },
+        );
+        Ok((CpuStorage::F32(out), Shape::from((b, n, d))))
+    }
+}
+
+/// softmax(q kᵀ/√d_h) v per head for `q` [B, N, H·d_h], `k`, `v` [B, M, H·d_h] (token-major,
+/// RoPE already applied) → [B, N, H·d_h], heads side by side as the output projection takes them.
+pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, heads: usize) -> Result<Tensor> {
+    q.contiguous()?
+        .apply_op3_no_bwd(&k.contiguous()?, &v.contiguous()?, &AttentionOp { heads })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{D, Device};
+
+    fn randn(shape: &[usize], seed: u64) -> Tensor {
+        let mut rng = stablehand_rng::Rng::new(seed);
+        let n = shape.iter().product();
+        let v: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        crate::train::max_abs(&(a - b).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn linear_is_matmul_plus_bias() {
+        let (x, w, b) = (randn(&[2, 37, 24], 1), randn(&[40, 24], 2), randn(&[40], 3));
+        let composed = x
+            .broadcast_matmul(&w.t().unwrap())
+            .unwrap()
+            .broadcast_add(&b)
+            .unwrap();
+        assert!(max_diff(&linear(&x, &w, Some(&b)).unwrap(), &composed) < 1e-5);
+        let no_bias = x.broadcast_matmul(&w.t().unwrap()).unwrap();
+        assert!(max_diff(&linear(&x, &w, None).unwrap(), &no_bias) < 1e-5);
+    }
+
+    #[test]
+    fn norm_modulate_and_gated_residual_are_the_adaln_formulas() {
+        let d = 16;
+        let (x, y, mods) = (
+            randn(&[2, 9, d], 4),
+            randn(&[2, 9, d], 5),
+            randn(&[2, 9, 9 * d], 6),
+        );
+        let chunks = mods.chunk(9, D::Minus1).unwrap();
+        for stage in 0..3 {
+            let (shift, scale, gate) = (
+                &chunks[3 * stage],
+                &chunks[3 * stage + 1],
+                &chunks[3 * stage + 2],
+            );
+            let mean = x.mean_keepdim(D::Minus1).unwrap();
+            let xc = x.broadcast_sub(&mean).unwrap();
+            let var = xc.sqr().unwrap().mean_keepdim(D::Minus1).unwrap();
+            let ln = xc
+                .broadcast_div(&(var + 1e-6).unwrap().sqrt().unwrap())
+                .unwrap();
+            let want = ((ln * (scale + 1.0).unwrap()).unwrap() + shift).unwrap();
+            let got = norm_modulate(&x, &mods, 3 * stage, 1e-6).unwrap();
+            assert!(max_diff(&got, &want) < 1e-5, "stage {stage}");
+            let want = (&x + (gate * &y).unwrap()).unwrap();
+            let got = gated_residual(&x, &mods, 3 * stage + 2, &y).unwrap();
+            assert!(max_diff(&got, &want) < 1e-5, "stage {stage}");
+        }
+    }
+
+    #[test]
+    fn geglu_is_a_times_gelu_b() {
+        let h = randn(&[3, 5, 2 * 12], 7);
+        let c = h.chunk(2, D::Minus1).unwrap();
+        let want = (&c[0] * c[1].gelu_erf().unwrap()).unwrap();
+        assert!(max_diff(&geglu(&h).unwrap(), &want) < 1e-5);
+    }
+
+    #[test]
+    fn attention_and_rope_equal_the_head_split_composition() {
+        let (b, n, m, heads, dh) = (2, 70, 45, 3, 8);
+        let (q, k, v) = (
+            randn(&[b, n, heads * dh], 8),
+            randn(&[b, m, heads * dh], 9),
+            randn(&[b, m, heads * dh], 10),
+        );
+        let pos_q: Vec<f32> = (0..n).map(|i| (i / 4) as f32).collect();
+        let pos_k: Vec<f32> = (0..m).map(|i| (i / 3) as f32).collect();
+        let (rq, rk) = (
+            crate::layers::Rope::new(&pos_q, dh, 10000.0, &Device::Cpu).unwrap(),
+            crate::layers::Rope::new(&pos_k, dh, 10000.0, &Device::Cpu).unwrap(),
+        );
+        let split = |x: &Tensor| {
+            let (b, n, _) = x.dims3().unwrap();
+            x.reshape((b, n, heads, dh))
+                .unwrap()
+                .transpose(1, 2)
+                .unwrap()
+                .contiguous()
+                .unwrap()
+        };
+        let qs = rq.apply(&split(&q), true).unwrap();
+        let ks = rk.apply(&split(&k), true).unwrap();
+        let scores = (qs.matmul(&ks.t().unwrap()).unwrap() / (dh as f64).sqrt()).unwrap();
+        let p = candle_nn::ops::softmax(&scores, D::Minus1).unwrap();
+        let want = p
+            .matmul(&split(&v))
+            .unwrap()
+            .transpose(1, 2)
+            .unwrap()
+            .reshape((b, n, heads * dh))
+            .unwrap();
+        let got = attention(
+            &rope_rows(&q, rq.table(), heads).unwrap(),
+            &rope_rows(&k, rk.table(), heads).unwrap(),
+            &v,
+            heads,
+        )
+        .unwrap();
+        assert!(max_diff(&got, &want) < 1e-5);
+    }
+
+    #[test]
+    fn a_non_f32_input_is_an_error_not_a_panic() {
+        let x = randn(&[2, 4], 11).to_dtype(DType::F64).unwrap();
+        assert!(geglu(&x).is_err());
+    }
+}
