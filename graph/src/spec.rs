@@ -596,6 +596,15 @@ pub fn load(
         }
     }
 
+    if let Some(cycle) = find_cycle(&nodes, &edges) {
+        return Err(fail(
+            Some(&cycle[0]),
+            format!(
+                "the graph has a cycle: {} (a node's input may not depend on its own output)",
+                cycle.join(" → ")
+            ),
+        ));
+    }
     let graph = Graph {
         name: raw.graph,
         hosts,
@@ -616,6 +625,59 @@ pub fn load(
         }
     }
     Ok(graph)
+}
+
+/// A cycle of node ids (first id repeated at the end) if the edges have one: iterative
+/// depth-first search in graph order, so the cycle named is the first one reachable.
+fn find_cycle(nodes: &[Node], edges: &[Edge]) -> Option<Vec<String>> {
+    let index: HashMap<&str, usize> = nodes
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.id.as_str(), i))
+        .collect();
+    let mut next: Vec<Vec<usize>> = vec![Vec::new(); nodes.len()];
+    for e in edges {
+        if let (Some(&a), Some(&b)) = (
+            index.get(e.from_node.as_str()),
+            index.get(e.to_node.as_str()),
+        ) {
+            next[a].push(b);
+        }
+    }
+    // 0 unvisited, 1 on the current path, 2 done.
+    let mut state = vec![0u8; nodes.len()];
+    for root in 0..nodes.len() {
+        if state[root] != 0 {
+            continue;
+        }
+        let mut stack = vec![(root, 0usize)];
+        state[root] = 1;
+        while let Some(&mut (v, ref mut k)) = stack.last_mut() {
+            if let Some(&w) = next[v].get(*k) {
+                *k += 1;
+                match state[w] {
+                    0 => {
+                        state[w] = 1;
+                        stack.push((w, 0));
+                    }
+                    1 => {
+                        let from = stack.iter().position(|&(u, _)| u == w).unwrap_or(0);
+                        let mut cycle: Vec<String> = stack[from..]
+                            .iter()
+                            .map(|&(u, _)| nodes[u].id.clone())
+                            .collect();
+                        cycle.push(nodes[w].id.clone());
+                        return Some(cycle);
+                    }
+                    _ => {}
+                }
+            } else {
+                state[v] = 2;
+                stack.pop();
+            }
+        }
+    }
+    None
 }
 
 fn schema_names() -> String {

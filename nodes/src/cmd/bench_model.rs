@@ -38,6 +38,9 @@ pub struct Args {
     /// Frames per clip.
     #[arg(long, default_value_t = 150)]
     pub frames: usize,
+    /// Inference only (no training steps): for profiling the solve and the QN.
+    #[arg(long)]
+    pub no_train: bool,
     #[arg(long)]
     pub json: bool,
     /// Also time the same architecture in PyTorch with this Python (one that can `import
@@ -213,18 +216,37 @@ pub fn run(a: Args) -> Result<ExitCode> {
         torch_seconds: None,
     });
 
-    // Training steps: forward + backward + AdamW; backward ≈ 2× forward in FLOPs.
+    if !a.no_train {
+        train_rows(&mut rows, &mut rng, &a, &vq, &qn, &vm, &dit, &dcfg, &dev)?;
+    }
+    report(rows, peak, &a)
+}
+
+/// Training steps: forward + backward + AdamW; backward ≈ 2× forward in FLOPs.
+#[allow(clippy::too_many_arguments)]
+fn train_rows(
+    rows: &mut Vec<Row>,
+    rng: &mut Rng,
+    a: &Args,
+    vq: &VarMap,
+    qn: &QualityNet,
+    vm: &VarMap,
+    dit: &Denoiser,
+    dcfg: &DenoiserConfig,
+    dev: &Device,
+) -> Result<()> {
+    let (t, qcfg) = (a.frames, qn.config().clone());
     let qb16 = QualityBatch {
-        obs: randn(&mut rng, &[16, t, 108], &dev)?,
-        detected: Tensor::ones((16, t, 2), DType::F32, &dev)?,
-        camera: randn(&mut rng, &[16, t, 9], &dev)?,
-        target_log1p: rand_uniform(&mut rng, &[16, t, 4], &dev)?,
-        valid: Tensor::ones((16, t, 2), DType::F32, &dev)?,
+        obs: randn(rng, &[16, t, 108], dev)?,
+        detected: Tensor::ones((16, t, 2), DType::F32, dev)?,
+        camera: randn(rng, &[16, t, 9], dev)?,
+        target_log1p: rand_uniform(rng, &[16, t, 4], dev)?,
+        valid: Tensor::ones((16, t, 2), DType::F32, dev)?,
     };
-    let mut opt = AdamW::new(&vq, OptimConfig::paper(1000))?;
+    let mut opt = AdamW::new(vq, OptimConfig::paper(1000))?;
     let s = time(2, || {
-        let loss = quality_loss(&qn, &qb16)?;
-        Ok(opt.step(&vq, &loss.backward()?)?)
+        let loss = quality_loss(qn, &qb16)?;
+        Ok(opt.step(vq, &loss.backward()?)?)
     })?;
     rows.push(Row {
         name: "QN train step, batch 16".into(),
@@ -235,26 +257,31 @@ pub fn run(a: Args) -> Result<ExitCode> {
 
     let tb = a.train_batch;
     let batch = DenoiserBatch {
-        x1: randn(&mut rng, &[tb, t, 108], &dev)?,
-        quality: rand_uniform(&mut rng, &[tb, t, 4], &dev)?,
-        cond: conditioning(&mut rng, tb, t, &dcfg, &dev)?,
+        x1: randn(rng, &[tb, t, 108], dev)?,
+        quality: rand_uniform(rng, &[tb, t, 4], dev)?,
+        cond: conditioning(rng, tb, t, dcfg, dev)?,
     };
-    let mut opt = AdamW::new(&vm, OptimConfig::paper(1000))?;
+    let mut opt = AdamW::new(vm, OptimConfig::paper(1000))?;
     eprintln!("  DiT training step at batch {tb}…");
     let s = time(1, || {
-        let loss = denoiser_loss(&dit, &batch, &mut rng.clone())?;
-        Ok(opt.step(&vm, &loss.total.backward()?)?)
+        let loss = denoiser_loss(dit, &batch, &mut rng.clone())?;
+        Ok(opt.step(vm, &loss.total.backward()?)?)
     })?;
     rows.push(Row {
         name: format!("DiT train step, batch {tb}"),
         seconds: s,
-        gflop: 3.0 * flops::denoiser_forward(&dcfg, tb, t) / 1e9,
+        gflop: 3.0 * flops::denoiser_forward(dcfg, tb, t) / 1e9,
         torch_seconds: None,
     });
 
+    Ok(())
+}
+
+/// Adds the PyTorch column where asked and prints the table (and the JSON records).
+fn report(mut rows: Vec<Row>, peak: f64, a: &Args) -> Result<ExitCode> {
     let mut peak = peak;
     if let Some(python) = &a.torch {
-        match torch_rows(python, &a) {
+        match torch_rows(python, a) {
             Ok(torch) => {
                 for r in rows.iter_mut() {
                     r.torch_seconds = torch.iter().find(|(n, _)| *n == r.name).map(|(_, s)| *s);

@@ -1,6 +1,7 @@
 //! `stablehand graph check|show FILE`: validate a graph file and show what it would run.
 
 use anyhow::{Context, Result};
+use stablehand_graph::spec::Program;
 use stablehand_graph::{Graph, Transport, load};
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -74,7 +75,21 @@ pub fn parse_graph(
                 .with_context(|| format!("--set {kv}: expected KEY=VALUE"))
         })
         .collect::<Result<_>>()?;
-    Ok(load(text, name, &vars, shm_limit)?)
+    let graph = load(text, name, &vars, shm_limit)?;
+    for node in &graph.nodes {
+        if let Program::BuiltIn(kind) = &node.program {
+            crate::node::validate(kind, &node.args).map_err(|e| {
+                let why = e.to_string();
+                let first = why
+                    .lines()
+                    .next()
+                    .unwrap_or_default()
+                    .trim_start_matches("error: ");
+                anyhow::anyhow!("{name}: node '{}' (kind {kind}): {first}", node.id)
+            })?;
+        }
+    }
+    Ok(graph)
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {

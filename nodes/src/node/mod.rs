@@ -21,18 +21,50 @@ use anyhow::Result;
 use stablehand_graph::launch::EXIT_PARTIAL;
 use std::process::ExitCode;
 
-pub const KINDS: &[&str] = &[
-    "ingest",
-    "world",
-    "quality",
-    "sampler",
-    "baseline",
-    "metrics",
-    "parquet",
-    "record",
-    "train",
-    "calibrate",
-];
+/// Every built-in kind once: its name in graph files and the module whose `Args` parse its
+/// arguments and whose `run` runs it. `run` and `validate` are generated from this one table.
+macro_rules! built_in {
+    ($($name:literal => $module:ident),* $(,)?) => {
+        pub const KINDS: &[&str] = &[$($name),*];
+
+        pub fn run(kind: &str, args: Vec<String>) -> Result<ExitCode> {
+            match kind {
+                $($name => $module::run(parse(kind, args)?),)*
+                other => Err(unknown(other)),
+            }
+        }
+
+        /// Check a built-in node's kind and arguments without running it (`graph check`, and
+        /// `run` before it starts anything): an unknown kind lists the known ones, a mistyped or
+        /// missing argument is clap's message for that node.
+        pub fn validate(kind: &str, args: &[String]) -> Result<()> {
+            match kind {
+                $($name => parse::<$module::Args>(kind, args.to_vec()).map(drop),)*
+                other => Err(unknown(other)),
+            }
+        }
+    };
+}
+
+built_in! {
+    "ingest" => ingest,
+    "world" => world,
+    "quality" => quality,
+    "sampler" => sampler,
+    "baseline" => baseline,
+    "metrics" => metrics,
+    "parquet" => parquet,
+    "record" => record,
+    "train" => train,
+    "calibrate" => calibrate,
+}
+
+fn unknown(kind: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "unknown built-in node kind '{kind}' (built-in: {})",
+        KINDS.join(", ")
+    )
+}
 
 fn parse<A: clap::Parser>(kind: &str, args: Vec<String>) -> Result<A> {
     Ok(A::try_parse_from(
@@ -61,24 +93,5 @@ impl Skipped {
             }
             ExitCode::from(EXIT_PARTIAL)
         }
-    }
-}
-
-pub fn run(kind: &str, args: Vec<String>) -> Result<ExitCode> {
-    match kind {
-        "ingest" => ingest::run(parse(kind, args)?),
-        "world" => world::run(parse(kind, args)?),
-        "quality" => quality::run(parse(kind, args)?),
-        "sampler" => sampler::run(parse(kind, args)?),
-        "baseline" => baseline::run(parse(kind, args)?),
-        "metrics" => metrics::run(parse(kind, args)?),
-        "parquet" => parquet::run(parse(kind, args)?),
-        "record" => record::run(parse(kind, args)?),
-        "train" => train::run(parse(kind, args)?),
-        "calibrate" => calibrate::run(parse(kind, args)?),
-        other => anyhow::bail!(
-            "unknown built-in node '{other}' (built-in: {})",
-            KINDS.join(", ")
-        ),
     }
 }

@@ -320,7 +320,7 @@ fn graph_check_accepts_the_default_graph_and_names_what_is_wrong() {
         "check",
         root,
         "--set",
-        "CLIPS=data/eval",
+        "CLIPS=24",
         "--shm-bytes",
         "1073741824",
     ]);
@@ -329,6 +329,36 @@ fn graph_check_accepts_the_default_graph_and_names_what_is_wrong() {
         "{}",
         String::from_utf8_lossy(&ok.stderr)
     );
+    // Each built-in node's arguments are parsed at check time, and kinds are checked; cycles
+    // are named.
+    let d = scratch("graph-strict");
+    let check = |name: &str, text: String| {
+        let file = d.join(name);
+        std::fs::write(&file, text).unwrap();
+        let out = stablehand(&["graph", "check", file.to_str().unwrap()]);
+        assert!(!out.status.success(), "{name} was accepted");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let infer = std::fs::read_to_string(root).unwrap();
+    let typo = check("typo.yaml", infer.replace("\"--weights\"", "\"--weigths\""));
+    assert!(
+        typo.contains("node 'quality'") && typo.contains("--weigths"),
+        "{typo}"
+    );
+    let kind = check(
+        "kind.yaml",
+        infer.replace("kind: world", "kind: nosuchkind"),
+    );
+    assert!(
+        kind.contains("nosuchkind") && kind.contains("ingest, world, quality"),
+        "{kind}"
+    );
+    let cycle = check(
+        "cycle.yaml",
+        "graph: c\nnodes:\n  - id: a\n    exec: /bin/true\n    inputs: { x: b/y }\n    outputs: { y: { schema: quality, max_bytes: 1KiB } }\n  - id: b\n    exec: /bin/true\n    inputs: { x: a/y }\n    outputs: { y: { schema: quality, max_bytes: 1KiB } }\n".into(),
+    );
+    assert!(cycle.contains("cycle: a → b → a"), "{cycle}");
+    std::fs::remove_dir_all(&d).unwrap();
     // Variables without a default must be set; the error names the file, line and variable.
     let d = scratch("graph-unset");
     let file = d.join("g.yaml");
