@@ -49,7 +49,21 @@ enum Command {
     Bench(cmd::bench::Args),
 }
 
+/// Keep freed tensor buffers in the heap for reuse. glibc otherwise maps the large ones afresh
+/// on every allocation and returns them on free, so each 10 MB activation of the solve pays
+/// ~2,500 page faults (zeroing and cgroup accounting included) — a few percent of the solve in
+/// the profile (`core/nets/README.md`). 32 MiB is glibc's largest mmap threshold on 64-bit.
+fn keep_freed_memory() {
+    #[cfg(target_env = "gnu")]
+    // SAFETY: mallopt only sets allocator parameters; called before any other thread exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
 fn main() -> ExitCode {
+    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(a) => cmd::demo::run(a),

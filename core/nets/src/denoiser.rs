@@ -12,8 +12,8 @@
 use crate::flow::{broadcast_quality, euler_solve, quality_aware_init};
 use crate::fused;
 use crate::layers::{
-    Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Linear, Mlp, Rope, linear,
-    modulate, timestep_embedding,
+    Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Linear, Mlp, Rope, Stacked,
+    linear, modulate, timestep_embedding,
 };
 use candle_core::{D, DType, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -109,7 +109,7 @@ pub struct Prepared {
     quality_embedding: Tensor,
     /// 1 − q̃ [B,T,108], the velocity gate.
     gate: Tensor,
-    cross_kv: Vec<KeyValue>,
+    blocks: Vec<BlockCache>,
     self_rope: Rope,
     frames: usize,
 }
@@ -172,12 +172,19 @@ fn gated_residual(
     x + chunk(mods, gate, x.dim(D::Minus1)?)?.mul(y)?
 }
 
+/// What one block reuses across ODE steps: the cross-attention keys and values of the
+/// conditioning, and on the fused path its q/k/v projections stacked for one gemm.
+pub struct BlockCache {
+    cross: KeyValue,
+    qkv: Option<Stacked>,
+}
+
 /// One DiT block: adaLN-modulated RoPE self-attention, cross-attention, GeGLU.
 pub struct Block {
     norm: LayerNormNoAffine,
     modulation: Linear,
     attn: Attention,
-    pub cross: Attention,
+    cross: Attention,
     ff: FeedForward,
 }
 
@@ -196,6 +203,17 @@ impl Block {
         })
     }
 
+    /// The step-invariant part of this block for conditioning tokens `ctx` [B,M,D] at the
+    /// frame positions `ctx_rope`.
+    pub fn cache(&self, ctx: &Tensor, ctx_rope: &Rope, train: bool) -> Result<BlockCache> {
+        Ok(BlockCache {
+            cross: self.cross.key_value(ctx, Some(ctx_rope), train)?,
+            qkv: fused::applies(ctx, train)
+                .then(|| self.attn.stacked_qkv())
+                .transpose()?,
+        })
+    }
+
     /// `x` [B,4T,D]; `m_act` = SiLU(m) [B,4T,D], the activated modulation input (the same for
     /// every block, so computed once per step); `rope` holds the frame positions of the 4T
     /// tokens: it rotates self-attention q and k and the cross-attention queries (the
@@ -204,7 +222,7 @@ impl Block {
         &self,
         x: &Tensor,
         m_act: &Tensor,
-        kv: &KeyValue,
+        cache: &BlockCache,
         rope: &Rope,
         train: bool,
     ) -> Result<Tensor> {
@@ -214,10 +232,11 @@ impl Block {
             gated_residual(x, &mods, s.gate(), &f(&h)?, train)
         };
         let x = stage(x, Stage::SelfAttention, &|h| {
-            self.attn.forward(h, h, Some(rope), Some(rope), train)
+            self.attn
+                .self_attend(h, Some(rope), cache.qkv.as_ref(), train)
         })?;
         let x = stage(&x, Stage::CrossAttention, &|h| {
-            self.cross.attend(h, kv, Some(rope), train)
+            self.cross.attend(h, &cache.cross, Some(rope), train)
         })?;
         stage(&x, Stage::FeedForward, &|h| self.ff.forward_t(h, train))
     }
@@ -375,10 +394,10 @@ impl Denoiser {
             .forward_t(&quality.reshape((b, 4 * t, 1))?, train)?;
         let (tokens, cross_rope) =
             self.condition_tokens(&cond.to_dtype(self.compute_dtype)?, train)?;
-        let cross_kv = self
+        let blocks = self
             .blocks
             .iter()
-            .map(|blk| blk.cross.key_value(&tokens, Some(&cross_rope), train))
+            .map(|blk| blk.cache(&tokens, &cross_rope, train))
             .collect::<Result<_>>()?;
         let pos: Vec<f32> = (0..t)
             .flat_map(|f| std::iter::repeat_n(f as f32, 4))
@@ -393,7 +412,7 @@ impl Denoiser {
         Ok(Prepared {
             quality_embedding,
             gate,
-            cross_kv,
+            blocks,
             self_rope,
             frames: t,
         })
@@ -440,8 +459,8 @@ impl Denoiser {
             .broadcast_add(&p.quality_embedding)?; // [B,4T,D]
         let m_act = candle_nn::ops::silu(&m)?;
         let mut h = tokens;
-        for (blk, kv) in self.blocks.iter().zip(&p.cross_kv) {
-            h = blk.forward(&h, &m_act, kv, &p.self_rope, train)?;
+        for (blk, cache) in self.blocks.iter().zip(&p.blocks) {
+            h = blk.forward(&h, &m_act, cache, &p.self_rope, train)?;
         }
         let mods = self.final_modulation.forward_t(&m_act, train)?; // [B,4T,2D]: shift, scale
         let h = norm_modulate(&self.final_norm, &h, &mods, 0, train)?.reshape((b, t, 4, d))?;

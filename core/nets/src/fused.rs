@@ -10,20 +10,18 @@
 //! - [`norm_modulate`]: LayerNorm (no affine) then adaLN h·(1 + scale) + shift, reading shift and
 //!   scale straight out of the modulation projection (no chunk copies).
 //! - [`gated_residual`]: x + gate ⊙ y, the adaLN-Zero residual.
-//! - [`geglu`]: a · GELU(b) of the two halves of the projection.
+//! - [`geglu`]: a · GELU(b) of the two halves of the projection; [`gelu`] alone.
 //! - [`rope_rows`]: rotary embedding of q or k in their token-major [B, N, H·d] layout.
 //! - [`attention`]: softmax(q kᵀ/√d) v per head and block of queries, reading q, k and v in the
 //!   token-major layout through strides and writing each head's output in place, so neither the
 //!   head split nor the merge back is ever copied.
 
+use crate::simd;
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor, bail,
 };
 use gemm::Parallelism;
 use rayon::prelude::*;
-
-/// Rows of queries one attention task handles: the scores of a block stay in cache.
-const QUERY_BLOCK: usize = 64;
 
 /// Whether `t` may take the fused kernels: CPU f32 at inference.
 pub fn applies(t: &Tensor, train: bool) -> bool {
@@ -49,6 +47,22 @@ fn last_dim(l: &Layout) -> usize {
 struct Out(*mut f32);
 unsafe impl Send for Out {}
 unsafe impl Sync for Out {}
+
+/// Below this many output floats a kernel runs on the calling thread: a fork-join costs more
+/// than the work (the quality network's tensors are ~77 K floats, the DiT's ~300 K–3 M).
+const PARALLEL_MIN: usize = 1 << 16;
+
+/// `f(row index, output row)` for every row of `out` (rows of `width`), in parallel when the
+/// work is large enough.
+fn for_rows(out: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
+    if out.len() < PARALLEL_MIN {
+        out.chunks_mut(width).enumerate().for_each(|(i, o)| f(i, o));
+    } else {
+        out.par_chunks_mut(width)
+            .enumerate()
+            .for_each(|(i, o)| f(i, o));
+    }
+}
 
 fn threads(rows: usize) -> Parallelism {
     let n = rayon::current_num_threads();
@@ -195,19 +209,12 @@ impl CustomOp2 for NormModulateOp {
             );
         }
         let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(d)
-            .zip(x.par_chunks(d))
-            .zip(mods.par_chunks(width))
-            .for_each(|((y, x), m)| {
-                let shift = &m[self.chunk * d..(self.chunk + 1) * d];
-                let scale = &m[(self.chunk + 1) * d..(self.chunk + 2) * d];
-                let mean = x.iter().sum::<f32>() / d as f32;
-                let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-                let inv = 1.0 / (var + self.eps).sqrt();
-                for i in 0..d {
-                    y[i] = (x[i] - mean) * inv * (1.0 + scale[i]) + shift[i];
-                }
-            });
+        for_rows(&mut y, d, |i, y| {
+            let m = &mods[i * width..(i + 1) * width];
+            let shift = &m[self.chunk * d..(self.chunk + 1) * d];
+            let scale = &m[(self.chunk + 1) * d..(self.chunk + 2) * d];
+            simd::norm_modulate(y, &x[i * d..(i + 1) * d], shift, scale, self.eps);
+        });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 }
@@ -255,15 +262,10 @@ impl CustomOp3 for GatedResidualOp {
             );
         }
         let mut out = vec![0f32; x.len()];
-        out.par_chunks_mut(d)
-            .zip(x.par_chunks(d).zip(y.par_chunks(d)))
-            .zip(mods.par_chunks(width))
-            .for_each(|((o, (x, y)), m)| {
-                let g = &m[self.chunk * d..(self.chunk + 1) * d];
-                for i in 0..d {
-                    o[i] = x[i] + g[i] * y[i];
-                }
-            });
+        for_rows(&mut out, d, |i, o| {
+            let g = &mods[i * width + self.chunk * d..i * width + (self.chunk + 1) * d];
+            simd::gated_residual(o, &x[i * d..(i + 1) * d], g, &y[i * d..(i + 1) * d]);
+        });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
@@ -292,19 +294,10 @@ impl CustomOp1 for GegluOp {
         }
         let inner = two / 2;
         let mut out = vec![0f32; h.len() / 2];
-        out.par_chunks_mut(inner)
-            .zip(h.par_chunks(two))
-            .for_each(|(o, h)| {
-                let (a, b) = h.split_at(inner);
-                for i in 0..inner {
-                    let v = b[i];
-                    let gelu =
-                        (candle_core::cpu::erf::erf_f32(v * std::f32::consts::FRAC_1_SQRT_2) + 1.0)
-                            * 0.5
-                            * v;
-                    o[i] = a[i] * gelu;
-                }
-            });
+        for_rows(&mut out, inner, |i, o| {
+            let (a, b) = h[i * two..(i + 1) * two].split_at(inner);
+            simd::geglu(o, a, b);
+        });
         let mut dims = l.dims().to_vec();
         *dims.last_mut().expect("rank ≥ 1") = inner;
         Ok((CpuStorage::F32(out), Shape::from(dims)))
@@ -314,6 +307,107 @@ impl CustomOp1 for GegluOp {
 /// a · GELU_erf(b) for `h` = [a | b] [.., 2I] → [.., I].
 pub fn geglu(h: &Tensor) -> Result<Tensor> {
     h.contiguous()?.apply_op1_no_bwd(&GegluOp)
+}
+
+struct LayerNormOp {
+    eps: f32,
+}
+
+impl CustomOp3 for LayerNormOp {
+    fn name(&self) -> &'static str {
+        "fused-layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = f32s(s1, l1, "layer-norm")?;
+        let (w, b) = (f32s(s2, l2, "layer-norm")?, f32s(s3, l3, "layer-norm")?);
+        let d = last_dim(l1);
+        if w.len() != d || b.len() != d {
+            bail!(
+                "fused layer-norm: x {:?}, weight {:?}, bias {:?}",
+                l1.dims(),
+                l2.dims(),
+                l3.dims()
+            );
+        }
+        let mut y = vec![0f32; x.len()];
+        for_rows(&mut y, d, |i, y| {
+            simd::layer_norm(y, &x[i * d..(i + 1) * d], w, b, self.eps);
+        });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+}
+
+/// LayerNorm(x) · weight + bias over the last axis (PyTorch `nn.LayerNorm`).
+pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    x.contiguous()?.apply_op3_no_bwd(
+        &weight.contiguous()?,
+        &bias.contiguous()?,
+        &LayerNormOp { eps: eps as f32 },
+    )
+}
+
+struct AddOp;
+
+impl CustomOp2 for AddOp {
+    fn name(&self) -> &'static str {
+        "fused-add"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, y) = (f32s(s1, l1, "add")?, f32s(s2, l2, "add")?);
+        if l1.dims() != l2.dims() {
+            bail!("fused add: {:?} + {:?}", l1.dims(), l2.dims());
+        }
+        let d = last_dim(l1);
+        let mut out = vec![0f32; x.len()];
+        for_rows(&mut out, d, |i, o| {
+            simd::add(o, &x[i * d..(i + 1) * d], &y[i * d..(i + 1) * d]);
+        });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// x + y of one shape (a residual connection).
+pub fn add(x: &Tensor, y: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op2_no_bwd(&y.contiguous()?, &AddOp)
+}
+
+struct GeluOp;
+
+impl CustomOp1 for GeluOp {
+    fn name(&self) -> &'static str {
+        "fused-gelu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32s(s, l, "gelu")?;
+        let mut out = vec![0f32; x.len()];
+        const CHUNK: usize = 4096;
+        for_rows(&mut out, CHUNK, |i, o| {
+            simd::gelu(o, &x[i * CHUNK..i * CHUNK + o.len()])
+        });
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+}
+
+/// GELU_erf(x), elementwise.
+pub fn gelu(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1_no_bwd(&GeluOp)
 }
 
 /// Rotary tables [N, d/2] (cos, sin) as plain rows, for the token-major kernels.
@@ -336,9 +430,10 @@ impl CustomOp1 for RopeRowsOp<'_> {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = f32s(s, l, "rope")?;
-        let (_, n, d) = l.shape().dims3()?;
+        let (_, n, width) = l.shape().dims3()?;
         let half = self.table.half;
-        if d != self.heads * 2 * half || self.table.cos.len() != n * half {
+        let rotated = self.heads * 2 * half;
+        if rotated > width || self.table.cos.len() != n * half {
             bail!(
                 "fused rope: x {:?}, {} heads, table for {} tokens × {half}",
                 l.dims(),
@@ -347,40 +442,41 @@ impl CustomOp1 for RopeRowsOp<'_> {
             );
         }
         let mut out = vec![0f32; x.len()];
-        out.par_chunks_mut(d)
-            .zip(x.par_chunks(d))
-            .enumerate()
-            .for_each(|(row, (o, x))| {
-                let t = row % n;
-                let (cos, sin) = (
-                    &self.table.cos[t * half..(t + 1) * half],
-                    &self.table.sin[t * half..(t + 1) * half],
-                );
-                for h in 0..self.heads {
-                    let base = h * 2 * half;
-                    for j in 0..half {
-                        let (a, b) = (x[base + j], x[base + half + j]);
-                        o[base + j] = a * cos[j] - b * sin[j];
-                        o[base + half + j] = a * sin[j] + b * cos[j];
-                    }
-                }
-            });
+        for_rows(&mut out, width, |row, o| {
+            let t = row % n;
+            let (o, o_rest) = o.split_at_mut(rotated);
+            let (x, x_rest) = x[row * width..(row + 1) * width].split_at(rotated);
+            simd::rope(
+                o,
+                x,
+                &self.table.cos[t * half..(t + 1) * half],
+                &self.table.sin[t * half..(t + 1) * half],
+            );
+            o_rest.copy_from_slice(x_rest);
+        });
         Ok((CpuStorage::F32(out), l.shape().clone()))
     }
 }
 
-/// Rotary embedding (rotate-half convention) of every head of `x` [B, N, H·d] at the table's
-/// N positions.
+/// Rotary embedding (rotate-half convention) of the first `heads` head-chunks of every row of
+/// `x` [B, N, W] at the table's N positions; the rest of each row is copied (so one pass
+/// rotates q and k of a packed [q | k | v] row and leaves v).
 pub fn rope_rows(x: &Tensor, table: &RopeTable, heads: usize) -> Result<Tensor> {
     x.contiguous()?
         .apply_op1_no_bwd(&RopeRowsOp { table, heads })
 }
 
+/// Queries from `s1` at column `q`, keys and values from `s2` at columns `k` and `v`: each
+/// [H·d] wide inside rows of their tensor's width.
 struct AttentionOp {
     heads: usize,
+    width: usize,
+    q: usize,
+    k: usize,
+    v: usize,
 }
 
-impl CustomOp3 for AttentionOp {
+impl CustomOp2 for AttentionOp {
     fn name(&self) -> &'static str {
         "fused-attention"
     }
@@ -391,22 +487,20 @@ impl CustomOp3 for AttentionOp {
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (q, k, v) = (
-            f32s(s1, l1, "attention")?,
-            f32s(s2, l2, "attention")?,
-            f32s(s3, l3, "attention")?,
-        );
-        let (b, n, d) = l1.shape().dims3()?;
-        let (bk, m, dk) = l2.shape().dims3()?;
-        if bk != b || dk != d || l3.dims() != l2.dims() || !d.is_multiple_of(self.heads) {
+        let (qs, kvs) = (f32s(s1, l1, "attention")?, f32s(s2, l2, "attention")?);
+        let (b, n, q_row) = l1.shape().dims3()?;
+        let (bk, m, kv_row) = l2.shape().dims3()?;
+        let d = self.width;
+        if bk != b
+            || self.q + d > q_row
+            || self.k.max(self.v) + d > kv_row
+            || !d.is_multiple_of(self.heads)
+        {
             bail!(
-                "fused attention: q {:?}, k {:?}, v {:?}, {} heads",
+                "fused attention: queries {:?}, keys/values {:?}, width {d}, {} heads",
                 l1.dims(),
                 l2.dims(),
-                l3.dims(),
                 self.heads
             );
         }
@@ -414,36 +508,37 @@ impl CustomOp3 for AttentionOp {
         let scale = 1.0 / (dh as f32).sqrt();
         let mut out = vec![0f32; b * n * d];
         let dst = Out(out.as_mut_ptr());
-        let blocks = n.div_ceil(QUERY_BLOCK);
+        // Equal query blocks of at most 320 rows: large enough that each head's keys and
+        // values are packed for the gemm only a few times, small enough that a block's scores
+        // stay in L2 and both cores get work at batch 1.
+        let blocks = n.div_ceil(320).max(1);
+        let qb = n.div_ceil(blocks);
         (0..b * self.heads * blocks).into_par_iter().for_each_init(
-            || vec![0f32; QUERY_BLOCK * m],
+            || vec![0f32; qb * m],
             |scores, task| {
                 let (bh, blk) = (task / blocks, task % blocks);
                 let (bi, h) = (bh / self.heads, bh % self.heads);
-                let r0 = blk * QUERY_BLOCK;
-                let rows = QUERY_BLOCK.min(n - r0);
-                let q0 = &q[(bi * n + r0) * d + h * dh..];
-                let k0 = &k[bi * m * d + h * dh..];
-                let v0 = &v[bi * m * d + h * dh..];
-                // scores[rows×m] = q_h · k_hᵀ: k_hᵀ(kk, j) = k[j, kk], row stride 1, column d.
+                let r0 = blk * qb;
+                if r0 >= n {
+                    return;
+                }
+                let rows = qb.min(n - r0);
+                let q0 = &qs[(bi * n + r0) * q_row + self.q + h * dh..];
+                let k0 = &kvs[bi * m * kv_row + self.k + h * dh..];
+                let v0 = &kvs[bi * m * kv_row + self.v + h * dh..];
+                // scores[rows×m] = q_h · k_hᵀ: k_hᵀ(kk, j) = k[j, kk] (row stride 1, column
+                // stride the key row width).
                 matmul(
                     (rows, m, dh),
                     scores.as_mut_ptr(),
                     m,
                     false,
-                    (q0.as_ptr(), d, 1),
-                    (k0.as_ptr(), 1, d),
+                    (q0.as_ptr(), q_row, 1),
+                    (k0.as_ptr(), 1, kv_row),
                     Parallelism::None,
                 );
                 for row in scores[..rows * m].chunks_mut(m) {
-                    let max = row.iter().fold(f32::NEG_INFINITY, |a, &s| a.max(s));
-                    let mut sum = 0.0;
-                    for s in row.iter_mut() {
-                        *s = ((*s - max) * scale).exp();
-                        sum += *s;
-                    }
-                    let inv = 1.0 / sum;
-                    row.iter_mut().for_each(|s| *s *= inv);
+                    simd::softmax_scaled(row, scale);
                 }
                 // out[b, r0.., h·dh..] = p · v_h, written in place with the token row stride.
                 let o = dst;
@@ -454,7 +549,7 @@ impl CustomOp3 for AttentionOp {
                     d,
                     false,
                     (scores.as_ptr(), m, 1),
-                    (v0.as_ptr(), d, 1),
+                    (v0.as_ptr(), kv_row, 1),
                     Parallelism::None,
                 );
             },
@@ -463,11 +558,38 @@ impl CustomOp3 for AttentionOp {
     }
 }
 
-/// softmax(q kᵀ/√d_h) v per head for `q` [B, N, H·d_h], `k`, `v` [B, M, H·d_h] (token-major,
-/// RoPE already applied) → [B, N, H·d_h], heads side by side as the output projection takes them.
-pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, heads: usize) -> Result<Tensor> {
-    q.contiguous()?
-        .apply_op3_no_bwd(&k.contiguous()?, &v.contiguous()?, &AttentionOp { heads })
+/// Self-attention softmax(q kᵀ/√d_h) v per head over packed rows `qkv` [B, N, 3·H·d_h] =
+/// [q | k | v] (RoPE already applied) → [B, N, H·d_h], heads side by side as the output
+/// projection takes them. Nothing is split, transposed or copied.
+pub fn self_attention(qkv: &Tensor, heads: usize) -> Result<Tensor> {
+    let d = qkv.dim(2)? / 3;
+    let qkv = qkv.contiguous()?;
+    qkv.apply_op2_no_bwd(
+        &qkv,
+        &AttentionOp {
+            heads,
+            width: d,
+            q: 0,
+            k: d,
+            v: 2 * d,
+        },
+    )
+}
+
+/// Cross-attention of `q` [B, N, H·d_h] to packed keys and values `kv` [B, M, 2·H·d_h] =
+/// [k | v] → [B, N, H·d_h].
+pub fn cross_attention(q: &Tensor, kv: &Tensor, heads: usize) -> Result<Tensor> {
+    let d = q.dim(2)?;
+    q.contiguous()?.apply_op2_no_bwd(
+        &kv.contiguous()?,
+        &AttentionOp {
+            heads,
+            width: d,
+            q: 0,
+            k: 0,
+            v: d,
+        },
+    )
 }
 
 #[cfg(test)]
@@ -531,54 +653,81 @@ mod tests {
     }
 
     #[test]
-    fn geglu_is_a_times_gelu_b() {
+    fn geglu_and_gelu_are_the_erf_forms() {
         let h = randn(&[3, 5, 2 * 12], 7);
         let c = h.chunk(2, D::Minus1).unwrap();
         let want = (&c[0] * c[1].gelu_erf().unwrap()).unwrap();
         assert!(max_diff(&geglu(&h).unwrap(), &want) < 1e-5);
+        let x = (randn(&[7, 1001], 12) * 3.0).unwrap();
+        assert!(max_diff(&gelu(&x).unwrap(), &x.gelu_erf().unwrap()) < 1e-5);
     }
 
-    #[test]
-    fn attention_and_rope_equal_the_head_split_composition() {
-        let (b, n, m, heads, dh) = (2, 70, 45, 3, 8);
-        let (q, k, v) = (
-            randn(&[b, n, heads * dh], 8),
-            randn(&[b, m, heads * dh], 9),
-            randn(&[b, m, heads * dh], 10),
-        );
-        let pos_q: Vec<f32> = (0..n).map(|i| (i / 4) as f32).collect();
-        let pos_k: Vec<f32> = (0..m).map(|i| (i / 3) as f32).collect();
-        let (rq, rk) = (
-            crate::layers::Rope::new(&pos_q, dh, 10000.0, &Device::Cpu).unwrap(),
-            crate::layers::Rope::new(&pos_k, dh, 10000.0, &Device::Cpu).unwrap(),
-        );
+    /// softmax(RoPE(q) RoPE(k)ᵀ/√d) v through the head split, composed of candle ops.
+    fn composed_attention(
+        (q, k, v): (&Tensor, &Tensor, &Tensor),
+        (rq, rk): (&crate::layers::Rope, &crate::layers::Rope),
+        heads: usize,
+    ) -> Tensor {
         let split = |x: &Tensor| {
-            let (b, n, _) = x.dims3().unwrap();
-            x.reshape((b, n, heads, dh))
+            let (b, n, d) = x.dims3().unwrap();
+            x.reshape((b, n, heads, d / heads))
                 .unwrap()
                 .transpose(1, 2)
                 .unwrap()
                 .contiguous()
                 .unwrap()
         };
-        let qs = rq.apply(&split(&q), true).unwrap();
-        let ks = rk.apply(&split(&k), true).unwrap();
-        let scores = (qs.matmul(&ks.t().unwrap()).unwrap() / (dh as f64).sqrt()).unwrap();
-        let p = candle_nn::ops::softmax(&scores, D::Minus1).unwrap();
-        let want = p
-            .matmul(&split(&v))
+        let (b, n, d) = q.dims3().unwrap();
+        let qs = rq.apply(&split(q), true).unwrap();
+        let ks = rk.apply(&split(k), true).unwrap();
+        let scores = (qs.matmul(&ks.t().unwrap()).unwrap() / ((d / heads) as f64).sqrt()).unwrap();
+        candle_nn::ops::softmax(&scores, D::Minus1)
+            .unwrap()
+            .matmul(&split(v))
             .unwrap()
             .transpose(1, 2)
             .unwrap()
-            .reshape((b, n, heads * dh))
-            .unwrap();
-        let got = attention(
+            .reshape((b, n, d))
+            .unwrap()
+    }
+
+    #[test]
+    fn packed_attention_and_rope_equal_the_head_split_composition() {
+        let (b, n, m, heads, dh) = (2, 70, 45, 3, 8);
+        let rope = |len: usize, per: usize| {
+            let pos: Vec<f32> = (0..len).map(|i| (i / per) as f32).collect();
+            crate::layers::Rope::new(&pos, dh, 10000.0, &Device::Cpu).unwrap()
+        };
+        let (rq, rk) = (rope(n, 4), rope(m, 3));
+        // Cross-attention: queries [B,N,D], packed [k | v] with RoPE on the keys only.
+        let q = randn(&[b, n, heads * dh], 8);
+        let (k, v) = (
+            randn(&[b, m, heads * dh], 9),
+            randn(&[b, m, heads * dh], 10),
+        );
+        let want = composed_attention((&q, &k, &v), (&rq, &rk), heads);
+        let kv = Tensor::cat(&[&k, &v], 2).unwrap();
+        let got = cross_attention(
             &rope_rows(&q, rq.table(), heads).unwrap(),
-            &rope_rows(&k, rk.table(), heads).unwrap(),
-            &v,
+            &rope_rows(&kv, rk.table(), heads).unwrap(),
             heads,
         )
         .unwrap();
+        assert!(max_diff(&got, &want) < 1e-5);
+        // Self-attention: packed [q | k | v] rows, RoPE on q and k in one pass.
+        let qkv = randn(&[b, n, 3 * heads * dh], 11);
+        let part = |i: usize| qkv.narrow(2, i * heads * dh, heads * dh).unwrap();
+        let want = composed_attention((&part(0), &part(1), &part(2)), (&rq, &rq), heads);
+        let roped = rope_rows(&qkv, rq.table(), 2 * heads).unwrap();
+        assert_eq!(
+            max_diff(
+                &roped.narrow(2, 2 * heads * dh, heads * dh).unwrap(),
+                &part(2)
+            ),
+            0.0,
+            "v is copied unrotated"
+        );
+        let got = self_attention(&roped, heads).unwrap();
         assert!(max_diff(&got, &want) < 1e-5);
     }
 

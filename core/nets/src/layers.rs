@@ -145,8 +145,7 @@ impl LayerNorm {
 
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if fused::applies(x, train) {
-            let x = x.contiguous()?;
-            return candle_nn::ops::layer_norm(&x, &self.weight, &self.bias, self.norm.eps as f32);
+            return fused::layer_norm(x, &self.weight, &self.bias, self.norm.eps);
         }
         self.norm
             .forward(x, true)?
@@ -232,12 +231,35 @@ pub struct Attention {
 }
 
 /// Keys and values of a context, computed once and reused (hoisted out of the ODE loop): split
-/// into heads [B, H, M, d] for the composed path, or token-major [B, M, H·d] for the fused one.
+/// into heads [B, H, M, d] for the composed path, or packed rows [B, M, 2·H·d] = [k | v] for
+/// the fused one.
 #[derive(Clone, Debug)]
-pub struct KeyValue {
-    k: Tensor,
-    v: Tensor,
-    token_major: bool,
+pub enum KeyValue {
+    Split { k: Tensor, v: Tensor },
+    Packed(Tensor),
+}
+
+/// Weights `[w_1; w_2; …]` stacked along the output axis, with their biases: one gemm computes
+/// several projections of the same input ([`fused::linear`] then reads each part in place).
+#[derive(Clone, Debug)]
+pub struct Stacked {
+    weight: Tensor,
+    bias: Option<Tensor>,
+}
+
+impl Stacked {
+    fn new(parts: &[&Linear]) -> Result<Self> {
+        let weights: Vec<&Tensor> = parts.iter().map(|l| l.inner.weight()).collect();
+        let biases: Option<Vec<&Tensor>> = parts.iter().map(|l| l.inner.bias()).collect();
+        Ok(Self {
+            weight: Tensor::cat(&weights, 0)?,
+            bias: biases.map(|b| Tensor::cat(&b, 0)).transpose()?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        fused::linear(x, &self.weight, self.bias.as_ref())
+    }
 }
 
 impl Attention {
@@ -265,27 +287,28 @@ impl Attention {
             .contiguous()
     }
 
+    /// The q, k and v projections stacked for one-gemm self-attention at inference. Build it
+    /// once per solve ([`crate::Denoiser::prepare`]) or per forward: it copies the weights, so
+    /// it never goes stale when training changes them.
+    pub fn stacked_qkv(&self) -> Result<Stacked> {
+        Stacked::new(&[&self.to_q, &self.to_k, &self.to_v])
+    }
+
     pub fn key_value(&self, ctx: &Tensor, rope: Option<&Rope>, train: bool) -> Result<KeyValue> {
         if fused::applies(ctx, train) {
-            let mut k = self.to_k.forward_t(ctx, false)?;
-            if let Some(r) = rope {
-                k = fused::rope_rows(&k, r.table(), self.heads)?;
-            }
-            let v = self.to_v.forward_t(ctx, false)?;
-            return Ok(KeyValue {
-                k,
-                v,
-                token_major: true,
-            });
+            let kv = Stacked::new(&[&self.to_k, &self.to_v])?.forward(ctx)?;
+            return Ok(KeyValue::Packed(match rope {
+                Some(r) => fused::rope_rows(&kv, r.table(), self.heads)?,
+                None => kv,
+            }));
         }
         let mut k = self.split(&self.to_k.forward(ctx)?)?;
         if let Some(r) = rope {
             k = r.apply(&k, train)?;
         }
-        Ok(KeyValue {
+        Ok(KeyValue::Split {
             k,
             v: self.split(&self.to_v.forward(ctx)?)?,
-            token_major: false,
         })
     }
 
@@ -297,18 +320,20 @@ impl Attention {
         rope: Option<&Rope>,
         train: bool,
     ) -> Result<Tensor> {
-        if kv.token_major && fused::applies(x, train) {
-            let mut q = self.to_q.forward_t(x, false)?;
-            if let Some(r) = rope {
-                q = fused::rope_rows(&q, r.table(), self.heads)?;
+        let (k, v) = match kv {
+            KeyValue::Packed(kv) if fused::applies(x, train) => {
+                let mut q = self.to_q.forward_t(x, false)?;
+                if let Some(r) = rope {
+                    q = fused::rope_rows(&q, r.table(), self.heads)?;
+                }
+                let out = fused::cross_attention(&q, kv, self.heads)?;
+                return self.to_out.forward_t(&out, false);
             }
-            return self
-                .to_out
-                .forward_t(&fused::attention(&q, &kv.k, &kv.v, self.heads)?, false);
-        }
-        if kv.token_major {
-            candle_core::bail!("keys and values were prepared for the fused inference path");
-        }
+            KeyValue::Packed(_) => {
+                candle_core::bail!("keys and values were prepared for the fused inference path")
+            }
+            KeyValue::Split { k, v } => (k, v),
+        };
         let (b, n, d) = x.dims3()?;
         let mut q = self.split(&self.to_q.forward(x)?)?;
         if let Some(r) = rope {
@@ -316,15 +341,44 @@ impl Attention {
         }
         let scale = 1.0 / ((d / self.heads) as f64).sqrt();
         // Scores and softmax in f32 whatever the compute dtype.
-        let scores = (q.matmul(&kv.k.t()?)? * scale)?.to_dtype(DType::F32)?;
+        let scores = (q.matmul(&k.t()?)? * scale)?.to_dtype(DType::F32)?;
         let p = if train {
             candle_nn::ops::softmax(&scores, D::Minus1)?
         } else {
             candle_nn::ops::softmax_last_dim(&scores)?
         }
         .to_dtype(q.dtype())?;
-        let out = p.matmul(&kv.v)?.transpose(1, 2)?.reshape((b, n, d))?;
+        let out = p.matmul(v)?.transpose(1, 2)?.reshape((b, n, d))?;
         self.to_out.forward(&out)
+    }
+
+    /// Self-attention of `x` with one RoPE table for q and k. At inference on CPU f32 it is one
+    /// gemm for q, k, v (`qkv`, or stacked here when `None`), one RoPE pass and the fused kernel.
+    pub fn self_attend(
+        &self,
+        x: &Tensor,
+        rope: Option<&Rope>,
+        qkv: Option<&Stacked>,
+        train: bool,
+    ) -> Result<Tensor> {
+        if !fused::applies(x, train) {
+            return self.forward(x, x, rope, rope, train);
+        }
+        let stacked;
+        let qkv = match qkv {
+            Some(s) => s,
+            None => {
+                stacked = self.stacked_qkv()?;
+                &stacked
+            }
+        };
+        let packed = qkv.forward(x)?; // [B,N,3D]
+        let packed = match rope {
+            Some(r) => fused::rope_rows(&packed, r.table(), 2 * self.heads)?,
+            None => packed,
+        };
+        self.to_out
+            .forward_t(&fused::self_attention(&packed, self.heads)?, false)
     }
 
     pub fn forward(
@@ -374,7 +428,7 @@ impl FeedForward {
                 out.forward_t(&fused::geglu(&proj.forward_t(x, false)?)?, false)
             }
             Self::Gelu { linear1, linear2 } => {
-                linear2.forward_t(&linear1.forward_t(x, false)?.gelu_erf()?, false)
+                linear2.forward_t(&fused::gelu(&linear1.forward_t(x, false)?)?, false)
             }
         }
     }
@@ -424,6 +478,8 @@ impl Mlp {
         let h = self.fc1.forward_t(x, train)?;
         let h = if self.silu {
             candle_nn::ops::silu(&h)?
+        } else if fused::applies(&h, train) {
+            fused::gelu(&h)?
         } else {
             h.gelu_erf()?
         };

@@ -14,6 +14,7 @@ pub mod infer;
 pub mod layers;
 pub mod quality_net;
 pub mod seeded;
+mod simd;
 pub mod train;
 
 pub use denoiser::{Conditioning, Denoiser, DenoiserConfig};

@@ -4,6 +4,7 @@
 //! two-layer MLP predicting log(1 + ê^h_t) for (wrist, fingers). Weights are shared between the
 //! hands (they run as two batch entries).
 
+use crate::fused;
 use crate::layers::{Attention, FeedForward, InitKind, LayerNorm, Mlp, Rope};
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
@@ -88,15 +89,24 @@ impl EncoderLayer {
         cam_rope: &Rope,
         train: bool,
     ) -> Result<Tensor> {
+        let residual = |x: &Tensor, y: Tensor| {
+            if fused::applies(x, train) {
+                fused::add(x, &y)
+            } else {
+                x + y
+            }
+        };
         let h = self.norm1.forward(x, train)?;
-        let mut x = (x + self
-            .self_attn
-            .forward(&h, &h, Some(rope), Some(rope), train)?)?;
+        let mut x = residual(x, self.self_attn.self_attend(&h, Some(rope), None, train)?)?;
         if let Some((norm, attn)) = &self.cross {
             let h = norm.forward(&x, train)?;
-            x = (&x + attn.forward(&h, cam, Some(rope), Some(cam_rope), train)?)?;
+            x = residual(
+                &x,
+                attn.forward(&h, cam, Some(rope), Some(cam_rope), train)?,
+            )?;
         }
-        &x + self.ff.forward_t(&self.norm2.forward(&x, train)?, train)?
+        let h = self.norm2.forward(&x, train)?;
+        residual(&x, self.ff.forward_t(&h, train)?)
     }
 }
 

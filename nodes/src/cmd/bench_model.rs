@@ -166,9 +166,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let ctx = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
     let pos: Vec<f32> = (0..tokens).map(|i| (i / 4) as f32).collect();
     let rope = Rope::new(&pos, dcfg.hidden / dcfg.heads, dcfg.rope_base, &dev)?;
-    let kv = block.cross.key_value(&ctx, Some(&rope), false)?;
+    let cache = block.cache(&ctx, &rope, false)?;
     let m_act = candle_nn::ops::silu(&m)?;
-    let s = time(3, || Ok(block.forward(&x, &m_act, &kv, &rope, false)?))?;
+    let s = time(10, || Ok(block.forward(&x, &m_act, &cache, &rope, false)?))?;
     rows.push(Row {
         name: format!("DiT block (1, {tokens}, {})", dcfg.hidden),
         seconds: s,

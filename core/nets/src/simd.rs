@@ -1,0 +1,279 @@
+//! Row kernels of the fused inference path, written so the compiler vectorises them, and
+//! compiled three times — AVX-512, AVX2 + FMA, and the baseline — with the widest the CPU has
+//! chosen at run time. `exp` and `erf` are polynomial forms (no libm calls in the loops):
+//! - exp: 2^k · e^r with k = round(x·log₂e), |r| ≤ ln2/2 and a degree-6 Taylor polynomial
+//!   (relative error ≤ 2e-7 on the softmax's range x ≤ 0, clamped below at −87);
+//! - erf: Abramowitz & Stegun 7.1.26 (|error| ≤ 1.5e-7 in exact arithmetic, ≤ 1e-6 as f32).
+//!
+//! Sums and maxima run over 16 independent lanes, which lets them vectorise (a single f32
+//! accumulator would force the exact sequential order).
+
+const LANES: usize = 16;
+
+/// Defines `pub fn $name(..)` that runs `$body` compiled for the widest x86-64 vector unit the
+/// CPU reports (and as written elsewhere).
+macro_rules! multiversion {
+    ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$meta])*
+        pub fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx2,fma")]
+                unsafe fn v4($($arg: $ty),*) $body
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn v3($($arg: $ty),*) $body
+                if std::is_x86_feature_detected!("avx512f")
+                    && std::is_x86_feature_detected!("avx512bw")
+                    && std::is_x86_feature_detected!("avx512dq")
+                    && std::is_x86_feature_detected!("avx512vl")
+                {
+                    // SAFETY: the CPU has every feature `v4` is compiled for.
+                    return unsafe { v4($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: as above, for `v3`.
+                    return unsafe { v3($($arg),*) };
+                }
+            }
+            $body
+        }
+    };
+}
+
+#[inline(always)]
+fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding 1.5·2²³ rounds to the nearest integer k and leaves k in the low mantissa bits, so
+    // 2^k is built with integer ops alone (a float→int cast would not vectorise: Rust's `as`
+    // saturates).
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let y = x * LOG2E + ROUND;
+    let k = y - ROUND;
+    let r = x - k * LN2_HI - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let two_k = y.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(127) << 23;
+    f32::from_bits(two_k) * p
+}
+
+#[inline(always)]
+fn erf(x: f32) -> f32 {
+    const P: f32 = 0.327_591_1;
+    const A: [f32; 5] = [
+        0.254_829_6,
+        -0.284_496_72,
+        1.421_413_8,
+        -1.453_152_1,
+        1.061_405_4,
+    ];
+    let a = x.abs();
+    let t = 1.0 / (1.0 + P * a);
+    let poly = t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4]))));
+    (1.0 - poly * exp(-a * a)).copysign(x)
+}
+
+#[inline(always)]
+fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+#[inline(always)]
+fn max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks
+        .remainder()
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    for c in chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a = a.max(v);
+        }
+    }
+    acc.iter().fold(tail, |m, &v| m.max(v))
+}
+
+multiversion! {
+    /// In place: row ← softmax(scale · row).
+    pub fn softmax_scaled(row: &mut [f32], scale: f32) {
+        let m = max(row);
+        for v in row.iter_mut() {
+            *v = exp((*v - m) * scale);
+        }
+        let inv = 1.0 / sum(row);
+        for v in row.iter_mut() {
+            *v *= inv;
+        }
+    }
+}
+
+multiversion! {
+    /// y = LayerNorm(x) · (1 + scale) + shift (no affine parameters of its own).
+    pub fn norm_modulate(y: &mut [f32], x: &[f32], shift: &[f32], scale: &[f32], eps: f32) {
+        let n = x.len() as f32;
+        let mean = sum(x) / n;
+        let mut sq = [0f32; LANES];
+        let chunks = x.chunks_exact(LANES);
+        let tail: f32 = chunks.remainder().iter().map(|v| (v - mean) * (v - mean)).sum();
+        for c in chunks {
+            for (a, v) in sq.iter_mut().zip(c) {
+                *a += (v - mean) * (v - mean);
+            }
+        }
+        let inv = 1.0 / ((sq.iter().sum::<f32>() + tail) / n + eps).sqrt();
+        for (((y, x), sh), sc) in y.iter_mut().zip(x).zip(shift).zip(scale) {
+            *y = (x - mean) * inv * (1.0 + sc) + sh;
+        }
+    }
+}
+
+multiversion! {
+    /// y = LayerNorm(x) · w + b.
+    pub fn layer_norm(y: &mut [f32], x: &[f32], w: &[f32], b: &[f32], eps: f32) {
+        let n = x.len() as f32;
+        let mean = sum(x) / n;
+        let mut sq = [0f32; LANES];
+        let chunks = x.chunks_exact(LANES);
+        let tail: f32 = chunks.remainder().iter().map(|v| (v - mean) * (v - mean)).sum();
+        for c in chunks {
+            for (a, v) in sq.iter_mut().zip(c) {
+                *a += (v - mean) * (v - mean);
+            }
+        }
+        let inv = 1.0 / ((sq.iter().sum::<f32>() + tail) / n + eps).sqrt();
+        for (((y, x), w), b) in y.iter_mut().zip(x).zip(w).zip(b) {
+            *y = (x - mean) * inv * w + b;
+        }
+    }
+}
+
+multiversion! {
+    /// o = x + y.
+    pub fn add(o: &mut [f32], x: &[f32], y: &[f32]) {
+        for ((o, x), y) in o.iter_mut().zip(x).zip(y) {
+            *o = x + y;
+        }
+    }
+}
+
+multiversion! {
+    /// o = x + g ⊙ y.
+    pub fn gated_residual(o: &mut [f32], x: &[f32], g: &[f32], y: &[f32]) {
+        for (((o, x), g), y) in o.iter_mut().zip(x).zip(g).zip(y) {
+            *o = x + g * y;
+        }
+    }
+}
+
+multiversion! {
+    /// o = a ⊙ GELU(b), GELU(b) = b·(1 + erf(b/√2))/2.
+    pub fn geglu(o: &mut [f32], a: &[f32], b: &[f32]) {
+        for ((o, a), &b) in o.iter_mut().zip(a).zip(b) {
+            *o = a * (0.5 * b * (1.0 + erf(b * std::f32::consts::FRAC_1_SQRT_2)));
+        }
+    }
+}
+
+multiversion! {
+    /// o = GELU(x) (exact, erf form).
+    pub fn gelu(o: &mut [f32], x: &[f32]) {
+        for (o, &x) in o.iter_mut().zip(x) {
+            *o = 0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2));
+        }
+    }
+}
+
+multiversion! {
+    /// Rotate-half RoPE of every head of one token: `x`, `o` [heads · 2·half], tables [half].
+    pub fn rope(o: &mut [f32], x: &[f32], cos: &[f32], sin: &[f32]) {
+        let half = cos.len();
+        for (o, x) in o.chunks_exact_mut(2 * half).zip(x.chunks_exact(2 * half)) {
+            let (x1, x2) = x.split_at(half);
+            let (o1, o2) = o.split_at_mut(half);
+            for j in 0..half {
+                o1[j] = x1[j] * cos[j] - x2[j] * sin[j];
+                o2[j] = x1[j] * sin[j] + x2[j] * cos[j];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_and_erf_match_f64_references() {
+        let mut worst_exp = 0f64;
+        let mut worst_erf = 0f64;
+        for i in 0..=20_000 {
+            let x = -80.0 + i as f32 * 0.0045; // −80 … 10
+            let want = (x as f64).exp();
+            worst_exp = worst_exp.max(((exp(x) as f64) - want).abs() / want);
+            let z = -6.0 + i as f32 * 0.0006;
+            worst_erf = worst_erf.max((erf(z) as f64 - reference_erf(z as f64)).abs());
+        }
+        assert!(worst_exp < 1e-6, "exp relative error {worst_exp}");
+        assert!(worst_erf < 1e-6, "erf absolute error {worst_erf}");
+    }
+
+    /// erf by its series / continued fraction in f64 (independent of the code under test).
+    fn reference_erf(x: f64) -> f64 {
+        let a = x.abs();
+        let v = if a < 3.0 {
+            // Maclaurin series: 2/√π Σ (−1)^n x^(2n+1) / (n! (2n+1)).
+            let (mut term, mut s, mut n) = (a, a, 0.0);
+            while term.abs() > 1e-17 {
+                n += 1.0;
+                term *= -a * a / n;
+                s += term / (2.0 * n + 1.0);
+            }
+            s * 2.0 / std::f64::consts::PI.sqrt()
+        } else {
+            // Continued fraction for erfc, accurate far out in the tail.
+            let mut f = 0.0;
+            for k in (1..60).rev() {
+                f = (k as f64 / 2.0) / (a + f);
+            }
+            1.0 - (-a * a).exp() / std::f64::consts::PI.sqrt() / (a + f)
+        };
+        v.copysign(x)
+    }
+
+    #[test]
+    fn row_kernels_equal_their_formulas() {
+        let x: Vec<f32> = (0..37)
+            .map(|i| ((i * 7919) % 101) as f32 / 13.0 - 3.0)
+            .collect();
+        let mut s = x.clone();
+        softmax_scaled(&mut s, 0.7);
+        let m = x.iter().cloned().fold(f32::MIN, f32::max) as f64;
+        let z: f64 = x.iter().map(|&v| ((v as f64 - m) * 0.7).exp()).sum();
+        for (got, &v) in s.iter().zip(&x) {
+            assert!((*got as f64 - ((v as f64 - m) * 0.7).exp() / z).abs() < 1e-6);
+        }
+        let (sh, sc): (Vec<f32>, Vec<f32>) = x.iter().map(|v| (v * 0.3, v * -0.2)).unzip();
+        let mut y = vec![0f32; x.len()];
+        norm_modulate(&mut y, &x, &sh, &sc, 1e-6);
+        let mean = x.iter().map(|&v| v as f64).sum::<f64>() / 37.0;
+        let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / 37.0;
+        for i in 0..x.len() {
+            let want =
+                (x[i] as f64 - mean) / (var + 1e-6).sqrt() * (1.0 + sc[i] as f64) + sh[i] as f64;
+            assert!((y[i] as f64 - want).abs() < 1e-5);
+        }
+    }
+}
