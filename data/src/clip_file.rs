@@ -18,7 +18,7 @@
 //! | `flipped` | bool [T] | handedness swapped this frame (synthetic only) |
 
 use crate::DataError;
-use crate::npy::{Array, Dtype};
+use crate::array::{Array, Dtype};
 use crate::npz::Npz;
 use stablehand_geometry::camera::{CAMERA_DIM, CameraPose, Intrinsics};
 use stablehand_geometry::state::STATE_DIM;

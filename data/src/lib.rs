@@ -4,6 +4,7 @@
 //! crate in `data/` (see `data/README.md`).
 
 pub mod arctic;
+pub mod array;
 pub mod clip_file;
 pub mod hot3d;
 pub mod mano_file;

@@ -2,7 +2,7 @@
 //! MANO release, or an already-converted `.npz` with the same keys) into [`ManoArrays`].
 
 use crate::DataError;
-use crate::npy::Array;
+use crate::array::Array;
 use crate::npz::Npz;
 use crate::pickle;
 use stablehand_geometry::mano::{ManoArrays, ManoHands, ManoModel, fix_left_shapedirs};

@@ -1,7 +1,8 @@
 //! NumPy `.npz` archives (zip of `.npy` members, stored or deflated) and atomic file writes.
 
 use crate::DataError;
-use crate::npy::{Array, read_npy, write_npy};
+use crate::array::Array;
+use crate::npy::{read_npy, write_npy};
 use std::collections::BTreeMap;
 use std::io::{Cursor, Read, Write};
 use std::path::Path;

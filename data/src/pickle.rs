@@ -5,7 +5,7 @@
 //! Classes are never imported: `GLOBAL` pushes a name, `REDUCE`/`NEWOBJ`/`BUILD` record the
 //! call and state, and [`Value::to_array`] recognises the few shapes we need.
 
-use crate::npy::{Array, Dtype};
+use crate::array::{Array, Dtype};
 use std::cell::RefCell;
 use std::rc::Rc;
 

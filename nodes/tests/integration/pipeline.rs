@@ -216,7 +216,7 @@ fn the_two_host_graph_runs_across_network_namespaces() {
 #[test]
 fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
     use stablehand_data::ClipFile;
-    use stablehand_data::npy::{Array, Dtype};
+    use stablehand_data::array::{Array, Dtype};
     let d = scratch("malformed");
     let clips = d.join("clips");
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
