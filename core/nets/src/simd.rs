@@ -106,6 +106,29 @@ fn max(x: &[f32]) -> f32 {
     acc.iter().fold(tail, |m, &v| m.max(v))
 }
 
+/// The mean of `x` and 1/√(variance + eps) (biased variance, as LayerNorm).
+#[inline(always)]
+fn mean_inv_std(x: &[f32], eps: f32) -> (f32, f32) {
+    let n = x.len() as f32;
+    let mean = sum(x) / n;
+    let mut sq = [0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail: f32 = chunks
+        .remainder()
+        .iter()
+        .map(|v| (v - mean) * (v - mean))
+        .sum();
+    for c in chunks {
+        for (a, v) in sq.iter_mut().zip(c) {
+            *a += (v - mean) * (v - mean);
+        }
+    }
+    (
+        mean,
+        1.0 / ((sq.iter().sum::<f32>() + tail) / n + eps).sqrt(),
+    )
+}
+
 multiversion! {
     /// In place: row ← softmax(scale · row).
     pub fn softmax_scaled(row: &mut [f32], scale: f32) {
@@ -123,17 +146,7 @@ multiversion! {
 multiversion! {
     /// y = LayerNorm(x) · (1 + scale) + shift (no affine parameters of its own).
     pub fn norm_modulate(y: &mut [f32], x: &[f32], shift: &[f32], scale: &[f32], eps: f32) {
-        let n = x.len() as f32;
-        let mean = sum(x) / n;
-        let mut sq = [0f32; LANES];
-        let chunks = x.chunks_exact(LANES);
-        let tail: f32 = chunks.remainder().iter().map(|v| (v - mean) * (v - mean)).sum();
-        for c in chunks {
-            for (a, v) in sq.iter_mut().zip(c) {
-                *a += (v - mean) * (v - mean);
-            }
-        }
-        let inv = 1.0 / ((sq.iter().sum::<f32>() + tail) / n + eps).sqrt();
+        let (mean, inv) = mean_inv_std(x, eps);
         for (((y, x), sh), sc) in y.iter_mut().zip(x).zip(shift).zip(scale) {
             *y = (x - mean) * inv * (1.0 + sc) + sh;
         }
@@ -143,17 +156,7 @@ multiversion! {
 multiversion! {
     /// y = LayerNorm(x) · w + b.
     pub fn layer_norm(y: &mut [f32], x: &[f32], w: &[f32], b: &[f32], eps: f32) {
-        let n = x.len() as f32;
-        let mean = sum(x) / n;
-        let mut sq = [0f32; LANES];
-        let chunks = x.chunks_exact(LANES);
-        let tail: f32 = chunks.remainder().iter().map(|v| (v - mean) * (v - mean)).sum();
-        for c in chunks {
-            for (a, v) in sq.iter_mut().zip(c) {
-                *a += (v - mean) * (v - mean);
-            }
-        }
-        let inv = 1.0 / ((sq.iter().sum::<f32>() + tail) / n + eps).sqrt();
+        let (mean, inv) = mean_inv_std(x, eps);
         for (((y, x), w), b) in y.iter_mut().zip(x).zip(w).zip(b) {
             *y = (x - mean) * inv * w + b;
         }
