@@ -41,22 +41,24 @@ impl Dtype {
             b'>' => (true, &descr[1..]),
             _ => (false, descr),
         };
-        let (kind, n) = rest.split_at(1);
-        let n: usize = n.parse().ok()?;
+        // By characters, not bytes: the header is outside text and may not be ASCII.
+        let mut chars = rest.chars();
+        let kind = chars.next()?;
+        let n: usize = chars.as_str().parse().ok()?;
         let dt = match (kind, n) {
-            ("f", 8) => Dtype::F64,
-            ("f", 4) => Dtype::F32,
-            ("i", 8) => Dtype::I64,
-            ("i", 4) => Dtype::I32,
-            ("i", 2) => Dtype::I16,
-            ("i", 1) => Dtype::I8,
-            ("u", 8) => Dtype::U64,
-            ("u", 4) => Dtype::U32,
-            ("u", 2) => Dtype::U16,
-            ("u", 1) => Dtype::U8,
-            ("b", 1) => Dtype::Bool,
-            ("U", n) => Dtype::Unicode(n),
-            ("S", n) => Dtype::Bytes(n),
+            ('f', 8) => Dtype::F64,
+            ('f', 4) => Dtype::F32,
+            ('i', 8) => Dtype::I64,
+            ('i', 4) => Dtype::I32,
+            ('i', 2) => Dtype::I16,
+            ('i', 1) => Dtype::I8,
+            ('u', 8) => Dtype::U64,
+            ('u', 4) => Dtype::U32,
+            ('u', 2) => Dtype::U16,
+            ('u', 1) => Dtype::U8,
+            ('b', 1) => Dtype::Bool,
+            ('U', n) => Dtype::Unicode(n),
+            ('S', n) => Dtype::Bytes(n),
             _ => return None,
         };
         Some((dt, big))

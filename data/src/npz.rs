@@ -103,7 +103,9 @@ impl Npz {
                 .name()
                 .map_err(|e| bad(format!("member {i}: {e}")))?
                 .to_string();
-            let mut buf = Vec::with_capacity(member.size().min(1 << 30) as usize);
+            // The declared size is outside data: reserve at most 64 MiB up front and let the
+            // real (bounded) decompressed length grow the buffer.
+            let mut buf = Vec::with_capacity(member.size().min(1 << 26) as usize);
             member
                 .read_to_end(&mut buf)
                 .map_err(|e| bad(format!("member {member_name}: {e}")))?;

@@ -146,9 +146,15 @@ pub struct Recording {
 
 pub fn read(path: &Path) -> Result<Recording, DataError> {
     let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+    read_bytes(&bytes, path)
+}
+
+/// [`read`] on the bytes of a recording; `path` names it in errors.
+pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Recording, DataError> {
+    check_lengths(bytes).map_err(|e| fmt(path, e))?;
     let mut channels = BTreeMap::new();
     let mut messages: Vec<(u64, String, Vec<RecordBatch>)> = Vec::new();
-    for m in mcap::MessageStream::new(&bytes).map_err(|e| fmt(path, e))? {
+    for m in mcap::MessageStream::new(bytes).map_err(|e| fmt(path, e))? {
         let m = m.map_err(|e| fmt(path, e))?;
         let topic = m.channel.topic.clone();
         channels.insert(topic.clone(), m.channel.message_encoding.clone());
@@ -176,4 +182,217 @@ pub fn read(path: &Path) -> Result<Recording, DataError> {
         channels: channels.into_iter().collect(),
         batches,
     })
+}
+
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// Every length prefix of every record checked against the bytes that hold it, before the
+/// `mcap` reader sees the file: it allocates strings and byte arrays at their declared length
+/// first (a 4-byte length field could ask for 4 GiB), so a corrupt or hostile file must be
+/// refused here. Field layouts from the MCAP specification's record list.
+fn check_lengths(bytes: &[u8]) -> Result<(), String> {
+    let body = bytes
+        .strip_prefix(MAGIC)
+        .ok_or("not an MCAP file (no magic at the start)")?;
+    check_records(body, false)
+}
+
+fn check_records(mut b: &[u8], in_chunk: bool) -> Result<(), String> {
+    let mut index = 0;
+    while !b.is_empty() {
+        if !in_chunk && b == MAGIC {
+            return Ok(());
+        }
+        let mut c = Fields(b);
+        let op = c.take(1)?[0];
+        let len = c.u64()?;
+        let record = c.take(len)?;
+        let place = if in_chunk {
+            "record in a chunk"
+        } else {
+            "record"
+        };
+        check_record(op, record, in_chunk)
+            .map_err(|e| format!("{place} {index} (opcode 0x{op:02x}): {e}"))?;
+        b = c.0;
+        index += 1;
+    }
+    Ok(())
+}
+
+fn check_record(op: u8, record: &[u8], in_chunk: bool) -> Result<(), String> {
+    let mut c = Fields(record);
+    match op {
+        0x01 => {
+            c.string()?;
+            c.string()?;
+        }
+        0x03 => {
+            c.take(2)?;
+            c.string()?;
+            c.string()?;
+            c.bytes32()?;
+        }
+        0x04 => {
+            c.take(4)?;
+            c.string()?;
+            c.string()?;
+            c.string_map()?;
+        }
+        0x06 => {
+            c.take(8 + 8)?;
+            let uncompressed = c.u64()?;
+            c.take(4)?;
+            let compression = c.string()?;
+            let records = c.bytes64()?;
+            if !compression.is_empty() {
+                return Err(format!(
+                    "chunk compression '{}' is not supported by this build",
+                    String::from_utf8_lossy(compression)
+                ));
+            }
+            if uncompressed != records.len() as u64 || in_chunk {
+                return Err("malformed chunk".into());
+            }
+            check_records(records, true)?;
+        }
+        0x07 | 0x0B => {
+            c.take(if op == 0x07 { 2 } else { 8 + 2 + 4 * 4 + 8 + 8 })?;
+            c.bytes32()?;
+        }
+        0x08 => {
+            c.take(32)?;
+            c.bytes32()?;
+            c.take(8)?;
+            c.string()?;
+            c.take(16)?;
+        }
+        0x09 => {
+            c.take(16)?;
+            c.string()?;
+            c.string()?;
+            c.bytes64()?;
+        }
+        0x0A => {
+            c.take(40)?;
+            c.string()?;
+            c.string()?;
+        }
+        0x0C => {
+            c.string()?;
+            c.string_map()?;
+        }
+        0x0D => {
+            c.take(16)?;
+            c.string()?;
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// A cursor over a record's fields; every read is bounds-checked.
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: u64) -> Result<&'a [u8], String> {
+        if n > self.0.len() as u64 {
+            return Err(format!(
+                "a field of {n} bytes where {} remain",
+                self.0.len()
+            ));
+        }
+        let (head, rest) = self.0.split_at(n as usize);
+        self.0 = rest;
+        Ok(head)
+    }
+
+    fn u32(&mut self) -> Result<u32, String> {
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
+    }
+
+    fn u64(&mut self) -> Result<u64, String> {
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
+    }
+
+    fn string(&mut self) -> Result<&'a [u8], String> {
+        self.bytes32()
+    }
+
+    fn bytes32(&mut self) -> Result<&'a [u8], String> {
+        let n = self.u32()?;
+        self.take(u64::from(n))
+    }
+
+    fn bytes64(&mut self) -> Result<&'a [u8], String> {
+        let n = self.u64()?;
+        self.take(n)
+    }
+
+    fn string_map(&mut self) -> Result<(), String> {
+        let mut entries = Fields(self.bytes32()?);
+        while !entries.0.is_empty() {
+            entries.string()?;
+            entries.string()?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_schemas::rows::{QualityRow, Rows};
+
+    fn recording() -> Vec<u8> {
+        let path = std::env::temp_dir().join(format!("sh-rec-test-{}.mcap", std::process::id()));
+        let mut rec = Recorder::create(&path).unwrap();
+        let rows: Vec<QualityRow> = (0..3)
+            .map(|i| QualityRow {
+                clip_id: "c".into(),
+                frame: i,
+                error_mm: [1.0; 4],
+                quality: [0.5; 4],
+            })
+            .collect();
+        rec.write_batch("quality/q", &QualityRow::to_batch(&rows).unwrap(), 1, 1)
+            .unwrap();
+        let path = rec.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::remove_file(path).unwrap();
+        bytes
+    }
+
+    #[test]
+    fn a_length_field_past_its_record_is_refused_before_the_mcap_reader_allocates_it() {
+        let good = recording();
+        assert_eq!(
+            read_bytes(&good, Path::new("r.mcap"))
+                .unwrap()
+                .batches
+                .len(),
+            1
+        );
+        // The first top-level Schema record (opcode 0x03): its name's u32 length prefix follows
+        // the opcode, the u64 record length and the u16 id.
+        let mut at = MAGIC.len();
+        while good[at] != 0x03 {
+            at += 9 + u64::from_le_bytes(good[at + 1..at + 9].try_into().unwrap()) as usize;
+        }
+        let mut bad = good.clone();
+        bad[at + 11..at + 15].copy_from_slice(&0x7fff_ffffu32.to_le_bytes());
+        let Err(err) = read_bytes(&bad, Path::new("r.mcap")) else {
+            panic!("a schema name of 2 GiB in a small file was accepted");
+        };
+        let err = err.to_string();
+        assert!(
+            err.contains("r.mcap") && err.contains("bytes where"),
+            "{err}"
+        );
+        assert!(read_bytes(b"not mcap", Path::new("x.mcap")).is_err());
+    }
 }
