@@ -54,22 +54,26 @@ pub enum LaunchError {
 #[derive(Debug, Default)]
 pub struct RunReport {
     pub restarts: Vec<(String, usize)>,
-    /// CPU time (user + system) of each node's processes over all its starts, from the kernel's
-    /// accounting at exit (`wait4`), in graph order.
-    pub cpu: Vec<NodeCpu>,
+    /// What each node's processes used over all its starts, from the kernel's accounting at
+    /// exit (`wait4`), in graph order.
+    pub usage: Vec<NodeUsage>,
 }
 
-/// One node's CPU time, with its kind (`None` for an `exec` node).
+/// One node's resource use, with its kind (`None` for an `exec` node).
 #[derive(Clone, Debug)]
-pub struct NodeCpu {
+pub struct NodeUsage {
     pub node: String,
     pub kind: Option<String>,
+    /// User + system CPU time, summed over restarts.
     pub cpu: Duration,
+    /// Peak resident set size in bytes, the largest of its starts.
+    pub peak_rss: u64,
 }
 
-/// Reap `pid` if it has exited (without blocking), with the CPU time it and the children it
-/// waited for used. The `Child` handle is then stale and must not be waited on again.
-fn try_reap(pid: u32) -> Option<(ExitStatus, Duration)> {
+/// Reap `pid` if it has exited (without blocking), with the CPU time and peak RSS (bytes) of it
+/// and the children it waited for. The `Child` handle is then stale and must not be waited on
+/// again.
+fn try_reap(pid: u32) -> Option<(ExitStatus, Duration, u64)> {
     use std::os::unix::process::ExitStatusExt;
     let mut status = 0;
     // SAFETY: rusage is plain old data, zero-initialised; wait4 writes it and `status`.
@@ -82,6 +86,8 @@ fn try_reap(pid: u32) -> Option<(ExitStatus, Duration)> {
     Some((
         ExitStatus::from_raw(status),
         tv(usage.ru_utime) + tv(usage.ru_stime),
+        // Linux reports ru_maxrss in KiB.
+        usage.ru_maxrss.max(0) as u64 * 1024,
     ))
 }
 
@@ -111,6 +117,7 @@ struct Running<'a> {
     done: bool,
     partial: bool,
     cpu: Duration,
+    peak_rss: u64,
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -249,6 +256,7 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
                 done: false,
                 partial: false,
                 cpu: Duration::ZERO,
+                peak_rss: 0,
             }),
             Err(e) => {
                 stop_all(&mut running);
@@ -265,10 +273,11 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
             let Some(p) = r.child.as_mut() else {
                 continue;
             };
-            let Some((status, cpu)) = try_reap(p.child.id()) else {
+            let Some((status, cpu, rss)) = try_reap(p.child.id()) else {
                 continue;
             };
             r.cpu += cpu;
+            r.peak_rss = r.peak_rss.max(rss);
             if let Some(p) = r.child.take() {
                 p.reap();
             }
@@ -321,15 +330,16 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
                     .iter()
                     .map(|r| (r.node.id.clone(), r.restarts))
                     .collect(),
-                cpu: running
+                usage: running
                     .iter()
-                    .map(|r| NodeCpu {
+                    .map(|r| NodeUsage {
                         node: r.node.id.clone(),
                         kind: match &r.node.program {
                             Program::BuiltIn(k) => Some(k.clone()),
                             Program::Exec(_) => None,
                         },
                         cpu: r.cpu,
+                        peak_rss: r.peak_rss,
                     })
                     .collect(),
             });

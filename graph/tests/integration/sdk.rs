@@ -1,7 +1,8 @@
 //! The node SDK end to end with real processes: a three-node graph started by the real
 //! launcher, every node this test binary in a node role, thousands of frames through iceoryx2,
 //! checked at the sink (counts, order per clip, contents); lossy edges drop the oldest and count
-//! it, lossless edges hold the sender back and lose nothing; a waiting receiver is woken by the
+//! it, lossless edges hold the sender back and lose nothing (with bounded memory, measured by the
+//! launcher, against a sink 10× slower than its source); a waiting receiver is woken by the
 //! publisher's event.
 
 use stablehand_graph::load;
@@ -77,8 +78,96 @@ fn node_role(role: &str) {
             });
             std::fs::write(std::env::var("SDK_OUT").unwrap(), summary.to_string()).unwrap();
         }
+        // Backpressure: a source that sends BURST messages of ~200 KB as fast as it can into a
+        // sink that takes 10× longer per message than the source needs to make one.
+        "burst" => {
+            let mut out = ctx.output("q").unwrap();
+            for m in 0..BURST {
+                out.send_rows(&rows(m, 0..BURST_FRAMES)).unwrap();
+                out.end_clip(&format!("clip-{m:03}")).unwrap();
+            }
+            out.end().unwrap();
+        }
+        "slow" => {
+            let mut input = ctx.input("q").unwrap();
+            let (mut clips, mut frames) = (0usize, 0usize);
+            while let Some((_, r)) = input.next_clip_rows::<QualityRow>().unwrap() {
+                std::thread::sleep(SLOW_SINK);
+                clips += 1;
+                frames += r.len();
+            }
+            let summary =
+                serde_json::json!({"clips": clips, "frames": frames, "dropped": input.dropped});
+            std::fs::write(std::env::var("SDK_OUT").unwrap(), summary.to_string()).unwrap();
+        }
         _ => panic!("unknown role {role}"),
     }
+}
+
+const BURST: u32 = 150;
+/// Rows per burst message: × ~36 B ≈ 200 KB of Arrow data.
+const BURST_FRAMES: u32 = 5_000;
+const SLOW_SINK: Duration = Duration::from_millis(20);
+
+#[test]
+fn a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded() {
+    if let Ok(role) = std::env::var("SDK_ROLE") {
+        node_role(&role);
+        return;
+    }
+    let exe = std::env::current_exe().unwrap();
+    let out = std::env::temp_dir().join(format!("sh-sdk-bp-{}.json", std::process::id()));
+    let _ = std::fs::remove_file(&out);
+    let node = |id: &str, extra: &str| {
+        format!(
+            "  - id: {id}\n    exec: {exe:?}\n    args: [sdk::a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded, --exact, --nocapture]\n    env: {{ SDK_ROLE: {id}, SDK_OUT: {out:?} }}\n{extra}",
+            exe = exe.display().to_string(),
+            out = out.display().to_string(),
+        )
+    };
+    let text = format!(
+        "graph: sdkbp{pid}\nnodes:\n{}{}",
+        node(
+            "burst",
+            "    outputs: { q: { schema: quality, max_bytes: 512KiB } }\n"
+        ),
+        node("slow", "    inputs: { q: { from: burst/q, queue: 2 } }\n"),
+        pid = std::process::id()
+    );
+    let graph = load(&text, "sdk-bp.yaml", &HashMap::new(), None).unwrap();
+    let start = Instant::now();
+    let report = stablehand_graph::launch::run(&graph, "run-sdk-bp", None).unwrap();
+    let took = start.elapsed();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(s["clips"], BURST as u64, "the lossless edge lost clips");
+    assert_eq!(s["frames"], (BURST * BURST_FRAMES) as u64);
+    assert_eq!(s["dropped"], 0);
+    // The sink set the pace: the run took at least its sleeps.
+    assert!(took >= SLOW_SINK * BURST, "{took:?}");
+    // Held back, the source never had the stream in memory: its peak RSS stays below the
+    // bytes it sent (an unbounded queue in the sender would hold most of them).
+    let sent = BURST as u64 * BURST_FRAMES as u64 * 36;
+    let rss = |id: &str| {
+        report
+            .usage
+            .iter()
+            .find(|u| u.node == id)
+            .map(|u| u.peak_rss)
+            .unwrap()
+    };
+    eprintln!(
+        "backpressure: {sent} B sent; peak RSS source {} B, sink {} B",
+        rss("burst"),
+        rss("slow")
+    );
+    assert!(rss("burst") > 0 && rss("slow") > 0, "{:?}", report.usage);
+    assert!(
+        rss("burst") < sent,
+        "source peak RSS {} B for {sent} B sent",
+        rss("burst")
+    );
+    let _ = std::fs::remove_file(&out);
 }
 
 #[test]

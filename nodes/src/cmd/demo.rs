@@ -50,7 +50,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         a.out.display()
     );
     let report = launch::run(&graph, &format!("demo-{}", std::process::id()), None)?;
-    eprint!("{}", crate::cmd::run::cpu_summary(&report.cpu));
+    eprint!("{}", crate::cmd::run::usage_summary(&report.usage));
     println!(
         "\nwrote {0}/metrics.json, {0}/report.md, {0}/dataset/, {0}/run.mcap (synthetic data: not a benchmark result)",
         a.out.display()

@@ -44,7 +44,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         graph.name,
         graph.nodes.len()
     );
-    eprint!("{}", cpu_summary(&report.cpu));
+    eprint!("{}", usage_summary(&report.usage));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -53,24 +53,29 @@ pub fn run(a: Args) -> Result<ExitCode> {
 /// (other methods) are shown apart, and `exec` nodes are the user's own.
 const MODEL_KINDS: &[&str] = &["quality", "sampler", "train", "calibrate"];
 
-/// The run summary's CPU lines: each node's CPU seconds and the pipeline overhead as a fraction
-/// of model compute (transport time inside the model nodes counts as model time, so this is a
+/// The run summary's resource lines: each node's CPU seconds and peak memory, and the pipeline
+/// overhead as a fraction of model compute (transport time inside the model nodes counts as model time, so this is a
 /// lower bound on the whole graph's cost of being a graph).
-pub fn cpu_summary(cpu: &[launch::NodeCpu]) -> String {
-    let secs = |pred: &dyn Fn(&launch::NodeCpu) -> bool| -> f64 {
+pub fn usage_summary(cpu: &[launch::NodeUsage]) -> String {
+    let secs = |pred: &dyn Fn(&launch::NodeUsage) -> bool| -> f64 {
         cpu.iter()
             .filter(|c| pred(c))
             .map(|c| c.cpu.as_secs_f64())
             .sum()
     };
     let is_model =
-        |c: &launch::NodeCpu| c.kind.as_deref().is_some_and(|k| MODEL_KINDS.contains(&k));
-    let is_method = |c: &launch::NodeCpu| c.kind.as_deref() == Some("baseline");
+        |c: &launch::NodeUsage| c.kind.as_deref().is_some_and(|k| MODEL_KINDS.contains(&k));
+    let is_method = |c: &launch::NodeUsage| c.kind.as_deref() == Some("baseline");
     let model = secs(&is_model);
     let overhead = secs(&|c| c.kind.is_some() && !is_model(c) && !is_method(c));
-    let mut out = String::from("[launcher] CPU time per node:");
+    let mut out = String::from("[launcher] CPU time and peak memory per node:");
     for c in cpu {
-        out += &format!(" {} {:.2}s,", c.node, c.cpu.as_secs_f64());
+        out += &format!(
+            " {} {:.2}s {:.0}MB,",
+            c.node,
+            c.cpu.as_secs_f64(),
+            c.peak_rss as f64 / 1e6
+        );
     }
     out.pop();
     out.push('\n');
