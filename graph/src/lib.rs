@@ -7,6 +7,7 @@ pub mod launch;
 pub mod netns;
 pub mod node;
 pub mod remote;
+pub mod shard;
 pub mod shm;
 pub mod spec;
 pub mod wiring;

@@ -2,6 +2,7 @@
 
 use anyhow::Result;
 use stablehand_graph::launch;
+use stablehand_graph::shard::{SHARD_ENV, Shard};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -17,6 +18,32 @@ pub struct Args {
     /// Start only the nodes of this host (one launcher per machine); default: every node here.
     #[arg(long)]
     pub host: Option<String>,
+    /// Take only shard K of N of the corpus (clips by a stable hash of their id or file name);
+    /// default: the array index of a Slurm job array or a Kubernetes Indexed Job, if any.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<String>,
+    /// The number of shards of a Kubernetes Indexed Job (its `completions`; Kubernetes exports
+    /// only the index, `JOB_COMPLETION_INDEX`). Also `STABLEHAND_SHARD_COUNT`.
+    #[arg(long, value_name = "N")]
+    pub shard_count: Option<u64>,
+}
+
+/// The shard of this run: `--shard`, else the scheduler's array index, else the whole corpus.
+fn shard(a: &Args) -> Result<Shard> {
+    if let Some(s) = &a.shard {
+        return Shard::parse(s).map_err(|e| anyhow::anyhow!("--shard: {e}"));
+    }
+    let count = match (a.shard_count, std::env::var("STABLEHAND_SHARD_COUNT")) {
+        (Some(n), _) => Some(n),
+        (None, Ok(v)) => Some(
+            v.parse()
+                .map_err(|_| anyhow::anyhow!("STABLEHAND_SHARD_COUNT='{v}' is not a number"))?,
+        ),
+        (None, Err(_)) => None,
+    };
+    Ok(Shard::from_scheduler(|k| std::env::var(k).ok(), count)
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .unwrap_or(Shard::ALL))
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -30,6 +57,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             graph.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
         );
     }
+    let shard = shard(&a)?;
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
@@ -37,6 +65,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let run_id = a
         .run_id
         .unwrap_or_else(|| format!("{}-{secs}", std::process::id()));
+    if !shard.is_all() {
+        eprintln!("[launcher] shard {shard}: sources take only this shard's clips");
+        // SAFETY: the launcher is single-threaded until `launch::run` starts the nodes, which
+        // inherit the variable.
+        unsafe { std::env::set_var(SHARD_ENV, shard.to_string()) };
+    }
     let report = launch::run(&graph, &run_id, a.host.as_deref())?;
     let restarts: usize = report.restarts.iter().map(|(_, n)| n).sum();
     eprintln!(

@@ -7,6 +7,7 @@ use super::convert::{prediction, world_clip_from_rows};
 use crate::eval::{MethodResult, MethodScores, metrics_json, report};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
+use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::{MotionRow, WorldObservation};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -79,10 +80,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .iter()
         .map(|(n, _, s)| MethodResult::new(n, s))
         .collect();
-    std::fs::create_dir_all(&a.out)?;
+    // A shard of a sharded run writes its own metrics beside the others'.
+    let out = Shard::from_env()
+        .map_err(|e| anyhow::anyhow!("metrics: {e}"))?
+        .dir(&a.out);
+    std::fs::create_dir_all(&out)?;
     let doc = metrics_json(&results, &a.note);
     stablehand_data::write_atomic(
-        &a.out.join("metrics.json"),
+        &out.join("metrics.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
     let table = report(
@@ -90,13 +95,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
         &a.note,
         &results,
     );
-    stablehand_data::write_atomic(&a.out.join("report.md"), table.as_bytes())?;
-    write_figures(&a.out, &results, &paths)?;
+    stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
+    write_figures(&out, &results, &paths)?;
     println!("{table}");
     eprintln!(
         "{}: wrote {}/metrics.json and report.md",
         ctx.id(),
-        a.out.display()
+        out.display()
     );
     Ok(skipped.exit(ctx.id()))
 }

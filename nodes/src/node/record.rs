@@ -9,6 +9,7 @@ use stablehand_data::recording::Recorder;
 use stablehand_geometry::rotation::{Rot6Convention, matrix_from_6d, matrix_to_quaternion_wxyz};
 use stablehand_geometry::state::{HAND_DIM, P, R};
 use stablehand_graph::node::{Message, NodeContext};
+use stablehand_graph::shard::Shard;
 use stablehand_schemas::Stream;
 use stablehand_schemas::rows::{MotionRow, Rows};
 use std::path::PathBuf;
@@ -87,7 +88,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let topic = name.replacen('.', "/", 1);
         inputs.push((topic, ctx.input(&name)?));
     }
-    let mut rec = Recorder::create(&a.out)?;
+    let shard = Shard::from_env().map_err(|e| anyhow::anyhow!("record: {e}"))?;
+    let mut rec = Recorder::create(&shard.file(&a.out))?;
     let wait = Duration::from_millis(2);
     while inputs.iter().any(|(_, r)| !r.is_ended()) {
         for (topic, input) in inputs.iter_mut().filter(|(_, r)| !r.is_ended()) {

@@ -55,6 +55,19 @@ fn run_baseline_graph(
     world_args: &str,
     out: &Path,
 ) -> serde_json::Value {
+    run_baseline_graph_with(dir, name, ingest_args, world_args, out, &[]);
+    slam_scores(out)
+}
+
+/// [`run_baseline_graph`] with extra `stablehand run` arguments (e.g. `--shard K/N`).
+fn run_baseline_graph_with(
+    dir: &Path,
+    name: &str,
+    ingest_args: &str,
+    world_args: &str,
+    out: &Path,
+    run_args: &[&str],
+) {
     let graph = dir.join(format!("{name}.yaml"));
     std::fs::write(
         &graph,
@@ -91,6 +104,7 @@ nodes:
     let run = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .arg("run")
         .arg(&graph)
+        .args(run_args)
         .output()
         .unwrap();
     assert!(
@@ -98,7 +112,83 @@ nodes:
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    slam_scores(out)
+}
+
+/// The Parquet files under `dir/dataset`, by relative path, with their bytes.
+fn dataset_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let root = dir.join("dataset");
+    let mut out = std::collections::BTreeMap::new();
+    for method in std::fs::read_dir(&root).unwrap() {
+        let method = method.unwrap().path();
+        for f in std::fs::read_dir(&method).unwrap() {
+            let f = f.unwrap().path();
+            let rel = f.strip_prefix(&root).unwrap().display().to_string();
+            out.insert(rel, std::fs::read(&f).unwrap());
+        }
+    }
+    out
+}
+
+#[test]
+fn shards_run_together_give_exactly_the_unsharded_dataset() {
+    let d = scratch("shards");
+    let (whole, sharded) = (d.join("whole"), d.join("sharded"));
+    let ingest = r#""--synth", "7", "--seed", "31""#;
+    run_baseline_graph_with(&d, "whole", ingest, "", &whole, &[]);
+    let n = 3;
+    for k in 0..n {
+        let shard = format!("{k}/{n}");
+        run_baseline_graph_with(&d, "sharded", ingest, "", &sharded, &["--shard", &shard]);
+    }
+    let (a, b) = (dataset_files(&whole), dataset_files(&sharded));
+    assert_eq!(
+        a.len(),
+        7,
+        "one file per clip of the method: {:?}",
+        a.keys()
+    );
+    assert_eq!(
+        a.keys().collect::<Vec<_>>(),
+        b.keys().collect::<Vec<_>>(),
+        "the shards together wrote other clips"
+    );
+    // Row for row the same motion; only the run id (one per run) differs.
+    let rows = |dir: &Path, name: &str| {
+        let mut r = read_clip(&dir.join("dataset").join(name)).unwrap();
+        r.iter_mut().for_each(|f| f.run_id.clear());
+        r
+    };
+    for name in a.keys() {
+        assert!(
+            rows(&whole, name) == rows(&sharded, name),
+            "{name}: rows differ"
+        );
+    }
+    // Each shard scored its own clips, in its own directory; together, every clip once.
+    let mut scored = 0;
+    for k in 0..n {
+        let m = sharded.join(format!("shards/{k}-of-{n}/metrics.json"));
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&m).unwrap()).unwrap();
+        scored += m["methods"]["slam_projection"]["clips"].as_u64().unwrap();
+    }
+    let whole_clips = slam_scores(&whole)["clips"].as_u64().unwrap();
+    assert_eq!((scored, whole_clips), (7, 7));
+    // A rerun of a shard computes nothing new (its clips are already written).
+    run_baseline_graph_with(&d, "sharded", ingest, "", &sharded, &["--shard", "1/3"]);
+    assert_eq!(dataset_files(&sharded).len(), 7);
+    let bad = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args([
+            "run",
+            d.join("sharded.yaml").to_str().unwrap(),
+            "--shard",
+            "3/3",
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("3/3"));
+    std::fs::remove_dir_all(d).unwrap();
 }
 
 /// The SLAM-projection row of `dir/metrics.json`.

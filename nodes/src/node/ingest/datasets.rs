@@ -1,10 +1,12 @@
 //! Sources over the raw datasets: ARCTIC sequences and HOT3D-Clips tars, one clip per sequence
 //! or tar (long sequences are windowed downstream, by the sampler).
 
+use super::files::by_stem;
 use super::{Clip, Source};
 use crate::node::convert::observations;
 use stablehand_data::{ClipFile, DataError};
 use stablehand_geometry::mano::ManoHands;
+use stablehand_graph::shard::Shard;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
@@ -27,7 +29,7 @@ impl Source for Files {
 }
 
 /// `--arctic DIR`: every `*.mano.npy` under DIR.
-pub fn arctic(dir: &Path, mano: Option<Rc<ManoHands>>) -> anyhow::Result<Files> {
+pub fn arctic(dir: &Path, mano: Option<Rc<ManoHands>>, shard: Shard) -> anyhow::Result<Files> {
     let paths = stablehand_data::arctic::sequences(dir)?;
     anyhow::ensure!(
         !paths.is_empty(),
@@ -35,14 +37,14 @@ pub fn arctic(dir: &Path, mano: Option<Rc<ManoHands>>) -> anyhow::Result<Files> 
         dir.display()
     );
     Ok(Files {
-        paths: paths.into_iter(),
+        paths: by_stem(paths, shard).into_iter(),
         mano,
         read: stablehand_data::arctic::read_arctic_sequence,
     })
 }
 
 /// `--hot3d DIR`: every `*.tar` in DIR.
-pub fn hot3d(dir: &Path, mano: Option<Rc<ManoHands>>) -> anyhow::Result<Files> {
+pub fn hot3d(dir: &Path, mano: Option<Rc<ManoHands>>, shard: Shard) -> anyhow::Result<Files> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -51,7 +53,7 @@ pub fn hot3d(dir: &Path, mano: Option<Rc<ManoHands>>) -> anyhow::Result<Files> {
     paths.sort();
     anyhow::ensure!(!paths.is_empty(), "{}: no *.tar clip shards", dir.display());
     Ok(Files {
-        paths: paths.into_iter(),
+        paths: by_stem(paths, shard).into_iter(),
         mano,
         read: stablehand_data::hot3d::read_hot3d_clip,
     })

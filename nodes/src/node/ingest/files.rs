@@ -4,6 +4,7 @@
 use super::{Clip, Source};
 use crate::node::convert::observations;
 use stablehand_data::{ClipFile, official};
+use stablehand_graph::shard::Shard;
 use stablehand_synth::SynthConfig;
 use std::path::{Path, PathBuf};
 
@@ -17,11 +18,19 @@ pub struct ClipDir {
 }
 
 impl ClipDir {
-    pub fn open(dir: &Path) -> anyhow::Result<Self> {
+    pub fn open(dir: &Path, shard: Shard) -> anyhow::Result<Self> {
         Ok(Self {
-            paths: crate::clips::npz_paths(dir)?.into_iter(),
+            paths: by_stem(crate::clips::npz_paths(dir)?, shard).into_iter(),
         })
     }
+}
+
+/// The files of `shard`, keyed by their stem (a clip's file name without `.npz`).
+pub fn by_stem(paths: Vec<PathBuf>, shard: Shard) -> Vec<PathBuf> {
+    paths
+        .into_iter()
+        .filter(|p| shard.keeps(&p.file_stem().unwrap_or_default().to_string_lossy()))
+        .collect()
 }
 
 impl Source for ClipDir {
@@ -55,9 +64,9 @@ pub struct Release {
 }
 
 impl Release {
-    pub fn open(dir: &Path, caches: ReleaseCaches) -> anyhow::Result<Self> {
+    pub fn open(dir: &Path, caches: ReleaseCaches, shard: Shard) -> anyhow::Result<Self> {
         Ok(Self {
-            paths: crate::clips::npz_paths(&dir.join("clips_gt"))?.into_iter(),
+            paths: by_stem(crate::clips::npz_paths(&dir.join("clips_gt"))?, shard).into_iter(),
             wilor: caches.wilor.clone().unwrap_or_else(|| dir.join("wilor")),
             caches,
         })
@@ -104,30 +113,31 @@ impl Source for Release {
 /// `--synth N`: clips of the synthetic corpus with `seed`, generated one at a time.
 pub struct Synthetic {
     cfg: SynthConfig,
-    next: usize,
-    count: usize,
+    indices: std::vec::IntoIter<usize>,
 }
 
 impl Synthetic {
-    pub fn new(count: usize, seed: u64) -> Self {
+    /// Clips 0..count of the corpus with `seed`, those of `shard` (by clip id).
+    pub fn new(count: usize, seed: u64, shard: Shard) -> Self {
         let cfg = SynthConfig {
             seed,
             ..SynthConfig::default()
         };
+        let indices: Vec<usize> = (0..count)
+            .filter(|&i| shard.keeps(&stablehand_synth::clip_id(seed, i)))
+            .collect();
         Self {
             cfg,
-            next: 0,
-            count,
+            indices: indices.into_iter(),
         }
     }
 }
 
 impl Source for Synthetic {
     fn next_clip(&mut self) -> Option<Clip> {
-        (self.next < self.count).then(|| {
-            let c = stablehand_synth::generate_clip(&self.cfg, self.next);
-            self.next += 1;
-            clip(&ClipFile::from_synth(&c))
-        })
+        let i = self.indices.next()?;
+        Some(clip(&ClipFile::from_synth(
+            &stablehand_synth::generate_clip(&self.cfg, i),
+        )))
     }
 }

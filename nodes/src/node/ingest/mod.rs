@@ -21,6 +21,7 @@ mod replay;
 use super::Skipped;
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
+use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::Observation;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -102,10 +103,12 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
         let hands = stablehand_data::mano_file::read_mano_hands(dir, false, patch_left)?;
         Ok(Some(std::rc::Rc::new(hands)))
     };
+    // A sharded run (`stablehand run --shard K/N`) takes only its shard's clips.
+    let shard = Shard::from_env().map_err(|e| anyhow::anyhow!("ingest: {e}"))?;
     Ok(if let Some(dir) = &a.clips {
-        Box::new(files::ClipDir::open(dir)?)
+        Box::new(files::ClipDir::open(dir, shard)?)
     } else if let Some(n) = a.synth {
-        Box::new(files::Synthetic::new(n, a.seed))
+        Box::new(files::Synthetic::new(n, a.seed, shard))
     } else if let Some(dir) = &a.release {
         Box::new(files::Release::open(
             dir,
@@ -116,13 +119,14 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
                 scene_key: a.scene_key.clone(),
                 visual: a.visual.clone(),
             },
+            shard,
         )?)
     } else if let Some(dir) = &a.arctic {
-        Box::new(datasets::arctic(dir, mano()?)?)
+        Box::new(datasets::arctic(dir, mano()?, shard)?)
     } else if let Some(dir) = &a.hot3d {
-        Box::new(datasets::hot3d(dir, mano()?)?)
+        Box::new(datasets::hot3d(dir, mano()?, shard)?)
     } else if let Some(file) = &a.mcap {
-        Box::new(replay::Replay::open(file, &a.topic)?)
+        Box::new(replay::Replay::open(file, &a.topic, shard)?)
     } else {
         anyhow::bail!("ingest: give one of --clips, --synth, --release, --arctic, --hot3d, --mcap")
     })

@@ -3,6 +3,7 @@
 
 use super::{Clip, Source};
 use anyhow::Context;
+use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::{Observation, Rows};
 use std::path::Path;
 
@@ -11,7 +12,8 @@ pub struct Replay {
 }
 
 impl Replay {
-    pub fn open(file: &Path, topic: &str) -> anyhow::Result<Self> {
+    /// The recorded clips of `shard` (by clip id).
+    pub fn open(file: &Path, topic: &str, shard: Shard) -> anyhow::Result<Self> {
         let rec = stablehand_data::recording::read(file)?;
         let Some(batches) = rec.batches.get(topic) else {
             let have: Vec<_> = rec.batches.keys().cloned().collect();
@@ -36,7 +38,12 @@ impl Replay {
             }
         }
         Ok(Self {
-            clips: clips.into_iter().map(Ok).collect::<Vec<_>>().into_iter(),
+            clips: clips
+                .into_iter()
+                .filter(|(id, _)| shard.keeps(id))
+                .map(Ok)
+                .collect::<Vec<_>>()
+                .into_iter(),
         })
     }
 }
