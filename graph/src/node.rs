@@ -331,9 +331,19 @@ impl Sender {
 }
 
 /// A node that stops reading an input before its end (it has what it needs, or it failed)
-/// releases the producer, which would otherwise wait for its acknowledgement.
+/// releases the producer, which would otherwise wait for its acknowledgement. A lossy edge's
+/// losses go to the node's log here (the count is also [`Receiver::dropped`]).
 impl Drop for Receiver {
     fn drop(&mut self) {
+        if self.dropped > 0 {
+            eprintln!(
+                "input '{}' from {}: lost {} of {} message(s) on its lossy edge (oldest dropped)",
+                self.name,
+                self.from,
+                self.dropped,
+                self.dropped + self.received
+            );
+        }
         if let Err(e) = self.release() {
             eprintln!("input '{}': {e}", self.name);
         }

@@ -109,37 +109,75 @@ const BURST: u32 = 150;
 const BURST_FRAMES: u32 = 5_000;
 const SLOW_SINK: Duration = Duration::from_millis(20);
 
-#[test]
-fn a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded() {
-    if let Ok(role) = std::env::var("SDK_ROLE") {
-        node_role(&role);
-        return;
-    }
+/// burst → slow over one edge of `policy`, as test `test` of this binary; the sink's summary
+/// and the launcher's report.
+fn burst_into_slow_sink(
+    test: &str,
+    policy: &str,
+) -> (
+    serde_json::Value,
+    stablehand_graph::launch::RunReport,
+    Duration,
+) {
     let exe = std::env::current_exe().unwrap();
-    let out = std::env::temp_dir().join(format!("sh-sdk-bp-{}.json", std::process::id()));
+    let out = std::env::temp_dir().join(format!("sh-sdk-{policy}-{}.json", std::process::id()));
     let _ = std::fs::remove_file(&out);
     let node = |id: &str, extra: &str| {
         format!(
-            "  - id: {id}\n    exec: {exe:?}\n    args: [sdk::a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded, --exact, --nocapture]\n    env: {{ SDK_ROLE: {id}, SDK_OUT: {out:?} }}\n{extra}",
+            "  - id: {id}\n    exec: {exe:?}\n    args: [sdk::{test}, --exact, --nocapture]\n    env: {{ SDK_ROLE: {id}, SDK_OUT: {out:?} }}\n{extra}",
             exe = exe.display().to_string(),
             out = out.display().to_string(),
         )
     };
     let text = format!(
-        "graph: sdkbp{pid}\nnodes:\n{}{}",
+        "graph: sdk{policy}{pid}\nnodes:\n{}{}",
         node(
             "burst",
             "    outputs: { q: { schema: quality, max_bytes: 512KiB } }\n"
         ),
-        node("slow", "    inputs: { q: { from: burst/q, queue: 2 } }\n"),
+        node(
+            "slow",
+            &format!("    inputs: {{ q: {{ from: burst/q, queue: 2, policy: {policy} }} }}\n")
+        ),
         pid = std::process::id()
     );
     let graph = load(&text, "sdk-bp.yaml", &HashMap::new(), None).unwrap();
     let start = Instant::now();
     let report = stablehand_graph::launch::run(&graph, "run-sdk-bp", None).unwrap();
     let took = start.elapsed();
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let s = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let _ = std::fs::remove_file(&out);
+    (s, report, took)
+}
+
+#[test]
+fn a_lossy_edge_into_a_slow_sink_drops_and_counts_what_it_lost() {
+    if let Ok(role) = std::env::var("SDK_ROLE") {
+        node_role(&role);
+        return;
+    }
+    let (s, _, _) = burst_into_slow_sink(
+        "a_lossy_edge_into_a_slow_sink_drops_and_counts_what_it_lost",
+        "lossy",
+    );
+    let (clips, dropped) = (s["clips"].as_u64().unwrap(), s["dropped"].as_u64().unwrap());
+    assert!(
+        dropped > 0,
+        "a sink 10× slower lost nothing on a lossy edge: {s}"
+    );
+    assert!(clips < BURST as u64, "{s}");
+}
+
+#[test]
+fn a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded() {
+    if let Ok(role) = std::env::var("SDK_ROLE") {
+        node_role(&role);
+        return;
+    }
+    let (s, report, took) = burst_into_slow_sink(
+        "a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded",
+        "lossless",
+    );
     assert_eq!(s["clips"], BURST as u64, "the lossless edge lost clips");
     assert_eq!(s["frames"], (BURST * BURST_FRAMES) as u64);
     assert_eq!(s["dropped"], 0);
@@ -167,7 +205,6 @@ fn a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounde
         "source peak RSS {} B for {sent} B sent",
         rss("burst")
     );
-    let _ = std::fs::remove_file(&out);
 }
 
 #[test]
