@@ -43,6 +43,8 @@ enum Command {
     },
     /// Validate or show a graph file.
     Graph(cmd::graph::Args),
+    /// What a motion dataset holds of a corpus: done and missing clips per method.
+    Dataset(cmd::dataset::Args),
     /// Facts about the networks (parameter counts of a preset).
     Model(cmd::model::Args),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -71,6 +73,7 @@ fn main() -> ExitCode {
         Command::Metrics(a) => cmd::metrics::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Graph(a) => cmd::graph::run(a),
+        Command::Dataset(a) => cmd::dataset::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Node { kind, args } => node::run(&kind, args),
         Command::Model(a) => cmd::model::run(a),

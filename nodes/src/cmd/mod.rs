@@ -13,6 +13,7 @@ macro_rules! table {
 pub mod bench;
 pub mod bench_model;
 pub mod bench_transport;
+pub mod dataset;
 pub mod demo;
 pub mod graph;
 pub mod metrics;

@@ -136,9 +136,31 @@ fn shards_run_together_give_exactly_the_unsharded_dataset() {
     let ingest = r#""--synth", "7", "--seed", "31""#;
     run_baseline_graph_with(&d, "whole", ingest, "", &whole, &[]);
     let n = 3;
+    let status = |args: &[&str]| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_stablehand"));
+        cmd.args(["dataset", "status"])
+            .arg(sharded.join("dataset"))
+            .args(["--synth", "7", "--seed", "31", "--json"])
+            .args(args);
+        let out = cmd.output().unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        (
+            out.status.success(),
+            v["methods"]["slam_projection"].clone(),
+        )
+    };
     for k in 0..n {
         let shard = format!("{k}/{n}");
         run_baseline_graph_with(&d, "sharded", ingest, "", &sharded, &["--shard", &shard]);
+        // After shards 0..k: those shards are complete, the corpus is not (until the last).
+        let (ok, mine) = status(&["--shard", &shard]);
+        assert!(
+            ok && mine["missing"] == serde_json::json!([]),
+            "shard {shard}: {mine}"
+        );
+        let (ok, all) = status(&[]);
+        assert_eq!(ok, k == n - 1, "corpus after shard {shard}: {all}");
+        assert_eq!(all["total"], 7);
     }
     let (a, b) = (dataset_files(&whole), dataset_files(&sharded));
     assert_eq!(

@@ -1,0 +1,146 @@
+//! `stablehand dataset status DIR --<source> …`: which clips of a corpus (or of one shard of it)
+//! the motion dataset in DIR already holds, per method — what a rerun of a preempted or sharded
+//! relabeling job still has to compute. Clips are keyed as the sources and `--shard` key them:
+//! by clip file stem, or by synthetic clip id.
+
+use anyhow::Result;
+use stablehand_data::parquet_out::clip_path;
+use stablehand_graph::shard::Shard;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub what: What,
+}
+
+#[derive(clap::Subcommand)]
+pub enum What {
+    /// Done and missing clips per method; exit 1 while any clip is missing.
+    Status(Status),
+}
+
+#[derive(clap::Args)]
+pub struct Status {
+    /// The dataset directory (`<method>/<clip>.parquet`), e.g. OUT/dataset.
+    pub dir: PathBuf,
+    /// The corpus: clip files (`*.npz`) in this directory.
+    #[arg(long, group = "source")]
+    pub clips: Option<PathBuf>,
+    /// The corpus: a release cache directory (its `clips_gt/*.npz`).
+    #[arg(long, group = "source")]
+    pub release: Option<PathBuf>,
+    /// The corpus: this many synthetic clips (with `--seed`).
+    #[arg(long, group = "source")]
+    pub synth: Option<usize>,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Only this shard's clips (as `run --shard K/N` takes them).
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<String>,
+    /// Only this method (default: every method directory in DIR).
+    #[arg(long)]
+    pub method: Option<String>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The clip keys of the corpus that `shard` takes, in source order.
+fn expected(a: &Status, shard: Shard) -> Result<Vec<String>> {
+    let stems = |dir: &Path| -> Result<Vec<String>> {
+        Ok(crate::clips::npz_paths(dir)?
+            .iter()
+            .map(|p| {
+                p.file_stem()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned()
+            })
+            .collect())
+    };
+    let all = if let Some(dir) = &a.clips {
+        stems(dir)?
+    } else if let Some(dir) = &a.release {
+        stems(&dir.join("clips_gt"))?
+    } else if let Some(n) = a.synth {
+        (0..n)
+            .map(|i| stablehand_synth::clip_id(a.seed, i))
+            .collect()
+    } else {
+        anyhow::bail!("dataset status: give the corpus with --clips, --release or --synth");
+    };
+    Ok(all.into_iter().filter(|k| shard.keeps(k)).collect())
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let What::Status(a) = a.what;
+    let shard = match &a.shard {
+        Some(s) => Shard::parse(s).map_err(|e| anyhow::anyhow!("--shard: {e}"))?,
+        None => Shard::ALL,
+    };
+    let keys = expected(&a, shard)?;
+    let methods: Vec<String> = match &a.method {
+        Some(m) => vec![m.clone()],
+        None => {
+            let mut m: Vec<String> = std::fs::read_dir(&a.dir)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", a.dir.display()))?
+                .filter_map(|e| e.ok())
+                .filter(|e| e.path().is_dir())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect();
+            m.sort();
+            m
+        }
+    };
+    anyhow::ensure!(
+        !methods.is_empty(),
+        "{}: no method directories (is this a dataset directory, e.g. OUT/dataset?)",
+        a.dir.display()
+    );
+    let mut complete = true;
+    let mut report = serde_json::Map::new();
+    for m in &methods {
+        let dir = a.dir.join(m);
+        let (done, missing): (Vec<&String>, Vec<&String>) =
+            keys.iter().partition(|k| clip_path(&dir, k).exists());
+        complete &= missing.is_empty();
+        if !a.json {
+            let first: Vec<&str> = missing.iter().take(8).map(|s| s.as_str()).collect();
+            println!(
+                "{m:<20} {:>7} / {} done{}",
+                done.len(),
+                keys.len(),
+                if missing.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        ", {} missing: {}{}",
+                        missing.len(),
+                        first.join(", "),
+                        if missing.len() > first.len() {
+                            ", …"
+                        } else {
+                            ""
+                        }
+                    )
+                }
+            );
+        }
+        report.insert(
+            m.clone(),
+            serde_json::json!({"done": done.len(), "total": keys.len(), "missing": missing}),
+        );
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({"shard": shard.to_string(), "methods": report})
+        );
+    }
+    Ok(if complete {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
