@@ -25,6 +25,8 @@ pub const MAX_LEN: usize = 1 << 20;
 /// Largest single allocation seen, and the input being executed (for the crash file).
 static LARGEST: AtomicUsize = AtomicUsize::new(0);
 static CURRENT: Mutex<Option<(PathBuf, Vec<u8>)>> = Mutex::new(None);
+/// The message of the last panic, written by the campaign's panic hook.
+static PANIC: Mutex<Option<String>> = Mutex::new(None);
 
 /// The system allocator with a ceiling on single allocations.
 pub struct Guarded;
@@ -205,7 +207,6 @@ pub fn campaign(target: &Target, executions: u64, seed: u64, out: &Path) -> Repo
     let seeds = (target.seeds)();
     assert!(!seeds.is_empty(), "target {} has no seeds", target.name);
     let _ = std::fs::create_dir_all(out);
-    let message: &'static Mutex<Option<String>> = Box::leak(Box::new(Mutex::new(None)));
     let previous = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
         let loc = info
@@ -218,7 +219,7 @@ pub fn campaign(target: &Target, executions: u64, seed: u64, out: &Path) -> Repo
             .map(|s| s.to_string())
             .or_else(|| info.payload().downcast_ref::<String>().cloned())
             .unwrap_or_default();
-        if let Ok(mut m) = message.lock() {
+        if let Ok(mut m) = PANIC.lock() {
             *m = Some(format!("{text} at {loc}"));
         }
     }));
@@ -248,7 +249,7 @@ pub fn campaign(target: &Target, executions: u64, seed: u64, out: &Path) -> Repo
             report.panic_count += 1;
             if report.panics.len() < KEEP {
                 let _ = std::fs::write(&crash, &input);
-                let m = message
+                let m = PANIC
                     .lock()
                     .ok()
                     .and_then(|mut m| m.take())

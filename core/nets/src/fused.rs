@@ -4,17 +4,17 @@
 //! [`applies`] says when a tensor may take them (CPU, f32, inference); elsewhere the callers fall
 //! back to the composed ops, so CUDA and bf16 keep working unchanged.
 //!
-//! What is fused (see `docs/performance.md` for the profile that chose them):
+//! What is fused (see `core/nets/README.md` for the profile that chose them):
 //! - [`linear`]: x·Wᵀ + b as one gemm into a bias-filled output, W read in place (no transpose
 //!   copy, no separate serial bias pass).
 //! - [`norm_modulate`]: LayerNorm (no affine) then adaLN h·(1 + scale) + shift, reading shift and
 //!   scale straight out of the modulation projection (no chunk copies).
 //! - [`gated_residual`]: x + gate ⊙ y, the adaLN-Zero residual.
 //! - [`geglu`]: a · GELU(b) of the two halves of the projection; [`gelu`] alone.
-//! - [`rope_rows`]: rotary embedding of q or k in their token-major [B, N, H·d] layout.
-//! - [`attention`]: softmax(q kᵀ/√d) v per head and block of queries, reading q, k and v in the
-//!   token-major layout through strides and writing each head's output in place, so neither the
-//!   head split nor the merge back is ever copied.
+//! - [`rope_rows`]: rotary embedding of q and k in their packed token-major rows.
+//! - [`self_attention`], [`cross_attention`]: softmax(q kᵀ/√d) v per head and block of queries,
+//!   reading q, k and v from packed token-major rows through strides and writing each head's
+//!   output in place, so neither the head split nor the merge back is ever copied.
 
 use crate::simd;
 use candle_core::{
@@ -38,8 +38,25 @@ fn f32s<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     }
 }
 
-fn last_dim(l: &Layout) -> usize {
-    l.dims().last().copied().unwrap_or(1)
+/// The width of the rows a kernel works on: the last axis, which must exist and be non-empty
+/// (an error, not a division by zero, for a scalar or an empty axis).
+fn width(l: &Layout, what: &str) -> Result<usize> {
+    match l.dims().last() {
+        Some(&w) if w > 0 => Ok(w),
+        _ => bail!(
+            "fused {what}: needs a non-empty last axis, got {:?}",
+            l.dims()
+        ),
+    }
+}
+
+/// `l`'s shape with its last axis (which [`width`] checked exists) replaced by `w`.
+fn with_width(l: &Layout, w: usize) -> Shape {
+    let mut dims = l.dims().to_vec();
+    if let Some(last) = dims.last_mut() {
+        *last = w;
+    }
+    Shape::from(dims)
 }
 
 /// A raw output pointer shared by tasks that write disjoint parts of one buffer.
@@ -133,7 +150,7 @@ impl CustomOp3 for LinearOp {
             f32s(s3, l3, "linear")?,
         );
         let (out_dim, in_dim) = l2.shape().dims2()?;
-        if last_dim(l1) != in_dim || b.len() != out_dim {
+        if width(l1, "linear")? != in_dim || b.len() != out_dim {
             bail!(
                 "fused linear: {:?} · {:?}ᵀ + {:?}",
                 l1.dims(),
@@ -156,9 +173,7 @@ impl CustomOp3 for LinearOp {
             (w.as_ptr(), 1, in_dim),
             threads(rows),
         );
-        let mut dims = l1.dims().to_vec();
-        *dims.last_mut().expect("rank ≥ 1") = out_dim;
-        Ok((CpuStorage::F32(y), Shape::from(dims)))
+        Ok((CpuStorage::F32(y), with_width(l1, out_dim)))
     }
 }
 
@@ -199,8 +214,8 @@ impl CustomOp2 for NormModulateOp {
             f32s(s1, l1, "norm-modulate")?,
             f32s(s2, l2, "norm-modulate")?,
         );
-        let d = last_dim(l1);
-        let width = last_dim(l2);
+        let d = width(l1, "norm-modulate")?;
+        let width = width(l2, "norm-modulate")?;
         if x.len() / d != mods.len() / width || (self.chunk + 2) * d > width {
             bail!(
                 "fused norm-modulate: x {:?}, modulation {:?}",
@@ -252,7 +267,7 @@ impl CustomOp3 for GatedResidualOp {
         let x = f32s(s1, l1, "gated-residual")?;
         let mods = f32s(s2, l2, "gated-residual")?;
         let y = f32s(s3, l3, "gated-residual")?;
-        let (d, width) = (last_dim(l1), last_dim(l2));
+        let (d, width) = (width(l1, "gated-residual")?, width(l2, "gated-residual")?);
         if x.len() != y.len() || x.len() / d != mods.len() / width || (self.chunk + 1) * d > width {
             bail!(
                 "fused gated-residual: x {:?}, modulation {:?}, y {:?}",
@@ -288,7 +303,7 @@ impl CustomOp1 for GegluOp {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let h = f32s(s, l, "geglu")?;
-        let two = last_dim(l);
+        let two = width(l, "geglu")?;
         if !two.is_multiple_of(2) {
             bail!("fused geglu: odd width {two}");
         }
@@ -298,9 +313,7 @@ impl CustomOp1 for GegluOp {
             let (a, b) = h[i * two..(i + 1) * two].split_at(inner);
             simd::geglu(o, a, b);
         });
-        let mut dims = l.dims().to_vec();
-        *dims.last_mut().expect("rank ≥ 1") = inner;
-        Ok((CpuStorage::F32(out), Shape::from(dims)))
+        Ok((CpuStorage::F32(out), with_width(l, inner)))
     }
 }
 
@@ -329,7 +342,7 @@ impl CustomOp3 for LayerNormOp {
     ) -> Result<(CpuStorage, Shape)> {
         let x = f32s(s1, l1, "layer-norm")?;
         let (w, b) = (f32s(s2, l2, "layer-norm")?, f32s(s3, l3, "layer-norm")?);
-        let d = last_dim(l1);
+        let d = width(l1, "layer-norm")?;
         if w.len() != d || b.len() != d {
             bail!(
                 "fused layer-norm: x {:?}, weight {:?}, bias {:?}",
@@ -373,7 +386,7 @@ impl CustomOp2 for AddOp {
         if l1.dims() != l2.dims() {
             bail!("fused add: {:?} + {:?}", l1.dims(), l2.dims());
         }
-        let d = last_dim(l1);
+        let d = width(l1, "add")?;
         let mut out = vec![0f32; x.len()];
         for_rows(&mut out, d, |i, o| {
             simd::add(o, &x[i * d..(i + 1) * d], &y[i * d..(i + 1) * d]);
@@ -433,7 +446,7 @@ impl CustomOp1 for RopeRowsOp<'_> {
         let (_, n, width) = l.shape().dims3()?;
         let half = self.table.half;
         let rotated = self.heads * 2 * half;
-        if rotated > width || self.table.cos.len() != n * half {
+        if width == 0 || rotated > width || self.table.cos.len() != n * half {
             bail!(
                 "fused rope: x {:?}, {} heads, table for {} tokens × {half}",
                 l.dims(),
@@ -493,6 +506,7 @@ impl CustomOp2 for AttentionOp {
         let (bk, m, kv_row) = l2.shape().dims3()?;
         let d = self.width;
         if bk != b
+            || d == 0
             || self.q + d > q_row
             || self.k.max(self.v) + d > kv_row
             || !d.is_multiple_of(self.heads)
@@ -732,8 +746,15 @@ mod tests {
     }
 
     #[test]
-    fn a_non_f32_input_is_an_error_not_a_panic() {
+    fn a_non_f32_scalar_or_empty_input_is_an_error_not_a_panic() {
         let x = randn(&[2, 4], 11).to_dtype(DType::F64).unwrap();
         assert!(geglu(&x).is_err());
+        let scalar = Tensor::new(1f32, &Device::Cpu).unwrap();
+        let empty = Tensor::zeros((2, 0), DType::F32, &Device::Cpu).unwrap();
+        let w = Tensor::zeros((3, 1), DType::F32, &Device::Cpu).unwrap();
+        assert!(linear(&scalar, &w, None).is_err());
+        assert!(geglu(&scalar).is_err() && gelu(&empty).is_ok_and(|t| t.dims() == [2, 0]));
+        assert!(add(&empty, &empty).is_err());
+        assert!(norm_modulate(&empty, &empty, 0, 1e-6).is_err());
     }
 }

@@ -1,7 +1,8 @@
 //! `stablehand dataset status DIR --<source> …`: which clips of a corpus (or of one shard of it)
 //! the motion dataset in DIR already holds, per method — what a rerun of a preempted or sharded
 //! relabeling job still has to compute. Clips are keyed as the sources and `--shard` key them:
-//! by clip file stem, or by synthetic clip id.
+//! by clip file stem, or by synthetic clip id — so a clip file must be named after its clip id,
+//! as `stablehand synth` and the release caches name them (the Parquet files are named by id).
 
 use anyhow::Result;
 use stablehand_data::parquet_out::clip_path;
