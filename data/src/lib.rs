@@ -15,6 +15,7 @@ pub mod parquet_out;
 pub mod pickle;
 pub mod recording;
 pub mod tar;
+pub mod torch_pt;
 
 pub use clip_file::ClipFile;
 pub use npz::{Npz, write_atomic};

@@ -588,8 +588,17 @@ impl<'a> Machine<'a> {
                     let state = self.pop()?;
                     match self.top()? {
                         Value::Object(o) => o.borrow_mut().state = Some(state),
+                        // An OrderedDict's instance attributes (a state_dict's `_metadata`).
+                        Value::Dict(_) => {}
                         _ => return Err("BUILD on a non-object".into()),
                     }
+                }
+                b'Q' => {
+                    let pid = self.pop()?;
+                    self.stack.push(reduce(
+                        Value::Global("pickle".into(), PERSISTENT_LOAD.into()),
+                        vec![pid],
+                    ));
                 }
                 b'p' => {
                     let k = self.line()?.parse().map_err(|_| "bad PUT")?;
@@ -642,16 +651,25 @@ fn pairs(items: Vec<Value>) -> Result<Vec<(Value, Value)>, String> {
     Ok(out)
 }
 
+/// The callable name recorded for `BINPERSID` (`persistent_load(pid)`): PyTorch's zip
+/// checkpoints refer to tensor storages this way ([`crate::torch_pt`]).
+pub const PERSISTENT_LOAD: &str = "persistent_load";
+
 /// `callable(*args)`: evaluated for the one function whose result we need as data
 /// (`_codecs.encode(s, 'latin1')`, how Python 3 protocol-2 pickles carry bytes); everything else
 /// becomes an inert [`Object`].
 fn reduce(callable: Value, args: Vec<Value>) -> Value {
-    if let Value::Global(m, n) = &callable
-        && m == "_codecs"
-        && n == "encode"
-        && let Some(Value::Str(s)) = args.first()
-    {
-        return Value::Bytes(s.chars().map(|c| c as u32 as u8).collect());
+    if let Value::Global(m, n) = &callable {
+        if m == "_codecs"
+            && n == "encode"
+            && let Some(Value::Str(s)) = args.first()
+        {
+            return Value::Bytes(s.chars().map(|c| c as u32 as u8).collect());
+        }
+        // `collections.OrderedDict()` (PyTorch state_dicts): a dict that SETITEMS then fills.
+        if m == "collections" && n == "OrderedDict" && args.is_empty() {
+            return Value::Dict(Default::default());
+        }
     }
     Value::Object(Rc::new(RefCell::new(Object {
         callable,

@@ -7,6 +7,7 @@ mod eval;
 mod node;
 mod plot;
 mod progress;
+mod release;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -49,6 +50,8 @@ enum Command {
     Model(cmd::model::Args),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     Bench(cmd::bench::Args),
+    /// The authors' released checkpoints: info and the parity harness (qn, gate, dit, solve).
+    Release(cmd::release::Args),
 }
 
 /// Keep freed tensor buffers in the heap for reuse. glibc otherwise maps the large ones afresh
@@ -78,6 +81,7 @@ fn main() -> ExitCode {
         Command::Node { kind, args } => node::run(&kind, args),
         Command::Model(a) => cmd::model::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Release(a) => cmd::release::run(a),
     };
     match result {
         Ok(code) => code,

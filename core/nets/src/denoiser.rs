@@ -13,9 +13,9 @@ use crate::flow::{broadcast_quality, euler_solve, quality_aware_init};
 use crate::fused;
 use crate::layers::{
     Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Linear, Mlp, Rope, Stacked,
-    linear, modulate, timestep_embedding,
+    gated_residual, linear, norm_modulate, timestep_embedding,
 };
-use candle_core::{D, DType, Result, Tensor};
+use candle_core::{DType, Result, Tensor};
 use candle_nn::VarBuilder;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM, THETA};
 
@@ -132,44 +132,6 @@ impl Stage {
     fn gate(self) -> usize {
         3 * self as usize + 2
     }
-}
-
-/// Chunk `i` (width `d`) of the last axis of `mods`.
-fn chunk(mods: &Tensor, i: usize, d: usize) -> Result<Tensor> {
-    mods.narrow(D::Minus1, i * d, d)
-}
-
-/// LayerNorm(x)·(1 + scale) + shift with shift = chunk `shift` of `mods`, scale the next chunk.
-fn norm_modulate(
-    norm: &LayerNormNoAffine,
-    x: &Tensor,
-    mods: &Tensor,
-    shift: usize,
-    train: bool,
-) -> Result<Tensor> {
-    if fused::applies(x, train) {
-        return fused::norm_modulate(x, mods, shift, norm.eps());
-    }
-    let d = x.dim(D::Minus1)?;
-    modulate(
-        &norm.forward(x, train)?,
-        &chunk(mods, shift, d)?,
-        &chunk(mods, shift + 1, d)?,
-    )
-}
-
-/// x + gate ⊙ y with gate = chunk `gate` of `mods` (adaLN-Zero residual).
-fn gated_residual(
-    x: &Tensor,
-    mods: &Tensor,
-    gate: usize,
-    y: &Tensor,
-    train: bool,
-) -> Result<Tensor> {
-    if fused::applies(x, train) {
-        return fused::gated_residual(x, mods, gate, y);
-    }
-    x + chunk(mods, gate, x.dim(D::Minus1)?)?.mul(y)?
 }
 
 /// What one block reuses across ODE steps: the cross-attention keys and values of the

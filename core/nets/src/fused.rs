@@ -429,6 +429,9 @@ pub struct RopeTable {
     pub cos: Vec<f32>,
     pub sin: Vec<f32>,
     pub half: usize,
+    /// Width of one head: its first `2·half` channels rotate, the rest pass through (partial
+    /// rotary embedding; `2·half` for a full one).
+    pub head_dim: usize,
 }
 
 struct RopeRowsOp<'a> {
@@ -444,9 +447,9 @@ impl CustomOp1 for RopeRowsOp<'_> {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = f32s(s, l, "rope")?;
         let (_, n, width) = l.shape().dims3()?;
-        let half = self.table.half;
-        let rotated = self.heads * 2 * half;
-        if width == 0 || rotated > width || self.table.cos.len() != n * half {
+        let (half, stride) = (self.table.half, self.table.head_dim);
+        let rotated = self.heads * stride;
+        if width == 0 || rotated > width || 2 * half > stride || self.table.cos.len() != n * half {
             bail!(
                 "fused rope: x {:?}, {} heads, table for {} tokens × {half}",
                 l.dims(),
@@ -457,15 +460,21 @@ impl CustomOp1 for RopeRowsOp<'_> {
         let mut out = vec![0f32; x.len()];
         for_rows(&mut out, width, |row, o| {
             let t = row % n;
-            let (o, o_rest) = o.split_at_mut(rotated);
-            let (x, x_rest) = x[row * width..(row + 1) * width].split_at(rotated);
-            simd::rope(
-                o,
-                x,
+            let x = &x[row * width..(row + 1) * width];
+            let (cos, sin) = (
                 &self.table.cos[t * half..(t + 1) * half],
                 &self.table.sin[t * half..(t + 1) * half],
             );
-            o_rest.copy_from_slice(x_rest);
+            if stride == 2 * half {
+                simd::rope(&mut o[..rotated], &x[..rotated], cos, sin);
+            } else {
+                for h in 0..self.heads {
+                    let (a, b) = (h * stride, h * stride + 2 * half);
+                    simd::rope(&mut o[a..b], &x[a..b], cos, sin);
+                    o[b..a + stride].copy_from_slice(&x[b..a + stride]);
+                }
+            }
+            o[rotated..].copy_from_slice(&x[rotated..]);
         });
         Ok((CpuStorage::F32(out), l.shape().clone()))
     }

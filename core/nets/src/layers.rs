@@ -29,6 +29,14 @@ pub struct Linear {
 }
 
 impl Linear {
+    /// From stored tensors whose names are not `weight`/`bias` (PyTorch's fused attention
+    /// `in_proj_weight`/`in_proj_bias`).
+    pub fn from_parts(weight: Tensor, bias: Option<Tensor>) -> Self {
+        Self {
+            inner: candle_nn::Linear::new(weight, bias),
+        }
+    }
+
     /// x·Wᵀ + b; at inference on CPU f32 one gemm into the bias ([`fused::linear`]).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if fused::applies(x, train) && self.inner.weight().dtype() == DType::F32 {
@@ -159,6 +167,44 @@ pub fn modulate(h: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
     h.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(shift)
 }
 
+/// Chunk `i` (width `d`) of the last axis of `mods`.
+pub fn chunk(mods: &Tensor, i: usize, d: usize) -> Result<Tensor> {
+    mods.narrow(D::Minus1, i * d, d)
+}
+
+/// LayerNorm(x)·(1 + scale) + shift with shift = chunk `shift` of `mods`, scale the next chunk.
+pub fn norm_modulate(
+    norm: &LayerNormNoAffine,
+    x: &Tensor,
+    mods: &Tensor,
+    shift: usize,
+    train: bool,
+) -> Result<Tensor> {
+    if fused::applies(x, train) {
+        return fused::norm_modulate(x, mods, shift, norm.eps());
+    }
+    let d = x.dim(D::Minus1)?;
+    modulate(
+        &norm.forward(x, train)?,
+        &chunk(mods, shift, d)?,
+        &chunk(mods, shift + 1, d)?,
+    )
+}
+
+/// x + gate ⊙ y with gate = chunk `gate` of `mods` (adaLN-Zero residual).
+pub fn gated_residual(
+    x: &Tensor,
+    mods: &Tensor,
+    gate: usize,
+    y: &Tensor,
+    train: bool,
+) -> Result<Tensor> {
+    if fused::applies(x, train) {
+        return fused::gated_residual(x, mods, gate, y);
+    }
+    x + chunk(mods, gate, x.dim(D::Minus1)?)?.mul(y)?
+}
+
 /// Sinusoidal embedding of τ ∈ [0, 1] (×1000, FLUX/DiT convention): [cos, sin] of
 /// 1000τ·exp(−ln(10⁴)·k/half), k < half; `tau` [B] → [B, dim].
 pub fn timestep_embedding(tau: &Tensor, dim: usize) -> Result<Tensor> {
@@ -183,17 +229,42 @@ pub struct Rope {
 impl Rope {
     /// `positions` (one per token) → cos/sin [N, head_dim/2] with θ_i = base^(−2i/head_dim).
     pub fn new(positions: &[f32], head_dim: usize, base: f64, device: &Device) -> Result<Self> {
-        let half = head_dim / 2;
+        Self::partial(positions, head_dim, head_dim, base, device)
+    }
+
+    /// Rotary embedding of the first `rotary_dim` channels of each head of width `head_dim`
+    /// (θ_i = base^(−2i/rotary_dim)); the other channels pass through.
+    pub fn partial(
+        positions: &[f32],
+        rotary_dim: usize,
+        head_dim: usize,
+        base: f64,
+        device: &Device,
+    ) -> Result<Self> {
+        let inv_freq: Vec<f32> = (0..rotary_dim / 2)
+            .map(|i| base.powf(-2.0 * i as f64 / rotary_dim as f64) as f32)
+            .collect();
+        Self::with_frequencies(positions, &inv_freq, head_dim, device)
+    }
+
+    /// From the angular frequencies θ_i of the first `2·θ.len()` channels of each head (for a
+    /// port that must round them as its reference does).
+    pub fn with_frequencies(
+        positions: &[f32],
+        inv_freq: &[f32],
+        head_dim: usize,
+        device: &Device,
+    ) -> Result<Self> {
+        let half = inv_freq.len();
         let mut angles = Vec::with_capacity(positions.len() * half);
         for &p in positions {
-            for i in 0..half {
-                angles.push(p * base.powf(-2.0 * i as f64 / head_dim as f64) as f32);
-            }
+            angles.extend(inv_freq.iter().map(|&f| p * f));
         }
         let table = RopeTable {
             cos: angles.iter().map(|a| a.cos()).collect(),
             sin: angles.iter().map(|a| a.sin()).collect(),
             half,
+            head_dim,
         };
         let n = positions.len();
         Ok(Self {
@@ -209,6 +280,13 @@ impl Rope {
 
     /// Rotate q or k, [B, H, N, head_dim].
     pub fn apply(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let rotary = 2 * self.table.half;
+        let head_dim = x.dim(D::Minus1)?;
+        if rotary < head_dim {
+            let rotated = self.apply(&x.narrow(D::Minus1, 0, rotary)?, train)?;
+            let rest = x.narrow(D::Minus1, rotary, head_dim - rotary)?;
+            return Tensor::cat(&[rotated, rest], D::Minus1);
+        }
         let x = x.contiguous()?;
         let (cos, sin) = (self.cos.to_dtype(x.dtype())?, self.sin.to_dtype(x.dtype())?);
         if train {
@@ -474,6 +552,11 @@ impl Mlp {
 }
 
 impl Mlp {
+    /// From two Linears whose names do not follow `.0`/`.2` (a norm in front shifts them).
+    pub fn from_parts(fc1: Linear, fc2: Linear, silu: bool) -> Self {
+        Self { fc1, fc2, silu }
+    }
+
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let h = self.fc1.forward_t(x, train)?;
         let h = if self.silu {

@@ -13,6 +13,7 @@ pub mod fused;
 pub mod infer;
 pub mod layers;
 pub mod quality_net;
+pub mod release;
 pub mod seeded;
 mod simd;
 pub mod train;

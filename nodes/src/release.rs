@@ -1,0 +1,214 @@
+//! The authors' release checkpoints on disk (spec §2): a DiT `model.pt` holding the `model` and
+//! `quality_gate` state_dicts (its embedded `quality_net` is never used at inference), a QN
+//! `model.pt` holding `{quality_net, …}` or a bare state_dict, `args.json` beside each, and the
+//! normaliser `mean.pt`/`std.pt` (bare tensors, f32 or f64). Loaded strictly: every tensor is
+//! consumed or on an explicit ignore list.
+
+use anyhow::{Context, Result, bail};
+use candle_core::{DType, Device, Tensor};
+use stablehand_data::torch_pt::{PtData, PtFile, PtTensor};
+use stablehand_nets::release::{
+    DitConfig, GateConfig, HandDit, QnConfig, QualityGate, ReleaseArgs, ReleaseQualityNet,
+    StateDict, dit,
+};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Top-level entries of a DiT checkpoint that are read but not used.
+const DIT_ENTRIES_IGNORED: &[&str] = &["quality_net", "step"];
+
+/// A loaded release DiT with its quality gate and normaliser.
+pub struct ReleaseDit {
+    pub file: PathBuf,
+    pub args: ReleaseArgs,
+    pub dit: HandDit,
+    pub gate: QualityGate,
+    /// `mean.pt`/`std.pt` [108], where found.
+    pub norm: Option<(Vec<f32>, Vec<f32>)>,
+    pub params: Vec<(&'static str, usize)>,
+    /// Stored tensors on the ignore list, and ignored top-level entries.
+    pub ignored: Vec<String>,
+}
+
+pub struct ReleaseQn {
+    pub file: PathBuf,
+    pub args: ReleaseArgs,
+    pub net: ReleaseQualityNet,
+    pub params: usize,
+    pub ignored: Vec<String>,
+}
+
+/// `path` is a checkpoint directory (holding `model.pt`) or the `.pt` itself; `args` defaults
+/// to the `args.json` beside the `.pt`.
+fn locate(path: &Path, args: Option<&Path>) -> Result<(PathBuf, ReleaseArgs)> {
+    let pt = if path.is_dir() {
+        path.join("model.pt")
+    } else {
+        path.to_path_buf()
+    };
+    if !pt.is_file() {
+        bail!("{}: no such checkpoint file", pt.display());
+    }
+    let args_path = match args {
+        Some(a) => a.to_path_buf(),
+        None => pt.with_file_name("args.json"),
+    };
+    let text = std::fs::read_to_string(&args_path).with_context(|| {
+        format!(
+            "reading {} (the checkpoint's args.json; pass --args to name another)",
+            args_path.display()
+        )
+    })?;
+    let args =
+        ReleaseArgs::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args_path.display()))?;
+    Ok((pt, args))
+}
+
+fn tensor(t: &PtTensor, device: &Device) -> Result<Tensor> {
+    let shape = t.shape.as_slice();
+    Ok(match &t.data {
+        PtData::F32(v) => Tensor::from_slice(v, shape, device)?,
+        PtData::F64(v) => Tensor::from_slice(v, shape, device)?.to_dtype(DType::F32)?,
+        PtData::I64(v) => Tensor::from_slice(v, shape, device)?,
+    })
+}
+
+fn state_dict(file: &PtFile, key: Option<&str>, device: &Device) -> Result<StateDict> {
+    let source = match key {
+        Some(k) => format!("{}: '{k}'", file.file),
+        None => file.file.clone(),
+    };
+    let tensors = file
+        .state_dict(key)?
+        .iter()
+        .map(|(name, t)| Ok((name.clone(), tensor(t, device)?)))
+        .collect::<Result<HashMap<_, _>>>()?;
+    Ok(StateDict::new(source, tensors))
+}
+
+/// Top-level entries other than `used` must be on `ignored`.
+fn check_entries(file: &PtFile, used: &[&str], ignored: &[&str]) -> Result<Vec<String>> {
+    let mut skipped = Vec::new();
+    for key in file.keys() {
+        if used.contains(&key) {
+            continue;
+        }
+        if !ignored.contains(&key) {
+            bail!(
+                "{}: unexpected entry '{key}' (expected {})",
+                file.file,
+                [used, ignored].concat().join(", ")
+            );
+        }
+        skipped.push(format!("entry '{key}'"));
+    }
+    Ok(skipped)
+}
+
+/// A bare 108-d tensor file (`mean.pt`, `std.pt`).
+fn vector(path: &Path) -> Result<Vec<f32>> {
+    let file = PtFile::read(path)?;
+    let t = file.tensor()?;
+    if t.shape != [108] {
+        bail!("{}: shape {:?}, expected [108]", path.display(), t.shape);
+    }
+    Ok(t.to_f32())
+}
+
+/// The normaliser beside the checkpoint, or in `normalizer_dir` of args.json.
+fn normaliser(pt: &Path, args: &ReleaseArgs) -> Result<Option<(Vec<f32>, Vec<f32>)>> {
+    let mut dirs = vec![pt.parent().unwrap_or(Path::new(".")).to_path_buf()];
+    if let Some(d) = args.string("normalizer_dir")? {
+        dirs.push(PathBuf::from(d));
+    }
+    for dir in dirs {
+        let (mean, std) = (dir.join("mean.pt"), dir.join("std.pt"));
+        if mean.is_file() && std.is_file() {
+            return Ok(Some((vector(&mean)?, vector(&std)?)));
+        }
+    }
+    Ok(None)
+}
+
+pub fn load_dit(path: &Path, args: Option<&Path>, device: &Device) -> Result<ReleaseDit> {
+    let (pt, args) = locate(path, args)?;
+    args.check_supported()?;
+    let file = PtFile::read(&pt)?;
+    let mut ignored = check_entries(&file, &["model", "quality_gate"], DIT_ENTRIES_IGNORED)?;
+    let model = state_dict(&file, Some("model"), device)?;
+    let gate_sd = state_dict(&file, Some("quality_gate"), device)?;
+    let cfg = DitConfig::from_weights(&model, &args)?;
+    let (vb, used) = model.builder(device);
+    let dit_model = HandDit::new(&cfg, vb)?;
+    ignored.extend(model.check_consumed(&used, dit::IGNORED)?);
+    let gcfg = GateConfig::from_weights(&gate_sd, &args)?;
+    if gcfg.dim != cfg.dim() {
+        bail!(
+            "{}: the quality gate's width {} differs from the DiT's {}",
+            pt.display(),
+            gcfg.dim,
+            cfg.dim()
+        );
+    }
+    let (vb, used) = gate_sd.builder(device);
+    let gate = QualityGate::new(&gcfg, vb)?;
+    ignored.extend(gate_sd.check_consumed(&used, &[])?);
+    let unused = dit::IGNORED
+        .iter()
+        .map(|p| model.count_under(&format!("{p}.")))
+        .sum::<usize>();
+    let blocks = model.count_under("transformer_blocks.");
+    let all = model
+        .tensors
+        .values()
+        .map(|t| t.elem_count())
+        .sum::<usize>();
+    Ok(ReleaseDit {
+        norm: normaliser(&pt, &args)?,
+        file: pt,
+        args,
+        dit: dit_model,
+        gate,
+        params: vec![
+            ("dit", all),
+            ("dit.transformer_blocks", blocks),
+            ("dit.unused_single_token", unused),
+            (
+                "quality_gate",
+                gate_sd.tensors.values().map(|t| t.elem_count()).sum(),
+            ),
+        ],
+        ignored,
+    })
+}
+
+pub fn load_qn(path: &Path, args: Option<&Path>, device: &Device) -> Result<ReleaseQn> {
+    let (pt, args) = locate(path, args)?;
+    args.check_supported()?;
+    args.check_quality_net()?;
+    let file = PtFile::read(&pt)?;
+    // `state.get("quality_net") or state`, as the release loads it: the other entries of a
+    // dict checkpoint (a DiT file's `model`, `step`, …) are not the QN's.
+    let (sd, ignored) = if file.keys().contains(&"quality_net") {
+        let ignored = file
+            .keys()
+            .into_iter()
+            .filter(|k| *k != "quality_net")
+            .map(|k| format!("entry '{k}'"))
+            .collect();
+        (state_dict(&file, Some("quality_net"), device)?, ignored)
+    } else {
+        (state_dict(&file, None, device)?, vec![])
+    };
+    let cfg = QnConfig::from_weights(&sd, &args)?;
+    let (vb, used) = sd.builder(device);
+    let net = ReleaseQualityNet::new(&cfg, vb)?;
+    sd.check_consumed(&used, &[])?;
+    Ok(ReleaseQn {
+        file: pt,
+        args,
+        net,
+        params: sd.tensors.values().map(|t| t.elem_count()).sum(),
+        ignored,
+    })
+}
