@@ -55,7 +55,7 @@ pub fn learning_rate(cfg: &OptimConfig, step: usize) -> f64 {
 }
 
 /// Sorted (name, Var) pairs of a VarMap: a fixed order makes every reduction deterministic.
-fn named_vars(map: &VarMap) -> Vec<(String, Var)> {
+pub(crate) fn named_vars(map: &VarMap) -> Vec<(String, Var)> {
     let data = map.data().lock().expect("VarMap lock poisoned");
     let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));

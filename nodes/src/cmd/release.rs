@@ -313,6 +313,7 @@ fn info(dit: Option<&Path>, qn: Option<&Path>, json: bool) -> Result<()> {
                 "parameters": m.params.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
                 "normaliser": m.norm.is_some(),
                 "ignored": m.ignored,
+                "args": m.args.raw,
             }),
         );
     }
@@ -325,6 +326,7 @@ fn info(dit: Option<&Path>, qn: Option<&Path>, json: bool) -> Result<()> {
                 "config": m.net.config(),
                 "parameters": m.params,
                 "ignored": m.ignored,
+                "args": m.args.raw,
             }),
         );
     }

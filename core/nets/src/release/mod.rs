@@ -13,6 +13,9 @@ pub mod qn;
 pub mod sampler;
 pub mod weights;
 
+#[cfg(test)]
+mod tests;
+
 pub use config::{Cross, DitConfig, GateConfig, QnConfig, ReleaseArgs};
 pub use dit::{DitInputs, HandDit};
 pub use gate::QualityGate;

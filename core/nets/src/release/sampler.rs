@@ -9,13 +9,17 @@ use candle_core::{DType, Result, Tensor};
 /// (r 6D, transl), 6–50 the fingers.
 fn is_wrist_channel(c: usize) -> bool {
     let k = c % 54;
-    k < 6 || k >= 51
+    !(6..51).contains(&k)
 }
 
 /// Error and quality from the QN output o (f32, spec §4): e = max(expm1(o), 0),
 /// q = exp(−e/σ) with σ = [σ_w, σ_f, σ_w, σ_f]; NaN → 0. No override for undetected hands.
 pub fn quality_from_output(o: &[f32], sigma: [f32; 4]) -> (Vec<f32>, Vec<f32>) {
-    let error: Vec<f32> = o.iter().map(|&v| v.exp_m1().max(0.0)).collect();
+    // torch's clamp keeps NaN (Rust's `max` would turn it into 0).
+    let error: Vec<f32> = o
+        .iter()
+        .map(|&v| if v.is_nan() { v } else { v.exp_m1().max(0.0) })
+        .collect();
     let quality = error
         .iter()
         .enumerate()
