@@ -198,7 +198,7 @@ fn conditioning(model: &ReleaseDit, inp: &Inputs, b: usize, t: usize) -> Result<
             .get("attention_mask", &[Some(b), Some(t)])?
             .flatten_all()?
             .to_vec1()?;
-        if mask.iter().any(|&m| m == 0.0) {
+        if mask.contains(&0.0) {
             bail!(
                 "{}: 'attention_mask' masks frames; release inference always attends to every frame (an all-true mask)",
                 inp.file
