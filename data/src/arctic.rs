@@ -230,6 +230,8 @@ pub fn read_arctic_sequence(
         flipped: vec![false; t],
         scene: None,
         visual: None,
+        betas: None,
+        depth: None,
     })
 }
 

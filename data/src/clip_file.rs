@@ -50,6 +50,10 @@ pub struct ClipFile {
     /// The estimator's visual feature f per frame and hand ([T][2][V], left first), when the
     /// source has one.
     pub visual: Option<Vec<[Vec<f32>; 2]>>,
+    /// MANO shape [left 10 ; right 10], when the source has it (release GT clips).
+    pub betas: Option<[f32; 20]>,
+    /// The release's per-hand depth cues ([T][2][3], left first: `depth_signal`).
+    pub depth: Option<Vec<[[f32; 3]; 2]>>,
 }
 
 impl ClipFile {
@@ -82,6 +86,8 @@ impl ClipFile {
             flipped: o.flipped.clone(),
             scene: None,
             visual: None,
+            betas: None,
+            depth: None,
         }
     }
 
@@ -140,6 +146,21 @@ impl ClipFile {
                 .map(|&x| f64::from(x))
                 .collect();
             z.insert("visual", Array::num(&[t, 2, w], Dtype::F32, v));
+        }
+        if let Some(b) = &self.betas {
+            z.insert(
+                "betas",
+                Array::num(&[20], Dtype::F32, b.iter().map(|&x| f64::from(x)).collect()),
+            );
+        }
+        if let Some(d) = &self.depth {
+            let v = d
+                .iter()
+                .flatten()
+                .flatten()
+                .map(|&x| f64::from(x))
+                .collect();
+            z.insert("depth_signal", Array::num(&[t, 2, 3], Dtype::F32, v));
         }
         z
     }
@@ -225,7 +246,15 @@ impl ClipFile {
                 .map(|f| [f[..w].to_vec(), f[w..].to_vec()])
                 .collect()
         });
+        let betas = features("betas", &[20])?.map(|(v, _)| std::array::from_fn(|i| v[i]));
+        let depth = features("depth_signal", &[t, 2, 3])?.map(|(v, _)| {
+            v.chunks(6)
+                .map(|f| std::array::from_fn(|h| std::array::from_fn(|k| f[3 * h + k])))
+                .collect()
+        });
         Ok(Self {
+            betas,
+            depth,
             clip_id,
             fps,
             gt_state: rows("gt_state")?,

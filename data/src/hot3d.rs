@@ -221,5 +221,7 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
         flipped: vec![false; t],
         scene: None,
         visual: None,
+        betas: None,
+        depth: None,
     })
 }

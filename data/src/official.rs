@@ -224,6 +224,26 @@ pub fn read_release_clip(
             vec![[0.0; 2]; t],
         ),
     };
+    // Shape, when the GT clip has it: both hands or neither.
+    let betas = match (
+        z.arrays.contains_key("left_betas"),
+        z.arrays.contains_key("right_betas"),
+    ) {
+        (false, false) => None,
+        _ => {
+            let (l, r) = (
+                z.numbers("left_betas", &[10])?,
+                z.numbers("right_betas", &[10])?,
+            );
+            Some(std::array::from_fn(|i| {
+                if i < 10 {
+                    l[i] as f32
+                } else {
+                    r[i - 10] as f32
+                }
+            }))
+        }
+    };
     let clip_id = gt
         .file_stem()
         .map(|s| s.to_string_lossy().to_string())
@@ -252,6 +272,8 @@ pub fn read_release_clip(
         flipped: vec![false; t],
         scene: None,
         visual: None,
+        betas,
+        depth: None,
     };
     Ok(c)
 }
@@ -260,14 +282,38 @@ pub fn read_release_clip(
 pub const SCENE_KEY: &str = "scene_pooled";
 
 /// Add a release clip's learned features (datasets.md §3.2): the scene cache `scene` (`key`,
-/// [N,S] with N ≤ T, zero-padded to T) and the visual cache `visual` (`L_visual`, `R_visual`
-/// [T,V] each, stacked per frame as [left, right]).
+/// [N,S] with N ≤ T, zero-padded to T), the visual cache `visual` (`L_visual`, `R_visual`
+/// [T,V] each, stacked per frame as [left, right]) and the depth-signal cache `depth`
+/// (`depth_signal` [≥T,2,3]).
 pub fn read_release_features(
     c: &mut ClipFile,
     scene: Option<(&Path, &str)>,
     visual: Option<&Path>,
+    depth: Option<&Path>,
 ) -> Result<(), DataError> {
     let t = c.frames();
+    if let Some(path) = depth {
+        // `depth_signal` [≥T, 2, 3], finite; frames past the clip are ignored.
+        let z = Npz::read(path)?;
+        let v = z.numbers("depth_signal", &[usize::MAX, 2, 3])?;
+        let n = v.len() / 6;
+        if n < t {
+            return Err(z.field_error("depth_signal", format!("{n} frames, but the clip has {t}")));
+        }
+        if let Some(i) = v[..6 * t].iter().position(|x| !x.is_finite()) {
+            return Err(z.field_error(
+                "depth_signal",
+                format!("non-finite value at frame {}", i / 6),
+            ));
+        }
+        c.depth = Some(
+            (0..t)
+                .map(|f| {
+                    std::array::from_fn(|h| std::array::from_fn(|k| v[f * 6 + h * 3 + k] as f32))
+                })
+                .collect(),
+        );
+    }
     if let Some((path, key)) = scene {
         let z = Npz::read(path)?;
         let (v, w) = z.features(key, &[usize::MAX, usize::MAX])?;

@@ -175,6 +175,9 @@ impl Stream {
                 f.push(f32_list("gt_state", STATE_DIM, true));
                 f.push(Field::new("gt_left_valid", DataType::Boolean, true));
                 f.push(Field::new("gt_right_valid", DataType::Boolean, true));
+                f.push(var_f32_list("left_depth_signal"));
+                f.push(var_f32_list("right_depth_signal"));
+                f.push(var_f32_list("betas"));
             }
             Stream::WorldObservations => {
                 f.push(f32_list("y_bar", STATE_DIM, false));

@@ -27,6 +27,9 @@ pub struct HandObservation {
     pub pose_cam: [f32; 54],
     /// The estimator's visual feature (WiLoR: 1280-d), if it provides one.
     pub visual: Option<Vec<f32>>,
+    /// Depth cues of the geometry model for this hand (the release's `depth_signal`, 3 values),
+    /// if the source has them.
+    pub depth: Option<Vec<f32>>,
 }
 
 /// One frame of the observation stream.
@@ -41,6 +44,8 @@ pub struct Observation {
     pub scene_token: Option<Vec<f32>>,
     pub gt_state: Option<[f32; 108]>,
     pub gt_valid: Option<[bool; 2]>,
+    /// MANO shape [left 10 ; right 10] (the same on every frame of a clip), if known.
+    pub betas: Option<Vec<f32>>,
 }
 
 impl Rows for Observation {
@@ -85,6 +90,17 @@ impl Rows for Observation {
         cols.push(columns::opt_bools(
             rows.iter().map(|r| r.gt_valid.map(|v| v[1])).collect(),
         ));
+        for h in 0..2 {
+            cols.push(columns::var(
+                &rows
+                    .iter()
+                    .map(|r| r.hands[h].depth.clone())
+                    .collect::<Vec<_>>(),
+            )?);
+        }
+        cols.push(columns::var(
+            &rows.iter().map(|r| r.betas.clone()).collect::<Vec<_>>(),
+        )?);
         batch(Self::STREAM, cols)
     }
 
@@ -102,6 +118,7 @@ impl Rows for Observation {
             );
             let pose = r.fixed::<54>(&format!("{h}_pose_cam"))?;
             let vis = r.var(&format!("{h}_visual"))?;
+            let depth = r.var(&format!("{h}_depth_signal"))?;
             (0..r.rows())
                 .map(|i| {
                     let detected = det[i].unwrap_or(false);
@@ -122,6 +139,7 @@ impl Rows for Observation {
                         confidence: conf[i],
                         pose_cam,
                         visual: vis[i].clone(),
+                        depth: depth[i].clone(),
                     })
                 })
                 .collect()
@@ -131,12 +149,14 @@ impl Rows for Observation {
         let scene = r.var("scene_token")?;
         let gt = r.fixed::<108>("gt_state")?;
         let (gl, gr) = (r.bools("gt_left_valid")?, r.bools("gt_right_valid")?);
+        let betas = r.var("betas")?;
         (0..r.rows())
             .map(|i| {
                 if let Some(g) = &gt[i] {
                     r.finite("gt_state", i, g)?;
                 }
                 Ok(Observation {
+                    betas: betas[i].clone(),
                     clip_id: clip[i].clone(),
                     frame: frame[i],
                     timestamp_ns: ts[i],

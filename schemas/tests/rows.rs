@@ -14,6 +14,7 @@ fn obs(i: u32, clip: &str) -> Observation {
         confidence: if d { 0.9 } else { 0.0 },
         pose_cam: std::array::from_fn(|k| s + k as f32 * 0.01),
         visual: d.then(|| vec![s; 5]),
+        depth: d.then(|| vec![s, -s, 0.5]),
     };
     Observation {
         clip_id: clip.into(),
@@ -24,6 +25,7 @@ fn obs(i: u32, clip: &str) -> Observation {
         scene_token: i.is_multiple_of(2).then(|| vec![0.5; 7]),
         gt_state: (i % 4 != 1).then(|| std::array::from_fn(|k| k as f32 * 0.1)),
         gt_valid: (i % 4 != 1).then_some([true, i.is_multiple_of(2)]),
+        betas: (i != 4).then(|| vec![0.1; 20]),
     }
 }
 

@@ -3,7 +3,8 @@ shared/specs/datasets.md §3) from random but valid values, and the values a rea
 computed independently with scipy/numpy: world wrist, rotation columns, θ, camera features,
 detection, and the estimated camera of §3.5 (rebase, invert, 90° roll, anchor at GT frame 0).
 
-usage: make_release_clip.py OUT_DIR CLIP_ID T SEED
+usage: make_release_clip.py OUT_DIR CLIP_ID T SEED [SCENE_WIDTH VISUAL_WIDTH]
+(defaults 7 and 5; a depth-signal cache [T+2,2,3] is written too)
 """
 
 import json
@@ -16,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 def main():
     out, clip, t, seed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    scene_w, visual_w = (int(sys.argv[5]), int(sys.argv[6])) if len(sys.argv) > 6 else (7, 5)
     rng = np.random.default_rng(seed)
     os.makedirs(os.path.join(out, "clips_gt"), exist_ok=True)
     os.makedirs(os.path.join(out, "wilor"), exist_ok=True)
@@ -42,6 +44,7 @@ def main():
     gt["cam_trans"] = rng.normal(0, 1, (t, 3))
     gt["image_intrinsics"] = np.array([600.0, 600.0, 320.0, 240.0])
     expect["camera"] = [rc[f][:, :2].T.reshape(6).tolist() + gt["cam_trans"][f].tolist() for f in range(t)]
+    expect["betas"] = np.concatenate([gt["left_betas"], gt["right_betas"]]).tolist()
     np.savez(os.path.join(out, "clips_gt", f"{clip}.npz"), **gt)
 
     wilor = {}
@@ -77,16 +80,20 @@ def main():
 
     # Learned features (datasets.md §3.2): a scene cache shorter than the clip (zero-padded by
     # the reader) and per-hand visual features, float32 as the release stores them.
-    for d in ("scene", "visual"):
+    for d in ("scene", "visual", "depth_signal"):
         os.makedirs(os.path.join(out, d), exist_ok=True)
-    scene = rng.normal(0, 1, (max(t - 3, 1), 7)).astype(np.float32)
+    scene = rng.normal(0, 1, (max(t - 3, 1), scene_w)).astype(np.float32)
     np.savez(os.path.join(out, "scene", f"{clip}.npz"), scene_pooled=scene)
-    padded = np.zeros((t, 7), np.float32)
+    padded = np.zeros((t, scene_w), np.float32)
     padded[: len(scene)] = scene
     expect["scene"] = padded.astype(np.float64).tolist()
-    vis = {f"{s}_visual": rng.normal(0, 1, (t, 5)).astype(np.float32) for s in "LR"}
+    vis = {f"{s}_visual": rng.normal(0, 1, (t, visual_w)).astype(np.float32) for s in "LR"}
     np.savez(os.path.join(out, "visual", f"{clip}.npz"), **vis)
     expect["visual"] = [[vis["L_visual"][f].astype(np.float64).tolist(), vis["R_visual"][f].astype(np.float64).tolist()] for f in range(t)]
+    # The release's depth cues: [≥T, 2, 3] (hand 0 = left), longer than the clip.
+    depth = rng.normal(0, 0.5, (t + 2, 2, 3)).astype(np.float32)
+    np.savez(os.path.join(out, "depth_signal", f"{clip}.npz"), depth_signal=depth)
+    expect["depth"] = depth[:t].astype(np.float64).tolist()
     print(json.dumps(expect))
 
 

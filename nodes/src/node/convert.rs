@@ -46,11 +46,13 @@ pub fn observations(c: &ClipFile) -> Vec<Observation> {
                 confidence: c.confidence[t][h] as f32,
                 pose_cam: f32s(&c.obs_cam[t][h * 54..(h + 1) * 54]),
                 visual: c.visual.as_ref().map(|v| v[t][h].clone()),
+                depth: c.depth.as_ref().map(|d| d[t][h].to_vec()),
             }),
             camera_pose: f32s(&c.cam_est[t]),
             scene_token: c.scene.as_ref().map(|v| v[t].clone()),
             gt_state: Some(f32s(&c.gt_state[t])),
             gt_valid: Some(c.gt_valid[t]),
+            betas: c.betas.map(|b| b.to_vec()),
         })
         .collect()
 }

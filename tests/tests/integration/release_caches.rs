@@ -101,7 +101,7 @@ fn a_release_clip_reads_back_what_numpy_wrote() {
 }
 
 #[test]
-fn scene_and_visual_features_read_back_padded_and_per_hand() {
+fn scene_visual_and_depth_features_and_betas_read_back_padded_and_per_hand() {
     let t = 10;
     let (dir, e) = fixture("features", t);
     let mut c = read_release_clip(&dir.join("clips_gt/clip-000007.npz"), None, None).unwrap();
@@ -109,8 +109,18 @@ fn scene_and_visual_features_read_back_padded_and_per_hand() {
         &mut c,
         Some((&dir.join("scene/clip-000007.npz"), "scene_pooled")),
         Some(&dir.join("visual/clip-000007.npz")),
+        Some(&dir.join("depth_signal/clip-000007.npz")),
     )
     .unwrap();
+    let depth = c.depth.as_ref().unwrap();
+    for f in 0..t {
+        for h in 0..2 {
+            let got: Vec<f64> = depth[f][h].iter().map(|&x| f64::from(x)).collect();
+            close(&got, &floats(&e["depth"][f][h]), 1e-12, "depth");
+        }
+    }
+    let betas: Vec<f64> = c.betas.unwrap().iter().map(|&x| f64::from(x)).collect();
+    close(&betas, &floats(&e["betas"]), 1e-6, "betas");
     let scene = c.scene.as_ref().unwrap();
     let visual = c.visual.as_ref().unwrap();
     assert_eq!((scene.len(), visual.len()), (t, t));
@@ -131,15 +141,21 @@ fn scene_and_visual_features_read_back_padded_and_per_hand() {
         &mut c,
         Some((&dir.join("scene/clip-000007.npz"), "scene_tokens")),
         None,
+        None,
     )
     .unwrap_err()
     .to_string();
     assert!(err.contains("scene_tokens"), "{err}");
     let mut short = read_release_clip(&dir.join("clips_gt/clip-000007.npz"), None, None).unwrap();
     short.gt_state.truncate(t - 1);
-    let err = read_release_features(&mut short, None, Some(&dir.join("visual/clip-000007.npz")))
-        .unwrap_err()
-        .to_string();
+    let err = read_release_features(
+        &mut short,
+        None,
+        Some(&dir.join("visual/clip-000007.npz")),
+        None,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("L_visual"), "{err}");
     std::fs::remove_dir_all(dir).unwrap();
 }

@@ -54,6 +54,8 @@ pub struct ReleaseCaches {
     pub scene: Option<PathBuf>,
     pub scene_key: String,
     pub visual: Option<PathBuf>,
+    /// The depth-signal cache (required per clip when given).
+    pub depth: Option<PathBuf>,
 }
 
 /// `--release DIR`: `clips_gt/*.npz` with the caches of [`ReleaseCaches`].
@@ -88,6 +90,7 @@ impl Release {
         let camera = required(&self.caches.camera, "--camera")?;
         let scene = required(&self.caches.scene, "--scene")?;
         let visual = required(&self.caches.visual, "--visual")?;
+        let depth = required(&self.caches.depth, "--depth")?;
         let proposals = Some(self.wilor.join(name)).filter(|w| w.exists());
         let mut c = official::read_release_clip(gt, proposals.as_deref(), camera.as_deref())
             .map_err(|e| e.to_string())?;
@@ -97,6 +100,7 @@ impl Release {
                 .as_deref()
                 .map(|p| (p, self.caches.scene_key.as_str())),
             visual.as_deref(),
+            depth.as_deref(),
         )
         .map_err(|e| e.to_string())?;
         Ok(c)

@@ -58,6 +58,10 @@ pub struct Args {
     /// `visual_feat_dir`).
     #[arg(long, requires = "release")]
     visual: Option<PathBuf>,
+    /// The depth-signal cache of `--release` (`depth_signal` [≥T,2,3], the checkpoint's
+    /// `depth_signal_dir`; the release quality network's depth cues).
+    #[arg(long, requires = "release")]
+    depth: Option<PathBuf>,
     /// Raw ARCTIC sequences: `*.mano.npy` (with `*.egocam.dist.npy` beside each) under DIR.
     #[arg(long, group = "source")]
     arctic: Option<PathBuf>,
@@ -118,6 +122,7 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
                 scene: a.scene.clone(),
                 scene_key: a.scene_key.clone(),
                 visual: a.visual.clone(),
+                depth: a.depth.clone(),
             },
             shard,
         )?)
