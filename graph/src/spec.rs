@@ -279,7 +279,8 @@ impl Graph {
     }
 }
 
-/// Replace `${NAME}` from `vars`; an unset name is an error naming it and its line.
+/// Replace `${NAME}` from `vars`, or `${NAME:-default}` (the default may itself hold
+/// `${…}`); an unset name is an error naming it and its line.
 fn substitute(
     text: &str,
     vars: &HashMap<String, String>,
@@ -287,37 +288,65 @@ fn substitute(
 ) -> Result<String, GraphError> {
     let mut out = String::with_capacity(text.len());
     for (i, line) in text.lines().enumerate() {
-        let mut rest = line;
-        while let Some(start) = rest.find("${") {
-            out.push_str(&rest[..start]);
-            let Some(end) = rest[start..].find('}') else {
-                return Err(GraphError::Invalid {
-                    file: file.into(),
-                    line: Some(i + 1),
-                    node: None,
-                    why: "unterminated ${…}".into(),
-                });
-            };
-            let (name, default) = match rest[start + 2..start + end].split_once(":-") {
-                Some((n, d)) => (n, Some(d)),
-                None => (&rest[start + 2..start + end], None),
-            };
-            match vars.get(name).map(String::as_str).or(default) {
-                Some(v) => out.push_str(v),
-                None => {
-                    return Err(GraphError::Invalid {
-                        file: file.into(),
-                        line: Some(i + 1),
-                        node: None,
-                        why: format!("variable ${{{name}}} is not set (pass --set {name}=VALUE)"),
-                    });
-                }
-            }
-            rest = &rest[start + end + 1..];
-        }
-        out.push_str(rest);
+        let invalid = |why: String| GraphError::Invalid {
+            file: file.into(),
+            line: Some(i + 1),
+            node: None,
+            why,
+        };
+        out.push_str(&expand(line, vars).map_err(invalid)?);
         out.push('\n');
     }
+    Ok(out)
+}
+
+/// [`substitute`] for one line.
+fn expand(line: &str, vars: &HashMap<String, String>) -> Result<String, String> {
+    let mut out = String::with_capacity(line.len());
+    let mut rest = line;
+    while let Some(start) = rest.find("${") {
+        out.push_str(&rest[..start]);
+        // The matching `}`, counting nested `${`.
+        let body = &rest[start + 2..];
+        let mut depth = 1usize;
+        let mut end = None;
+        let bytes = body.as_bytes();
+        let mut k = 0;
+        while k < bytes.len() {
+            if bytes[k] == b'$' && bytes.get(k + 1) == Some(&b'{') {
+                depth += 1;
+                k += 2;
+                continue;
+            }
+            if bytes[k] == b'}' {
+                depth -= 1;
+                if depth == 0 {
+                    end = Some(k);
+                    break;
+                }
+            }
+            k += 1;
+        }
+        let Some(end) = end else {
+            return Err("unterminated ${…}".into());
+        };
+        let inner = &body[..end];
+        let (name, default) = match inner.split_once(":-") {
+            Some((n, d)) => (n, Some(d)),
+            None => (inner, None),
+        };
+        match (vars.get(name), default) {
+            (Some(v), _) => out.push_str(v),
+            (None, Some(d)) => out.push_str(&expand(d, vars)?),
+            (None, None) => {
+                return Err(format!(
+                    "variable ${{{name}}} is not set (pass --set {name}=VALUE)"
+                ));
+            }
+        }
+        rest = &body[end + 1..];
+    }
+    out.push_str(rest);
     Ok(out)
 }
 
@@ -691,6 +720,22 @@ fn schema_names() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn defaults_may_name_other_variables() {
+        let vars: HashMap<String, String> = [("DATA".to_string(), "/d".to_string())].into();
+        let got = substitute("a: ${WILOR:-${DATA}/wilor} ${DATA} ${X:-x}", &vars, "f").unwrap();
+        assert_eq!(got, "a: /d/wilor /d x\n");
+        let set: HashMap<String, String> = [("WILOR".to_string(), "/w".to_string())].into();
+        assert_eq!(
+            substitute("${WILOR:-${DATA}/wilor}", &set, "f").unwrap(),
+            "/w\n"
+        );
+        let err = substitute("${WILOR:-${DATA}/wilor}", &HashMap::new(), "f").unwrap_err();
+        assert!(err.to_string().contains("${DATA} is not set"), "{err}");
+        let err = substitute("${A:-${B}", &vars, "f").unwrap_err();
+        assert!(err.to_string().contains("unterminated"), "{err}");
+    }
 
     #[test]
     fn sizes() {

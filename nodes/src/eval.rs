@@ -62,7 +62,13 @@ pub fn score(clip: &WorldClip, pred: &Prediction, protocol: Protocol, fps: f64) 
             let h = side.index();
             let mut track = JointTrack::new(NUM_JOINTS);
             for ((gt, p), valid) in clip.gt.iter().zip(pred).zip(&clip.gt_valid) {
-                let gt = joints(side, &gt[h])?;
+                // A GT frame without a rotation (absent in the source: the release's zero
+                // rows) is not scorable; the hand's other frames are.
+                let Some(gt) = joints(side, &gt[h]) else {
+                    let zero = [Vec3::zeros(); NUM_JOINTS];
+                    track.push(&zero, &zero, false);
+                    continue;
+                };
                 let pr = p[h].and_then(|s| joints(side, &s));
                 // A frame the method cannot predict at all is not scorable for it.
                 track.push(&pr.unwrap_or(gt), &gt, valid[h] && pr.is_some());

@@ -7,10 +7,13 @@
 use anyhow::{Context, Result, bail};
 use candle_core::{DType, Device, Tensor};
 use stablehand_data::torch_pt::{PtData, PtFile, PtTensor};
+use stablehand_geometry::translation_base::BaseConfig;
+use stablehand_nets::release::clip::{ClipSettings, Release};
 use stablehand_nets::release::{
     DitConfig, GateConfig, HandDit, QnConfig, QualityGate, ReleaseArgs, ReleaseQualityNet,
     StateDict, dit,
 };
+use stablehand_quality::Sigma;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -211,4 +214,122 @@ pub fn load_qn(path: &Path, args: Option<&Path>, device: &Device) -> Result<Rele
         params: sd.tensors.values().map(|t| t.elem_count()).sum(),
         ignored,
     })
+}
+
+/// A release checkpoint ready to run a clip: DiT + gate + normaliser, the QN where the node
+/// needs it, and the pipeline settings of its `args.json`.
+pub struct ReleaseModel {
+    pub dit: ReleaseDit,
+    pub qn: Option<ReleaseQn>,
+    pub settings: ClipSettings,
+}
+
+/// σ by benchmark name (`hot3d`, `arctic`, the release's fixed values) or as `W,F` in mm.
+pub fn parse_sigma(s: &str) -> Result<[f32; 4]> {
+    let (w, f) = match s {
+        "hot3d" => (
+            Sigma::HOT3D_RELEASE.wrist_mm,
+            Sigma::HOT3D_RELEASE.fingers_mm,
+        ),
+        "arctic" => (
+            Sigma::ARCTIC_RELEASE.wrist_mm,
+            Sigma::ARCTIC_RELEASE.fingers_mm,
+        ),
+        other => {
+            let v: Vec<f64> = other
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<std::result::Result<_, _>>()
+                .map_err(|_| {
+                    anyhow::anyhow!("--sigma {other}: expected hot3d, arctic or W,F in mm")
+                })?;
+            match v[..] {
+                [w, f] if w > 0.0 && f > 0.0 => (w, f),
+                _ => bail!("--sigma {other}: expected two positive values W,F in mm"),
+            }
+        }
+    };
+    Ok([w as f32, f as f32, w as f32, f as f32])
+}
+
+/// `dir` is the DiT checkpoint directory (`save/dit_hot3d/`). With `with_qn`, the QN is
+/// `qn` or the release layout's sibling `../qn/model.pt`, and σ is `sigma` or the benchmark of
+/// `gravity_canonical`.
+pub fn load_model(
+    dir: &Path,
+    with_qn: bool,
+    qn: Option<&Path>,
+    sigma: Option<&str>,
+    steps: usize,
+    device: &Device,
+) -> Result<ReleaseModel> {
+    let dit = load_dit(dir, None, device)?;
+    let Some((mean, std)) = dit.norm.clone() else {
+        bail!(
+            "{}: no mean.pt/std.pt beside the checkpoint or in its normalizer_dir",
+            dit.file.display()
+        );
+    };
+    let args = &dit.args;
+    let sigma = match (sigma, args.string("gravity_canonical")?.as_deref()) {
+        (Some(s), _) => parse_sigma(s)?,
+        (None, Some(b @ ("hot3d" | "arctic"))) => parse_sigma(b)?,
+        (None, other) if with_qn => bail!(
+            "{}: gravity_canonical is {other:?}, so σ is unknown: pass --sigma hot3d|arctic|W,F",
+            dit.file.display()
+        ),
+        (None, _) => [1.0; 4],
+    };
+    let smooth_win = args
+        .number("trans_base_smooth_win")?
+        .unwrap_or(0.0)
+        .max(0.0) as usize;
+    let flip_guard = args.flag("anchor_flip_guard")?;
+    let base = args.flag("trans_residual")?.then_some(BaseConfig {
+        smooth_win,
+        flip_guard,
+        zero_pad: true,
+    });
+    let settings = ClipSettings {
+        base,
+        anchor_conf_min: args.number("anchor_conf_min")?.unwrap_or(0.0),
+        mean,
+        std,
+        sigma,
+        steps,
+    };
+    let qn = if with_qn {
+        let path = match qn {
+            Some(p) => p.to_path_buf(),
+            None => {
+                let save = dit
+                    .file
+                    .parent()
+                    .and_then(Path::parent)
+                    .unwrap_or(Path::new("."));
+                save.join("qn").join("model.pt")
+            }
+        };
+        Some(load_qn(&path, None, device).with_context(|| {
+            format!(
+                "the quality network for {} (--release-qn names another)",
+                dir.display()
+            )
+        })?)
+    } else {
+        None
+    };
+    Ok(ReleaseModel { dit, qn, settings })
+}
+
+impl ReleaseModel {
+    pub fn release(&self) -> Release<'_> {
+        Release {
+            qn: self.qn.as_ref().map(|q| &q.net),
+            dit: &self.dit.dit,
+            gate: &self.dit.gate,
+            settings: &self.settings,
+            device: Device::Cpu,
+        }
+    }
 }

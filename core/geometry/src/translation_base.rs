@@ -14,6 +14,10 @@ pub struct BaseConfig {
     pub smooth_win: usize,
     /// Reject likely handedness flips before interpolating (`anchor_flip_guard`).
     pub flip_guard: bool,
+    /// Pad the median filter with zeros as the release does (scipy `medfilt`) instead of with
+    /// the end values ([`median_filter`]); only to reproduce released checkpoints.
+    #[serde(default)]
+    pub zero_pad: bool,
 }
 
 impl Default for BaseConfig {
@@ -22,6 +26,7 @@ impl Default for BaseConfig {
         Self {
             smooth_win: 15,
             flip_guard: true,
+            zero_pad: false,
         }
     }
 }
@@ -40,18 +45,35 @@ const UNDO_FRACTION: f64 = 0.5;
 /// Per-hand wrist bases for a clip: `wrists[t][h]` is the observed wrist where hand `h` is
 /// detected at frame `t`. A hand never detected gets a zero base.
 pub fn translation_base(wrists: &[[Option<Vec3>; 2]], cfg: &BaseConfig) -> Vec<[Vec3; 2]> {
-    let guard = cfg.flip_guard.then(|| flip_guard(wrists));
+    base_of_accepted(&accepted(wrists, cfg), cfg)
+}
+
+/// The detections the base is built from: all of them, less those the flip guard rejects when
+/// it leaves a hand at least one.
+pub fn accepted(wrists: &[[Option<Vec3>; 2]], cfg: &BaseConfig) -> Vec<[Option<Vec3>; 2]> {
+    let Some(guard) = cfg.flip_guard.then(|| flip_guard(wrists)) else {
+        return wrists.to_vec();
+    };
+    let mut out = wrists.to_vec();
+    for h in 0..2 {
+        if guard
+            .iter()
+            .zip(wrists)
+            .any(|(a, w)| a[h] && w[h].is_some())
+        {
+            for (o, a) in out.iter_mut().zip(&guard) {
+                o[h] = o[h].filter(|_| a[h]);
+            }
+        }
+    }
+    out
+}
+
+/// Interpolate and smooth each hand's accepted wrists into its base.
+pub fn base_of_accepted(accepted: &[[Option<Vec3>; 2]], cfg: &BaseConfig) -> Vec<[Vec3; 2]> {
     let per_hand = |h: usize| -> Vec<Vec3> {
-        let detected: Vec<Option<Vec3>> = wrists.iter().map(|w| w[h]).collect();
-        let accepted: Vec<Option<Vec3>> = match &guard {
-            Some(g) if g.iter().zip(&detected).any(|(a, d)| a[h] && d.is_some()) => detected
-                .iter()
-                .zip(g)
-                .map(|(d, a)| d.filter(|_| a[h]))
-                .collect(),
-            _ => detected,
-        };
-        smooth(&interpolate(&accepted), cfg.smooth_win)
+        let known: Vec<Option<Vec3>> = accepted.iter().map(|w| w[h]).collect();
+        smooth(&interpolate(&known), cfg.smooth_win, cfg.zero_pad)
     };
     let (l, r) = (per_hand(0), per_hand(1));
     l.into_iter().zip(r).map(|(a, b)| [a, b]).collect()
@@ -135,7 +157,7 @@ pub fn interpolate(p: &[Option<Vec3>]) -> Vec<Vec3> {
 
 /// Median filter (kernel ≤ 5) then Savitzky–Golay of order 2, per axis; the window is made odd and
 /// at most the clip length, and ≤ 2 means no smoothing.
-pub fn smooth(track: &[Vec3], win: usize) -> Vec<Vec3> {
+pub fn smooth(track: &[Vec3], win: usize, zero_pad: bool) -> Vec<Vec3> {
     let n = track.len();
     let win = (win | 1).min(if n % 2 == 1 { n } else { n.saturating_sub(1) });
     if win <= 2 {
@@ -144,7 +166,7 @@ pub fn smooth(track: &[Vec3], win: usize) -> Vec<Vec3> {
     let mut out = vec![Vec3::zeros(); n];
     for axis in 0..3 {
         let x: Vec<f64> = track.iter().map(|p| p[axis]).collect();
-        let y = savitzky_golay2(&median_filter(&x, win.min(5)), win);
+        let y = savitzky_golay2(&median_filter(&x, win.min(5), zero_pad), win);
         for (o, v) in out.iter_mut().zip(y) {
             o[axis] = v;
         }
@@ -152,15 +174,21 @@ pub fn smooth(track: &[Vec3], win: usize) -> Vec<Vec3> {
     out
 }
 
-/// Median of each odd `k`-window, the signal extended by its end values. The release pads with
-/// zeros (scipy `medfilt`), which pulls the last two frames of any track moving away from the
-/// origin back by up to two frames of motion; we have no release weights to match, so we don't.
-fn median_filter(x: &[f64], k: usize) -> Vec<f64> {
-    let (half, last) = (k / 2, x.len() - 1);
+/// Median of each odd `k`-window, the signal extended by its end values — or by zeros with
+/// `zero_pad`, as the release does (scipy `medfilt`), which pulls the last two frames of any
+/// track moving away from the origin back by up to two frames of motion.
+fn median_filter(x: &[f64], k: usize, zero_pad: bool) -> Vec<f64> {
+    let (half, n) = (k / 2, x.len() as isize);
     (0..x.len())
         .map(|t| {
             let mut w: Vec<f64> = (0..k)
-                .map(|i| x[(t + i).saturating_sub(half).min(last)])
+                .map(|i| {
+                    let j = t as isize + i as isize - half as isize;
+                    match (j < 0 || j >= n, zero_pad) {
+                        (true, true) => 0.0,
+                        _ => x[j.clamp(0, n - 1) as usize],
+                    }
+                })
                 .collect();
             w.sort_by(f64::total_cmp);
             w[half]
@@ -244,7 +272,7 @@ mod tests {
                 Vec3::new(1.0 + s * s, 2.0 + 0.3 * s, 5.0 + s + 0.1 * s * s)
             })
             .collect();
-        let out = smooth(&track, 15);
+        let out = smooth(&track, 15, false);
         for (o, w) in out.iter().zip(&track) {
             assert!((o - w).norm() < 1e-9, "{o} vs {w}");
         }
@@ -254,7 +282,7 @@ mod tests {
     fn smoothing_removes_a_single_frame_spike() {
         let mut track = vec![Vec3::new(1.0, 1.0, 1.0); 30];
         track[12] = Vec3::new(1.5, 1.0, 1.0);
-        let out = smooth(&track, 9);
+        let out = smooth(&track, 9, false);
         assert!(
             out.iter()
                 .all(|p| (p - Vec3::new(1.0, 1.0, 1.0)).norm() < 1e-12)
@@ -265,12 +293,12 @@ mod tests {
     fn windows_longer_than_the_clip_are_clamped_to_an_odd_length() {
         let track: Vec<Vec3> = (0..6).map(|t| v(t as f64)).collect();
         // 5 frames → window 5: a linear track survives both filters unchanged.
-        let out = smooth(&track[1..], 99);
+        let out = smooth(&track[1..], 99, false);
         for (o, w) in out.iter().zip(&track[1..]) {
             assert!((o - w).norm() < 1e-9);
         }
         assert_eq!(
-            smooth(&track[..2], 15),
+            smooth(&track[..2], 15, false),
             track[..2].to_vec(),
             "too short to smooth"
         );
@@ -298,6 +326,7 @@ mod tests {
             &BaseConfig {
                 smooth_win: 0,
                 flip_guard: true,
+                zero_pad: false,
             },
         );
         assert!((base[5][0] - Vec3::new(0.005, 0.0, 0.5)).norm() < 1e-12);
@@ -333,11 +362,27 @@ mod tests {
         assert!(flip_guard(&w).iter().all(|a| a[1]));
     }
 
+    #[test]
+    fn the_median_pads_with_end_values_or_with_zeros_as_scipy_medfilt() {
+        let x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
+        // Edge padding: [1,1,1,2,3] → 1, …, [5,6,7,7,7] → 7.
+        assert_eq!(
+            median_filter(&x, 5, false),
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]
+        );
+        // Zero padding: [0,0,1,2,3] → 1, [0,1,2,3,4] → 2, [4,5,6,7,0] → 5, [5,6,7,0,0] → 5.
+        assert_eq!(
+            median_filter(&x, 5, true),
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 5.0, 5.0]
+        );
+    }
+
     impl BaseConfig {
         fn default_unguarded() -> Self {
             Self {
                 smooth_win: 0,
                 flip_guard: false,
+                zero_pad: false,
             }
         }
     }

@@ -207,7 +207,10 @@ impl WorldClip {
         for h in 0..2 {
             if self.detected.iter().all(|d| !d[h]) {
                 let head: Vec<Vec3> = self.camera.iter().map(|c| c.centre).collect();
-                for (b, c) in base.iter_mut().zip(smooth(&head, cfg.smooth_win)) {
+                for (b, c) in base
+                    .iter_mut()
+                    .zip(smooth(&head, cfg.smooth_win, cfg.zero_pad))
+                {
                     b[h] = c;
                 }
             }

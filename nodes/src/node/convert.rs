@@ -7,6 +7,7 @@ use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::skeleton::Side;
 use stablehand_geometry::state::{HandState, join_hands, split_hands};
 use stablehand_nets::examples::{Features, WorldClip};
+use stablehand_nets::release::clip::ClipInputs;
 use stablehand_schemas::rows::{HandObservation, MotionRow, Observation, WorldObservation};
 
 fn f32s<const N: usize>(v: &[f64]) -> [f32; N] {
@@ -243,6 +244,89 @@ pub fn prediction(rows: &[MotionRow], frames: usize) -> crate::eval::Prediction 
         }
     }
     out
+}
+
+/// A clip for the release models: the camera-frame proposals, confidences and caches of the
+/// observation stream, the canonical camera of the world stream (`cam_feats`).
+pub fn release_clip(
+    clip: &str,
+    obs: &[Observation],
+    world: &[WorldObservation],
+) -> Result<ClipInputs, String> {
+    check_frames(clip, obs.iter().map(|r| r.frame))?;
+    check_frames(clip, world.iter().map(|r| r.frame))?;
+    if obs.len() != world.len() {
+        return Err(format!(
+            "clip '{clip}': {} observation frames but {} world frames",
+            obs.len(),
+            world.len()
+        ));
+    }
+    let all = |what: &str, n: usize| {
+        format!(
+            "clip '{clip}': {what} on {n} of {} frames (all or none)",
+            obs.len()
+        )
+    };
+    let depth: Vec<Option<[[f32; 3]; 2]>> = obs
+        .iter()
+        .map(|r| {
+            let d = r
+                .hands
+                .each_ref()
+                .map(|h| h.depth.as_ref().filter(|d| d.len() == 3));
+            match d {
+                [Some(l), Some(r)] => Some([[l[0], l[1], l[2]], [r[0], r[1], r[2]]]),
+                _ => None,
+            }
+        })
+        .collect();
+    let have = depth.iter().filter(|d| d.is_some()).count();
+    if have != 0 && have != obs.len() {
+        return Err(all("a 3-value depth signal for both hands", have));
+    }
+    let betas = match obs.first().and_then(|r| r.betas.as_ref()) {
+        Some(b) if b.len() == 20 => std::array::from_fn(|i| b[i]),
+        Some(b) => {
+            return Err(format!(
+                "clip '{clip}': betas has {} values, expected 20",
+                b.len()
+            ));
+        }
+        None => {
+            return Err(format!(
+                "clip '{clip}': no betas: the release models take the GT shape (a release GT clip has left_betas/right_betas)"
+            ));
+        }
+    };
+    let features = features(
+        clip,
+        world.iter().map(|r| {
+            (
+                r.visual.each_ref().map(Option::as_ref),
+                r.scene_token.as_ref(),
+            )
+        }),
+    )?;
+    Ok(ClipInputs {
+        pose_cam: obs
+            .iter()
+            .map(|r| r.hands.each_ref().map(|h| h.pose_cam))
+            .collect(),
+        detected: obs
+            .iter()
+            .map(|r| r.hands.each_ref().map(|h| h.detected))
+            .collect(),
+        confidence: obs
+            .iter()
+            .map(|r| r.hands.each_ref().map(|h| h.confidence))
+            .collect(),
+        cam_feats: world.iter().map(|r| r.camera_pose).collect(),
+        depth: (have > 0).then(|| depth.into_iter().flatten().collect()),
+        visual: features.visual,
+        scene: features.scene,
+        betas,
+    })
 }
 
 #[cfg(test)]

@@ -1,14 +1,18 @@
 //! `quality`: the quality network → ê, q̂ per frame (σ from the weights' `calibration.json`, else
 //! the σ̂ recorded at training; δ overrides). Without weights it says so and emits the detection
 //! mask as q (the binary-q ablation), ê = 0.
+//!
+//! With `--release DIR` it runs the authors' released QN instead (`release::clip`): inputs
+//! `world` and `obs` (the camera-frame proposals, confidences and depth cues the released QN
+//! reads), q = exp(−max(expm1(o), 0)/σ) with the release's fixed σ, no override.
 
 use super::Skipped;
-use super::convert::world_clip_from_rows;
+use super::convert::{release_clip, world_clip_from_rows};
 use crate::cmd::weights::{Trained, load_if_present};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
 use stablehand_nets::infer::Pipeline;
-use stablehand_schemas::rows::{QualityRow, WorldObservation};
+use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -17,6 +21,16 @@ pub struct Args {
     /// Trained weights (`qn/`, `dit/` as written by `stablehand train`).
     #[arg(long, default_value = "data/weights/small")]
     weights: PathBuf,
+    /// A released DiT checkpoint directory (`save/dit_hot3d/`: model.pt, args.json, mean.pt,
+    /// std.pt); its QN is `../qn/model.pt` unless `--release-qn` names it.
+    #[arg(long)]
+    release: Option<PathBuf>,
+    /// The released QN checkpoint (`save/qn/model.pt`).
+    #[arg(long, requires = "release")]
+    release_qn: Option<PathBuf>,
+    /// σ of the released QN: hot3d, arctic or W,F in mm (default: the checkpoint's benchmark).
+    #[arg(long, requires = "release")]
+    sigma: Option<String>,
 }
 
 pub fn pipeline(t: &Trained, steps: usize) -> Pipeline<'_> {
@@ -33,7 +47,57 @@ pub fn pipeline(t: &Trained, steps: usize) -> Pipeline<'_> {
     }
 }
 
+/// The release path: the released QN on the observation stream's camera-frame proposals.
+fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
+    let mut ctx = NodeContext::from_env()?;
+    let mut world = ctx.input("world")?;
+    let mut obs = ctx.input("obs")?;
+    let mut out = ctx.output("q")?;
+    let model = crate::release::load_model(
+        dir,
+        true,
+        a.release_qn.as_deref(),
+        a.sigma.as_deref(),
+        0,
+        &candle_core::Device::Cpu,
+    )?;
+    let release = model.release();
+    let mut skipped = Skipped::default();
+    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
+        let obs_rows = obs
+            .take_clip_rows::<Observation>(&clip)?
+            .unwrap_or_default();
+        let result = release_clip(&clip, &obs_rows, &rows).and_then(|c| {
+            release
+                .quality(&c)
+                .map_err(|e| format!("clip '{clip}': {e}"))
+        });
+        let (errors, quality) = match result {
+            Ok(r) => r,
+            Err(e) => {
+                skipped.report(ctx.id(), e);
+                continue;
+            }
+        };
+        let rows: Vec<QualityRow> = (0..rows.len())
+            .map(|t| QualityRow {
+                clip_id: clip.clone(),
+                frame: t as u32,
+                error_mm: errors[t],
+                quality: quality[t],
+            })
+            .collect();
+        out.send_rows(&rows)?;
+        out.end_clip(&clip)?;
+    }
+    out.end()?;
+    Ok(skipped.exit(ctx.id()))
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
+    if let Some(dir) = &a.release {
+        return run_release(&a, dir);
+    }
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("world")?;
     let mut out = ctx.output("q")?;

@@ -11,16 +11,18 @@
 //! | `oracle_q` | q from the GT errors (eqs. e_W, e_F with the σ the quality node uses) |
 
 use super::Skipped;
-use super::convert::{motion_rows, world_clip_from_rows};
+use super::convert::{motion_rows, release_clip, world_clip_from_rows};
 use super::quality::pipeline;
 use crate::cmd::weights::load_if_present;
 use anyhow::{Result, bail};
+use candle_core::Device;
+use stablehand_geometry::HandState;
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_graph::node::NodeContext;
 use stablehand_nets::examples::WorldClip;
 use stablehand_nets::infer::Pipeline;
 use stablehand_quality::{hand_errors, predicted_quality};
-use stablehand_schemas::rows::{QualityRow, WorldObservation};
+use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -53,6 +55,11 @@ pub struct Args {
     /// A fixed per-corpus median q for `median_q`: `LW,LF,RW,RF`.
     #[arg(long, value_delimiter = ',')]
     median_q: Option<Vec<f64>>,
+    /// A released DiT checkpoint directory (`save/dit_hot3d/`): solve as the official release
+    /// does (inputs `world`, `obs`, `q`; method `stablehand` only; ε ~ N(0, I) seeded with
+    /// `--seed` per clip — our generator, not torch's, so the noise differs from PyTorch's).
+    #[arg(long)]
+    release: Option<PathBuf>,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -110,7 +117,57 @@ fn method_quality(
     }
 }
 
+/// The release path: one whole-clip pass of the released DiT per clip (`release::clip`).
+fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
+    if a.method != "stablehand" {
+        bail!(
+            "--release runs the released method only; --method {} needs project weights",
+            a.method
+        );
+    }
+    let mut ctx = NodeContext::from_env()?;
+    let mut world = ctx.input("world")?;
+    let mut obs = ctx.input("obs")?;
+    let mut q_in = ctx.input("q")?;
+    let mut out = ctx.output("motion")?;
+    let model = crate::release::load_model(dir, false, None, None, a.steps, &Device::Cpu)?;
+    let release = model.release();
+    let mut skipped = Skipped::default();
+    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
+        let obs_rows = obs
+            .take_clip_rows::<Observation>(&clip)?
+            .unwrap_or_default();
+        let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
+        let result = release_clip(&clip, &obs_rows, &rows).and_then(|c| {
+            let q: Vec<[f32; 4]> = match q_rows.as_ref().filter(|q| q.len() == rows.len()) {
+                Some(q) => q.iter().map(|r| r.quality).collect(),
+                None => return Err(format!("clip '{clip}': no quality for every frame")),
+            };
+            // torch.manual_seed(seed) before every clip, as the release does.
+            let mut rng = stablehand_rng::Rng::new(a.seed);
+            let noise: Vec<f32> = (0..108 * rows.len()).map(|_| rng.normal() as f32).collect();
+            release
+                .run(&c, Some(&q), &noise)
+                .map_err(|e| format!("clip '{clip}': {e}"))
+        });
+        match result {
+            Ok(o) => {
+                let pred: Vec<[Option<HandState>; 2]> =
+                    o.states.into_iter().map(|s| s.map(Some)).collect();
+                out.send_rows(&motion_rows(&clip, &a.method, &pred))?;
+                out.end_clip(&clip)?;
+            }
+            Err(e) => skipped.report(ctx.id(), e),
+        }
+    }
+    out.end()?;
+    Ok(skipped.exit(ctx.id()))
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
+    if let Some(dir) = &a.release {
+        return run_release(&a, dir);
+    }
     if !METHODS.contains(&a.method.as_str()) {
         bail!(
             "--method {}: expected one of {}",

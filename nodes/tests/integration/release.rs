@@ -239,3 +239,98 @@ fn bad_checkpoints_and_inputs_get_errors_that_name_the_culprit() {
     }
     assert!(!o.exists(), "no output is written when a command fails");
 }
+
+/// A release cache of `clips` clips with scene width 12 and visual width 8 (the `scene`
+/// fixture checkpoint's), written by `tests/python/make_release_clip.py`.
+fn release_caches(name: &str, clips: usize, frames: usize) -> PathBuf {
+    let dir = scratch(name);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/python/make_release_clip.py");
+    for i in 0..clips {
+        let out = Command::new("python3")
+            .arg(&script)
+            .arg(&dir)
+            .args([
+                &format!("clip-{i:06}"),
+                &frames.to_string(),
+                &(i + 3).to_string(),
+                "12",
+                "8",
+            ])
+            .output()
+            .expect("python3");
+        ok(&out);
+    }
+    dir
+}
+
+fn run_release_graph(data: &Path, out: &Path) -> Output {
+    let ckpt = fixtures()[0].join("dit");
+    let graph = Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/release.yaml");
+    let set = |k: &str, v: &Path| format!("{k}={}", v.display());
+    Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .arg("run")
+        .arg(&graph)
+        .args(["--set", &set("DATA", data)])
+        .args(["--set", &set("CAMERA", &data.join("camera"))])
+        .args(["--set", &set("CKPT", &ckpt)])
+        .args(["--set", &set("OUT", out)])
+        .output()
+        .expect("run stablehand")
+}
+
+#[test]
+fn graph_release_runs_a_release_checkpoint_from_the_caches_to_parquet_and_metrics() {
+    let (clips, frames) = (3, 24);
+    let data = release_caches("graph", clips, frames);
+    // One clip without its GT shape: reported and skipped by the release nodes, the others go on.
+    let broken = data.join("clips_gt/clip-000002.npz");
+    let out = Command::new("python3")
+        .args(["-c", "import numpy as np, sys; z = dict(np.load(sys.argv[1])); z.pop('left_betas'); z.pop('right_betas'); np.savez(sys.argv[1], **z)"])
+        .arg(&broken)
+        .output()
+        .unwrap();
+    ok(&out);
+    let dir = data.join("out");
+    let run = run_release_graph(&data, &dir);
+    let log = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        log.contains("clip-000002") && log.contains("betas"),
+        "{log}"
+    );
+
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    let release = &m["protocols"]["release"]["methods"];
+    for method in ["stablehand", "slam_projection_interp"] {
+        let w = release[method]["w_mpjpe_mm"].as_f64();
+        assert!(
+            w.is_some_and(f64::is_finite),
+            "{method}: {}",
+            release[method]
+        );
+    }
+    // The dataset: both hands of every frame of the two good clips for the released method, with
+    // the released QN's q, read back by pyarrow.
+    let check = r#"
+import sys, pyarrow.parquet as pq, glob
+rows = 0
+for f in sorted(glob.glob(sys.argv[1] + "/stablehand/*.parquet")):
+    t = pq.read_table(f).to_pydict()
+    ours = [i for i, m in enumerate(t["method"]) if m == "stablehand"]
+    rows += len(ours)
+    assert all(0.0 <= t["quality_wrist"][i] <= 1.0 for i in ours)
+print(rows)
+"#;
+    let out = Command::new("python3")
+        .args(["-c", check])
+        .arg(dir.join("dataset"))
+        .output()
+        .unwrap();
+    ok(&out);
+    let rows: usize = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
+    assert_eq!(
+        rows,
+        2 * frames * 2,
+        "two clips × {frames} frames × two hands"
+    );
+}

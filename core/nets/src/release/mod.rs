@@ -6,6 +6,7 @@
 //! ([`weights`]), and solved with the release's sampler ([`sampler`]). Inference only: the
 //! release publishes no training code.
 
+pub mod clip;
 pub mod config;
 pub mod dit;
 pub mod gate;

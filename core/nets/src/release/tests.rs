@@ -233,3 +233,89 @@ fn the_time_grid_runs_from_t_start_to_one_in_equal_f32_steps() {
         }
     }
 }
+
+#[test]
+fn head_features_compose_as_the_release_does() {
+    use super::clip::head_features;
+    // R_wc(t) = rotation by a_t about z, centre c_t: the release gives R_wc(0)·R_wc(t)ᵀ =
+    // rot(a_0 − a_t) and R_wc(0)·(c_t − c_0) (not the textbook R_wc(0)ᵀ·R_wc(t)).
+    let cam = |a: f32, c: [f32; 3]| {
+        [
+            a.cos(),
+            a.sin(),
+            0.0,
+            -a.sin(),
+            a.cos(),
+            0.0,
+            c[0],
+            c[1],
+            c[2],
+        ]
+    };
+    let (a0, a1) = (0.3f32, 1.1f32);
+    let f = head_features(&[cam(a0, [1.0, 2.0, 3.0]), cam(a1, [1.5, 2.0, 3.0])]);
+    let d = a0 - a1;
+    // Rows 0–1 of rot(d) = [[cos d, −sin d, 0], [sin d, cos d, 0]].
+    let want_rot = [d.cos(), -d.sin(), 0.0, d.sin(), d.cos(), 0.0];
+    let want_t = [0.5 * a0.cos(), 0.5 * a0.sin(), 0.0];
+    for k in 0..6 {
+        assert!(
+            (f[1][k] - want_rot[k]).abs() < 1e-6,
+            "rotation {k}: {:?}",
+            f[1]
+        );
+    }
+    for k in 0..3 {
+        assert!(
+            (f[1][6 + k] - want_t[k]).abs() < 1e-6,
+            "translation {k}: {:?}",
+            f[1]
+        );
+    }
+    assert!(
+        f[0][..6]
+            .iter()
+            .zip([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+            .all(|(a, b)| (a - b).abs() < 1e-6)
+    );
+}
+
+#[test]
+fn the_world_proposal_lifts_raw_camera_columns_and_rotates_the_translation_as_a_point() {
+    use super::clip::{ClipInputs, world_proposal};
+    // Camera turned 90° about z at centre (1, 0, 0); a hand with unnormalised columns (×2).
+    let cam = [0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+    let mut block = [0f32; 54];
+    block[..3].copy_from_slice(&[0.1, 0.2, 0.3]); // p = transl
+    block[3..9].copy_from_slice(&[2.0, 0.0, 0.0, 0.0, 2.0, 0.0]);
+    block[9] = 0.7;
+    let c = ClipInputs {
+        pose_cam: vec![[block, block]],
+        detected: vec![[true, false]],
+        confidence: vec![[0.9, 0.0]],
+        cam_feats: vec![cam],
+        depth: None,
+        visual: None,
+        scene: None,
+        betas: [0.0; 20],
+    };
+    let x = world_proposal(&c)[0];
+    // R_wc·(2,0,0) = (0,2,0); R_wc·(0,2,0) = (−2,0,0); R_wc·(0.1,0.2,0.3) + c = (0.8,0.1,0.3).
+    let want = [0.0, 2.0, 0.0, -2.0, 0.0, 0.0];
+    assert!(
+        x[..6].iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6),
+        "{:?}",
+        &x[..6]
+    );
+    assert_eq!(x[6], 0.7);
+    let t = [0.8, 0.1, 0.3];
+    assert!(
+        x[51..54].iter().zip(t).all(|(a, b)| (a - b).abs() < 1e-6),
+        "{:?}",
+        &x[51..54]
+    );
+    assert!(
+        x[54..].iter().all(|&v| v == 0.0),
+        "the undetected hand's block is zero"
+    );
+}
