@@ -17,6 +17,26 @@ use stablehand_quality::Sigma;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+/// `cpu`, `cuda` or `cuda:N` (CUDA needs a build with `--features cuda`).
+pub fn device(name: &str) -> Result<Device> {
+    match name {
+        "cpu" => Ok(Device::Cpu),
+        _ => {
+            let ordinal = match name.strip_prefix("cuda") {
+                Some("") => 0,
+                Some(n) => n
+                    .strip_prefix(':')
+                    .and_then(|n| n.parse().ok())
+                    .ok_or_else(|| anyhow::anyhow!("--device {name}: expected cpu or cuda:N"))?,
+                None => bail!("--device {name}: expected cpu or cuda:N"),
+            };
+            Device::new_cuda(ordinal).with_context(|| {
+                format!("--device {name} (CUDA needs a build with `--features cuda`)")
+            })
+        }
+    }
+}
+
 /// Top-level entries of a DiT checkpoint that are read but not used.
 const DIT_ENTRIES_IGNORED: &[&str] = &["quality_net", "step"];
 
@@ -134,6 +154,16 @@ fn normaliser(pt: &Path, args: &ReleaseArgs) -> Result<Option<(Vec<f32>, Vec<f32
 }
 
 pub fn load_dit(path: &Path, args: Option<&Path>, device: &Device) -> Result<ReleaseDit> {
+    load_dit_as(path, args, device, DType::F32)
+}
+
+/// [`load_dit`] with the parameters in `dtype` (f64 runs the composed ops on CPU too).
+pub fn load_dit_as(
+    path: &Path,
+    args: Option<&Path>,
+    device: &Device,
+    dtype: DType,
+) -> Result<ReleaseDit> {
     let (pt, args) = locate(path, args)?;
     args.check_supported()?;
     let file = PtFile::read(&pt)?;
@@ -141,7 +171,7 @@ pub fn load_dit(path: &Path, args: Option<&Path>, device: &Device) -> Result<Rel
     let model = state_dict(&file, Some("model"), device)?;
     let gate_sd = state_dict(&file, Some("quality_gate"), device)?;
     let cfg = DitConfig::from_weights(&model, &args)?;
-    let (vb, used) = model.builder(device);
+    let (vb, used) = model.builder_as(device, dtype);
     let dit_model = HandDit::new(&cfg, vb)?;
     ignored.extend(model.check_consumed(&used, dit::IGNORED)?);
     let gcfg = GateConfig::from_weights(&gate_sd, &args)?;
@@ -153,7 +183,7 @@ pub fn load_dit(path: &Path, args: Option<&Path>, device: &Device) -> Result<Rel
             cfg.dim()
         );
     }
-    let (vb, used) = gate_sd.builder(device);
+    let (vb, used) = gate_sd.builder_as(device, dtype);
     let gate = QualityGate::new(&gcfg, vb)?;
     ignored.extend(gate_sd.check_consumed(&used, &[])?);
     let unused = dit::IGNORED
@@ -331,5 +361,62 @@ impl ReleaseModel {
             settings: &self.settings,
             device: Device::Cpu,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_data::Npz;
+    use stablehand_nets::release::DitInputs;
+
+    /// The composed ops (what CUDA runs) agree with the fused CPU kernels on a release
+    /// checkpoint: the same forward with f64 inputs takes the composed path everywhere.
+    #[test]
+    fn the_composed_path_matches_the_fused_one_on_a_release_checkpoint() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/release/scene");
+        let m32 = load_dit(&root.join("dit"), None, &Device::Cpu).unwrap();
+        let m64 = load_dit_as(&root.join("dit"), None, &Device::Cpu, DType::F64).unwrap();
+        let z = Npz::read(&root.join("dit_in.npz")).unwrap();
+        let get = |k: &str, dtype: DType| {
+            let a = z.get(k).unwrap();
+            Tensor::from_slice(a.as_f64().unwrap(), a.shape.as_slice(), &Device::Cpu)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap()
+        };
+        let run = |dtype: DType| -> Vec<f64> {
+            let inp = DitInputs {
+                crop_info: get("crop_info", dtype),
+                head_motion: get("head_motion_feats", dtype),
+                obs_tokens: get("obs_gated_tokens", dtype),
+                scene: Some(get("scene_feats", dtype)),
+                betas: get("betas", dtype),
+                q_per_frame: get("q_per_frame", dtype),
+            };
+            let m = if dtype == DType::F32 { &m32 } else { &m64 };
+            let out = m
+                .dit
+                .forward(
+                    &get("x", dtype),
+                    &get("timestep", dtype),
+                    &get("effective_t", dtype),
+                    &inp,
+                )
+                .unwrap();
+            out.to_dtype(DType::F64)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let (fused, composed) = (run(DType::F32), run(DType::F64));
+        let worst = fused
+            .iter()
+            .zip(&composed)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f64, f64::max);
+        assert!(worst < 1e-4, "fused vs composed differ by {worst}");
     }
 }

@@ -60,6 +60,55 @@ pub fn quality_forward(cfg: &QualityNetConfig, b: usize, t: usize) -> f64 {
     input + cfg.layers as f64 * per_layer + cfg.camera_cross_layers.len() as f64 * cross + head
 }
 
+/// One forward of the release DiT (`release::HandDit`) at batch `b` and `t` frames, the
+/// cross-attention keys and values included (the official code recomputes them every step).
+pub fn release_dit_forward(cfg: &crate::release::DitConfig, b: usize, t: usize) -> f64 {
+    let (bf, tf, d) = (b as f64, t as f64, cfg.dim() as f64);
+    let n = 4.0 * tf;
+    let f = cfg.ff_inner as f64;
+    let ctx = |c: crate::release::Cross| match c {
+        crate::release::Cross::Obs => 2.0 * tf,
+        _ => tf,
+    };
+    let block = mm(bf * n, 4.0 * d, d)
+        + 2.0 * mm(bf * n, n, d)
+        + cfg
+            .cross
+            .iter()
+            .map(|&c| {
+                mm(bf * n, 2.0 * d, d) + mm(bf * ctx(c), 2.0 * d, d) + 2.0 * mm(bf * n, ctx(c), d)
+            })
+            .sum::<f64>()
+        + mm(bf * n, 2.0 * f, d)
+        + mm(bf * n, d, f);
+    let io = 2.0 * (mm(bf * tf, d, 10.0) + mm(bf * tf, d, 46.0))
+        + 2.0 * (mm(bf * tf, 9.0, d) + mm(bf * tf, 45.0, d));
+    let adaln = mm(bf * tf, 3.0 * cfg.stages() as f64 * d, d)
+        + mm(bf * tf, d, cfg.q_adaln_dim as f64)
+        + mm(bf * tf, d, d);
+    let cond = mm(bf * tf, d, 9.0)
+        + mm(bf * tf, d, d)
+        + mm(bf * tf, d, cfg.scene_dim as f64)
+        + mm(bf * tf, d, d);
+    io + adaln + cond + cfg.layers as f64 * block
+}
+
+/// One forward of the release QN at batch `b` (both hands) and `t` frames.
+pub fn release_qn_forward(cfg: &crate::release::QnConfig, b: usize, t: usize) -> f64 {
+    let (hb, s, tf, d, f) = (
+        (2 * b) as f64,
+        (t + 1) as f64,
+        t as f64,
+        cfg.d_model as f64,
+        cfg.ff as f64,
+    );
+    let input = mm(hb * tf, d, cfg.input() as f64) + mm(hb * tf, d, d);
+    let per_layer =
+        mm(hb * s, 4.0 * d, d) + 2.0 * mm(hb * s, s, d) + mm(hb * s, f, d) + mm(hb * s, d, f);
+    let head = mm(hb * tf, d / 2.0, d) + mm(hb * tf, 2.0, d / 2.0);
+    input + cfg.layers as f64 * per_layer + head
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -50,6 +50,15 @@ fn width(l: &Layout, what: &str) -> Result<usize> {
     }
 }
 
+/// How many consecutive rows of x each modulation row serves; 0 when they do not divide.
+fn repeat(x_rows: usize, mod_rows: usize) -> usize {
+    if mod_rows == 0 || !x_rows.is_multiple_of(mod_rows) {
+        0
+    } else {
+        x_rows / mod_rows
+    }
+}
+
 /// `l`'s shape with its last axis (which [`width`] checked exists) replaced by `w`.
 fn with_width(l: &Layout, w: usize) -> Shape {
     let mut dims = l.dims().to_vec();
@@ -216,7 +225,8 @@ impl CustomOp2 for NormModulateOp {
         );
         let d = width(l1, "norm-modulate")?;
         let width = width(l2, "norm-modulate")?;
-        if x.len() / d != mods.len() / width || (self.chunk + 2) * d > width {
+        let repeat = repeat(x.len() / d, mods.len() / width);
+        if repeat == 0 || (self.chunk + 2) * d > width {
             bail!(
                 "fused norm-modulate: x {:?}, modulation {:?}",
                 l1.dims(),
@@ -225,7 +235,7 @@ impl CustomOp2 for NormModulateOp {
         }
         let mut y = vec![0f32; x.len()];
         for_rows(&mut y, d, |i, y| {
-            let m = &mods[i * width..(i + 1) * width];
+            let m = &mods[(i / repeat) * width..(i / repeat + 1) * width];
             let shift = &m[self.chunk * d..(self.chunk + 1) * d];
             let scale = &m[(self.chunk + 1) * d..(self.chunk + 2) * d];
             simd::norm_modulate(y, &x[i * d..(i + 1) * d], shift, scale, self.eps);
@@ -235,7 +245,9 @@ impl CustomOp2 for NormModulateOp {
 }
 
 /// LayerNorm(x) · (1 + scale) + shift, with shift and scale chunks `chunk` and `chunk + 1` (of
-/// width D) of each row of `mods` [.., k·D].
+/// width D) of each row of `mods` [.., k·D]. `mods` may have fewer rows than `x` when they
+/// divide it: each then serves that many consecutive rows (one row per frame for the four
+/// tokens of the frame).
 pub fn norm_modulate(x: &Tensor, mods: &Tensor, chunk: usize, eps: f64) -> Result<Tensor> {
     x.contiguous()?.apply_op2_no_bwd(
         &mods.contiguous()?,
@@ -268,7 +280,8 @@ impl CustomOp3 for GatedResidualOp {
         let mods = f32s(s2, l2, "gated-residual")?;
         let y = f32s(s3, l3, "gated-residual")?;
         let (d, width) = (width(l1, "gated-residual")?, width(l2, "gated-residual")?);
-        if x.len() != y.len() || x.len() / d != mods.len() / width || (self.chunk + 1) * d > width {
+        let repeat = repeat(x.len() / d, mods.len() / width);
+        if x.len() != y.len() || repeat == 0 || (self.chunk + 1) * d > width {
             bail!(
                 "fused gated-residual: x {:?}, modulation {:?}, y {:?}",
                 l1.dims(),
@@ -278,14 +291,16 @@ impl CustomOp3 for GatedResidualOp {
         }
         let mut out = vec![0f32; x.len()];
         for_rows(&mut out, d, |i, o| {
-            let g = &mods[i * width + self.chunk * d..i * width + (self.chunk + 1) * d];
+            let r = (i / repeat) * width;
+            let g = &mods[r + self.chunk * d..r + (self.chunk + 1) * d];
             simd::gated_residual(o, &x[i * d..(i + 1) * d], g, &y[i * d..(i + 1) * d]);
         });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
 
-/// x + gate ⊙ y with the gate chunk `chunk` (of width D) of each row of `mods` [.., k·D].
+/// x + gate ⊙ y with the gate chunk `chunk` (of width D) of each row of `mods` [.., k·D]
+/// (fewer rows than `x` as in [`norm_modulate`]).
 pub fn gated_residual(x: &Tensor, mods: &Tensor, chunk: usize, y: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op3_no_bwd(
         &mods.contiguous()?,
@@ -294,24 +309,40 @@ pub fn gated_residual(x: &Tensor, mods: &Tensor, chunk: usize, y: &Tensor) -> Re
     )
 }
 
-struct GegluOp;
+/// The gated linear units of the two DiT families over `h` = [a | b].
+#[derive(Clone, Copy)]
+enum Glu {
+    /// a · GELU_erf(b) (the paper's GeGLU).
+    Gelu,
+    /// SiLU(a) · b (the release's SwiGLU).
+    Silu,
+}
 
-impl CustomOp1 for GegluOp {
+struct GluOp(Glu);
+
+impl CustomOp1 for GluOp {
     fn name(&self) -> &'static str {
-        "fused-geglu"
+        match self.0 {
+            Glu::Gelu => "fused-geglu",
+            Glu::Silu => "fused-swiglu",
+        }
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let h = f32s(s, l, "geglu")?;
-        let two = width(l, "geglu")?;
+        let h = f32s(s, l, "glu")?;
+        let two = width(l, "glu")?;
         if !two.is_multiple_of(2) {
-            bail!("fused geglu: odd width {two}");
+            bail!("fused glu: odd width {two}");
         }
         let inner = two / 2;
         let mut out = vec![0f32; h.len() / 2];
+        let glu = self.0;
         for_rows(&mut out, inner, |i, o| {
             let (a, b) = h[i * two..(i + 1) * two].split_at(inner);
-            simd::geglu(o, a, b);
+            match glu {
+                Glu::Gelu => simd::geglu(o, a, b),
+                Glu::Silu => simd::swiglu(o, a, b),
+            }
         });
         Ok((CpuStorage::F32(out), with_width(l, inner)))
     }
@@ -319,7 +350,12 @@ impl CustomOp1 for GegluOp {
 
 /// a · GELU_erf(b) for `h` = [a | b] [.., 2I] → [.., I].
 pub fn geglu(h: &Tensor) -> Result<Tensor> {
-    h.contiguous()?.apply_op1_no_bwd(&GegluOp)
+    h.contiguous()?.apply_op1_no_bwd(&GluOp(Glu::Gelu))
+}
+
+/// SiLU(a) · b for `h` = [a | b] [.., 2I] → [.., I].
+pub fn swiglu(h: &Tensor) -> Result<Tensor> {
+    h.contiguous()?.apply_op1_no_bwd(&GluOp(Glu::Silu))
 }
 
 struct LayerNormOp {
@@ -676,11 +712,13 @@ mod tests {
     }
 
     #[test]
-    fn geglu_and_gelu_are_the_erf_forms() {
+    fn geglu_swiglu_and_gelu_match_their_composed_forms() {
         let h = randn(&[3, 5, 2 * 12], 7);
         let c = h.chunk(2, D::Minus1).unwrap();
         let want = (&c[0] * c[1].gelu_erf().unwrap()).unwrap();
         assert!(max_diff(&geglu(&h).unwrap(), &want) < 1e-5);
+        let want = (candle_nn::ops::silu(&c[0]).unwrap() * &c[1]).unwrap();
+        assert!(max_diff(&swiglu(&h).unwrap(), &want) < 1e-5);
         let x = (randn(&[7, 1001], 12) * 3.0).unwrap();
         assert!(max_diff(&gelu(&x).unwrap(), &x.gelu_erf().unwrap()) < 1e-5);
     }

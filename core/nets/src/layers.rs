@@ -326,7 +326,7 @@ pub struct Stacked {
 }
 
 impl Stacked {
-    fn new(parts: &[&Linear]) -> Result<Self> {
+    pub fn new(parts: &[&Linear]) -> Result<Self> {
         let weights: Vec<&Tensor> = parts.iter().map(|l| l.inner.weight()).collect();
         let biases: Option<Vec<&Tensor>> = parts.iter().map(|l| l.inner.bias()).collect();
         Ok(Self {
@@ -335,7 +335,7 @@ impl Stacked {
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         fused::linear(x, &self.weight, self.bias.as_ref())
     }
 }

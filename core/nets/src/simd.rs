@@ -191,6 +191,15 @@ multiversion! {
 }
 
 multiversion! {
+    /// o = SiLU(a) ⊙ b = a/(1 + e^(−a)) ⊙ b (SwiGLU).
+    pub fn swiglu(o: &mut [f32], a: &[f32], b: &[f32]) {
+        for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
+            *o = a / (1.0 + exp(-a)) * b;
+        }
+    }
+}
+
+multiversion! {
     /// o = GELU(x) (exact, erf form).
     pub fn gelu(o: &mut [f32], x: &[f32]) {
         for (o, &x) in o.iter_mut().zip(x) {

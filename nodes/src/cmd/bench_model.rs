@@ -22,6 +22,8 @@ use std::time::Instant;
 
 /// The PyTorch twin of the paper-size networks, run by `--torch`.
 const TORCH_MODEL: &str = include_str!("../../benches/torch_model.py");
+/// Times the official release's own modules, run by `--torch --official DIR`.
+const TORCH_RELEASE: &str = include_str!("../../benches/torch_release.py");
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -47,6 +49,11 @@ pub struct Args {
     /// torch`), on the same shapes and threads, and print the ratio.
     #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
     pub torch: Option<String>,
+    /// A checkout of the authors' release code (`huajian-zeng/stablehand`): with `--torch`,
+    /// time its own PyTorch modules at the released size on the same shapes
+    /// (`nodes/benches/torch_release.py` imports them; nothing of it is in this repository).
+    #[arg(long, value_name = "DIR", requires = "torch")]
+    pub official: Option<std::path::PathBuf>,
 }
 
 struct Row {
@@ -65,14 +72,36 @@ fn torch_rows(python: &str, a: &Args) -> Result<Vec<(String, f64)>> {
         "batches": a.batches,
         "threads": rayon_threads(),
     });
-    eprintln!("  PyTorch twin with {python}…");
+    let mut recs = python_rows(python, TORCH_MODEL, &cfg, "the PyTorch twin")?;
+    if let Some(dir) = &a.official {
+        let cfg = serde_json::json!({
+            "official": dir,
+            "frames": a.frames,
+            "steps": a.steps,
+            "threads": rayon_threads(),
+        });
+        match python_rows(python, TORCH_RELEASE, &cfg, "the official release code") {
+            Ok(r) => recs.extend(r),
+            Err(e) => eprintln!("  {e:#}"),
+        }
+    }
+    Ok(recs)
+}
+
+fn python_rows(
+    python: &str,
+    script: &str,
+    cfg: &serde_json::Value,
+    what: &str,
+) -> Result<Vec<(String, f64)>> {
+    eprintln!("  {what} with {python}…");
     let out = Command::new(python)
-        .args(["-c", TORCH_MODEL, &cfg.to_string()])
+        .args(["-c", script, &cfg.to_string()])
         .output()
         .map_err(|e| anyhow::anyhow!("--torch {python}: cannot start it: {e}"))?;
     if !out.status.success() {
         anyhow::bail!(
-            "--torch {python}: the PyTorch twin failed: {}",
+            "--torch {python}: {what} failed: {}",
             String::from_utf8_lossy(&out.stderr)
                 .lines()
                 .last()
@@ -216,10 +245,95 @@ pub fn run(a: Args) -> Result<ExitCode> {
         torch_seconds: None,
     });
 
+    release_rows(&mut rows, &mut rng, &a, &dev)?;
     if !a.no_train {
         train_rows(&mut rows, &mut rng, &a, &vq, &qn, &vm, &dit, &dcfg, &dev)?;
     }
     report(rows, peak, &a)
+}
+
+/// The release family at the released size (D 512, 8 layers, S 1024, V 1280 → P 256, QN d 256):
+/// the quality gate and a whole-clip solve at batch 1 (as the release runs a clip), and the QN.
+fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> Result<()> {
+    use stablehand_nets::release::sampler::{self, SolveInputs};
+    use stablehand_nets::release::{
+        DitConfig, DitInputs, GateConfig, HandDit, QnConfig, QnInputs, QualityGate,
+        ReleaseQualityNet,
+    };
+    let t = a.frames;
+    let cfg = DitConfig::released(1024);
+    let d = cfg.dim();
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, dev);
+    let dit = HandDit::new(&cfg, vb.pp("model"))?;
+    let gate = QualityGate::new(&GateConfig::released(d, 1280, 256), vb.pp("gate"))?;
+    let q = rand_uniform(rng, &[1, t, 4], dev)?;
+    let q_hand = sampler::per_hand(&q)?;
+    let proposal = randn(rng, &[1, t, 108], dev)?;
+    let visual = randn(rng, &[1, t, 2, 1280], dev)?;
+    let head = randn(rng, &[1, t, 9], dev)?;
+    let scene = randn(rng, &[1, t, 1024], dev)?;
+    let betas = randn(rng, &[1, 20], dev)?;
+    let noise = randn(rng, &[1, 108, t], dev)?;
+    let crop = Tensor::new(&[[0f32, 1.0, 0.0]], dev)?;
+    eprintln!(
+        "  release DiT: {}-step solve at the released size…",
+        a.steps
+    );
+    let s = time(0, || {
+        let cond = DitInputs {
+            crop_info: crop.clone(),
+            head_motion: head.clone(),
+            obs_tokens: gate.forward(&proposal, &q_hand, Some(&visual))?,
+            scene: Some(scene.clone()),
+            betas: betas.clone(),
+            q_per_frame: q.clone(),
+        };
+        let x_prop = proposal.transpose(1, 2)?.contiguous()?;
+        let q_dim = sampler::per_channel(&q)?;
+        Ok(sampler::solve(
+            &dit,
+            &SolveInputs {
+                x_proposal: &x_prop,
+                q_dim: &q_dim,
+                q_hand: &q_hand.transpose(1, 2)?.contiguous()?,
+                noise: &noise,
+                cond: &cond,
+            },
+            a.steps,
+            false,
+        )?)
+    })?;
+    rows.push(Row {
+        name: format!("release {}-step solve, batch 1", a.steps),
+        seconds: s,
+        gflop: a.steps as f64 * flops::release_dit_forward(&cfg, 1, t) / 1e9,
+        torch_seconds: None,
+    });
+    let qcfg = QnConfig::released();
+    let vq = VarMap::new();
+    let qn = ReleaseQualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, dev))?;
+    let (pc, conf, cam, depth) = (
+        randn(rng, &[1, t, 108], dev)?,
+        rand_uniform(rng, &[1, t, 2], dev)?,
+        randn(rng, &[1, t, 9], dev)?,
+        randn(rng, &[1, t, 2, 3], dev)?,
+    );
+    let s = time(5, || {
+        Ok(qn.forward(&QnInputs {
+            proposal_cam: &pc,
+            confidence: &conf,
+            cam_feats: &cam,
+            depth: Some(&depth),
+        })?)
+    })?;
+    rows.push(Row {
+        name: format!("release QN, T = {t}"),
+        seconds: s,
+        gflop: flops::release_qn_forward(&qcfg, 1, t) / 1e9,
+        torch_seconds: None,
+    });
+    Ok(())
 }
 
 /// Training steps: forward + backward + AdamW; backward ≈ 2× forward in FLOPs.

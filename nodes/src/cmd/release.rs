@@ -16,6 +16,9 @@ use std::process::ExitCode;
 pub struct Args {
     #[command(subcommand)]
     pub what: What,
+    /// Where the models run: cpu, or cuda:N in a build with `--features cuda`.
+    #[arg(long, global = true, default_value = "cpu")]
+    pub device: String,
 }
 
 /// Where a command reads and writes its arrays.
@@ -80,7 +83,7 @@ pub enum What {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let dev = Device::Cpu;
+    let dev = crate::release::device(&a.device)?;
     match a.what {
         What::Info { dit, qn, json } => info(dit.as_deref(), qn.as_deref(), json)?,
         What::Qn { qn, io } => {

@@ -30,7 +30,7 @@ fn sinusoid(t: &Tensor, dim: usize) -> Result<Tensor> {
     let freqs: Vec<f32> = (0..half)
         .map(|k| (c * k as f32 / half as f32).exp())
         .collect();
-    let freqs = Tensor::from_vec(freqs, (1, half), t.device())?;
+    let freqs = Tensor::from_vec(freqs, (1, half), t.device())?.to_dtype(t.dtype())?;
     let args = (t.unsqueeze(1)? * 1000.0)?.broadcast_mul(&freqs)?;
     Tensor::cat(&[args.cos()?, args.sin()?], 1)
 }
@@ -65,10 +65,19 @@ impl SwiGlu {
         })
     }
 
-    fn forward(&self, h: &Tensor) -> Result<Tensor> {
+    /// On the fused path one gemm of the stacked [w1; w2] (`w12`, from [`Self::stacked`]) and
+    /// one SiLU-gate pass.
+    fn forward(&self, h: &Tensor, w12: Option<&Stacked>) -> Result<Tensor> {
+        if let Some(w12) = w12.filter(|_| fused::applies(h, false)) {
+            return self.w3.forward_t(&fused::swiglu(&w12.forward(h)?)?, false);
+        }
         let a = candle_nn::ops::silu(&self.w1.forward_t(h, false)?)?;
         self.w3
             .forward_t(&(a * self.w2.forward_t(h, false)?)?, false)
+    }
+
+    fn stacked(&self) -> Result<Stacked> {
+        Stacked::new(&[&self.w1, &self.w2])
     }
 }
 
@@ -107,7 +116,9 @@ pub struct Prepared {
     q_embed: Option<Tensor>,
     /// Per block, per cross stage: keys and values of the stage's tokens.
     kv: Vec<Vec<KeyValue>>,
+    /// Per block on the fused path: stacked q/k/v and the FFN's stacked [w1; w2].
     qkv: Vec<Option<Stacked>>,
+    w12: Vec<Option<Stacked>>,
     rope: Rope,
     frames: usize,
 }
@@ -245,10 +256,20 @@ impl HandDit {
             .iter()
             .map(|blk| fast.then(|| blk.attn1.stacked_qkv()).transpose())
             .collect::<Result<_>>()?;
+        let w12 = self
+            .blocks
+            .iter()
+            .map(|blk| fast.then(|| blk.ff.stacked()).transpose())
+            .collect::<Result<_>>()?;
         // All four tokens of frame f share position f (+ the crop offset of batch element 0,
         // unless `no_tarope`), spec §3.3.
         let offset = if self.cfg.rope_offset {
-            inp.crop_info.get(0)?.get(2)?.to_scalar::<f32>()?.trunc()
+            inp.crop_info
+                .get(0)?
+                .get(2)?
+                .to_dtype(candle_core::DType::F32)?
+                .to_scalar::<f32>()?
+                .trunc()
         } else {
             0.0
         };
@@ -264,6 +285,7 @@ impl HandDit {
             q_embed,
             kv,
             qkv,
+            w12,
             rope,
             frames: t,
         })
@@ -304,17 +326,23 @@ impl HandDit {
         if let Some(q) = &p.q_embed {
             c = c.broadcast_add(q)?; // [B,T,D]
         }
+        // One modulation row per frame (or per clip without q_embed), shared by the frame's
+        // four tokens: the fused kernels read it in place, the composed ops need it per token.
         let m = self
             .adaln_proj
-            .forward_t(&candle_nn::ops::silu(&c)?, false)?;
-        let m = m
-            .unsqueeze(2)?
-            .broadcast_as((b, m.dim(1)?, 4, n))?
-            .broadcast_as((b, t, 4, n))?
-            .reshape((b, 4 * t, n))?;
+            .forward_t(&candle_nn::ops::silu(&c)?, false)?
+            .broadcast_as((b, t, n))?;
+        let fast = fused::applies(x, false);
         let mut h = self.tokens(x, eff_t)?;
         for (i, block) in self.blocks.iter().enumerate() {
-            let mods = m.broadcast_add(&block.table.reshape(n)?)?.contiguous()?;
+            let mods = m.broadcast_add(&block.table.reshape(n)?)?;
+            let mods = if fast {
+                mods.contiguous()?
+            } else {
+                mods.unsqueeze(2)?
+                    .broadcast_as((b, t, 4, n))?
+                    .reshape((b, 4 * t, n))?
+            };
             let s = norm_modulate(&self.norm, &h, &mods, 0, false)?;
             let a = block
                 .attn1
@@ -328,7 +356,13 @@ impl HandDit {
             }
             let last = self.cfg.stages() - 1;
             let s = norm_modulate(&self.norm, &h, &mods, 3 * last, false)?;
-            h = gated_residual(&h, &mods, 3 * last + 2, &block.ff.forward(&s)?, false)?;
+            h = gated_residual(
+                &h,
+                &mods,
+                3 * last + 2,
+                &block.ff.forward(&s, p.w12[i].as_ref())?,
+                false,
+            )?;
         }
         self.readout(&h, b, t)
     }

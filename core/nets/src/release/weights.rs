@@ -49,8 +49,13 @@ impl StateDict {
             .sum()
     }
 
-    /// A VarBuilder over these tensors that records what the model reads.
+    /// A VarBuilder (f32) over these tensors that records what the model reads.
     pub fn builder(&self, device: &Device) -> (VarBuilder<'static>, Consumed) {
+        self.builder_as(device, DType::F32)
+    }
+
+    /// [`Self::builder`] with the parameters in `dtype`.
+    pub fn builder_as(&self, device: &Device, dtype: DType) -> (VarBuilder<'static>, Consumed) {
         let consumed = Consumed::default();
         let backend = Tracked {
             tensors: self.tensors.clone(),
@@ -58,7 +63,7 @@ impl StateDict {
             used: consumed.0.clone(),
         };
         (
-            VarBuilder::from_backend(Box::new(backend), DType::F32, device.clone()),
+            VarBuilder::from_backend(Box::new(backend), dtype, device.clone()),
             consumed,
         )
     }
