@@ -5,6 +5,7 @@
 
 pub mod arctic;
 pub mod array;
+pub mod bvh;
 pub mod clip_file;
 pub mod hot3d;
 pub mod mano_file;

@@ -6,6 +6,7 @@
 
 pub mod camera;
 pub mod canonical;
+pub mod fit;
 pub mod kinematics;
 pub mod mano;
 pub mod rotation;

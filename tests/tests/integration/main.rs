@@ -8,4 +8,5 @@ mod mano_files;
 mod metrics_reference;
 mod parquet_dataset;
 mod raw_datasets;
+mod real_mocap;
 mod release_caches;

@@ -114,6 +114,63 @@ impl Source for Release {
     }
 }
 
+/// `--bvh DIR`: one mocap take per subdirectory ([`stablehand_data::bvh::read_take`]).
+pub struct Mocap {
+    takes: std::vec::IntoIter<PathBuf>,
+    frame: stablehand_data::bvh::Frame,
+    fps: f64,
+}
+
+impl Mocap {
+    pub fn open(
+        dir: &Path,
+        frame: stablehand_data::bvh::Frame,
+        fps: f64,
+        shard: Shard,
+    ) -> anyhow::Result<Self> {
+        if fps.is_nan() || fps <= 0.0 || frame.scale.is_nan() || frame.scale <= 0.0 {
+            anyhow::bail!("--bvh-fps and --bvh-scale must be positive");
+        }
+        let mut takes: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(|e| anyhow::anyhow!("--bvh {}: {e}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir())
+            .filter(|p| shard.keeps(&p.file_name().unwrap_or_default().to_string_lossy()))
+            .collect();
+        takes.sort();
+        Ok(Self {
+            takes: takes.into_iter(),
+            frame,
+            fps,
+        })
+    }
+}
+
+impl Source for Mocap {
+    fn next_clip(&mut self) -> Option<Clip> {
+        let dir = self.takes.next()?;
+        Some(
+            stablehand_data::bvh::read_take(&dir, self.frame, self.fps)
+                .map_err(|e| e.to_string())
+                .and_then(|(c, fits)| {
+                    for (side, fit) in ["left", "right"].iter().zip(&fits) {
+                        let mut r = fit.residual_m.clone();
+                        r.sort_by(f64::total_cmp);
+                        eprintln!(
+                            "ingest: {} {side}: {} frames, skeleton scale {:.3}, fit residual median {:.1} mm, max {:.1} mm",
+                            c.clip_id,
+                            r.len(),
+                            fit.scale,
+                            r.get(r.len() / 2).copied().unwrap_or(0.0) * 1e3,
+                            r.last().copied().unwrap_or(0.0) * 1e3
+                        );
+                    }
+                    clip(&c)
+                }),
+        )
+    }
+}
+
 /// `--synth N`: clips of the synthetic corpus with `seed`, generated one at a time.
 pub struct Synthetic {
     cfg: SynthConfig,

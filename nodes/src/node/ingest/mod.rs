@@ -62,6 +62,20 @@ pub struct Args {
     /// `depth_signal_dir`; the release quality network's depth cues).
     #[arg(long, requires = "release")]
     depth: Option<PathBuf>,
+    /// Two-hand optical mocap: one take per subdirectory, `leftHand.bvh[.gz]` +
+    /// `rightHand.bvh[.gz]` (the ManipNet layout), fitted per frame with the open skeleton (the
+    /// fit's residual is reported per take). Ground truth only: no hand is detected.
+    #[arg(long, group = "source")]
+    bvh: Option<PathBuf>,
+    /// Metres per BVH unit (ManipNet: decimetres, 0.1).
+    #[arg(long, default_value_t = 1.0, requires = "bvh")]
+    bvh_scale: f64,
+    /// The BVH world is left-handed (Unity, ManipNet): negate z.
+    #[arg(long, requires = "bvh")]
+    bvh_left_handed: bool,
+    /// Frame rate to resample `--bvh` takes to.
+    #[arg(long, default_value_t = 30.0, requires = "bvh")]
+    bvh_fps: f64,
     /// Raw ARCTIC sequences: `*.mano.npy` (with `*.egocam.dist.npy` beside each) under DIR.
     #[arg(long, group = "source")]
     arctic: Option<PathBuf>,
@@ -126,6 +140,12 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
             },
             shard,
         )?)
+    } else if let Some(dir) = &a.bvh {
+        let frame = stablehand_data::bvh::Frame {
+            scale: a.bvh_scale,
+            flip_z: a.bvh_left_handed,
+        };
+        Box::new(files::Mocap::open(dir, frame, a.bvh_fps, shard)?)
     } else if let Some(dir) = &a.arctic {
         Box::new(datasets::arctic(dir, mano()?, shard)?)
     } else if let Some(dir) = &a.hot3d {
@@ -133,7 +153,9 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
     } else if let Some(file) = &a.mcap {
         Box::new(replay::Replay::open(file, &a.topic, shard)?)
     } else {
-        anyhow::bail!("ingest: give one of --clips, --synth, --release, --arctic, --hot3d, --mcap")
+        anyhow::bail!(
+            "ingest: give one of --clips, --synth, --release, --bvh, --arctic, --hot3d, --mcap"
+        )
     })
 }
 
