@@ -52,6 +52,8 @@ enum Command {
     Bench(cmd::bench::Args),
     /// The authors' released checkpoints: info and the parity harness (qn, gate, dit, solve).
     Release(cmd::release::Args),
+    /// The real-motion development set: fit real mocap, build the release-layout clips.
+    Realdev(cmd::realdev::Args),
 }
 
 /// Keep freed tensor buffers in the heap for reuse. glibc otherwise maps the large ones afresh
@@ -82,6 +84,7 @@ fn main() -> ExitCode {
         Command::Model(a) => cmd::model::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::Release(a) => cmd::release::run(a),
+        Command::Realdev(a) => cmd::realdev::run(a),
     };
     match result {
         Ok(code) => code,

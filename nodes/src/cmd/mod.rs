@@ -18,6 +18,7 @@ pub mod demo;
 pub mod graph;
 pub mod metrics;
 pub mod model;
+pub mod realdev;
 pub mod release;
 pub mod run;
 pub mod synth;

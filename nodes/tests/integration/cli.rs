@@ -538,3 +538,64 @@ fn training_skips_a_malformed_clip_reports_it_and_keeps_the_rest() {
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// The real-motion development set from the shared material (read at run time; written to a
+/// temp dir only) through `graph/realdev.yaml`: every method is scored on every clip.
+#[test]
+fn the_real_motion_dev_set_builds_and_every_method_is_scored_on_it() {
+    let realdata = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/realdata");
+    if !realdata.join("manipnet").is_dir() {
+        eprintln!(
+            "no {}: skipped (the shared real-motion material is not on this machine)",
+            realdata.display()
+        );
+        return;
+    }
+    let dir = scratch("realdev");
+    let dev = dir.join("dev");
+    let out = stablehand(&[
+        "realdev",
+        "build",
+        "--realdata",
+        realdata.to_str().unwrap(),
+        "--out",
+        dev.to_str().unwrap(),
+        "--max-clips",
+        "3",
+        "--seed",
+        "5",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("fit residual"));
+    let graph = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/realdev.yaml");
+    let eval = dir.join("eval");
+    let out = stablehand(&[
+        "run",
+        graph.to_str().unwrap(),
+        "--set",
+        &format!("DEV={}", dev.display()),
+        "--set",
+        &format!("OUT={}", eval.display()),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let m: Value =
+        serde_json::from_str(&std::fs::read_to_string(eval.join("metrics.json")).unwrap()).unwrap();
+    for method in ["stablehand", "slam_projection", "slam_projection_interp"] {
+        let r = &m["protocols"]["release"]["methods"][method];
+        assert_eq!(r["clips"], 3, "{method}: {r}");
+        assert!(
+            r["w_mpjpe_mm"]
+                .as_f64()
+                .is_some_and(|w| w.is_finite() && w > 0.0),
+            "{method}: {r}"
+        );
+    }
+}

@@ -1,0 +1,60 @@
+# The real-motion development evaluation: real two-hand mocap on a real egocentric head
+# trajectory, observed through an estimator-noise model (`stablehand realdev build`, whose
+# builder states the model), read back through the release-cache ingest. The method (embedded
+# default or WEIGHTS) beside the SLAM-projection baselines; every protocol in metrics.json, the
+# `release` one is the issue's yardstick. A development set from CC BY-NC material: never train
+# on it, never commit what it writes.
+#   stablehand realdev build --out out/realdev
+#   stablehand run graph/realdev.yaml [--set DEV=out/realdev --set OUT=out/realdev/eval --set WEIGHTS=DIR]
+graph: realdev
+nodes:
+  - id: ingest
+    kind: ingest
+    args: ["--release", "${DEV:-out/realdev}", "--camera", "${DEV:-out/realdev}/camera"]
+    outputs:
+      obs: { schema: observations, max_bytes: 4MiB }
+  - id: world
+    kind: world
+    args: ["--gravity", "0,0,-1"]
+    inputs:
+      obs: { from: ingest/obs, queue: 4 }
+    outputs:
+      world: { schema: world_observations, max_bytes: 4MiB }
+  - id: quality
+    kind: quality
+    args: ["--weights", "${WEIGHTS:-data/weights/small}"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      q: { schema: quality, max_bytes: 256KiB }
+  - id: sampler
+    kind: sampler
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}",
+           "--temperature", "${TEMPERATURE:-0}"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+      q: { from: quality/q, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
+  - id: slam
+    kind: baseline
+    args: ["--fill", "hold"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
+  - id: slam_interp
+    kind: baseline
+    args: ["--fill", "interp"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
+  - id: metrics
+    kind: metrics
+    args: ["--out", "${OUT:-out/realdev/eval}", "--note", "Real-motion development set (ManipNet mocap on an Aria head trajectory, our estimator-noise model); not a benchmark result."]
+    inputs:
+      world: { from: world/world, queue: 8 }
+      stablehand: { from: sampler/motion, queue: 8 }
+      slam_projection: { from: slam/motion, queue: 8 }
+      slam_projection_interp: { from: slam_interp/motion, queue: 8 }

@@ -1,0 +1,142 @@
+//! `stablehand realdev`: the real-motion development set (issue: real motion). Real two-hand mocap
+//! (ManipNet BVH, CC BY-NC) is fitted with the open skeleton, carried by a real Aria head
+//! trajectory and observed through an estimator-noise model of its own
+//! (`tests/realdev/build.py`, whose doc states the model), in the release cache layout that
+//! `graph/realdev.yaml` evaluates. Inputs are read from the shared material at run time; outputs
+//! go where `--out` says and must never be committed, shipped or trained on.
+
+use anyhow::{Context, Result, bail};
+use stablehand_data::bvh::{Frame, read_take};
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+
+/// The dev-set builder, run with `python3 -c` (numpy + scipy).
+const BUILD: &str = include_str!("../../../tests/realdev/build.py");
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub what: What,
+}
+
+#[derive(clap::Subcommand)]
+pub enum What {
+    /// Fit every take of a BVH mocap directory and write one ground-truth clip file per take.
+    Fit {
+        /// One take per subdirectory: `leftHand.bvh[.gz]` + `rightHand.bvh[.gz]`.
+        #[arg(long)]
+        bvh: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Metres per BVH unit (ManipNet: decimetres).
+        #[arg(long, default_value_t = 0.1)]
+        bvh_scale: f64,
+        /// The BVH world is right-handed (ManipNet's Unity world is left-handed: z is negated).
+        #[arg(long)]
+        right_handed: bool,
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+    },
+    /// Build the development set: `fit`, then the head, cameras and observations, in the
+    /// release cache layout under OUT (clips_gt/, wilor/, camera/).
+    Build {
+        /// The shared real-motion material (`manipnet/`, `aria_trajectory/`).
+        #[arg(long, default_value = "../shared/realdata")]
+        realdata: PathBuf,
+        #[arg(long, default_value = "out/realdev")]
+        out: PathBuf,
+        /// Seed of the observation model.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Frames per clip.
+        #[arg(long, default_value_t = 150)]
+        frames: usize,
+        /// Stop after this many clips (0: every clip of every take).
+        #[arg(long, default_value_t = 0)]
+        max_clips: usize,
+        /// A Python with numpy and scipy.
+        #[arg(long, default_value = "python3")]
+        python: String,
+    },
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    match a.what {
+        What::Fit {
+            bvh,
+            out,
+            bvh_scale,
+            right_handed,
+            fps,
+        } => {
+            let frame = Frame {
+                scale: bvh_scale,
+                flip_z: !right_handed,
+            };
+            fit(&bvh, &out, frame, fps)?;
+        }
+        What::Build {
+            realdata,
+            out,
+            seed,
+            frames,
+            max_clips,
+            python,
+        } => {
+            let mocap = out.join("mocap");
+            let frame = Frame {
+                scale: 0.1,
+                flip_z: true,
+            };
+            fit(&realdata.join("manipnet"), &mocap, frame, 30.0)?;
+            let aria = realdata.join("aria_trajectory/closed_loop_trajectory.csv.gz");
+            if !aria.is_file() {
+                bail!("{}: no Aria trajectory", aria.display());
+            }
+            let status = Command::new(&python)
+                .args(["-c", BUILD])
+                .arg(&mocap)
+                .arg(&aria)
+                .arg(&out)
+                .args(["--seed", &seed.to_string(), "--frames", &frames.to_string()])
+                .args(["--max-clips", &max_clips.to_string()])
+                .status()
+                .with_context(|| format!("running {python} (numpy and scipy are needed)"))?;
+            if !status.success() {
+                bail!("the dev-set builder failed ({status})");
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Every take under `dir` → `<out>/<take>.npz` (GT only), with the fit residual printed.
+fn fit(dir: &Path, out: &Path, frame: Frame, fps: f64) -> Result<()> {
+    let mut takes: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    takes.sort();
+    if takes.is_empty() {
+        bail!("{}: no take directories", dir.display());
+    }
+    std::fs::create_dir_all(out)?;
+    for take in takes {
+        let (clip, fits) = read_take(&take, frame, fps)?;
+        for (side, f) in ["left", "right"].iter().zip(&fits) {
+            let mut r = f.residual_m.clone();
+            r.sort_by(f64::total_cmp);
+            eprintln!(
+                "{} {side}: {} frames, scale {:.3}, fit residual median {:.1} mm, max {:.1} mm",
+                clip.clip_id,
+                r.len(),
+                f.scale,
+                r[r.len() / 2] * 1e3,
+                r[r.len() - 1] * 1e3
+            );
+        }
+        clip.write(&out.join(format!("{}.npz", clip.clip_id)))?;
+    }
+    Ok(())
+}
