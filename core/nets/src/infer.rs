@@ -8,8 +8,8 @@ use crate::examples::{
 use crate::train::{Normalization, randn};
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
-use stablehand_geometry::Vec3;
 use stablehand_geometry::translation_base::BaseConfig;
+use stablehand_geometry::{HandState, Vec3};
 use stablehand_quality::{Sigma, predicted_quality};
 use stablehand_rng::Rng;
 
@@ -68,7 +68,56 @@ pub struct Pipeline<'a> {
     /// Scale of the noise ε at the ODE start: 1 is the paper's ε ~ N(0, I); below 1 the solve
     /// leans from a sample of the motion prior toward its most likely trajectory.
     pub temperature: f64,
+    /// Bridge detection gaps ([`bridge_gaps`]) with this decay length in frames; `None` starts
+    /// every missing channel from the prior (the paper's sampler).
+    pub gap_tau: Option<f64>,
     pub device: Device,
+}
+
+/// Start the solve from linear interpolation across each detection gap instead of from the
+/// prior alone: inside a gap of hand h, ȳ is interpolated between the detections on either side
+/// (held beyond the first and last), and its quality decays with the distance d (frames) to the
+/// nearer detection, q = q_edge · exp(−d/τ), q_edge the smaller of the two edges' q. Near a
+/// detection the interpolation is nearly kept (the velocity is gated by 1 − q̃); deep inside a
+/// long gap the prior regenerates the motion. An inference-time use of the quality-aware start
+/// (not a paper equation): a short gap's interpolation is itself an observation of known
+/// quality. The denoiser's conditioning still sees the gap as missing.
+pub fn bridge_gaps(
+    obs: &[[HandState; 2]],
+    detected: &[[bool; 2]],
+    quality: &[[f64; 4]],
+    tau: f64,
+) -> (Vec<[HandState; 2]>, Vec<[f64; 4]>) {
+    let t = obs.len();
+    let (mut out, mut q) = (obs.to_vec(), quality.to_vec());
+    for h in 0..2 {
+        let seen: Vec<usize> = (0..t).filter(|&f| detected[f][h]).collect();
+        if seen.is_empty() {
+            continue;
+        }
+        for f in (0..t).filter(|&f| !detected[f][h]) {
+            let prev = seen.iter().rev().find(|&&s| s < f).copied();
+            let next = seen.iter().find(|&&s| s > f).copied();
+            let (a, b, w) = match (prev, next) {
+                (Some(a), Some(b)) => (a, b, (f - a) as f64 / (b - a) as f64),
+                (Some(a), None) => (a, a, 0.0),
+                (None, Some(b)) => (b, b, 0.0),
+                (None, None) => continue,
+            };
+            let d = (f.abs_diff(a)).min(f.abs_diff(b)) as f64;
+            let decay = (-d / tau).exp();
+            let mut s = [0.0; 54];
+            for (k, v) in s.iter_mut().enumerate() {
+                *v = (1.0 - w) * obs[a][h].0[k] + w * obs[b][h].0[k];
+            }
+            out[f][h] = HandState(s);
+            for c in 0..2 {
+                let i = 2 * h + c;
+                q[f][i] = quality[a][i].min(quality[b][i]) * decay;
+            }
+        }
+    }
+    (out, q)
 }
 
 /// ê (mm) and q̂ per frame, [L_W, L_F, R_W, R_F].
@@ -146,6 +195,16 @@ impl Pipeline<'_> {
             Some(cfg) => clip.residual(cfg),
             None => (clip.clone(), vec![[Vec3::zeros(); 2]; t]),
         };
+        // The start's observation and q: bridged across gaps, or as observed.
+        let (start_obs, quality) = match self.gap_tau {
+            Some(tau) => bridge_gaps(&clip.obs, &clip.detected, quality, tau),
+            None => (clip.obs.clone(), quality.to_vec()),
+        };
+        let quality = quality.as_slice();
+        let start_clip = WorldClip {
+            obs: start_obs,
+            ..clip.clone()
+        };
         let (ranges, parts) = self.split(&clip);
         let refs: Vec<&WorldClip> = parts.iter().collect();
 
@@ -169,9 +228,18 @@ impl Pipeline<'_> {
             scene,
             visual,
         };
+        let start = match self.gap_tau {
+            Some(_) => {
+                let (_, start_parts) = self.split(&start_clip);
+                let refs: Vec<&WorldClip> = start_parts.iter().collect();
+                let (obs, _, _) = quality_inputs(&refs, &self.device)?;
+                self.norm.normalize(&obs)?
+            }
+            None => y_bar.clone(),
+        };
         let mut rng = Rng::new(seed);
         let eps = (randn(&mut rng, y_bar.dims(), &self.device)? * self.temperature)?;
-        let x = self.dit.sample(&y_bar, &q, &cond, &eps, self.steps)?;
+        let x = self.dit.sample(&start, &q, &cond, &eps, self.steps)?;
         let mut states = blend(
             t,
             &ranges
@@ -187,6 +255,48 @@ impl Pipeline<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gaps_are_bridged_linearly_with_a_quality_that_decays_from_the_nearer_detection() {
+        let tau = 2.0;
+        let state = |v: f64| HandState([v; 54]);
+        // Left hand seen at frames 0 and 4 (values 0 and 4), and at 4 only through frame 5;
+        // the right hand never.
+        let obs: Vec<[HandState; 2]> = (0..6)
+            .map(|f| {
+                [
+                    state(if f == 0 || f == 4 { f as f64 } else { 0.0 }),
+                    state(0.0),
+                ]
+            })
+            .collect();
+        let detected: Vec<[bool; 2]> = (0..6).map(|f| [f == 0 || f == 4, false]).collect();
+        let mut q = vec![[0.0; 4]; 6];
+        q[0] = [0.8, 0.5, 0.0, 0.0];
+        q[4] = [0.6, 0.9, 0.0, 0.0];
+        let (b, bq) = bridge_gaps(&obs, &detected, &q, tau);
+        for f in 1..4 {
+            assert!(
+                (b[f][0].0[7] - f as f64).abs() < 1e-12,
+                "frame {f} interpolates"
+            );
+            let d = f.min(4 - f) as f64;
+            assert!(
+                (bq[f][0] - 0.6 * (-d / tau).exp()).abs() < 1e-12,
+                "wrist q at {f}"
+            );
+            assert!(
+                (bq[f][1] - 0.5 * (-d / tau).exp()).abs() < 1e-12,
+                "finger q at {f}"
+            );
+        }
+        // Beyond the last detection: held, decaying from it.
+        assert_eq!(b[5][0].0[0], 4.0);
+        assert!((bq[5][0] - 0.6 * (-0.5f64).exp()).abs() < 1e-12);
+        // Detected frames and the never-seen hand are untouched.
+        assert_eq!((bq[0], bq[4]), (q[0], q[4]));
+        assert!(b.iter().all(|f| f[1].0 == [0.0; 54]) && bq.iter().all(|f| f[2] == 0.0));
+    }
 
     #[test]
     fn windows_cover_the_clip() {

@@ -91,6 +91,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let trained = load(&dir)?;
     let p = stablehand_nets::infer::Pipeline {
         temperature: 0.0,
+        gap_tau: None,
         ..super::quality::pipeline(&trained, a.steps)
     };
     let mut clips = Vec::new();

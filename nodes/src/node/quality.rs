@@ -43,6 +43,7 @@ pub fn pipeline(t: &Trained, steps: usize) -> Pipeline<'_> {
         base: t.base,
         steps,
         temperature: 1.0,
+        gap_tau: None,
         device: candle_core::Device::Cpu,
     }
 }

@@ -49,6 +49,13 @@ pub struct Args {
     /// at q̃ ⊙ ȳ, a deterministic solve that scores lower errors on our synthetic set.
     #[arg(long, default_value_t = 0.0)]
     temperature: f64,
+    /// Bridge detection gaps: start the solve from their linear interpolation with a quality
+    /// that decays over this many frames from the nearer detection (`infer::bridge_gaps`);
+    /// 0 starts missing channels from the prior alone (the paper's sampler). The default, half
+    /// a second at 30 fps, helped on both the synthetic evaluation set and the real-motion
+    /// development set (README, Results).
+    #[arg(long, default_value_t = 15.0)]
+    gap_tau: f64,
     /// Noise seed (per clip: seed + clip index).
     #[arg(long, default_value_t = 42)]
     seed: u64,
@@ -211,6 +218,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let q = method_quality(&a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
         let p = Pipeline {
             temperature: a.temperature,
+            gap_tau: (a.gap_tau > 0.0).then_some(a.gap_tau),
             ..pipeline(t, a.steps)
         };
         let states = p.solve(&w, &q, a.seed + index)?;
