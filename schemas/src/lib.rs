@@ -190,6 +190,7 @@ impl Stream {
                 f.push(var_f32_list("left_visual"));
                 f.push(var_f32_list("right_visual"));
                 f.push(var_f32_list("scene_token"));
+                f.push(f32_list("to_source", 12, true));
             }
             Stream::Quality => {
                 f.push(f32_list("error_mm", QUALITY_DIM, false));

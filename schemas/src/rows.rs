@@ -185,6 +185,9 @@ pub struct WorldObservation {
     /// through from the observation stream.
     pub visual: [Option<Vec<f32>>; 2],
     pub scene_token: Option<Vec<f32>>,
+    /// When the world node moved the clip into its canonical frame: the way back to the
+    /// source's world, x_src = R·x + t, as [R row-major (9), t (3)] (the same on every frame).
+    pub to_source: Option<[f32; 12]>,
 }
 
 impl Rows for WorldObservation {
@@ -211,6 +214,7 @@ impl Rows for WorldObservation {
                         .map(|r| r.scene_token.clone())
                         .collect::<Vec<_>>(),
                 )?,
+                columns::fixed(&rows.iter().map(|r| r.to_source).collect::<Vec<_>>())?,
             ],
         )
     }
@@ -230,9 +234,14 @@ impl Rows for WorldObservation {
             r.fixed::<108>("gt_state")?,
         );
         let (dl, dr) = (r.bools("left_detected")?, r.bools("right_detected")?);
+        let back = r.fixed::<12>("to_source")?;
         (0..r.rows())
             .map(|i| {
+                if let Some(b) = &back[i] {
+                    r.finite("to_source", i, b)?;
+                }
                 Ok(WorldObservation {
+                    to_source: back[i],
                     clip_id: clip[i].clone(),
                     frame: frame[i],
                     y_bar: y[i],

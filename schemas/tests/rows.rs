@@ -53,6 +53,7 @@ fn every_stream_round_trips() {
                 gt_valid: (i > 1).then_some([true, i != 3]),
                 visual: [(i > 0).then(|| vec![i as f32; 3]), None],
                 scene_token: (i != 2).then(|| vec![0.25, i as f32]),
+                to_source: (i != 1).then(|| std::array::from_fn(|k| k as f32 * 0.5)),
             })
             .collect(),
     );

@@ -170,6 +170,7 @@ pub fn world_rows(w: &WorldClip) -> Vec<WorldObservation> {
             gt_valid: Some(w.gt_valid[t]),
             visual: std::array::from_fn(|h| w.features.visual.as_ref().map(|v| v[t][h].clone())),
             scene_token: w.features.scene.as_ref().map(|v| v[t].clone()),
+            to_source: None,
         })
         .collect()
 }

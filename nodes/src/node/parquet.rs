@@ -2,7 +2,8 @@
 //! frame × hand (world-space state, 16 joints, quality, method and run ids), each file written
 //! atomically; a clip already on disk is skipped, so a re-run adds no duplicates.
 //! Inputs: `world` (clip order and detection flags), `q` (optional: quality columns), and
-//! every other input one method's motion.
+//! every other input one method's motion. A clip the world node canonicalised is written back in
+//! the source's world (its `to_source`), so the dataset is in the frame the data came in.
 
 use super::Skipped;
 use anyhow::Result;
@@ -20,11 +21,21 @@ pub struct Args {
     out: PathBuf,
 }
 
+/// x_src = R·x + t of a [`WorldObservation::to_source`].
+fn back(m: &[f32; 12], x: &[f32], point: bool) -> [f32; 3] {
+    std::array::from_fn(|i| {
+        let r = m[3 * i] * x[0] + m[3 * i + 1] * x[1] + m[3 * i + 2] * x[2];
+        if point { r + m[9 + i] } else { r }
+    })
+}
+
+/// One method's motion as dataset rows, in the source's world when the clip was canonicalised.
 fn hand_frames(
     run_id: &str,
     motion: &[MotionRow],
     q: &HashMap<u32, [f32; 4]>,
     detected: &HashMap<u32, [bool; 2]>,
+    to_source: Option<&[f32; 12]>,
 ) -> Vec<HandFrame> {
     motion
         .iter()
@@ -39,10 +50,25 @@ fn hand_frames(
                     method: m.method.clone(),
                     run_id: run_id.to_string(),
                     detected: detected.get(&m.frame).is_some_and(|d| d[h]),
-                    wrist_m: std::array::from_fn(|i| s[i]),
-                    rot6d: std::array::from_fn(|i| s[3 + i]),
+                    wrist_m: match to_source {
+                        Some(t) => back(t, &s[..3], true),
+                        None => std::array::from_fn(|i| s[i]),
+                    },
+                    rot6d: match to_source {
+                        Some(t) => {
+                            let (a, b) = (back(t, &s[3..6], false), back(t, &s[6..9], false));
+                            [a[0], a[1], a[2], b[0], b[1], b[2]]
+                        }
+                        None => std::array::from_fn(|i| s[3 + i]),
+                    },
                     theta: std::array::from_fn(|i| s[9 + i]),
-                    joints_m: std::array::from_fn(|i| m.joints[h * 48 + i]),
+                    joints_m: std::array::from_fn(|i| {
+                        let j = &m.joints[h * 48 + 3 * (i / 3)..h * 48 + 3 * (i / 3) + 3];
+                        match to_source {
+                            Some(t) => back(t, j, true)[i % 3],
+                            None => j[i % 3],
+                        }
+                    }),
                     quality_wrist: qq[2 * h],
                     quality_fingers: qq[2 * h + 1],
                 }
@@ -70,6 +96,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let detected: HashMap<u32, [bool; 2]> =
             rows.iter().map(|r| (r.frame, r.detected)).collect();
+        let to_source = rows.first().and_then(|r| r.to_source);
         let q: HashMap<u32, [f32; 4]> = match &mut q_in {
             Some(i) => i.take_clip_rows::<QualityRow>(&clip)?.unwrap_or_default(),
             None => vec![],
@@ -86,7 +113,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
             };
             let dir = a.out.join(&method);
             std::fs::create_dir_all(&dir)?;
-            match write_clip(&dir, &clip, &hand_frames(&run_id, &rows, &q, &detected)) {
+            let frames = hand_frames(&run_id, &rows, &q, &detected, to_source.as_ref());
+            match write_clip(&dir, &clip, &frames) {
                 Ok(Written::New(_)) => new += 1,
                 Ok(Written::Skipped(_)) => kept += 1,
                 Err(e) => skipped.report(ctx.id(), e),

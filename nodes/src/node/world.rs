@@ -39,9 +39,12 @@ fn f64s<const N: usize>(v: &[f32]) -> [f64; N] {
 
 /// Move a clip's camera track and GT into its canonical frame (camera-frame proposals need no
 /// change: they are lifted with the moved camera).
-fn canonicalise(rows: &mut [Observation], gravity: &Vec3) -> Result<(), String> {
+fn canonicalise(
+    rows: &mut [Observation],
+    gravity: &Vec3,
+) -> Result<Option<CanonicalFrame>, String> {
     let Some(first) = rows.first() else {
-        return Ok(());
+        return Ok(None);
     };
     let clip = first.clip_id.clone();
     let err = |f: u32, e: &dyn std::fmt::Display| format!("clip {clip} frame {f}: {e}");
@@ -59,7 +62,19 @@ fn canonicalise(rows: &mut [Observation], gravity: &Vec3) -> Result<(), String> 
             *gt = join_hands(&map(l, valid[0]), &map(rt, valid[1])).map(|x| x as f32);
         }
     }
-    Ok(())
+    Ok(Some(frame))
+}
+
+/// `WorldObservation::to_source` of a canonical frame: x_src = R_cfwᵀ x + c₀.
+fn to_source(frame: &CanonicalFrame) -> [f32; 12] {
+    let r = frame.r_cfw.transpose();
+    std::array::from_fn(|k| {
+        if k < 9 {
+            r[(k / 3, k % 3)] as f32
+        } else {
+            frame.origin[k - 9] as f32
+        }
+    })
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -71,11 +86,18 @@ pub fn run(a: Args) -> Result<ExitCode> {
     while let Some((clip, mut rows)) = input.next_clip_rows::<Observation>()? {
         let canonical = match &gravity {
             Some(g) => canonicalise(&mut rows, g),
-            None => Ok(()),
+            None => Ok(None),
         };
-        match canonical.and_then(|()| world_clip(&clip, &rows)) {
-            Ok(w) => {
-                out.send_rows(&world_rows(&w))?;
+        match canonical.and_then(|frame| Ok((frame, world_clip(&clip, &rows)?))) {
+            Ok((frame, w)) => {
+                let mut rows = world_rows(&w);
+                if let Some(f) = &frame {
+                    let back = to_source(f);
+                    for r in &mut rows {
+                        r.to_source = Some(back);
+                    }
+                }
+                out.send_rows(&rows)?;
                 out.end_clip(&clip)?;
             }
             Err(e) => skipped.report(ctx.id(), e),

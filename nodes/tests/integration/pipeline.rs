@@ -620,10 +620,9 @@ fn a_recorded_run_reads_in_python_and_replays_to_the_same_scores() {
 }
 
 /// The canonical gravity frame is a rigid change of world applied to cameras and GT alike: every
-/// metric of the baseline is unchanged, while the written motion moved (first camera at the
-/// origin, gravity along −y).
+/// metric of the baseline is unchanged, and the dataset, written back in the source's world, too.
 #[test]
-fn the_canonical_frame_moves_the_world_and_leaves_every_metric_unchanged() {
+fn the_canonical_frame_leaves_every_metric_and_the_dataset_unchanged() {
     let d = scratch("canonical");
     let run = |name: &str, world_args: &str| -> (serde_json::Value, PathBuf) {
         let out = d.join(name);
@@ -656,14 +655,165 @@ fn the_canonical_frame_moves_the_world_and_leaves_every_metric_unchanged() {
             .unwrap();
         read_clip(&f).unwrap().iter().map(|r| r.wrist_m).collect()
     };
+    // The dataset is written back in the source's world: the same wrists either way.
     let (a, b) = (wrists(&plain_dir), wrists(&canon_dir));
-    let moved = a
+    assert_eq!(a.len(), b.len());
+    let worst = a
         .iter()
         .zip(&b)
-        .filter(|(x, y)| (0..3).map(|i| (x[i] - y[i]).powi(2)).sum::<f32>() > 1e-4);
+        .map(|(x, y)| (0..3).map(|i| (x[i] - y[i]).powi(2)).sum::<f32>().sqrt())
+        .fold(0f32, f32::max);
     assert!(
-        moved.count() > a.len() / 2,
-        "the canonical frame moved the motion"
+        worst < 1e-4,
+        "the dataset moved with the canonical frame by {worst} m"
     );
     std::fs::remove_dir_all(d).unwrap();
+}
+
+/// A clip file moved by x ↦ A·x + b (an axis change and a yaw and an offset): cameras and GT
+/// move, the camera-frame proposals do not.
+fn moved(
+    c: &stablehand_data::ClipFile,
+    a: &nalgebra::Matrix3<f64>,
+    b: &nalgebra::Vector3<f64>,
+) -> stablehand_data::ClipFile {
+    let v = |x: &[f64]| nalgebra::Vector3::new(x[0], x[1], x[2]);
+    let put = |dst: &mut [f64], x: nalgebra::Vector3<f64>| dst.copy_from_slice(x.as_slice());
+    let mut m = c.clone();
+    for cams in [&mut m.cam_gt, &mut m.cam_est] {
+        for g in cams.iter_mut() {
+            let (c0, c1, ce) = (v(&g[0..3]), v(&g[3..6]), v(&g[6..9]));
+            put(&mut g[0..3], a * c0);
+            put(&mut g[3..6], a * c1);
+            put(&mut g[6..9], a * ce + b);
+        }
+    }
+    for s in m.gt_state.iter_mut() {
+        for h in 0..2 {
+            let o = 54 * h;
+            let (p, c0, c1) = (v(&s[o..o + 3]), v(&s[o + 3..o + 6]), v(&s[o + 6..o + 9]));
+            put(&mut s[o..o + 3], a * p + b);
+            put(&mut s[o + 3..o + 6], a * c0);
+            put(&mut s[o + 6..o + 9], a * c1);
+        }
+    }
+    m
+}
+
+/// The issue's property test: a clip re-expressed in another world (z-up → y-up, a yaw, an
+/// offset), with its gravity declared accordingly, gives the same motion moved by the same
+/// transform, for the method and the baseline alike — the pipeline runs in each clip's
+/// canonical frame and writes the dataset back in the source's.
+#[test]
+fn outputs_move_with_the_input_world_under_any_axis_change_yaw_and_offset() {
+    use nalgebra::{Matrix3, Rotation3, Vector3};
+    let d = scratch("equivariance");
+    let (src, dst) = (d.join("src"), d.join("dst"));
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args([
+            "synth", "--clips", "2", "--seed", "23", "--frames", "90", "--out",
+        ])
+        .arg(&src)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let z_to_y = Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0);
+    let a = *Rotation3::from_axis_angle(&Vector3::y_axis(), 0.65).matrix() * z_to_y;
+    let b = Vector3::new(3.0, -1.2, 7.0);
+    std::fs::create_dir_all(&dst).unwrap();
+    for f in std::fs::read_dir(&src).unwrap() {
+        let f = f.unwrap().path();
+        if f.extension().is_some_and(|e| e == "npz") {
+            let c = stablehand_data::ClipFile::read(&f).unwrap();
+            moved(&c, &a, &b)
+                .write(&dst.join(f.file_name().unwrap()))
+                .unwrap();
+        }
+    }
+    let g = a * Vector3::new(0.0, 0.0, -1.0);
+    let run = |clips: &Path, gravity: &Vector3<f64>, out: &Path| {
+        let graph = out.with_extension("yaml");
+        std::fs::write(
+            &graph,
+            format!(
+                r#"graph: equivariance
+nodes:
+  - id: ingest
+    kind: ingest
+    args: ["--clips", "{clips}"]
+    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}
+  - id: world
+    kind: world
+    args: ["--gravity", "{gx},{gy},{gz}"]
+    inputs: {{ obs: ingest/obs }}
+    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}
+  - id: quality
+    kind: quality
+    args: ["--weights", "{root}/data/weights/small"]
+    inputs: {{ world: world/world }}
+    outputs: {{ q: {{ schema: quality, max_bytes: 256KiB }} }}
+  - id: sampler
+    kind: sampler
+    args: ["--weights", "{root}/data/weights/small"]
+    inputs: {{ world: world/world, q: quality/q }}
+    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
+  - id: slam
+    kind: baseline
+    args: ["--fill", "interp"]
+    inputs: {{ world: world/world }}
+    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
+  - id: parquet
+    kind: parquet
+    args: ["--out", "{out}"]
+    inputs: {{ world: world/world, stablehand: sampler/motion, slam: slam/motion }}
+"#,
+                clips = clips.display(),
+                gx = gravity.x,
+                gy = gravity.y,
+                gz = gravity.z,
+                root = ROOT,
+                out = out.display()
+            ),
+        )
+        .unwrap();
+        let r = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+            .arg("run")
+            .arg(&graph)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    };
+    let (o1, o2) = (d.join("out-src"), d.join("out-dst"));
+    run(&src, &Vector3::new(0.0, 0.0, -1.0), &o1);
+    run(&dst, &g, &o2);
+    let mut compared = 0;
+    let mut worst = 0f64;
+    for method in ["stablehand", "slam_projection_interp"] {
+        for f in std::fs::read_dir(o1.join(method)).unwrap() {
+            let f = f.unwrap().path();
+            let (x, y) = (
+                read_clip(&f).unwrap(),
+                read_clip(&o2.join(method).join(f.file_name().unwrap())).unwrap(),
+            );
+            assert_eq!(x.len(), y.len());
+            for (p, q) in x.iter().zip(&y) {
+                let v = |w: &[f32]| Vector3::new(f64::from(w[0]), f64::from(w[1]), f64::from(w[2]));
+                for j in 0..16 {
+                    let e = (a * v(&p.joints_m[3 * j..]) + b - v(&q.joints_m[3 * j..])).norm();
+                    worst = worst.max(e);
+                }
+                worst = worst.max((a * v(&p.wrist_m) + b - v(&q.wrist_m)).norm());
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared >= 2 * 2 * 90 * 2, "{compared} rows compared");
+    assert!(
+        worst <= 1e-4,
+        "outputs differ from the moved outputs by {worst} m"
+    );
 }
