@@ -543,6 +543,17 @@ pub fn load(
                 timeout_ms,
             });
         }
+        // A restarted node would miss its edges' one-shot handshakes and end of stream (the
+        // graph would hang) and lose its in-flight clips: refused until clip replay exists.
+        if n.restart != Restart::Never && !(inputs.is_empty() && outputs.is_empty()) {
+            return Err(fail(
+                Some(id),
+                "`restart` is not supported yet for a node with stream inputs or outputs: a \
+                 restarted instance would lose in-flight clips and could hang the graph \
+                 (remove `restart`; a failed node stops the graph with its name)"
+                    .into(),
+            ));
+        }
         nodes.push(Node {
             id: id.into(),
             program,

@@ -189,6 +189,16 @@ fn each_mistake_gives_one_clear_error() {
             GOOD.replace("queue: 3", "queue: 0"),
             vec!["node 'world'", "queue"],
         ),
+        (
+            GOOD.replace(
+                "    exec: /bin/true
+",
+                "    exec: /bin/true
+    restart: on-failure
+",
+            ),
+            vec!["node 'world'", "restart", "hang"],
+        ),
     ];
     assert!(cases.len() >= 10);
     for (text, needles) in cases {
