@@ -9,6 +9,7 @@ use nalgebra::{Matrix3, Vector3};
 
 /// How the base is built.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct BaseConfig {
     /// Savitzky–Golay window in frames (`trans_base_smooth_win`); ≤ 2 disables smoothing.
     pub smooth_win: usize,

@@ -24,6 +24,7 @@ const WRIST: usize = THETA.start;
 const FINGERS: usize = HAND_DIM - WRIST;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DenoiserConfig {
     pub hidden: usize,
     pub depth: usize,

@@ -14,6 +14,7 @@ use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 pub const QN_INPUT: usize = HAND_DIM + 1 + 9;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct QualityNetConfig {
     pub hidden: usize,
     pub layers: usize,

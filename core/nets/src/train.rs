@@ -15,6 +15,7 @@ use stablehand_rng::Rng;
 use std::collections::HashMap;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct OptimConfig {
     pub lr: f64,
     pub beta1: f64,
@@ -201,6 +202,7 @@ pub fn count_params(params: &VarMap) -> usize {
 
 /// The JSON side of a checkpoint.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TrainState {
     pub step: usize,
     pub seed: u64,
@@ -214,6 +216,7 @@ pub struct TrainState {
 
 /// Per-channel affine normalisation x̂ = (x − mean)/std of the 108-d state.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Normalization {
     pub mean: Vec<f32>,
     pub std: Vec<f32>,

@@ -32,7 +32,10 @@ pub fn load(dir: &Path) -> Result<Trained> {
         serde_json::from_value(qs.config.clone()).context("qn/train_state.json: config")?;
     let dcfg: DenoiserConfig = serde_json::from_value(ds.config["denoiser"].clone())
         .context("dit/train_state.json: config.denoiser")?;
-    let window = ds.config["window"].as_u64().unwrap_or(0) as usize;
+    let window = ds.config["window"]
+        .as_u64()
+        .context("dit/train_state.json: config.window (the training window in frames) is missing")?
+        as usize;
     let base = match ds.config.get("translation_base") {
         Some(v) => Some(
             serde_json::from_value(v.clone())

@@ -26,22 +26,39 @@ use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-pub const METHODS: &[&str] = &[
-    "stablehand",
-    "standard_fm",
-    "scalar_q",
-    "binary_q",
-    "median_q",
-    "oracle_q",
-];
+/// Which q drives the solve (the table in the module docs); the name is the method's in the
+/// motion rows, the metrics and the Parquet directory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "snake_case")]
+pub enum Method {
+    Stablehand,
+    StandardFm,
+    ScalarQ,
+    BinaryQ,
+    MedianQ,
+    OracleQ,
+}
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Stablehand => "stablehand",
+            Method::StandardFm => "standard_fm",
+            Method::ScalarQ => "scalar_q",
+            Method::BinaryQ => "binary_q",
+            Method::MedianQ => "median_q",
+            Method::OracleQ => "oracle_q",
+        }
+    }
+}
 
 #[derive(clap::Parser)]
 pub struct Args {
     #[arg(long, default_value = "data/weights/small")]
     weights: PathBuf,
     /// Which q drives the solve (see the table in the module docs).
-    #[arg(long, default_value = "stablehand")]
-    method: String,
+    #[arg(long, value_enum, default_value = "stablehand")]
+    method: Method,
     /// ODE steps.
     #[arg(long, default_value_t = 20)]
     steps: usize,
@@ -76,7 +93,7 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// The per-frame q of `method` for clip `w`, given the network's q̂.
 fn method_quality(
-    method: &str,
+    method: Method,
     w: &WorldClip,
     q_hat: &[[f64; 4]],
     sigma: &stablehand_quality::Sigma,
@@ -84,21 +101,21 @@ fn method_quality(
 ) -> Vec<[f64; 4]> {
     let t = w.frames();
     match method {
-        "stablehand" => q_hat.to_vec(),
-        "standard_fm" => vec![[0.0; 4]; t],
-        "scalar_q" => q_hat
+        Method::Stablehand => q_hat.to_vec(),
+        Method::StandardFm => vec![[0.0; 4]; t],
+        Method::ScalarQ => q_hat
             .iter()
             .map(|q| {
                 let (l, r) = ((q[0] + q[1]) / 2.0, (q[2] + q[3]) / 2.0);
                 [l, l, r, r]
             })
             .collect(),
-        "binary_q" => w
+        Method::BinaryQ => w
             .detected
             .iter()
             .map(|d| [d[0], d[0], d[1], d[1]].map(|x| f64::from(u8::from(x))))
             .collect(),
-        "median_q" => {
+        Method::MedianQ => {
             let m: [f64; 4] = match fixed_median {
                 Some(m) => std::array::from_fn(|c| m[c]),
                 None => std::array::from_fn(|c| {
@@ -110,7 +127,7 @@ fn method_quality(
                 .map(|d| std::array::from_fn(|c| if d[c / 2] { m[c] } else { 0.0 }))
                 .collect()
         }
-        _ => (0..t)
+        Method::OracleQ => (0..t)
             .map(|f| {
                 let e: [f64; 4] = std::array::from_fn(|c| {
                     let side = if c < 2 { Side::Left } else { Side::Right };
@@ -126,10 +143,10 @@ fn method_quality(
 
 /// The release path: one whole-clip pass of the released DiT per clip (`release::clip`).
 fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
-    if a.method != "stablehand" {
+    if a.method != Method::Stablehand {
         bail!(
             "--release runs the released method only; --method {} needs project weights",
-            a.method
+            a.method.name()
         );
     }
     let mut ctx = NodeContext::from_env()?;
@@ -161,7 +178,7 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
             Ok(o) => {
                 let pred: Vec<[Option<HandState>; 2]> =
                     o.states.into_iter().map(|s| s.map(Some)).collect();
-                out.send_rows(&motion_rows(&clip, &a.method, &pred))?;
+                out.send_rows(&motion_rows(&clip, a.method.name(), &pred))?;
                 out.end_clip(&clip)?;
             }
             Err(e) => skipped.report(ctx.id(), e),
@@ -174,13 +191,6 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
 pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(dir) = &a.release {
         return run_release(&a, dir);
-    }
-    if !METHODS.contains(&a.method.as_str()) {
-        bail!(
-            "--method {}: expected one of {}",
-            a.method,
-            METHODS.join(", ")
-        );
     }
     if a.median_q.as_ref().is_some_and(|m| m.len() != 4) {
         bail!("--median-q takes four values LW,LF,RW,RF");
@@ -215,7 +225,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             continue;
         };
         let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
-        let q = method_quality(&a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
+        let q = method_quality(a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
         let p = Pipeline {
             temperature: a.temperature,
             gap_tau: (a.gap_tau > 0.0).then_some(a.gap_tau),
@@ -223,7 +233,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         };
         let states = p.solve(&w, &q, a.seed + index)?;
         let pred = crate::eval::from_states(&states);
-        out.send_rows(&motion_rows(&clip, &a.method, &pred))?;
+        out.send_rows(&motion_rows(&clip, a.method.name(), &pred))?;
         out.end_clip(&clip)?;
     }
     out.end()?;

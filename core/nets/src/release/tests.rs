@@ -319,3 +319,20 @@ fn the_world_proposal_lifts_raw_camera_columns_and_rotates_the_translation_as_a_
         "the undetected hand's block is zero"
     );
 }
+
+/// Checkpoint configurations are strict: a misspelt key is an error, never a default.
+#[test]
+fn a_misspelt_or_unknown_config_key_is_an_error() {
+    let mut good = serde_json::to_value(crate::DenoiserConfig::small()).unwrap();
+    assert!(serde_json::from_value::<crate::DenoiserConfig>(good.clone()).is_ok());
+    let depth = good["depth"].clone();
+    good.as_object_mut().unwrap().remove("depth");
+    good["detph"] = depth;
+    let err = serde_json::from_value::<crate::DenoiserConfig>(good)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("detph"), "{err}");
+    let mut q = serde_json::to_value(crate::QualityNetConfig::small()).unwrap();
+    q["heads_"] = 4.into();
+    assert!(serde_json::from_value::<crate::QualityNetConfig>(q).is_err());
+}
