@@ -24,7 +24,9 @@ nodes:
       world: { from: world/world, queue: 4 }
     outputs:
       q: { schema: quality, max_bytes: 256KiB }
-  - id: stablehand
+  # One sampler block, reused per method through a YAML merge key: only `id` and `args` differ.
+  - &sampler
+    id: stablehand
     kind: sampler
     args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
@@ -32,46 +34,21 @@ nodes:
       q: { from: quality/q, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
-  - id: standard_fm
-    kind: sampler
+  - <<: *sampler
+    id: standard_fm
     args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "standard_fm", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-    inputs:
-      world: { from: world/world, queue: 4 }
-      q: { from: quality/q, queue: 4 }
-    outputs:
-      motion: { schema: motion, max_bytes: 4MiB }
-  - id: scalar_q
-    kind: sampler
+  - <<: *sampler
+    id: scalar_q
     args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "scalar_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-    inputs:
-      world: { from: world/world, queue: 4 }
-      q: { from: quality/q, queue: 4 }
-    outputs:
-      motion: { schema: motion, max_bytes: 4MiB }
-  - id: binary_q
-    kind: sampler
+  - <<: *sampler
+    id: binary_q
     args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "binary_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-    inputs:
-      world: { from: world/world, queue: 4 }
-      q: { from: quality/q, queue: 4 }
-    outputs:
-      motion: { schema: motion, max_bytes: 4MiB }
-  - id: median_q
-    kind: sampler
+  - <<: *sampler
+    id: median_q
     args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "median_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-    inputs:
-      world: { from: world/world, queue: 4 }
-      q: { from: quality/q, queue: 4 }
-    outputs:
-      motion: { schema: motion, max_bytes: 4MiB }
-  - id: oracle_q
-    kind: sampler
+  - <<: *sampler
+    id: oracle_q
     args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "oracle_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-    inputs:
-      world: { from: world/world, queue: 4 }
-      q: { from: quality/q, queue: 4 }
-    outputs:
-      motion: { schema: motion, max_bytes: 4MiB }
   - id: slam
     kind: baseline
     args: ["--fill", "hold"]

@@ -359,7 +359,7 @@ pub fn load(
     shm_limit: Option<u64>,
 ) -> Result<Graph, GraphError> {
     let text = substitute(text, vars, file)?;
-    let mut raw: RawGraph = serde_yaml::from_str(&text).map_err(|e| GraphError::Invalid {
+    let yaml_error = |e: serde_yaml::Error| GraphError::Invalid {
         file: file.into(),
         line: e.location().map(|l| l.line()),
         node: None,
@@ -369,7 +369,16 @@ pub fn load(
             .next()
             .unwrap_or_default()
             .to_string(),
-    })?;
+    };
+    // YAML merge keys (`<<: *anchor`, e.g. one sampler block reused per method) are applied
+    // first; errors in such a file then name no line.
+    let mut raw: RawGraph = if text.contains("<<:") {
+        let mut v: serde_yaml::Value = serde_yaml::from_str(&text).map_err(yaml_error)?;
+        v.apply_merge().map_err(yaml_error)?;
+        serde_yaml::from_value(v).map_err(yaml_error)?
+    } else {
+        serde_yaml::from_str(&text).map_err(yaml_error)?
+    };
     let line_of = |id: &str| {
         text.lines()
             .position(|l| {

@@ -221,3 +221,29 @@ fn semantic_errors_point_at_the_node_line() {
         + 1;
     assert_eq!(line, Some(expected));
 }
+
+#[test]
+fn yaml_merge_keys_reuse_a_node_block() {
+    let text = r#"
+graph: t
+nodes:
+  - id: ingest
+    kind: ingest
+    outputs:
+      obs: { schema: observations, max_bytes: 1MiB }
+  - &consumer
+    id: a
+    exec: /bin/true
+    args: ["--which", "a"]
+    inputs:
+      obs: { from: ingest/obs, queue: 5 }
+  - <<: *consumer
+    id: b
+    args: ["--which", "b"]
+"#;
+    let g = load(text, "merge.yaml", &vars(), None).unwrap();
+    let b = g.nodes.iter().find(|n| n.id == "b").unwrap();
+    assert_eq!(b.args, ["--which", "b"]);
+    assert_eq!((b.inputs.len(), b.inputs[0].queue), (1, 5));
+    assert_eq!(g.edges.len(), 2);
+}
