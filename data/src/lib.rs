@@ -8,6 +8,7 @@ pub mod array;
 pub mod bvh;
 pub mod clip_file;
 pub mod hot3d;
+pub mod landmarks;
 pub mod mano_file;
 pub mod npy;
 pub mod npz;

@@ -817,3 +817,92 @@ nodes:
         "outputs differ from the moved outputs by {worst} m"
     );
 }
+
+/// An upstream estimator's landmarks (21 camera-frame keypoints per hand, made here by the open
+/// skeleton's FK of a synthetic clip's proposals plus 2 mm of noise) through a real graph: the
+/// joints written come back within a few millimetres of the proposals they were made from.
+#[test]
+fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
+    use stablehand_geometry::kinematics::{HandModel, HandPose};
+    use stablehand_geometry::skeleton::{OPENPOSE_FROM_MANO, OpenSkeleton, Side};
+    use stablehand_geometry::{CameraPose, HandState};
+    let d = scratch("landmarks");
+    let clips = d.join("clips");
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args([
+            "synth", "--clips", "1", "--seed", "41", "--frames", "60", "--out",
+        ])
+        .arg(&clips)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let file = std::fs::read_dir(&clips)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "npz"))
+        .unwrap();
+    let c = stablehand_data::ClipFile::read(&file).unwrap();
+    let mut rng = stablehand_rng::Rng::new(3);
+    let mut want = Vec::new(); // (frame, hand, world joints)
+    let frames: Vec<serde_json::Value> = (0..c.frames())
+        .map(|t| {
+            let cam = CameraPose::from_features(&c.cam_est[t]).unwrap();
+            let hands: Vec<serde_json::Value> = (0..2)
+                .filter(|&h| c.detected[t][h])
+                .map(|h| {
+                    let mut s = [0.0; 54];
+                    s.copy_from_slice(&c.obs_cam[t][54 * h..54 * (h + 1)]);
+                    let side = Side::BOTH[h];
+                    let k = OpenSkeleton.forward(side, &[], &HandPose::from_state(&HandState(s)).unwrap()).keypoints;
+                    want.push((t, h, (0..16).map(|j| cam.rotation * k[j] + cam.centre).collect::<Vec<_>>()));
+                    let kp: Vec<[f64; 3]> = (0..21)
+                        .map(|i| {
+                            let p = k[OPENPOSE_FROM_MANO[i]];
+                            [p.x + 0.002 * rng.normal(), p.y + 0.002 * rng.normal(), p.z + 0.002 * rng.normal()]
+                        })
+                        .collect();
+                    serde_json::json!({"handedness": side.name(), "score": c.confidence[t][h], "keypoints": kp})
+                })
+                .collect();
+            serde_json::json!({ "hands": hands })
+        })
+        .collect();
+    let json = serde_json::json!({"fps": c.fps, "camera": c.cam_est, "frames": frames});
+    let lm = d.join("take.json");
+    std::fs::write(&lm, json.to_string()).unwrap();
+    let out_dir = d.join("out");
+    run_baseline_graph_with(
+        &d,
+        "landmarks",
+        &format!(r#""--landmarks", "{}""#, lm.display()),
+        "",
+        &out_dir,
+        &[],
+    );
+    let rows = read_clip(&out_dir.join("dataset/slam_projection/take.parquet")).unwrap();
+    let mut errors: Vec<f64> = Vec::new();
+    for (t, h, joints) in &want {
+        let r = rows
+            .iter()
+            .find(|r| r.frame as usize == *t && r.hand == ["left", "right"][*h])
+            .unwrap();
+        assert!(r.detected);
+        for (j, p) in joints.iter().enumerate() {
+            let q = &r.joints_m[3 * j..3 * j + 3];
+            errors.push(
+                ((p.x - q[0] as f64).powi(2)
+                    + (p.y - q[1] as f64).powi(2)
+                    + (p.z - q[2] as f64).powi(2))
+                .sqrt(),
+            );
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    assert!(errors.len() > 500, "{} joints compared", errors.len());
+    let median = errors[errors.len() / 2];
+    assert!(median < 0.004, "median joint error {median} m");
+}

@@ -114,6 +114,44 @@ impl Source for Release {
     }
 }
 
+/// `--landmarks PATH`: a landmarks JSON file, or every `*.json` in a directory, one clip each.
+pub struct Landmarks {
+    paths: std::vec::IntoIter<PathBuf>,
+}
+
+impl Landmarks {
+    pub fn open(path: &Path, shard: Shard) -> anyhow::Result<Self> {
+        let mut paths: Vec<PathBuf> = if path.is_dir() {
+            std::fs::read_dir(path)
+                .map_err(|e| anyhow::anyhow!("--landmarks {}: {e}", path.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|e| e == "json"))
+                .collect()
+        } else {
+            vec![path.to_path_buf()]
+        };
+        paths.sort();
+        Ok(Self {
+            paths: paths
+                .into_iter()
+                .filter(|p| shard.keeps(&p.file_stem().unwrap_or_default().to_string_lossy()))
+                .collect::<Vec<_>>()
+                .into_iter(),
+        })
+    }
+}
+
+impl Source for Landmarks {
+    fn next_clip(&mut self) -> Option<Clip> {
+        let p = self.paths.next()?;
+        Some(
+            stablehand_data::landmarks::read_landmarks(&p)
+                .map_err(|e| e.to_string())
+                .and_then(|c| clip(&c)),
+        )
+    }
+}
+
 /// `--bvh DIR`: one mocap take per subdirectory ([`stablehand_data::bvh::read_take`]).
 pub struct Mocap {
     takes: std::vec::IntoIter<PathBuf>,

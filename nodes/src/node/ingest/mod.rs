@@ -62,6 +62,11 @@ pub struct Args {
     /// `depth_signal_dir`; the release quality network's depth cues).
     #[arg(long, requires = "release")]
     depth: Option<PathBuf>,
+    /// Hand landmarks from any upstream estimator: `*.json` files (or one file), 21
+    /// camera-frame 3D keypoints per detected hand with handedness and score
+    /// (`stablehand_data::landmarks` documents the layout), fitted with the open skeleton.
+    #[arg(long, group = "source")]
+    landmarks: Option<PathBuf>,
     /// Two-hand optical mocap: one take per subdirectory, `leftHand.bvh[.gz]` +
     /// `rightHand.bvh[.gz]` (the ManipNet layout), fitted per frame with the open skeleton (the
     /// fit's residual is reported per take). Ground truth only: no hand is detected.
@@ -140,6 +145,8 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
             },
             shard,
         )?)
+    } else if let Some(path) = &a.landmarks {
+        Box::new(files::Landmarks::open(path, shard)?)
     } else if let Some(dir) = &a.bvh {
         let frame = stablehand_data::bvh::Frame {
             scale: a.bvh_scale,
@@ -154,7 +161,7 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
         Box::new(replay::Replay::open(file, &a.topic, shard)?)
     } else {
         anyhow::bail!(
-            "ingest: give one of --clips, --synth, --release, --bvh, --arctic, --hot3d, --mcap"
+            "ingest: give one of --clips, --synth, --release, --landmarks, --bvh, --arctic, --hot3d, --mcap"
         )
     })
 }

@@ -1,0 +1,213 @@
+//! Hand landmarks from any upstream estimator, as JSON: per frame, per detected hand, 21
+//! camera-frame 3D keypoints (metres, OpenPose/MediaPipe order: wrist, thumb 1–4, index 1–4,
+//! middle, ring, pinky), the handedness and a score. Each hand's track is fitted with the open
+//! skeleton ([`fit_open_skeleton`]) into camera-frame proposals, with the score as confidence:
+//! a clip of observations the rest of the graph takes as it takes WiLoR's.
+//!
+//! ```json
+//! {"fps": 30,
+//!  "camera": [[r00, r10, r20, r01, r11, r21, cx, cy, cz], …],   // optional: camera-to-world per frame
+//!  "frames": [{"hands": [{"handedness": "left", "score": 0.93,
+//!                         "keypoints": [[x, y, z], … 21]}]}, …]}
+//! ```
+//! Without `camera` the camera is the world (identity at the origin).
+
+use crate::{ClipFile, DataError};
+use stablehand_geometry::fit::fit_open_skeleton;
+use stablehand_geometry::skeleton::{NUM_JOINTS, NUM_KEYPOINTS, OPENPOSE_FROM_MANO, Side};
+use stablehand_geometry::state::{STATE_DIM, join_hands};
+use stablehand_geometry::{CameraPose, HandState, Intrinsics, Mat3, Vec3};
+use std::path::Path;
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    fps: f64,
+    #[serde(default)]
+    camera: Option<Vec<[f64; 9]>>,
+    frames: Vec<FrameHands>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FrameHands {
+    hands: Vec<Hand>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Hand {
+    handedness: String,
+    score: f64,
+    keypoints: Vec<[f64; 3]>,
+}
+
+/// Read one landmarks file into a clip of observations (no GT).
+pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
+    let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    let bad = |why: String| DataError::Format {
+        file: path.display().to_string(),
+        why,
+    };
+    let f: File =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not a landmarks file: {e}")))?;
+    if !(f.fps.is_finite() && f.fps > 0.0) {
+        return Err(bad(format!("fps {} is not positive", f.fps)));
+    }
+    let t = f.frames.len();
+    if t == 0 {
+        return Err(bad("no frames".into()));
+    }
+    if let Some(c) = &f.camera
+        && c.len() != t
+    {
+        return Err(bad(format!("{} camera poses for {t} frames", c.len())));
+    }
+    // MANO joint j sits at OpenPose position `from[j]`.
+    let from: [usize; NUM_JOINTS] =
+        std::array::from_fn(|j| OPENPOSE_FROM_MANO.iter().position(|&m| m == j).unwrap_or(0));
+    let mut tracks: [Vec<(usize, [Vec3; NUM_JOINTS], f64)>; 2] = [vec![], vec![]];
+    for (i, frame) in f.frames.iter().enumerate() {
+        for hand in &frame.hands {
+            let h = match hand.handedness.to_ascii_lowercase().as_str() {
+                "left" => 0,
+                "right" => 1,
+                _ => {
+                    return Err(bad(format!(
+                        "frame {i}: handedness {:?} (left or right)",
+                        hand.handedness
+                    )));
+                }
+            };
+            if hand.keypoints.len() != NUM_KEYPOINTS {
+                return Err(bad(format!(
+                    "frame {i}, {} hand: {} keypoints, expected {NUM_KEYPOINTS}",
+                    hand.handedness,
+                    hand.keypoints.len()
+                )));
+            }
+            if hand.keypoints.iter().flatten().any(|v| !v.is_finite())
+                || !(0.0..=1.0).contains(&hand.score)
+            {
+                return Err(bad(format!(
+                    "frame {i}, {} hand: non-finite keypoints or a score outside [0, 1]",
+                    hand.handedness
+                )));
+            }
+            if tracks[h].last().is_some_and(|(f, _, _)| *f == i) {
+                return Err(bad(format!("frame {i}: two {} hands", hand.handedness)));
+            }
+            let k = &hand.keypoints;
+            let joints =
+                std::array::from_fn(|j| Vec3::new(k[from[j]][0], k[from[j]][1], k[from[j]][2]));
+            tracks[h].push((i, joints, hand.score));
+        }
+    }
+    let mut obs = vec![[HandState([0.0; 54]); 2]; t];
+    let mut detected = vec![[false; 2]; t];
+    let mut confidence = vec![[0.0; 2]; t];
+    for (h, side) in Side::BOTH.into_iter().enumerate() {
+        let joints: Vec<[Vec3; NUM_JOINTS]> = tracks[h].iter().map(|(_, j, _)| *j).collect();
+        let fit = fit_open_skeleton(side, &joints);
+        for ((i, _, score), state) in tracks[h].iter().zip(fit.states) {
+            obs[*i][h] = state;
+            detected[*i][h] = true;
+            confidence[*i][h] = *score;
+        }
+    }
+    let identity = CameraPose {
+        rotation: Mat3::identity(),
+        centre: Vec3::zeros(),
+    }
+    .to_features();
+    let cams = match &f.camera {
+        Some(c) => {
+            for (i, g) in c.iter().enumerate() {
+                CameraPose::from_features(g)
+                    .map_err(|e| bad(format!("camera at frame {i}: {e}")))?;
+            }
+            c.clone()
+        }
+        None => vec![identity; t],
+    };
+    Ok(ClipFile {
+        clip_id: path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default(),
+        fps: f.fps,
+        gt_state: vec![[0.0; STATE_DIM]; t],
+        gt_valid: vec![[false; 2]; t],
+        obs_cam: obs.iter().map(|o| join_hands(&o[0], &o[1])).collect(),
+        detected,
+        confidence,
+        cam_gt: cams.clone(),
+        cam_est: cams,
+        intrinsics: Intrinsics {
+            fx: 600.0,
+            fy: 600.0,
+            cx: 320.0,
+            cy: 240.0,
+            width: 640.0,
+            height: 480.0,
+        },
+        in_view: vec![[true; 2]; t],
+        occluded: vec![[false; 2]; t],
+        locked: vec![[false; 2]; t],
+        flipped: vec![false; t],
+        scene: None,
+        visual: None,
+        betas: None,
+        depth: None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_geometry::kinematics::{HandModel, HandPose};
+    use stablehand_geometry::rotation::axis_angle_to_matrix;
+    use stablehand_geometry::skeleton::OpenSkeleton;
+
+    /// Keypoints the open skeleton makes are fitted back to the same joints.
+    #[test]
+    fn landmarks_of_a_posed_skeleton_come_back_as_its_joints() {
+        let mut pose = HandPose::rest();
+        pose.wrist = Vec3::new(0.05, -0.1, 0.45);
+        pose.rotation = axis_angle_to_matrix(&Vec3::new(0.3, 1.0, -0.4));
+        for k in 0..45 {
+            pose.theta[k] = 0.02 * (k % 7) as f64;
+        }
+        let kp = OpenSkeleton.forward(Side::Right, &[], &pose).keypoints; // MANO order
+        let openpose: Vec<[f64; 3]> = (0..NUM_KEYPOINTS)
+            .map(|i| {
+                let p = kp[OPENPOSE_FROM_MANO[i]];
+                [p.x, p.y, p.z]
+            })
+            .collect();
+        let json = serde_json::json!({
+            "fps": 30,
+            "frames": [{"hands": [{"handedness": "Right", "score": 0.8, "keypoints": openpose}]},
+                       {"hands": []}]
+        });
+        let dir = std::env::temp_dir().join(format!("sh-landmarks-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("take.json");
+        std::fs::write(&path, json.to_string()).unwrap();
+        let c = read_landmarks(&path).unwrap();
+        assert_eq!(c.detected, vec![[false, true], [false, false]]);
+        assert_eq!(c.confidence[0], [0.0, 0.8]);
+        let mut s = [0.0; 54];
+        s.copy_from_slice(&c.obs_cam[0][54..]);
+        let fitted = HandPose::from_state(&HandState(s)).unwrap();
+        let back = OpenSkeleton.forward(Side::Right, &[], &fitted).keypoints;
+        for j in 0..NUM_JOINTS {
+            assert!((back[j] - kp[j]).norm() < 1e-9, "joint {j}");
+        }
+        let bad = json.to_string().replace("Right", "Middle");
+        std::fs::write(&path, bad).unwrap();
+        let e = read_landmarks(&path).unwrap_err().to_string();
+        assert!(e.contains("Middle"), "{e}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
