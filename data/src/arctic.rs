@@ -23,7 +23,7 @@ use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::mano::{ManoHands, PoseSpace};
 use stablehand_geometry::rotation::axis_angle_to_matrix;
 use stablehand_geometry::skeleton::Side;
-use stablehand_geometry::state::{HandState, STATE_DIM, join_hands};
+use stablehand_geometry::state::{HandState, join_hands};
 use stablehand_geometry::{Mat3, Vec3};
 use std::path::Path;
 
@@ -213,26 +213,16 @@ pub fn read_arctic_sequence(
         .and_then(|d| d.file_name())
         .map(|s| s.to_string_lossy().to_string());
     let features: Vec<_> = cams.iter().map(CameraPose::to_features).collect();
-    Ok(ClipFile {
-        clip_id: subject.map_or_else(|| name.to_string(), |s| format!("{s}_{name}")),
-        fps: FPS,
-        gt_state: (0..t).map(|f| join_hands(&left[f], &right[f])).collect(),
-        gt_valid: vec![[true; 2]; t],
-        obs_cam: vec![[0.0; STATE_DIM]; t],
-        detected: vec![[false; 2]; t],
-        confidence: vec![[0.0; 2]; t],
-        cam_gt: features.clone(),
-        cam_est: features,
+    let mut clip = ClipFile::ground_truth(
+        subject.map_or_else(|| name.to_string(), |s| format!("{s}_{name}")),
+        FPS,
+        (0..t).map(|f| join_hands(&left[f], &right[f])).collect(),
+        vec![[true; 2]; t],
+        features,
         intrinsics,
-        in_view,
-        occluded: vec![[false; 2]; t],
-        locked: vec![[false; 2]; t],
-        flipped: vec![false; t],
-        scene: None,
-        visual: None,
-        betas: None,
-        depth: None,
-    })
+    );
+    clip.in_view = in_view;
+    Ok(clip)
 }
 
 /// The `*.mano.npy` files under `dir` (a `raw_seqs` directory or one subject's), sorted.

@@ -9,7 +9,7 @@
 use crate::{ClipFile, DataError};
 use stablehand_geometry::fit::{Fit, fit_open_skeleton};
 use stablehand_geometry::skeleton::{NUM_JOINTS, Side};
-use stablehand_geometry::state::{STATE_DIM, join_hands};
+use stablehand_geometry::state::join_hands;
 use stablehand_geometry::{CameraPose, Intrinsics, Mat3, Vec3};
 use std::io::Read;
 use std::path::Path;
@@ -366,22 +366,17 @@ pub fn read_take(dir: &Path, to: Frame, fps: f64) -> Result<(ClipFile, [Fit; 2])
         centre: Vec3::zeros(),
     }
     .to_features();
-    let clip = ClipFile {
-        clip_id: dir
-            .file_name()
+    let mut clip = ClipFile::ground_truth(
+        dir.file_name()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default(),
-        fps: 1.0 / (l.frame_time * step as f64),
-        gt_state: (0..t)
+        1.0 / (l.frame_time * step as f64),
+        (0..t)
             .map(|f| join_hands(&fits[0].states[f], &fits[1].states[f]))
             .collect(),
-        gt_valid: vec![[true; 2]; t],
-        obs_cam: vec![[0.0; STATE_DIM]; t],
-        detected: vec![[false; 2]; t],
-        confidence: vec![[0.0; 2]; t],
-        cam_gt: vec![camera; t],
-        cam_est: vec![camera; t],
-        intrinsics: Intrinsics {
+        vec![[true; 2]; t],
+        vec![camera; t],
+        Intrinsics {
             fx: 596.0,
             fy: 596.0,
             cx: 704.0,
@@ -389,15 +384,9 @@ pub fn read_take(dir: &Path, to: Frame, fps: f64) -> Result<(ClipFile, [Fit; 2])
             width: 1408.0,
             height: 1408.0,
         },
-        in_view: vec![[false; 2]; t],
-        occluded: vec![[false; 2]; t],
-        locked: vec![[false; 2]; t],
-        flipped: vec![false; t],
-        scene: None,
-        visual: None,
-        betas: None,
-        depth: None,
-    };
+    );
+    // Mocap has no camera: nothing is in view of the identity camera it is given.
+    clip.in_view = vec![[false; 2]; t];
     Ok((clip, fits))
 }
 

@@ -61,6 +61,40 @@ impl ClipFile {
         self.gt_state.len()
     }
 
+    /// A clip of ground truth only, seen by `cameras` (camera-to-world features; the estimated
+    /// track is the true one): no hand detected, every hand in view, no event flags, no
+    /// features. Sources then fill in what they have.
+    pub fn ground_truth(
+        clip_id: String,
+        fps: f64,
+        gt_state: Vec<[f64; STATE_DIM]>,
+        gt_valid: Vec<[bool; 2]>,
+        cameras: Vec<[f64; CAMERA_DIM]>,
+        intrinsics: Intrinsics,
+    ) -> Self {
+        let t = gt_state.len();
+        Self {
+            clip_id,
+            fps,
+            gt_state,
+            gt_valid,
+            obs_cam: vec![[0.0; STATE_DIM]; t],
+            detected: vec![[false; 2]; t],
+            confidence: vec![[0.0; 2]; t],
+            cam_gt: cameras.clone(),
+            cam_est: cameras,
+            intrinsics,
+            in_view: vec![[true; 2]; t],
+            occluded: vec![[false; 2]; t],
+            locked: vec![[false; 2]; t],
+            flipped: vec![false; t],
+            scene: None,
+            visual: None,
+            betas: None,
+            depth: None,
+        }
+    }
+
     pub fn from_synth(c: &Clip) -> Self {
         let o = &c.observations;
         let ev = |f: fn(&stablehand_synth::observe::Events) -> bool| -> Vec<[bool; 2]> {

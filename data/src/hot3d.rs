@@ -25,7 +25,7 @@ use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::mano::{ManoHands, PoseSpace};
 use stablehand_geometry::rotation::{axis_angle_to_matrix, quaternion_wxyz_to_matrix};
 use stablehand_geometry::skeleton::Side;
-use stablehand_geometry::state::{HandState, STATE_DIM, join_hands};
+use stablehand_geometry::state::{HandState, join_hands};
 use stablehand_geometry::{Mat3, Vec3};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -202,26 +202,16 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
         .file_stem()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
-    Ok(ClipFile {
+    let mut clip = ClipFile::ground_truth(
         clip_id,
-        fps: FPS,
-        gt_state: (0..t)
+        FPS,
+        (0..t)
             .map(|f| join_hands(&states[0][f], &states[1][f]))
             .collect(),
-        gt_valid: valid,
-        obs_cam: vec![[0.0; STATE_DIM]; t],
-        detected: vec![[false; 2]; t],
-        confidence: vec![[0.0; 2]; t],
-        cam_gt: features.clone(),
-        cam_est: features,
-        intrinsics: intrinsics.expect("set on the first frame"),
-        in_view,
-        occluded: vec![[false; 2]; t],
-        locked: vec![[false; 2]; t],
-        flipped: vec![false; t],
-        scene: None,
-        visual: None,
-        betas: None,
-        depth: None,
-    })
+        valid,
+        features,
+        intrinsics.expect("set on the first frame"),
+    );
+    clip.in_view = in_view;
+    Ok(clip)
 }

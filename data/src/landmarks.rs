@@ -130,20 +130,15 @@ pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
         }
         None => vec![identity; t],
     };
-    Ok(ClipFile {
-        clip_id: path
-            .file_stem()
+    let mut clip = ClipFile::ground_truth(
+        path.file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default(),
-        fps: f.fps,
-        gt_state: vec![[0.0; STATE_DIM]; t],
-        gt_valid: vec![[false; 2]; t],
-        obs_cam: obs.iter().map(|o| join_hands(&o[0], &o[1])).collect(),
-        detected,
-        confidence,
-        cam_gt: cams.clone(),
-        cam_est: cams,
-        intrinsics: Intrinsics {
+        f.fps,
+        vec![[0.0; STATE_DIM]; t],
+        vec![[false; 2]; t],
+        cams,
+        Intrinsics {
             fx: 600.0,
             fy: 600.0,
             cx: 320.0,
@@ -151,15 +146,11 @@ pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
             width: 640.0,
             height: 480.0,
         },
-        in_view: vec![[true; 2]; t],
-        occluded: vec![[false; 2]; t],
-        locked: vec![[false; 2]; t],
-        flipped: vec![false; t],
-        scene: None,
-        visual: None,
-        betas: None,
-        depth: None,
-    })
+    );
+    clip.obs_cam = obs.iter().map(|o| join_hands(&o[0], &o[1])).collect();
+    clip.detected = detected;
+    clip.confidence = confidence;
+    Ok(clip)
 }
 
 #[cfg(test)]
