@@ -26,9 +26,60 @@ pub struct Difficulty {
     pub camera_rot_drift: f64,
     /// Walking speed of the wearer, m/s (upper bound).
     pub walk_speed: f64,
+    /// Per detection run: an extra depth-scale bias of this standard deviation, drawn afresh
+    /// each time a hand is re-detected (real estimators re-lock at a new depth).
+    #[serde(default)]
+    pub run_depth_sd: f64,
+    /// Per detection run: fingers under-articulated, θ scaled by U(this, 1) (1 = never).
+    #[serde(default = "one")]
+    pub finger_scale_min: f64,
+    /// Confidence tied to the error only loosely: this much uniform noise on it (0 = the
+    /// event-based confidence alone).
+    #[serde(default)]
+    pub confidence_noise: f64,
+    /// Scale every noise and rate of a clip by U(0.5, 1.5), so a corpus meets a family of
+    /// estimators rather than one.
+    #[serde(default)]
+    pub randomise: bool,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl Difficulty {
+    /// The real-estimator knobs off (the easy/medium/hard presets predate them).
+    const EXTRAS_OFF: Self = Self {
+        depth_scale_sd: 0.0,
+        wrist_rot_jitter: 0.0,
+        finger_noise: 0.0,
+        lock_in_rate: 0.0,
+        flip_rate: 0.0,
+        dropout_rate: 0.0,
+        occlusion_rate: 0.0,
+        head_turn_rate: 0.0,
+        camera_drift: 0.0,
+        camera_rot_drift: 0.0,
+        walk_speed: 0.0,
+        run_depth_sd: 0.0,
+        finger_scale_min: 1.0,
+        confidence_noise: 0.0,
+        randomise: false,
+    };
+
+    /// A family of real-like estimators: `medium`'s failure modes plus per-run depth re-locks,
+    /// finger under-articulation, loosely informative confidence, and every knob randomised per
+    /// clip (not the model the real-motion development set is built with).
+    pub fn real() -> Self {
+        Self {
+            run_depth_sd: 0.04,
+            finger_scale_min: 0.6,
+            confidence_noise: 0.3,
+            randomise: true,
+            ..Self::medium()
+        }
+    }
+
     pub fn easy() -> Self {
         Self {
             depth_scale_sd: 0.04,
@@ -42,6 +93,7 @@ impl Difficulty {
             camera_drift: 0.01,
             camera_rot_drift: 0.005,
             walk_speed: 0.05,
+            ..Self::EXTRAS_OFF
         }
     }
 
@@ -58,6 +110,7 @@ impl Difficulty {
             camera_drift: 0.012,
             camera_rot_drift: 0.01,
             walk_speed: 0.15,
+            ..Self::EXTRAS_OFF
         }
     }
 
@@ -74,6 +127,7 @@ impl Difficulty {
             camera_drift: 0.04,
             camera_rot_drift: 0.02,
             walk_speed: 0.3,
+            ..Self::EXTRAS_OFF
         }
     }
 
@@ -82,6 +136,7 @@ impl Difficulty {
             "easy" => Some(Self::easy()),
             "medium" => Some(Self::medium()),
             "hard" => Some(Self::hard()),
+            "real" => Some(Self::real()),
             _ => None,
         }
     }

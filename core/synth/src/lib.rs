@@ -90,6 +90,46 @@ mod tests {
         assert_eq!(a.id, "synth-5-00000");
     }
 
+    /// The real-like family under-articulates fingers, which the medium preset does not.
+    #[test]
+    fn the_real_like_family_under_articulates_fingers() {
+        let (medium, real) = (
+            SynthConfig {
+                seed: 12,
+                ..SynthConfig::default()
+            },
+            SynthConfig {
+                seed: 12,
+                difficulty: config::Difficulty::real(),
+                ..SynthConfig::default()
+            },
+        );
+        let ratio = |cfg: &SynthConfig| {
+            let (mut obs, mut gt) = (0.0, 0.0);
+            for i in 0..6 {
+                let c = generate_clip(cfg, i);
+                let o = &c.observations;
+                for t in 0..c.frames() {
+                    for h in 0..2 {
+                        if o.detected[t][h] && !o.flipped[t] {
+                            let cam = c.cam_gt[t].hand_to_camera(&c.gt[t][h]).unwrap();
+                            obs += o.obs_cam[t][h].theta().iter().map(|x| x.abs()).sum::<f64>();
+                            gt += cam.theta().iter().map(|x| x.abs()).sum::<f64>();
+                        }
+                    }
+                }
+            }
+            obs / gt
+        };
+        let (rm, rr) = (ratio(&medium), ratio(&real));
+        assert!(
+            rr < rm - 0.05,
+            "finger amplitude obs/GT: real {rr} vs medium {rm}"
+        );
+        // That the other presets' random streams are unchanged is checked by
+        // `the_evaluation_set_is_the_demo_corpus` (tests/): the committed corpus regenerates.
+    }
+
     #[test]
     fn undetected_frames_are_zero_and_detected_are_finite() {
         let cfg = SynthConfig {

@@ -101,6 +101,28 @@ pub fn observe(
 ) -> Observations {
     let n = gt.len();
     let dt = 1.0 / fps;
+    // A family of estimators: every knob of this clip scaled by U(0.5, 1.5).
+    let randomised;
+    let d = if d.randomise {
+        let mut k = || rng.range(0.5, 1.5);
+        randomised = Difficulty {
+            depth_scale_sd: d.depth_scale_sd * k(),
+            wrist_rot_jitter: d.wrist_rot_jitter * k(),
+            finger_noise: d.finger_noise * k(),
+            lock_in_rate: d.lock_in_rate * k(),
+            flip_rate: d.flip_rate * k(),
+            dropout_rate: d.dropout_rate * k(),
+            occlusion_rate: d.occlusion_rate * k(),
+            camera_drift: d.camera_drift * k(),
+            camera_rot_drift: d.camera_rot_drift * k(),
+            run_depth_sd: d.run_depth_sd * k(),
+            confidence_noise: (d.confidence_noise * k()).min(1.0),
+            ..*d
+        };
+        &randomised
+    } else {
+        d
+    };
     let mut obs_cam = vec![[HandState([0.0; 54]); 2]; n];
     let mut detected = vec![[false; 2]; n];
     let mut confidence = vec![[0.0; 2]; n];
@@ -119,6 +141,9 @@ pub fn observe(
             .map(|_| 0.5 * d.finger_noise * rng.normal())
             .collect();
         let mut locked_theta: Option<[f64; 45]> = None;
+        // Per detection run (drawn only when the knobs are on, so the other presets' streams
+        // are unchanged): a depth re-lock bias and a finger under-articulation factor.
+        let (mut run_bias, mut finger_scale, mut in_run) = (0.0, 1.0, false);
         for t in 0..n {
             let (in_view, near_edge) = visible(&cam[t], &gt[t][h], side);
             // Hand over hand: when both wrists project close together, the far hand's fingers
@@ -147,9 +172,19 @@ pub fn observe(
                 locked_theta = None;
             }
             if !in_view || dropped {
+                in_run = false;
                 continue;
             }
             detected[t][h] = true;
+            if !in_run {
+                in_run = true;
+                if d.run_depth_sd > 0.0 {
+                    run_bias = d.run_depth_sd * rng.normal();
+                }
+                if d.finger_scale_min < 1.0 {
+                    finger_scale = rng.range(d.finger_scale_min, 1.0);
+                }
+            }
             let Ok(truth) = cam[t].hand_to_camera(&gt[t][h]) else {
                 continue;
             };
@@ -158,14 +193,14 @@ pub fn observe(
             };
             let boost = if occluded { 3.0 } else { 1.0 };
             // Depth-scale error scales the whole camera-frame position along its viewing ray.
-            let scale = (1.0 + depth_bias + depth[t]).clamp(0.6, 1.5);
+            let scale = (1.0 + depth_bias + run_bias + depth[t]).clamp(0.6, 1.5);
             let wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
             let xi = Vec3::new(jit[0][t], jit[1][t], jit[2][t]) * boost
                 + Vec3::from_fn(|_, _| 0.3 * d.wrist_rot_jitter * rng.normal());
             let rotation = Rotation3::new(xi).into_inner() * true_rot;
             let mut theta = truth.theta();
             for (i, th) in theta.iter_mut().enumerate() {
-                *th += finger_bias[i] + boost * d.finger_noise * rng.normal();
+                *th = *th * finger_scale + finger_bias[i] + boost * d.finger_noise * rng.normal();
             }
             if is_locked {
                 theta = *locked_theta.get_or_insert(theta);
@@ -173,6 +208,11 @@ pub fn observe(
             obs_cam[t][h] = HandState::new(&wrist, &rotation, &theta);
             let c = 0.92 - if occluded { 0.35 } else { 0.0 } - if near_edge { 0.15 } else { 0.0 }
                 + 0.04 * rng.normal();
+            let c = if d.confidence_noise > 0.0 {
+                c - d.confidence_noise * rng.range(0.0, 1.0)
+            } else {
+                c
+            };
             confidence[t][h] = c.clamp(0.05, 1.0);
         }
     }

@@ -29,7 +29,8 @@ pub struct Args {
     /// Frames per second.
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,
-    /// Difficulty preset: easy, medium or hard.
+    /// Difficulty preset: easy, medium, hard, or real (a family of real-like estimators: per-run
+    /// depth re-locks, finger under-articulation, loose confidence, knobs randomised per clip).
     #[arg(long, default_value = "medium")]
     pub difficulty: String,
     /// Print the statistics as JSON instead of a table.
@@ -40,7 +41,7 @@ pub struct Args {
 pub fn config(a: &Args) -> Result<SynthConfig> {
     let Some(difficulty) = Difficulty::preset(&a.difficulty) else {
         bail!(
-            "--difficulty: unknown preset '{}' (expected easy, medium or hard)",
+            "--difficulty: unknown preset '{}' (expected easy, medium, hard or real)",
             a.difficulty
         );
     };
