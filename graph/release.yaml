@@ -4,10 +4,10 @@
 # Euler steps from t_start) beside the SLAM-projection baselines → metrics (every protocol;
 # the `release` one is the authors') and the Parquet motion dataset.
 #   stablehand run graph/release.yaml --set DATA=data/hot3d --set CKPT=save/dit_hot3d \
-#       [--set QN=save/qn/model.pt --set GRAVITY=0,-1,0 --set SIGMA=hot3d --set OUT=out/release]
+#       [--set QN=save/qn/model.pt --set GRAVITY=0,-1,0 --set SIGMA=auto --set OUT=out/release]
 # Cache directories default to the release layout under DATA (each checkpoint's args.json names
-# them: wilor_dir, da3_train_dir, depth_signal_dir, visual_feat_dir, scene_feat_dir). ARCTIC:
-# GRAVITY=0,0,-1 SIGMA=arctic. Joints are scored with the open skeleton (MANO is not shipped).
+# them: wilor_dir, da3_train_dir, depth_signal_dir, visual_feat_dir, scene_feat_dir). σ defaults to
+# the checkpoint's benchmark (gravity_canonical); ARCTIC also needs GRAVITY=0,0,-1. Joints are scored with the open skeleton (MANO is not shipped).
 graph: release
 nodes:
   - id: ingest
@@ -26,7 +26,7 @@ nodes:
       world: { schema: world_observations, max_bytes: 16MiB }
   - id: quality
     kind: quality
-    args: ["--release", "${CKPT}", "--release-qn", "${QN:-${CKPT}/../qn/model.pt}", "--sigma", "${SIGMA:-hot3d}"]
+    args: ["--release", "${CKPT}", "--release-qn", "${QN:-${CKPT}/../qn/model.pt}", "--sigma", "${SIGMA:-auto}"]
     inputs:
       world: { from: world/world, queue: 4 }
       obs: { from: ingest/obs, queue: 4 }

@@ -198,10 +198,14 @@ impl Bvh {
         if frame_time.is_nan() || frame_time <= 0.0 {
             return Err(format!("frame time {frame_time} is not positive"));
         }
+        if channels == 0 {
+            return Err("no joint has CHANNELS".into());
+        }
         if count.saturating_mul(channels) > MAX_VALUES {
             return Err(format!("{count} frames × {channels} channels is too large"));
         }
-        let mut frames = Vec::with_capacity(count);
+        // Frames are read as they come: a declared count reserves no more than a little.
+        let mut frames = Vec::with_capacity(count.min(4096));
         for f in 0..count {
             let mut row = Vec::with_capacity(channels);
             for _ in 0..channels {

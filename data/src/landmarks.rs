@@ -98,8 +98,18 @@ pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
                 return Err(bad(format!("frame {i}: two {} hands", hand.handedness)));
             }
             let k = &hand.keypoints;
-            let joints =
+            let joints: [Vec3; NUM_JOINTS] =
                 std::array::from_fn(|j| Vec3::new(k[from[j]][0], k[from[j]][1], k[from[j]][2]));
+            // Coincident keypoints have no bone direction to fit.
+            if (1..NUM_JOINTS).any(|j| {
+                let p = stablehand_geometry::skeleton::PARENTS[j] as usize;
+                (joints[j] - joints[p]).norm() < 1e-6
+            }) {
+                return Err(bad(format!(
+                    "frame {i}, {} hand: two joints at the same point (a bone shorter than 1 µm)",
+                    hand.handedness
+                )));
+            }
             tracks[h].push((i, joints, hand.score));
         }
     }

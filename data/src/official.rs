@@ -112,8 +112,12 @@ fn proposals(z: &Npz, side: &str, t: usize) -> Result<Proposals, DataError> {
         let p = Vec3::new(tr[f * 3], tr[f * 3 + 1], tr[f * 3 + 2]);
         out.states.push(HandState::new(&p, &r, &theta));
         out.detected.push(det);
-        out.confidence
-            .push(conf.map_or(if det { 1.0 } else { 0.0 }, |c| c[f]));
+        // The release zeroes the confidence where the hand is not detected.
+        out.confidence.push(match (det, conf) {
+            (false, _) => 0.0,
+            (true, Some(c)) => c[f],
+            (true, None) => 1.0,
+        });
     }
     Ok(out)
 }

@@ -250,6 +250,8 @@ struct Storages<'a> {
 }
 
 const MAX_DEPTH: usize = 64;
+/// Elements of one tensor (a stride-0 view of a tiny storage could otherwise ask for any size).
+const MAX_ELEMENTS: usize = 1 << 31;
 
 impl Storages<'_> {
     fn convert(&mut self, v: &Value, depth: usize) -> Result<PtValue, String> {
@@ -337,6 +339,11 @@ impl Storages<'_> {
             .iter()
             .try_fold(1usize, |a, &s| a.checked_mul(s))
             .ok_or("tensor shape overflows")?;
+        if numel > MAX_ELEMENTS {
+            return Err(format!(
+                "tensor of shape {shape:?} has {numel} elements, more than {MAX_ELEMENTS}"
+            ));
+        }
         // The last element a view touches must lie inside its storage.
         let last = shape
             .iter()

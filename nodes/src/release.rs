@@ -254,7 +254,8 @@ pub struct ReleaseModel {
     pub settings: ClipSettings,
 }
 
-/// σ by benchmark name (`hot3d`, `arctic`, the release's fixed values) or as `W,F` in mm.
+/// σ by benchmark name (`hot3d`, `arctic`, the release's fixed values) or as `W,F` in mm
+/// (`auto` in [`load_model`]: the checkpoint's benchmark).
 pub fn parse_sigma(s: &str) -> Result<[f32; 4]> {
     let (w, f) = match s {
         "hot3d" => (
@@ -294,6 +295,7 @@ pub fn load_model(
     device: &Device,
 ) -> Result<ReleaseModel> {
     let dit = load_dit(dir, None, device)?;
+    dit.args.check_pipeline()?;
     let Some((mean, std)) = dit.norm.clone() else {
         bail!(
             "{}: no mean.pt/std.pt beside the checkpoint or in its normalizer_dir",
@@ -301,7 +303,10 @@ pub fn load_model(
         );
     };
     let args = &dit.args;
-    let sigma = match (sigma, args.string("gravity_canonical")?.as_deref()) {
+    let sigma = match (
+        sigma.filter(|s| *s != "auto"),
+        args.string("gravity_canonical")?.as_deref(),
+    ) {
         (Some(s), _) => parse_sigma(s)?,
         (None, Some(b @ ("hot3d" | "arctic"))) => parse_sigma(b)?,
         (None, other) if with_qn => bail!(

@@ -61,7 +61,8 @@ def main():
         expect[side]["obs_rot_columns"] = [rcam[f][:, :2].T.reshape(6).tolist() for f in range(t)]
         expect[side]["obs_t"] = wilor[f"{s}_t"].astype(np.float64).tolist()
         expect[side]["detected"] = (present > 0.5).tolist()
-        expect[side]["conf"] = wilor[f"{s}_conf"].astype(np.float64).tolist()
+        # The release zeroes the confidence where the hand is not detected.
+        expect[side]["conf"] = np.where(present > 0.5, wilor[f"{s}_conf"], 0.0).astype(np.float64).tolist()
     np.savez(os.path.join(out, "wilor", f"{clip}.npz"), **wilor)
 
     # VGGT-Omega world-to-camera extrinsics [T,3,4], frame 0 not the identity.

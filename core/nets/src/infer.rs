@@ -81,7 +81,8 @@ pub struct Pipeline<'a> {
 /// detection the interpolation is nearly kept (the velocity is gated by 1 − q̃); deep inside a
 /// long gap the prior regenerates the motion. An inference-time use of the quality-aware start
 /// (not a paper equation): a short gap's interpolation is itself an observation of known
-/// quality. The denoiser's conditioning still sees the gap as missing.
+/// quality. The bridged q drives the start, the velocity gate and the denoiser's quality
+/// embedding; its observation tokens still see the gap as missing (zero).
 pub fn bridge_gaps(
     obs: &[[HandState; 2]],
     detected: &[[bool; 2]],

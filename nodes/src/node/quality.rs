@@ -28,7 +28,8 @@ pub struct Args {
     /// The released QN checkpoint (`save/qn/model.pt`).
     #[arg(long, requires = "release")]
     release_qn: Option<PathBuf>,
-    /// σ of the released QN: hot3d, arctic or W,F in mm (default: the checkpoint's benchmark).
+    /// σ of the released QN: hot3d, arctic, W,F in mm, or auto (the checkpoint's benchmark,
+    /// from `gravity_canonical`; the default).
     #[arg(long, requires = "release")]
     sigma: Option<String>,
 }

@@ -66,8 +66,9 @@ pub struct Args {
     /// at q̃ ⊙ ȳ, a deterministic solve that scores lower errors on our synthetic set.
     #[arg(long, default_value_t = 0.0)]
     temperature: f64,
-    /// Bridge detection gaps: start the solve from their linear interpolation with a quality
-    /// that decays over this many frames from the nearer detection (`infer::bridge_gaps`);
+    /// Bridge detection gaps (method `stablehand` only; the ablations keep their q): start the
+    /// solve from their linear interpolation with a quality that decays over this many frames
+    /// from the nearer detection (`infer::bridge_gaps`);
     /// 0 starts missing channels from the prior alone (the paper's sampler). The default, half
     /// a second at 30 fps, helped on both the synthetic evaluation set and the real-motion
     /// development set (README, Results).
@@ -149,6 +150,9 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
             a.method.name()
         );
     }
+    if a.steps == 0 {
+        bail!("--steps must be at least 1");
+    }
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
     let mut obs = ctx.input("obs")?;
@@ -228,7 +232,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let q = method_quality(a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
         let p = Pipeline {
             temperature: a.temperature,
-            gap_tau: (a.gap_tau > 0.0).then_some(a.gap_tau),
+            // The ablations keep their own q on every frame (binary stays binary).
+            gap_tau: (a.gap_tau > 0.0 && a.method == Method::Stablehand).then_some(a.gap_tau),
             ..pipeline(t, a.steps)
         };
         let states = p.solve(&w, &q, a.seed + index)?;

@@ -166,6 +166,37 @@ impl ReleaseArgs {
         }
     }
 
+    /// The data-pipeline options this port implements only at the released values (the
+    /// harness does not need them; `graph/release.yaml` does): each other value is refused,
+    /// named, rather than run differently from the release.
+    pub fn check_pipeline(&self) -> Result<()> {
+        if self.flag("proposal_orient_flip")? {
+            bail!(
+                "args.json: proposal_orient_flip = true (row-6D world proposals) is not implemented"
+            );
+        }
+        if self.flag("da3_no_r_w2d")? {
+            bail!("args.json: da3_no_r_w2d = true (no 90° camera roll) is not implemented");
+        }
+        if self.raw.contains_key("use_da3_train") && !self.flag("use_da3_train")? {
+            bail!(
+                "args.json: use_da3_train = false (the GT camera instead of the estimated one) is not implemented: the graph always passes --camera"
+            );
+        }
+        match self.string("tcanon_hand_convention")?.as_deref() {
+            None | Some("legacy") | Some("cols_unified") => {}
+            Some(c) => bail!(
+                "args.json: tcanon_hand_convention = {c:?} is not implemented (legacy and cols_unified are)"
+            ),
+        }
+        match self.raw.get("gravity_canonical") {
+            Some(serde_json::Value::Null) => {
+                bail!("args.json: gravity_canonical = null (no canonical frame) is not implemented")
+            }
+            _ => Ok(()),
+        }
+    }
+
     /// The QN's own checks: error-mode output, two components per hand.
     pub fn check_quality_net(&self) -> Result<()> {
         if let Some(mode) = self.string("qn_output_mode")?
@@ -280,7 +311,7 @@ impl DitConfig {
                 sd.source
             );
         }
-        let d = dims("transformer_blocks.0.attn1.to_q.weight")?[0];
+        let d = sd.dim("transformer_blocks.0.attn1.to_q.weight", 0)?;
         if d % HEAD_DIM != 0 {
             bail!(
                 "{}: width {d} is not a multiple of the head width {HEAD_DIM}",
@@ -293,7 +324,7 @@ impl DitConfig {
                 sd.source
             );
         }
-        let eff_t = match dims("wrist_proj_in.weight")?[1] {
+        let eff_t = match sd.dim("wrist_proj_in.weight", 1)? {
             10 => true,
             9 => false,
             n => bail!(
@@ -301,18 +332,18 @@ impl DitConfig {
                 sd.source
             ),
         };
-        let q_adaln_dim = sd.shape("q_embed.0.weight").map_or(0, |s| s[1]);
+        let q_adaln_dim = sd.opt_dim("q_embed.0.weight", 1)?.unwrap_or(0);
         if !matches!(q_adaln_dim, 0 | 4) {
             bail!(
                 "{}: q_embed takes {q_adaln_dim} qualities per frame; release inference feeds 4 (q_adaln with use_percomp_q)",
                 sd.source
             );
         }
-        let scene_dim = sd.shape("scene_encoder.0.weight").map_or(0, |s| s[0]);
+        let scene_dim = sd.opt_dim("scene_encoder.0.weight", 0)?.unwrap_or(0);
         let betas_ln = sd
             .shape("betas_embed.0.weight")
             .is_some_and(|s| s.len() == 1);
-        let ff_inner = dims("transformer_blocks.0.ff.w1.weight")?[0];
+        let ff_inner = sd.dim("transformer_blocks.0.ff.w1.weight", 0)?;
         let cfg = Self {
             layers,
             heads: d / HEAD_DIM,
@@ -372,11 +403,12 @@ impl GateConfig {
     }
 
     pub fn from_weights(sd: &StateDict, args: &ReleaseArgs) -> Result<Self> {
-        let Some(enc) = sd.shape("obs_encoder.0.weight") else {
-            bail!("{}: missing tensor 'obs_encoder.0.weight'", sd.source);
-        };
-        let visual = sd.shape("vit_ln.weight").map_or(0, |s| s[0]);
-        let proj = sd.shape("visual_proj.weight").map_or(0, |s| s[0]);
+        let enc = [
+            sd.dim("obs_encoder.0.weight", 0)?,
+            sd.dim("obs_encoder.0.weight", 1)?,
+        ];
+        let visual = sd.opt_dim("vit_ln.weight", 0)?.unwrap_or(0);
+        let proj = sd.opt_dim("visual_proj.weight", 0)?.unwrap_or(0);
         let cfg = Self {
             dim: enc[0],
             visual,
@@ -431,12 +463,16 @@ impl QnConfig {
     }
 
     pub fn from_weights(sd: &StateDict, args: &ReleaseArgs) -> Result<Self> {
-        let Some(inp) = sd.shape("input_proj.0.weight") else {
+        if !sd.contains("input_proj.0.weight") {
             bail!(
                 "{}: missing tensor 'input_proj.0.weight': not a release QN",
                 sd.source
             );
-        };
+        }
+        let inp = [
+            sd.dim("input_proj.0.weight", 0)?,
+            sd.dim("input_proj.0.weight", 1)?,
+        ];
         let count = |key: &str, default: usize| -> Result<usize> {
             match args.number(key)? {
                 Some(v) if v >= 0.0 && v.fract() == 0.0 => Ok(v as usize),
@@ -488,8 +524,8 @@ impl QnConfig {
             heads,
             layers,
             ff: sd
-                .shape("encoder.layers.0.linear1.weight")
-                .map_or(4 * d_model, |s| s[0]),
+                .opt_dim("encoder.layers.0.linear1.weight", 0)?
+                .unwrap_or(4 * d_model),
             visual,
             cam,
             depth,

@@ -28,6 +28,28 @@ impl StateDict {
         self.tensors.get(name).map(|t| t.dims())
     }
 
+    /// Axis `axis` of tensor `name`: an error naming it when it is missing or has no such axis.
+    pub fn dim(&self, name: &str, axis: usize) -> Result<usize> {
+        match self.opt_dim(name, axis)? {
+            Some(n) => Ok(n),
+            None => bail!("{}: missing tensor '{name}'", self.source),
+        }
+    }
+
+    /// [`Self::dim`] of a tensor that may be absent (`None`).
+    pub fn opt_dim(&self, name: &str, axis: usize) -> Result<Option<usize>> {
+        let Some(s) = self.shape(name) else {
+            return Ok(None);
+        };
+        match s.get(axis) {
+            Some(&n) => Ok(Some(n)),
+            None => bail!(
+                "{}: tensor '{name}' has shape {s:?}, which has no axis {axis}",
+                self.source
+            ),
+        }
+    }
+
     pub fn contains(&self, name: &str) -> bool {
         self.tensors.contains_key(name)
     }

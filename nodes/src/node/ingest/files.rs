@@ -91,7 +91,12 @@ impl Release {
         let scene = required(&self.caches.scene, "--scene")?;
         let visual = required(&self.caches.visual, "--visual")?;
         let depth = required(&self.caches.depth, "--depth")?;
-        let proposals = Some(self.wilor.join(name)).filter(|w| w.exists());
+        // WiLoR proposals: required per clip when `--wilor` was given, optional in the default
+        // `<DIR>/wilor` (a clip without them has no detections).
+        let proposals = match &self.caches.wilor {
+            Some(_) => required(&self.caches.wilor, "--wilor")?,
+            None => Some(self.wilor.join(name)).filter(|w| w.exists()),
+        };
         let mut c = official::read_release_clip(gt, proposals.as_deref(), camera.as_deref())
             .map_err(|e| e.to_string())?;
         official::read_release_features(
