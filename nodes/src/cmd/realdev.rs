@@ -26,6 +26,7 @@ pub enum What {
         /// One take per subdirectory: `leftHand.bvh[.gz]` + `rightHand.bvh[.gz]`.
         #[arg(long)]
         bvh: PathBuf,
+        /// Directory for one clip file per take.
         #[arg(long)]
         out: PathBuf,
         /// Metres per BVH unit (ManipNet: decimetres).
@@ -34,6 +35,7 @@ pub enum What {
         /// The BVH world is right-handed (ManipNet's Unity world is left-handed: z is negated).
         #[arg(long)]
         right_handed: bool,
+        /// Frame rate to resample the takes to.
         #[arg(long, default_value_t = 30.0)]
         fps: f64,
     },
@@ -43,6 +45,7 @@ pub enum What {
         /// The shared real-motion material (`manipnet/`, `aria_trajectory/`).
         #[arg(long, default_value = "../shared/realdata")]
         realdata: PathBuf,
+        /// Where to write the set (never commit it: it derives from CC BY-NC material).
         #[arg(long, default_value = "out/realdev")]
         out: PathBuf,
         /// Seed of the observation model.

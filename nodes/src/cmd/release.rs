@@ -45,12 +45,14 @@ pub enum What {
         /// Quality network model.pt (or its directory).
         #[arg(long)]
         qn: Option<PathBuf>,
+        /// Print the report as JSON.
         #[arg(long)]
         json: bool,
     },
     /// Quality network: proposal_cam, proposal_conf, cam_feats, da3_depth_signal, sigma →
     /// qn_raw_out, error_mm, quality.
     Qn {
+        /// The QN checkpoint (`save/qn/model.pt`: `{quality_net, …}` or a bare state_dict).
         #[arg(long)]
         qn: PathBuf,
         #[command(flatten)]
@@ -58,6 +60,7 @@ pub enum What {
     },
     /// Quality gate: proposal, q_for_gate, vit_feats_perhand → out [B,2T,D].
     Gate {
+        /// The DiT checkpoint directory (model.pt, args.json, mean.pt, std.pt) or its model.pt.
         #[arg(long)]
         dit: PathBuf,
         #[command(flatten)]
@@ -65,6 +68,7 @@ pub enum What {
     },
     /// One DiT forward: x, timestep, effective_t and the conditioning → out [B,108,T].
     Dit {
+        /// The DiT checkpoint directory (model.pt, args.json, mean.pt, std.pt) or its model.pt.
         #[arg(long)]
         dit: PathBuf,
         #[command(flatten)]
@@ -73,8 +77,10 @@ pub enum What {
     /// A whole solve: the conditioning, x_proposal, q_per_dim, quality_per_hand, noise →
     /// x_init, time_grid, states, velocities, x_final.
     Solve {
+        /// The DiT checkpoint directory (model.pt, args.json, mean.pt, std.pt) or its model.pt.
         #[arg(long)]
         dit: PathBuf,
+        /// Euler steps (the release uses 20).
         #[arg(long, default_value_t = 20)]
         steps: usize,
         #[command(flatten)]
