@@ -252,17 +252,13 @@ pub fn read_release_clip(
         .file_stem()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
-    let c = ClipFile {
+    let mut c = ClipFile::ground_truth(
         clip_id,
-        fps: FPS,
-        gt_state: (0..t).map(|f| join_hands(&left[f], &right[f])).collect(),
-        gt_valid: (0..t).map(|f| [lv[f], rv[f]]).collect(),
-        obs_cam: obs,
-        detected,
-        confidence,
-        cam_gt: cams.iter().map(CameraPose::to_features).collect(),
-        cam_est: estimated.iter().map(CameraPose::to_features).collect(),
-        intrinsics: Intrinsics {
+        FPS,
+        (0..t).map(|f| join_hands(&left[f], &right[f])).collect(),
+        (0..t).map(|f| [lv[f], rv[f]]).collect(),
+        cams.iter().map(CameraPose::to_features).collect(),
+        Intrinsics {
             fx: k[0],
             fy: k[1],
             cx: k[2],
@@ -270,15 +266,12 @@ pub fn read_release_clip(
             width: 2.0 * k[2],
             height: 2.0 * k[3],
         },
-        in_view: vec![[true; 2]; t],
-        occluded: vec![[false; 2]; t],
-        locked: vec![[false; 2]; t],
-        flipped: vec![false; t],
-        scene: None,
-        visual: None,
-        betas,
-        depth: None,
-    };
+    );
+    c.cam_est = estimated.iter().map(CameraPose::to_features).collect();
+    c.obs_cam = obs;
+    c.detected = detected;
+    c.confidence = confidence;
+    c.betas = betas;
     Ok(c)
 }
 

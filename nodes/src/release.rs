@@ -252,6 +252,7 @@ pub struct ReleaseModel {
     pub dit: ReleaseDit,
     pub qn: Option<ReleaseQn>,
     pub settings: ClipSettings,
+    pub device: Device,
 }
 
 /// σ by benchmark name (`hot3d`, `arctic`, the release's fixed values) or as `W,F` in mm
@@ -354,7 +355,12 @@ pub fn load_model(
     } else {
         None
     };
-    Ok(ReleaseModel { dit, qn, settings })
+    Ok(ReleaseModel {
+        dit,
+        qn,
+        settings,
+        device: device.clone(),
+    })
 }
 
 impl ReleaseModel {
@@ -364,7 +370,7 @@ impl ReleaseModel {
             dit: &self.dit.dit,
             gate: &self.dit.gate,
             settings: &self.settings,
-            device: Device::Cpu,
+            device: self.device.clone(),
         }
     }
 }

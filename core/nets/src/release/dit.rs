@@ -226,7 +226,8 @@ impl HandDit {
             cond = (cond + self.crop_proj.forward_t(&emb, false)?)?;
         }
         let q_embed = match &self.q_embed {
-            Some(mlp) => Some(mlp.forward_t(&self.q_input(&inp.q_per_frame)?, false)?),
+            // `from_weights` admits only the four-quality input (q_adaln_dim 4).
+            Some(mlp) => Some(mlp.forward_t(&inp.q_per_frame, false)?),
             None => None,
         };
         let scene = match (&self.scene_ln, &self.scene_proj, &inp.scene) {
@@ -289,19 +290,6 @@ impl HandDit {
             rope,
             frames: t,
         })
-    }
-
-    /// `q_embed`'s input from the frame's four qualities: all four, or the per-hand means.
-    fn q_input(&self, q: &Tensor) -> Result<Tensor> {
-        match self.cfg.q_adaln_dim {
-            4 => Ok(q.clone()),
-            2 => {
-                let left = ((q.narrow(2, 0, 1)? + q.narrow(2, 1, 1)?)? / 2.0)?;
-                let right = ((q.narrow(2, 2, 1)? + q.narrow(2, 3, 1)?)? / 2.0)?;
-                Tensor::cat(&[left, right], 2)
-            }
-            k => candle_core::bail!("q_embed takes {k} qualities per frame (2 or 4 supported)"),
-        }
     }
 
     /// The velocity in normalised space [B,108,T] of state `x` [B,108,T] at time `timestep`
