@@ -155,11 +155,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let tmp = temp_path(path);
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
@@ -170,6 +166,46 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
         let _ = std::fs::remove_file(&tmp);
         DataError::io(path, e)
     })
+}
+
+/// Where an atomic write of `path` stages its bytes: `.{name}.tmp-{pid}` beside it.
+pub fn temp_path(path: &Path) -> std::path::PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
+}
+
+/// Remove what atomic writes of processes that no longer run left in `dir` (a writer killed
+/// between staging and rename); returns how many. Another live writer's files are left alone.
+pub fn remove_stale_temps(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .starts_with('.')
+            .then(|| name.rsplit_once(".tmp-"))
+            .flatten()
+            .and_then(|(_, p)| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if Path::new(&format!("/proc/{pid}")).exists() {
+            continue;
+        }
+        let p = e.path();
+        let gone = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        removed += usize::from(gone.is_ok());
+    }
+    removed
 }
 
 #[cfg(test)]
@@ -217,6 +253,22 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn stale_temps_of_dead_writers_are_removed_and_live_ones_kept() {
+        let dir = std::env::temp_dir().join(format!("stale-temps-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // Beyond pid_max (2²² on Linux): never a live process; ours is alive.
+        let dead = dir.join(".a.parquet.tmp-999999999");
+        let live = super::temp_path(&dir.join("b.parquet"));
+        std::fs::write(&dead, b"x").unwrap();
+        std::fs::write(&live, b"x").unwrap();
+        std::fs::create_dir_all(dir.join(".ckpt.tmp-999999998")).unwrap();
+        std::fs::write(dir.join("c.parquet"), b"x").unwrap();
+        assert_eq!(super::remove_stale_temps(&dir), 2);
+        assert!(!dead.exists() && live.exists() && dir.join("c.parquet").exists());
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -34,7 +34,10 @@ impl Recorder {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
         }
-        let tmp = path.with_extension(format!("mcap.tmp-{}", std::process::id()));
+        if let Some(dir) = path.parent() {
+            crate::remove_stale_temps(dir);
+        }
+        let tmp = crate::temp_path(path);
         let file = std::fs::File::create(&tmp).map_err(|e| DataError::io(&tmp, e))?;
         let writer = mcap::WriteOptions::new()
             .profile("stablehand")

@@ -1,10 +1,11 @@
 //! The launcher/supervisor behind `stablehand run`: every node is its own process in its own
-//! process group, its output is prefixed with its id, failures are restarted per the node's
-//! policy, and Ctrl-C (SIGINT/SIGTERM) or a failed node stops the whole graph with no orphans —
+//! process group, its output is prefixed with its id, a failure starts the graph again per the
+//! node's policy with the finished clips left out (`ledger`: exactly-once output), and Ctrl-C (SIGINT/SIGTERM) or a failed node stops the whole graph with no orphans —
 //! each child also dies with the launcher (`PR_SET_PDEATHSIG`), even when the launcher is
 //! killed with SIGKILL. (The death signal reaches the node's own process; a node that forks
 //! helpers of its own must make them follow it, e.g. with `exec` or its own death signal.)
 
+use crate::ledger::{RunMeta, RunState, STATE_ENV};
 use crate::shm::remove_stale_resources;
 use crate::spec::{Graph, Node, Program, Restart};
 use crate::wiring::{WIRING_ENV, Wiring};
@@ -16,7 +17,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// Restarts allowed per node under `on-failure`/`always` before the graph gives up.
+/// Failures in a row allowed per node (no clip finished in between), and failures blamed on one
+/// clip before it is skipped as poison, under `on-failure`/`always`.
 pub const MAX_RESTARTS: usize = 3;
 /// A node's exit code for "finished, but reported and skipped some inputs": the graph runs on
 /// to the end, then the run fails naming the node.
@@ -48,6 +50,10 @@ pub enum LaunchError {
     Interrupted(usize),
     #[error("the graph finished, but node(s) {} skipped some clips (see their logs above)", .0.join(", "))]
     Partial(Vec<String>),
+    #[error("the graph finished without poison clip(s) it kept failing on: {}", .0.join(", "))]
+    Poison(Vec<String>),
+    #[error("run state {}: {}", .0.display(), .1)]
+    State(PathBuf, std::io::Error),
 }
 
 /// What happened to each node, in graph order.
@@ -114,6 +120,8 @@ struct Running<'a> {
     node: &'a Node,
     child: Option<Proc>,
     restarts: usize,
+    /// Failures in a row with no clip finished in between.
+    stalled: usize,
     done: bool,
     partial: bool,
     cpu: Duration,
@@ -151,6 +159,8 @@ fn spawn(
     node: &Node,
     self_exe: &std::path::Path,
     run_id: &str,
+    transport: &str,
+    state: &std::path::Path,
 ) -> Result<Proc, LaunchError> {
     let (program, mut args) = match &node.program {
         Program::BuiltIn(kind) => (
@@ -166,10 +176,14 @@ fn spawn(
         .env("STABLEHAND_GRAPH", &graph.name)
         .env("STABLEHAND_NODE_ID", &node.id)
         .env("STABLEHAND_RUN_ID", run_id)
+        .env(STATE_ENV, state)
         .env(
             WIRING_ENV,
-            Wiring::for_node(graph, &node.id, run_id)
-                .map(|w| w.to_json())
+            Wiring::for_node(graph, &node.id, transport)
+                .map(|mut w| {
+                    w.run_id = run_id.to_string();
+                    w.to_json()
+                })
                 .unwrap_or_default(),
         )
         .stdin(Stdio::null())
@@ -227,10 +241,71 @@ fn stop_all(running: &mut [Running]) -> usize {
     n
 }
 
-/// Run the nodes of `graph` on `host` (every node when `None`) until all have exited
-/// successfully. Shared memory left by dead nodes of an earlier run is removed first, and after
-/// every node exit (a restarted consumer must not find its dead predecessor's full queue).
+/// How to run a graph.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Passed to every node (`STABLEHAND_RUN_ID`); a resumed run keeps the one it started with.
+    pub run_id: String,
+    /// Start only this host's nodes (every node when `None`).
+    pub host: Option<String>,
+    /// The run's state directory (`ledger`): give the same one to resume a run whose launcher
+    /// died. `None`: a temporary one, removed at the end.
+    pub state: Option<PathBuf>,
+}
+
+/// Node kinds that record each finished clip in their ledger.
+const LEDGER_KINDS: &[&str] = &["parquet", "metrics"];
+
+/// The sinks whose ledgers say which clips are complete; `None` when some sink keeps no ledger
+/// (a `train` node, an `exec` sink), so that no clip may be left out of a new start. The
+/// recorder is not counted: a new start records only what it sends.
+fn ledger_sinks(graph: &Graph, nodes: &[&Node]) -> Option<Vec<String>> {
+    let mut sinks = Vec::new();
+    for n in nodes
+        .iter()
+        .filter(|n| n.outputs.is_empty() && !n.inputs.is_empty())
+    {
+        match &n.program {
+            Program::BuiltIn(k) if LEDGER_KINDS.contains(&k.as_str()) => sinks.push(n.id.clone()),
+            Program::BuiltIn(k) if k == "record" => {}
+            _ => return None,
+        }
+    }
+    // Sinks on other hosts keep their ledgers there: nothing is known complete here.
+    let all_here = graph.nodes.iter().filter(|n| n.outputs.is_empty()).count()
+        <= nodes.iter().filter(|n| n.outputs.is_empty()).count();
+    all_here.then_some(sinks)
+}
+
+/// Run `graph` with a temporary state (see [`run_with`]).
 pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport, LaunchError> {
+    run_with(
+        graph,
+        &RunOptions {
+            run_id: run_id.to_string(),
+            host: host.map(str::to_string),
+            state: None,
+        },
+    )
+}
+
+/// One start of the graph: how it ended.
+enum Outcome {
+    Finished,
+    Interrupted(usize),
+    /// A node failed (index into the running nodes, its status).
+    Failed(usize, ExitStatus),
+    Error(LaunchError),
+}
+
+/// Run the nodes of `graph` on `opts.host` until all have exited successfully. When a node
+/// fails and its policy allows, every node is stopped and the graph starts again (a new
+/// generation), leaving out the clips every ledger sink has finished — so each clip comes out
+/// once — and, after [`MAX_RESTARTS`] failures blamed on one clip, that clip (poison: reported at
+/// the end). A node may fail [`MAX_RESTARTS`] times in a row without any clip finishing in
+/// between before the run gives up. Shared memory left by dead nodes is removed first and
+/// after every node exit.
+pub fn run_with(graph: &Graph, opts: &RunOptions) -> Result<RunReport, LaunchError> {
     STOP.store(false, Ordering::SeqCst);
     // SAFETY: the handler only stores to an atomic.
     unsafe {
@@ -242,34 +317,225 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
     if stale > 0 {
         eprintln!("[launcher] removed shared memory of {stale} dead node(s) of an earlier run");
     }
-    let mut running: Vec<Running> = Vec::new();
-    for node in graph
+    let temporary = opts.state.is_none();
+    let dir = opts.state.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!(
+            "stablehand-state-{}-{}",
+            opts.run_id,
+            std::process::id()
+        ))
+    });
+    let state = RunState::open(&dir).map_err(|e| LaunchError::State(dir.clone(), e))?;
+    let result = supervise(graph, opts, &state, &self_exe);
+    // A finished run's state has served its purpose (the same command again is a new run); a
+    // failed or interrupted one keeps it for a resume, unless it was temporary.
+    let finished = !matches!(
+        result,
+        Err(LaunchError::NodeFailed { .. } | LaunchError::Interrupted(_) | LaunchError::State(..))
+    );
+    if finished || temporary {
+        let _ = state.remove();
+    }
+    result
+}
+
+fn supervise(
+    graph: &Graph,
+    opts: &RunOptions,
+    state: &RunState,
+    self_exe: &std::path::Path,
+) -> Result<RunReport, LaunchError> {
+    let dir = state.dir.clone();
+    let state_err = |e: std::io::Error| LaunchError::State(dir.clone(), e);
+    let mut meta = match state.load() {
+        Some(m) => {
+            eprintln!(
+                "[launcher] resuming run '{}' from {} (start {})",
+                m.run_id,
+                dir.display(),
+                m.generation + 1
+            );
+            m
+        }
+        None => RunMeta {
+            run_id: opts.run_id.clone(),
+            ..RunMeta::default()
+        },
+    };
+    let mine: Vec<&Node> = graph
         .nodes
         .iter()
-        .filter(|n| host.is_none_or(|h| n.host == h))
-    {
-        match spawn(graph, node, &self_exe, run_id) {
-            Ok(child) => running.push(Running {
-                node,
-                child: Some(child),
-                restarts: 0,
-                done: false,
-                partial: false,
-                cpu: Duration::ZERO,
-                peak_rss: 0,
-            }),
+        .filter(|n| opts.host.as_deref().is_none_or(|h| n.host == h))
+        .collect();
+    let ids: Vec<&str> = mine.iter().map(|n| n.id.as_str()).collect();
+    let sinks = ledger_sinks(graph, &mine);
+    let mut running: Vec<Running> = mine
+        .iter()
+        .map(|node| Running {
+            node,
+            child: None,
+            restarts: 0,
+            stalled: 0,
+            done: false,
+            partial: false,
+            cpu: Duration::ZERO,
+            peak_rss: 0,
+        })
+        .collect();
+    let complete = |meta: &RunMeta| -> std::collections::BTreeSet<String> {
+        match &sinks {
+            Some(s) => {
+                let s: Vec<&str> = s.iter().map(String::as_str).collect();
+                state.complete(&s)
+            }
+            None => Default::default(),
+        }
+        .into_iter()
+        .chain(meta.poison.keys().cloned())
+        .collect()
+    };
+    loop {
+        let skip = complete(&meta);
+        if meta.generation > 0 && !skip.is_empty() {
+            eprintln!(
+                "[launcher] {} clip(s) finished or poisoned: left out of this start",
+                skip.len()
+            );
+        }
+        state.write_skip(&skip).map_err(state_err)?;
+        state.clear_current(&ids);
+        // Each start has its own shared-memory services; the first keeps the plain run id,
+        // which other hosts' launchers share.
+        let transport = match meta.generation {
+            0 => meta.run_id.clone(),
+            g => format!("{}.{g}", meta.run_id),
+        };
+        meta.generation += 1;
+        state.save(&meta).map_err(state_err)?;
+        let outcome = generation(
+            graph,
+            &mut running,
+            self_exe,
+            &meta.run_id,
+            &transport,
+            &dir,
+        );
+        let (i, status) = match outcome {
+            Outcome::Finished => break,
+            Outcome::Interrupted(n) => return Err(LaunchError::Interrupted(n)),
+            Outcome::Error(e) => return Err(e),
+            Outcome::Failed(i, status) => (i, status),
+        };
+        // A clip finished since this start: every node's run of failures, and every clip's
+        // count of failures blamed on it, begins again (a poison clip is one that fails its node
+        // on every start, with nothing finishing in between).
+        if complete(&meta).len() > skip.len() {
+            running.iter_mut().for_each(|r| r.stalled = 0);
+            meta.blamed.clear();
+        }
+        let r = &mut running[i];
+        let fail = |r: &Running| LaunchError::NodeFailed {
+            node: r.node.id.clone(),
+            status: describe(status),
+            restarts: r.restarts,
+        };
+        if r.node.restart == Restart::Never {
+            return Err(fail(r));
+        }
+        if let Some(clip) = state.current(&r.node.id) {
+            let n = meta.blamed.entry(clip.clone()).or_default();
+            *n += 1;
+            if *n as usize >= MAX_RESTARTS {
+                eprintln!(
+                    "[launcher] clip '{clip}': node '{}' failed on it {n} times: skipped as poison",
+                    r.node.id
+                );
+                meta.poison.insert(clip, r.node.id.clone());
+            }
+        }
+        r.stalled += 1;
+        if r.stalled > MAX_RESTARTS {
+            return Err(fail(r));
+        }
+        r.restarts += 1;
+        eprintln!(
+            "[launcher] node '{}' {}; starting the graph again ({} restart(s) of it, {} in a row)",
+            r.node.id,
+            describe(status),
+            r.restarts,
+            r.stalled
+        );
+        for r in running.iter_mut() {
+            r.done = false;
+            r.partial = false;
+        }
+    }
+    let partial: Vec<String> = running
+        .iter()
+        .filter(|r| r.partial)
+        .map(|r| r.node.id.clone())
+        .collect();
+    let poison = std::mem::take(&mut meta.poison);
+    let report = RunReport {
+        restarts: running
+            .iter()
+            .map(|r| (r.node.id.clone(), r.restarts))
+            .collect(),
+        usage: running
+            .iter()
+            .map(|r| NodeUsage {
+                node: r.node.id.clone(),
+                kind: match &r.node.program {
+                    Program::BuiltIn(k) => Some(k.clone()),
+                    Program::Exec(_) => None,
+                },
+                cpu: r.cpu,
+                peak_rss: r.peak_rss,
+            })
+            .collect(),
+    };
+    if !poison.is_empty() {
+        return Err(LaunchError::Poison(
+            poison
+                .into_iter()
+                .map(|(c, n)| format!("{c} (node {n})"))
+                .collect(),
+        ));
+    }
+    if !partial.is_empty() {
+        return Err(LaunchError::Partial(partial));
+    }
+    Ok(report)
+}
+
+/// Start every node and supervise them until all have finished, one failed, or the launcher
+/// was told to stop.
+fn generation(
+    graph: &Graph,
+    running: &mut [Running],
+    self_exe: &std::path::Path,
+    run_id: &str,
+    transport: &str,
+    state: &std::path::Path,
+) -> Outcome {
+    for i in 0..running.len() {
+        match spawn(graph, running[i].node, self_exe, run_id, transport, state) {
+            Ok(child) => running[i].child = Some(child),
             Err(e) => {
-                stop_all(&mut running);
-                return Err(e);
+                stop_all(running);
+                return Outcome::Error(e);
             }
         }
     }
     loop {
         if STOP.load(Ordering::SeqCst) {
-            return Err(LaunchError::Interrupted(stop_all(&mut running)));
+            return Outcome::Interrupted(stop_all(running));
         }
-        let mut failure = None;
-        for r in running.iter_mut().filter(|r| !r.done) {
+        for i in 0..running.len() {
+            let r = &mut running[i];
+            if r.done {
+                continue;
+            }
             let Some(p) = r.child.as_mut() else {
                 continue;
             };
@@ -281,68 +547,18 @@ pub fn run(graph: &Graph, run_id: &str, host: Option<&str>) -> Result<RunReport,
             if let Some(p) = r.child.take() {
                 p.reap();
             }
-            remove_stale_resources();
             if status.success() || status.code() == Some(i32::from(EXIT_PARTIAL)) {
                 r.done = true;
                 r.partial = !status.success();
+                remove_stale_resources();
                 continue;
             }
-            let may_restart = matches!(r.node.restart, Restart::OnFailure | Restart::Always)
-                && r.restarts < MAX_RESTARTS;
-            if may_restart {
-                r.restarts += 1;
-                eprintln!(
-                    "[launcher] node '{}' {}; restarting ({}/{MAX_RESTARTS})",
-                    r.node.id,
-                    describe(status),
-                    r.restarts
-                );
-                match spawn(graph, r.node, &self_exe, run_id) {
-                    Ok(c) => r.child = Some(c),
-                    Err(e) => failure = Some(e),
-                }
-            } else {
-                failure = Some(LaunchError::NodeFailed {
-                    node: r.node.id.clone(),
-                    status: describe(status),
-                    restarts: r.restarts,
-                });
-            }
-            if failure.is_some() {
-                break;
-            }
-        }
-        if let Some(e) = failure {
-            stop_all(&mut running);
-            return Err(e);
+            stop_all(running);
+            remove_stale_resources();
+            return Outcome::Failed(i, status);
         }
         if running.iter().all(|r| r.done) {
-            let partial: Vec<String> = running
-                .iter()
-                .filter(|r| r.partial)
-                .map(|r| r.node.id.clone())
-                .collect();
-            if !partial.is_empty() {
-                return Err(LaunchError::Partial(partial));
-            }
-            return Ok(RunReport {
-                restarts: running
-                    .iter()
-                    .map(|r| (r.node.id.clone(), r.restarts))
-                    .collect(),
-                usage: running
-                    .iter()
-                    .map(|r| NodeUsage {
-                        node: r.node.id.clone(),
-                        kind: match &r.node.program {
-                            Program::BuiltIn(k) => Some(k.clone()),
-                            Program::Exec(_) => None,
-                        },
-                        cpu: r.cpu,
-                        peak_rss: r.peak_rss,
-                    })
-                    .collect(),
-            });
+            return Outcome::Finished;
         }
         std::thread::sleep(Duration::from_millis(20));
     }

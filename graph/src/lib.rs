@@ -4,6 +4,7 @@
 //! that runs it; and the node SDK over iceoryx2 (same host) and Zenoh (across hosts).
 
 pub mod launch;
+pub mod ledger;
 pub mod netns;
 pub mod node;
 pub mod remote;

@@ -299,7 +299,9 @@ impl Sender {
     pub fn end_clip(&mut self, clip: &str) -> Result<(), NodeError> {
         self.control(Control::EndOfClip {
             clip_id: clip.to_string(),
-        })
+        })?;
+        crate::ledger::mark_current(None);
+        Ok(())
     }
 
     /// Nothing more will be sent. Returns once every consumer has received everything (a
@@ -539,9 +541,14 @@ impl Receiver {
                 }
                 Some(Message::EndOfClip(clip)) => {
                     owned.extend(borrowed);
+                    // The node works on this clip now (see `ledger`: poison clips).
+                    crate::ledger::mark_current(Some(&clip));
                     return Ok(Some((clip, owned)));
                 }
-                None if owned.is_empty() && borrowed.is_empty() => return Ok(None),
+                None if owned.is_empty() && borrowed.is_empty() => {
+                    crate::ledger::mark_current(None);
+                    return Ok(None);
+                }
                 None => {
                     return Err(NodeError::Wiring(format!(
                         "input '{}' from {}: the stream ended in the middle of a clip",

@@ -68,8 +68,7 @@ struct RawNode {
     #[serde(default)]
     env: BTreeMap<String, String>,
     host: Option<String>,
-    #[serde(default)]
-    restart: Restart,
+    restart: Option<Restart>,
     #[serde(default)]
     outputs: BTreeMap<String, RawOutput>,
     #[serde(default)]
@@ -119,13 +118,16 @@ struct RawRecord {
 /// The id of the recorder node a graph's `record:` section adds.
 pub const RECORD_NODE: &str = "record";
 
-/// What a supervisor does when a node exits with an error.
-#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+/// What a supervisor does when a node exits with an error. A restart starts the graph's nodes
+/// again (a new generation) with the clips every sink has finished left out, so each clip
+/// comes out once (`ledger`). Default: `on-failure` for built-in nodes of a one-host graph,
+/// `never` otherwise.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "kebab-case")]
 pub enum Restart {
-    #[default]
     Never,
     OnFailure,
+    /// The same as `on-failure` (a node that finished its stream has nothing left to do).
     Always,
 }
 
@@ -436,7 +438,7 @@ pub fn load(
                 args: vec!["--out".into(), r.path.clone()],
                 env: BTreeMap::new(),
                 host: r.host,
-                restart: Restart::Never,
+                restart: None,
                 outputs: BTreeMap::new(),
                 inputs: r
                     .topics
@@ -552,24 +554,33 @@ pub fn load(
                 timeout_ms,
             });
         }
-        // A restarted node would miss its edges' one-shot handshakes and end of stream (the
-        // graph would hang) and lose its in-flight clips: refused until clip replay exists.
-        if n.restart != Restart::Never && !(inputs.is_empty() && outputs.is_empty()) {
-            return Err(fail(
-                Some(id),
-                "`restart` is not supported yet for a node with stream inputs or outputs: a \
-                 restarted instance would lose in-flight clips and could hang the graph \
-                 (remove `restart`; a failed node stops the graph with its name)"
-                    .into(),
-            ));
-        }
+        // A restart starts every node of the graph again, which one launcher can only do for
+        // the nodes of its own host.
+        let one_host = raw
+            .nodes
+            .iter()
+            .all(|m| m.host.as_deref().unwrap_or(LOCAL_HOST) == host);
+        let restart = match n.restart {
+            Some(r) if r != Restart::Never && !one_host => {
+                return Err(fail(
+                    Some(id),
+                    "`restart` is supported in one-host graphs only: a restart starts the \
+                     graph's nodes again, and the launchers of other hosts are not told (remove \
+                     `restart`; a failed node stops the graph with its name)"
+                        .into(),
+                ));
+            }
+            Some(r) => r,
+            None if one_host && matches!(program, Program::BuiltIn(_)) => Restart::OnFailure,
+            None => Restart::Never,
+        };
         nodes.push(Node {
             id: id.into(),
             program,
             args: n.args.clone(),
             env: n.env.clone(),
             host,
-            restart: n.restart,
+            restart,
             outputs,
             inputs,
         });

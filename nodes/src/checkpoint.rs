@@ -19,6 +19,7 @@ pub fn save(dir: &Path, params: &VarMap, opt: &AdamW, state: &TrainState) -> Res
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "checkpoint".into());
+    stablehand_data::remove_stale_temps(parent);
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp)?;

@@ -86,6 +86,29 @@ pub const MISSING_BINS: [(f64, f64); 4] = [(0.0, 0.1), (0.1, 0.25), (0.25, 0.5),
 
 /// One method's per-clip metrics under every protocol (in `Protocol::ALL` order), with each
 /// clip's missing-hand fraction per hand.
+/// One method's scores of one clip: every protocol's metrics (in [`Protocol::ALL`] order) and
+/// the fraction of frames each hand is missing.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ClipScores {
+    pub missing: [f64; 2],
+    pub per_protocol: Vec<ClipMetrics>,
+}
+
+impl ClipScores {
+    pub fn new(clip: &WorldClip, pred: &Prediction, fps: f64) -> Self {
+        let t = clip.frames().max(1) as f64;
+        Self {
+            missing: std::array::from_fn(|h| {
+                clip.detected.iter().filter(|d| !d[h]).count() as f64 / t
+            }),
+            per_protocol: Protocol::ALL
+                .iter()
+                .map(|p| score(clip, pred, *p, fps))
+                .collect(),
+        }
+    }
+}
+
 #[derive(Default)]
 pub struct MethodScores {
     pub per_protocol: Vec<Vec<ClipMetrics>>,
@@ -93,16 +116,19 @@ pub struct MethodScores {
 }
 
 impl MethodScores {
-    pub fn add(&mut self, clip: &WorldClip, pred: &Prediction, fps: f64) {
+    /// Add one clip's scores (computed now, or kept from an earlier start of the run).
+    pub fn push(&mut self, c: ClipScores) {
         if self.per_protocol.is_empty() {
             self.per_protocol = vec![Vec::new(); Protocol::ALL.len()];
         }
-        let t = clip.frames().max(1) as f64;
-        self.missing.push(std::array::from_fn(|h| {
-            clip.detected.iter().filter(|d| !d[h]).count() as f64 / t
-        }));
-        for (k, p) in Protocol::ALL.iter().enumerate() {
-            self.per_protocol[k].push(score(clip, pred, *p, fps));
+        self.missing.push(c.missing);
+        for (k, m) in c
+            .per_protocol
+            .into_iter()
+            .enumerate()
+            .take(Protocol::ALL.len())
+        {
+            self.per_protocol[k].push(m);
         }
     }
 

@@ -197,7 +197,7 @@ fn each_mistake_gives_one_clear_error() {
     restart: on-failure
 ",
             ),
-            vec!["node 'world'", "restart", "hang"],
+            vec!["node 'world'", "restart", "one-host"],
         ),
     ];
     assert!(cases.len() >= 10);

@@ -26,6 +26,36 @@ pub struct Args {
     /// only the index, `JOB_COMPLETION_INDEX`). Also `STABLEHAND_SHARD_COUNT`.
     #[arg(long, value_name = "N")]
     pub shard_count: Option<u64>,
+    /// The run's state directory: which clips every sink has finished, so that the same command
+    /// after a crash or `kill -9` of the launcher resumes where it stopped. Removed when the run
+    /// finishes. Default: `.stablehand/runs/<graph>-<hash of the graph file, --set, shard, host>`.
+    #[arg(long, value_name = "DIR")]
+    pub state: Option<PathBuf>,
+    /// Start afresh: discard the state an interrupted run of this command left.
+    #[arg(long)]
+    pub fresh: bool,
+}
+
+/// FNV-1a, 64 bits: a hash that stays the same across builds and machines.
+fn fnv1a(parts: &[&[u8]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for p in parts {
+        for b in p.iter().chain(&[0xff]) {
+            h ^= u64::from(*b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// The default state directory of a command: one per graph file content, `--set`, shard and host.
+fn default_state(a: &Args, graph: &str, shard: &Shard) -> Result<PathBuf> {
+    let text = std::fs::read(&a.graph)?;
+    let shard = shard.to_string();
+    let host = a.host.clone().unwrap_or_default();
+    let mut parts: Vec<&[u8]> = vec![&text, shard.as_bytes(), host.as_bytes()];
+    parts.extend(a.set.iter().map(|s| s.as_bytes()));
+    Ok(PathBuf::from(".stablehand/runs").join(format!("{graph}-{:016x}", fnv1a(&parts))))
 }
 
 /// The shard of this run: `--shard`, else the scheduler's array index, else the whole corpus.
@@ -64,6 +94,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .unwrap_or(0);
     let run_id = a
         .run_id
+        .clone()
         .unwrap_or_else(|| format!("{}-{secs}", std::process::id()));
     if !shard.is_all() {
         eprintln!("[launcher] shard {shard}: sources take only this shard's clips");
@@ -71,7 +102,22 @@ pub fn run(a: Args) -> Result<ExitCode> {
         // inherit the variable.
         unsafe { std::env::set_var(SHARD_ENV, shard.to_string()) };
     }
-    let report = launch::run(&graph, &run_id, a.host.as_deref())?;
+    let state = match &a.state {
+        Some(d) => d.clone(),
+        None => default_state(&a, &graph.name, &shard)?,
+    };
+    if a.fresh && state.exists() {
+        std::fs::remove_dir_all(&state)?;
+        eprintln!("[launcher] --fresh: discarded {}", state.display());
+    }
+    let report = launch::run_with(
+        &graph,
+        &launch::RunOptions {
+            run_id,
+            host: a.host.clone(),
+            state: Some(state),
+        },
+    )?;
     let restarts: usize = report.restarts.iter().map(|(_, n)| n).sum();
     eprintln!(
         "[launcher] graph '{}' finished: {} node(s), {restarts} restart(s)",

@@ -31,20 +31,21 @@ pub struct Args {
     pub fps: f64,
     /// Difficulty preset: easy, medium, hard, or real (a family of real-like estimators: per-run
     /// depth re-locks, finger under-articulation, loose confidence, knobs randomised per clip).
-    #[arg(long, default_value = "medium")]
-    pub difficulty: String,
+    #[arg(long, default_value = "medium", value_parser = parse_difficulty)]
+    pub difficulty: Difficulty,
     /// Print the statistics as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
 }
 
+/// A `--difficulty` preset by name.
+pub fn parse_difficulty(name: &str) -> Result<Difficulty, String> {
+    Difficulty::preset(name)
+        .ok_or_else(|| format!("unknown preset '{name}' (expected easy, medium, hard or real)"))
+}
+
 pub fn config(a: &Args) -> Result<SynthConfig> {
-    let Some(difficulty) = Difficulty::preset(&a.difficulty) else {
-        bail!(
-            "--difficulty: unknown preset '{}' (expected easy, medium, hard or real)",
-            a.difficulty
-        );
-    };
+    let difficulty = a.difficulty;
     if a.frames < 3 {
         bail!(
             "--frames: need at least 3 frames per clip, got {}",

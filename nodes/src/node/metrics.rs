@@ -1,14 +1,17 @@
 //! `metrics`: scores every method against the GT carried by the world stream, per clip and
 //! hand, under every protocol; at the end of the stream writes `metrics.json` and `report.md`.
 //! Input `world` carries the GT; every other input is one method's motion, named by the input.
+//! Each clip's scores go to the node's ledger as they are made, so a new start of the run
+//! (after a failure, or a resumed run) reports every clip once (`stablehand_graph::ledger`).
 
 use super::Skipped;
 use super::convert::{prediction, world_clip_from_rows};
-use crate::eval::{MethodResult, MethodScores, metrics_json, report};
+use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
 use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::{MotionRow, WorldObservation};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -23,6 +26,15 @@ pub struct Args {
     /// A line under the report's title (say what the data is).
     #[arg(long, default_value = "")]
     note: String,
+}
+
+/// One clip's scores of every method, as the ledger keeps them.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Scored {
+    methods: BTreeMap<String, ClipScores>,
+    /// Left-wrist paths of the first clip (for the trajectory figure).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    paths: Option<Vec<(String, Vec<[f64; 2]>)>>,
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -42,9 +54,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .map(|n| Ok((n.clone(), ctx.input(n)?, MethodScores::default())))
         .collect::<Result<Vec<_>>>()?;
     let mut skipped = Skipped::default();
-    let mut clips = 0;
-    // The first clip's left-wrist paths (top-down x, y) for the trajectory figure.
-    let mut paths: Vec<(String, Vec<[f64; 2]>)> = Vec::new();
+    // Clips finished by an earlier start of this run (after a failure, or a resumed run) come
+    // from the ledger; this start scores the rest and records each as it goes.
+    let ledger = stablehand_graph::ledger::Ledger::from_env();
+    let mut done: Vec<(String, Scored)> = ledger.as_ref().map(|l| l.entries()).unwrap_or_default();
+    let kept = done.len();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let w = match world_clip_from_rows(&clip, &rows) {
             Ok(w) => w,
@@ -53,27 +67,57 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 continue;
             }
         };
-        clips += 1;
-        let first = paths.is_empty();
-        if first {
-            paths.push((
-                "GT".into(),
-                w.gt.iter().map(|g| [g[0].0[0], g[0].0[1]]).collect(),
-            ));
-        }
-        for (name, input, scores) in &mut methods {
+        let first = done.is_empty();
+        let mut scored = Scored {
+            methods: BTreeMap::new(),
+            // The first clip's left-wrist paths (top-down x, y) for the trajectory figure.
+            paths: first.then(|| {
+                vec![(
+                    "GT".into(),
+                    w.gt.iter().map(|g| [g[0].0[0], g[0].0[1]]).collect(),
+                )]
+            }),
+        };
+        for (name, input, _) in &mut methods {
             let rows = input
                 .take_clip_rows::<MotionRow>(&clip)?
                 .unwrap_or_default();
             let pred = prediction(&rows, w.frames());
-            if first {
+            if let Some(paths) = &mut scored.paths {
                 let p = pred
                     .iter()
                     .flat_map(|p| p[0].map(|h| [h.0[0], h.0[1]]))
                     .collect();
                 paths.push((name.clone(), p));
             }
-            scores.add(&w, &pred, a.fps);
+            scored
+                .methods
+                .insert(name.clone(), ClipScores::new(&w, &pred, a.fps));
+        }
+        if done.iter().any(|(c, _)| *c == clip) {
+            continue; // a clip sent again: scored once
+        }
+        if let Some(l) = &ledger {
+            l.commit(&clip, &scored)?;
+        }
+        done.push((clip, scored));
+    }
+    if kept > 0 {
+        eprintln!(
+            "{}: {kept} clip(s) scored by an earlier start of this run",
+            ctx.id()
+        );
+    }
+    let clips = done.len();
+    let paths = done
+        .first()
+        .and_then(|(_, s)| s.paths.clone())
+        .unwrap_or_default();
+    for (_, s) in done {
+        for (name, _, scores) in &mut methods {
+            if let Some(c) = s.methods.get(name) {
+                scores.push(c.clone());
+            }
         }
     }
     let results: Vec<_> = methods
@@ -85,6 +129,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .map_err(|e| anyhow::anyhow!("metrics: {e}"))?
         .dir(&a.out);
     std::fs::create_dir_all(&out)?;
+    stablehand_data::remove_stale_temps(&out);
     let doc = metrics_json(&results, &a.note);
     stablehand_data::write_atomic(
         &out.join("metrics.json"),

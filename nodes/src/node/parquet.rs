@@ -1,6 +1,7 @@
 //! `parquet`: the motion dataset — one Parquet file per clip × method directory, one row per
 //! frame × hand (world-space state, 16 joints, quality, method and run ids), each file written
-//! atomically; a clip already on disk is skipped, so a re-run adds no duplicates.
+//! atomically; a clip already on disk is skipped, so a re-run adds no duplicates. Each finished
+//! clip goes to the node's ledger (`stablehand_graph::ledger`).
 //! Inputs: `world` (clip order and detection flags), `q` (optional: quality columns), and
 //! every other input one method's motion. A clip the world node canonicalised is written back in
 //! the source's world (its `to_source`), so the dataset is in the frame the data came in.
@@ -93,6 +94,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let run_id = ctx.run_id().to_string();
     let mut skipped = Skipped::default();
     let (mut new, mut kept) = (0, 0);
+    let ledger = stablehand_graph::ledger::Ledger::from_env();
+    let mut cleaned = std::collections::HashSet::new();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let detected: HashMap<u32, [bool; 2]> =
             rows.iter().map(|r| (r.frame, r.detected)).collect();
@@ -112,13 +115,21 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 continue;
             };
             let dir = a.out.join(&method);
-            std::fs::create_dir_all(&dir)?;
+            if cleaned.insert(method.clone()) {
+                std::fs::create_dir_all(&dir)?;
+                // What a killed writer of an earlier start left half-written.
+                stablehand_data::remove_stale_temps(&dir);
+            }
             let frames = hand_frames(&run_id, &rows, &q, &detected, to_source.as_ref());
             match write_clip(&dir, &clip, &frames) {
                 Ok(Written::New(_)) => new += 1,
                 Ok(Written::Skipped(_)) => kept += 1,
                 Err(e) => skipped.report(ctx.id(), e),
             }
+        }
+        // Every method's file of the clip is on disk (written atomically): the clip is finished.
+        if let Some(l) = &ledger {
+            l.commit(&clip, &())?;
         }
     }
     eprintln!(

@@ -418,7 +418,8 @@ fn ctrl_c_stops_the_graph_without_orphans() {
     let d = scratch("sigint");
     let g = sleeper_graph(&d);
     let mut launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-        .args(["run", g.to_str().unwrap()])
+        .args(["run", g.to_str().unwrap(), "--state"])
+        .arg(d.join("state"))
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -438,7 +439,8 @@ fn nodes_die_with_a_killed_launcher() {
     let d = scratch("kill-launcher");
     let g = sleeper_graph(&d);
     let mut launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-        .args(["run", g.to_str().unwrap()])
+        .args(["run", g.to_str().unwrap(), "--state"])
+        .arg(d.join("state"))
         .spawn()
         .unwrap();
     let pid = wait_for_pid(&d.join("pid"));

@@ -2,5 +2,6 @@
 //! link of the dependency tree instead of one per file: see `core/nets/README.md`, CI time).
 
 mod cli;
+mod faults;
 mod pipeline;
 mod release;

@@ -5,7 +5,7 @@ use super::{Clip, Source};
 use crate::node::convert::observations;
 use stablehand_data::{ClipFile, official};
 use stablehand_graph::shard::Shard;
-use stablehand_synth::SynthConfig;
+use stablehand_synth::{Difficulty, SynthConfig};
 use std::path::{Path, PathBuf};
 
 fn clip(c: &ClipFile) -> Clip {
@@ -221,10 +221,11 @@ pub struct Synthetic {
 }
 
 impl Synthetic {
-    /// Clips 0..count of the corpus with `seed`, those of `shard` (by clip id).
-    pub fn new(count: usize, seed: u64, shard: Shard) -> Self {
+    /// Clips 0..count of the corpus with `seed` and `difficulty`, those of `shard` (by clip id).
+    pub fn new(count: usize, seed: u64, difficulty: Difficulty, shard: Shard) -> Self {
         let cfg = SynthConfig {
             seed,
+            difficulty,
             ..SynthConfig::default()
         };
         let indices: Vec<usize> = (0..count)

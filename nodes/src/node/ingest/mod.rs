@@ -101,6 +101,11 @@ pub struct Args {
     /// Seed of the synthetic corpus.
     #[arg(long, default_value_t = 7)]
     seed: u64,
+    /// Difficulty preset of `--synth`: easy, medium, hard, or real (a family of real-like
+    /// estimators, randomised per clip; what the embedded default was trained on).
+    #[arg(long, default_value = "medium", requires = "synth",
+          value_parser = crate::cmd::synth::parse_difficulty)]
+    difficulty: stablehand_synth::Difficulty,
     /// Frames per message (0: a whole clip per message).
     #[arg(long, default_value_t = 0)]
     chunk: usize,
@@ -131,7 +136,7 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
     Ok(if let Some(dir) = &a.clips {
         Box::new(files::ClipDir::open(dir, shard)?)
     } else if let Some(n) = a.synth {
-        Box::new(files::Synthetic::new(n, a.seed, shard))
+        Box::new(files::Synthetic::new(n, a.seed, a.difficulty, shard))
     } else if let Some(dir) = &a.release {
         Box::new(files::Release::open(
             dir,
@@ -171,9 +176,20 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut out = ctx.output("obs")?;
     let mut skipped = Skipped::default();
     let mut source = open(&a)?;
+    // A resumed run (or a new start after a failure) does not send clips again that every sink
+    // has finished, nor poison clips (`stablehand_graph::ledger`).
+    let done = stablehand_graph::ledger::skipped_clips();
+    if !done.is_empty() {
+        eprintln!(
+            "{}: {} clip(s) finished already: not sent again",
+            ctx.id(),
+            done.len()
+        );
+    }
     let mut n = 0;
     while let Some(clip) = source.next_clip() {
         let (id, rows) = match clip {
+            Ok((id, _)) if done.contains(&id) => continue,
             Ok(c) => c,
             Err(e) => {
                 skipped.report(ctx.id(), e);

@@ -1,0 +1,249 @@
+//! A run's state on disk: what makes a graph's output exactly-once through node failures and
+//! through a new launcher after the old one died (graph/README.md, "Failures and resume").
+//!
+//! - **Ledgers.** A sink that writes per-clip results (`parquet`, `metrics`) appends one JSON
+//!   line per finished clip to `<state>/<node>.jsonl`, after its output for that clip is durable
+//!   (fsync). A torn last line (the sink was killed while writing it) is ignored: that clip is
+//!   simply not finished.
+//! - **Complete clips** are those every ledger sink of the graph has. Each start of the graph
+//!   (a generation) writes them, and the poisoned ones, to `<state>/skip`; the source reads it
+//!   and does not send them again.
+//! - **Current clip.** Every node marks the clip it is working on in `<state>/<node>.current`
+//!   (the SDK does it as a clip is handed over, and clears it at the clip's end), so a node that
+//!   dies on the same clip again and again — a poison clip — is told apart from one that was
+//!   merely killed.
+//! - **`run.json`** keeps the run id (a resumed run writes the same one), the generation, and
+//!   the failure count and verdict of each blamed clip.
+//!
+//! Without [`STATE_ENV`] (a node started by hand) every function here does nothing.
+
+use serde::{Deserialize, Serialize, de::DeserializeOwned};
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The environment variable that carries the state directory to every node.
+pub const STATE_ENV: &str = "STABLEHAND_STATE";
+
+/// The run's state directory as the node was given it.
+fn state_dir() -> Option<PathBuf> {
+    std::env::var_os(STATE_ENV)
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+}
+
+fn node_id() -> Option<String> {
+    std::env::var("STABLEHAND_NODE_ID").ok()
+}
+
+/// The clips a source must not send again (complete or poisoned), from `<state>/skip`.
+pub fn skipped_clips() -> BTreeSet<String> {
+    state_dir()
+        .and_then(|d| std::fs::read_to_string(d.join("skip")).ok())
+        .map(|t| t.lines().map(str::to_string).collect())
+        .unwrap_or_default()
+}
+
+/// Write `text` to `path` through a temporary file and a rename.
+fn replace(path: &Path, text: &str) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// Fault injection for tests: `STABLEHAND_FAILPOINT=<node>:<clip>` aborts that node as it
+/// takes that clip, every time (a poison clip).
+pub const FAILPOINT_ENV: &str = "STABLEHAND_FAILPOINT";
+
+/// Mark the clip this node is working on (`None`: between clips).
+pub fn mark_current(clip: Option<&str>) {
+    if let (Some(dir), Some(node)) = (state_dir(), node_id()) {
+        let _ = replace(
+            &dir.join(format!("{node}.current")),
+            clip.unwrap_or_default(),
+        );
+    }
+    if let (Some(c), Ok(point), Some(node)) = (clip, std::env::var(FAILPOINT_ENV), node_id())
+        && point.split_once(':') == Some((node.as_str(), c))
+    {
+        eprintln!("{node}: {FAILPOINT_ENV}: aborting on clip '{c}'");
+        std::process::abort();
+    }
+}
+
+/// One line of a ledger.
+#[derive(Serialize, Deserialize)]
+struct Line<T> {
+    clip: String,
+    value: T,
+}
+
+/// A sink's ledger: what it has finished, and anything it needs to remember of each clip.
+pub struct Ledger {
+    path: PathBuf,
+}
+
+impl Ledger {
+    /// This node's ledger, when it runs under a launcher with a state directory.
+    pub fn from_env() -> Option<Self> {
+        let (dir, node) = (state_dir()?, node_id()?);
+        Some(Self {
+            path: dir.join(format!("{node}.jsonl")),
+        })
+    }
+
+    /// The ledger of `node` under `dir`.
+    pub fn at(dir: &Path, node: &str) -> Self {
+        Self {
+            path: dir.join(format!("{node}.jsonl")),
+        }
+    }
+
+    /// Every entry recorded so far, in order; the first one of a clip recorded twice. Lines
+    /// that do not parse as `T` (a torn last line) are left out.
+    pub fn entries<T: DeserializeOwned>(&self) -> Vec<(String, T)> {
+        let Ok(text) = std::fs::read_to_string(&self.path) else {
+            return Vec::new();
+        };
+        let mut seen = BTreeSet::new();
+        text.lines()
+            .filter_map(|l| serde_json::from_str::<Line<T>>(l).ok())
+            .filter(|l| seen.insert(l.clip.clone()))
+            .map(|l| (l.clip, l.value))
+            .collect()
+    }
+
+    /// The clips recorded so far.
+    pub fn clips(&self) -> BTreeSet<String> {
+        self.entries::<serde_json::Value>()
+            .into_iter()
+            .map(|(c, _)| c)
+            .collect()
+    }
+
+    /// Record `clip` as finished, durably, and clear the node's current clip.
+    pub fn commit<T: Serialize>(&self, clip: &str, value: &T) -> std::io::Result<()> {
+        let mut line = serde_json::to_string(&Line {
+            clip: clip.to_string(),
+            value,
+        })?;
+        line.push('\n');
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.path)?;
+        // One write of the whole line: a kill leaves at most a torn last line.
+        f.write_all(line.as_bytes())?;
+        f.sync_data()?;
+        mark_current(None);
+        Ok(())
+    }
+}
+
+/// What `run.json` keeps across generations and launchers.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunMeta {
+    pub run_id: String,
+    /// Starts of the graph so far (0 before the first).
+    pub generation: u32,
+    /// Failures each clip was blamed for (the clip a node was working on when it died) since
+    /// a clip last finished.
+    pub blamed: BTreeMap<String, u32>,
+    /// Clips skipped as poison, with the node that kept dying on them.
+    pub poison: BTreeMap<String, String>,
+}
+
+/// The launcher's side of the state directory.
+pub struct RunState {
+    pub dir: PathBuf,
+}
+
+impl RunState {
+    pub fn open(dir: &Path) -> std::io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// The state a previous launcher left, if any.
+    pub fn load(&self) -> Option<RunMeta> {
+        let text = std::fs::read_to_string(self.dir.join("run.json")).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    pub fn save(&self, meta: &RunMeta) -> std::io::Result<()> {
+        replace(
+            &self.dir.join("run.json"),
+            &serde_json::to_string_pretty(meta)?,
+        )
+    }
+
+    /// Clips every one of `sinks` has finished (none when there is no sink).
+    pub fn complete(&self, sinks: &[&str]) -> BTreeSet<String> {
+        let mut sets = sinks.iter().map(|s| Ledger::at(&self.dir, s).clips());
+        let Some(first) = sets.next() else {
+            return BTreeSet::new();
+        };
+        sets.fold(first, |acc, s| acc.intersection(&s).cloned().collect())
+    }
+
+    /// The clip `node` was working on when it stopped, if any.
+    pub fn current(&self, node: &str) -> Option<String> {
+        std::fs::read_to_string(self.dir.join(format!("{node}.current")))
+            .ok()
+            .filter(|c| !c.is_empty())
+    }
+
+    /// Forget every node's current clip (before a new generation starts).
+    pub fn clear_current(&self, nodes: &[&str]) {
+        for n in nodes {
+            let _ = std::fs::remove_file(self.dir.join(format!("{n}.current")));
+        }
+    }
+
+    /// What the sources of the next generation skip.
+    pub fn write_skip(&self, clips: &BTreeSet<String>) -> std::io::Result<()> {
+        let mut text = String::new();
+        for c in clips {
+            text += c;
+            text.push('\n');
+        }
+        replace(&self.dir.join("skip"), &text)
+    }
+
+    /// The run finished: its state is no longer needed (a new command is a new run).
+    pub fn remove(&self) -> std::io::Result<()> {
+        std::fs::remove_dir_all(&self.dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_torn_last_line_is_not_a_finished_clip() {
+        let dir = std::env::temp_dir().join(format!("ledger-{}", std::process::id()));
+        let state = RunState::open(&dir).unwrap();
+        let a = Ledger::at(&dir, "a");
+        a.commit("c1", &1u32).unwrap();
+        a.commit("c2", &2u32).unwrap();
+        a.commit("c1", &9u32).unwrap();
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(dir.join("a.jsonl"))
+            .unwrap();
+        f.write_all(br#"{"clip":"c3","val"#).unwrap();
+        assert_eq!(
+            a.entries::<u32>(),
+            vec![("c1".to_string(), 1), ("c2".to_string(), 2)]
+        );
+        Ledger::at(&dir, "b").commit("c2", &()).unwrap();
+        let done = state.complete(&["a", "b"]);
+        assert_eq!(done.into_iter().collect::<Vec<_>>(), vec!["c2"]);
+        assert!(state.complete(&[]).is_empty());
+        state.remove().unwrap();
+        assert!(!dir.exists());
+    }
+}

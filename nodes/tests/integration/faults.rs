@@ -1,0 +1,265 @@
+//! Fault injection with real processes (issue: exactly-once output under node failure): the
+//! default inference graph, its built-in nodes killed with SIGKILL at random points (as a node
+//! starts, mid-clip, between clips), the launcher killed too and the same command run again;
+//! every clip must come out exactly once, byte-identical to an uninterrupted run, in the Parquet
+//! dataset and in metrics.json, with no process and no state left behind. A poison clip (a
+//! node that aborts on it every time) is reported and skipped, and the rest finishes.
+//!
+//! `STABLEHAND_FAULT_KILLS` sets the number of node kills (default 20).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Clips of the poison test; the kill matrix needs more (a clip finishes every two kills).
+const CLIPS: usize = 24;
+const MATRIX_CLIPS: usize = 40;
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("stablehand-faults-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// `stablehand run graph/infer.yaml` on `clips` clips into `out`, small and fast (2 ODE steps),
+/// with its state in `state` and the run id `run`.
+fn infer(clips: usize, out: &Path, state: &Path, run: &str) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_stablehand"));
+    c.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .args(["run", "graph/infer.yaml", "--run-id", run, "--state"])
+        .arg(state)
+        .args([
+            "--set",
+            &format!("CLIPS={clips}"),
+            "--set",
+            "STEPS=2",
+            "--set",
+        ])
+        .arg(format!("OUT={}", out.display()))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    c
+}
+
+/// Every file under `dir` (relative path → bytes).
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().map(Result::unwrap) {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// The pids of the live processes of run `run` (node `node`, or any node when `None`).
+fn pids(run: &str, node: Option<&str>) -> Vec<i32> {
+    let want_run = format!("STABLEHAND_RUN_ID={run}");
+    let want_node = node.map(|n| format!("STABLEHAND_NODE_ID={n}"));
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
+        .filter(|pid| {
+            let Ok(env) = std::fs::read(format!("/proc/{pid}/environ")) else {
+                return false;
+            };
+            let alive = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                .is_ok_and(|s| !s.contains(") Z "));
+            let vars: Vec<&[u8]> = env.split(|b| *b == 0).collect();
+            alive
+                && vars.contains(&want_run.as_bytes())
+                && want_node
+                    .as_ref()
+                    .is_none_or(|n| vars.contains(&n.as_bytes()))
+        })
+        .collect()
+}
+
+/// Clips both ledger sinks have finished so far.
+fn finished(state: &Path) -> usize {
+    let lines = |n: &str| {
+        std::fs::read_to_string(state.join(format!("{n}.jsonl")))
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    lines("parquet").min(lines("metrics"))
+}
+
+/// A small deterministic generator for the kill points.
+struct Lcg(u64);
+impl Lcg {
+    fn below(&mut self, n: u64) -> u64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 33) % n
+    }
+}
+
+fn wait(child: Child) -> Output {
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn every_clip_comes_out_exactly_once_through_node_and_launcher_kills() {
+    let d = scratch("matrix");
+    let run = format!("faults-{}", std::process::id());
+    // The uninterrupted reference, with the same run id (the dataset carries it).
+    let reference = infer(MATRIX_CLIPS, &d.join("ref"), &d.join("ref-state"), &run)
+        .output()
+        .unwrap();
+    assert!(
+        reference.status.success(),
+        "{}",
+        String::from_utf8_lossy(&reference.stderr)
+    );
+    let kills: usize = std::env::var("STABLEHAND_FAULT_KILLS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20);
+    let (out, state) = (d.join("faulty"), d.join("state"));
+    let targets = [
+        "sampler", "world", "quality", "parquet", "metrics", "slam", "ingest", "record",
+    ];
+    let mut rng = Lcg(7);
+    let mut launcher = infer(MATRIX_CLIPS, &out, &state, &run).spawn().unwrap();
+    let mut logs = Vec::new();
+    let (mut done, mut launcher_killed) = (0, false);
+    let deadline = Instant::now() + Duration::from_secs(600);
+    let mut target = 0;
+    while done < kills && Instant::now() < deadline {
+        if matches!(launcher.try_wait(), Ok(Some(_))) {
+            break; // finished before every kill landed: checked below
+        }
+        // Half-way, the launcher itself, then the same command again.
+        if done == kills / 2 && !launcher_killed {
+            launcher.kill().unwrap();
+            logs.push(wait(launcher));
+            launcher_killed = true;
+            let until = Instant::now() + Duration::from_secs(5);
+            while !pids(&run, None).is_empty() && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            assert!(
+                pids(&run, None).is_empty(),
+                "nodes outlived the SIGKILLed launcher"
+            );
+            launcher = infer(MATRIX_CLIPS, &out, &state, &run).spawn().unwrap();
+        }
+        let node = targets[target % targets.len()];
+        target += 1;
+        // Find the node's process (it may have finished its stream already: next target).
+        let until = Instant::now() + Duration::from_secs(3);
+        let mut pid = None;
+        while pid.is_none() && Instant::now() < until {
+            pid = pids(&run, Some(node)).first().copied();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let Some(pid) = pid else { continue };
+        // A random point: as it starts, mid-clip or between clips.
+        std::thread::sleep(Duration::from_millis(rng.below(400)));
+        let before = finished(&state);
+        // SAFETY: plain syscall on a process of this test's run.
+        if unsafe { libc::kill(pid, libc::SIGKILL) } == 0 {
+            done += 1;
+        }
+        // Let a clip finish after every second kill, so that no innocent clip is blamed three
+        // times (the poison rule), and killing faster than clips finish cannot go on forever.
+        if done % 2 == 0 {
+            let until = Instant::now() + Duration::from_secs(60);
+            while finished(&state) <= before
+                && Instant::now() < until
+                && matches!(launcher.try_wait(), Ok(None))
+            {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+    }
+    let last = wait(launcher);
+    let log: String = logs
+        .iter()
+        .chain([&last])
+        .map(|o| String::from_utf8_lossy(&o.stderr).into_owned())
+        .collect();
+    assert!(last.status.success(), "{log}");
+    assert!(
+        launcher_killed && done >= kills,
+        "only {done} of {kills} kills landed:\n{log}"
+    );
+    assert!(
+        log.matches("starting the graph again").count() >= kills - 2,
+        "the kills did not restart the graph:\n{log}"
+    );
+    // Every clip once, byte-identical to the uninterrupted run; the recording only covers the
+    // last start, so it is left out.
+    let (mut want, mut got) = (files(&d.join("ref")), files(&out));
+    want.retain(|k, _| !k.ends_with(".mcap"));
+    got.retain(|k, _| !k.ends_with(".mcap"));
+    let parquet = want.keys().filter(|k| k.ends_with(".parquet")).count();
+    assert_eq!(
+        parquet,
+        2 * MATRIX_CLIPS,
+        "the reference has a file per clip and method"
+    );
+    assert_eq!(
+        want.keys().collect::<Vec<_>>(),
+        got.keys().collect::<Vec<_>>()
+    );
+    for (k, v) in &want {
+        assert!(got[k] == *v, "{k} differs from the uninterrupted run");
+    }
+    assert!(pids(&run, None).is_empty(), "a node outlived the run");
+    assert!(!state.exists(), "a finished run leaves no state");
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn a_poison_clip_is_reported_and_skipped_and_the_rest_finishes() {
+    let d = scratch("poison");
+    let run = format!("poison-{}", std::process::id());
+    let out = infer(CLIPS, &d.join("out"), &d.join("state"), &run)
+        .env("STABLEHAND_FAILPOINT", "sampler:synth-7-00003")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    let last = err.lines().rev().find(|l| !l.trim().is_empty()).unwrap();
+    assert!(
+        last.contains("poison") && last.contains("synth-7-00003") && last.contains("sampler"),
+        "{last}"
+    );
+    for method in ["stablehand", "slam_projection"] {
+        let mut names: Vec<String> = std::fs::read_dir(d.join("out/dataset").join(method))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        // The baseline may have finished the poison clip before the method's node died on it:
+        // that output stays; the method's never exists.
+        if method != "stablehand" {
+            names.retain(|n| n != "synth-7-00003.parquet");
+        }
+        let want: Vec<String> = (0..CLIPS)
+            .filter(|&i| i != 3)
+            .map(|i| format!("synth-7-{i:05}.parquet"))
+            .collect();
+        assert_eq!(names, want, "{method}");
+    }
+    let report = std::fs::read_to_string(d.join("out/report.md")).unwrap();
+    assert!(
+        report.contains(&format!("— {} clip(s)", CLIPS - 1)),
+        "{report}"
+    );
+    assert!(pids(&run, None).is_empty());
+    std::fs::remove_dir_all(d).unwrap();
+}
