@@ -5,6 +5,8 @@
 #   capture$ stablehand run graph/two-hosts.yaml --host capture --set CAPTURE=10.0.0.2 --set GPU=10.0.0.3
 #   gpu$     stablehand run graph/two-hosts.yaml --host gpu     --set CAPTURE=10.0.0.2 --set GPU=10.0.0.3
 # (the n-th node of a host that publishes across hosts listens on the host's port + n).
+# To require Zenoh authentication on the link, add (secrets stay in files, one user per host):
+#   auth: { user: "${ZUSER}", password_file: "${ZPASS}", dictionary_file: "${ZUSERS}" }
 graph: two-hosts
 hosts:
   capture: { zenoh: "tcp/${CAPTURE:-127.0.0.1}:${CAPTURE_PORT:-7447}" }

@@ -1,5 +1,6 @@
 //! Remote edges over Zenoh 1.x: a peer session with explicit endpoints (multicast and gossip
-//! scouting off, Zenoh's own shared memory off so bytes really cross the link), the same Arrow
+//! scouting off, Zenoh's own shared memory off so bytes really cross the link; with the graph's
+//! `auth:`, user/password authentication on every link), the same Arrow
 //! IPC bytes as local edges, the message's sequence number as the sample's attachment.
 //! Lossless edges publish with `CongestionControl::Block` into a bounded FIFO at the receiver
 //! (a full FIFO holds the sender back); lossy edges drop at a ring buffer.
@@ -53,6 +54,35 @@ pub fn open_session(peer: &ZenohPeer) -> Result<zenoh::Session, ZenohError> {
         config
             .insert_json5(k, &v)
             .map_err(|e| err("session", format!("config {k}={v}: {e}")))?;
+    }
+    if let Some(a) = &peer.auth {
+        let password = std::fs::read_to_string(&a.password_file).map_err(|e| {
+            err(
+                "session",
+                format!("auth: password_file {}: {e}", a.password_file),
+            )
+        })?;
+        let password = password.trim();
+        if password.is_empty() {
+            return Err(err(
+                "session",
+                format!("auth: password_file {} is empty", a.password_file),
+            ));
+        }
+        if !std::path::Path::new(&a.dictionary_file).is_file() {
+            return Err(err(
+                "session",
+                format!("auth: dictionary_file {} is not a file", a.dictionary_file),
+            ));
+        }
+        let usrpwd = serde_json::json!({
+            "user": a.user,
+            "password": password,
+            "dictionary_file": a.dictionary_file,
+        });
+        config
+            .insert_json5("transport/auth/usrpwd", &usrpwd.to_string())
+            .map_err(|e| err("session", format!("auth: {e}")))?;
     }
     zenoh::open(config)
         .wait()
@@ -257,4 +287,52 @@ impl ZenohSubscriber {
         let batches = decode_stream(aligned.into()).map_err(|e| err(&self.edge.key, e))?;
         Ok(Some(RemoteReceived { batches, seq }))
     }
+}
+
+/// What [`tap`] saw.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Tapped {
+    /// Samples received on the key expression (its own puts left out).
+    pub received: u64,
+    /// Samples put on it (with `publish`).
+    pub published: u64,
+    /// Peers this session was linked to at the end.
+    pub peers: usize,
+}
+
+/// Listen on `key` (and with `publish`, put an empty sample on it every 100 ms) for `span`: an
+/// outside look at a running graph's remote edges, and the probe of the authentication tests.
+pub fn tap(
+    session: &zenoh::Session,
+    key: &str,
+    publish: bool,
+    span: Duration,
+) -> Result<Tapped, ZenohError> {
+    let sub = session
+        .declare_subscriber(key.to_string())
+        .wait()
+        .map_err(|e| err(key, e))?;
+    let mut t = Tapped::default();
+    let end = Instant::now() + span;
+    let mut next_put = Instant::now();
+    while Instant::now() < end {
+        if publish && Instant::now() >= next_put {
+            session
+                .put(key.to_string(), Vec::<u8>::new())
+                .wait()
+                .map_err(|e| err(key, e))?;
+            t.published += 1;
+            next_put += Duration::from_millis(100);
+        }
+        // The graph never sends an empty message; the tap's own (local) puts are empty.
+        if sub
+            .recv_timeout(Duration::from_millis(20))
+            .map_err(|e| err(key, e))?
+            .is_some_and(|s| !s.payload().is_empty())
+        {
+            t.received += 1;
+        }
+    }
+    t.peers = session.info().peers_zid().wait().count();
+    Ok(t)
 }

@@ -49,6 +49,19 @@ struct RawGraph {
     nodes: Vec<RawNode>,
     #[serde(default)]
     record: Option<RawRecord>,
+    auth: Option<ZenohAuth>,
+}
+
+/// Zenoh user/password authentication of every cross-host link of a graph: each node's
+/// session presents `user` with the password in `password_file`, and accepts only peers listed
+/// in `dictionary_file` (`user:password` lines). A peer without them cannot connect, so it can
+/// neither publish into the graph's keys nor read them. The files stay outside the graph file.
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohAuth {
+    pub user: String,
+    pub password_file: String,
+    pub dictionary_file: String,
 }
 
 #[derive(Debug, Deserialize)]
@@ -252,6 +265,8 @@ pub struct Graph {
     pub nodes: Vec<Node>,
     pub edges: Vec<Edge>,
     pub record: Option<(String, Vec<String>)>,
+    /// Authentication of the cross-host (Zenoh) links.
+    pub auth: Option<ZenohAuth>,
 }
 
 /// The host nodes run on when they name none.
@@ -665,12 +680,29 @@ pub fn load(
             ),
         ));
     }
+    if let Some(a) = &raw.auth {
+        if a.user.is_empty() || a.user.contains(':') {
+            return Err(fail(
+                None,
+                "auth: `user` must be non-empty without ':'".into(),
+            ));
+        }
+        for (field, path) in [
+            ("password_file", &a.password_file),
+            ("dictionary_file", &a.dictionary_file),
+        ] {
+            if path.is_empty() {
+                return Err(fail(None, format!("auth: `{field}` must name a file")));
+            }
+        }
+    }
     let graph = Graph {
         name: raw.graph,
         hosts,
         nodes,
         edges,
         record,
+        auth: raw.auth,
     };
     if let Some(limit) = shm_limit {
         for (host, need) in graph.shm_budget() {

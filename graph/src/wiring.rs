@@ -27,10 +27,13 @@ pub struct Wiring {
     pub inputs: Vec<InputWire>,
 }
 
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ZenohPeer {
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    /// User/password authentication of every link (`auth:` in the graph file).
+    #[serde(default)]
+    pub auth: Option<crate::spec::ZenohAuth>,
 }
 
 /// A remote (Zenoh) side of an edge.
@@ -212,8 +215,11 @@ impl Wiring {
             });
         }
         let listen: Vec<String> = listen_endpoint(graph, id).into_iter().collect();
-        let zenoh =
-            (!listen.is_empty() || !connect.is_empty()).then_some(ZenohPeer { listen, connect });
+        let zenoh = (!listen.is_empty() || !connect.is_empty()).then_some(ZenohPeer {
+            listen,
+            connect,
+            auth: graph.auth.clone(),
+        });
         Some(Wiring {
             graph: graph.name.clone(),
             node: id.to_string(),

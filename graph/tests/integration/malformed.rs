@@ -199,6 +199,14 @@ fn each_mistake_gives_one_clear_error() {
             ),
             vec!["node 'world'", "restart", "one-host"],
         ),
+        (
+            format!("{GOOD}auth: {{ user: \"a:b\", password_file: p, dictionary_file: d }}\n"),
+            vec!["auth", "user"],
+        ),
+        (
+            format!("{GOOD}auth: {{ user: a, password: hunter2, dictionary_file: d }}\n"),
+            vec!["password"],
+        ),
     ];
     assert!(cases.len() >= 10);
     for (text, needles) in cases {

@@ -32,11 +32,13 @@ fn frames_cross_a_zenoh_link_in_order_and_intact() {
     let a = open_session(&ZenohPeer {
         listen: vec![endpoint.clone()],
         connect: vec![],
+        ..Default::default()
     })
     .unwrap();
     let b = open_session(&ZenohPeer {
         listen: vec![],
         connect: vec![endpoint],
+        ..Default::default()
     })
     .unwrap();
     let edge = ZenohEdge {

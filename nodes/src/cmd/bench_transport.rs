@@ -213,6 +213,7 @@ impl ZenohLeg {
         let session = open_session(&ZenohPeer {
             listen: vec![],
             connect: vec![endpoint],
+            ..Default::default()
         })?;
         let echo = session
             .declare_subscriber(format!("{key}/echo"))
@@ -283,6 +284,7 @@ pub fn peer(a: PeerArgs) -> Result<ExitCode> {
     let session = open_session(&ZenohPeer {
         listen: vec![a.listen],
         connect: vec![],
+        ..Default::default()
     })?;
     let sub = ZenohSubscriber::new(&session, edge(&a.key), "bench-peer")?;
     let echo = session

@@ -1,4 +1,5 @@
-//! `stablehand graph check|show FILE`: validate a graph file and show what it would run.
+//! `stablehand graph check|show FILE`: validate a graph file and show what it would run;
+//! `stablehand graph tap`: look at a running graph's remote edges from outside.
 
 use anyhow::{Context, Result};
 use stablehand_graph::spec::Program;
@@ -19,6 +20,63 @@ pub enum What {
     Check(File),
     /// Nodes, edges with their transports, and the shared memory each host needs.
     Show(File),
+    /// Look at a running graph's remote (Zenoh) edges from outside: count what arrives on a key
+    /// expression (and, with --publish, put samples on it); prints one JSON line.
+    Tap(Tap),
+}
+
+#[derive(clap::Args)]
+pub struct Tap {
+    /// A Zenoh endpoint of the graph (a host's `zenoh:` address), e.g. `tcp/10.0.0.2:7447`.
+    #[arg(long)]
+    pub connect: String,
+    /// The key expression: `sh/<graph>/<node>/<output>`, or `sh/**` for every edge.
+    #[arg(long, default_value = "sh/**")]
+    pub key: String,
+    /// Put an empty sample on the key every 100 ms (it must be a key, not a pattern).
+    #[arg(long)]
+    pub publish: bool,
+    /// How long to look, seconds.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Authenticate as this user (with --password-file and --dictionary-file, as the graph's
+    /// `auth:`).
+    #[arg(long, requires_all = ["password_file", "dictionary_file"])]
+    pub user: Option<String>,
+    #[arg(long, requires = "user")]
+    pub password_file: Option<String>,
+    #[arg(long, requires = "user")]
+    pub dictionary_file: Option<String>,
+}
+
+fn tap(t: Tap) -> Result<ExitCode> {
+    use stablehand_graph::remote::{open_session, tap};
+    use stablehand_graph::wiring::ZenohPeer;
+    if !(t.seconds > 0.0 && t.seconds.is_finite()) {
+        anyhow::bail!("--seconds: must be positive, got {}", t.seconds);
+    }
+    let auth = t.user.map(|user| stablehand_graph::spec::ZenohAuth {
+        user,
+        password_file: t.password_file.unwrap_or_default(),
+        dictionary_file: t.dictionary_file.unwrap_or_default(),
+    });
+    let session = open_session(&ZenohPeer {
+        listen: vec![],
+        connect: vec![t.connect.clone()],
+        auth,
+    })?;
+    let seen = tap(
+        &session,
+        &t.key,
+        t.publish,
+        std::time::Duration::from_secs_f64(t.seconds),
+    )?;
+    println!(
+        "{}",
+        serde_json::json!({"connect": t.connect, "key": t.key, "received": seen.received,
+                           "published": seen.published, "peers": seen.peers})
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(clap::Args)]
@@ -96,6 +154,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let (f, show) = match a.what {
         What::Check(f) => (f, false),
         What::Show(f) => (f, true),
+        What::Tap(t) => return tap(t),
     };
     let g = read_graph(&f.file, &f.set, f.shm_bytes.or_else(dev_shm_bytes))?;
     if !show {

@@ -906,3 +906,118 @@ fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
     let median = errors[errors.len() / 2];
     assert!(median < 0.004, "median joint error {median} m");
 }
+
+/// The two-host graph with Zenoh user/password authentication, across network namespaces: the
+/// authorised hosts run it normally, while peers without credentials (or with a wrong password)
+/// can neither read the graph's keys nor publish into them — and an authorised tap, run the
+/// same way, does see the traffic, so the zeros are not the probe's own failure.
+#[test]
+fn an_authenticated_graph_admits_only_peers_with_credentials() {
+    let link = Link::between_new_namespaces(&format!("au{}", std::process::id())).unwrap();
+    let d = scratch("auth");
+    let secret = |name: &str, text: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    };
+    let users = secret("users", "capture:c-4f1e\ngpu:g-93ab\ntapper:t-77c0\n");
+    let (pc, pg, pt, wrong) = (
+        secret("capture.pw", "c-4f1e\n"),
+        secret("gpu.pw", "g-93ab\n"),
+        secret("tapper.pw", "t-77c0\n"),
+        secret("wrong.pw", "guess\n"),
+    );
+    let graph = d.join("two-hosts-auth.yaml");
+    let text = std::fs::read_to_string(Path::new(ROOT).join("graph/two-hosts.yaml")).unwrap()
+        + "auth: { user: \"${ZUSER}\", password_file: \"${ZPASS}\", dictionary_file: \"${ZUSERS}\" }\n";
+    std::fs::write(&graph, text).unwrap();
+    let capture_ep = format!("tcp/{}:7447", link.ends[0].addr);
+    let launcher = |host: &str, end: usize, pw: &str| {
+        link.command(end, env!("CARGO_BIN_EXE_stablehand"))
+            .current_dir(ROOT)
+            .args(["run", graph.to_str().unwrap(), "--host", host, "--state"])
+            .arg(d.join(format!("state-{host}")))
+            .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
+            .args(["--set", &format!("GPU={}", link.ends[1].addr)])
+            .args(["--set", &format!("OUT={}", d.join("out").display())])
+            .args(["--set", "CLIPS=3", "--set", &format!("ZUSER={host}")])
+            .args(["--set", &format!("ZPASS={pw}"), "--set"])
+            .arg(format!("ZUSERS={users}"))
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let tap = |key: &str, publish: bool, creds: Option<(&str, &str)>| {
+        let mut c = link.command(1, env!("CARGO_BIN_EXE_stablehand"));
+        c.args([
+            "graph",
+            "tap",
+            "--connect",
+            &capture_ep,
+            "--key",
+            key,
+            "--seconds",
+            "6",
+        ]);
+        if publish {
+            c.arg("--publish");
+        }
+        if let Some((user, pw)) = creds {
+            c.args([
+                "--user",
+                user,
+                "--password-file",
+                pw,
+                "--dictionary-file",
+                &users,
+            ]);
+        }
+        c.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let (capture, gpu) = (launcher("capture", 0, &pc), launcher("gpu", 1, &pg));
+    let taps = [
+        tap("sh/**", false, None),
+        tap("sh/two-hosts/world/world", true, None),
+        tap("sh/**", false, Some(("tapper", &wrong))),
+        tap("sh/**", false, Some(("tapper", &pt))),
+    ];
+    let seen: Vec<serde_json::Value> = taps
+        .into_iter()
+        .map(|t| {
+            let o = t.wait_with_output().unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            serde_json::from_slice(&o.stdout).unwrap()
+        })
+        .collect();
+    let (c, g) = (
+        capture.wait_with_output().unwrap(),
+        gpu.wait_with_output().unwrap(),
+    );
+    let (cl, gl) = (
+        String::from_utf8_lossy(&c.stderr),
+        String::from_utf8_lossy(&g.stderr),
+    );
+    assert!(
+        c.status.success() && g.status.success(),
+        "capture:\n{cl}\ngpu:\n{gl}"
+    );
+    assert_quality_is_the_networks(&d.join("out/dataset/slam_projection"), 3);
+    for (s, who) in seen[..3].iter().zip([
+        "no credentials",
+        "a publisher without credentials",
+        "a wrong password",
+    ]) {
+        assert_eq!(s["peers"], 0, "{who} got a link: {s}");
+        assert_eq!(s["received"], 0, "{who} read the graph's keys: {s}");
+    }
+    assert!(seen[1]["published"].as_u64().unwrap() > 0, "{}", seen[1]);
+    assert!(
+        seen[3]["peers"].as_u64().unwrap() > 0 && seen[3]["received"].as_u64().unwrap() > 0,
+        "the authorised tap saw nothing: {}",
+        seen[3]
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
