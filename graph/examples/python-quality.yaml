@@ -1,5 +1,5 @@
-# An external node written in Python (graph/examples/python_quality.py: eclipse-zenoh + pyarrow)
-# replacing the quality network: it reads world observations and publishes the quality stream,
+# An external node written in Python on the node SDK (graph/examples/python_quality.py, 20 lines;
+# the SDK is graph/python: `pip install ./graph/python`, or PYTHONPATH as below) replacing the quality network: it reads world observations and publishes the quality stream,
 # which the built-in Parquet writer stores. The Python node sits on its own host entry, so its
 # edges are Zenoh (explicit loopback endpoints); the rest talk iceoryx2.
 #   stablehand run graph/examples/python-quality.yaml --set OUT=out/python-quality
@@ -24,6 +24,7 @@ nodes:
   - id: pyquality
     exec: python3
     args: ["${EXAMPLES:-graph/examples}/python_quality.py"]
+    env: { PYTHONPATH: "${SDK:-graph/python}" }
     host: py
     inputs:
       world: { from: world/world, queue: 8 }

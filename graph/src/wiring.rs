@@ -50,6 +50,10 @@ pub struct ZenohEdge {
 pub struct OutputWire {
     pub name: String,
     pub schema: String,
+    /// The stream's Arrow schema (with its metadata) as an empty Arrow IPC stream, hex: what a
+    /// node in another language builds its batches with (the contract, never copied by hand).
+    #[serde(default)]
+    pub arrow_schema_hex: String,
     pub max_bytes: usize,
     /// Consumers on this host, through iceoryx2.
     pub shm: Option<EdgeConfig>,
@@ -157,6 +161,14 @@ fn output_links(
     (shm, zenoh)
 }
 
+/// `stream`'s schema as an empty Arrow IPC stream, hex-encoded.
+fn schema_hex(stream: stablehand_schemas::Stream) -> String {
+    let empty = arrow_array::RecordBatch::new_empty(stream.schema());
+    stablehand_schemas::ipc::encode_stream(&[empty])
+        .map(|b| b.iter().map(|x| format!("{x:02x}")).collect())
+        .unwrap_or_default()
+}
+
 impl Wiring {
     /// The wiring of node `id` of `graph`; `None` when the graph has no such node.
     pub fn for_node(graph: &Graph, id: &str, run_id: &str) -> Option<Wiring> {
@@ -169,6 +181,7 @@ impl Wiring {
                 OutputWire {
                     name: o.name.clone(),
                     schema: o.schema.name().to_string(),
+                    arrow_schema_hex: schema_hex(o.schema),
                     max_bytes: o.max_bytes as usize,
                     shm,
                     zenoh,

@@ -1021,3 +1021,64 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// The Python SDK checks rows against the schema the launcher hands it (the Rust contract) and
+/// refuses a bad one naming the output, the field and the row; a good one round-trips.
+#[test]
+fn the_python_sdk_refuses_bad_rows_naming_the_field() {
+    let text = std::fs::read_to_string(Path::new(ROOT).join("graph/examples/python-quality.yaml"))
+        .unwrap();
+    let g =
+        stablehand_graph::load(&text, "python-quality.yaml", &Default::default(), None).unwrap();
+    let w = stablehand_graph::wiring::Wiring::for_node(&g, "pyquality", "t").unwrap();
+    let hex = &w.outputs[0].arrow_schema_hex;
+    let script = r#"
+import json, sys
+import pyarrow as pa
+from stablehand_node import _Output, RowError
+out = _Output.__new__(_Output)
+out.name = "q"
+out.schema = pa.ipc.open_stream(bytes.fromhex(sys.argv[1])).schema
+good = {"clip_id": ["c"], "frame": [0], "error_mm": [[0.0] * 4], "quality": [[1.0] * 4]}
+b = out.batch(good)
+assert b.schema.metadata[b"stablehand.stream"] == b"quality", b.schema.metadata
+cases = [
+    {k: v for k, v in good.items() if k != "quality"},
+    dict(good, quality=[[1.0] * 3]),
+    dict(good, error_mm=[[0.0, float("nan"), 0.0, 0.0]]),
+    dict(good, extra=[1]),
+    dict(good, frame=["zero"]),
+]
+msgs = []
+for c in cases:
+    try:
+        out.batch(c)
+        msgs.append(None)
+    except RowError as e:
+        msgs.append(str(e))
+print(json.dumps(msgs))
+"#;
+    let o = Command::new("python3")
+        .env("PYTHONPATH", Path::new(ROOT).join("graph/python"))
+        .args(["-c", script, hex])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let msgs: Vec<Option<String>> = serde_json::from_slice(&o.stdout).unwrap();
+    let want = [
+        ("quality", "missing"),
+        ("quality", "expected 4"),
+        ("error_mm", "not finite"),
+        ("extra", "unknown"),
+        ("frame", "frame"),
+    ];
+    for (m, (field, why)) in msgs.iter().zip(want) {
+        let m = m
+            .as_deref()
+            .unwrap_or_else(|| panic!("{field}: a bad row was accepted"));
+        assert!(
+            m.contains("output 'q'") && m.contains(field) && m.contains(why),
+            "{m}"
+        );
+    }
+}
