@@ -6,7 +6,7 @@
 #   gpu$     stablehand run graph/two-hosts.yaml --host gpu     --set CAPTURE=10.0.0.2 --set GPU=10.0.0.3
 # (the n-th node of a host that publishes across hosts listens on the host's port + n).
 # To require Zenoh authentication on the link, add (secrets stay in files, one user per host):
-#   auth: { user: "${ZUSER}", password_file: "${ZPASS}", dictionary_file: "${ZUSERS}" }
+#   auth: { user: capture, password_file: /etc/stablehand/zenoh.pw, dictionary_file: /etc/stablehand/zenoh-users }
 graph: two-hosts
 hosts:
   capture: { zenoh: "tcp/${CAPTURE:-127.0.0.1}:${CAPTURE_PORT:-7447}" }

@@ -15,6 +15,7 @@
 use crate::{ClipFile, DataError};
 use stablehand_geometry::fit::fit_open_skeleton;
 use stablehand_geometry::skeleton::{NUM_JOINTS, NUM_KEYPOINTS, OPENPOSE_FROM_MANO, Side};
+use stablehand_geometry::state::HAND_DIM;
 use stablehand_geometry::state::{STATE_DIM, join_hands};
 use stablehand_geometry::{CameraPose, HandState, Intrinsics, Mat3, Vec3};
 use std::path::Path;
@@ -113,7 +114,7 @@ pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
             tracks[h].push((i, joints, hand.score));
         }
     }
-    let mut obs = vec![[HandState([0.0; 54]); 2]; t];
+    let mut obs = vec![[HandState([0.0; HAND_DIM]); 2]; t];
     let mut detected = vec![[false; 2]; t];
     let mut confidence = vec![[0.0; 2]; t];
     for (h, side) in Side::BOTH.into_iter().enumerate() {
@@ -198,7 +199,7 @@ mod tests {
         let c = read_landmarks(&path).unwrap();
         assert_eq!(c.detected, vec![[false, true], [false, false]]);
         assert_eq!(c.confidence[0], [0.0, 0.8]);
-        let mut s = [0.0; 54];
+        let mut s = [0.0; HAND_DIM];
         s.copy_from_slice(&c.obs_cam[0][54..]);
         let fitted = HandPose::from_state(&HandState(s)).unwrap();
         let back = OpenSkeleton.forward(Side::Right, &[], &fitted).keypoints;

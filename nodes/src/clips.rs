@@ -2,6 +2,7 @@
 
 use stablehand_data::ClipFile;
 use stablehand_geometry::camera::CameraPose;
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::state::{HandState, split_hands};
 use stablehand_nets::examples::WorldClip;
 use std::path::{Path, PathBuf};
@@ -52,7 +53,7 @@ pub fn world_clip(c: &ClipFile) -> Result<WorldClip, String> {
             })
             .collect()
     };
-    let hands = |v: &[[f64; 108]]| -> Vec<[HandState; 2]> {
+    let hands = |v: &[[f64; STATE_DIM]]| -> Vec<[HandState; 2]> {
         v.iter()
             .map(|x| {
                 let (l, r) = split_hands(x);

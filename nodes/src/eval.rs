@@ -3,6 +3,7 @@
 
 use serde::Serialize;
 use stablehand_geometry::skeleton::{NUM_JOINTS, OpenSkeleton, Side};
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::world::{GapFill, fill_gaps};
 use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
 use stablehand_metrics::{ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip};
@@ -13,7 +14,7 @@ use std::fmt::Write as _;
 pub type Prediction = Vec<[Option<HandState>; 2]>;
 
 /// A sampler's per-frame states (108 each) as a prediction for both hands on every frame.
-pub fn from_states(states: &[[f64; 108]]) -> Prediction {
+pub fn from_states(states: &[[f64; STATE_DIM]]) -> Prediction {
     states
         .iter()
         .map(|x| {

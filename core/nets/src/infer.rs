@@ -8,6 +8,7 @@ use crate::examples::{
 use crate::train::{Normalization, randn};
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_geometry::{HandState, Vec3};
 use stablehand_quality::{Sigma, predicted_quality};
@@ -107,7 +108,7 @@ pub fn bridge_gaps(
             };
             let d = (f.abs_diff(a)).min(f.abs_diff(b)) as f64;
             let decay = (-d / tau).exp();
-            let mut s = [0.0; 54];
+            let mut s = [0.0; HAND_DIM];
             for (k, v) in s.iter_mut().enumerate() {
                 *v = (1.0 - w) * obs[a][h].0[k] + w * obs[b][h].0[k];
             }
@@ -127,7 +128,7 @@ pub type ClipQuality = (Vec<[f64; 4]>, Vec<[f64; 4]>);
 /// What the pipeline produces for one clip, per frame.
 pub struct ClipOutput {
     /// World-space state x (108), metres / 6D / axis-angle.
-    pub states: Vec<[f64; 108]>,
+    pub states: Vec<[f64; STATE_DIM]>,
     /// ê (mm) and q̂ = [L_W, L_F, R_W, R_F].
     pub errors: Vec<[f64; 4]>,
     pub quality: Vec<[f64; 4]>,
@@ -190,7 +191,7 @@ impl Pipeline<'_> {
         clip: &WorldClip,
         quality: &[[f64; 4]],
         seed: u64,
-    ) -> Result<Vec<[f64; 108]>> {
+    ) -> Result<Vec<[f64; STATE_DIM]>> {
         let t = clip.frames();
         let (clip, base) = match &self.base {
             Some(cfg) => clip.residual(cfg),
@@ -260,7 +261,7 @@ mod tests {
     #[test]
     fn gaps_are_bridged_linearly_with_a_quality_that_decays_from_the_nearer_detection() {
         let tau = 2.0;
-        let state = |v: f64| HandState([v; 54]);
+        let state = |v: f64| HandState([v; HAND_DIM]);
         // Left hand seen at frames 0 and 4 (values 0 and 4), and at 4 only through frame 5;
         // the right hand never.
         let obs: Vec<[HandState; 2]> = (0..6)
@@ -296,7 +297,7 @@ mod tests {
         assert!((bq[5][0] - 0.6 * (-0.5f64).exp()).abs() < 1e-12);
         // Detected frames and the never-seen hand are untouched.
         assert_eq!((bq[0], bq[4]), (q[0], q[4]));
-        assert!(b.iter().all(|f| f[1].0 == [0.0; 54]) && bq.iter().all(|f| f[2] == 0.0));
+        assert!(b.iter().all(|f| f[1].0 == [0.0; HAND_DIM]) && bq.iter().all(|f| f[2] == 0.0));
     }
 
     #[test]

@@ -11,6 +11,7 @@ use crate::quality_net::{QualityInput, QualityNet, qn_loss};
 use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::VarMap;
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_rng::Rng;
 use std::collections::HashMap;
 
@@ -230,7 +231,7 @@ impl Normalization {
     /// Fit on rows of a corpus; std is floored at [`STD_FLOOR`]. Without a real floor, a channel
     /// the GT never moves (a hinge's unused axes) would turn observation noise on it into huge
     /// normalised inputs — seen as a denoiser that ignores its conditioning.
-    pub fn fit(rows: &[[f64; 108]]) -> Self {
+    pub fn fit(rows: &[[f64; STATE_DIM]]) -> Self {
         let n = rows.len().max(1) as f64;
         let mean: Vec<f64> = (0..108)
             .map(|c| rows.iter().map(|r| r[c]).sum::<f64>() / n)
@@ -415,7 +416,7 @@ mod tests {
     /// stays a small normalised value instead of blowing up.
     #[test]
     fn a_constant_channel_gets_the_floor() {
-        let rows: Vec<[f64; 108]> = (0..10)
+        let rows: Vec<[f64; STATE_DIM]> = (0..10)
             .map(|i| std::array::from_fn(|c| if c == 17 { 0.0 } else { i as f64 }))
             .collect();
         let n = Normalization::fit(&rows);
@@ -429,7 +430,7 @@ mod tests {
 
     #[test]
     fn normalization_round_trip() {
-        let rows: Vec<[f64; 108]> = (0..10)
+        let rows: Vec<[f64; STATE_DIM]> = (0..10)
             .map(|i| std::array::from_fn(|c| (i * c) as f64 * 0.1 + 3.0))
             .collect();
         let n = Normalization::fit(&rows);

@@ -205,6 +205,7 @@ mod tests {
     use proptest::prelude::*;
     use stablehand_geometry::OpenSkeleton;
     use stablehand_geometry::rotation::axis_angle_to_matrix;
+    use stablehand_geometry::state::HAND_DIM;
 
     #[test]
     fn wrist_error_closed_form() {
@@ -248,7 +249,7 @@ mod tests {
         obs.0[0] += 0.01; // 10 mm wrist offset, fingers unchanged in the wrist frame
         let e = hand_errors(&OpenSkeleton, Side::Left, &[], &obs, &truth).unwrap();
         assert!((e[0] - 10.0).abs() < 1e-9 && e[1] < 1e-9, "{e:?}");
-        let absent = HandState([0.0; 54]);
+        let absent = HandState([0.0; HAND_DIM]);
         assert!(hand_errors(&OpenSkeleton, Side::Left, &[], &absent, &truth).is_none());
     }
 

@@ -10,6 +10,7 @@ use stablehand_geometry::Vec3;
 use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::kinematics::{HandModel, HandPose};
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
+use stablehand_geometry::state::HAND_DIM;
 use stablehand_geometry::state::{HandState, THETA};
 use stablehand_rng::Rng;
 
@@ -123,7 +124,7 @@ pub fn observe(
     } else {
         d
     };
-    let mut obs_cam = vec![[HandState([0.0; 54]); 2]; n];
+    let mut obs_cam = vec![[HandState([0.0; HAND_DIM]); 2]; n];
     let mut detected = vec![[false; 2]; n];
     let mut confidence = vec![[0.0; 2]; n];
     let mut events = vec![[Events::default(); 2]; n];

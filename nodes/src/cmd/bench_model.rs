@@ -6,6 +6,7 @@
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_nets::denoiser::Block;
 use stablehand_nets::flops;
 use stablehand_nets::layers::Rope;
@@ -152,7 +153,7 @@ fn conditioning(
 ) -> Result<Conditioning> {
     Ok(Conditioning {
         camera: randn(rng, &[b, t, 9], dev)?,
-        obs: randn(rng, &[b, t, 108], dev)?,
+        obs: randn(rng, &[b, t, STATE_DIM], dev)?,
         scene: (cfg.scene_dim > 0)
             .then(|| randn(rng, &[b, t, cfg.scene_dim], dev))
             .transpose()?,
@@ -209,9 +210,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let dit = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
     for &b in &a.batches {
         let cond = conditioning(&mut rng, b, t, &dcfg, &dev)?;
-        let y = randn(&mut rng, &[b, t, 108], &dev)?;
+        let y = randn(&mut rng, &[b, t, STATE_DIM], &dev)?;
         let q = rand_uniform(&mut rng, &[b, t, 4], &dev)?;
-        let eps = randn(&mut rng, &[b, t, 108], &dev)?;
+        let eps = randn(&mut rng, &[b, t, STATE_DIM], &dev)?;
         eprintln!("  solving {} steps at batch {b}…", a.steps);
         let s = time(0, || Ok(dit.sample(&y, &q, &cond, &eps, a.steps)?))?;
         rows.push(Row {
@@ -226,7 +227,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let vq = VarMap::new();
     let qn = QualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, &dev))?;
     let qb = QualityBatch {
-        obs: randn(&mut rng, &[1, t, 108], &dev)?,
+        obs: randn(&mut rng, &[1, t, STATE_DIM], &dev)?,
         detected: Tensor::ones((1, t, 2), DType::F32, &dev)?,
         camera: randn(&mut rng, &[1, t, 9], &dev)?,
         target_log1p: rand_uniform(&mut rng, &[1, t, 4], &dev)?,
@@ -269,7 +270,7 @@ fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> R
     let gate = QualityGate::new(&GateConfig::released(d, 1280, 256), vb.pp("gate"))?;
     let q = rand_uniform(rng, &[1, t, 4], dev)?;
     let q_hand = sampler::per_hand(&q)?;
-    let proposal = randn(rng, &[1, t, 108], dev)?;
+    let proposal = randn(rng, &[1, t, STATE_DIM], dev)?;
     let visual = randn(rng, &[1, t, 2, 1280], dev)?;
     let head = randn(rng, &[1, t, 9], dev)?;
     let scene = randn(rng, &[1, t, 1024], dev)?;
@@ -314,7 +315,7 @@ fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> R
     let vq = VarMap::new();
     let qn = ReleaseQualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, dev))?;
     let (pc, conf, cam, depth) = (
-        randn(rng, &[1, t, 108], dev)?,
+        randn(rng, &[1, t, STATE_DIM], dev)?,
         rand_uniform(rng, &[1, t, 2], dev)?,
         randn(rng, &[1, t, 9], dev)?,
         randn(rng, &[1, t, 2, 3], dev)?,

@@ -6,6 +6,7 @@
 
 use anyhow::Result;
 use arrow_array::{Array, FixedSizeListArray, Float32Array};
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_graph::netns::Link;
 use stablehand_graph::remote::{ZenohPublisher, ZenohSubscriber, open_session};
 use stablehand_graph::shm::{EdgeConfig, ShmPublisher, ShmSubscriber};
@@ -67,7 +68,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 clip_id: "bench".into(),
                 frame: i as u32,
                 method: "m".into(),
-                state: [i as f32; 108],
+                state: [i as f32; STATE_DIM],
                 joints: [0.5; 96],
             })
             .collect();

@@ -8,6 +8,7 @@ use crate::progress::bar;
 use anyhow::{Result, bail};
 use candle_core::Device;
 use candle_nn::VarMap;
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_geometry::{OpenSkeleton, Vec3};
 use stablehand_nets::examples::{
@@ -237,7 +238,7 @@ pub fn fit(
 
     // Stage 2: the denoiser, conditioned on the frozen network's q̂.
     // Wrists relative to each clip's translation base.
-    let rows: Vec<[f64; 108]> = clips
+    let rows: Vec<[f64; STATE_DIM]> = clips
         .iter()
         .flat_map(|c| c.residual(&base).0.gt)
         .map(|p| stablehand_geometry::state::join_hands(&p[0], &p[1]))

@@ -5,6 +5,7 @@ use crate::eval::joints;
 use stablehand_data::ClipFile;
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::skeleton::Side;
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 use stablehand_geometry::state::{HandState, join_hands, split_hands};
 use stablehand_nets::examples::{Features, WorldClip};
 use stablehand_nets::release::clip::ClipInputs;
@@ -18,7 +19,7 @@ fn f64s<const N: usize>(v: &[f32]) -> [f64; N] {
     std::array::from_fn(|i| f64::from(v[i]))
 }
 
-fn hands(x: &[f64; 108]) -> [HandState; 2] {
+fn hands(x: &[f64; STATE_DIM]) -> [HandState; 2] {
     let (l, r) = split_hands(x);
     [l, r]
 }
@@ -45,7 +46,7 @@ pub fn observations(c: &ClipFile) -> Vec<Observation> {
             hands: std::array::from_fn(|h| HandObservation {
                 detected: c.detected[t][h],
                 confidence: c.confidence[t][h] as f32,
-                pose_cam: f32s(&c.obs_cam[t][h * 54..(h + 1) * 54]),
+                pose_cam: f32s(&c.obs_cam[t][h * HAND_DIM..(h + 1) * HAND_DIM]),
                 visual: c.visual.as_ref().map(|v| v[t][h].clone()),
                 depth: c.depth.as_ref().map(|d| d[t][h].to_vec()),
             }),
@@ -63,10 +64,10 @@ fn camera(clip: &str, t: usize, g: &[f32; 9]) -> Result<CameraPose, String> {
         .map_err(|e| format!("clip '{clip}': camera_pose at frame {t}: {e}"))
 }
 
-fn gt(state: Option<[f32; 108]>, valid: Option<[bool; 2]>) -> ([HandState; 2], [bool; 2]) {
+fn gt(state: Option<[f32; STATE_DIM]>, valid: Option<[bool; 2]>) -> ([HandState; 2], [bool; 2]) {
     match state {
         Some(s) => (hands(&f64s(&s)), valid.unwrap_or([true, true])),
-        None => (hands(&[0.0; 108]), [false, false]),
+        None => (hands(&[0.0; STATE_DIM]), [false, false]),
     }
 }
 
@@ -76,10 +77,10 @@ pub fn world_clip(clip: &str, rows: &[Observation]) -> Result<WorldClip, String>
     let obs: Vec<[HandState; 2]> = rows
         .iter()
         .map(|r| {
-            let mut x = [0.0; 108];
+            let mut x = [0.0; STATE_DIM];
             for h in 0..2 {
                 for (k, v) in r.hands[h].pose_cam.iter().enumerate() {
-                    x[h * 54 + k] = if r.hands[h].detected {
+                    x[h * HAND_DIM + k] = if r.hands[h].detected {
                         f64::from(*v)
                     } else {
                         0.0

@@ -9,6 +9,7 @@
 use super::Skipped;
 use anyhow::Result;
 use stablehand_data::parquet_out::{Written, write_clip};
+use stablehand_geometry::state::HAND_DIM;
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::{HandFrame, MotionRow, QualityRow, WorldObservation};
 use std::collections::HashMap;
@@ -42,7 +43,7 @@ fn hand_frames(
         .iter()
         .flat_map(|m| {
             (0..2).map(move |h| {
-                let s = &m.state[h * 54..(h + 1) * 54];
+                let s = &m.state[h * HAND_DIM..(h + 1) * HAND_DIM];
                 let qq = q.get(&m.frame).copied().unwrap_or([0.0; 4]);
                 HandFrame {
                     clip_id: m.clip_id.clone(),

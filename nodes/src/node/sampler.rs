@@ -18,6 +18,7 @@ use anyhow::{Result, bail};
 use candle_core::Device;
 use stablehand_geometry::HandState;
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_graph::node::NodeContext;
 use stablehand_nets::examples::WorldClip;
 use stablehand_nets::infer::Pipeline;
@@ -173,7 +174,9 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
             };
             // torch.manual_seed(seed) before every clip, as the release does.
             let mut rng = stablehand_rng::Rng::new(a.seed);
-            let noise: Vec<f32> = (0..108 * rows.len()).map(|_| rng.normal() as f32).collect();
+            let noise: Vec<f32> = (0..STATE_DIM * rows.len())
+                .map(|_| rng.normal() as f32)
+                .collect();
             release
                 .run(&c, Some(&q), &noise)
                 .map_err(|e| format!("clip '{clip}': {e}"))

@@ -7,6 +7,7 @@ use super::sampler::{self, SolveInputs};
 use super::{DitInputs, HandDit, QnInputs, QualityGate, ReleaseQualityNet};
 use candle_core::{Device, Result, Tensor, bail};
 use stablehand_geometry::state::HandState;
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::translation_base::{BaseConfig, accepted, base_of_accepted};
 use stablehand_geometry::{Mat3, Vec3};
 
@@ -90,11 +91,11 @@ pub fn proposal_cam(c: &ClipInputs) -> Vec<f32> {
 
 /// The world proposal [T][108] (spec §3.6, literally): R_world columns = R_wc · raw camera
 /// columns, transl = R_wc·t_cam + c, θ copied; zero where undetected.
-pub fn world_proposal(c: &ClipInputs) -> Vec<[f32; 108]> {
+pub fn world_proposal(c: &ClipInputs) -> Vec<[f32; STATE_DIM]> {
     (0..c.frames())
         .map(|t| {
             let (r_wc, centre) = camera(&c.cam_feats[t], 1e-8);
-            let mut x = [0f32; 108];
+            let mut x = [0f32; STATE_DIM];
             for h in 0..2 {
                 if !c.detected[t][h] {
                     continue;
@@ -121,7 +122,7 @@ pub fn world_proposal(c: &ClipInputs) -> Vec<[f32; 108]> {
 /// The residual base [T][2] of spec §7 from the world proposal's translations: accepted frames
 /// start with conf > 0, then the flip guard and `anchor_conf_min` where each keeps a frame.
 pub fn residual_base(
-    proposal: &[[f32; 108]],
+    proposal: &[[f32; STATE_DIM]],
     confidence: &[[f32; 2]],
     cfg: &BaseConfig,
     anchor_conf_min: f64,
@@ -230,7 +231,7 @@ impl Release<'_> {
             }
         };
         let o = qn.forward(&QnInputs {
-            proposal_cam: &tensor(proposal_cam(c), &[1, t, 108], dev)?,
+            proposal_cam: &tensor(proposal_cam(c), &[1, t, STATE_DIM], dev)?,
             confidence: &tensor(
                 c.confidence.iter().flatten().copied().collect(),
                 &[1, t, 2],
@@ -312,7 +313,7 @@ impl Release<'_> {
                 "the checkpoint's quality gate takes visual features (V = {w}): ingest --visual"
             ),
         };
-        let norm_t = tensor(norm, &[1, t, 108], dev)?;
+        let norm_t = tensor(norm, &[1, t, STATE_DIM], dev)?;
         let obs_tokens = self.gate.forward(&norm_t, &q_hand, visual.as_ref())?;
         let scene = match (&c.scene, self.dit.config().scene_dim) {
             (_, 0) => None,

@@ -6,6 +6,7 @@ use super::config::GateConfig;
 use crate::layers::{InitKind, LayerNorm, Linear, Mlp, linear};
 use candle_core::{D, DType, Result, Tensor};
 use candle_nn::VarBuilder;
+use stablehand_geometry::state::HAND_DIM;
 
 /// Below this max |raw visual feature| a hand-frame counts as having no feature (spec §3.5).
 const MISSING_AT: f32 = 1e-6;
@@ -62,7 +63,7 @@ impl QualityGate {
     ) -> Result<Tensor> {
         let mut tokens = Vec::with_capacity(2);
         for hand in 0..2 {
-            let mut input = vec![proposal.narrow(2, 54 * hand, 54)?];
+            let mut input = vec![proposal.narrow(2, HAND_DIM * hand, HAND_DIM)?];
             if let Some(ln) = &self.vit_ln {
                 let Some(raw) = visual else {
                     candle_core::bail!(

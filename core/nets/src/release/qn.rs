@@ -9,6 +9,7 @@ use crate::fused;
 use crate::layers::{InitKind, LayerNorm, Linear, Mlp, linear};
 use candle_core::{D, Result, Tensor};
 use candle_nn::VarBuilder;
+use stablehand_geometry::state::HAND_DIM;
 
 #[derive(Clone, Debug)]
 struct EncoderLayer {
@@ -110,7 +111,7 @@ impl ReleaseQualityNet {
         let dev = inp.proposal_cam.device();
         let mut hands = Vec::with_capacity(2);
         for hand in 0..2 {
-            let mut parts = vec![inp.proposal_cam.narrow(2, 54 * hand, 54)?];
+            let mut parts = vec![inp.proposal_cam.narrow(2, HAND_DIM * hand, HAND_DIM)?];
             if self.cfg.visual > 0 {
                 parts.push(Tensor::zeros(
                     (b, t, self.cfg.visual),

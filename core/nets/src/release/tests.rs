@@ -8,6 +8,7 @@ use super::{HandDit, QualityGate, ReleaseQualityNet, StateDict};
 use crate::train::{count_params, named_vars};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use stablehand_geometry::state::HAND_DIM;
 
 fn official_counts() -> serde_json::Value {
     let path = concat!(
@@ -285,7 +286,7 @@ fn the_world_proposal_lifts_raw_camera_columns_and_rotates_the_translation_as_a_
     use super::clip::{ClipInputs, world_proposal};
     // Camera turned 90° about z at centre (1, 0, 0); a hand with unnormalised columns (×2).
     let cam = [0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 1.0, 0.0, 0.0];
-    let mut block = [0f32; 54];
+    let mut block = [0f32; HAND_DIM];
     block[..3].copy_from_slice(&[0.1, 0.2, 0.3]); // p = transl
     block[3..9].copy_from_slice(&[2.0, 0.0, 0.0, 0.0, 2.0, 0.0]);
     block[9] = 0.7;
