@@ -4,7 +4,7 @@ use stablehand_data::ClipFile;
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::state::{HandState, split_hands};
-use stablehand_nets::examples::WorldClip;
+use stablehand_nets::clip::WorldClip;
 use std::path::{Path, PathBuf};
 
 /// The clips that loaded, and one line per file that did not.

@@ -7,7 +7,7 @@ use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::world::{GapFill, fill_gaps};
 use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
 use stablehand_metrics::{ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip};
-use stablehand_nets::examples::WorldClip;
+use stablehand_nets::clip::WorldClip;
 use std::fmt::Write as _;
 
 /// A method's per-frame world-space prediction for both hands, `None` where it has nothing.

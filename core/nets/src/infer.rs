@@ -1,11 +1,12 @@
 //! Inference over whole clips: overlapping windows of the training length, batched through the
 //! quality network and the quality-aware sampler, blended back into one trajectory per clip.
 
-use crate::examples::{
-    WorldClip, add_base, broadcast_detected, feature_inputs, predicted_errors, quality_inputs,
-    quality_tensor,
+use crate::batch::{
+    broadcast_detected, feature_inputs, predicted_errors, quality_inputs, quality_tensor,
 };
-use crate::train::{Normalization, randn};
+use crate::clip::{WorldClip, add_base};
+use crate::normalization::Normalization;
+use crate::seeded::randn;
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM};

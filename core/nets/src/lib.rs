@@ -5,13 +5,15 @@
 //! `new(cfg, vb)` under stable PyTorch-like names, a short `forward` that takes `train` to pick
 //! differentiable composed ops (training) or fused kernels (inference).
 
+pub mod batch;
+pub mod clip;
 pub mod denoiser;
-pub mod examples;
 pub mod flops;
 pub mod flow;
 pub mod fused;
 pub mod infer;
 pub mod layers;
+pub mod normalization;
 pub mod quality_net;
 pub mod release;
 pub mod seeded;

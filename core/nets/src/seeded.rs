@@ -75,6 +75,25 @@ pub fn seeded_var_builder(map: &VarMap, seed: u64, device: &Device) -> VarBuilde
     )
 }
 
+/// Standard-normal and uniform tensors from our portable RNG (bit-identical across runs).
+pub fn randn(rng: &mut Rng, shape: &[usize], device: &Device) -> Result<Tensor> {
+    let n = shape.iter().product();
+    Tensor::from_vec(
+        (0..n).map(|_| rng.normal() as f32).collect::<Vec<_>>(),
+        shape,
+        device,
+    )
+}
+
+pub fn rand_uniform(rng: &mut Rng, shape: &[usize], device: &Device) -> Result<Tensor> {
+    let n = shape.iter().product();
+    Tensor::from_vec(
+        (0..n).map(|_| rng.uniform() as f32).collect::<Vec<_>>(),
+        shape,
+        device,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

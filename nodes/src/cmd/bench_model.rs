@@ -10,9 +10,9 @@ use stablehand_geometry::state::STATE_DIM;
 use stablehand_nets::denoiser::Block;
 use stablehand_nets::flops;
 use stablehand_nets::layers::Rope;
+use stablehand_nets::seeded::{rand_uniform, randn};
 use stablehand_nets::train::{
-    AdamW, DenoiserBatch, OptimConfig, QualityBatch, denoiser_loss, quality_loss, rand_uniform,
-    randn,
+    AdamW, DenoiserBatch, OptimConfig, QualityBatch, denoiser_loss, quality_loss,
 };
 use stablehand_nets::{
     Conditioning, Denoiser, DenoiserConfig, QualityInput, QualityNet, QualityNetConfig,

@@ -11,12 +11,12 @@ use candle_nn::VarMap;
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_geometry::{OpenSkeleton, Vec3};
-use stablehand_nets::examples::{
-    WorldClip, denoiser_inputs, predicted_errors, quality_batch, quality_tensor,
-};
+use stablehand_nets::batch::{denoiser_inputs, predicted_errors, quality_batch, quality_tensor};
+use stablehand_nets::clip::WorldClip;
+use stablehand_nets::normalization::Normalization;
 use stablehand_nets::seeded::seeded_var_builder;
 use stablehand_nets::train::{
-    AdamW, DenoiserBatch, Normalization, OptimConfig, TrainState, denoiser_loss, quality_loss,
+    AdamW, DenoiserBatch, OptimConfig, TrainState, denoiser_loss, quality_loss,
 };
 use stablehand_nets::{Denoiser, QualityNet};
 use stablehand_quality::{Sigma, predicted_quality};

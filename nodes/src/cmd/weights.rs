@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use stablehand_geometry::translation_base::BaseConfig;
-use stablehand_nets::train::Normalization;
+use stablehand_nets::normalization::Normalization;
 use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
 use stablehand_quality::Sigma;
 use std::path::Path;

@@ -15,7 +15,7 @@ use crate::progress::bar;
 use anyhow::{Result, bail};
 use stablehand_graph::node::NodeContext;
 use stablehand_metrics::{Protocol, aggregate};
-use stablehand_nets::examples::WorldClip;
+use stablehand_nets::clip::WorldClip;
 use stablehand_quality::{Sigma, predicted_quality};
 use stablehand_schemas::rows::WorldObservation;
 use std::path::PathBuf;

@@ -7,7 +7,7 @@ use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::skeleton::Side;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 use stablehand_geometry::state::{HandState, join_hands, split_hands};
-use stablehand_nets::examples::{Features, WorldClip};
+use stablehand_nets::clip::{Features, WorldClip};
 use stablehand_nets::release::clip::ClipInputs;
 use stablehand_schemas::rows::{HandObservation, MotionRow, Observation, WorldObservation};
 

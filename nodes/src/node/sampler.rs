@@ -20,7 +20,7 @@ use stablehand_geometry::HandState;
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_graph::node::NodeContext;
-use stablehand_nets::examples::WorldClip;
+use stablehand_nets::clip::WorldClip;
 use stablehand_nets::infer::Pipeline;
 use stablehand_quality::{hand_errors, predicted_quality};
 use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};

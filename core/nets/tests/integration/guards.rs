@@ -5,9 +5,10 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use stablehand_nets::seeded::{rand_uniform, randn};
 use stablehand_nets::train::{
     AdamW, DenoiserBatch, OptimConfig, QualityBatch, count_params, denoiser_loss, load_params,
-    param_tensors, quality_loss, rand_uniform, randn,
+    param_tensors, quality_loss,
 };
 use stablehand_nets::{Conditioning, Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
 use stablehand_rng::Rng;

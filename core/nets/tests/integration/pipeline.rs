@@ -8,10 +8,10 @@ use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::rotation::axis_angle_to_matrix;
 use stablehand_geometry::state::{HandState, join_hands};
 use stablehand_geometry::translation_base::BaseConfig;
-use stablehand_nets::examples::WorldClip;
+use stablehand_nets::clip::WorldClip;
 use stablehand_nets::infer::Pipeline;
+use stablehand_nets::normalization::Normalization;
 use stablehand_nets::seeded::seeded_var_builder;
-use stablehand_nets::train::Normalization;
 use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
 use stablehand_quality::Sigma;
 
