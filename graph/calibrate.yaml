@@ -7,11 +7,12 @@ graph: calibrate
 nodes:
   - id: ingest
     kind: ingest
-    args: ["--synth", "${CLIPS:-24}", "--seed", "${SEED:-8}"]
+    args: ["--synth", "${CLIPS:-24}", "--seed", "${SEED:-8}", "--difficulty", "${DIFFICULTY:-medium}"]
     outputs:
       obs: { schema: observations, max_bytes: 4MiB }
   - id: world
     kind: world
+    args: ["--gravity", "${GRAVITY:-none}"]
     inputs:
       obs: { from: ingest/obs, queue: 4 }
     outputs:

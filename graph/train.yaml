@@ -1,18 +1,16 @@
-# Training from the streams: a synthetic corpus of real-like estimators → each clip's canonical
-# gravity-aligned frame (the synthetic world is z-up) → the train node, which fits the quality
-# network, then the denoiser on the frozen network's q̂ (paper order), with checkpoints and
-# --resume. The CPU-sized defaults below are what produced the embedded default.
-#   stablehand run graph/train.yaml --set OUT=out/weights [--set CLIPS=256 --set DIT_STEPS=3000]
+# Training from the streams: a synthetic corpus → world frame → the train node, which fits the
+# quality network, then the denoiser on the frozen network's q̂ (paper order), with checkpoints
+# and --resume. The CPU-sized defaults below are what produced the numbers in the README.
+#   stablehand run graph/train.yaml --set OUT=out/weights [--set CLIPS=96 --set DIT_STEPS=3000]
 graph: train
 nodes:
   - id: ingest
     kind: ingest
-    args: ["--synth", "${CLIPS:-256}", "--seed", "${SEED:-100}", "--difficulty", "${DIFFICULTY:-real}"]
+    args: ["--synth", "${CLIPS:-96}", "--seed", "${SEED:-100}"]
     outputs:
       obs: { schema: observations, max_bytes: 4MiB }
   - id: world
     kind: world
-    args: ["--gravity", "0,0,-1"]
     inputs:
       obs: { from: ingest/obs, queue: 4 }
     outputs:

@@ -16,9 +16,20 @@ use std::process::ExitCode;
 #[derive(clap::Parser)]
 pub struct Args {
     /// World gravity direction `x,y,z` (HOT3D `0,-1,0`, ARCTIC `0,0,-1`): canonicalise each clip.
-    /// Without it the world stays the source's.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
-    gravity: Option<Vec3>,
+    /// Without it (or with `none`) the world stays the source's.
+    #[arg(long, value_parser = parse_gravity, allow_hyphen_values = true)]
+    gravity: Option<Gravity>,
+}
+
+/// `--gravity`: `x,y,z`, or `none` (the source's world: a graph file can leave it to `--set`).
+#[derive(Clone, Debug)]
+struct Gravity(Option<Vec3>);
+
+fn parse_gravity(s: &str) -> Result<Gravity, String> {
+    if s == "none" {
+        return Ok(Gravity(None));
+    }
+    parse_vec3(s).map(|g| Gravity(Some(g)))
 }
 
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
@@ -78,7 +89,7 @@ fn to_source(frame: &CanonicalFrame) -> [f32; 12] {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let gravity = a.gravity;
+    let gravity = a.gravity.and_then(|g| g.0);
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("obs")?;
     let mut out = ctx.output("world")?;
