@@ -368,7 +368,8 @@ fn expand(line: &str, vars: &HashMap<String, String>) -> Result<String, String> 
 }
 
 /// Parse and validate a graph file. `shm_limit`: bytes of shared memory available per host
-/// (`None` skips the check).
+/// (`None` skips the check). In four steps: parse (YAML, merge keys), desugar (`record:` into a
+/// node), resolve (nodes, then edges with their transports), check (cycles, auth, memory).
 pub fn load(
     text: &str,
     file: &str,
@@ -376,44 +377,10 @@ pub fn load(
     shm_limit: Option<u64>,
 ) -> Result<Graph, GraphError> {
     let text = substitute(text, vars, file)?;
-    let yaml_error = |e: serde_yaml::Error| GraphError::Invalid {
-        file: file.into(),
-        line: e.location().map(|l| l.line()),
-        node: None,
-        why: e
-            .to_string()
-            .split(" at line")
-            .next()
-            .unwrap_or_default()
-            .to_string(),
-    };
-    // YAML merge keys (`<<: *anchor`, e.g. one sampler block reused per method) are applied
-    // first; errors in such a file then name no line.
-    let mut raw: RawGraph = if text.contains("<<:") {
-        let mut v: serde_yaml::Value = serde_yaml::from_str(&text).map_err(yaml_error)?;
-        v.apply_merge().map_err(yaml_error)?;
-        serde_yaml::from_value(v).map_err(yaml_error)?
-    } else {
-        serde_yaml::from_str(&text).map_err(yaml_error)?
-    };
-    let line_of = |id: &str| {
-        text.lines()
-            .position(|l| {
-                let t = l.trim_start().trim_start_matches("- ").trim_start();
-                t.strip_prefix("id:")
-                    .is_some_and(|v| v.trim().trim_matches(|c| c == '"' || c == '\'') == id)
-            })
-            .map(|i| i + 1)
-    };
-    let fail = |node: Option<&str>, why: String| GraphError::Invalid {
-        file: file.into(),
-        line: node.and_then(line_of),
-        node: node.map(str::to_string),
-        why,
-    };
-
+    let at = Where { file, text: &text };
+    let mut raw = parse(&at)?;
     if raw.graph.is_empty() || raw.graph.contains('/') {
-        return Err(fail(
+        return Err(at.fail(
             None,
             format!(
                 "graph name '{}' must be non-empty and contain no '/'",
@@ -421,258 +388,23 @@ pub fn load(
             ),
         ));
     }
-    // `record:` is a recorder node (`stablehand node record`) subscribed to every topic, so
-    // its edges, transports and memory are those of any other node.
-    let record = match raw.record.take() {
-        Some(r) => {
-            for t in &r.topics {
-                let ok = t.split_once('/').is_some_and(|(n, o)| {
-                    raw.nodes
-                        .iter()
-                        .any(|x| x.id == n && x.outputs.contains_key(o))
-                });
-                if !ok {
-                    return Err(fail(
-                        None,
-                        format!("record: topic '{t}' is not a declared node/output"),
-                    ));
-                }
-            }
-            if raw.nodes.iter().any(|n| n.id == RECORD_NODE) {
-                return Err(fail(
-                    Some(RECORD_NODE),
-                    format!(
-                        "the id '{RECORD_NODE}' is taken by the recorder of the record: section"
-                    ),
-                ));
-            }
-            raw.nodes.push(RawNode {
-                id: RECORD_NODE.into(),
-                kind: Some("record".into()),
-                exec: None,
-                args: vec!["--out".into(), r.path.clone()],
-                env: BTreeMap::new(),
-                host: r.host,
-                restart: None,
-                outputs: BTreeMap::new(),
-                inputs: r
-                    .topics
-                    .iter()
-                    .map(|t| {
-                        let input = RawInputLong {
-                            from: t.clone(),
-                            queue: 8,
-                            policy: Policy::Lossless,
-                            timeout_ms: None,
-                            schema: None,
-                        };
-                        (t.replace('/', "."), RawInput::Long(input))
-                    })
-                    .collect(),
-            });
-            Some((r.path, r.topics))
-        }
-        None => None,
-    };
-    let mut hosts: BTreeMap<String, Option<String>> = raw
-        .hosts
+    let record = desugar_record(&mut raw, &at)?;
+    let mut hosts: BTreeMap<String, Option<String>> = std::mem::take(&mut raw.hosts)
         .into_iter()
         .map(|(k, v)| (k, Some(v.zenoh)))
         .collect();
     hosts.entry(LOCAL_HOST.to_string()).or_insert(None);
-
     let mut nodes = Vec::new();
     let mut seen = HashMap::new();
     for n in &raw.nodes {
-        let id = n.id.as_str();
-        if id.is_empty() || id.contains('/') {
-            return Err(fail(
-                Some(id),
-                "ids must be non-empty and contain no '/'".into(),
-            ));
+        if seen.insert(n.id.as_str(), ()).is_some() {
+            return Err(at.fail(Some(&n.id), "duplicate node id".into()));
         }
-        if seen.insert(id, ()).is_some() {
-            return Err(fail(Some(id), "duplicate node id".into()));
-        }
-        let program =
-            match (&n.kind, &n.exec) {
-                (Some(k), None) => Program::BuiltIn(k.clone()),
-                (None, Some(e)) => Program::Exec(e.clone()),
-                _ => return Err(fail(
-                    Some(id),
-                    "exactly one of `kind` (built-in node) or `exec` (any executable) is required"
-                        .into(),
-                )),
-            };
-        let host = n.host.clone().unwrap_or_else(|| LOCAL_HOST.to_string());
-        if !hosts.contains_key(&host) {
-            return Err(fail(
-                Some(id),
-                format!(
-                    "unknown host '{host}' (declared: {})",
-                    hosts.keys().cloned().collect::<Vec<_>>().join(", ")
-                ),
-            ));
-        }
-        let mut outputs = Vec::new();
-        for (name, o) in &n.outputs {
-            let schema = Stream::ALL
-                .into_iter()
-                .find(|s| s.name() == o.schema)
-                .ok_or_else(|| {
-                    fail(
-                        Some(id),
-                        format!(
-                            "output '{name}': unknown schema '{}' (known: {})",
-                            o.schema,
-                            schema_names()
-                        ),
-                    )
-                })?;
-            if o.max_bytes.0 == 0 {
-                return Err(fail(
-                    Some(id),
-                    format!("output '{name}': max_bytes must be > 0"),
-                ));
-            }
-            outputs.push(Output {
-                name: name.clone(),
-                schema,
-                max_bytes: o.max_bytes.0,
-                history: o.history,
-            });
-        }
-        let mut inputs = Vec::new();
-        for (name, i) in &n.inputs {
-            let (from, queue, policy, timeout_ms) = match i {
-                RawInput::Short(f) => (f.clone(), default_queue(), Policy::default(), None),
-                RawInput::Long(l) => (l.from.clone(), l.queue, l.policy, l.timeout_ms),
-            };
-            let Some((fn_, fo)) = from
-                .split_once('/')
-                .filter(|(a, b)| !a.is_empty() && !b.is_empty() && !b.contains('/'))
-            else {
-                return Err(fail(
-                    Some(id),
-                    format!("input '{name}': `from: {from}` must be `node/output`"),
-                ));
-            };
-            if queue == 0 {
-                return Err(fail(Some(id), format!("input '{name}': queue must be ≥ 1")));
-            }
-            inputs.push(Input {
-                name: name.clone(),
-                from_node: fn_.into(),
-                from_output: fo.into(),
-                queue,
-                policy,
-                timeout_ms,
-            });
-        }
-        // A restart starts every node of the graph again, which one launcher can only do for
-        // the nodes of its own host.
-        let one_host = raw
-            .nodes
-            .iter()
-            .all(|m| m.host.as_deref().unwrap_or(LOCAL_HOST) == host);
-        let restart = match n.restart {
-            Some(r) if r != Restart::Never && !one_host => {
-                return Err(fail(
-                    Some(id),
-                    "`restart` is supported in one-host graphs only: a restart starts the \
-                     graph's nodes again, and the launchers of other hosts are not told (remove \
-                     `restart`; a failed node stops the graph with its name)"
-                        .into(),
-                ));
-            }
-            Some(r) => r,
-            None if one_host && matches!(program, Program::BuiltIn(_)) => Restart::OnFailure,
-            None => Restart::Never,
-        };
-        nodes.push(Node {
-            id: id.into(),
-            program,
-            args: n.args.clone(),
-            env: n.env.clone(),
-            host,
-            restart,
-            outputs,
-            inputs,
-        });
+        nodes.push(resolve_node(n, &raw.nodes, &hosts, &at)?);
     }
-
-    let mut edges = Vec::new();
-    for (raw_node, node) in raw.nodes.iter().zip(&nodes) {
-        for input in &node.inputs {
-            let producer = nodes
-                .iter()
-                .find(|p| p.id == input.from_node)
-                .ok_or_else(|| {
-                    fail(
-                        Some(&node.id),
-                        format!("input '{}': no node '{}'", input.name, input.from_node),
-                    )
-                })?;
-            let output = producer
-                .outputs
-                .iter()
-                .find(|o| o.name == input.from_output)
-                .ok_or_else(|| {
-                    fail(
-                        Some(&node.id),
-                        format!(
-                            "input '{}': node '{}' has no output '{}' (it has: {})",
-                            input.name,
-                            producer.id,
-                            input.from_output,
-                            producer
-                                .outputs
-                                .iter()
-                                .map(|o| o.name.as_str())
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ),
-                    )
-                })?;
-            if let Some(RawInput::Long(RawInputLong {
-                schema: Some(s), ..
-            })) = raw_node.inputs.get(&input.name)
-                && s != output.schema.name()
-            {
-                return Err(fail(
-                    Some(&node.id),
-                    format!(
-                        "input '{}' expects schema '{s}' but {}/{} produces '{}'",
-                        input.name,
-                        producer.id,
-                        output.name,
-                        output.schema.name()
-                    ),
-                ));
-            }
-            let transport = if producer.host == node.host {
-                Transport::Iceoryx2 {
-                    service: format!("sh/{}/{}/{}", raw.graph, producer.id, output.name),
-                }
-            } else {
-                Transport::Zenoh {
-                    key: format!("sh/{}/{}/{}", raw.graph, producer.id, output.name),
-                }
-            };
-            edges.push(Edge {
-                from_node: producer.id.clone(),
-                output: output.name.clone(),
-                to_node: node.id.clone(),
-                input: input.name.clone(),
-                transport,
-                policy: input.policy,
-                queue: input.queue,
-            });
-        }
-    }
-
+    let edges = resolve_edges(&raw, &nodes, &at)?;
     if let Some(cycle) = find_cycle(&nodes, &edges) {
-        return Err(fail(
+        return Err(at.fail(
             Some(&cycle[0]),
             format!(
                 "the graph has a cycle: {} (a node's input may not depend on its own output)",
@@ -681,20 +413,7 @@ pub fn load(
         ));
     }
     if let Some(a) = &raw.auth {
-        if a.user.is_empty() || a.user.contains(':') {
-            return Err(fail(
-                None,
-                "auth: `user` must be non-empty without ':'".into(),
-            ));
-        }
-        for (field, path) in [
-            ("password_file", &a.password_file),
-            ("dictionary_file", &a.dictionary_file),
-        ] {
-            if path.is_empty() {
-                return Err(fail(None, format!("auth: `{field}` must name a file")));
-            }
-        }
+        check_auth(a, &at)?;
     }
     let graph = Graph {
         name: raw.graph,
@@ -707,7 +426,7 @@ pub fn load(
     if let Some(limit) = shm_limit {
         for (host, need) in graph.shm_budget() {
             if need > limit {
-                return Err(fail(
+                return Err(at.fail(
                     None,
                     format!(
                         "host '{host}' needs {need} bytes of shared memory for its outputs, more than the {limit} available (/dev/shm); lower max_bytes or queue depths"
@@ -717,6 +436,302 @@ pub fn load(
         }
     }
     Ok(graph)
+}
+
+/// Where an error is: the file, and its (substituted) text to find a node's line in.
+struct Where<'a> {
+    file: &'a str,
+    text: &'a str,
+}
+
+impl Where<'_> {
+    /// The line of node `id`'s `id:` entry.
+    fn line_of(&self, id: &str) -> Option<usize> {
+        self.text
+            .lines()
+            .position(|l| {
+                let t = l.trim_start().trim_start_matches("- ").trim_start();
+                t.strip_prefix("id:")
+                    .is_some_and(|v| v.trim().trim_matches(|c| c == '"' || c == '\'') == id)
+            })
+            .map(|i| i + 1)
+    }
+
+    fn fail(&self, node: Option<&str>, why: String) -> GraphError {
+        GraphError::Invalid {
+            file: self.file.into(),
+            line: node.and_then(|n| self.line_of(n)),
+            node: node.map(str::to_string),
+            why,
+        }
+    }
+}
+
+/// The YAML, with merge keys (`<<: *anchor`, e.g. one sampler block reused per method) applied
+/// first; errors in such a file then name no line.
+fn parse(at: &Where) -> Result<RawGraph, GraphError> {
+    let yaml_error = |e: serde_yaml::Error| GraphError::Invalid {
+        file: at.file.into(),
+        line: e.location().map(|l| l.line()),
+        node: None,
+        why: e
+            .to_string()
+            .split(" at line")
+            .next()
+            .unwrap_or_default()
+            .to_string(),
+    };
+    if at.text.contains("<<:") {
+        let mut v: serde_yaml::Value = serde_yaml::from_str(at.text).map_err(yaml_error)?;
+        v.apply_merge().map_err(yaml_error)?;
+        serde_yaml::from_value(v).map_err(yaml_error)
+    } else {
+        serde_yaml::from_str(at.text).map_err(yaml_error)
+    }
+}
+
+/// `record:` becomes a recorder node (`stablehand node record`) subscribed to every topic, so
+/// its edges, transports and memory are those of any other node.
+fn desugar_record(
+    raw: &mut RawGraph,
+    at: &Where,
+) -> Result<Option<(String, Vec<String>)>, GraphError> {
+    let Some(r) = raw.record.take() else {
+        return Ok(None);
+    };
+    for t in &r.topics {
+        let ok = t.split_once('/').is_some_and(|(n, o)| {
+            raw.nodes
+                .iter()
+                .any(|x| x.id == n && x.outputs.contains_key(o))
+        });
+        if !ok {
+            return Err(at.fail(
+                None,
+                format!("record: topic '{t}' is not a declared node/output"),
+            ));
+        }
+    }
+    if raw.nodes.iter().any(|n| n.id == RECORD_NODE) {
+        return Err(at.fail(
+            Some(RECORD_NODE),
+            format!("the id '{RECORD_NODE}' is taken by the recorder of the record: section"),
+        ));
+    }
+    raw.nodes.push(RawNode {
+        id: RECORD_NODE.into(),
+        kind: Some("record".into()),
+        exec: None,
+        args: vec!["--out".into(), r.path.clone()],
+        env: BTreeMap::new(),
+        host: r.host,
+        restart: None,
+        outputs: BTreeMap::new(),
+        inputs: r
+            .topics
+            .iter()
+            .map(|t| {
+                let input = RawInputLong {
+                    from: t.clone(),
+                    queue: 8,
+                    policy: Policy::Lossless,
+                    timeout_ms: None,
+                    schema: None,
+                };
+                (t.replace('/', "."), RawInput::Long(input))
+            })
+            .collect(),
+    });
+    Ok(Some((r.path, r.topics)))
+}
+
+/// One node of the file: its program, host, outputs, inputs and restart policy, validated.
+fn resolve_node(
+    n: &RawNode,
+    all: &[RawNode],
+    hosts: &BTreeMap<String, Option<String>>,
+    at: &Where,
+) -> Result<Node, GraphError> {
+    let id = n.id.as_str();
+    let fail = |why: String| at.fail(Some(id), why);
+    if id.is_empty() || id.contains('/') {
+        return Err(fail("ids must be non-empty and contain no '/'".into()));
+    }
+    let program = match (&n.kind, &n.exec) {
+        (Some(k), None) => Program::BuiltIn(k.clone()),
+        (None, Some(e)) => Program::Exec(e.clone()),
+        _ => {
+            return Err(fail(
+                "exactly one of `kind` (built-in node) or `exec` (any executable) is required"
+                    .into(),
+            ));
+        }
+    };
+    let host = n.host.clone().unwrap_or_else(|| LOCAL_HOST.to_string());
+    if !hosts.contains_key(&host) {
+        return Err(fail(format!(
+            "unknown host '{host}' (declared: {})",
+            hosts.keys().cloned().collect::<Vec<_>>().join(", ")
+        )));
+    }
+    let mut outputs = Vec::new();
+    for (name, o) in &n.outputs {
+        let schema = Stream::ALL
+            .into_iter()
+            .find(|s| s.name() == o.schema)
+            .ok_or_else(|| {
+                fail(format!(
+                    "output '{name}': unknown schema '{}' (known: {})",
+                    o.schema,
+                    schema_names()
+                ))
+            })?;
+        if o.max_bytes.0 == 0 {
+            return Err(fail(format!("output '{name}': max_bytes must be > 0")));
+        }
+        outputs.push(Output {
+            name: name.clone(),
+            schema,
+            max_bytes: o.max_bytes.0,
+            history: o.history,
+        });
+    }
+    let mut inputs = Vec::new();
+    for (name, i) in &n.inputs {
+        let (from, queue, policy, timeout_ms) = match i {
+            RawInput::Short(f) => (f.clone(), default_queue(), Policy::default(), None),
+            RawInput::Long(l) => (l.from.clone(), l.queue, l.policy, l.timeout_ms),
+        };
+        let Some((fn_, fo)) = from
+            .split_once('/')
+            .filter(|(a, b)| !a.is_empty() && !b.is_empty() && !b.contains('/'))
+        else {
+            return Err(fail(format!(
+                "input '{name}': `from: {from}` must be `node/output`"
+            )));
+        };
+        if queue == 0 {
+            return Err(fail(format!("input '{name}': queue must be ≥ 1")));
+        }
+        inputs.push(Input {
+            name: name.clone(),
+            from_node: fn_.into(),
+            from_output: fo.into(),
+            queue,
+            policy,
+            timeout_ms,
+        });
+    }
+    // A restart starts every node of the graph again, which one launcher can only do for the
+    // nodes of its own host.
+    let one_host = all
+        .iter()
+        .all(|m| m.host.as_deref().unwrap_or(LOCAL_HOST) == host);
+    let restart = match n.restart {
+        Some(r) if r != Restart::Never && !one_host => {
+            return Err(fail(
+                "`restart` is supported in one-host graphs only: a restart starts the graph's \
+                 nodes again, and the launchers of other hosts are not told (remove `restart`; a \
+                 failed node stops the graph with its name)"
+                    .into(),
+            ));
+        }
+        Some(r) => r,
+        None if one_host && matches!(program, Program::BuiltIn(_)) => Restart::OnFailure,
+        None => Restart::Never,
+    };
+    Ok(Node {
+        id: id.into(),
+        program,
+        args: n.args.clone(),
+        env: n.env.clone(),
+        host,
+        restart,
+        outputs,
+        inputs,
+    })
+}
+
+/// Every input's edge: its producer and output checked, its transport chosen (iceoryx2 on one
+/// host, Zenoh across hosts).
+fn resolve_edges(raw: &RawGraph, nodes: &[Node], at: &Where) -> Result<Vec<Edge>, GraphError> {
+    let mut edges = Vec::new();
+    for (raw_node, node) in raw.nodes.iter().zip(nodes) {
+        let fail = |why: String| at.fail(Some(&node.id), why);
+        for input in &node.inputs {
+            let producer = nodes
+                .iter()
+                .find(|p| p.id == input.from_node)
+                .ok_or_else(|| {
+                    fail(format!(
+                        "input '{}': no node '{}'",
+                        input.name, input.from_node
+                    ))
+                })?;
+            let output = producer
+                .outputs
+                .iter()
+                .find(|o| o.name == input.from_output)
+                .ok_or_else(|| {
+                    fail(format!(
+                        "input '{}': node '{}' has no output '{}' (it has: {})",
+                        input.name,
+                        producer.id,
+                        input.from_output,
+                        producer
+                            .outputs
+                            .iter()
+                            .map(|o| o.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ))
+                })?;
+            if let Some(RawInput::Long(RawInputLong {
+                schema: Some(s), ..
+            })) = raw_node.inputs.get(&input.name)
+                && s != output.schema.name()
+            {
+                return Err(fail(format!(
+                    "input '{}' expects schema '{s}' but {}/{} produces '{}'",
+                    input.name,
+                    producer.id,
+                    output.name,
+                    output.schema.name()
+                )));
+            }
+            let name = format!("sh/{}/{}/{}", raw.graph, producer.id, output.name);
+            let transport = if producer.host == node.host {
+                Transport::Iceoryx2 { service: name }
+            } else {
+                Transport::Zenoh { key: name }
+            };
+            edges.push(Edge {
+                from_node: producer.id.clone(),
+                output: output.name.clone(),
+                to_node: node.id.clone(),
+                input: input.name.clone(),
+                transport,
+                policy: input.policy,
+                queue: input.queue,
+            });
+        }
+    }
+    Ok(edges)
+}
+
+fn check_auth(a: &ZenohAuth, at: &Where) -> Result<(), GraphError> {
+    if a.user.is_empty() || a.user.contains(':') {
+        return Err(at.fail(None, "auth: `user` must be non-empty without ':'".into()));
+    }
+    for (field, path) in [
+        ("password_file", &a.password_file),
+        ("dictionary_file", &a.dictionary_file),
+    ] {
+        if path.is_empty() {
+            return Err(at.fail(None, format!("auth: `{field}` must name a file")));
+        }
+    }
+    Ok(())
 }
 
 /// A cycle of node ids (first id repeated at the end) if the edges have one: iterative
