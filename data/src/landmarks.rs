@@ -46,12 +46,18 @@ struct Hand {
 /// Read one landmarks file into a clip of observations (no GT).
 pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_landmarks(&text, &path.display().to_string())
+}
+
+/// Parse the text of a landmarks file (`name`: its path, which errors name and whose stem is
+/// the clip id).
+pub fn parse_landmarks(text: &str, name: &str) -> Result<ClipFile, DataError> {
     let bad = |why: String| DataError::Format {
-        file: path.display().to_string(),
+        file: name.to_string(),
         why,
     };
     let f: File =
-        serde_json::from_str(&text).map_err(|e| bad(format!("not a landmarks file: {e}")))?;
+        serde_json::from_str(text).map_err(|e| bad(format!("not a landmarks file: {e}")))?;
     if !(f.fps.is_finite() && f.fps > 0.0) {
         return Err(bad(format!("fps {} is not positive", f.fps)));
     }
@@ -142,7 +148,8 @@ pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
         None => vec![identity; t],
     };
     let mut clip = ClipFile::ground_truth(
-        path.file_stem()
+        Path::new(name)
+            .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default(),
         f.fps,

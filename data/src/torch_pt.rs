@@ -109,7 +109,7 @@ impl PtFile {
             .clone();
         let prefix = pkl.trim_end_matches("data.pkl").to_string();
         if let Some(order) = names.iter().find(|n| **n == format!("{prefix}byteorder")) {
-            let order = member(&mut zip, order, name)?;
+            let order = member(&mut zip, bytes.len() as u64, order, name)?;
             if order != b"little" {
                 return Err(bad(format!(
                     "byte order {:?} is not supported (little-endian only)",
@@ -117,10 +117,11 @@ impl PtFile {
                 )));
             }
         }
-        let value =
-            pickle::load(&member(&mut zip, &pkl, name)?).map_err(|e| bad(format!("{pkl}: {e}")))?;
+        let value = pickle::load(&member(&mut zip, bytes.len() as u64, &pkl, name)?)
+            .map_err(|e| bad(format!("{pkl}: {e}")))?;
         let mut reader = Storages {
             zip,
+            len: bytes.len() as u64,
             prefix,
             file: name,
             cache: HashMap::new(),
@@ -196,8 +197,10 @@ impl PtFile {
     }
 }
 
+/// Member `path` of an archive of `len` bytes.
 fn member(
     zip: &mut zip::ZipArchive<Cursor<&[u8]>>,
+    len: u64,
     path: &str,
     file: &str,
 ) -> Result<Vec<u8>, DataError> {
@@ -208,8 +211,19 @@ fn member(
     let mut m = zip
         .by_name(path)
         .map_err(|e| bad(format!("member {path}: {e}")))?;
-    let mut out = Vec::with_capacity(m.size().min(1 << 30) as usize);
-    m.read_to_end(&mut out)
+    // torch.save stores its records uncompressed, so a member is never larger than the archive:
+    // neither a declared size nor a decompression can make us allocate more than the file.
+    if m.compression() != zip::CompressionMethod::Stored {
+        return Err(bad(format!(
+            "member {path} is compressed ({:?}): not written by torch.save",
+            m.compression()
+        )));
+    }
+    let limit = m.compressed_size().min(len);
+    let mut out = Vec::with_capacity(m.size().min(limit) as usize);
+    (&mut m)
+        .take(limit)
+        .read_to_end(&mut out)
         .map_err(|e| bad(format!("member {path}: {e}")))?;
     Ok(out)
 }
@@ -244,6 +258,8 @@ impl Elem {
 
 struct Storages<'a> {
     zip: zip::ZipArchive<Cursor<&'a [u8]>>,
+    /// The archive's length: no member can be larger.
+    len: u64,
     prefix: String,
     file: &'a str,
     cache: HashMap<String, Vec<u8>>,
@@ -382,7 +398,7 @@ impl Storages<'_> {
     fn storage(&mut self, key: &str) -> Result<&Vec<u8>, String> {
         if !self.cache.contains_key(key) {
             let path = format!("{}data/{key}", self.prefix);
-            let bytes = member(&mut self.zip, &path, self.file).map_err(|e| match e {
+            let bytes = member(&mut self.zip, self.len, &path, self.file).map_err(|e| match e {
                 DataError::Format { why, .. } => why,
                 other => other.to_string(),
             })?;

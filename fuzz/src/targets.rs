@@ -15,6 +15,60 @@ use std::path::Path;
 
 pub const ALL: &[Target] = &[
     Target {
+        name: "bvh",
+        seeds: bvh_seeds,
+        dictionary: &[
+            b"HIERARCHY",
+            b"ROOT ",
+            b"JOINT ",
+            b"End Site",
+            b"OFFSET ",
+            b"CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+            b"CHANNELS 3 ",
+            b"MOTION",
+            b"Frames: ",
+            b"Frame Time: ",
+            b"999999999",
+            b"{",
+            b"}",
+        ],
+        text: true,
+        run: |b| std::str::from_utf8(b).is_ok_and(|t| stablehand_data::bvh::Bvh::parse(t).is_ok()),
+    },
+    Target {
+        name: "torch-pt",
+        seeds: torch_pt_seeds,
+        dictionary: PICKLE_OPCODES,
+        text: false,
+        run: |b| stablehand_data::torch_pt::PtFile::from_bytes(b, "fuzz.pt").is_ok(),
+    },
+    Target {
+        name: "landmarks",
+        seeds: landmarks_seeds,
+        dictionary: &[
+            b"\"frames\"",
+            b"\"hands\"",
+            b"\"handedness\"",
+            b"\"Left\"",
+            b"\"Right\"",
+            b"\"score\"",
+            b"\"keypoints\"",
+            b"\"fps\"",
+            b"1e308",
+            b"NaN",
+            b"[0,0,0]",
+        ],
+        text: true,
+        // Every frame is a skeleton fit (~0.1 ms): past 16 KiB an input only adds frames, no new
+        // path, so larger ones are left out to keep the campaign's rate.
+        run: |b| {
+            b.len() <= 16 << 10
+                && std::str::from_utf8(b).is_ok_and(|t| {
+                    stablehand_data::landmarks::parse_landmarks(t, "fuzz.json").is_ok()
+                })
+        },
+    },
+    Target {
         name: "graph-yaml",
         seeds: graph_seeds,
         dictionary: &[
@@ -389,4 +443,48 @@ fn safetensors_seeds() -> Vec<Vec<u8>> {
     let small = std::fs::read(&path).expect("reads back");
     let _ = std::fs::remove_file(&path);
     vec![small, qn]
+}
+
+fn bvh_seeds() -> Vec<Vec<u8>> {
+    // Written from the format's definition: a root with six channels, one joint, an end site.
+    let two_joints = "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition \
+        Zposition Yrotation Xrotation Zrotation\n  JOINT Tip\n  {\n    OFFSET 0 0 2\n    \
+        CHANNELS 3 Yrotation Xrotation Zrotation\n    End Site\n    {\n      OFFSET 0 0 0\n    \
+        }\n  }\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n1 2 3 0 0 0 0 0 0\n0 0 0 90 90 0 0 0 0\n";
+    vec![two_joints.as_bytes().to_vec()]
+}
+
+fn torch_pt_seeds() -> Vec<Vec<u8>> {
+    // Written by torch.save in the official release's code (tests/fixtures/release).
+    vec![
+        include_bytes!("../../tests/fixtures/release/plain/dit/mean.pt").to_vec(),
+        include_bytes!("../../tests/fixtures/release/plain/dit/std.pt").to_vec(),
+        include_bytes!("../../tests/fixtures/release/plain/qn/model.pt").to_vec(),
+    ]
+}
+
+fn landmarks_seeds() -> Vec<Vec<u8>> {
+    use stablehand_geometry::skeleton::{OPENPOSE_FROM_MANO, OpenSkeleton, Side};
+    use stablehand_geometry::{HandModel, HandPose, HandState, Mat3, Vec3};
+    // Both hands of the open skeleton, slightly bent, 0.5 m in front of the camera.
+    let hand = |side: Side, x: f64| {
+        let state = HandState::new(&Vec3::new(x, 0.0, 0.5), &Mat3::identity(), &[0.2; 45]);
+        let pose = HandPose::from_state(&state).expect("a valid rotation");
+        let k = OpenSkeleton.forward(side, &[], &pose).keypoints;
+        let kp: Vec<String> = OPENPOSE_FROM_MANO
+            .iter()
+            .map(|&m| format!("[{},{},{}]", k[m].x, k[m].y, k[m].z))
+            .collect();
+        format!(
+            "{{\"handedness\":\"{}\",\"score\":0.9,\"keypoints\":[{}]}}",
+            side.name(),
+            kp.join(",")
+        )
+    };
+    let frame = format!(
+        "{{\"hands\":[{},{}]}}",
+        hand(Side::Left, -0.1),
+        hand(Side::Right, 0.1)
+    );
+    vec![format!("{{\"fps\":30,\"frames\":[{frame},{frame},{frame}]}}").into_bytes()]
 }

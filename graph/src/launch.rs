@@ -439,7 +439,13 @@ fn supervise(
             status: describe(status),
             restarts: r.restarts,
         };
-        if r.node.restart == Restart::Never {
+        // A built-in node that exits with an error before it took a single clip failed to set
+        // up (bad weights, bad arguments): starting it again cannot help. Killed (a signal), it
+        // was preempted: that is worth a restart.
+        let setup_error = matches!(r.node.program, Program::BuiltIn(_))
+            && status.code().is_some()
+            && !state.took_a_clip(&r.node.id);
+        if r.node.restart == Restart::Never || setup_error {
             return Err(fail(r));
         }
         if let Some(clip) = state.current(&r.node.id) {

@@ -195,6 +195,11 @@ impl RunState {
             .filter(|c| !c.is_empty())
     }
 
+    /// Whether `node` has taken or sent a clip since this generation started (its mark exists).
+    pub fn took_a_clip(&self, node: &str) -> bool {
+        self.dir.join(format!("{node}.current")).exists()
+    }
+
     /// Forget every node's current clip (before a new generation starts).
     pub fn clear_current(&self, nodes: &[&str]) {
         for n in nodes {

@@ -300,13 +300,15 @@ pub struct Tapped {
     pub peers: usize,
 }
 
-/// Listen on `key` (and with `publish`, put an empty sample on it every 100 ms) for `span`: an
+/// Listen on `key` (and with `publish`, put an empty sample on it every 100 ms) for `span`, or
+/// until `stop_after` samples arrived: an
 /// outside look at a running graph's remote edges, and the probe of the authentication tests.
 pub fn tap(
     session: &zenoh::Session,
     key: &str,
     publish: bool,
     span: Duration,
+    stop_after: Option<u64>,
 ) -> Result<Tapped, ZenohError> {
     let sub = session
         .declare_subscriber(key.to_string())
@@ -315,7 +317,7 @@ pub fn tap(
     let mut t = Tapped::default();
     let end = Instant::now() + span;
     let mut next_put = Instant::now();
-    while Instant::now() < end {
+    while Instant::now() < end && stop_after.is_none_or(|n| t.received < n) {
         if publish && Instant::now() >= next_put {
             session
                 .put(key.to_string(), Vec::<u8>::new())

@@ -8,6 +8,7 @@ mod node;
 mod plot;
 mod progress;
 mod release;
+mod weights;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

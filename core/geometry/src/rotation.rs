@@ -124,8 +124,15 @@ pub fn orthonormalize(m: &Mat3) -> Mat3 {
     u * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, d)) * vt
 }
 
-fn unit_quaternion(r: &Mat3) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_matrix(r)
+/// The rotation nearest to `r` as a unit quaternion. nalgebra's `from_matrix` iterates until it
+/// converges, which a non-finite or degenerate matrix never does (a hang found by fuzzing the
+/// landmarks reader): the iterations are bounded here. A rotation converges in a handful, so
+/// for valid input the result is the same.
+pub fn unit_quaternion(r: &Mat3) -> UnitQuaternion<f64> {
+    if !r.iter().all(|x| x.is_finite()) {
+        return UnitQuaternion::identity();
+    }
+    UnitQuaternion::from_matrix_eps(r, f64::EPSILON, 100, UnitQuaternion::identity())
 }
 
 #[cfg(test)]

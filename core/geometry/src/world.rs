@@ -4,7 +4,6 @@
 use crate::camera::CameraPose;
 use crate::rotation::{Rot6Convention, matrix_from_6d, matrix_to_6d};
 use crate::state::{HAND_DIM, HandState, R};
-use nalgebra::UnitQuaternion;
 
 /// Lift one hand's camera-frame observations into the world with a camera track. Frames that
 /// are undetected (or whose rotation is degenerate) are `None`.
@@ -68,7 +67,7 @@ fn lerp_state(a: &HandState, b: &HandState, u: f64) -> HandState {
     }
     let rot = |h: &HandState| {
         matrix_from_6d(&h.r6(), Rot6Convention::Columns)
-            .map(|m| UnitQuaternion::from_matrix(&m))
+            .map(|m| crate::rotation::unit_quaternion(&m))
             .ok()
     };
     if let (Some(qa), Some(qb)) = (rot(a), rot(b)) {

@@ -41,7 +41,7 @@ struct Key {
 /// the mirror image through the local x = 0 plane.
 fn palm_down() -> UnitQuaternion<f64> {
     let r = Mat3::from_columns(&[Vec3::y(), -Vec3::x(), Vec3::z()]);
-    UnitQuaternion::from_matrix(&r)
+    stablehand_geometry::rotation::unit_quaternion(&r)
 }
 
 fn side_sign(side: Side) -> f64 {

@@ -39,6 +39,9 @@ pub struct Tap {
     /// How long to look, seconds.
     #[arg(long, default_value_t = 5.0)]
     pub seconds: f64,
+    /// Stop as soon as this many samples arrived.
+    #[arg(long)]
+    pub stop_after: Option<u64>,
     /// Authenticate as this user (with --password-file and --dictionary-file, as the graph's
     /// `auth:`).
     #[arg(long, requires_all = ["password_file", "dictionary_file"])]
@@ -70,6 +73,7 @@ fn tap(t: Tap) -> Result<ExitCode> {
         &t.key,
         t.publish,
         std::time::Duration::from_secs_f64(t.seconds),
+        t.stop_after,
     )?;
     println!(
         "{}",

@@ -23,4 +23,3 @@ pub mod release;
 pub mod run;
 pub mod synth;
 pub mod train;
-pub mod weights;

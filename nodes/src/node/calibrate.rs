@@ -9,9 +9,9 @@
 //! is the sampler's default (start noise temperature 0).
 
 use super::convert::world_clip_from_rows;
-use crate::cmd::weights::{CALIBRATION, Calibration, SweepPoint, load, resolve};
 use crate::eval::{from_states, score};
 use crate::progress::bar;
+use crate::weights::{CALIBRATION, Calibration, SweepPoint, load, resolve};
 use anyhow::{Result, bail};
 use stablehand_graph::node::NodeContext;
 use stablehand_metrics::{Protocol, aggregate};

@@ -8,7 +8,7 @@
 
 use super::Skipped;
 use super::convert::{release_clip, world_clip_from_rows};
-use crate::cmd::weights::{Trained, load_if_present};
+use crate::weights::{Trained, load_if_present};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
 use stablehand_nets::infer::Pipeline;

@@ -13,7 +13,7 @@
 use super::Skipped;
 use super::convert::{motion_rows, release_clip, world_clip_from_rows};
 use super::quality::pipeline;
-use crate::cmd::weights::load_if_present;
+use crate::weights::load_if_present;
 use anyhow::{Result, bail};
 use candle_core::Device;
 use stablehand_geometry::HandState;

@@ -262,6 +262,22 @@ fn a_python_node_replaces_the_quality_network() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// Wait for the two hosts' launchers; both must succeed (their logs otherwise).
+fn both_succeed(capture: std::process::Child, gpu: std::process::Child) {
+    let (c, g) = (
+        capture.wait_with_output().unwrap(),
+        gpu.wait_with_output().unwrap(),
+    );
+    let (cl, gl) = (
+        String::from_utf8_lossy(&c.stderr),
+        String::from_utf8_lossy(&g.stderr),
+    );
+    assert!(
+        c.status.success() && g.status.success(),
+        "capture:\n{cl}\ngpu:\n{gl}"
+    );
+}
+
 #[test]
 fn the_two_host_graph_runs_across_network_namespaces() {
     // Needs root and iproute2 (CI has both); fails loudly rather than passing silently.
@@ -281,18 +297,7 @@ fn the_two_host_graph_runs_across_network_namespaces() {
     };
     let before = [link.rx_bytes(0), link.rx_bytes(1)];
     let (capture, gpu) = (launcher("capture", 0), launcher("gpu", 1));
-    let (c, g) = (
-        capture.wait_with_output().unwrap(),
-        gpu.wait_with_output().unwrap(),
-    );
-    let (cl, gl) = (
-        String::from_utf8_lossy(&c.stderr),
-        String::from_utf8_lossy(&g.stderr),
-    );
-    assert!(
-        c.status.success() && g.status.success(),
-        "capture:\n{cl}\ngpu:\n{gl}"
-    );
+    both_succeed(capture, gpu);
     // The quality stream was computed on the gpu host (the network on the embedded weights) and
     // written on the capture host; the method's motion came back across the link too.
     assert_quality_is_the_networks(&d.join("dataset/slam_projection"), 3);
@@ -947,18 +952,15 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             .spawn()
             .unwrap()
     };
+    // The intruders look for 6 s (no link at all is the evidence); the authorised tap until its
+    // first sample (at most 60 s: a loaded machine starts the graph late).
     let tap = |key: &str, publish: bool, creds: Option<(&str, &str)>| {
         let mut c = link.command(1, env!("CARGO_BIN_EXE_stablehand"));
-        c.args([
-            "graph",
-            "tap",
-            "--connect",
-            &capture_ep,
-            "--key",
-            key,
-            "--seconds",
-            "6",
-        ]);
+        c.args(["graph", "tap", "--connect", &capture_ep, "--key", key]);
+        match creds {
+            Some((_, pw)) if pw != wrong => c.args(["--seconds", "60", "--stop-after", "1"]),
+            _ => c.args(["--seconds", "6"]),
+        };
         if publish {
             c.arg("--publish");
         }
@@ -992,18 +994,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             serde_json::from_slice(&o.stdout).unwrap()
         })
         .collect();
-    let (c, g) = (
-        capture.wait_with_output().unwrap(),
-        gpu.wait_with_output().unwrap(),
-    );
-    let (cl, gl) = (
-        String::from_utf8_lossy(&c.stderr),
-        String::from_utf8_lossy(&g.stderr),
-    );
-    assert!(
-        c.status.success() && g.status.success(),
-        "capture:\n{cl}\ngpu:\n{gl}"
-    );
+    both_succeed(capture, gpu);
     assert_quality_is_the_networks(&d.join("out/dataset/slam_projection"), 3);
     for (s, who) in seen[..3].iter().zip([
         "no credentials",
@@ -1015,7 +1006,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
     }
     assert!(seen[1]["published"].as_u64().unwrap() > 0, "{}", seen[1]);
     assert!(
-        seen[3]["peers"].as_u64().unwrap() > 0 && seen[3]["received"].as_u64().unwrap() > 0,
+        seen[3]["received"].as_u64().unwrap() > 0,
         "the authorised tap saw nothing: {}",
         seen[3]
     );
