@@ -945,7 +945,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
             .args(["--set", &format!("GPU={}", link.ends[1].addr)])
             .args(["--set", &format!("OUT={}", d.join("out").display())])
-            .args(["--set", "CLIPS=3", "--set", &format!("ZUSER={host}")])
+            .args(["--set", "CLIPS=8", "--set", &format!("ZUSER={host}")])
             .args(["--set", &format!("ZPASS={pw}"), "--set"])
             .arg(format!("ZUSERS={users}"))
             .stderr(std::process::Stdio::piped())
@@ -979,13 +979,16 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             .spawn()
             .unwrap()
     };
-    let (capture, gpu) = (launcher("capture", 0, &pc), launcher("gpu", 1, &pg));
+    // The taps first (they keep dialling until the host listens), then the graph: 8 clips
+    // through lossless queues of 4 keep the world stream flowing while the sampler works, so
+    // the authorised tap is linked before it ends.
     let taps = [
         tap("sh/**", false, None),
         tap("sh/two-hosts/world/world", true, None),
         tap("sh/**", false, Some(("tapper", &wrong))),
         tap("sh/**", false, Some(("tapper", &pt))),
     ];
+    let (capture, gpu) = (launcher("capture", 0, &pc), launcher("gpu", 1, &pg));
     let seen: Vec<serde_json::Value> = taps
         .into_iter()
         .map(|t| {
@@ -995,7 +998,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
         })
         .collect();
     both_succeed(capture, gpu);
-    assert_quality_is_the_networks(&d.join("out/dataset/slam_projection"), 3);
+    assert_quality_is_the_networks(&d.join("out/dataset/slam_projection"), 8);
     for (s, who) in seen[..3].iter().zip([
         "no credentials",
         "a publisher without credentials",
