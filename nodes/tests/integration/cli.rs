@@ -463,14 +463,17 @@ fn nodes_die_with_a_killed_launcher() {
 fn run_prefixes_node_output_and_names_a_failing_node() {
     let d = scratch("run-logs");
     let g = d.join("g.yaml");
-    std::fs::write(&g, "graph: l\nnodes:\n  - id: greeter\n    exec: /bin/sh\n    args: [\"-c\", \"echo hello; echo oops >&2\"]\n").unwrap();
     let state = d.join("state");
-    let out = stablehand(&[
-        "run",
-        g.to_str().unwrap(),
-        "--state",
-        state.to_str().unwrap(),
-    ]);
+    let run = |g: &std::path::Path| {
+        stablehand(&[
+            "run",
+            g.to_str().unwrap(),
+            "--state",
+            state.to_str().unwrap(),
+        ])
+    };
+    std::fs::write(&g, "graph: l\nnodes:\n  - id: greeter\n    exec: /bin/sh\n    args: [\"-c\", \"echo hello; echo oops >&2\"]\n").unwrap();
+    let out = run(&g);
     assert!(
         out.status.success(),
         "{}",
@@ -483,13 +486,7 @@ fn run_prefixes_node_output_and_names_a_failing_node() {
         "graph: l\nnodes:\n  - id: grumpy\n    exec: /bin/sh\n    args: [\"-c\", \"exit 7\"]\n",
     )
     .unwrap();
-    let state = d.join("state");
-    let out = stablehand(&[
-        "run",
-        g.to_str().unwrap(),
-        "--state",
-        state.to_str().unwrap(),
-    ]);
+    let out = run(&g);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("node 'grumpy' failed: exit status 7"), "{err}");
