@@ -7,6 +7,7 @@
 # (the n-th node of a host that publishes across hosts listens on the host's port + n).
 # To require Zenoh authentication on the link, add (secrets stay in files, one user per host):
 #   auth: { user: capture, password_file: /etc/stablehand/zenoh.pw, dictionary_file: /etc/stablehand/zenoh-users }
+# and, to keep the graph's keys to its own users when the dictionary lists more, `users: [capture, gpu]`.
 graph: two-hosts
 hosts:
   capture: { zenoh: "tcp/${CAPTURE:-127.0.0.1}:${CAPTURE_PORT:-7447}" }

@@ -8,6 +8,7 @@ pub mod ledger;
 pub mod netns;
 pub mod node;
 pub mod remote;
+pub mod replica;
 pub mod shard;
 pub mod shm;
 pub mod spec;

@@ -1,5 +1,6 @@
-//! Hosts on one machine: Linux network namespaces joined by a veth pair, for tests and
-//! benchmarks whose bytes must really cross a network link (not loopback). Needs root and
+//! Hosts on one machine: Linux network namespaces joined by a veth pair ([`Link`]) or by a
+//! bridge ([`Lan`]), for tests and benchmarks whose bytes must really cross a network link (not
+//! loopback). Needs root and
 //! iproute2's `ip`; everything made is removed on drop.
 
 use std::process::Command;
@@ -55,8 +56,7 @@ impl Link {
     }
 
     fn make(tag: &str, ns: [Option<String>; 2]) -> Result<Link, NetnsError> {
-        // A /24 picked from the tag, so concurrent links of different tags rarely share one.
-        let net = tag.bytes().fold(7u32, |h, b| h.wrapping_mul(31) ^ b as u32) % 250 + 1;
+        let net = subnet(tag);
         let end = |i: usize| End {
             ns: ns[i].clone(),
             dev: format!("{tag}{}", ["a", "b"][i]),
@@ -91,7 +91,19 @@ impl Link {
 
     /// A command for `program` run inside end `i`'s namespace.
     pub fn command(&self, i: usize, program: impl AsRef<std::ffi::OsStr>) -> Command {
-        match &self.ends[i].ns {
+        self.ends[i].command(program)
+    }
+
+    /// Bytes received so far on end `i`'s device.
+    pub fn rx_bytes(&self, i: usize) -> u64 {
+        self.ends[i].rx_bytes()
+    }
+}
+
+impl End {
+    /// A command for `program` run inside this end's namespace.
+    pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        match &self.ns {
             Some(ns) => {
                 let mut c = Command::new("ip");
                 c.args(["netns", "exec", ns]).arg(program);
@@ -101,13 +113,71 @@ impl Link {
         }
     }
 
-    /// Bytes received so far on end `i`'s device.
-    pub fn rx_bytes(&self, i: usize) -> u64 {
-        let path = format!("/sys/class/net/{}/statistics/rx_bytes", self.ends[i].dev);
-        let out = self.command(i, "cat").arg(path).output();
+    /// Bytes received so far on this end's device.
+    pub fn rx_bytes(&self) -> u64 {
+        let path = format!("/sys/class/net/{}/statistics/rx_bytes", self.dev);
+        let out = self.command("cat").arg(path).output();
         out.ok()
             .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse().ok())
             .unwrap_or(0)
+    }
+}
+
+/// A /24 picked from the tag, so concurrent networks of different tags rarely share one.
+fn subnet(tag: &str) -> u32 {
+    tag.bytes().fold(7u32, |h, b| h.wrapping_mul(31) ^ b as u32) % 250 + 1
+}
+
+/// Hosts on one network: `n` new namespaces `{tag}0…`, each joined by a veth pair to a bridge
+/// in a hub namespace `{tag}H` (a switch), addresses `10.78.x.{i+1}/24`.
+#[derive(Debug)]
+pub struct Lan {
+    pub hosts: Vec<End>,
+    hub: String,
+}
+
+impl Lan {
+    pub fn new(tag: &str, n: usize) -> Result<Lan, NetnsError> {
+        let net = subnet(tag);
+        // Built first so that a failure half-way removes whatever was made.
+        let lan = Lan {
+            hosts: (0..n)
+                .map(|i| End {
+                    ns: Some(format!("{tag}{i}")),
+                    dev: format!("{tag}{i}"),
+                    addr: format!("10.78.{net}.{}", i + 1),
+                })
+                .collect(),
+            hub: format!("{tag}H"),
+        };
+        let hub = lan.hub.as_str();
+        ip(&["netns", "add", hub])?;
+        ip(&["-n", hub, "link", "add", "br0", "type", "bridge"])?;
+        ip(&["-n", hub, "link", "set", "br0", "up"])?;
+        for e in &lan.hosts {
+            let ns = e.ns.as_deref().expect("every host has a namespace");
+            let port = format!("{}p", e.dev);
+            ip(&["netns", "add", ns])?;
+            ip(&["link", "add", &e.dev, "type", "veth", "peer", "name", &port])?;
+            ip(&["link", "set", &port, "netns", hub])?;
+            ip(&["-n", hub, "link", "set", &port, "master", "br0"])?;
+            ip(&["-n", hub, "link", "set", &port, "up"])?;
+            ip(&["link", "set", &e.dev, "netns", ns])?;
+            let cidr = format!("{}/24", e.addr);
+            ip(&["-n", ns, "addr", "add", &cidr, "dev", &e.dev])?;
+            ip(&["-n", ns, "link", "set", &e.dev, "up"])?;
+            ip(&["-n", ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(lan)
+    }
+}
+
+impl Drop for Lan {
+    fn drop(&mut self) {
+        for ns in self.hosts.iter().filter_map(|e| e.ns.as_deref()) {
+            let _ = ip(&["netns", "del", ns]);
+        }
+        let _ = ip(&["netns", "del", &self.hub]);
     }
 }
 

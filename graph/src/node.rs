@@ -22,6 +22,7 @@
 //! before its first message. A lossy input counts what it lost from gaps in the sequence numbers.
 
 use crate::remote::{ZenohError, ZenohPublisher, ZenohSubscriber, open_session};
+use crate::replica::{Dispatcher, Item, Merge, MergedInput};
 use crate::shm::{ShmError, ShmPublisher, ShmSubscriber};
 use crate::wiring::{InputWire, Link, OutputWire, Wiring};
 use arrow_array::RecordBatch;
@@ -30,6 +31,7 @@ use stablehand_schemas::rows::{Control, Rows};
 use stablehand_schemas::{SchemaError, Stream};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 /// How long a sender waits for the graph's consumers to connect.
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(60);
@@ -168,7 +170,7 @@ fn attach_in_background<'a>(inputs: impl Iterator<Item = &'a Receiver>) {
     let pending: Vec<std::sync::Weak<ShmSubscriber>> = inputs
         .filter_map(|r| match &r.link {
             InputLink::Shm(s, _) => Some(std::sync::Arc::downgrade(s)),
-            InputLink::Zenoh(_) => None,
+            InputLink::Zenoh(_) | InputLink::Merged(_) => None,
         })
         .collect();
     if pending.is_empty() {
@@ -190,8 +192,33 @@ pub struct Sender {
     stream: Stream,
     shm: Option<(ShmPublisher, usize)>,
     zenoh: Option<ZenohPublisher>,
+    /// A replica set reading this output: its clips dealt out.
+    dispatch: Option<Dispatcher>,
     connected: bool,
     pub sent: u64,
+}
+
+/// Whether this process is a replica reading dealt-out clips (set when such an input opens),
+/// and the clips its outputs ended since its input last moved on: a clip taken but ended by no
+/// output was skipped, and the dispatcher is told (it would otherwise wait for it).
+static REPLICA: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static ENDED: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+
+fn note_ended(clip: &str) {
+    if REPLICA.load(std::sync::atomic::Ordering::Relaxed)
+        && let Ok(mut e) = ENDED.lock()
+    {
+        e.push(clip.to_string());
+    }
+}
+
+/// Whether an output ended `clip` (forgetting it).
+fn was_ended(clip: &str) -> bool {
+    ENDED.lock().is_ok_and(|mut e| {
+        let found = e.iter().any(|c| c == clip);
+        e.retain(|c| c != clip);
+        found
+    })
 }
 
 impl Sender {
@@ -208,21 +235,35 @@ impl Sender {
                 ShmPublisher::new(c).map(|p| (p, n))
             })
             .transpose()?;
+        let no_session = |key: &str| {
+            NodeError::Wiring(format!(
+                "output '{}' has remote consumers ({key}) but the node has no Zenoh session",
+                w.name
+            ))
+        };
         let zenoh = match (&w.zenoh, session) {
-            (Some(z), Some(s)) => Some(ZenohPublisher::new(s, z.clone())?),
-            (Some(z), None) => {
-                return Err(NodeError::Wiring(format!(
-                    "output '{}' has remote consumers ({}) but the node has no Zenoh session",
-                    w.name, z.key
-                )));
+            (Some(z), Some(s)) => {
+                let p = ZenohPublisher::new(s, z.clone())?;
+                Some(match w.replica {
+                    Some(i) => p.with_replica(i),
+                    None => p,
+                })
             }
+            (Some(z), None) => return Err(no_session(&z.key)),
+            _ => None,
+        };
+        let edge = format!("{node}/{}", w.name);
+        let dispatch = match (&w.dispatch, session) {
+            (Some(d), Some(s)) => Some(Dispatcher::new(s, d.clone(), &edge)?),
+            (Some(d), None) => return Err(no_session(&d.key)),
             _ => None,
         };
         Ok(Self {
-            edge: format!("{node}/{}", w.name),
+            edge,
             stream: stream_named(&w.schema)?,
             shm,
             zenoh,
+            dispatch,
             connected: false,
             sent: 0,
         })
@@ -263,6 +304,9 @@ impl Sender {
         if let Some(z) = &mut self.zenoh {
             z.send_parts(&parts)?;
         }
+        if let Some(d) = &mut self.dispatch {
+            d.add(parts.iter().flat_map(|p| p.as_slice()).copied().collect());
+        }
         self.sent += 1;
         Ok(())
     }
@@ -300,6 +344,10 @@ impl Sender {
         self.control(Control::EndOfClip {
             clip_id: clip.to_string(),
         })?;
+        if let Some(d) = &mut self.dispatch {
+            d.end_clip(clip)?;
+        }
+        note_ended(clip);
         crate::ledger::mark_current(None);
         Ok(())
     }
@@ -309,6 +357,9 @@ impl Sender {
     /// warning naming the edge (a consumer that died is the launcher's business).
     pub fn end(&mut self) -> Result<(), NodeError> {
         self.control(Control::EndOfStream)?;
+        if let Some(d) = &mut self.dispatch {
+            d.end()?;
+        }
         if let Some((p, n)) = &self.shm {
             let acked = p.wait_for_acks(END_TIMEOUT)?;
             if acked < *n {
@@ -356,6 +407,36 @@ enum InputLink {
     /// With the most messages the subscriber may hold at once.
     Shm(std::sync::Arc<ShmSubscriber>, usize),
     Zenoh(ZenohSubscriber),
+    /// From every replica of a set, merged (`replica`).
+    Merged(MergedInput),
+}
+
+/// One message's batches as items: control rows become ends of clip or of stream, data batches
+/// are checked against `stream`.
+fn decode_items(
+    stream: Stream,
+    batches: Vec<RecordBatch>,
+    edge: &str,
+) -> Result<Vec<Item>, NodeError> {
+    let schema_err = |source| NodeError::Schema {
+        edge: edge.to_string(),
+        source,
+    };
+    let mut items = Vec::new();
+    for b in batches {
+        if Stream::Control.check(b.schema_ref()).is_ok() {
+            for c in Control::from_batch(&b).map_err(schema_err)? {
+                items.push(match c {
+                    Control::EndOfClip { clip_id } => Item::EndOfClip(clip_id),
+                    Control::EndOfStream => Item::EndOfStream,
+                });
+            }
+        } else {
+            stream.check(b.schema_ref()).map_err(schema_err)?;
+            items.push(Item::Data(b));
+        }
+    }
+    Ok(items)
 }
 
 /// Copy batches out of shared memory onto the heap (one IPC round trip into an aligned
@@ -382,6 +463,9 @@ pub struct Receiver {
     /// Clips read ahead by [`Receiver::take_clip`], by id.
     held: HashMap<String, Vec<RecordBatch>>,
     last_seq: Option<u64>,
+    /// An input of dealt-out clips: where skipped clips are reported, and the clip in hand.
+    skips: Option<(zenoh::Session, String)>,
+    taken: Option<String>,
     /// Messages lost on a lossy edge (gaps in the sequence numbers).
     pub dropped: u64,
     pub received: u64,
@@ -399,7 +483,18 @@ impl Receiver {
                 c.max_borrowed,
             ),
             (Link::Zenoh(z), Some(s)) => {
-                InputLink::Zenoh(ZenohSubscriber::new(s, z.clone(), node)?)
+                let sub = ZenohSubscriber::new(s, z.clone(), node)?;
+                match &w.merge {
+                    Some(done_key) => {
+                        let stream = stream_named(&w.schema)?;
+                        let edge = format!("input '{}' from {}", w.name, w.from);
+                        let merge = Merge::new(s, done_key.clone());
+                        InputLink::Merged(MergedInput::spawn(sub, merge, move |b| {
+                            decode_items(stream, b, &edge)
+                        }))
+                    }
+                    None => InputLink::Zenoh(sub),
+                }
             }
             (Link::Zenoh(z), None) => {
                 return Err(NodeError::Wiring(format!(
@@ -407,6 +502,15 @@ impl Receiver {
                     w.name, z.key
                 )));
             }
+        };
+        let skips = match (&w.dispatch, session) {
+            (Some(prefix), Some(s)) => {
+                REPLICA.store(true, std::sync::atomic::Ordering::Relaxed);
+                // Keys carry no `@` (Zenoh's verbatim chunks): the replica's node, by its base id.
+                let base = node.split('@').next().unwrap_or(node);
+                Some((s.clone(), format!("{prefix}/skip/{base}")))
+            }
+            _ => None,
         };
         Ok(Self {
             name: w.name.clone(),
@@ -418,6 +522,8 @@ impl Receiver {
             ended: false,
             held: HashMap::new(),
             last_seq: None,
+            skips,
+            taken: None,
             dropped: 0,
             received: 0,
         })
@@ -468,29 +574,54 @@ impl Receiver {
         let got = match &self.link {
             InputLink::Shm(s, _) => s.receive_timeout(wait)?.map(|r| (r.batches, Some(r.seq))),
             InputLink::Zenoh(z) => z.receive_timeout(wait)?.map(|r| (r.batches, r.seq)),
+            InputLink::Merged(m) => {
+                // Merged replicas number their messages each on their own: no gap is a loss.
+                let items = m.recv_timeout(wait)?;
+                if items.is_empty() {
+                    return Ok(false);
+                }
+                self.received += 1;
+                return self.deliver(items).map(|()| true);
+            }
         };
         let Some((batches, seq)) = got else {
             return Ok(false);
         };
         self.count(seq);
-        for b in batches {
-            if Stream::Control.check(b.schema_ref()).is_ok() {
-                for c in Control::from_batch(&b).map_err(|e| self.schema_err(e))? {
-                    match c {
-                        Control::EndOfClip { clip_id } => {
-                            self.pending.push_back(Message::EndOfClip(clip_id))
-                        }
-                        Control::EndOfStream => self.release()?,
-                    }
-                }
-            } else {
-                self.stream
-                    .check(b.schema_ref())
-                    .map_err(|e| self.schema_err(e))?;
-                self.pending.push_back(Message::Data(b));
+        let edge = format!("input '{}' from {}", self.name, self.from);
+        let items = decode_items(self.stream, batches, &edge)?;
+        self.deliver(items)?;
+        Ok(true)
+    }
+
+    fn deliver(&mut self, items: Vec<Item>) -> Result<(), NodeError> {
+        for item in items {
+            match item {
+                Item::Data(b) => self.pending.push_back(Message::Data(b)),
+                Item::EndOfClip(clip) => self.pending.push_back(Message::EndOfClip(clip)),
+                Item::EndOfStream => self.release()?,
             }
         }
-        Ok(true)
+        Ok(())
+    }
+
+    /// On an input of dealt-out clips, as the node moves past the clip it took: if none of its
+    /// outputs ended that clip, the node skipped it; tell the dispatcher.
+    fn moved_on(&mut self) -> Result<(), NodeError> {
+        let (Some((session, key)), Some(clip)) = (&self.skips, self.taken.take()) else {
+            return Ok(());
+        };
+        if !was_ended(&clip) {
+            session
+                .put(key.clone(), clip.into_bytes())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+                .map_err(|e| ZenohError {
+                    key: key.clone(),
+                    why: e.to_string(),
+                })?;
+        }
+        Ok(())
     }
 
     /// The next message if one comes within `wait` (`None` if none did, or at the end of the
@@ -527,8 +658,9 @@ impl Receiver {
         // Stay under the edge's borrow limit: a long clip in many chunks moves to the heap.
         let limit = match &self.link {
             InputLink::Shm(_, max_borrowed) => max_borrowed.saturating_sub(2).max(1),
-            InputLink::Zenoh(_) => usize::MAX,
+            InputLink::Zenoh(_) | InputLink::Merged(_) => usize::MAX,
         };
+        self.moved_on()?;
         let (mut owned, mut borrowed) = (Vec::new(), Vec::new());
         loop {
             match self.recv()? {
@@ -543,6 +675,9 @@ impl Receiver {
                     owned.extend(borrowed);
                     // The node works on this clip now (see `ledger`: poison clips).
                     crate::ledger::mark_current(Some(&clip));
+                    if self.skips.is_some() {
+                        self.taken = Some(clip.clone());
+                    }
                     return Ok(Some((clip, owned)));
                 }
                 None if owned.is_empty() && borrowed.is_empty() => {
@@ -597,6 +732,7 @@ impl Receiver {
             match &self.link {
                 InputLink::Shm(s, _) => s.acknowledge_end()?,
                 InputLink::Zenoh(z) => z.acknowledge_end()?,
+                InputLink::Merged(m) => m.acknowledge_end()?,
             }
         }
         Ok(())

@@ -83,10 +83,61 @@ pub fn open_session(peer: &ZenohPeer) -> Result<zenoh::Session, ZenohError> {
         config
             .insert_json5("transport/auth/usrpwd", &usrpwd.to_string())
             .map_err(|e| err("session", format!("auth: {e}")))?;
+        if !a.users.is_empty() && !peer.key_space.is_empty() {
+            let dictionary = std::fs::read_to_string(&a.dictionary_file).map_err(|e| {
+                err(
+                    "session",
+                    format!("auth: dictionary_file {}: {e}", a.dictionary_file),
+                )
+            })?;
+            let outsiders = outsiders(&dictionary, &a.users);
+            if !outsiders.is_empty() {
+                config
+                    .insert_json5(
+                        "access_control",
+                        &access_control(&outsiders, &peer.key_space),
+                    )
+                    .map_err(|e| err("session", format!("auth: access control: {e}")))?;
+            }
+        }
     }
     zenoh::open(config)
         .wait()
         .map_err(|e| err("session", format!("cannot open ({peer:?}): {e}")))
+}
+
+/// The dictionary's users (`user:password` lines) that are not the graph's.
+fn outsiders(dictionary: &str, users: &[String]) -> Vec<String> {
+    dictionary
+        .lines()
+        .filter_map(|l| l.split_once(':').map(|(u, _)| u.trim().to_string()))
+        .filter(|u| !u.is_empty() && !users.contains(u))
+        .collect()
+}
+
+/// Zenoh access control denying `outsiders` everything on `key_space`, both ways: a peer
+/// authenticated as one of them gets a link, but its declarations and puts are dropped at this
+/// session and nothing of the graph's is sent to it. Zenoh's user/password authentication names
+/// only the peer that dialled (the listener is not authenticated to it), so the rule is a deny
+/// list of the dictionary's other users rather than an allow list of the graph's: the peers a
+/// node dials are the endpoints its graph file names.
+fn access_control(outsiders: &[String], key_space: &str) -> String {
+    serde_json::json!({
+        "enabled": true,
+        "default_permission": "allow",
+        "rules": [{
+            "id": "outsiders",
+            "messages": ["put", "delete", "declare_subscriber", "query", "reply",
+                         "declare_queryable", "liveliness_token", "liveliness_query",
+                         "declare_liveliness_subscriber"],
+            "flows": ["egress", "ingress"],
+            "permission": "deny",
+            "key_exprs": [key_space],
+        }],
+        "subjects": [{ "id": "outsiders", "usernames": outsiders }],
+        "policies": [{ "rules": ["outsiders"], "subjects": ["outsiders"] }],
+    })
+    .to_string()
 }
 
 pub struct ZenohPublisher {
@@ -96,6 +147,16 @@ pub struct ZenohPublisher {
     acks: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
     seq: u64,
     ready: bool,
+    /// For a replica's output: its index and process id, sent after the sequence number.
+    origin: Option<Origin>,
+}
+
+/// Which replica (and which start of it) sent a message: a consumer merging a set's streams
+/// assembles each clip from one origin's messages.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Origin {
+    pub replica: u32,
+    pub pid: u32,
 }
 
 impl ZenohPublisher {
@@ -122,7 +183,17 @@ impl ZenohPublisher {
             acks,
             seq: 0,
             ready: false,
+            origin: None,
         })
+    }
+
+    /// Send this replica's index (and the process id) with every message.
+    pub fn with_replica(mut self, replica: u32) -> Self {
+        self.origin = Some(Origin {
+            replica,
+            pid: std::process::id(),
+        });
+        self
     }
 
     /// Subscribers the graph names for this edge.
@@ -194,9 +265,14 @@ impl ZenohPublisher {
         for p in parts {
             bytes.extend_from_slice(p.as_slice());
         }
+        let mut attachment = self.seq.to_le_bytes().to_vec();
+        if let Some(o) = self.origin {
+            attachment.extend(o.replica.to_le_bytes());
+            attachment.extend(o.pid.to_le_bytes());
+        }
         self.publisher
             .put(bytes)
-            .attachment(self.seq.to_le_bytes().to_vec())
+            .attachment(attachment)
             .wait()
             .map_err(|e| err(&self.edge.key, e))?;
         self.seq += 1;
@@ -221,10 +297,15 @@ pub struct ZenohSubscriber {
 pub struct RemoteReceived {
     pub batches: Vec<RecordBatch>,
     pub seq: Option<u64>,
+    /// The replica that sent it, on an output of a replica set.
+    pub origin: Option<Origin>,
 }
 
 impl ZenohSubscriber {
     pub fn new(session: &zenoh::Session, edge: ZenohEdge, node: &str) -> Result<Self, ZenohError> {
+        // A replica (`sampler@gpu1`) reads its own key, where its node's id is unique: keys
+        // carry no `@`, which Zenoh reserves for verbatim chunks.
+        let node = node.split('@').next().unwrap_or(node);
         let builder = session.declare_subscriber(edge.key.clone());
         let handler = if edge.lossless {
             Handler::Fifo(
@@ -276,16 +357,23 @@ impl ZenohSubscriber {
         let Some(sample) = sample else {
             return Ok(None);
         };
-        let seq = sample.attachment().and_then(|a| {
-            let b = a.to_bytes();
-            Some(u64::from_le_bytes(b.as_ref().try_into().ok()?))
-        });
+        let attachment = sample.attachment().map(|a| a.to_bytes().to_vec());
+        let word = |at: usize, n: usize| Some(attachment.as_ref()?.get(at..at + n)?.to_vec());
+        let seq = word(0, 8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")));
+        let u32_at = |at| word(at, 4).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")));
+        let origin = u32_at(8)
+            .zip(u32_at(12))
+            .map(|(replica, pid)| Origin { replica, pid });
         // Arrow's Buffer from a Vec keeps the 64-byte alignment the decoder requires.
         let bytes = sample.payload().to_bytes();
         let mut aligned = arrow_buffer::MutableBuffer::with_capacity(bytes.len());
         aligned.extend_from_slice(&bytes);
         let batches = decode_stream(aligned.into()).map_err(|e| err(&self.edge.key, e))?;
-        Ok(Some(RemoteReceived { batches, seq }))
+        Ok(Some(RemoteReceived {
+            batches,
+            seq,
+            origin,
+        }))
     }
 }
 
@@ -296,19 +384,28 @@ pub struct Tapped {
     pub received: u64,
     /// Samples put on it (with `publish`).
     pub published: u64,
-    /// Peers this session was linked to at the end.
+    /// The most peers this session was linked to at once.
     pub peers: usize,
 }
 
+/// When a tap stops, besides its time span.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TapStop {
+    /// Once this many samples arrived.
+    pub after: Option<u64>,
+    /// Once it had a link and every peer has gone (the graph it looked at ended).
+    pub unlinked: bool,
+}
+
 /// Listen on `key` (and with `publish`, put an empty sample on it every 100 ms) for `span`, or
-/// until `stop_after` samples arrived: an
-/// outside look at a running graph's remote edges, and the probe of the authentication tests.
+/// until `stop` says: an outside look at a running graph's remote edges, and the probe of the
+/// authentication tests. `peers` is the most peers it was linked to at once.
 pub fn tap(
     session: &zenoh::Session,
     key: &str,
     publish: bool,
     span: Duration,
-    stop_after: Option<u64>,
+    stop: TapStop,
 ) -> Result<Tapped, ZenohError> {
     let sub = session
         .declare_subscriber(key.to_string())
@@ -316,8 +413,17 @@ pub fn tap(
         .map_err(|e| err(key, e))?;
     let mut t = Tapped::default();
     let end = Instant::now() + span;
-    let mut next_put = Instant::now();
-    while Instant::now() < end && stop_after.is_none_or(|n| t.received < n) {
+    let (mut next_put, mut next_count) = (Instant::now(), Instant::now());
+    let linked = || session.info().peers_zid().wait().count();
+    while Instant::now() < end && stop.after.is_none_or(|n| t.received < n) {
+        if Instant::now() >= next_count {
+            let now = linked();
+            if stop.unlinked && t.peers > 0 && now == 0 {
+                break;
+            }
+            t.peers = t.peers.max(now);
+            next_count += Duration::from_millis(200);
+        }
         if publish && Instant::now() >= next_put {
             session
                 .put(key.to_string(), Vec::<u8>::new())
@@ -335,6 +441,99 @@ pub fn tap(
             t.received += 1;
         }
     }
-    t.peers = session.info().peers_zid().wait().count();
+    t.peers = t.peers.max(linked());
     Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::ZenohAuth;
+
+    /// Sessions on loopback with user/password authentication and the graph's access control
+    /// (users a, b; the dictionary also lists c): b dials a and is seen and served; c dials a,
+    /// is linked, and neither its token nor a's samples cross.
+    #[test]
+    fn access_control_keeps_the_key_space_to_the_graphs_users() {
+        let d = std::env::temp_dir().join(format!("sh-acl-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("users"), "a:pa\nb:pb\nc:pc\n").unwrap();
+        for u in ["a", "b", "c"] {
+            std::fs::write(d.join(format!("{u}.pw")), format!("p{u}\n")).unwrap();
+        }
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let ep = format!("tcp/127.0.0.1:{port}");
+        let peer = |user: &str, listen: bool| ZenohPeer {
+            listen: if listen { vec![ep.clone()] } else { vec![] },
+            connect: if listen { vec![] } else { vec![ep.clone()] },
+            auth: Some(ZenohAuth {
+                user: user.into(),
+                password_file: d.join(format!("{user}.pw")).display().to_string(),
+                dictionary_file: d.join("users").display().to_string(),
+                users: vec!["a".into(), "b".into()],
+            }),
+            key_space: "sh/g/**".into(),
+        };
+        let a = open_session(&peer("a", true)).unwrap();
+        let b = open_session(&peer("b", false)).unwrap();
+        let c = open_session(&peer("c", false)).unwrap();
+        let token = |s: &zenoh::Session, n: &str| {
+            s.liveliness()
+                .declare_token(format!("sh/g/x/sub/{n}"))
+                .wait()
+                .unwrap()
+        };
+        let (_tb, _tc) = (token(&b, "b"), token(&c, "c"));
+        let sub = |s: &zenoh::Session| {
+            s.declare_subscriber("sh/g/x")
+                .with(zenoh::handlers::FifoChannel::new(64))
+                .wait()
+                .unwrap()
+        };
+        let (sb, sc) = (sub(&b), sub(&c));
+        let seen = || {
+            let replies = a
+                .liveliness()
+                .get("sh/g/x/sub/*")
+                .timeout(Duration::from_secs(1))
+                .wait()
+                .unwrap();
+            let mut keys = Vec::new();
+            while let Ok(r) = replies.recv() {
+                if let Ok(s) = r.result() {
+                    keys.push(s.key_expr().to_string());
+                }
+            }
+            keys
+        };
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while seen().is_empty() && Instant::now() < deadline {}
+        assert_eq!(seen(), ["sh/g/x/sub/b"], "only the graph's user is seen");
+        assert_eq!(a.info().peers_zid().wait().count(), 2, "both are linked");
+        for _ in 0..20 {
+            a.put("sh/g/x", vec![1u8]).wait().unwrap();
+            c.put("sh/g/x", vec![2u8]).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let count = |s: &zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>, byte: u8| {
+            let mut n = 0;
+            while let Ok(Some(x)) = s.try_recv() {
+                n += usize::from(x.payload().to_bytes().first() == Some(&byte));
+            }
+            n
+        };
+        assert!(count(&sb, 1) > 0, "b receives a's samples");
+        assert_eq!(count(&sc, 1), 0, "c must receive nothing of a's");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn outsiders_are_the_dictionarys_other_users() {
+        let users = ["a".to_string(), "b".to_string()];
+        assert_eq!(outsiders("a:1\nc:2\n\n d :3\nb:4\n", &users), ["c", "d"]);
+    }
 }

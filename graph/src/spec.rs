@@ -16,7 +16,11 @@
 //! record: { path: "runs/${RUN_ID}.mcap", topics: [ingest/obs] }   # adds node `record`
 //! ```
 //!
-//! Rules: ids are unique, non-empty and contain no `/`; every input names a declared
+//! A host entry may instead be a replica set, `workers: {replicas: [gpu1, gpu2]}`: each node
+//! with `host: workers` runs once per member as `{id}@{member}`, and the set shares the clips of
+//! the one stream it reads from outside as a work queue (`replica`, `graph/README.md`).
+//!
+//! Rules: ids are unique, non-empty and contain no `/` or `@`; every input names a declared
 //! `node/output`; an input that states a schema must match its producer's; nodes run on declared
 //! hosts; an edge between nodes of one host is carried by iceoryx2 shared memory, otherwise by
 //! Zenoh under the key `sh/{graph}/{node}/{output}`; the shared memory a host needs (per output
@@ -56,21 +60,29 @@ struct RawGraph {
 /// session presents `user` with the password in `password_file`, and accepts only peers listed
 /// in `dictionary_file` (`user:password` lines). A peer without them cannot connect, so it can
 /// neither publish into the graph's keys nor read them. The files stay outside the graph file.
-#[derive(Clone, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
+/// With `users`, Zenoh access control also keeps the graph's key space (`sh/<graph>/**`) to
+/// those users: a peer authenticated as anyone else (a site-wide dictionary lists more users
+/// than one graph's) gets a link but can neither read the graph's keys nor publish into them.
+/// (Zenoh names only the peer that dialled, so the rule denies the dictionary's other users.)
+#[derive(Clone, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ZenohAuth {
     pub user: String,
     pub password_file: String,
     pub dictionary_file: String,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub users: Vec<String>,
 }
 
+/// A host (`{zenoh: ENDPOINT}`) or a replica set (`{replicas: [HOST, …]}`).
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawHost {
-    zenoh: String,
+    zenoh: Option<String>,
+    replicas: Option<Vec<String>>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawNode {
     id: String,
@@ -88,7 +100,7 @@ struct RawNode {
     inputs: BTreeMap<String, RawInput>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawOutput {
     schema: String,
@@ -97,14 +109,14 @@ struct RawOutput {
     history: usize,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 #[serde(untagged)]
 enum RawInput {
     Short(String),
     Long(RawInputLong),
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawInputLong {
     from: String,
@@ -242,6 +254,37 @@ pub struct Node {
     pub restart: Restart,
     pub outputs: Vec<Output>,
     pub inputs: Vec<Input>,
+    /// Its place in a replica set, for a node declared on one.
+    pub replica: Option<Replica>,
+}
+
+/// One copy of node `base` in replica set `set`: the copy on the set's `index`-th host (of
+/// `of`), with the id `{base}@{host}`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Replica {
+    pub base: String,
+    pub set: String,
+    pub index: usize,
+    pub of: usize,
+}
+
+/// Hosts that share one stream's clips as a work queue (`hosts: {NAME: {replicas: [HOST, …]}}`):
+/// every node declared on the set runs once per host, each clip of the `source` stream goes to
+/// one live replica, and the set's outputs come back merged, each clip once (`replica`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplicaSet {
+    pub name: String,
+    pub hosts: Vec<String>,
+    /// The one stream from outside the set its nodes read, `(node, output)`.
+    pub source: (String, String),
+    /// The set's outputs read outside it: `(producer base id, consumer node, consumer input)`.
+    pub outgoing: Vec<(String, String, String)>,
+}
+
+/// The key prefix a replica set's source clips are dealt out under: replica `i` reads
+/// `{prefix}/{i}`; consumers report each clip they have on `{prefix}/done/…`.
+pub fn dispatch_key(graph: &str, node: &str, output: &str) -> String {
+    format!("sh/{graph}/{node}/{output}/r")
 }
 
 /// One producer → consumer connection.
@@ -267,6 +310,7 @@ pub struct Graph {
     pub record: Option<(String, Vec<String>)>,
     /// Authentication of the cross-host (Zenoh) links.
     pub auth: Option<ZenohAuth>,
+    pub replica_sets: Vec<ReplicaSet>,
 }
 
 /// The host nodes run on when they name none.
@@ -389,20 +433,29 @@ pub fn load(
         ));
     }
     let record = desugar_record(&mut raw, &at)?;
-    let mut hosts: BTreeMap<String, Option<String>> = std::mem::take(&mut raw.hosts)
-        .into_iter()
-        .map(|(k, v)| (k, Some(v.zenoh)))
-        .collect();
+    let (mut hosts, sets) = split_hosts(std::mem::take(&mut raw.hosts), &at)?;
     hosts.entry(LOCAL_HOST.to_string()).or_insert(None);
-    let mut nodes = Vec::new();
     let mut seen = HashMap::new();
     for n in &raw.nodes {
-        if seen.insert(n.id.as_str(), ()).is_some() {
+        if seen.insert(n.id.clone(), ()).is_some() {
             return Err(at.fail(Some(&n.id), "duplicate node id".into()));
         }
-        nodes.push(resolve_node(n, &raw.nodes, &hosts, &at)?);
+        if n.id.contains('@') {
+            return Err(at.fail(
+                Some(&n.id),
+                "ids contain no '@' (it names a replica's host)".into(),
+            ));
+        }
+    }
+    let replicas = expand_replicas(&mut raw, &sets);
+    let mut nodes = Vec::new();
+    for n in &raw.nodes {
+        let mut node = resolve_node(n, &raw.nodes, &hosts, &at)?;
+        node.replica = replicas.get(&n.id).cloned();
+        nodes.push(node);
     }
     let edges = resolve_edges(&raw, &nodes, &at)?;
+    let replica_sets = check_replica_sets(&sets, &nodes, &edges, &at)?;
     if let Some(cycle) = find_cycle(&nodes, &edges) {
         return Err(at.fail(
             Some(&cycle[0]),
@@ -422,6 +475,7 @@ pub fn load(
         edges,
         record,
         auth: raw.auth,
+        replica_sets,
     };
     if let Some(limit) = shm_limit {
         for (host, need) in graph.shm_budget() {
@@ -445,8 +499,9 @@ struct Where<'a> {
 }
 
 impl Where<'_> {
-    /// The line of node `id`'s `id:` entry.
+    /// The line of node `id`'s `id:` entry (a replica's: its node's).
     fn line_of(&self, id: &str) -> Option<usize> {
+        let id = id.split('@').next().unwrap_or(id);
         self.text
             .lines()
             .position(|l| {
@@ -649,6 +704,7 @@ fn resolve_node(
         restart,
         outputs,
         inputs,
+        replica: None,
     })
 }
 
@@ -659,69 +715,303 @@ fn resolve_edges(raw: &RawGraph, nodes: &[Node], at: &Where) -> Result<Vec<Edge>
     for (raw_node, node) in raw.nodes.iter().zip(nodes) {
         let fail = |why: String| at.fail(Some(&node.id), why);
         for input in &node.inputs {
-            let producer = nodes
-                .iter()
-                .find(|p| p.id == input.from_node)
-                .ok_or_else(|| {
-                    fail(format!(
-                        "input '{}': no node '{}'",
-                        input.name, input.from_node
-                    ))
-                })?;
-            let output = producer
-                .outputs
-                .iter()
-                .find(|o| o.name == input.from_output)
-                .ok_or_else(|| {
-                    fail(format!(
-                        "input '{}': node '{}' has no output '{}' (it has: {})",
-                        input.name,
-                        producer.id,
-                        input.from_output,
-                        producer
-                            .outputs
-                            .iter()
-                            .map(|o| o.name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ))
-                })?;
-            if let Some(RawInput::Long(RawInputLong {
-                schema: Some(s), ..
-            })) = raw_node.inputs.get(&input.name)
-                && s != output.schema.name()
-            {
+            // A node of a replica set stands for all its replicas.
+            let producers: Vec<&Node> = match nodes.iter().find(|p| p.id == input.from_node) {
+                Some(p) => vec![p],
+                None => nodes
+                    .iter()
+                    .filter(|p| {
+                        p.replica
+                            .as_ref()
+                            .is_some_and(|r| r.base == input.from_node)
+                    })
+                    .collect(),
+            };
+            if producers.is_empty() {
                 return Err(fail(format!(
-                    "input '{}' expects schema '{s}' but {}/{} produces '{}'",
-                    input.name,
-                    producer.id,
-                    output.name,
-                    output.schema.name()
+                    "input '{}': no node '{}'",
+                    input.name, input.from_node
                 )));
             }
-            let name = format!("sh/{}/{}/{}", raw.graph, producer.id, output.name);
-            let transport = if producer.host == node.host {
-                Transport::Iceoryx2 { service: name }
-            } else {
-                Transport::Zenoh { key: name }
-            };
-            edges.push(Edge {
-                from_node: producer.id.clone(),
-                output: output.name.clone(),
-                to_node: node.id.clone(),
-                input: input.name.clone(),
-                transport,
-                policy: input.policy,
-                queue: input.queue,
-            });
+            for producer in producers {
+                let output = producer
+                    .outputs
+                    .iter()
+                    .find(|o| o.name == input.from_output)
+                    .ok_or_else(|| {
+                        fail(format!(
+                            "input '{}': node '{}' has no output '{}' (it has: {})",
+                            input.name,
+                            producer.id,
+                            input.from_output,
+                            producer
+                                .outputs
+                                .iter()
+                                .map(|o| o.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ))
+                    })?;
+                if let Some(RawInput::Long(RawInputLong {
+                    schema: Some(s), ..
+                })) = raw_node.inputs.get(&input.name)
+                    && s != output.schema.name()
+                {
+                    return Err(fail(format!(
+                        "input '{}' expects schema '{s}' but {}/{} produces '{}'",
+                        input.name,
+                        producer.id,
+                        output.name,
+                        output.schema.name()
+                    )));
+                }
+                let transport = edge_transport(&raw.graph, producer, &output.name, node);
+                edges.push(Edge {
+                    from_node: producer.id.clone(),
+                    output: output.name.clone(),
+                    to_node: node.id.clone(),
+                    input: input.name.clone(),
+                    transport,
+                    policy: input.policy,
+                    queue: input.queue,
+                });
+            }
         }
     }
     Ok(edges)
 }
 
+/// iceoryx2 between nodes of one host, Zenoh otherwise: into a replica set under the replica's
+/// own key (each gets its share of the clips), out of one under the replicated node's key (all
+/// replicas publish on it).
+fn edge_transport(graph: &str, producer: &Node, output: &str, consumer: &Node) -> Transport {
+    let set = |n: &Node| n.replica.as_ref().map(|r| r.set.clone());
+    let into = set(consumer).filter(|s| set(producer).as_ref() != Some(s));
+    let out_of = set(producer).filter(|s| set(consumer).as_ref() != Some(s));
+    if let (Some(_), Some(r)) = (into, &consumer.replica) {
+        let key = format!("{}/{}", dispatch_key(graph, &producer.id, output), r.index);
+        return Transport::Zenoh { key };
+    }
+    if let (Some(_), Some(r)) = (out_of, &producer.replica) {
+        let key = format!("sh/{graph}/{}/{output}", r.base);
+        return Transport::Zenoh { key };
+    }
+    let name = format!("sh/{graph}/{}/{output}", producer.id);
+    if producer.host == consumer.host {
+        Transport::Iceoryx2 { service: name }
+    } else {
+        Transport::Zenoh { key: name }
+    }
+}
+
+/// Plain hosts (name → endpoint) and replica sets (name → member hosts), each checked: a set
+/// lists two or more distinct declared hosts with endpoints.
+#[allow(clippy::type_complexity)]
+fn split_hosts(
+    raw: BTreeMap<String, RawHost>,
+    at: &Where,
+) -> Result<
+    (
+        BTreeMap<String, Option<String>>,
+        BTreeMap<String, Vec<String>>,
+    ),
+    GraphError,
+> {
+    let (mut hosts, mut sets) = (BTreeMap::new(), BTreeMap::new());
+    for (name, h) in raw {
+        match (h.zenoh, h.replicas) {
+            (Some(z), None) => _ = hosts.insert(name, Some(z)),
+            (None, Some(r)) => _ = sets.insert(name, r),
+            _ => {
+                return Err(at.fail(
+                    None,
+                    format!(
+                        "host '{name}': give exactly one of `zenoh: ENDPOINT` (a host) or \
+                         `replicas: [HOST, …]` (a replica set)"
+                    ),
+                ));
+            }
+        }
+    }
+    for (name, members) in &sets {
+        let mut seen = std::collections::BTreeSet::new();
+        for m in members {
+            if !matches!(hosts.get(m), Some(Some(_))) {
+                return Err(at.fail(
+                    None,
+                    format!(
+                        "replica set '{name}': '{m}' is not a declared host with a zenoh endpoint \
+                         (declared: {})",
+                        hosts.keys().cloned().collect::<Vec<_>>().join(", ")
+                    ),
+                ));
+            }
+            if !seen.insert(m) {
+                return Err(at.fail(None, format!("replica set '{name}' lists '{m}' twice")));
+            }
+        }
+        if members.is_empty() {
+            return Err(at.fail(None, format!("replica set '{name}' lists no host")));
+        }
+    }
+    Ok((hosts, sets))
+}
+
+/// Every node declared on a replica set becomes one node per member host, `{id}@{host}`, whose
+/// inputs from nodes of the same set read that host's copies. The replicas, by new id.
+fn expand_replicas(
+    raw: &mut RawGraph,
+    sets: &BTreeMap<String, Vec<String>>,
+) -> HashMap<String, Replica> {
+    let set_of = |n: &RawNode| n.host.as_ref().filter(|h| sets.contains_key(*h)).cloned();
+    let in_set: HashMap<String, String> = raw
+        .nodes
+        .iter()
+        .filter_map(|n| Some((n.id.clone(), set_of(n)?)))
+        .collect();
+    let mut replicas = HashMap::new();
+    let mut nodes = Vec::new();
+    for n in std::mem::take(&mut raw.nodes) {
+        let Some(set) = set_of(&n) else {
+            nodes.push(n);
+            continue;
+        };
+        let members = &sets[&set];
+        for (index, host) in members.iter().enumerate() {
+            let mut copy = n.clone();
+            copy.id = format!("{}@{host}", n.id);
+            copy.host = Some(host.clone());
+            for input in copy.inputs.values_mut() {
+                let from = match input {
+                    RawInput::Short(f) => f,
+                    RawInput::Long(l) => &mut l.from,
+                };
+                if let Some((node, output)) = from.split_once('/')
+                    && in_set.get(node) == Some(&set)
+                {
+                    *from = format!("{node}@{host}/{output}");
+                }
+            }
+            let replica = Replica {
+                base: n.id.clone(),
+                set: set.clone(),
+                index,
+                of: members.len(),
+            };
+            replicas.insert(copy.id.clone(), replica);
+            nodes.push(copy);
+        }
+    }
+    raw.nodes = nodes;
+    replicas
+}
+
+/// Each replica set reads exactly one stream from outside (the work it shares), losslessly;
+/// something outside reads its outputs (how a clip is known done); no edge joins two sets.
+fn check_replica_sets(
+    sets: &BTreeMap<String, Vec<String>>,
+    nodes: &[Node],
+    edges: &[Edge],
+    at: &Where,
+) -> Result<Vec<ReplicaSet>, GraphError> {
+    let set_of = |id: &str| {
+        nodes
+            .iter()
+            .find(|n| n.id == id)
+            .and_then(|n| n.replica.as_ref())
+    };
+    let mut out = Vec::new();
+    for (name, hosts) in sets {
+        let mut sources = std::collections::BTreeSet::new();
+        let mut outgoing = std::collections::BTreeSet::new();
+        for e in edges {
+            let (from, to) = (set_of(&e.from_node), set_of(&e.to_node));
+            let into = to.is_some_and(|r| &r.set == name) && from.is_none_or(|r| &r.set != name);
+            let out_of = from.is_some_and(|r| &r.set == name) && to.is_none_or(|r| &r.set != name);
+            if !(into || out_of) {
+                continue;
+            }
+            if from.is_some() && to.is_some() {
+                return Err(at.fail(
+                    Some(&e.to_node),
+                    format!(
+                        "input '{}' joins two replica sets ({} → {}): a set's outputs go to \
+                         nodes outside any set",
+                        e.input, e.from_node, e.to_node
+                    ),
+                ));
+            }
+            if e.policy == Policy::Lossy {
+                return Err(at.fail(
+                    Some(&e.to_node),
+                    format!(
+                        "input '{}' crosses replica set '{name}' and must be lossless (its clips \
+                         are a work queue)",
+                        e.input
+                    ),
+                ));
+            }
+            if into {
+                sources.insert((e.from_node.clone(), e.output.clone()));
+            } else if let Some(r) = from {
+                outgoing.insert((r.base.clone(), e.to_node.clone(), e.input.clone()));
+            }
+        }
+        let first = nodes
+            .iter()
+            .find(|n| n.replica.as_ref().is_some_and(|r| &r.set == name))
+            .map(|n| n.id.clone());
+        let fail = |why: String| at.fail(first.as_deref(), why);
+        let Some(source) = sources.iter().next().cloned() else {
+            return Err(fail(format!(
+                "replica set '{name}': its nodes read nothing from outside it, so there is no \
+                 work to share"
+            )));
+        };
+        if sources.len() > 1 {
+            let names: Vec<String> = sources.iter().map(|(n, o)| format!("{n}/{o}")).collect();
+            return Err(fail(format!(
+                "replica set '{name}': its nodes read {} streams from outside it ({}); a set \
+                 shares the clips of exactly one",
+                sources.len(),
+                names.join(", ")
+            )));
+        }
+        if outgoing.is_empty() {
+            return Err(fail(format!(
+                "replica set '{name}': nothing outside it reads its outputs, so no clip could be \
+                 known done"
+            )));
+        }
+        out.push(ReplicaSet {
+            name: name.clone(),
+            hosts: hosts.clone(),
+            source,
+            outgoing: outgoing.into_iter().collect(),
+        });
+    }
+    Ok(out)
+}
+
 fn check_auth(a: &ZenohAuth, at: &Where) -> Result<(), GraphError> {
-    if a.user.is_empty() || a.user.contains(':') {
+    let bad = |u: &str| u.is_empty() || u.contains(':');
+    if bad(&a.user) {
         return Err(at.fail(None, "auth: `user` must be non-empty without ':'".into()));
+    }
+    if let Some(u) = a.users.iter().find(|u| bad(u)) {
+        return Err(at.fail(
+            None,
+            format!("auth: `users` entry {u:?} must be non-empty without ':'"),
+        ));
+    }
+    if !a.users.is_empty() && !a.users.contains(&a.user) {
+        return Err(at.fail(
+            None,
+            format!(
+                "auth: `user` {:?} is not in `users` {:?}: access control would lock the graph's own nodes out",
+                a.user, a.users
+            ),
+        ));
     }
     for (field, path) in [
         ("password_file", &a.password_file),

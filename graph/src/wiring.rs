@@ -10,7 +10,7 @@
 //! endpoints of the producers it reads from.
 
 use crate::shm::EdgeConfig;
-use crate::spec::{Edge, Graph, Policy, Transport};
+use crate::spec::{Edge, Graph, Policy, Transport, dispatch_key};
 use serde::{Deserialize, Serialize};
 
 /// Environment variable holding a node's wiring as JSON.
@@ -34,6 +34,10 @@ pub struct ZenohPeer {
     /// User/password authentication of every link (`auth:` in the graph file).
     #[serde(default)]
     pub auth: Option<crate::spec::ZenohAuth>,
+    /// The key space that access control keeps to `auth.users`, `sh/<graph>/**`; empty for a
+    /// session outside any graph (a tap, a benchmark).
+    #[serde(default)]
+    pub key_space: String,
 }
 
 /// A remote (Zenoh) side of an edge.
@@ -44,6 +48,20 @@ pub struct ZenohEdge {
     pub subscribers: usize,
     pub queue: usize,
     pub lossless: bool,
+}
+
+/// An output whose clips are dealt out to a replica set (see `replica`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Dispatch {
+    /// Key prefix: replica `i` reads `{key}/{i}`; consumers report clips on `{key}/done/…`.
+    pub key: String,
+    /// The set's hosts, by replica index.
+    pub hosts: Vec<String>,
+    /// Subscribers of each replica: it is live while all of them are.
+    pub subscribers: usize,
+    /// Inputs outside the set that read its outputs, `(producer base id, "node/input")`: a clip
+    /// is done once each has it (or its producer skipped it).
+    pub outgoing: Vec<(String, String)>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -59,6 +77,13 @@ pub struct OutputWire {
     pub shm: Option<EdgeConfig>,
     /// Consumers on other hosts, through Zenoh.
     pub zenoh: Option<ZenohEdge>,
+    /// A replica set reading this output: its clips are dealt out, each to one live replica.
+    #[serde(default)]
+    pub dispatch: Option<Dispatch>,
+    /// For an output of a replica: its index, sent with every message (consumers merge the
+    /// replicas' streams by it).
+    #[serde(default)]
+    pub replica: Option<u32>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -78,6 +103,14 @@ pub struct InputWire {
     pub timeout_ms: Option<u64>,
     /// This consumer's index among the producer's local subscribers (its acknowledgement id).
     pub ack_index: usize,
+    /// An input of a replica that reads the set's dealt-out clips: the dispatcher's key prefix
+    /// (clips the node skips are reported there).
+    #[serde(default)]
+    pub dispatch: Option<String>,
+    /// An input merged from every replica of a set: the key each clip received is reported on
+    /// (`{prefix}/done/{node}/{input}`).
+    #[serde(default)]
+    pub merge: Option<String>,
 }
 
 /// The listen endpoint of `node` when it publishes across hosts.
@@ -110,7 +143,42 @@ fn edges_of<'a>(graph: &'a Graph, node: &'a str, output: &'a str) -> Vec<&'a Edg
         .collect()
 }
 
-/// The iceoryx2 and Zenoh sides of one output, as both ends derive them.
+/// Whether `e` carries dealt-out clips into a replica set.
+fn is_dispatch(graph: &Graph, e: &Edge) -> bool {
+    let set = |id: &str| {
+        let n = graph.nodes.iter().find(|n| n.id == id)?;
+        n.replica.as_ref().map(|r| r.set.as_str())
+    };
+    set(&e.to_node).is_some() && set(&e.to_node) != set(&e.from_node)
+}
+
+/// The replica set `node` (outside it) deals `output` out to, as its [`Dispatch`].
+fn dispatch_of(graph: &Graph, node: &str, output: &str) -> Option<Dispatch> {
+    let set = graph
+        .replica_sets
+        .iter()
+        .find(|s| s.source == (node.to_string(), output.to_string()))?;
+    let first = edges_of(graph, node, output)
+        .into_iter()
+        .filter(|e| is_dispatch(graph, e))
+        .filter_map(|e| graph.nodes.iter().find(|n| n.id == e.to_node))
+        .filter_map(|n| n.replica.as_ref())
+        .filter(|r| r.index == 0)
+        .count();
+    Some(Dispatch {
+        key: dispatch_key(&graph.name, node, output),
+        hosts: set.hosts.clone(),
+        subscribers: first,
+        outgoing: set
+            .outgoing
+            .iter()
+            .map(|(p, n, i)| (p.clone(), format!("{n}/{i}")))
+            .collect(),
+    })
+}
+
+/// The iceoryx2 and Zenoh sides of one output, as both ends derive them (edges into a replica
+/// set left out: they are its [`Dispatch`]).
 fn output_links(
     run_id: &str,
     graph: &Graph,
@@ -128,6 +196,7 @@ fn output_links(
     let edges = edges_of(graph, node, output);
     let (local, remote): (Vec<&Edge>, Vec<&Edge>) = edges
         .into_iter()
+        .filter(|e| !is_dispatch(graph, e))
         .partition(|e| matches!(e.transport, Transport::Iceoryx2 { .. }));
     let lossless = |es: &[&Edge]| es.iter().any(|e| e.policy == Policy::Lossless);
     let queue = |es: &[&Edge]| es.iter().map(|e| e.queue).max().unwrap_or(1).max(1);
@@ -185,24 +254,59 @@ impl Wiring {
                     max_bytes: o.max_bytes as usize,
                     shm,
                     zenoh,
+                    dispatch: dispatch_of(graph, id, &o.name),
+                    replica: node.replica.as_ref().map(|r| r.index as u32),
                 }
             })
             .collect::<Vec<_>>();
         let mut connect = Vec::new();
-        let mut inputs = Vec::new();
+        let mut dial = |node: &str| {
+            if let Some(ep) = listen_endpoint(graph, node)
+                && !connect.contains(&ep)
+            {
+                connect.push(ep);
+            }
+        };
+        let mut inputs: Vec<InputWire> = Vec::new();
         for e in graph.edges.iter().filter(|e| e.to_node == id) {
+            if matches!(e.transport, Transport::Zenoh { .. }) {
+                dial(&e.from_node);
+            }
+            // An input from a replica set has an edge from every replica and one wire.
+            if inputs.iter().any(|i| i.name == e.input) {
+                continue;
+            }
+            let producer = graph.nodes.iter().find(|n| n.id == e.from_node)?;
             let (shm, zenoh) = output_links(run_id, graph, &e.from_node, &e.output);
+            let (mut dispatch, mut merge) = (None, None);
             let link = match &e.transport {
                 Transport::Iceoryx2 { .. } => Link::Shm(shm?),
-                Transport::Zenoh { .. } => {
-                    if let Some(ep) = listen_endpoint(graph, &e.from_node)
-                        && !connect.contains(&ep)
-                    {
-                        connect.push(ep);
-                    }
-                    Link::Zenoh(zenoh?)
+                Transport::Zenoh { key } if is_dispatch(graph, e) => {
+                    let d = dispatch_of(graph, &e.from_node, &e.output)?;
+                    dispatch = Some(d.key);
+                    Link::Zenoh(ZenohEdge {
+                        key: key.clone(),
+                        subscribers: d.subscribers,
+                        queue: e.queue.max(4),
+                        lossless: true,
+                    })
                 }
+                Transport::Zenoh { .. } => Link::Zenoh(zenoh?),
             };
+            let mut from = format!("{}/{}", e.from_node, e.output);
+            if let Some(r) = &producer.replica
+                && node.replica.as_ref().is_none_or(|c| c.set != r.set)
+            {
+                // Merged from every replica; each clip received is reported to the dispatcher.
+                let set = graph.replica_sets.iter().find(|s| s.name == r.set)?;
+                merge = Some(format!(
+                    "{}/done/{id}/{}",
+                    dispatch_key(&graph.name, &set.source.0, &set.source.1),
+                    e.input
+                ));
+                dial(&set.source.0);
+                from = format!("{}/{}", r.base, e.output);
+            }
             let input = node.inputs.iter().find(|i| i.name == e.input)?;
             let schema = graph
                 .nodes
@@ -220,11 +324,13 @@ impl Wiring {
             inputs.push(InputWire {
                 ack_index,
                 name: e.input.clone(),
-                from: format!("{}/{}", e.from_node, e.output),
+                from,
                 schema: schema.name().to_string(),
                 link,
                 lossless: e.policy == Policy::Lossless,
                 timeout_ms: input.timeout_ms,
+                dispatch,
+                merge,
             });
         }
         let listen: Vec<String> = listen_endpoint(graph, id).into_iter().collect();
@@ -232,6 +338,7 @@ impl Wiring {
             listen,
             connect,
             auth: graph.auth.clone(),
+            key_space: format!("sh/{}/**", graph.name),
         });
         Some(Wiring {
             graph: graph.name.clone(),

@@ -207,6 +207,12 @@ fn each_mistake_gives_one_clear_error() {
             format!("{GOOD}auth: {{ user: a, password: hunter2, dictionary_file: d }}\n"),
             vec!["password"],
         ),
+        (
+            format!(
+                "{GOOD}auth: {{ user: a, password_file: p, dictionary_file: d, users: [b, c] }}\n"
+            ),
+            vec!["auth", "\"a\"", "users", "lock"],
+        ),
     ];
     assert!(cases.len() >= 10);
     for (text, needles) in cases {

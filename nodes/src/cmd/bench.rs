@@ -33,6 +33,9 @@ pub enum What {
     /// Arrow frames of 4 KB … 16 MB over a local iceoryx2 edge and Zenoh TCP between two network
     /// namespaces, against memcpy of the same bytes.
     Transport(crate::cmd::bench_transport::Args),
+    /// The fleet graph across network namespaces with 1, 2, 3 sampler replicas beside the same
+    /// nodes on one host: clips/s, CPU per clip, bytes on the wire, the Zenoh hop's cost.
+    Fleet(crate::cmd::bench_fleet::Args),
     /// The peer process of `bench transport`'s Zenoh leg (started by the benchmark).
     #[command(hide = true)]
     ZenohPeer(crate::cmd::bench_transport::PeerArgs),
@@ -48,6 +51,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         } => bench_metrics(clips, frames, reps.max(1), json),
         What::Model(m) => crate::cmd::bench_model::run(m),
         What::Transport(t) => crate::cmd::bench_transport::run(t),
+        What::Fleet(f) => crate::cmd::bench_fleet::run(f),
         What::ZenohPeer(p) => crate::cmd::bench_transport::peer(p),
     }
 }

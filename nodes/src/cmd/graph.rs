@@ -42,6 +42,9 @@ pub struct Tap {
     /// Stop as soon as this many samples arrived.
     #[arg(long)]
     pub stop_after: Option<u64>,
+    /// Stop once linked and every peer has gone again (the graph ended).
+    #[arg(long)]
+    pub until_unlinked: bool,
     /// Authenticate as this user (with --password-file and --dictionary-file, as the graph's
     /// `auth:`).
     #[arg(long, requires_all = ["password_file", "dictionary_file"])]
@@ -53,7 +56,7 @@ pub struct Tap {
 }
 
 fn tap(t: Tap) -> Result<ExitCode> {
-    use stablehand_graph::remote::{open_session, tap};
+    use stablehand_graph::remote::{TapStop, open_session, tap};
     use stablehand_graph::wiring::ZenohPeer;
     if !(t.seconds > 0.0 && t.seconds.is_finite()) {
         anyhow::bail!("--seconds: must be positive, got {}", t.seconds);
@@ -62,18 +65,23 @@ fn tap(t: Tap) -> Result<ExitCode> {
         user,
         password_file: t.password_file.unwrap_or_default(),
         dictionary_file: t.dictionary_file.unwrap_or_default(),
+        users: vec![],
     });
     let session = open_session(&ZenohPeer {
         listen: vec![],
         connect: vec![t.connect.clone()],
         auth,
+        ..Default::default()
     })?;
     let seen = tap(
         &session,
         &t.key,
         t.publish,
         std::time::Duration::from_secs_f64(t.seconds),
-        t.stop_after,
+        TapStop {
+            after: t.stop_after,
+            unlinked: t.until_unlinked,
+        },
     )?;
     println!(
         "{}",

@@ -11,6 +11,7 @@ macro_rules! table {
 }
 
 pub mod bench;
+pub mod bench_fleet;
 pub mod bench_model;
 pub mod bench_transport;
 pub mod dataset;

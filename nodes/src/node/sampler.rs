@@ -75,7 +75,8 @@ pub struct Args {
     /// development set (README, Results).
     #[arg(long, default_value_t = 15.0)]
     gap_tau: f64,
-    /// Noise seed (per clip: seed + clip index).
+    /// Noise seed (per clip: seed + FNV-1a of the clip id, so a clip's noise is the same
+    /// whichever worker, shard or restart computes it).
     #[arg(long, default_value_t = 42)]
     seed: u64,
     /// A fixed per-corpus median q for `median_q`: `LW,LF,RW,RF`.
@@ -208,9 +209,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut out = ctx.output("motion")?;
     let trained = load_if_present(&a.weights, ctx.id())?;
     let mut skipped = Skipped::default();
-    let mut index = 0u64;
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
-        index += 1;
         let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
         let w = match world_clip_from_rows(&clip, &rows) {
             Ok(w) => w,
@@ -239,7 +238,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             gap_tau: (a.gap_tau > 0.0 && a.method == Method::Stablehand).then_some(a.gap_tau),
             ..pipeline(t, a.steps)
         };
-        let states = p.solve(&w, &q, a.seed + index)?;
+        let seed = a
+            .seed
+            .wrapping_add(stablehand_graph::shard::fnv1a(clip.as_bytes()));
+        let states = p.solve(&w, &q, seed)?;
         let pred = crate::eval::from_states(&states);
         out.send_rows(&motion_rows(&clip, a.method.name(), &pred))?;
         out.end_clip(&clip)?;

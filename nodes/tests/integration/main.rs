@@ -3,5 +3,6 @@
 
 mod cli;
 mod faults;
+mod fleet;
 mod pipeline;
 mod release;

@@ -9,7 +9,7 @@ use std::process::Command;
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
-fn scratch(name: &str) -> PathBuf {
+pub(crate) fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("sh-pipe-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
@@ -912,10 +912,12 @@ fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
     assert!(median < 0.004, "median joint error {median} m");
 }
 
-/// The two-host graph with Zenoh user/password authentication, across network namespaces: the
-/// authorised hosts run it normally, while peers without credentials (or with a wrong password)
-/// can neither read the graph's keys nor publish into them — and an authorised tap, run the
-/// same way, does see the traffic, so the zeros are not the probe's own failure.
+/// The two-host graph with Zenoh user/password authentication and access control, across
+/// network namespaces: the authorised hosts run it normally, while peers without credentials
+/// (or with a wrong password) get no link, and a peer authenticated as a user the graph does
+/// not list gets a link but can neither read the graph's keys nor publish into them — and a
+/// listed observer, run the same way, does see the traffic, so the zeros are not the probe's
+/// own failure.
 #[test]
 fn an_authenticated_graph_admits_only_peers_with_credentials() {
     let link = Link::between_new_namespaces(&format!("au{}", std::process::id())).unwrap();
@@ -925,16 +927,23 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
         std::fs::write(&p, text).unwrap();
         p.display().to_string()
     };
-    let users = secret("users", "capture:c-4f1e\ngpu:g-93ab\ntapper:t-77c0\n");
-    let (pc, pg, pt, wrong) = (
+    // The graph's users (its two hosts and an observer) and one more user of the site's
+    // dictionary whom the graph's access control leaves out.
+    let users = secret(
+        "users",
+        "capture:c-4f1e\ngpu:g-93ab\nobserver:o-5d21\ntapper:t-77c0\n",
+    );
+    let (pc, pg, po, pt, wrong) = (
         secret("capture.pw", "c-4f1e\n"),
         secret("gpu.pw", "g-93ab\n"),
+        secret("observer.pw", "o-5d21\n"),
         secret("tapper.pw", "t-77c0\n"),
         secret("wrong.pw", "guess\n"),
     );
     let graph = d.join("two-hosts-auth.yaml");
     let text = std::fs::read_to_string(Path::new(ROOT).join("graph/two-hosts.yaml")).unwrap()
-        + "auth: { user: \"${ZUSER}\", password_file: \"${ZPASS}\", dictionary_file: \"${ZUSERS}\" }\n";
+        + "auth: { user: \"${ZUSER}\", password_file: \"${ZPASS}\", dictionary_file: \"${ZUSERS}\", \
+           users: [capture, gpu, observer] }\n";
     std::fs::write(&graph, text).unwrap();
     let capture_ep = format!("tcp/{}:7447", link.ends[0].addr);
     let launcher = |host: &str, end: usize, pw: &str| {
@@ -952,15 +961,16 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             .spawn()
             .unwrap()
     };
-    // The intruders look for 6 s (no link at all is the evidence); the authorised tap until its
-    // first sample (at most 60 s: a loaded machine starts the graph late).
-    let tap = |key: &str, publish: bool, creds: Option<(&str, &str)>| {
+    // How long each tap looks: a peer without a link looks for 6 s (no link at all is the
+    // evidence); one that links looks until the graph's host has gone, so it watched the whole
+    // run; the observer until its first sample (at most 60 s: a loaded machine starts late).
+    let unlinked: &[&str] = &["--seconds", "120", "--until-unlinked"];
+    let first: &[&str] = &["--seconds", "60", "--stop-after", "1"];
+    let brief: &[&str] = &["--seconds", "6"];
+    let tap = |key: &str, publish: bool, creds: Option<(&str, &str)>, look: &[&str]| {
         let mut c = link.command(1, env!("CARGO_BIN_EXE_stablehand"));
         c.args(["graph", "tap", "--connect", &capture_ep, "--key", key]);
-        match creds {
-            Some((_, pw)) if pw != wrong => c.args(["--seconds", "60", "--stop-after", "1"]),
-            _ => c.args(["--seconds", "6"]),
-        };
+        c.args(look);
         if publish {
             c.arg("--publish");
         }
@@ -981,12 +991,15 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
     };
     // The taps first (they keep dialling until the host listens), then the graph: 8 clips
     // through lossless queues of 4 keep the world stream flowing while the sampler works, so
-    // the authorised tap is linked before it ends.
+    // the observer is linked before it ends.
+    let world = "sh/two-hosts/world/world";
     let taps = [
-        tap("sh/**", false, None),
-        tap("sh/two-hosts/world/world", true, None),
-        tap("sh/**", false, Some(("tapper", &wrong))),
-        tap("sh/**", false, Some(("tapper", &pt))),
+        tap("sh/**", false, None, brief),
+        tap(world, true, None, brief),
+        tap("sh/**", false, Some(("tapper", &wrong)), brief),
+        tap("sh/**", false, Some(("tapper", &pt)), unlinked),
+        tap(world, true, Some(("tapper", &pt)), unlinked),
+        tap("sh/**", false, Some(("observer", &po)), first),
     ];
     let (capture, gpu) = (launcher("capture", 0, &pc), launcher("gpu", 1, &pg));
     let seen: Vec<serde_json::Value> = taps
@@ -997,6 +1010,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             serde_json::from_slice(&o.stdout).unwrap()
         })
         .collect();
+    // An empty put that reached a node would have failed its decoder, and so the run.
     both_succeed(capture, gpu);
     assert_quality_is_the_networks(&d.join("out/dataset/slam_projection"), 8);
     for (s, who) in seen[..3].iter().zip([
@@ -1007,11 +1021,20 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
         assert_eq!(s["peers"], 0, "{who} got a link: {s}");
         assert_eq!(s["received"], 0, "{who} read the graph's keys: {s}");
     }
-    assert!(seen[1]["published"].as_u64().unwrap() > 0, "{}", seen[1]);
+    for (s, who) in seen[3..5].iter().zip([
+        "an authenticated outsider",
+        "an authenticated outside publisher",
+    ]) {
+        assert!(s["peers"].as_u64().unwrap() > 0, "{who} got no link: {s}");
+        assert_eq!(s["received"], 0, "{who} read the graph's keys: {s}");
+    }
+    for s in [&seen[1], &seen[4]] {
+        assert!(s["published"].as_u64().unwrap() > 0, "{s}");
+    }
     assert!(
-        seen[3]["received"].as_u64().unwrap() > 0,
-        "the authorised tap saw nothing: {}",
-        seen[3]
+        seen[5]["received"].as_u64().unwrap() > 0,
+        "the observer (a graph user) saw nothing: {}",
+        seen[5]
     );
     std::fs::remove_dir_all(d).unwrap();
 }

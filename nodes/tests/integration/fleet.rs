@@ -1,0 +1,205 @@
+//! The fleet graph (`graph/fleet.yaml`) over three network namespaces on one bridge, Zenoh
+//! shared memory off so every byte crosses a link: capture (ingest, world, baseline, writers)
+//! and a replica set of two sampler hosts. Its output equals the single-host run's clip for
+//! clip; a replica that starts late takes clips; `kill -9` of a sampler replica mid-run still
+//! gives every clip exactly once.
+
+use crate::pipeline::scratch;
+use stablehand_data::parquet_out::read_clip;
+use stablehand_graph::netns::Lan;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+const CLIPS: usize = 8;
+const HOSTS: [&str; 3] = ["capture", "gpu1", "gpu2"];
+
+fn settings(out: &Path) -> Vec<String> {
+    [
+        format!("OUT={}", out.display()),
+        format!("CLIPS={CLIPS}"),
+        "SEED=11".into(),
+        "STEPS=6".into(),
+    ]
+    .into_iter()
+    .flat_map(|s| ["--set".to_string(), s])
+    .collect()
+}
+
+/// The launcher of `host` in its namespace.
+fn launcher(lan: &Lan, host: usize, out: &Path) -> Child {
+    let addr = |i: usize| lan.hosts[i].addr.clone();
+    lan.hosts[host]
+        .command(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/fleet.yaml", "--host", HOSTS[host]])
+        .args(["--set", &format!("CAPTURE={}", addr(0))])
+        .args(["--set", &format!("GPU1={}", addr(1))])
+        .args(["--set", &format!("GPU2={}", addr(2))])
+        .args(settings(out))
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// The single-host run of the same pipeline (`graph/infer.yaml`, same clips and settings).
+fn single_host(out: &Path) {
+    let run = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/infer.yaml"])
+        .args(settings(out))
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+}
+
+fn log(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+/// Every method's Parquet rows under `a` equal `b`'s, clip for clip (the run id aside), with
+/// `CLIPS` clips each.
+fn assert_same_dataset(a: &Path, b: &Path) {
+    for method in ["stablehand", "slam_projection"] {
+        let names = |d: &Path| {
+            let mut v: Vec<String> = std::fs::read_dir(d.join("dataset").join(method))
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+                .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(names(a).len(), CLIPS, "{method}: {:?}", names(a));
+        assert_eq!(names(a), names(b), "{method}: other clips");
+        for name in names(a) {
+            let rows = |d: &Path| {
+                let mut r = read_clip(&d.join("dataset").join(method).join(&name)).unwrap();
+                r.iter_mut().for_each(|f| f.run_id.clear());
+                r
+            };
+            assert!(rows(a) == rows(b), "{method}/{name}: rows differ");
+        }
+    }
+    let scores = |d: &Path| {
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap())
+                .unwrap();
+        m["methods"]["stablehand"].clone()
+    };
+    let (sa, sb) = (scores(a), scores(b));
+    assert_eq!(sa["clips"].as_u64(), Some(CLIPS as u64), "{sa}");
+    assert_eq!(sa["w_mpjpe_mm"], sb["w_mpjpe_mm"], "{sa} vs {sb}");
+}
+
+/// The process of node `id` (found by the id the launcher put in its environment).
+fn pid_of(id: &str) -> Option<i32> {
+    let want = format!("STABLEHAND_NODE_ID={id}");
+    std::fs::read_dir("/proc").ok()?.find_map(|e| {
+        let pid: i32 = e.ok()?.file_name().to_str()?.parse().ok()?;
+        let env = std::fs::read(format!("/proc/{pid}/environ")).ok()?;
+        env.split(|&b| b == 0)
+            .any(|v| v == want.as_bytes())
+            .then_some(pid)
+    })
+}
+
+/// `clips done per replica: gpu1 N, gpu2 M` from the capture launcher's log.
+fn shares(capture: &str) -> Vec<usize> {
+    let line = capture
+        .lines()
+        .find_map(|l| l.split("clips done per replica: ").nth(1))
+        .unwrap_or_else(|| panic!("no share line in:\n{capture}"));
+    line.split(", ")
+        .map(|h| h.rsplit(' ').next().unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replica() {
+    // Needs root and iproute2 (CI has both); fails loudly rather than passing silently.
+    let lan = Lan::new(&format!("f{}", std::process::id() % 100_000), 3).unwrap();
+    let d = scratch("fleet");
+    let reference = d.join("one-host");
+    single_host(&reference);
+
+    // 1. The whole fleet, gpu2 a second late: the same dataset, and gpu2 took clips.
+    let out = d.join("fleet");
+    let before: Vec<u64> = lan.hosts.iter().map(|h| h.rx_bytes()).collect();
+    let (capture, gpu1) = (launcher(&lan, 0, &out), launcher(&lan, 1, &out));
+    std::thread::sleep(Duration::from_secs(1));
+    let gpu2 = launcher(&lan, 2, &out);
+    let logs: Vec<Output> = [capture, gpu1, gpu2]
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
+    for (o, host) in logs.iter().zip(HOSTS) {
+        assert!(o.status.success(), "{host}:\n{}", log(o));
+    }
+    assert_same_dataset(&out, &reference);
+    let share = shares(&log(&logs[0]));
+    assert_eq!(share.iter().sum::<usize>(), CLIPS, "{share:?}");
+    assert!(
+        share.iter().all(|&n| n > 0),
+        "a replica took no clip: {share:?}"
+    );
+    // World observations went out to both workers and motion came back, over the bridge.
+    let got: Vec<u64> = lan
+        .hosts
+        .iter()
+        .zip(&before)
+        .map(|(h, b)| h.rx_bytes() - b)
+        .collect();
+    eprintln!(
+        "bytes received: capture {}, gpu1 {}, gpu2 {}",
+        got[0], got[1], got[2]
+    );
+    assert!(
+        got[1] > 100_000 && got[2] > 100_000 && got[0] > 100_000,
+        "{got:?}"
+    );
+
+    // 2. kill -9 of gpu1's sampler once the first clip is written: its clips go to gpu2, and
+    // every clip comes out once.
+    let out = d.join("killed");
+    let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
+    let written = out.join("dataset/stablehand");
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while std::fs::read_dir(&written).map_or(0, |r| r.count()) == 0 {
+        assert!(Instant::now() < deadline, "no clip written in 300 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let pid = pid_of("sampler@gpu1").expect("sampler@gpu1 is running");
+    // SAFETY: plain syscall on a test-owned process.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    let logs: Vec<Output> = children
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
+    let (capture, gpu1, gpu2) = (log(&logs[0]), log(&logs[1]), log(&logs[2]));
+    assert!(logs[0].status.success(), "capture:\n{capture}");
+    assert!(logs[2].status.success(), "gpu2:\n{gpu2}");
+    assert!(
+        !logs[1].status.success() && gpu1.contains("sampler@gpu1"),
+        "gpu1 must fail naming its killed node:\n{gpu1}"
+    );
+    let dealt: Vec<&str> = capture
+        .lines()
+        .filter(|l| l.contains("world/world:"))
+        .collect();
+    eprintln!("{}", dealt.join("\n"));
+    // gpu1 died holding clips (mid-clip: one computing, one queued), and they went to gpu2.
+    let gone = dealt
+        .iter()
+        .find_map(|l| l.split("replica 0 (gpu1) is gone; ").nth(1))
+        .unwrap_or_else(|| panic!("the dispatcher never saw gpu1 go:\n{capture}"));
+    let held: usize = gone.split(' ').next().unwrap().parse().unwrap();
+    assert!(held >= 1, "gpu1 held no clip when killed: {gone}");
+    assert_same_dataset(&out, &reference);
+    std::fs::remove_dir_all(d).unwrap();
+}
