@@ -114,6 +114,164 @@ fn the_two_host_graph_splits_its_edges_and_endpoints() {
     assert_eq!(pz.connect, ["tcp/10.77.0.2:7457", "tcp/10.77.0.2:7458"]);
 }
 
+/// The fleet graph: the set's nodes run once per member host; world/world is dealt out on one
+/// key per replica, the replicas' outputs come back on the node's key, merged, and every
+/// consumer of them reports clips to the dealer.
+#[test]
+fn the_fleet_graph_deals_its_source_to_each_replica_and_merges_what_comes_back() {
+    use stablehand_graph::wiring::{Link, Wiring};
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fleet.yaml")).unwrap();
+    let v = HashMap::from([
+        ("CAPTURE".to_string(), "10.78.0.1".to_string()),
+        ("GPU1".to_string(), "10.78.0.2".to_string()),
+        ("GPU2".to_string(), "10.78.0.3".to_string()),
+    ]);
+    let g = load(&text, "fleet.yaml", &v, None).unwrap();
+    let mut ids: Vec<&str> = g.nodes.iter().map(|n| n.id.as_str()).collect();
+    ids.sort();
+    assert_eq!(
+        ids,
+        [
+            "ingest",
+            "metrics",
+            "parquet",
+            "quality@gpu1",
+            "quality@gpu2",
+            "sampler@gpu1",
+            "sampler@gpu2",
+            "slam",
+            "world"
+        ]
+    );
+    let set = &g.replica_sets[0];
+    assert_eq!(
+        (set.name.as_str(), &set.hosts[..]),
+        ("workers", &["gpu1".to_string(), "gpu2".to_string()][..])
+    );
+    assert_eq!(set.source, ("world".to_string(), "world".to_string()));
+    assert_eq!(set.outgoing.len(), 3); // parquet.q, metrics.stablehand, parquet.stablehand
+    assert!(
+        g.nodes
+            .iter()
+            .all(|n| n.restart == stablehand_graph::spec::Restart::Never)
+    );
+
+    let world = Wiring::for_node(&g, "world", "r").unwrap();
+    let out = &world.outputs[0];
+    assert_eq!(out.shm.as_ref().unwrap().max_subscribers, 3); // slam, metrics, parquet
+    assert!(out.zenoh.is_none(), "no plain remote consumer");
+    let d = out.dispatch.as_ref().unwrap();
+    assert_eq!(
+        (d.key.as_str(), d.subscribers),
+        ("sh/fleet/world/world/r", 2)
+    );
+    assert_eq!(world.zenoh.as_ref().unwrap().listen, ["tcp/10.78.0.1:7447"]);
+
+    let quality = Wiring::for_node(&g, "quality@gpu2", "r").unwrap();
+    let Link::Zenoh(z) = &quality.inputs[0].link else {
+        panic!("the dealt-out input is remote")
+    };
+    assert_eq!(z.key, "sh/fleet/world/world/r/1");
+    assert_eq!(
+        quality.inputs[0].dispatch.as_deref(),
+        Some("sh/fleet/world/world/r")
+    );
+    assert_eq!(quality.outputs[0].replica, Some(1));
+    let sampler = Wiring::for_node(&g, "sampler@gpu2", "r").unwrap();
+    let q = sampler.inputs.iter().find(|i| i.name == "q").unwrap();
+    let Link::Shm(c) = &q.link else {
+        panic!("a replica's own nodes share memory")
+    };
+    assert!(
+        c.service.ends_with("sh/fleet/quality@gpu2/q"),
+        "{}",
+        c.service
+    );
+    assert_eq!(
+        sampler.outputs[0].zenoh.as_ref().unwrap().key,
+        "sh/fleet/sampler/motion"
+    );
+
+    let parquet = Wiring::for_node(&g, "parquet", "r").unwrap();
+    let motion = parquet
+        .inputs
+        .iter()
+        .find(|i| i.name == "stablehand")
+        .unwrap();
+    assert_eq!(motion.from, "sampler/motion");
+    assert_eq!(
+        motion.merge.as_deref(),
+        Some("sh/fleet/world/world/r/done/parquet/stablehand")
+    );
+    assert_eq!(
+        parquet
+            .inputs
+            .iter()
+            .filter(|i| i.name == "stablehand")
+            .count(),
+        1
+    );
+    let mut connect = parquet.zenoh.as_ref().unwrap().connect.clone();
+    connect.sort();
+    // Both replicas' quality and sampler, and the dealer (done reports).
+    assert_eq!(
+        connect,
+        [
+            "tcp/10.78.0.1:7447",
+            "tcp/10.78.0.2:7457",
+            "tcp/10.78.0.2:7458",
+            "tcp/10.78.0.3:7467",
+            "tcp/10.78.0.3:7468"
+        ]
+    );
+}
+
+#[test]
+fn a_replica_set_mistake_gives_one_clear_error() {
+    let fleet =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fleet.yaml")).unwrap();
+    let cases: Vec<(String, Vec<&str>)> = vec![
+        (
+            fleet.replace("replicas: [gpu1, gpu2]", "replicas: [gpu1, gpu9]"),
+            vec!["replica set 'workers'", "'gpu9'", "not a declared host"],
+        ),
+        (
+            fleet.replace("replicas: [gpu1, gpu2]", "replicas: [gpu1, gpu1]"),
+            vec!["replica set 'workers'", "twice"],
+        ),
+        (
+            fleet.replace("workers: { replicas:", "workers: { zenoh: \"tcp/1.2.3.4:1\", replicas:"),
+            vec!["host 'workers'", "exactly one of"],
+        ),
+        (
+            fleet.replace("q: { from: quality/q, queue: 4 }", "q: { from: quality/q, queue: 4 }\n      obs: { from: ingest/obs }"),
+            vec!["replica set 'workers'", "2 streams", "ingest/obs", "world/world"],
+        ),
+        (
+            fleet.replace("      world: { from: world/world, queue: 4 }\n    outputs:\n      q:", "      world: { from: world/world, queue: 4, policy: lossy }\n    outputs:\n      q:"),
+            vec!["node 'quality@gpu1'", "lossless"],
+        ),
+        (
+            fleet.replace("id: slam", "id: sl@m"),
+            vec!["node 'sl@m'", "'@'"],
+        ),
+        (
+            // Nothing outside reads the set's outputs: no clip could be known done.
+            fleet
+                .replace("      q: { from: quality/q, queue: 8 }\n", "")
+                .replace("      stablehand: { from: sampler/motion, queue: 8 }\n", ""),
+            vec!["replica set 'workers'", "nothing outside it reads"],
+        ),
+    ];
+    for (text, needles) in cases {
+        let (msg, _) = err(&text);
+        assert_eq!(msg.lines().count(), 1, "one line: {msg}");
+        for n in needles {
+            assert!(msg.contains(n), "expected '{n}' in: {msg}");
+        }
+    }
+}
+
 fn err(text: &str) -> (String, GraphError) {
     let e = load(text, "bad.yaml", &vars(), Some(64 << 20)).unwrap_err();
     (e.to_string(), e)
