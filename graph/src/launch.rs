@@ -6,6 +6,7 @@
 //! helpers of its own must make them follow it, e.g. with `exec` or its own death signal.)
 
 use crate::ledger::{RunMeta, RunState, STATE_ENV};
+use crate::progress::Progress;
 use crate::shm::remove_stale_resources;
 use crate::spec::{Graph, Node, Program, Restart};
 use crate::wiring::{WIRING_ENV, Wiring};
@@ -368,6 +369,7 @@ fn supervise(
         .filter(|n| opts.host.as_deref().is_none_or(|h| n.host == h))
         .collect();
     let ids: Vec<&str> = mine.iter().map(|n| n.id.as_str()).collect();
+    let mut progress = Progress::new(graph, &mine, opts.host.as_deref().unwrap_or("local"));
     let sinks = ledger_sinks(graph, &mine);
     let mut running: Vec<Running> = mine
         .iter()
@@ -418,7 +420,8 @@ fn supervise(
             self_exe,
             &meta.run_id,
             &transport,
-            &dir,
+            state,
+            progress.as_mut(),
         );
         let (i, status) = match outcome {
             Outcome::Finished => break,
@@ -522,10 +525,18 @@ fn generation(
     self_exe: &std::path::Path,
     run_id: &str,
     transport: &str,
-    state: &std::path::Path,
+    state: &RunState,
+    mut progress: Option<&mut Progress>,
 ) -> Outcome {
     for i in 0..running.len() {
-        match spawn(graph, running[i].node, self_exe, run_id, transport, state) {
+        match spawn(
+            graph,
+            running[i].node,
+            self_exe,
+            run_id,
+            transport,
+            &state.dir,
+        ) {
             Ok(child) => running[i].child = Some(child),
             Err(e) => {
                 stop_all(running);
@@ -565,6 +576,9 @@ fn generation(
         }
         if running.iter().all(|r| r.done) {
             return Outcome::Finished;
+        }
+        if let Some(line) = progress.as_mut().and_then(|p| p.tick(state)) {
+            eprintln!("{line}");
         }
         std::thread::sleep(Duration::from_millis(20));
     }

@@ -51,6 +51,24 @@ fn replace(path: &Path, text: &str) -> std::io::Result<()> {
     std::fs::rename(&tmp, path)
 }
 
+/// The number of clips of this run's source (`<state>/total`), for the launcher's progress line.
+pub fn note_total(clips: usize) {
+    if let Some(dir) = state_dir() {
+        let _ = replace(&dir.join("total"), &clips.to_string());
+    }
+}
+
+/// How many clips this node's `output` has ended (`<state>/<node>.<output>.ended`), for the
+/// progress line of a host whose work leaves it (a replica's host has no sink).
+pub fn note_ended(output: &str, clips: u64) {
+    if let (Some(dir), Some(node)) = (state_dir(), node_id()) {
+        let _ = replace(
+            &dir.join(format!("{node}.{output}.ended")),
+            &clips.to_string(),
+        );
+    }
+}
+
 /// Fault injection for tests: `STABLEHAND_FAILPOINT=<node>:<clip>` aborts that node as it
 /// takes that clip, every time (a poison clip).
 pub const FAILPOINT_ENV: &str = "STABLEHAND_FAILPOINT";
@@ -215,6 +233,20 @@ impl RunState {
             text.push('\n');
         }
         replace(&self.dir.join("skip"), &text)
+    }
+
+    /// The source's clip count, when the source on this host has said.
+    pub fn total(&self) -> Option<usize> {
+        let text = std::fs::read_to_string(self.dir.join("total")).ok()?;
+        text.trim().parse().ok()
+    }
+
+    /// Clips `node`'s `output` has ended in this run (0 before its first).
+    pub fn ended(&self, node: &str, output: &str) -> u64 {
+        std::fs::read_to_string(self.dir.join(format!("{node}.{output}.ended")))
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+            .unwrap_or(0)
     }
 
     /// The run finished: its state is no longer needed (a new command is a new run).

@@ -7,6 +7,7 @@ pub mod launch;
 pub mod ledger;
 pub mod netns;
 pub mod node;
+pub mod progress;
 pub mod remote;
 pub mod replica;
 pub mod shard;

@@ -196,6 +196,8 @@ pub struct Sender {
     dispatch: Option<Dispatcher>,
     connected: bool,
     pub sent: u64,
+    /// Clips ended so far.
+    pub ended: u64,
 }
 
 /// Whether this process is a replica reading dealt-out clips (set when such an input opens),
@@ -266,6 +268,7 @@ impl Sender {
             dispatch,
             connected: false,
             sent: 0,
+            ended: 0,
         })
     }
 
@@ -348,6 +351,9 @@ impl Sender {
             d.end_clip(clip)?;
         }
         note_ended(clip);
+        self.ended += 1;
+        let output = self.edge.rsplit('/').next().unwrap_or_default();
+        crate::ledger::note_ended(output, self.ended);
         crate::ledger::mark_current(None);
         Ok(())
     }

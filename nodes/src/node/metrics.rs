@@ -7,7 +7,7 @@
 use super::Skipped;
 use super::convert::{prediction, world_clip_from_rows};
 use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use stablehand_graph::node::NodeContext;
 use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::{MotionRow, WorldObservation};
@@ -59,6 +59,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let ledger = stablehand_graph::ledger::Ledger::from_env();
     let mut done: Vec<(String, Scored)> = ledger.as_ref().map(|l| l.entries()).unwrap_or_default();
     let kept = done.len();
+    // A shard of a sharded run writes its own metrics beside the others'.
+    let out = Shard::from_env()
+        .map_err(|e| anyhow::anyhow!("metrics: {e}"))?
+        .dir(&a.out);
+    std::fs::create_dir_all(&out)?;
+    let status = out.join(STATUS_FILE);
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let w = match world_clip_from_rows(&clip, &rows) {
             Ok(w) => w,
@@ -100,6 +106,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         if let Some(l) = &ledger {
             l.commit(&clip, &scored)?;
         }
+        append_status(&status, &clip, done.len() + 1, &scored)?;
         done.push((clip, scored));
     }
     if kept > 0 {
@@ -124,11 +131,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .iter()
         .map(|(n, _, s)| MethodResult::new(n, s))
         .collect();
-    // A shard of a sharded run writes its own metrics beside the others'.
-    let out = Shard::from_env()
-        .map_err(|e| anyhow::anyhow!("metrics: {e}"))?
-        .dir(&a.out);
-    std::fs::create_dir_all(&out)?;
     stablehand_data::remove_stale_temps(&out);
     let doc = metrics_json(&results, &a.note);
     stablehand_data::write_atomic(
@@ -149,6 +151,59 @@ pub fn run(a: Args) -> Result<ExitCode> {
         out.display()
     );
     Ok(skipped.exit(ctx.id()))
+}
+
+/// Per-clip status rows beside `metrics.json`, one JSON line per clip as it is scored, for a
+/// dashboard to follow a long run (`tail -f`, DuckDB's `read_json`): the clip, its ordinal in
+/// this run, the time (Unix seconds), and each method's paper-protocol W-, PA-, WA-MPJPE (mm)
+/// and acceleration error (m/s²).
+pub const STATUS_FILE: &str = "clips.jsonl";
+
+fn append_status(path: &std::path::Path, clip: &str, n: usize, scored: &Scored) -> Result<()> {
+    use std::io::Write;
+    let at = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    let methods: serde_json::Map<String, serde_json::Value> = scored
+        .methods
+        .iter()
+        .map(|(name, c)| Ok((name.clone(), summary(&serde_json::to_value(c)?))))
+        .collect::<Result<_>>()?;
+    let mut line = serde_json::to_string(&serde_json::json!({
+        "clip": clip,
+        "n": n,
+        "unix_s": at,
+        "methods": methods,
+    }))?;
+    line.push('\n');
+    // One write of a whole line, appended: a reader never sees half of one.
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("metrics: {}", path.display()))?;
+    f.write_all(line.as_bytes())?;
+    Ok(())
+}
+
+/// One clip's paper-protocol scores of one method, both hands pooled: each metric's sum over
+/// its count (from the clip's accumulators as the ledger keeps them).
+fn summary(clip: &serde_json::Value) -> serde_json::Value {
+    let hands = clip["per_protocol"][0]["hands"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let metrics = ["w_mpjpe_mm", "pa_mpjpe_mm", "wa_mpjpe_mm", "accel_err_m_s2"];
+    let out: serde_json::Map<String, serde_json::Value> = metrics
+        .iter()
+        .map(|m| {
+            let field = |k: &str| hands.iter().filter_map(|h| h[m][k].as_f64()).sum::<f64>();
+            let (sum, count) = (field("sum"), field("count"));
+            let mean = (count > 0.0).then(|| sum / count);
+            (m.to_string(), serde_json::json!(mean))
+        })
+        .collect();
+    out.into()
 }
 
 /// `bars.svg` (paper protocol, per method), `stratified.svg` (W-MPJPE by missing fraction) and

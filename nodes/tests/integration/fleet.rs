@@ -38,10 +38,28 @@ fn launcher(lan: &Lan, host: usize, out: &Path) -> Child {
         .args(["--set", &format!("GPU1={}", addr(1))])
         .args(["--set", &format!("GPU2={}", addr(2))])
         .args(settings(out))
+        .env("STABLEHAND_PROGRESS_S", "0.3")
         .stderr(Stdio::piped())
         .stdout(Stdio::null())
         .spawn()
         .unwrap()
+}
+
+/// The metrics sink's per-clip status rows: every clip exactly once.
+fn assert_status_rows_once(out: &Path) {
+    let text = std::fs::read_to_string(out.join("clips.jsonl")).unwrap();
+    let mut clips: Vec<String> = text
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            assert!(v["methods"]["stablehand"]["w_mpjpe_mm"].is_number(), "{l}");
+            v["clip"].as_str().unwrap().to_string()
+        })
+        .collect();
+    assert_eq!(clips.len(), CLIPS, "{text}");
+    clips.sort();
+    clips.dedup();
+    assert_eq!(clips.len(), CLIPS, "a clip twice: {text}");
 }
 
 /// The single-host run of the same pipeline (`graph/infer.yaml`, same clips and settings).
@@ -142,6 +160,20 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
         assert!(o.status.success(), "{host}:\n{}", log(o));
     }
     assert_same_dataset(&out, &reference);
+    assert_status_rows_once(&out);
+    // Each host's launcher reports progress: capture against the source's total, a worker its
+    // own count.
+    let capture = log(&logs[0]);
+    assert!(
+        capture.contains("[launcher] progress capture: ")
+            && capture.contains(&format!("/{CLIPS} clips")),
+        "no progress line:\n{capture}"
+    );
+    assert!(
+        log(&logs[2]).contains("[launcher] progress gpu2: "),
+        "{}",
+        log(&logs[2])
+    );
     let share = shares(&log(&logs[0]));
     assert_eq!(share.iter().sum::<usize>(), CLIPS, "{share:?}");
     assert!(
@@ -201,5 +233,6 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
     let held: usize = gone.split(' ').next().unwrap().parse().unwrap();
     assert!(held >= 1, "gpu1 held no clip when killed: {gone}");
     assert_same_dataset(&out, &reference);
+    assert_status_rows_once(&out);
     std::fs::remove_dir_all(d).unwrap();
 }

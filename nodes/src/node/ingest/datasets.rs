@@ -18,6 +18,10 @@ pub struct Files {
 }
 
 impl Source for Files {
+    fn remaining(&self) -> usize {
+        self.paths.len()
+    }
+
     fn next_clip(&mut self) -> Option<Clip> {
         let p = self.paths.next()?;
         Some(

@@ -34,6 +34,10 @@ pub fn by_stem(paths: Vec<PathBuf>, shard: Shard) -> Vec<PathBuf> {
 }
 
 impl Source for ClipDir {
+    fn remaining(&self) -> usize {
+        self.paths.len()
+    }
+
     fn next_clip(&mut self) -> Option<Clip> {
         let p = self.paths.next()?;
         Some(
@@ -113,6 +117,10 @@ impl Release {
 }
 
 impl Source for Release {
+    fn remaining(&self) -> usize {
+        self.paths.len()
+    }
+
     fn next_clip(&mut self) -> Option<Clip> {
         let p = self.paths.next()?;
         Some(self.read(&p).and_then(|c| clip(&c)))
@@ -147,6 +155,10 @@ impl Landmarks {
 }
 
 impl Source for Landmarks {
+    fn remaining(&self) -> usize {
+        self.paths.len()
+    }
+
     fn next_clip(&mut self) -> Option<Clip> {
         let p = self.paths.next()?;
         Some(
@@ -190,6 +202,10 @@ impl Mocap {
 }
 
 impl Source for Mocap {
+    fn remaining(&self) -> usize {
+        self.takes.len()
+    }
+
     fn next_clip(&mut self) -> Option<Clip> {
         let dir = self.takes.next()?;
         Some(
@@ -239,6 +255,10 @@ impl Synthetic {
 }
 
 impl Source for Synthetic {
+    fn remaining(&self) -> usize {
+        self.indices.len()
+    }
+
     fn next_clip(&mut self) -> Option<Clip> {
         let i = self.indices.next()?;
         Some(clip(&ClipFile::from_synth(

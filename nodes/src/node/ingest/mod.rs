@@ -118,6 +118,8 @@ pub type Clip = Result<(String, Vec<Observation>), String>;
 /// A source of clips.
 pub trait Source {
     fn next_clip(&mut self) -> Option<Clip>;
+    /// Clips still to come (for the launcher's progress line).
+    fn remaining(&self) -> usize;
 }
 
 fn open(a: &Args) -> Result<Box<dyn Source>> {
@@ -176,6 +178,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut out = ctx.output("obs")?;
     let mut skipped = Skipped::default();
     let mut source = open(&a)?;
+    stablehand_graph::ledger::note_total(source.remaining());
     // A resumed run (or a new start after a failure) does not send clips again that every sink
     // has finished, nor poison clips (`stablehand_graph::ledger`).
     let done = stablehand_graph::ledger::skipped_clips();

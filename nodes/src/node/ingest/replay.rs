@@ -49,6 +49,10 @@ impl Replay {
 }
 
 impl Source for Replay {
+    fn remaining(&self) -> usize {
+        self.clips.len()
+    }
+
     fn next_clip(&mut self) -> Option<Clip> {
         self.clips.next()
     }
