@@ -65,6 +65,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .dir(&a.out);
     std::fs::create_dir_all(&out)?;
     let status = out.join(STATUS_FILE);
+    restore_status(&status, &done)?;
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let w = match world_clip_from_rows(&clip, &rows) {
             Ok(w) => w,
@@ -106,7 +107,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         if let Some(l) = &ledger {
             l.commit(&clip, &scored)?;
         }
-        append_status(&status, &clip, done.len() + 1, &scored)?;
+        append_status(&status, &status_line(&clip, done.len() + 1, &scored)?)?;
         done.push((clip, scored));
     }
     if kept > 0 {
@@ -159,8 +160,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
 /// and acceleration error (m/s²).
 pub const STATUS_FILE: &str = "clips.jsonl";
 
-fn append_status(path: &std::path::Path, clip: &str, n: usize, scored: &Scored) -> Result<()> {
-    use std::io::Write;
+/// One status row (a JSON line).
+fn status_line(clip: &str, n: usize, scored: &Scored) -> Result<String> {
     let at = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64());
@@ -176,6 +177,11 @@ fn append_status(path: &std::path::Path, clip: &str, n: usize, scored: &Scored) 
         "methods": methods,
     }))?;
     line.push('\n');
+    Ok(line)
+}
+
+fn append_status(path: &std::path::Path, line: &str) -> Result<()> {
+    use std::io::Write;
     // One write of a whole line, appended: a reader never sees half of one.
     let mut f = std::fs::OpenOptions::new()
         .create(true)
@@ -183,6 +189,32 @@ fn append_status(path: &std::path::Path, clip: &str, n: usize, scored: &Scored) 
         .open(path)
         .with_context(|| format!("metrics: {}", path.display()))?;
     f.write_all(line.as_bytes())?;
+    Ok(())
+}
+
+/// At the start of a run, the status rows are exactly the clips already scored (an earlier
+/// start's, from the ledger): their rows are kept, a row a kill lost is made again, a row whose
+/// clip the ledger does not have (killed before its commit: it is scored again) is dropped. So
+/// every clip has one row, however often the run starts again.
+fn restore_status(path: &std::path::Path, done: &[(String, Scored)]) -> Result<()> {
+    let old = std::fs::read_to_string(path).unwrap_or_default();
+    let mut kept: BTreeMap<String, String> = BTreeMap::new();
+    for line in old.lines() {
+        let clip = serde_json::from_str::<serde_json::Value>(line)
+            .ok()
+            .and_then(|v| v["clip"].as_str().map(str::to_string));
+        if let Some(c) = clip {
+            kept.entry(c).or_insert_with(|| format!("{line}\n"));
+        }
+    }
+    let mut text = String::new();
+    for (i, (clip, scored)) in done.iter().enumerate() {
+        match kept.get(clip) {
+            Some(line) => text += line,
+            None => text += &status_line(clip, i + 1, scored)?,
+        }
+    }
+    stablehand_data::write_atomic(path, text.as_bytes())?;
     Ok(())
 }
 

@@ -203,8 +203,20 @@ fn every_clip_comes_out_exactly_once_through_node_and_launcher_kills() {
     // Every clip once, byte-identical to the uninterrupted run; the recording only covers the
     // last start, so it is left out.
     let (mut want, mut got) = (files(&d.join("ref")), files(&out));
-    want.retain(|k, _| !k.ends_with(".mcap"));
-    got.retain(|k, _| !k.ends_with(".mcap"));
+    // The status rows carry the time each clip was scored: one row per clip, in any order.
+    let rows = |f: &BTreeMap<String, Vec<u8>>| {
+        let text = String::from_utf8_lossy(&f["clips.jsonl"]).to_string();
+        let mut clips: Vec<String> = text
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["clip"].to_string())
+            .collect();
+        clips.sort();
+        clips
+    };
+    assert_eq!(rows(&got), rows(&want), "one status row per clip");
+    assert_eq!(rows(&want).len(), MATRIX_CLIPS);
+    want.retain(|k, _| !k.ends_with(".mcap") && k != "clips.jsonl");
+    got.retain(|k, _| !k.ends_with(".mcap") && k != "clips.jsonl");
     let parquet = want.keys().filter(|k| k.ends_with(".parquet")).count();
     assert_eq!(
         parquet,

@@ -6,3 +6,4 @@ mod faults;
 mod fleet;
 mod pipeline;
 mod release;
+mod schedulers;

@@ -1,0 +1,157 @@
+//! The README's Slurm and Kubernetes examples, as written: the Kubernetes manifest validated
+//! against the Kubernetes OpenAPI schema (the `kubernetes-validate` package, strict), its
+//! container command run as an Indexed Job's pod would run it, and the Slurm script run as each
+//! task of a job array would (`SLURM_ARRAY_*` set): the array's tasks together write the whole
+//! corpus.
+
+use crate::pipeline::scratch;
+use std::path::Path;
+use std::process::Command;
+
+const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
+/// The fenced block of `lang` in the README whose first line starts with `first`.
+fn readme_block(lang: &str, first: &str) -> String {
+    let readme = std::fs::read_to_string(Path::new(ROOT).join("README.md")).unwrap();
+    let fence = format!("```{lang}\n");
+    readme
+        .split(&fence)
+        .skip(1)
+        .filter_map(|b| b.split("\n```").next())
+        .find(|b| b.starts_with(first))
+        .unwrap_or_else(|| panic!("no {lang} block starting with {first:?} in the README"))
+        .to_string()
+}
+
+/// `relabel.yaml` as the README describes it: `graph/infer.yaml` reading `${CORPUS}`.
+fn relabel_graph(dir: &Path) {
+    let infer = std::fs::read_to_string(Path::new(ROOT).join("graph/infer.yaml")).unwrap();
+    let synth = r#"args: ["--synth", "${CLIPS:-24}", "--seed", "${SEED:-7}"]"#;
+    assert!(infer.contains(synth), "graph/infer.yaml's source changed");
+    let text = infer.replace(synth, r#"args: ["--clips", "${CORPUS}"]"#);
+    std::fs::write(dir.join("relabel.yaml"), text).unwrap();
+}
+
+fn status(out: &Path, corpus: &Path) -> bool {
+    Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["dataset", "status"])
+        .arg(out.join("dataset"))
+        .arg("--clips")
+        .arg(corpus)
+        .output()
+        .unwrap()
+        .status
+        .success()
+}
+
+#[test]
+fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
+    let d = scratch("schedulers");
+    let corpus = d.join("corpus");
+    let synth = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["synth", "--clips", "3", "--seed", "5", "--out"])
+        .arg(&corpus)
+        .output()
+        .unwrap();
+    assert!(
+        synth.status.success(),
+        "{}",
+        String::from_utf8_lossy(&synth.stderr)
+    );
+    relabel_graph(&d);
+    let bin = Path::new(env!("CARGO_BIN_EXE_stablehand"))
+        .parent()
+        .unwrap();
+    let path = format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let weights = Path::new(ROOT).join("data/weights/small");
+
+    // Slurm: each task of a 2-task array runs the script; after both, the corpus is complete.
+    let script = readme_block("sh", "#!/bin/bash\n# Slurm");
+    let out = d.join("slurm");
+    let script = script
+        .replace("/data/corpus", &corpus.display().to_string())
+        .replace("/shared/relabel", &out.display().to_string())
+        .replace(
+            "relabel.yaml",
+            &format!("relabel.yaml --set WEIGHTS={}", weights.display()),
+        );
+    std::fs::write(d.join("relabel.sh"), &script).unwrap();
+    for task in 0..2 {
+        assert!(!status(&out, &corpus), "complete before task {task}");
+        let run = Command::new("bash")
+            .arg(d.join("relabel.sh"))
+            .current_dir(&d)
+            .env("PATH", &path)
+            .env("SLURM_ARRAY_TASK_ID", task.to_string())
+            .env("SLURM_ARRAY_TASK_MIN", "0")
+            .env("SLURM_ARRAY_TASK_COUNT", "2")
+            .output()
+            .unwrap();
+        let log = String::from_utf8_lossy(&run.stderr);
+        assert!(run.status.success(), "task {task}:\n{log}");
+        assert!(
+            log.contains(&format!("shard {task}/2")),
+            "task {task} ran unsharded:\n{log}"
+        );
+    }
+    assert!(
+        status(&out, &corpus),
+        "the array's tasks left clips missing"
+    );
+
+    // Kubernetes: the manifest is a valid batch/v1 Job (strict: no unknown field), and its
+    // container command, run with the pod's completion index, relabels that shard.
+    let manifest = readme_block("yaml", "# Kubernetes");
+    let file = d.join("job.yaml");
+    std::fs::write(&file, &manifest).unwrap();
+    let check = Command::new("kubernetes-validate")
+        .args(["--strict", "--quiet"])
+        .arg(&file)
+        .output()
+        .expect("kubernetes-validate (tests/requirements.txt)");
+    assert!(
+        check.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&check.stdout),
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let job: serde_json::Value = serde_yaml::from_str(&manifest).unwrap();
+    assert_eq!(job["spec"]["completionMode"], "Indexed");
+    let command: Vec<String> = job["spec"]["template"]["spec"]["containers"][0]["command"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    let out = d.join("k8s");
+    let count = job["spec"]["completions"].as_u64().unwrap().to_string();
+    let args: Vec<String> = command[1..]
+        .iter()
+        .map(|a| {
+            a.replace("/data/corpus", &corpus.display().to_string())
+                .replace("/shared/relabel", &out.display().to_string())
+        })
+        .collect();
+    assert!(
+        args.contains(&count),
+        "the command's shard count is the Job's completions"
+    );
+    for index in 0..job["spec"]["completions"].as_u64().unwrap().min(2) {
+        let run = Command::new(&command[0])
+            .args(&args)
+            .args(["--set", &format!("WEIGHTS={}", weights.display())])
+            .current_dir(&d)
+            .env("PATH", &path)
+            .env("JOB_COMPLETION_INDEX", index.to_string())
+            .output()
+            .unwrap();
+        let log = String::from_utf8_lossy(&run.stderr);
+        assert!(run.status.success(), "index {index}:\n{log}");
+        assert!(log.contains(&format!("shard {index}/{count}")), "{log}");
+    }
+    std::fs::remove_dir_all(d).unwrap();
+}
