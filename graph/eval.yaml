@@ -24,31 +24,16 @@ nodes:
       world: { from: world/world, queue: 4 }
     outputs:
       q: { schema: quality, max_bytes: 256KiB }
-  # One sampler block, reused per method through a YAML merge key: only `id` and `args` differ.
-  - &sampler
-    id: stablehand
+  # One sampler per method: `each:` makes a node per item, `{each}` replaced in its id and args.
+  - id: "{each}"
+    each: [stablehand, standard_fm, scalar_q, binary_q, median_q, oracle_q]
     kind: sampler
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "{each}", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
     inputs:
       world: { from: world/world, queue: 4 }
       q: { from: quality/q, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
-  - <<: *sampler
-    id: standard_fm
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "standard_fm", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-  - <<: *sampler
-    id: scalar_q
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "scalar_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-  - <<: *sampler
-    id: binary_q
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "binary_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-  - <<: *sampler
-    id: median_q
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "median_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
-  - <<: *sampler
-    id: oracle_q
-    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "oracle_q", "--steps", "${STEPS:-20}", "--temperature", "${TEMPERATURE:-0}"]
   - id: slam
     kind: baseline
     args: ["--fill", "hold"]

@@ -16,6 +16,9 @@
 //! record: { path: "runs/${RUN_ID}.mcap", topics: [ingest/obs] }   # adds node `record`
 //! ```
 //!
+//! A node with `each: [a, b]` stands for one node per item, `{each}` in its id, args, env values
+//! and inputs replaced by the item (`id: "{each}"`).
+//!
 //! A host entry may instead be a replica set, `workers: {replicas: [gpu1, gpu2]}`: each node
 //! with `host: workers` runs once per member as `{id}@{member}`, and the set shares the clips of
 //! the one stream it reads from outside as a work queue (`replica`, `graph/README.md`).
@@ -94,6 +97,9 @@ struct RawNode {
     env: BTreeMap<String, String>,
     host: Option<String>,
     restart: Option<Restart>,
+    /// One node per item, `{each}` in the id, args, env values and inputs replaced by it.
+    #[serde(default)]
+    each: Vec<String>,
     #[serde(default)]
     outputs: BTreeMap<String, RawOutput>,
     #[serde(default)]
@@ -421,7 +427,11 @@ pub fn load(
     shm_limit: Option<u64>,
 ) -> Result<Graph, GraphError> {
     let text = substitute(text, vars, file)?;
-    let at = Where { file, text: &text };
+    let at = Where {
+        file,
+        text: &text,
+        aliases: Default::default(),
+    };
     let mut raw = parse(&at)?;
     if raw.graph.is_empty() || raw.graph.contains('/') {
         return Err(at.fail(
@@ -432,6 +442,7 @@ pub fn load(
             ),
         ));
     }
+    expand_each(&mut raw, &at)?;
     let record = desugar_record(&mut raw, &at)?;
     let (mut hosts, sets) = split_hosts(std::mem::take(&mut raw.hosts), &at)?;
     hosts.entry(LOCAL_HOST.to_string()).or_insert(None);
@@ -496,12 +507,17 @@ pub fn load(
 struct Where<'a> {
     file: &'a str,
     text: &'a str,
+    /// Ids made by `each:`, with the id they were written as.
+    aliases: std::cell::RefCell<HashMap<String, String>>,
 }
 
 impl Where<'_> {
-    /// The line of node `id`'s `id:` entry (a replica's: its node's).
+    /// The line of node `id`'s `id:` entry (a replica's: its node's; an `each:` node's: the
+    /// template's).
     fn line_of(&self, id: &str) -> Option<usize> {
         let id = id.split('@').next().unwrap_or(id);
+        let aliases = self.aliases.borrow();
+        let id = aliases.get(id).map_or(id, String::as_str);
         self.text
             .lines()
             .position(|l| {
@@ -545,6 +561,45 @@ fn parse(at: &Where) -> Result<RawGraph, GraphError> {
     }
 }
 
+/// A node with `each: [a, b, …]` becomes one node per item, with `{each}` in its id, args, env
+/// values and inputs' `from` replaced by the item (e.g. one sampler per ablation in
+/// `graph/eval.yaml`; quote the id: `id: "{each}"`).
+fn expand_each(raw: &mut RawGraph, at: &Where) -> Result<(), GraphError> {
+    let mut nodes = Vec::new();
+    for n in std::mem::take(&mut raw.nodes) {
+        if n.each.is_empty() {
+            nodes.push(n);
+            continue;
+        }
+        if !n.id.contains("{each}") {
+            return Err(at.fail(
+                Some(&n.id),
+                "`each:` makes one node per item: put `{each}` in the id".into(),
+            ));
+        }
+        for item in &n.each {
+            let sub = |s: &str| s.replace("{each}", item);
+            let mut copy = n.clone();
+            copy.each.clear();
+            copy.id = sub(&n.id);
+            copy.args = n.args.iter().map(|a| sub(a)).collect();
+            copy.env = n.env.iter().map(|(k, v)| (k.clone(), sub(v))).collect();
+            for input in copy.inputs.values_mut() {
+                match input {
+                    RawInput::Short(f) => *f = sub(f),
+                    RawInput::Long(l) => l.from = sub(&l.from),
+                }
+            }
+            at.aliases
+                .borrow_mut()
+                .insert(copy.id.clone(), n.id.clone());
+            nodes.push(copy);
+        }
+    }
+    raw.nodes = nodes;
+    Ok(())
+}
+
 /// `record:` becomes a recorder node (`stablehand node record`) subscribed to every topic, so
 /// its edges, transports and memory are those of any other node.
 fn desugar_record(
@@ -581,6 +636,7 @@ fn desugar_record(
         env: BTreeMap::new(),
         host: r.host,
         restart: None,
+        each: Vec::new(),
         outputs: BTreeMap::new(),
         inputs: r
             .topics

@@ -226,6 +226,47 @@ fn the_fleet_graph_deals_its_source_to_each_replica_and_merges_what_comes_back()
     );
 }
 
+/// `each:` in the evaluation graph: one sampler node per method, each told its method, every
+/// metrics input resolved to one of them; a template without `{each}` in its id is refused at
+/// its line.
+#[test]
+fn each_makes_one_node_per_item() {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/eval.yaml")).unwrap();
+    let g = load(&text, "eval.yaml", &vars(), None).unwrap();
+    let methods = [
+        "stablehand",
+        "standard_fm",
+        "scalar_q",
+        "binary_q",
+        "median_q",
+        "oracle_q",
+    ];
+    for m in methods {
+        let n = g.nodes.iter().find(|n| n.id == m).unwrap();
+        let at = n.args.iter().position(|a| a == "--method").unwrap();
+        assert_eq!(n.args[at + 1], m);
+        assert!(
+            g.edges
+                .iter()
+                .any(|e| e.from_node == m && e.to_node == "metrics")
+        );
+    }
+    let samplers = g
+        .nodes
+        .iter()
+        .filter(|n| n.program == stablehand_graph::spec::Program::BuiltIn("sampler".into()));
+    assert_eq!(samplers.count(), methods.len());
+    let bad = text.replace("id: \"{each}\"", "id: samplers");
+    let GraphError::Invalid { line, why, .. } = load(&bad, "eval.yaml", &vars(), None).unwrap_err();
+    assert!(why.contains("{each}"), "{why}");
+    let want = bad
+        .lines()
+        .position(|l| l.contains("id: samplers"))
+        .unwrap()
+        + 1;
+    assert_eq!(line, Some(want));
+}
+
 #[test]
 fn a_replica_set_mistake_gives_one_clear_error() {
     let fleet =
@@ -263,6 +304,11 @@ fn a_replica_set_mistake_gives_one_clear_error() {
             vec!["replica set 'workers'", "nothing outside it reads"],
         ),
     ];
+    assert_each_fails_naming(cases);
+}
+
+/// Each text fails to load with one line holding every one of its needles.
+fn assert_each_fails_naming(cases: Vec<(String, Vec<&str>)>) {
     for (text, needles) in cases {
         let (msg, _) = err(&text);
         assert_eq!(msg.lines().count(), 1, "one line: {msg}");
@@ -373,13 +419,7 @@ fn each_mistake_gives_one_clear_error() {
         ),
     ];
     assert!(cases.len() >= 10);
-    for (text, needles) in cases {
-        let (msg, _) = err(&text);
-        assert_eq!(msg.lines().count(), 1, "one line: {msg}");
-        for n in needles {
-            assert!(msg.contains(n), "expected '{n}' in: {msg}");
-        }
-    }
+    assert_each_fails_naming(cases);
 }
 
 #[test]
