@@ -22,7 +22,7 @@
 //! before its first message. A lossy input counts what it lost from gaps in the sequence numbers.
 
 use crate::remote::{ZenohError, ZenohPublisher, ZenohSubscriber, open_session};
-use crate::replica::{Dispatcher, Item, Merge, MergedInput};
+use crate::replica::{DealerWatch, Dispatcher, Item, Merge, MergedInput};
 use crate::shm::{ShmError, ShmPublisher, ShmSubscriber};
 use crate::wiring::{InputWire, Link, OutputWire, Wiring};
 use arrow_array::RecordBatch;
@@ -471,6 +471,7 @@ pub struct Receiver {
     last_seq: Option<u64>,
     /// An input of dealt-out clips: where skipped clips are reported, and the clip in hand.
     skips: Option<(zenoh::Session, String)>,
+    dealer: Option<DealerWatch>,
     taken: Option<String>,
     /// Messages lost on a lossy edge (gaps in the sequence numbers).
     pub dropped: u64,
@@ -518,6 +519,10 @@ impl Receiver {
             }
             _ => None,
         };
+        let dealer = match (&w.dispatch, session) {
+            (Some(prefix), Some(s)) => Some(DealerWatch::new(s, prefix)?),
+            _ => None,
+        };
         Ok(Self {
             name: w.name.clone(),
             from: w.from.clone(),
@@ -529,6 +534,7 @@ impl Receiver {
             held: HashMap::new(),
             last_seq: None,
             skips,
+            dealer,
             taken: None,
             dropped: 0,
             received: 0,
@@ -562,6 +568,15 @@ impl Receiver {
     fn fill(&mut self) -> Result<(), NodeError> {
         let start = Instant::now();
         while !self.poll(Duration::from_millis(200))? {
+            if let Some(d) = &mut self.dealer
+                && d.gone()?
+            {
+                eprintln!(
+                    "input '{}' from {}: its dealer is gone, no more clips",
+                    self.name, self.from
+                );
+                return self.release();
+            }
             if let Some(ms) = self.timeout_ms
                 && start.elapsed() >= Duration::from_millis(ms)
             {
@@ -593,7 +608,8 @@ impl Receiver {
         let Some((batches, seq)) = got else {
             return Ok(false);
         };
-        self.count(seq);
+        // Dealt-out clips are numbered per replica index, across its restarts: no gap is a loss.
+        self.count(seq.filter(|_| self.skips.is_none()));
         let edge = format!("input '{}' from {}", self.name, self.from);
         let items = decode_items(self.stream, batches, &edge)?;
         self.deliver(items)?;

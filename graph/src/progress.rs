@@ -118,12 +118,15 @@ impl Progress {
                     String::new()
                 };
                 format!(
-                    "[launcher] progress {}: {done}/{total} clips ({:.0}%){rate_text}{eta}",
+                    "[launcher] progress {}: {done}/{total} clip(s) ({:.0}%){rate_text}{eta}",
                     self.host,
                     100.0 * done as f64 / total as f64
                 )
             }
-            _ => format!("[launcher] progress {}: {done} clips{rate_text}", self.host),
+            _ => format!(
+                "[launcher] progress {}: {done} clip(s){rate_text}",
+                self.host
+            ),
         })
     }
 }

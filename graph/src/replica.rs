@@ -145,6 +145,8 @@ struct Dealer {
     finished: Vec<usize>,
     /// Set at the end, when replicas leaving is expected.
     ending: bool,
+    /// Held while dealing (see [`DealerWatch`]).
+    _token: zenoh::liveliness::LivelinessToken,
 }
 
 impl Dealer {
@@ -169,6 +171,11 @@ impl Dealer {
             .wait()
             .map_err(e)?;
         let subscribe = |k: String| session.declare_subscriber(k).with(fifo()).wait().map_err(e);
+        let token = session
+            .liveliness()
+            .declare_token(format!("{key}/dealer"))
+            .wait()
+            .map_err(e)?;
         Ok(Self {
             edge: edge.to_string(),
             seq: vec![0; d.hosts.len()],
@@ -181,6 +188,7 @@ impl Dealer {
             acks: subscribe(format!("{key}/*/ack/*"))?,
             pending: VecDeque::new(),
             ending: false,
+            _token: token,
             in_flight: Vec::new(),
             reported: HashMap::new(),
             skipped: HashMap::new(),
@@ -409,6 +417,54 @@ impl Dealer {
             share.join(", ")
         );
         Ok(())
+    }
+}
+
+/// A replica's view of its dealer, whose liveliness token `{prefix}/dealer` is up while it
+/// deals: a replica that starts after the last clip was dealt, or whose dealer went away, ends
+/// its input instead of waiting for ever; one that never sees a dealer fails after
+/// [`ALONE_TIMEOUT`].
+pub struct DealerWatch {
+    prefix: String,
+    tokens: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    present: bool,
+    seen: bool,
+    since: Instant,
+}
+
+impl DealerWatch {
+    pub fn new(session: &zenoh::Session, prefix: &str) -> Result<Self, ZenohError> {
+        let tokens = session
+            .liveliness()
+            .declare_subscriber(format!("{prefix}/dealer"))
+            .history(true)
+            .with(zenoh::handlers::FifoChannel::new(16))
+            .wait()
+            .map_err(|e| err(prefix, e))?;
+        Ok(Self {
+            prefix: prefix.to_string(),
+            tokens,
+            present: false,
+            seen: false,
+            since: Instant::now(),
+        })
+    }
+
+    /// Whether the dealer was here and is gone (no more clips will come).
+    pub fn gone(&mut self) -> Result<bool, ZenohError> {
+        while let Some(s) = self.tokens.try_recv().map_err(|e| err(&self.prefix, e))? {
+            self.present = s.kind() == SampleKind::Put;
+            self.seen |= self.present;
+        }
+        if !self.seen && self.since.elapsed() > ALONE_TIMEOUT {
+            return Err(err(
+                &self.prefix,
+                format!(
+                    "no dealer of this replica set for {ALONE_TIMEOUT:?} (is its producer's host up?)"
+                ),
+            ));
+        }
+        Ok(self.seen && !self.present)
     }
 }
 

@@ -188,16 +188,15 @@ impl ShmPublisher {
             if left.is_zero() {
                 break;
             }
-            self.acks
-                .timed_wait(
-                    |a| {
-                        if range.contains(&a.id.as_value()) {
-                            seen.insert(a.id.as_value());
-                        }
-                    },
-                    left,
-                )
-                .map_err(|e| err(&self.cfg.service, e))?;
+            let woke = self.acks.timed_wait(
+                |a| {
+                    if range.contains(&a.id.as_value()) {
+                        seen.insert(a.id.as_value());
+                    }
+                },
+                left,
+            );
+            spurious_ok(woke).map_err(|e| err(&self.cfg.service, e))?;
         }
         if seen.len() < range.len() {
             let missing: Vec<usize> = range
@@ -401,10 +400,22 @@ impl ShmSubscriber {
             // Sleep until the publisher's notification. Notifications queue up in the listener,
             // so one sent between the check above and this wait is not lost (it only makes a
             // later wait return at once, and the loop looks again).
-            self.listener
-                .timed_wait(|_| {}, left)
+            spurious_ok(self.listener.timed_wait(|_| {}, left))
                 .map_err(|e| err(&self.cfg.service, e))?;
         }
+    }
+}
+
+/// A listener wait cut short by a signal is a spurious wake-up, and the caller looks again:
+/// a node stopped and continued (SIGSTOP/SIGCONT: a job scheduler suspending it, Ctrl-Z and
+/// `fg`) must go on. Terminating signals keep their default action (the SDK installs no
+/// handler), so this never hides a stop request.
+fn spurious_ok(
+    r: Result<u64, iceoryx2::port::listener::ListenerWaitError>,
+) -> Result<(), iceoryx2::port::listener::ListenerWaitError> {
+    match r {
+        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(e),
     }
 }
 

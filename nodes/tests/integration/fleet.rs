@@ -2,7 +2,7 @@
 //! shared memory off so every byte crosses a link: capture (ingest, world, baseline, writers)
 //! and a replica set of two sampler hosts. Its output equals the single-host run's clip for
 //! clip; a replica that starts late takes clips; `kill -9` of a sampler replica mid-run still
-//! gives every clip exactly once.
+//! gives every clip exactly once, and the replica's host, started again, rejoins.
 
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
@@ -166,7 +166,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
     let capture = log(&logs[0]);
     assert!(
         capture.contains("[launcher] progress capture: ")
-            && capture.contains(&format!("/{CLIPS} clips")),
+            && capture.contains(&format!("/{CLIPS} clip(s)")),
         "no progress line:\n{capture}"
     );
     assert!(
@@ -196,23 +196,50 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
         "{got:?}"
     );
 
-    // 2. kill -9 of gpu1's sampler once the first clip is written: its clips go to gpu2, and
-    // every clip comes out once.
+    // 2. kill -9 of gpu1's sampler once the first clip is written, gpu2's sampler paused
+    // (SIGSTOP: alive but making no progress, so what comes next is gpu1's): gpu1's launcher
+    // fails naming its node; started again (a preempted host coming back), gpu1 rejoins and
+    // takes the clips it had held and the rest; gpu2 resumes; every clip comes out once.
     let out = d.join("killed");
     let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
     let written = out.join("dataset/stablehand");
-    let deadline = Instant::now() + Duration::from_secs(300);
-    while std::fs::read_dir(&written).map_or(0, |r| r.count()) == 0 {
-        assert!(Instant::now() < deadline, "no clip written in 300 s");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let pid = pid_of("sampler@gpu1").expect("sampler@gpu1 is running");
-    // SAFETY: plain syscall on a test-owned process.
-    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
-    let logs: Vec<Output> = children
+    let count = || std::fs::read_dir(&written).map_or(0, |r| r.count());
+    let wait_for = |n: usize, what: &str| {
+        let deadline = Instant::now() + Duration::from_secs(300);
+        while count() < n {
+            assert!(
+                Instant::now() < deadline,
+                "{what}: {} clip(s) written in 300 s",
+                count()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    wait_for(1, "before the kill");
+    let signal = |node: &str, sig| {
+        let pid = pid_of(node).unwrap_or_else(|| panic!("{node} is running"));
+        // SAFETY: plain syscall on a test-owned process.
+        assert_eq!(unsafe { libc::kill(pid, sig) }, 0);
+    };
+    signal("sampler@gpu2", libc::SIGSTOP);
+    signal("sampler@gpu1", libc::SIGKILL);
+    let [capture, gpu1, gpu2] = <[Child; 3]>::try_from(children).unwrap();
+    let gpu1 = gpu1.wait_with_output().unwrap();
+    // gpu2 may still finish the one clip its sampler had sent before it stopped.
+    let before = count();
+    let again = launcher(&lan, 1, &out);
+    wait_for((before + 2).min(CLIPS), "after gpu1 came back");
+    signal("sampler@gpu2", libc::SIGCONT);
+    let logs: Vec<Output> = [capture, again, gpu2]
         .into_iter()
         .map(|c| c.wait_with_output().unwrap())
         .collect();
+    assert!(
+        logs[1].status.success(),
+        "gpu1, started again:\n{}",
+        log(&logs[1])
+    );
+    let logs = [logs[0].clone(), gpu1, logs[2].clone()];
     let (capture, gpu1, gpu2) = (log(&logs[0]), log(&logs[1]), log(&logs[2]));
     assert!(logs[0].status.success(), "capture:\n{capture}");
     assert!(logs[2].status.success(), "gpu2:\n{gpu2}");
@@ -225,13 +252,17 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
         .filter(|l| l.contains("world/world:"))
         .collect();
     eprintln!("{}", dealt.join("\n"));
-    // gpu1 died holding clips (mid-clip: one computing, one queued), and they went to gpu2.
+    // gpu1 died holding clips (mid-clip: one computing, one queued), and they went to others.
     let gone = dealt
         .iter()
         .find_map(|l| l.split("replica 0 (gpu1) is gone; ").nth(1))
         .unwrap_or_else(|| panic!("the dispatcher never saw gpu1 go:\n{capture}"));
     let held: usize = gone.split(' ').next().unwrap().parse().unwrap();
     assert!(held >= 1, "gpu1 held no clip when killed: {gone}");
+    let joined = dealt
+        .iter()
+        .filter(|l| l.contains("replica 0 (gpu1) is taking clips"));
+    assert_eq!(joined.count(), 2, "gpu1 did not rejoin:\n{capture}");
     assert_same_dataset(&out, &reference);
     assert_status_rows_once(&out);
     std::fs::remove_dir_all(d).unwrap();
