@@ -20,27 +20,32 @@ use stablehand_geometry::state::{STATE_DIM, join_hands};
 use stablehand_geometry::{CameraPose, HandState, Intrinsics, Mat3, Vec3};
 use std::path::Path;
 
-#[derive(serde::Deserialize)]
+/// One take of landmarks: the file's content, or what the `fit` node gathers from the
+/// `landmarks` stream.
+#[derive(Clone, Debug, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-struct File {
-    fps: f64,
+pub struct Landmarks {
+    pub fps: f64,
+    /// Camera-to-world per frame, [R columns 0–1, centre]; `None`: the camera is the world.
     #[serde(default)]
-    camera: Option<Vec<[f64; 9]>>,
-    frames: Vec<FrameHands>,
+    pub camera: Option<Vec<[f64; 9]>>,
+    pub frames: Vec<FrameHands>,
 }
 
-#[derive(serde::Deserialize)]
+#[derive(Clone, Debug, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-struct FrameHands {
-    hands: Vec<Hand>,
+pub struct FrameHands {
+    pub hands: Vec<Hand>,
 }
 
-#[derive(serde::Deserialize)]
+#[derive(Clone, Debug, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Hand {
-    handedness: String,
-    score: f64,
-    keypoints: Vec<[f64; 3]>,
+pub struct Hand {
+    /// `left` or `right` (any case).
+    pub handedness: String,
+    pub score: f64,
+    /// 21 keypoints, OpenPose/MediaPipe order, metres, camera frame.
+    pub keypoints: Vec<[f64; 3]>,
 }
 
 /// Read one landmarks file into a clip of observations (no GT).
@@ -56,8 +61,22 @@ pub fn parse_landmarks(text: &str, name: &str) -> Result<ClipFile, DataError> {
         file: name.to_string(),
         why,
     };
-    let f: File =
+    let f: Landmarks =
         serde_json::from_str(text).map_err(|e| bad(format!("not a landmarks file: {e}")))?;
+    let clip_id = Path::new(name)
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    fit_landmarks(&f, &clip_id, name)
+}
+
+/// Fit the open skeleton to each hand's track of `f` (`name`: what errors name): a clip of
+/// camera-frame proposals with the scores as confidence (no GT).
+pub fn fit_landmarks(f: &Landmarks, clip_id: &str, name: &str) -> Result<ClipFile, DataError> {
+    let bad = |why: String| DataError::Format {
+        file: name.to_string(),
+        why,
+    };
     if !(f.fps.is_finite() && f.fps > 0.0) {
         return Err(bad(format!("fps {} is not positive", f.fps)));
     }
@@ -148,10 +167,7 @@ pub fn parse_landmarks(text: &str, name: &str) -> Result<ClipFile, DataError> {
         None => vec![identity; t],
     };
     let mut clip = ClipFile::ground_truth(
-        Path::new(name)
-            .file_stem()
-            .map(|s| s.to_string_lossy().to_string())
-            .unwrap_or_default(),
+        clip_id.to_string(),
         f.fps,
         vec![[0.0; STATE_DIM]; t],
         vec![[false; 2]; t],
@@ -207,7 +223,7 @@ mod tests {
         assert_eq!(c.detected, vec![[false, true], [false, false]]);
         assert_eq!(c.confidence[0], [0.0, 0.8]);
         let mut s = [0.0; HAND_DIM];
-        s.copy_from_slice(&c.obs_cam[0][54..]);
+        s.copy_from_slice(&c.obs_cam[0][HAND_DIM..]);
         let fitted = HandPose::from_state(&HandState(s)).unwrap();
         let back = OpenSkeleton.forward(Side::Right, &[], &fitted).keypoints;
         for j in 0..NUM_JOINTS {

@@ -8,6 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use stablehand_data::array::{Array, Dtype};
 use stablehand_data::npy::{read_npy, read_object_npy, write_npy};
 use stablehand_data::{ClipFile, Npz};
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_schemas::ipc::{decode_stream, encode_stream};
 use stablehand_schemas::rows::*;
 use std::collections::HashMap;
@@ -120,6 +121,7 @@ pub const ALL: &[Target] = &[
             batches.iter().all(|batch| {
                 // Exactly one row type reads a valid batch; all of them must survive any.
                 [
+                    LandmarkRow::from_batch(batch).is_ok(),
                     Observation::from_batch(batch).is_ok(),
                     WorldObservation::from_batch(batch).is_ok(),
                     QualityRow::from_batch(batch).is_ok(),
@@ -313,8 +315,19 @@ fn ipc_seeds() -> Vec<Vec<u8>> {
             clip_id: "c".into(),
             frame: i,
             method: "stablehand".into(),
-            state: [0.1; 108],
-            joints: [0.2; 96],
+            state: [0.1; STATE_DIM],
+            joints: [0.2; JOINTS_DIM],
+        })
+        .collect();
+    let landmarks: Vec<LandmarkRow> = (0..2)
+        .map(|i| LandmarkRow {
+            clip_id: "c".into(),
+            frame: i,
+            timestamp_ns: i64::from(i) * 33_333_333,
+            detected: [true, i == 0],
+            score: [0.9, 0.5],
+            keypoints: [[0.01; KEYPOINTS_DIM]; 2],
+            camera_pose: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
         })
         .collect();
     let control = [
@@ -328,6 +341,7 @@ fn ipc_seeds() -> Vec<Vec<u8>> {
             .expect("encodes"),
         encode_stream(&[MotionRow::to_batch(&motion).expect("valid rows")]).expect("encodes"),
         encode_stream(&[Control::to_batch(&control).expect("valid rows")]).expect("encodes"),
+        encode_stream(&[LandmarkRow::to_batch(&landmarks).expect("valid rows")]).expect("encodes"),
     ]
 }
 

@@ -25,6 +25,9 @@ pub struct Wiring {
     pub zenoh: Option<ZenohPeer>,
     pub outputs: Vec<OutputWire>,
     pub inputs: Vec<InputWire>,
+    /// The control stream's Arrow schema (end of clip, end of stream), as `arrow_schema_hex`.
+    #[serde(default)]
+    pub control_schema_hex: String,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -347,6 +350,7 @@ impl Wiring {
             zenoh,
             outputs,
             inputs,
+            control_schema_hex: schema_hex(stablehand_schemas::Stream::Control),
         })
     }
 

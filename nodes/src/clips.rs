@@ -44,7 +44,7 @@ pub fn read_dir(dir: &Path) -> anyhow::Result<Loaded> {
 
 /// A clip file in the world frame with its estimated camera (cameras with a degenerate rotation
 /// make the clip unusable and are reported).
-pub fn world_clip(c: &ClipFile) -> Result<WorldClip, String> {
+pub fn world_clip_of_file(c: &ClipFile) -> Result<WorldClip, String> {
     let cams = |v: &[[f64; 9]], key: &str| -> Result<Vec<CameraPose>, String> {
         v.iter()
             .enumerate()

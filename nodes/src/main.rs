@@ -38,13 +38,16 @@ enum Command {
     Run(cmd::run::Args),
     /// Run a built-in node (started by `stablehand run`).
     Node {
-        /// ingest, world, quality, sampler, baseline, metrics, parquet.
+        /// ingest, fit, world, quality, sampler, baseline, metrics, parquet, record, train,
+        /// calibrate.
         kind: String,
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
     /// Validate or show a graph file.
     Graph(cmd::graph::Args),
+    /// The data contract: every stream's columns (type, nullability, units, check, doc).
+    Schema(cmd::schema::Args),
     /// What a motion dataset holds of a corpus: done and missing clips per method.
     Dataset(cmd::dataset::Args),
     /// Facts about the networks (parameter counts of a preset).
@@ -79,6 +82,7 @@ fn main() -> ExitCode {
         Command::Metrics(a) => cmd::metrics::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Graph(a) => cmd::graph::run(a),
+        Command::Schema(a) => cmd::schema::run(a),
         Command::Dataset(a) => cmd::dataset::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Node { kind, args } => node::run(&kind, args),

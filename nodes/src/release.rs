@@ -7,6 +7,7 @@
 use anyhow::{Context, Result, bail};
 use candle_core::{DType, Device, Tensor};
 use stablehand_data::torch_pt::{PtData, PtFile, PtTensor};
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_nets::release::clip::{ClipSettings, Release};
 use stablehand_nets::release::{
@@ -132,8 +133,12 @@ fn check_entries(file: &PtFile, used: &[&str], ignored: &[&str]) -> Result<Vec<S
 fn vector(path: &Path) -> Result<Vec<f32>> {
     let file = PtFile::read(path)?;
     let t = file.tensor()?;
-    if t.shape != [108] {
-        bail!("{}: shape {:?}, expected [108]", path.display(), t.shape);
+    if t.shape != [STATE_DIM] {
+        bail!(
+            "{}: shape {:?}, expected [{STATE_DIM}]",
+            path.display(),
+            t.shape
+        );
     }
     Ok(t.to_f32())
 }

@@ -5,6 +5,7 @@ use anyhow::{Context, Result};
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use stablehand_geometry::translation_base::BaseConfig;
+use stablehand_nets::infer::Pipeline;
 use stablehand_nets::normalization::Normalization;
 use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
 use stablehand_quality::Sigma;
@@ -22,6 +23,25 @@ pub struct Trained {
     pub window: usize,
     pub base: Option<BaseConfig>,
     _maps: (VarMap, VarMap),
+}
+
+impl Trained {
+    /// The inference pipeline of these weights: `steps` ODE steps (0: quality only), noise
+    /// scaled by `temperature` (0: start at the observation), no gap bridging.
+    pub fn pipeline(&self, steps: usize, temperature: f64) -> Pipeline<'_> {
+        Pipeline {
+            qn: &self.qn,
+            dit: &self.dit,
+            sigma: self.sigma,
+            norm: &self.norm,
+            window: self.window,
+            base: self.base,
+            steps,
+            temperature,
+            gap_tau: None,
+            device: Device::Cpu,
+        }
+    }
 }
 
 pub fn load(dir: &Path) -> Result<Trained> {

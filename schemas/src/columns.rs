@@ -1,90 +1,10 @@
-//! Column builders and validating readers shared by every stream's rows.
+//! The validating column reader every stream's rows are read with.
 
 use crate::{SchemaError, Stream};
 use arrow_array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array,
-    ListArray, RecordBatch, StringArray, UInt32Array,
+    Array, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, ListArray,
+    RecordBatch, StringArray, UInt32Array,
 };
-use arrow_buffer::{NullBuffer, OffsetBuffer};
-use arrow_schema::{DataType, Field};
-use std::sync::Arc;
-
-fn item() -> Arc<Field> {
-    Arc::new(Field::new_list_field(DataType::Float32, false))
-}
-
-pub fn strings<S: AsRef<str>>(v: impl IntoIterator<Item = S>) -> ArrayRef {
-    Arc::new(StringArray::from_iter_values(v))
-}
-
-pub fn opt_strings(v: Vec<Option<String>>) -> ArrayRef {
-    Arc::new(StringArray::from(v))
-}
-
-pub fn u32s(v: Vec<u32>) -> ArrayRef {
-    Arc::new(UInt32Array::from(v))
-}
-
-pub fn i64s(v: Vec<i64>) -> ArrayRef {
-    Arc::new(Int64Array::from(v))
-}
-
-pub fn f32s(v: Vec<f32>) -> ArrayRef {
-    Arc::new(Float32Array::from(v))
-}
-
-pub fn opt_f64s(v: Vec<Option<f64>>) -> ArrayRef {
-    Arc::new(Float64Array::from(v))
-}
-
-pub fn bools(v: Vec<bool>) -> ArrayRef {
-    Arc::new(BooleanArray::from(v))
-}
-
-pub fn opt_bools(v: Vec<Option<bool>>) -> ArrayRef {
-    Arc::new(BooleanArray::from(v))
-}
-
-/// FixedSizeList<Float32, N>; `None` rows are null (and hold zeros).
-pub fn fixed<const N: usize>(rows: &[Option<[f32; N]>]) -> Result<ArrayRef, SchemaError> {
-    let values: Vec<f32> = rows.iter().flat_map(|r| r.unwrap_or([0.0; N])).collect();
-    let nulls = rows
-        .iter()
-        .any(Option::is_none)
-        .then(|| NullBuffer::from(rows.iter().map(Option::is_some).collect::<Vec<_>>()));
-    Ok(Arc::new(FixedSizeListArray::try_new(
-        item(),
-        N as i32,
-        Arc::new(Float32Array::from(values)),
-        nulls,
-    )?))
-}
-
-/// FixedSizeList<Float32, N> without nulls.
-pub fn fixed_all<const N: usize>(
-    rows: impl IntoIterator<Item = [f32; N]>,
-) -> Result<ArrayRef, SchemaError> {
-    fixed(&rows.into_iter().map(Some).collect::<Vec<_>>())
-}
-
-/// List<Float32> of any width per row; `None` rows are null.
-pub fn var(rows: &[Option<Vec<f32>>]) -> Result<ArrayRef, SchemaError> {
-    let offsets = OffsetBuffer::from_lengths(rows.iter().map(|r| r.as_ref().map_or(0, Vec::len)));
-    let values: Vec<f32> = rows
-        .iter()
-        .flat_map(|r| r.iter().flatten().copied())
-        .collect();
-    let nulls = rows
-        .iter()
-        .any(Option::is_none)
-        .then(|| NullBuffer::from(rows.iter().map(Option::is_some).collect::<Vec<_>>()));
-    Ok(Arc::new(ListArray::try_new(
-        item(),
-        offsets,
-        Arc::new(Float32Array::from(values)),
-        nulls,
-    )?))
-}
 
 /// Reads the columns of one batch, naming stream, field, clip and frame in every error.
 pub struct Reader<'a> {
@@ -154,16 +74,30 @@ impl<'a> Reader<'a> {
             .collect()
     }
 
+    /// An error for the first null of a column that may hold none.
+    fn no_nulls(&self, name: &str, a: &dyn Array) -> Result<(), SchemaError> {
+        match (0..a.len()).find(|&i| a.is_null(i)) {
+            Some(i) => Err(self.err(name, Some(i), "null".into())),
+            None => Ok(()),
+        }
+    }
+
     pub fn u32s(&self, name: &str) -> Result<Vec<u32>, SchemaError> {
-        Ok(self.col::<UInt32Array>(name)?.values().to_vec())
+        let a = self.col::<UInt32Array>(name)?;
+        self.no_nulls(name, a)?;
+        Ok(a.values().to_vec())
     }
 
     pub fn i64s(&self, name: &str) -> Result<Vec<i64>, SchemaError> {
-        Ok(self.col::<Int64Array>(name)?.values().to_vec())
+        let a = self.col::<Int64Array>(name)?;
+        self.no_nulls(name, a)?;
+        Ok(a.values().to_vec())
     }
 
     pub fn f32s(&self, name: &str) -> Result<Vec<f32>, SchemaError> {
-        Ok(self.col::<Float32Array>(name)?.values().to_vec())
+        let a = self.col::<Float32Array>(name)?;
+        self.no_nulls(name, a)?;
+        Ok(a.values().to_vec())
     }
 
     pub fn opt_f64s(&self, name: &str) -> Result<Vec<Option<f64>>, SchemaError> {
@@ -180,14 +114,20 @@ impl<'a> Reader<'a> {
             .collect())
     }
 
-    /// FixedSizeList<Float32, N> rows (null → `None`); checks the width.
-    pub fn fixed<const N: usize>(&self, name: &str) -> Result<Vec<Option<[f32; N]>>, SchemaError> {
+    pub fn required_bools(&self, name: &str) -> Result<Vec<bool>, SchemaError> {
+        let a = self.col::<BooleanArray>(name)?;
+        self.no_nulls(name, a)?;
+        Ok((0..a.len()).map(|i| a.value(i)).collect())
+    }
+
+    /// FixedSizeList<Float32, width> rows (null → `None`); checks the width.
+    pub fn fixed(&self, name: &str, width: usize) -> Result<Vec<Option<&'a [f32]>>, SchemaError> {
         let a = self.col::<FixedSizeListArray>(name)?;
-        if a.value_length() as usize != N {
+        if a.value_length() as usize != width {
             return Err(self.err(
                 name,
                 None,
-                format!("width {}, expected {N}", a.value_length()),
+                format!("width {}, expected {width}", a.value_length()),
             ));
         }
         let v = a
@@ -195,30 +135,13 @@ impl<'a> Reader<'a> {
             .as_any()
             .downcast_ref::<Float32Array>()
             .ok_or_else(|| self.err(name, None, "values are not float32".into()))?;
+        let values: &'a [f32] = v.values();
         Ok((0..a.len())
             .map(|i| {
-                a.is_valid(i).then(|| {
-                    let o = a.value_offset_at(i);
-                    std::array::from_fn(|k| v.value(o + k))
-                })
+                let o = a.value_offset_at(i);
+                a.is_valid(i).then(|| &values[o..o + width])
             })
             .collect())
-    }
-
-    /// FixedSizeList<Float32, N> rows that must be present and finite.
-    pub fn required_finite<const N: usize>(
-        &self,
-        name: &str,
-    ) -> Result<Vec<[f32; N]>, SchemaError> {
-        self.fixed::<N>(name)?
-            .into_iter()
-            .enumerate()
-            .map(|(i, v)| {
-                let v = v.ok_or_else(|| self.err(name, Some(i), "null".into()))?;
-                self.finite(name, i, &v)?;
-                Ok(v)
-            })
-            .collect()
     }
 
     /// List<Float32> rows of any width.
@@ -236,13 +159,5 @@ impl<'a> Reader<'a> {
                     .then(|| v.values()[off[i] as usize..off[i + 1] as usize].to_vec())
             })
             .collect())
-    }
-
-    /// Every value of a row finite, or an error naming the row's clip and frame.
-    pub fn finite(&self, name: &str, row: usize, values: &[f32]) -> Result<(), SchemaError> {
-        match values.iter().position(|x| !x.is_finite()) {
-            Some(k) => Err(self.err(name, Some(row), format!("non-finite value at index {k}"))),
-            None => Ok(()),
-        }
     }
 }

@@ -6,30 +6,28 @@
 //! ([`SCHEMA_VERSION`]), `stablehand.units` and `stablehand.frame` (coordinate conventions).
 //! State columns use the layout of `stablehand-geometry::state` (per hand p 3, r 6D columns,
 //! θ 45; left first); poses are metres and radians; errors are millimetres.
+//!
+//! Each stream's columns are declared once, in its row type's table (`rows.rs`, through
+//! [`contract`]): the schema, the writer, the reader and `stablehand schema` come from it.
 
 mod columns;
+pub mod contract;
 pub mod ipc;
 pub mod rows;
 
-use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use arrow_schema::{Field, Schema, SchemaRef};
 use std::collections::HashMap;
 use std::sync::Arc;
 
 /// Version of every schema below; readers refuse other versions.
 pub const SCHEMA_VERSION: &str = "1";
 
-/// Channels of one hand's pose, of the two-hand state, of a camera pose, and of q / ê.
-pub const HAND_DIM: i32 = 54;
-pub const STATE_DIM: i32 = 108;
-pub const CAMERA_DIM: i32 = 9;
-pub const QUALITY_DIM: i32 = 4;
-/// 2 hands × 16 joints × xyz.
-pub const JOINTS_DIM: i32 = 96;
-
 /// The streams of a pipeline.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Stream {
-    /// Per-frame estimator output in the camera frame (ingest → world).
+    /// An upstream estimator's hand keypoints in the camera frame (an estimator node → fit).
+    Landmarks,
+    /// Per-frame estimator output in the camera frame (ingest or fit → world).
     Observations,
     /// ȳ, δ, g in the world frame (world → quality, sampler).
     WorldObservations,
@@ -75,27 +73,25 @@ impl From<arrow_schema::ArrowError> for SchemaError {
     }
 }
 
-pub(crate) fn f32_list(name: &str, width: i32, nullable: bool) -> Field {
-    Field::new(
-        name,
-        DataType::FixedSizeList(
-            Arc::new(Field::new_list_field(DataType::Float32, false)),
-            width,
-        ),
-        nullable,
-    )
-}
-
-fn var_f32_list(name: &str) -> Field {
-    Field::new(
-        name,
-        DataType::List(Arc::new(Field::new_list_field(DataType::Float32, false))),
-        true,
-    )
+/// `contract::$f::<T>()` for the row type `T` of stream `$s`: the one map from stream to rows.
+macro_rules! by_row_type {
+    ($s:expr, $f:ident) => {
+        match $s {
+            Stream::Landmarks => contract::$f::<rows::LandmarkRow>(),
+            Stream::Observations => contract::$f::<rows::Observation>(),
+            Stream::WorldObservations => contract::$f::<rows::WorldObservation>(),
+            Stream::Quality => contract::$f::<rows::QualityRow>(),
+            Stream::Motion => contract::$f::<rows::MotionRow>(),
+            Stream::Metrics => contract::$f::<rows::MetricsRow>(),
+            Stream::Control => contract::$f::<rows::ControlRow>(),
+            Stream::Dataset => contract::$f::<rows::HandFrame>(),
+        }
+    };
 }
 
 impl Stream {
-    pub const ALL: [Stream; 7] = [
+    pub const ALL: [Stream; 8] = [
+        Stream::Landmarks,
         Stream::Observations,
         Stream::WorldObservations,
         Stream::Quality,
@@ -107,6 +103,7 @@ impl Stream {
 
     pub fn name(self) -> &'static str {
         match self {
+            Stream::Landmarks => "landmarks",
             Stream::Observations => "observations",
             Stream::WorldObservations => "world_observations",
             Stream::Quality => "quality",
@@ -117,8 +114,14 @@ impl Stream {
         }
     }
 
-    fn conventions(self) -> (&'static str, &'static str) {
+    /// Its units and coordinate conventions (the schema's `stablehand.units` and
+    /// `stablehand.frame`).
+    pub fn conventions(self) -> (&'static str, &'static str) {
         match self {
+            Stream::Landmarks => (
+                "m; score in [0,1]",
+                "21 keypoints per hand in the camera frame (OpenCV axes), OpenPose/MediaPipe order; camera pose camera-to-world",
+            ),
             Stream::Observations => (
                 "m, rad; confidence in [0,1]",
                 "hand poses in the camera frame (OpenCV axes); camera pose camera-to-world",
@@ -142,106 +145,14 @@ impl Stream {
         }
     }
 
-    fn fields(self) -> Vec<Field> {
-        let key = || {
-            vec![
-                Field::new("clip_id", DataType::Utf8, false),
-                Field::new("frame", DataType::UInt32, false),
-            ]
-        };
-        let mut f = match self {
-            Stream::Control | Stream::Dataset => vec![],
-            _ => key(),
-        };
-        match self {
-            Stream::Observations => {
-                f.push(Field::new("timestamp_ns", DataType::Int64, false));
-                for h in ["left", "right"] {
-                    f.push(Field::new(
-                        format!("{h}_detected"),
-                        DataType::Boolean,
-                        false,
-                    ));
-                    f.push(Field::new(
-                        format!("{h}_confidence"),
-                        DataType::Float32,
-                        false,
-                    ));
-                    f.push(f32_list(&format!("{h}_pose_cam"), HAND_DIM, false));
-                    f.push(var_f32_list(&format!("{h}_visual")));
-                }
-                f.push(f32_list("camera_pose", CAMERA_DIM, false));
-                f.push(var_f32_list("scene_token"));
-                f.push(f32_list("gt_state", STATE_DIM, true));
-                f.push(Field::new("gt_left_valid", DataType::Boolean, true));
-                f.push(Field::new("gt_right_valid", DataType::Boolean, true));
-                f.push(var_f32_list("left_depth_signal"));
-                f.push(var_f32_list("right_depth_signal"));
-                f.push(var_f32_list("betas"));
-            }
-            Stream::WorldObservations => {
-                f.push(f32_list("y_bar", STATE_DIM, false));
-                f.push(Field::new("left_detected", DataType::Boolean, false));
-                f.push(Field::new("right_detected", DataType::Boolean, false));
-                f.push(f32_list("camera_pose", CAMERA_DIM, false));
-                f.push(f32_list("gt_state", STATE_DIM, true));
-                f.push(Field::new("gt_left_valid", DataType::Boolean, true));
-                f.push(Field::new("gt_right_valid", DataType::Boolean, true));
-                f.push(var_f32_list("left_visual"));
-                f.push(var_f32_list("right_visual"));
-                f.push(var_f32_list("scene_token"));
-                f.push(f32_list("to_source", 12, true));
-            }
-            Stream::Quality => {
-                f.push(f32_list("error_mm", QUALITY_DIM, false));
-                f.push(f32_list("quality", QUALITY_DIM, false));
-            }
-            Stream::Motion => {
-                f.push(Field::new("method", DataType::Utf8, false));
-                f.push(f32_list("state", STATE_DIM, false));
-                f.push(f32_list("joints", JOINTS_DIM, false));
-            }
-            Stream::Metrics => {
-                f = vec![
-                    Field::new("clip_id", DataType::Utf8, false),
-                    Field::new("hand", DataType::Utf8, false),
-                    Field::new("protocol", DataType::Utf8, false),
-                    Field::new("method", DataType::Utf8, false),
-                ];
-                for m in [
-                    "pa_mpjpe_mm",
-                    "w_mpjpe_mm",
-                    "wa_mpjpe_mm",
-                    "accel_err_m_s2",
-                    "rte_pct",
-                ] {
-                    f.push(Field::new(m, DataType::Float64, true));
-                }
-                f.push(Field::new("n_frames", DataType::UInt32, false));
-            }
-            Stream::Dataset => {
-                f = vec![
-                    Field::new("clip_id", DataType::Utf8, false),
-                    Field::new("frame", DataType::UInt32, false),
-                    Field::new("hand", DataType::Utf8, false),
-                    Field::new("method", DataType::Utf8, false),
-                    Field::new("run_id", DataType::Utf8, false),
-                    Field::new("detected", DataType::Boolean, false),
-                    f32_list("wrist_m", 3, false),
-                    f32_list("rot6d", 6, false),
-                    f32_list("theta", 45, false),
-                    f32_list("joints_m", 48, false),
-                    Field::new("quality_wrist", DataType::Float32, false),
-                    Field::new("quality_fingers", DataType::Float32, false),
-                ];
-            }
-            Stream::Control => {
-                f.push(Field::new("kind", DataType::Utf8, false));
-                f.push(Field::new("clip_id", DataType::Utf8, true));
-                f.push(Field::new("detail", DataType::Utf8, true));
-            }
-        }
-        f
+    /// Its columns, from its row type's table.
+    pub fn fields(self) -> Vec<Field> {
+        by_row_type!(self, fields)
+    }
+
+    /// Its columns described (name, type, nullability, units, check, doc).
+    pub fn describe(self) -> Vec<contract::ColumnInfo> {
+        by_row_type!(self, describe)
     }
 
     /// The Arrow schema of this stream, with its metadata.

@@ -1,10 +1,22 @@
-//! Typed rows of every stream and their conversion to and from `RecordBatch`. Reading
-//! validates the schema (name, version, field types), widths and finiteness, and names the
-//! field, clip and frame of the first problem.
+//! Typed rows of every stream, each with its column table (the one declaration of the stream's
+//! columns, [`crate::contract`]): the Arrow schema, the writer and the validating reader are
+//! derived from it. Reading validates the schema (name, version, field types), nulls, widths
+//! and values, and names the field, clip and frame of the first problem.
 
-use crate::columns::{self, Reader};
+use crate::contract::{self, Access, Check, Column, Contract, array};
 use crate::{SchemaError, Stream};
-use arrow_array::{ArrayRef, RecordBatch};
+use arrow_array::RecordBatch;
+use stablehand_geometry::camera::CAMERA_DIM;
+use stablehand_geometry::skeleton::{NUM_JOINTS, NUM_KEYPOINTS};
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
+
+/// 16 joints × xyz of one hand, and of both.
+pub const HAND_JOINTS_DIM: usize = NUM_JOINTS * 3;
+pub const JOINTS_DIM: usize = 2 * HAND_JOINTS_DIM;
+/// [L_W, L_F, R_W, R_F].
+pub const QUALITY_DIM: usize = 4;
+/// A rigid transform as [R row-major (9), t (3)].
+pub const TRANSFORM_DIM: usize = 12;
 
 /// A stream's row type.
 pub trait Rows: Sized {
@@ -13,8 +25,75 @@ pub trait Rows: Sized {
     fn from_batch(batch: &RecordBatch) -> Result<Vec<Self>, SchemaError>;
 }
 
-fn batch(stream: Stream, columns: Vec<ArrayRef>) -> Result<RecordBatch, SchemaError> {
-    Ok(RecordBatch::try_new(stream.schema(), columns)?)
+impl<R: Contract> Rows for R {
+    const STREAM: Stream = <R as Contract>::STREAM;
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
+        contract::write(rows)
+    }
+
+    fn from_batch(batch: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
+        contract::read(batch)
+    }
+}
+
+/// 21 keypoints × xyz of one hand (OpenPose/MediaPipe order).
+pub const KEYPOINTS_DIM: usize = NUM_KEYPOINTS * 3;
+
+/// One frame of an upstream estimator's hand landmarks, in the camera frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LandmarkRow {
+    pub clip_id: String,
+    pub frame: u32,
+    pub timestamp_ns: i64,
+    /// Per hand (left, right): found, its score, and its 21 keypoints (zeros when not found).
+    pub detected: [bool; 2],
+    pub score: [f32; 2],
+    pub keypoints: [[f32; KEYPOINTS_DIM]; 2],
+    /// Camera-to-world g = [R_wc columns 0–1, centre].
+    pub camera_pose: [f32; CAMERA_DIM],
+}
+
+impl Contract for LandmarkRow {
+    const STREAM: Stream = Stream::Landmarks;
+
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column("clip_id", "the clip this frame belongs to", Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v)),
+            Self::column("frame", "frame index within the clip, from 0", Access::U32(|r| r.frame, |r, v| r.frame = v)),
+            Self::column("timestamp_ns", "capture time of the frame", Access::I64(|r| r.timestamp_ns, |r, v| r.timestamp_ns = v)).units("ns"),
+            Self::column("left_detected", "the estimator found the left hand", Access::Bool(|r| r.detected[0], |r, v| r.detected[0] = v)),
+            Self::column("left_score", "the estimator's score for the left hand", Access::F32(|r| r.score[0], |r, v| r.score[0] = v)).check(Check::Unit),
+            Self::column("left_keypoints", "21 left-hand keypoints × xyz in the camera frame, OpenPose/MediaPipe order; finite when detected", Access::Fixed(KEYPOINTS_DIM, |r| &r.keypoints[0], |r, v| r.keypoints[0] = array(v))).units("m"),
+            Self::column("right_detected", "the estimator found the right hand", Access::Bool(|r| r.detected[1], |r, v| r.detected[1] = v)),
+            Self::column("right_score", "the estimator's score for the right hand", Access::F32(|r| r.score[1], |r, v| r.score[1] = v)).check(Check::Unit),
+            Self::column("right_keypoints", "21 right-hand keypoints × xyz in the camera frame; finite when detected", Access::Fixed(KEYPOINTS_DIM, |r| &r.keypoints[1], |r, v| r.keypoints[1] = array(v))).units("m"),
+            Self::column("camera_pose", "camera-to-world g = [R_wc columns 0–1, centre]", Access::Fixed(CAMERA_DIM, |r| &r.camera_pose, |r, v| r.camera_pose = array(v))).units("m").check(Check::Finite),
+        ]
+    }
+
+    fn blank() -> Self {
+        Self {
+            clip_id: String::new(),
+            frame: 0,
+            timestamp_ns: 0,
+            detected: [false; 2],
+            score: [0.0; 2],
+            keypoints: [[0.0; KEYPOINTS_DIM]; 2],
+            camera_pose: [0.0; CAMERA_DIM],
+        }
+    }
+
+    fn validate(&self) -> Result<(), (&'static str, String)> {
+        for h in 0..2 {
+            let k = &self.keypoints[h];
+            if let Some(i) = k.iter().position(|v| self.detected[h] && !v.is_finite()) {
+                let field = ["left_keypoints", "right_keypoints"][h];
+                return Err((field, format!("non-finite value at index {i}")));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// One hand as the upstream estimator saw it, in the camera frame.
@@ -24,12 +103,24 @@ pub struct HandObservation {
     pub confidence: f32,
     /// Wrist position, 6D rotation (columns) and θ45 in the camera frame; ignored (may be zero
     /// or NaN) when undetected.
-    pub pose_cam: [f32; 54],
+    pub pose_cam: [f32; HAND_DIM],
     /// The estimator's visual feature (WiLoR: 1280-d), if it provides one.
     pub visual: Option<Vec<f32>>,
     /// Depth cues of the geometry model for this hand (the release's `depth_signal`, 3 values),
     /// if the source has them.
     pub depth: Option<Vec<f32>>,
+}
+
+impl HandObservation {
+    pub fn undetected() -> Self {
+        Self {
+            detected: false,
+            confidence: 0.0,
+            pose_cam: [0.0; HAND_DIM],
+            visual: None,
+            depth: None,
+        }
+    }
 }
 
 /// One frame of the observation stream.
@@ -40,135 +131,185 @@ pub struct Observation {
     pub timestamp_ns: i64,
     pub hands: [HandObservation; 2],
     /// Camera-to-world g = [R_wc columns 0–1, centre].
-    pub camera_pose: [f32; 9],
+    pub camera_pose: [f32; CAMERA_DIM],
     pub scene_token: Option<Vec<f32>>,
-    pub gt_state: Option<[f32; 108]>,
+    pub gt_state: Option<[f32; STATE_DIM]>,
     pub gt_valid: Option<[bool; 2]>,
     /// MANO shape [left 10 ; right 10] (the same on every frame of a clip), if known.
     pub betas: Option<Vec<f32>>,
 }
 
-impl Rows for Observation {
+impl Contract for Observation {
     const STREAM: Stream = Stream::Observations;
 
-    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
-        let mut cols = vec![
-            columns::strings(rows.iter().map(|r| &r.clip_id)),
-            columns::u32s(rows.iter().map(|r| r.frame).collect()),
-            columns::i64s(rows.iter().map(|r| r.timestamp_ns).collect()),
-        ];
-        for h in 0..2 {
-            cols.push(columns::bools(
-                rows.iter().map(|r| r.hands[h].detected).collect(),
-            ));
-            cols.push(columns::f32s(
-                rows.iter().map(|r| r.hands[h].confidence).collect(),
-            ));
-            cols.push(columns::fixed_all(
-                rows.iter().map(|r| r.hands[h].pose_cam),
-            )?);
-            cols.push(columns::var(
-                &rows
-                    .iter()
-                    .map(|r| r.hands[h].visual.clone())
-                    .collect::<Vec<_>>(),
-            )?);
-        }
-        cols.push(columns::fixed_all(rows.iter().map(|r| r.camera_pose))?);
-        cols.push(columns::var(
-            &rows
-                .iter()
-                .map(|r| r.scene_token.clone())
-                .collect::<Vec<_>>(),
-        )?);
-        cols.push(columns::fixed(
-            &rows.iter().map(|r| r.gt_state).collect::<Vec<_>>(),
-        )?);
-        cols.push(columns::opt_bools(
-            rows.iter().map(|r| r.gt_valid.map(|v| v[0])).collect(),
-        ));
-        cols.push(columns::opt_bools(
-            rows.iter().map(|r| r.gt_valid.map(|v| v[1])).collect(),
-        ));
-        for h in 0..2 {
-            cols.push(columns::var(
-                &rows
-                    .iter()
-                    .map(|r| r.hands[h].depth.clone())
-                    .collect::<Vec<_>>(),
-            )?);
-        }
-        cols.push(columns::var(
-            &rows.iter().map(|r| r.betas.clone()).collect::<Vec<_>>(),
-        )?);
-        batch(Self::STREAM, cols)
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column(
+                "clip_id",
+                "the clip this frame belongs to",
+                Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "frame",
+                "frame index within the clip, from 0",
+                Access::U32(|r| r.frame, |r, v| r.frame = v),
+            ),
+            Self::column(
+                "timestamp_ns",
+                "capture time of the frame",
+                Access::I64(|r| r.timestamp_ns, |r, v| r.timestamp_ns = v),
+            )
+            .units("ns"),
+            Self::column(
+                "left_detected",
+                "the estimator found the left hand",
+                Access::Bool(|r| r.hands[0].detected, |r, v| r.hands[0].detected = v),
+            ),
+            Self::column(
+                "left_confidence",
+                "the estimator's confidence for the left hand",
+                Access::F32(|r| r.hands[0].confidence, |r, v| r.hands[0].confidence = v),
+            )
+            .check(Check::Unit),
+            Self::column(
+                "left_pose_cam",
+                "left hand (p 3, r6 columns, θ 45) in the camera frame; finite when detected",
+                Access::Fixed(
+                    HAND_DIM,
+                    |r| &r.hands[0].pose_cam,
+                    |r, v| r.hands[0].pose_cam = array(v),
+                ),
+            )
+            .units("m, rad"),
+            Self::column(
+                "left_visual",
+                "the estimator's visual feature of the left hand (WiLoR: 1280-d)",
+                Access::List(
+                    |r| r.hands[0].visual.as_deref(),
+                    |r, v| r.hands[0].visual = v,
+                ),
+            ),
+            Self::column(
+                "right_detected",
+                "the estimator found the right hand",
+                Access::Bool(|r| r.hands[1].detected, |r, v| r.hands[1].detected = v),
+            ),
+            Self::column(
+                "right_confidence",
+                "the estimator's confidence for the right hand",
+                Access::F32(|r| r.hands[1].confidence, |r, v| r.hands[1].confidence = v),
+            )
+            .check(Check::Unit),
+            Self::column(
+                "right_pose_cam",
+                "right hand (p 3, r6 columns, θ 45) in the camera frame; finite when detected",
+                Access::Fixed(
+                    HAND_DIM,
+                    |r| &r.hands[1].pose_cam,
+                    |r, v| r.hands[1].pose_cam = array(v),
+                ),
+            )
+            .units("m, rad"),
+            Self::column(
+                "right_visual",
+                "the estimator's visual feature of the right hand",
+                Access::List(
+                    |r| r.hands[1].visual.as_deref(),
+                    |r, v| r.hands[1].visual = v,
+                ),
+            ),
+            Self::column(
+                "camera_pose",
+                "camera-to-world g = [R_wc columns 0–1, centre]",
+                Access::Fixed(
+                    CAMERA_DIM,
+                    |r| &r.camera_pose,
+                    |r, v| r.camera_pose = array(v),
+                ),
+            )
+            .units("m")
+            .check(Check::Finite),
+            Self::column(
+                "scene_token",
+                "a scene feature of the frame, if the source has one",
+                Access::List(|r| r.scene_token.as_deref(), |r, v| r.scene_token = v),
+            ),
+            Self::column(
+                "gt_state",
+                "ground-truth two-hand state in the world frame, if known",
+                Access::OptFixed(
+                    STATE_DIM,
+                    |r| r.gt_state.as_ref().map(|s| &s[..]),
+                    |r, v| r.gt_state = v.map(array),
+                ),
+            )
+            .units("m, rad")
+            .check(Check::Finite),
+            Self::column(
+                "gt_left_valid",
+                "the left hand's ground truth is valid in this frame",
+                Access::OptBool(
+                    |r| r.gt_valid.map(|v| v[0]),
+                    |r, v| set_valid(&mut r.gt_valid, 0, v),
+                ),
+            ),
+            Self::column(
+                "gt_right_valid",
+                "the right hand's ground truth is valid in this frame",
+                Access::OptBool(
+                    |r| r.gt_valid.map(|v| v[1]),
+                    |r, v| set_valid(&mut r.gt_valid, 1, v),
+                ),
+            ),
+            Self::column(
+                "left_depth_signal",
+                "depth cues of the geometry model for the left hand (the release's depth_signal)",
+                Access::List(|r| r.hands[0].depth.as_deref(), |r, v| r.hands[0].depth = v),
+            ),
+            Self::column(
+                "right_depth_signal",
+                "depth cues of the geometry model for the right hand",
+                Access::List(|r| r.hands[1].depth.as_deref(), |r, v| r.hands[1].depth = v),
+            ),
+            Self::column(
+                "betas",
+                "MANO shape [left 10; right 10], the same on every frame of a clip, if known",
+                Access::List(|r| r.betas.as_deref(), |r, v| r.betas = v),
+            ),
+        ]
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
-        let r = Reader::new(b, Self::STREAM)?;
-        let (clip, frame, ts) = (
-            r.required_strings("clip_id")?,
-            r.u32s("frame")?,
-            r.i64s("timestamp_ns")?,
-        );
-        let hand = |h: &str| -> Result<Vec<HandObservation>, SchemaError> {
-            let (det, conf) = (
-                r.bools(&format!("{h}_detected"))?,
-                r.f32s(&format!("{h}_confidence"))?,
-            );
-            let pose = r.fixed::<54>(&format!("{h}_pose_cam"))?;
-            let vis = r.var(&format!("{h}_visual"))?;
-            let depth = r.var(&format!("{h}_depth_signal"))?;
-            (0..r.rows())
-                .map(|i| {
-                    let detected = det[i].unwrap_or(false);
-                    let pose_cam = pose[i]
-                        .ok_or_else(|| r.err(&format!("{h}_pose_cam"), Some(i), "null".into()))?;
-                    if detected {
-                        r.finite(&format!("{h}_pose_cam"), i, &pose_cam)?;
-                    }
-                    if !(0.0..=1.0).contains(&conf[i]) {
-                        return Err(r.err(
-                            &format!("{h}_confidence"),
-                            Some(i),
-                            format!("{} is outside [0, 1]", conf[i]),
-                        ));
-                    }
-                    Ok(HandObservation {
-                        detected,
-                        confidence: conf[i],
-                        pose_cam,
-                        visual: vis[i].clone(),
-                        depth: depth[i].clone(),
-                    })
-                })
-                .collect()
-        };
-        let (left, right) = (hand("left")?, hand("right")?);
-        let cam = r.required_finite::<9>("camera_pose")?;
-        let scene = r.var("scene_token")?;
-        let gt = r.fixed::<108>("gt_state")?;
-        let (gl, gr) = (r.bools("gt_left_valid")?, r.bools("gt_right_valid")?);
-        let betas = r.var("betas")?;
-        (0..r.rows())
-            .map(|i| {
-                if let Some(g) = &gt[i] {
-                    r.finite("gt_state", i, g)?;
-                }
-                Ok(Observation {
-                    betas: betas[i].clone(),
-                    clip_id: clip[i].clone(),
-                    frame: frame[i],
-                    timestamp_ns: ts[i],
-                    hands: [left[i].clone(), right[i].clone()],
-                    camera_pose: cam[i],
-                    scene_token: scene[i].clone(),
-                    gt_state: gt[i],
-                    gt_valid: gl[i].zip(gr[i]).map(|(a, b)| [a, b]),
-                })
-            })
-            .collect()
+    fn blank() -> Self {
+        Self {
+            clip_id: String::new(),
+            frame: 0,
+            timestamp_ns: 0,
+            hands: [HandObservation::undetected(), HandObservation::undetected()],
+            camera_pose: [0.0; CAMERA_DIM],
+            scene_token: None,
+            gt_state: None,
+            gt_valid: None,
+            betas: None,
+        }
     }
+
+    fn validate(&self) -> Result<(), (&'static str, String)> {
+        for (h, field) in self.hands.iter().zip(["left_pose_cam", "right_pose_cam"]) {
+            if let Some(k) = h.pose_cam.iter().position(|v| h.detected && !v.is_finite()) {
+                return Err((field, format!("non-finite value at index {k}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The two validity columns read one at a time: both present make the pair, a null either.
+fn set_valid(pair: &mut Option<[bool; 2]>, hand: usize, v: Option<bool>) {
+    *pair = match (hand, *pair, v) {
+        (0, _, Some(l)) => Some([l, false]),
+        (1, Some([l, _]), Some(r)) => Some([l, r]),
+        _ => None,
+    };
 }
 
 /// One frame of ȳ, δ, g in the world frame.
@@ -176,10 +317,10 @@ impl Rows for Observation {
 pub struct WorldObservation {
     pub clip_id: String,
     pub frame: u32,
-    pub y_bar: [f32; 108],
+    pub y_bar: [f32; STATE_DIM],
     pub detected: [bool; 2],
-    pub camera_pose: [f32; 9],
-    pub gt_state: Option<[f32; 108]>,
+    pub camera_pose: [f32; CAMERA_DIM],
+    pub gt_state: Option<[f32; STATE_DIM]>,
     pub gt_valid: Option<[bool; 2]>,
     /// The observation's visual feature per hand (left, right) and the scene token, passed
     /// through from the observation stream.
@@ -187,73 +328,43 @@ pub struct WorldObservation {
     pub scene_token: Option<Vec<f32>>,
     /// When the world node moved the clip into its canonical frame: the way back to the
     /// source's world, x_src = R·x + t, as [R row-major (9), t (3)] (the same on every frame).
-    pub to_source: Option<[f32; 12]>,
+    pub to_source: Option<[f32; TRANSFORM_DIM]>,
 }
 
-impl Rows for WorldObservation {
+impl Contract for WorldObservation {
     const STREAM: Stream = Stream::WorldObservations;
 
-    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
-        batch(
-            Self::STREAM,
-            vec![
-                columns::strings(rows.iter().map(|r| &r.clip_id)),
-                columns::u32s(rows.iter().map(|r| r.frame).collect()),
-                columns::fixed_all(rows.iter().map(|r| r.y_bar))?,
-                columns::bools(rows.iter().map(|r| r.detected[0]).collect()),
-                columns::bools(rows.iter().map(|r| r.detected[1]).collect()),
-                columns::fixed_all(rows.iter().map(|r| r.camera_pose))?,
-                columns::fixed(&rows.iter().map(|r| r.gt_state).collect::<Vec<_>>())?,
-                columns::opt_bools(rows.iter().map(|r| r.gt_valid.map(|v| v[0])).collect()),
-                columns::opt_bools(rows.iter().map(|r| r.gt_valid.map(|v| v[1])).collect()),
-                columns::var(&rows.iter().map(|r| r.visual[0].clone()).collect::<Vec<_>>())?,
-                columns::var(&rows.iter().map(|r| r.visual[1].clone()).collect::<Vec<_>>())?,
-                columns::var(
-                    &rows
-                        .iter()
-                        .map(|r| r.scene_token.clone())
-                        .collect::<Vec<_>>(),
-                )?,
-                columns::fixed(&rows.iter().map(|r| r.to_source).collect::<Vec<_>>())?,
-            ],
-        )
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column("clip_id", "the clip this frame belongs to", Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v)),
+            Self::column("frame", "frame index within the clip, from 0", Access::U32(|r| r.frame, |r, v| r.frame = v)),
+            Self::column("y_bar", "ȳ: the observed two-hand state in the world frame", Access::Fixed(STATE_DIM, |r| &r.y_bar, |r, v| r.y_bar = array(v))).units("m, rad").check(Check::Finite),
+            Self::column("left_detected", "δ: the estimator found the left hand", Access::Bool(|r| r.detected[0], |r, v| r.detected[0] = v)),
+            Self::column("right_detected", "δ: the estimator found the right hand", Access::Bool(|r| r.detected[1], |r, v| r.detected[1] = v)),
+            Self::column("camera_pose", "g: camera-to-world [R_wc columns 0–1, centre]", Access::Fixed(CAMERA_DIM, |r| &r.camera_pose, |r, v| r.camera_pose = array(v))).units("m").check(Check::Finite),
+            Self::column("gt_state", "ground-truth two-hand state in the world frame, if known", Access::OptFixed(STATE_DIM, |r| r.gt_state.as_ref().map(|s| &s[..]), |r, v| r.gt_state = v.map(array))).units("m, rad"),
+            Self::column("gt_left_valid", "the left hand's ground truth is valid in this frame", Access::OptBool(|r| r.gt_valid.map(|v| v[0]), |r, v| set_valid(&mut r.gt_valid, 0, v))),
+            Self::column("gt_right_valid", "the right hand's ground truth is valid in this frame", Access::OptBool(|r| r.gt_valid.map(|v| v[1]), |r, v| set_valid(&mut r.gt_valid, 1, v))),
+            Self::column("left_visual", "the observation's visual feature of the left hand", Access::List(|r| r.visual[0].as_deref(), |r, v| r.visual[0] = v)),
+            Self::column("right_visual", "the observation's visual feature of the right hand", Access::List(|r| r.visual[1].as_deref(), |r, v| r.visual[1] = v)),
+            Self::column("scene_token", "the observation's scene feature", Access::List(|r| r.scene_token.as_deref(), |r, v| r.scene_token = v)),
+            Self::column("to_source", "back to the source's world from the canonical frame, x_src = R·x + t, [R row-major, t]", Access::OptFixed(TRANSFORM_DIM, |r| r.to_source.as_ref().map(|s| &s[..]), |r, v| r.to_source = v.map(array))).units("m").check(Check::Finite),
+        ]
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
-        let r = Reader::new(b, Self::STREAM)?;
-        let (clip, frame) = (r.required_strings("clip_id")?, r.u32s("frame")?);
-        let (vl, vr, scene) = (
-            r.var("left_visual")?,
-            r.var("right_visual")?,
-            r.var("scene_token")?,
-        );
-        let (gl, gr) = (r.bools("gt_left_valid")?, r.bools("gt_right_valid")?);
-        let (y, cam, gt) = (
-            r.required_finite::<108>("y_bar")?,
-            r.required_finite::<9>("camera_pose")?,
-            r.fixed::<108>("gt_state")?,
-        );
-        let (dl, dr) = (r.bools("left_detected")?, r.bools("right_detected")?);
-        let back = r.fixed::<12>("to_source")?;
-        (0..r.rows())
-            .map(|i| {
-                if let Some(b) = &back[i] {
-                    r.finite("to_source", i, b)?;
-                }
-                Ok(WorldObservation {
-                    to_source: back[i],
-                    clip_id: clip[i].clone(),
-                    frame: frame[i],
-                    y_bar: y[i],
-                    detected: [dl[i].unwrap_or(false), dr[i].unwrap_or(false)],
-                    camera_pose: cam[i],
-                    gt_state: gt[i],
-                    gt_valid: gl[i].zip(gr[i]).map(|(a, b)| [a, b]),
-                    visual: [vl[i].clone(), vr[i].clone()],
-                    scene_token: scene[i].clone(),
-                })
-            })
-            .collect()
+    fn blank() -> Self {
+        Self {
+            clip_id: String::new(),
+            frame: 0,
+            y_bar: [0.0; STATE_DIM],
+            detected: [false; 2],
+            camera_pose: [0.0; CAMERA_DIM],
+            gt_state: None,
+            gt_valid: None,
+            visual: [None, None],
+            scene_token: None,
+            to_source: None,
+        }
     }
 }
 
@@ -262,55 +373,48 @@ impl Rows for WorldObservation {
 pub struct QualityRow {
     pub clip_id: String,
     pub frame: u32,
-    pub error_mm: [f32; 4],
-    pub quality: [f32; 4],
+    pub error_mm: [f32; QUALITY_DIM],
+    pub quality: [f32; QUALITY_DIM],
 }
 
-impl Rows for QualityRow {
+impl Contract for QualityRow {
     const STREAM: Stream = Stream::Quality;
 
-    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
-        batch(
-            Self::STREAM,
-            vec![
-                columns::strings(rows.iter().map(|r| &r.clip_id)),
-                columns::u32s(rows.iter().map(|r| r.frame).collect()),
-                columns::fixed_all(rows.iter().map(|r| r.error_mm))?,
-                columns::fixed_all(rows.iter().map(|r| r.quality))?,
-            ],
-        )
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column(
+                "clip_id",
+                "the clip this frame belongs to",
+                Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "frame",
+                "frame index within the clip, from 0",
+                Access::U32(|r| r.frame, |r, v| r.frame = v),
+            ),
+            Self::column(
+                "error_mm",
+                "ê: predicted error per component [L_W, L_F, R_W, R_F]",
+                Access::Fixed(QUALITY_DIM, |r| &r.error_mm, |r, v| r.error_mm = array(v)),
+            )
+            .units("mm")
+            .check(Check::NonNegative),
+            Self::column(
+                "quality",
+                "q̂: quality per component [L_W, L_F, R_W, R_F]",
+                Access::Fixed(QUALITY_DIM, |r| &r.quality, |r, v| r.quality = array(v)),
+            )
+            .check(Check::Unit),
+        ]
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
-        let r = Reader::new(b, Self::STREAM)?;
-        let (clip, frame) = (r.required_strings("clip_id")?, r.u32s("frame")?);
-        let (e, q) = (r.fixed::<4>("error_mm")?, r.fixed::<4>("quality")?);
-        (0..r.rows())
-            .map(|i| {
-                let error_mm = e[i].ok_or_else(|| r.err("error_mm", Some(i), "null".into()))?;
-                let quality = q[i].ok_or_else(|| r.err("quality", Some(i), "null".into()))?;
-                if let Some(k) = error_mm.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
-                    return Err(r.err(
-                        "error_mm",
-                        Some(i),
-                        format!("entry {k} = {} is not a finite error ≥ 0", error_mm[k]),
-                    ));
-                }
-                if let Some(k) = quality.iter().position(|v| !(0.0..=1.0).contains(v)) {
-                    return Err(r.err(
-                        "quality",
-                        Some(i),
-                        format!("entry {k} = {} is outside [0, 1]", quality[k]),
-                    ));
-                }
-                Ok(QualityRow {
-                    clip_id: clip[i].clone(),
-                    frame: frame[i],
-                    error_mm,
-                    quality,
-                })
-            })
-            .collect()
+    fn blank() -> Self {
+        Self {
+            clip_id: String::new(),
+            frame: 0,
+            error_mm: [0.0; QUALITY_DIM],
+            quality: [0.0; QUALITY_DIM],
+        }
     }
 }
 
@@ -320,54 +424,61 @@ pub struct MotionRow {
     pub clip_id: String,
     pub frame: u32,
     pub method: String,
-    pub state: [f32; 108],
+    pub state: [f32; STATE_DIM],
     /// Left then right, 16 MANO joints each, xyz, metres.
-    pub joints: [f32; 96],
+    pub joints: [f32; JOINTS_DIM],
 }
 
-impl Rows for MotionRow {
+impl Contract for MotionRow {
     const STREAM: Stream = Stream::Motion;
 
-    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
-        batch(
-            Self::STREAM,
-            vec![
-                columns::strings(rows.iter().map(|r| &r.clip_id)),
-                columns::u32s(rows.iter().map(|r| r.frame).collect()),
-                columns::strings(rows.iter().map(|r| &r.method)),
-                columns::fixed_all(rows.iter().map(|r| r.state))?,
-                columns::fixed_all(rows.iter().map(|r| r.joints))?,
-            ],
-        )
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column(
+                "clip_id",
+                "the clip this frame belongs to",
+                Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "frame",
+                "frame index within the clip, from 0",
+                Access::U32(|r| r.frame, |r, v| r.frame = v),
+            ),
+            Self::column(
+                "method",
+                "the method that recovered it (as in metrics and the dataset's directories)",
+                Access::Text(|r| &r.method, |r, v| r.method = v),
+            ),
+            Self::column(
+                "state",
+                "the two-hand state in the world frame",
+                Access::Fixed(STATE_DIM, |r| &r.state, |r, v| r.state = array(v)),
+            )
+            .units("m, rad")
+            .check(Check::Finite),
+            Self::column(
+                "joints",
+                "left then right, 16 MANO joints each, xyz",
+                Access::Fixed(JOINTS_DIM, |r| &r.joints, |r, v| r.joints = array(v)),
+            )
+            .units("m")
+            .check(Check::Finite),
+        ]
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
-        let r = Reader::new(b, Self::STREAM)?;
-        let (clip, frame, method) = (
-            r.required_strings("clip_id")?,
-            r.u32s("frame")?,
-            r.required_strings("method")?,
-        );
-        let (s, j) = (
-            r.required_finite::<108>("state")?,
-            r.required_finite::<96>("joints")?,
-        );
-        (0..r.rows())
-            .map(|i| {
-                Ok(MotionRow {
-                    clip_id: clip[i].clone(),
-                    frame: frame[i],
-                    method: method[i].clone(),
-                    state: s[i],
-                    joints: j[i],
-                })
-            })
-            .collect()
+    fn blank() -> Self {
+        Self {
+            clip_id: String::new(),
+            frame: 0,
+            method: String::new(),
+            state: [0.0; STATE_DIM],
+            joints: [0.0; JOINTS_DIM],
+        }
     }
 }
 
 /// One clip × hand × protocol × method; undefined metrics are null.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct MetricsRow {
     pub clip_id: String,
     pub hand: String,
@@ -381,57 +492,71 @@ pub struct MetricsRow {
     pub n_frames: u32,
 }
 
-impl Rows for MetricsRow {
+impl Contract for MetricsRow {
     const STREAM: Stream = Stream::Metrics;
 
-    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
-        let opt =
-            |f: fn(&MetricsRow) -> Option<f64>| columns::opt_f64s(rows.iter().map(f).collect());
-        batch(
-            Self::STREAM,
-            vec![
-                columns::strings(rows.iter().map(|r| &r.clip_id)),
-                columns::strings(rows.iter().map(|r| &r.hand)),
-                columns::strings(rows.iter().map(|r| &r.protocol)),
-                columns::strings(rows.iter().map(|r| &r.method)),
-                opt(|r| r.pa_mpjpe_mm),
-                opt(|r| r.w_mpjpe_mm),
-                opt(|r| r.wa_mpjpe_mm),
-                opt(|r| r.accel_err_m_s2),
-                opt(|r| r.rte_pct),
-                columns::u32s(rows.iter().map(|r| r.n_frames).collect()),
-            ],
-        )
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column(
+                "clip_id",
+                "the clip",
+                Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "hand",
+                "left or right",
+                Access::Text(|r| &r.hand, |r, v| r.hand = v),
+            ),
+            Self::column(
+                "protocol",
+                "paper, release or hawor (shared/specs/metrics.md)",
+                Access::Text(|r| &r.protocol, |r, v| r.protocol = v),
+            ),
+            Self::column(
+                "method",
+                "the method scored",
+                Access::Text(|r| &r.method, |r, v| r.method = v),
+            ),
+            Self::column(
+                "pa_mpjpe_mm",
+                "PA-MPJPE, null where undefined",
+                Access::OptF64(|r| r.pa_mpjpe_mm, |r, v| r.pa_mpjpe_mm = v),
+            )
+            .units("mm"),
+            Self::column(
+                "w_mpjpe_mm",
+                "W-MPJPE, null where undefined",
+                Access::OptF64(|r| r.w_mpjpe_mm, |r, v| r.w_mpjpe_mm = v),
+            )
+            .units("mm"),
+            Self::column(
+                "wa_mpjpe_mm",
+                "WA-MPJPE, null where undefined",
+                Access::OptF64(|r| r.wa_mpjpe_mm, |r, v| r.wa_mpjpe_mm = v),
+            )
+            .units("mm"),
+            Self::column(
+                "accel_err_m_s2",
+                "acceleration error, null where undefined",
+                Access::OptF64(|r| r.accel_err_m_s2, |r, v| r.accel_err_m_s2 = v),
+            )
+            .units("m/s^2"),
+            Self::column(
+                "rte_pct",
+                "root trajectory error, null where undefined",
+                Access::OptF64(|r| r.rte_pct, |r, v| r.rte_pct = v),
+            )
+            .units("%"),
+            Self::column(
+                "n_frames",
+                "frames scored",
+                Access::U32(|r| r.n_frames, |r, v| r.n_frames = v),
+            ),
+        ]
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
-        let r = Reader::new(b, Self::STREAM)?;
-        let s = |k| r.required_strings(k);
-        let (clip, hand, protocol, method) =
-            (s("clip_id")?, s("hand")?, s("protocol")?, s("method")?);
-        let m = |k| r.opt_f64s(k);
-        let (pa, w, wa, acc, rte) = (
-            m("pa_mpjpe_mm")?,
-            m("w_mpjpe_mm")?,
-            m("wa_mpjpe_mm")?,
-            m("accel_err_m_s2")?,
-            m("rte_pct")?,
-        );
-        let n = r.u32s("n_frames")?;
-        Ok((0..r.rows())
-            .map(|i| MetricsRow {
-                clip_id: clip[i].clone(),
-                hand: hand[i].clone(),
-                protocol: protocol[i].clone(),
-                method: method[i].clone(),
-                pa_mpjpe_mm: pa[i],
-                w_mpjpe_mm: w[i],
-                wa_mpjpe_mm: wa[i],
-                accel_err_m_s2: acc[i],
-                rte_pct: rte[i],
-                n_frames: n[i],
-            })
-            .collect())
+    fn blank() -> Self {
+        Self::default()
     }
 }
 
@@ -442,42 +567,81 @@ pub enum Control {
     EndOfStream,
 }
 
+/// The control stream's columns; [`Control`] is read and written through it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct ControlRow {
+    kind: String,
+    clip_id: Option<String>,
+    detail: Option<String>,
+}
+
+impl Contract for ControlRow {
+    const STREAM: Stream = Stream::Control;
+
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column(
+                "kind",
+                "end_of_clip or end_of_stream",
+                Access::Text(|r| &r.kind, |r, v| r.kind = v),
+            ),
+            Self::column(
+                "clip_id",
+                "the clip that is complete (end_of_clip)",
+                Access::OptText(|r| r.clip_id.as_deref(), |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "detail",
+                "free text, for logs",
+                Access::OptText(|r| r.detail.as_deref(), |r, v| r.detail = v),
+            ),
+        ]
+    }
+
+    fn blank() -> Self {
+        Self::default()
+    }
+
+    fn validate(&self) -> Result<(), (&'static str, String)> {
+        match (self.kind.as_str(), &self.clip_id) {
+            ("end_of_clip", Some(_)) | ("end_of_stream", _) => Ok(()),
+            (k, _) => Err((
+                "kind",
+                format!("unknown control '{k}' (or end_of_clip without clip_id)"),
+            )),
+        }
+    }
+}
+
 impl Rows for Control {
     const STREAM: Stream = Stream::Control;
 
     fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
-        let kind = |c: &Control| match c {
-            Control::EndOfClip { .. } => "end_of_clip",
-            Control::EndOfStream => "end_of_stream",
-        };
-        let clip = |c: &Control| match c {
-            Control::EndOfClip { clip_id } => Some(clip_id.clone()),
-            Control::EndOfStream => None,
-        };
-        batch(
-            Self::STREAM,
-            vec![
-                columns::strings(rows.iter().map(kind)),
-                columns::opt_strings(rows.iter().map(clip).collect()),
-                columns::opt_strings(vec![None; rows.len()]),
-            ],
-        )
+        let rows: Vec<ControlRow> = rows
+            .iter()
+            .map(|c| match c {
+                Control::EndOfClip { clip_id } => ControlRow {
+                    kind: "end_of_clip".into(),
+                    clip_id: Some(clip_id.clone()),
+                    detail: None,
+                },
+                Control::EndOfStream => ControlRow {
+                    kind: "end_of_stream".into(),
+                    ..ControlRow::default()
+                },
+            })
+            .collect();
+        contract::write(&rows)
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
-        let r = Reader::new(b, Self::STREAM)?;
-        let (kind, clip) = (r.required_strings("kind")?, r.strings("clip_id")?);
-        (0..r.rows())
-            .map(|i| match (kind[i].as_str(), &clip[i]) {
-                ("end_of_clip", Some(c)) => Ok(Control::EndOfClip { clip_id: c.clone() }),
-                ("end_of_stream", _) => Ok(Control::EndOfStream),
-                (k, _) => Err(r.err(
-                    "kind",
-                    Some(i),
-                    format!("unknown control '{k}' (or end_of_clip without clip_id)"),
-                )),
+    fn from_batch(batch: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
+        Ok(contract::read::<ControlRow>(batch)?
+            .into_iter()
+            .map(|r| match r.clip_id {
+                Some(clip_id) if r.kind == "end_of_clip" => Control::EndOfClip { clip_id },
+                _ => Control::EndOfStream,
             })
-            .collect()
+            .collect())
     }
 }
 
@@ -496,71 +660,111 @@ pub struct HandFrame {
     pub rot6d: [f32; 6],
     pub theta: [f32; 45],
     /// 16 MANO joints × xyz, metres.
-    pub joints_m: [f32; 48],
+    pub joints_m: [f32; HAND_JOINTS_DIM],
     pub quality_wrist: f32,
     pub quality_fingers: f32,
 }
 
-impl Rows for HandFrame {
+impl Contract for HandFrame {
     const STREAM: Stream = Stream::Dataset;
 
-    fn to_batch(rows: &[Self]) -> Result<RecordBatch, SchemaError> {
-        let s = |f: fn(&HandFrame) -> &String| columns::strings(rows.iter().map(f));
-        batch(
-            Self::STREAM,
-            vec![
-                s(|r| &r.clip_id),
-                columns::u32s(rows.iter().map(|r| r.frame).collect()),
-                s(|r| &r.hand),
-                s(|r| &r.method),
-                s(|r| &r.run_id),
-                columns::bools(rows.iter().map(|r| r.detected).collect()),
-                columns::fixed_all(rows.iter().map(|r| r.wrist_m))?,
-                columns::fixed_all(rows.iter().map(|r| r.rot6d))?,
-                columns::fixed_all(rows.iter().map(|r| r.theta))?,
-                columns::fixed_all(rows.iter().map(|r| r.joints_m))?,
-                columns::f32s(rows.iter().map(|r| r.quality_wrist).collect()),
-                columns::f32s(rows.iter().map(|r| r.quality_fingers).collect()),
-            ],
-        )
+    fn columns() -> Vec<Column<Self>> {
+        vec![
+            Self::column(
+                "clip_id",
+                "the clip this frame belongs to",
+                Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "frame",
+                "frame index within the clip, from 0",
+                Access::U32(|r| r.frame, |r, v| r.frame = v),
+            ),
+            Self::column(
+                "hand",
+                "left or right",
+                Access::Text(|r| &r.hand, |r, v| r.hand = v),
+            ),
+            Self::column(
+                "method",
+                "the method that recovered it",
+                Access::Text(|r| &r.method, |r, v| r.method = v),
+            ),
+            Self::column(
+                "run_id",
+                "the run that wrote it",
+                Access::Text(|r| &r.run_id, |r, v| r.run_id = v),
+            ),
+            Self::column(
+                "detected",
+                "the upstream estimator saw this hand in this frame",
+                Access::Bool(|r| r.detected, |r, v| r.detected = v),
+            ),
+            Self::column(
+                "wrist_m",
+                "wrist (root joint) position in the world frame",
+                Access::Fixed(3, |r| &r.wrist_m, |r, v| r.wrist_m = array(v)),
+            )
+            .units("m")
+            .check(Check::Finite),
+            Self::column(
+                "rot6d",
+                "global wrist rotation, first two columns of R",
+                Access::Fixed(6, |r| &r.rot6d, |r, v| r.rot6d = array(v)),
+            )
+            .check(Check::Finite),
+            Self::column(
+                "theta",
+                "15 finger joints × axis-angle, MANO order",
+                Access::Fixed(45, |r| &r.theta, |r, v| r.theta = array(v)),
+            )
+            .units("rad")
+            .check(Check::Finite),
+            Self::column(
+                "joints_m",
+                "16 MANO joints × xyz in the world frame",
+                Access::Fixed(
+                    HAND_JOINTS_DIM,
+                    |r| &r.joints_m,
+                    |r, v| r.joints_m = array(v),
+                ),
+            )
+            .units("m")
+            .check(Check::Finite),
+            Self::column(
+                "quality_wrist",
+                "the quality of this hand's wrist component",
+                Access::F32(|r| r.quality_wrist, |r, v| r.quality_wrist = v),
+            ),
+            Self::column(
+                "quality_fingers",
+                "the quality of this hand's finger component",
+                Access::F32(|r| r.quality_fingers, |r, v| r.quality_fingers = v),
+            ),
+        ]
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, SchemaError> {
-        let r = Reader::new(b, Self::STREAM)?;
-        let s = |k| r.required_strings(k);
-        let (clip, hand, method, run) = (s("clip_id")?, s("hand")?, s("method")?, s("run_id")?);
-        let (frame, det) = (r.u32s("frame")?, r.bools("detected")?);
-        let (w, rot, th, j) = (
-            r.required_finite::<3>("wrist_m")?,
-            r.required_finite::<6>("rot6d")?,
-            r.required_finite::<45>("theta")?,
-            r.required_finite::<48>("joints_m")?,
-        );
-        let (qw, qf) = (r.f32s("quality_wrist")?, r.f32s("quality_fingers")?);
-        (0..r.rows())
-            .map(|i| {
-                if hand[i] != "left" && hand[i] != "right" {
-                    return Err(r.err(
-                        "hand",
-                        Some(i),
-                        format!("'{}' is neither left nor right", hand[i]),
-                    ));
-                }
-                Ok(HandFrame {
-                    clip_id: clip[i].clone(),
-                    frame: frame[i],
-                    hand: hand[i].clone(),
-                    method: method[i].clone(),
-                    run_id: run[i].clone(),
-                    detected: det[i].unwrap_or(false),
-                    wrist_m: w[i],
-                    rot6d: rot[i],
-                    theta: th[i],
-                    joints_m: j[i],
-                    quality_wrist: qw[i],
-                    quality_fingers: qf[i],
-                })
-            })
-            .collect()
+    fn blank() -> Self {
+        Self {
+            clip_id: String::new(),
+            frame: 0,
+            hand: String::new(),
+            method: String::new(),
+            run_id: String::new(),
+            detected: false,
+            wrist_m: [0.0; 3],
+            rot6d: [0.0; 6],
+            theta: [0.0; 45],
+            joints_m: [0.0; HAND_JOINTS_DIM],
+            quality_wrist: 0.0,
+            quality_fingers: 0.0,
+        }
+    }
+
+    fn validate(&self) -> Result<(), (&'static str, String)> {
+        match self.hand.as_str() {
+            "left" | "right" => Ok(()),
+            h => Err(("hand", format!("'{h}' is neither left nor right"))),
+        }
     }
 }

@@ -267,3 +267,93 @@ fn encoded_parts_are_the_arrow_stream_writer_bytes() {
     let values = batches[1].column(1).to_data().buffers()[0].as_ptr();
     assert!(parts.iter().any(|p| p.as_ptr() == values));
 }
+
+/// A null in a column the contract declares non-null is refused, naming the field and frame,
+/// even when the sender's schema (wrongly) marks the column nullable.
+#[test]
+fn nulls_in_non_null_columns_are_refused() {
+    let good = QualityRow::to_batch(&[
+        QualityRow {
+            clip_id: "c".into(),
+            frame: 0,
+            error_mm: [1.0; 4],
+            quality: [0.5; 4],
+        },
+        QualityRow {
+            clip_id: "c".into(),
+            frame: 1,
+            error_mm: [1.0; 4],
+            quality: [0.5; 4],
+        },
+    ])
+    .unwrap();
+    let schema = good.schema();
+    let fields: Vec<_> = schema
+        .fields()
+        .iter()
+        .map(|f| Arc::new(f.as_ref().clone().with_nullable(true)))
+        .collect();
+    let loose = Arc::new(arrow_schema::Schema::new_with_metadata(
+        fields,
+        schema.metadata().clone(),
+    ));
+    let mut cols = good.columns().to_vec();
+    cols[1] = Arc::new(arrow_array::UInt32Array::from(vec![Some(0), None]));
+    let b = RecordBatch::try_new(loose.clone(), cols).unwrap();
+    expect_err::<QualityRow>(&b, &["quality", "field 'frame'", "null"]);
+    let mut cols = good.columns().to_vec();
+    let item = Arc::new(arrow_schema::Field::new_list_field(
+        arrow_schema::DataType::Float32,
+        false,
+    ));
+    cols[3] = Arc::new(
+        FixedSizeListArray::try_new(
+            item,
+            4,
+            Arc::new(Float32Array::from(vec![0.5; 8])),
+            Some(vec![true, false].into()),
+        )
+        .unwrap(),
+    );
+    let b = RecordBatch::try_new(loose, cols).unwrap();
+    expect_err::<QualityRow>(&b, &["field 'quality'", "frame 1", "null"]);
+}
+
+/// The description other languages read is the schema: the same columns in the same order,
+/// types and nullability, and every column documented.
+#[test]
+fn the_contract_description_is_the_schema() {
+    use arrow_schema::DataType;
+    for s in Stream::ALL {
+        let schema = s.schema();
+        let described = s.describe();
+        assert_eq!(described.len(), schema.fields().len(), "{s:?}");
+        for (c, f) in described.iter().zip(schema.fields()) {
+            assert_eq!(c.name, f.name(), "{s:?}");
+            assert_eq!(c.nullable, f.is_nullable(), "{s:?} {}", c.name);
+            assert!(!c.doc.is_empty(), "{s:?} {}: no doc", c.name);
+            let ty = match f.data_type() {
+                DataType::Utf8 => "utf8".to_string(),
+                DataType::UInt32 => "uint32".into(),
+                DataType::Int64 => "int64".into(),
+                DataType::Float32 => "float32".into(),
+                DataType::Float64 => "float64".into(),
+                DataType::Boolean => "bool".into(),
+                DataType::FixedSizeList(i, w) if i.data_type() == &DataType::Float32 => {
+                    format!("fixed_size_list<float32, {w}>")
+                }
+                DataType::List(i) if i.data_type() == &DataType::Float32 => "list<float32>".into(),
+                other => panic!("{s:?} {}: unexpected type {other}", c.name),
+            };
+            assert_eq!(c.ty, ty, "{s:?} {}", c.name);
+        }
+        let mut names: Vec<_> = described.iter().map(|c| c.name).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(
+            names.len(),
+            described.len(),
+            "{s:?}: a column declared twice"
+        );
+    }
+}

@@ -199,6 +199,17 @@ pub fn broadcast(q: &[f64; 4]) -> [f64; STATE_DIM] {
     })
 }
 
+/// The bandwidth sweep's selection rule (supplement, "Sensitivity to the RBF bandwidth σ": select
+/// σ on W-MPJPE): of `(wrist scale, W-MPJPE)` points, the index of the smallest scale whose
+/// W-MPJPE is within `tolerance` (relative) of the lowest — where W is flat, the bandwidth
+/// closest to σ̂, and the smoothest (AccEr grows with σ). `None` when no point has a W-MPJPE.
+pub fn select_bandwidth(points: &[(f64, Option<f64>)], tolerance: f64) -> Option<usize> {
+    let lowest = points.iter().filter_map(|p| p.1).min_by(f64::total_cmp)?;
+    (0..points.len())
+        .filter(|&i| points[i].1.is_some_and(|w| w <= lowest * (1.0 + tolerance)))
+        .min_by(|&a, &b| points[a].0.total_cmp(&points[b].0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -342,5 +353,21 @@ mod tests {
             prop_assert!((0.0..=1.0).contains(&qa));
             if a < b { prop_assert!(qa >= qb); }
         }
+    }
+
+    #[test]
+    fn bandwidth_selection_takes_the_smallest_scale_on_the_flat_part() {
+        let sweep = [
+            (4.0, Some(68.3)),
+            (1.0, Some(81.1)),
+            (3.0, Some(68.8)),
+            (6.0, Some(68.2)),
+            (2.0, None),
+        ];
+        assert_eq!(select_bandwidth(&sweep, 0.0), Some(3));
+        // 68.2 · 1.01 = 68.88: scales 3, 4 and 6 qualify; 3 is the smallest.
+        assert_eq!(select_bandwidth(&sweep, 0.01), Some(2));
+        assert_eq!(select_bandwidth(&sweep, 1.0), Some(1));
+        assert_eq!(select_bandwidth(&[(1.0, None)], 0.01), None);
     }
 }

@@ -56,6 +56,11 @@ def _config(peer):
     return c
 
 
+def _schema(hex_ipc):
+    """A stream's schema as the launcher sends it: the Rust contract, never a copy."""
+    return pa.ipc.open_stream(bytes.fromhex(hex_ipc)).schema
+
+
 def _ipc(batch):
     sink = io.BytesIO()
     with pa.ipc.new_stream(sink, batch.schema) as w:
@@ -69,7 +74,7 @@ class _Output:
             raise RuntimeError(f"output '{wire['name']}' has no remote consumer: give the node its own host")
         self.name, self.key = wire["name"], wire["zenoh"]["key"]
         self.want = wire["zenoh"]["subscribers"]
-        self.schema = pa.ipc.open_stream(bytes.fromhex(wire["arrow_schema_hex"])).schema
+        self.schema = _schema(wire["arrow_schema_hex"])
         self.control_schema = control_schema
         cc = zenoh.CongestionControl.BLOCK if wire["zenoh"]["lossless"] else zenoh.CongestionControl.DROP
         self.publisher = session.declare_publisher(self.key, congestion_control=cc)
@@ -143,7 +148,7 @@ class Node:
         if not self.wiring.get("zenoh"):
             raise RuntimeError(f"node '{self.id}': no Zenoh edges (a Python node sits on a host of its own)")
         self.session = zenoh.open(_config(self.wiring["zenoh"]))
-        control = self._control_schema()
+        control = _schema(self.wiring["control_schema_hex"])
         self._outputs = {w["name"]: _Output(self.session, w, control) for w in self.wiring["outputs"]}
         self._inputs = {}
         for w in self.wiring["inputs"]:
@@ -151,11 +156,6 @@ class Node:
             sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(max(2, 2 * w.get("queue", 4))))
             token = self.session.liveliness().declare_token(f"{key}/sub/{self.id}")
             self._inputs[w["name"]] = (w, key, sub, token)
-
-    def _control_schema(self):
-        fields = [pa.field("kind", pa.utf8(), nullable=False), pa.field("clip_id", pa.utf8()), pa.field("detail", pa.utf8())]
-        meta = {"stablehand.stream": "control", "stablehand.version": "1", "stablehand.units": "", "stablehand.frame": ""}
-        return pa.schema(fields, metadata=meta)
 
     def log(self, *parts):
         print(f"{self.id}:", *parts, file=sys.stderr, flush=True)

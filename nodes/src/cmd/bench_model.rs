@@ -275,7 +275,7 @@ fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> R
     let head = randn(rng, &[1, t, 9], dev)?;
     let scene = randn(rng, &[1, t, 1024], dev)?;
     let betas = randn(rng, &[1, 20], dev)?;
-    let noise = randn(rng, &[1, 108, t], dev)?;
+    let noise = randn(rng, &[1, STATE_DIM, t], dev)?;
     let crop = Tensor::new(&[[0f32, 1.0, 0.0]], dev)?;
     eprintln!(
         "  release DiT: {}-step solve at the released size…",
@@ -352,7 +352,7 @@ fn train_rows(
 ) -> Result<()> {
     let (t, qcfg) = (a.frames, qn.config().clone());
     let qb16 = QualityBatch {
-        obs: randn(rng, &[16, t, 108], dev)?,
+        obs: randn(rng, &[16, t, STATE_DIM], dev)?,
         detected: Tensor::ones((16, t, 2), DType::F32, dev)?,
         camera: randn(rng, &[16, t, 9], dev)?,
         target_log1p: rand_uniform(rng, &[16, t, 4], dev)?,
@@ -372,7 +372,7 @@ fn train_rows(
 
     let tb = a.train_batch;
     let batch = DenoiserBatch {
-        x1: randn(rng, &[tb, t, 108], dev)?,
+        x1: randn(rng, &[tb, t, STATE_DIM], dev)?,
         quality: rand_uniform(rng, &[tb, t, 4], dev)?,
         cond: conditioning(rng, tb, t, dcfg, dev)?,
     };

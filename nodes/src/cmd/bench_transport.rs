@@ -12,6 +12,7 @@ use stablehand_graph::remote::{ZenohPublisher, ZenohSubscriber, open_session};
 use stablehand_graph::shm::{EdgeConfig, ShmPublisher, ShmSubscriber};
 use stablehand_graph::wiring::{ZenohEdge, ZenohPeer};
 use stablehand_schemas::ipc::encode_stream;
+use stablehand_schemas::rows::JOINTS_DIM;
 use stablehand_schemas::rows::{MotionRow, Rows};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -47,7 +48,7 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut zenoh = ZenohLeg::start(a.loopback)?;
     let sizes = [4usize << 10, 64 << 10, 1 << 20, 4 << 20, 16 << 20];
-    let row_bytes = (108 + 96) * 4 + 16;
+    let row_bytes = (STATE_DIM + JOINTS_DIM) * 4 + 16;
     let mut records = Vec::new();
     table!(
         a.json,

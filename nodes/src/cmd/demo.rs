@@ -23,7 +23,7 @@ pub struct Args {
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Trained weights (`qn/`, `dit/`); the embedded default when present.
-    #[arg(long, default_value = "data/weights/small")]
+    #[arg(long, default_value = crate::weights::DEFAULT)]
     pub weights: PathBuf,
     /// ODE steps of the sampler.
     #[arg(long, default_value_t = 20)]

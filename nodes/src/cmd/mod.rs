@@ -22,5 +22,6 @@ pub mod model;
 pub mod realdev;
 pub mod release;
 pub mod run;
+pub mod schema;
 pub mod synth;
 pub mod train;

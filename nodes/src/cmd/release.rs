@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use stablehand_data::Npz;
 use stablehand_data::array::{Array, Dtype};
+use stablehand_geometry::state::STATE_DIM;
 use stablehand_nets::release::{DitInputs, QnInputs, sampler};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -95,7 +96,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         What::Qn { qn, io } => {
             let model = load_qn(&qn, io.args.as_deref(), &dev)?;
             let inp = Inputs::read(&io.inputs, &dev)?;
-            let proposal = inp.get("proposal_cam", &[None, None, Some(108)])?;
+            let proposal = inp.get("proposal_cam", &[None, None, Some(STATE_DIM)])?;
             let (b, t) = (proposal.dim(0)?, proposal.dim(1)?);
             let cfg = model.net.config();
             let conf = inp.get("proposal_conf", &[Some(b), Some(t), Some(2)])?;
@@ -139,7 +140,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         What::Dit { dit, io } => {
             let model = load_dit(&dit, io.args.as_deref(), &dev)?;
             let inp = Inputs::read(&io.inputs, &dev)?;
-            let x = inp.get("x", &[None, Some(108), None])?;
+            let x = inp.get("x", &[None, Some(STATE_DIM), None])?;
             let (b, t) = (x.dim(0)?, x.dim(2)?);
             let cond = conditioning(&model, &inp, b, t)?;
             let timestep = inp.get("timestep", &[Some(b)])?;
@@ -153,12 +154,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
             let model = load_dit(&dit, io.args.as_deref(), &dev)?;
             let inp = Inputs::read(&io.inputs, &dev)?;
-            let x_prop = inp.get("x_proposal", &[None, Some(108), None])?;
+            let x_prop = inp.get("x_proposal", &[None, Some(STATE_DIM), None])?;
             let (b, t) = (x_prop.dim(0)?, x_prop.dim(2)?);
             let cond = conditioning(&model, &inp, b, t)?;
-            let q_dim = inp.get("q_per_dim", &[Some(b), Some(108), Some(t)])?;
+            let q_dim = inp.get("q_per_dim", &[Some(b), Some(STATE_DIM), Some(t)])?;
             let q_hand = inp.get("quality_per_hand", &[Some(b), Some(2), Some(t)])?;
-            let noise = inp.get("noise", &[Some(b), Some(108), Some(t)])?;
+            let noise = inp.get("noise", &[Some(b), Some(STATE_DIM), Some(t)])?;
             let sol = sampler::solve(
                 &model.dit,
                 &sampler::SolveInputs {
@@ -188,7 +189,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
 }
 
 fn gate_tokens(model: &ReleaseDit, inp: &Inputs) -> Result<Tensor> {
-    let proposal = inp.get("proposal", &[None, None, Some(108)])?;
+    let proposal = inp.get("proposal", &[None, None, Some(STATE_DIM)])?;
     let (b, t) = (proposal.dim(0)?, proposal.dim(1)?);
     let q = inp.get("q_for_gate", &[Some(b), Some(t), Some(2)])?;
     let v = model.gate.config().visual;

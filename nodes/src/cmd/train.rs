@@ -2,11 +2,11 @@
 //! denoiser conditioned on the frozen network's q̂ (the paper's order), from a directory of clips.
 
 use crate::checkpoint;
-use crate::clips::{read_dir, world_clip};
+use crate::clips::{read_dir, world_clip_of_file};
 use crate::cmd::model::presets;
 use crate::progress::bar;
 use anyhow::{Result, bail};
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::translation_base::BaseConfig;
@@ -92,6 +92,59 @@ fn optim(a: &Opts, steps: usize) -> OptimConfig {
     }
 }
 
+/// One training stage: optimiser steps `first..steps`, checkpointed into `dir`.
+struct Stage<'a> {
+    name: &'static str,
+    dir: &'a std::path::Path,
+    steps: usize,
+    first: usize,
+}
+
+impl Stage<'_> {
+    /// Run the stage's steps, each on the loss `loss(step)` returns (with its line for the
+    /// progress bar), checkpointing every `--checkpoint-every` steps (the caller writes the
+    /// stage's final checkpoint, with what it computes after the last step). `budget` is
+    /// what `--stop-after` leaves for both stages; when it runs out, write a checkpoint and
+    /// return `None`; else the stage's seconds.
+    fn run(
+        &self,
+        a: &Opts,
+        vm: &VarMap,
+        opt: &mut AdamW,
+        budget: &mut usize,
+        state: &dyn Fn(&AdamW) -> TrainState,
+        mut loss: impl FnMut(usize) -> Result<(Tensor, String)>,
+    ) -> Result<Option<f64>> {
+        let pb = bar(self.steps, self.name);
+        pb.set_position(self.first as u64);
+        let start = Instant::now();
+        for step in self.first..self.steps {
+            if *budget == 0 {
+                checkpoint::save(self.dir, vm, opt, &state(opt))?;
+                eprintln!(
+                    "stopped at {} step {step} (--stop-after); continue with --resume",
+                    self.name
+                );
+                return Ok(None);
+            }
+            *budget -= 1;
+            let (l, shown) = loss(step)?;
+            let stats = opt.step(vm, &l.backward()?)?;
+            pb.set_message(format!(
+                "{shown} lr {:.2e} {:.2} it/s",
+                stats.lr,
+                (step + 1 - self.first) as f64 / start.elapsed().as_secs_f64()
+            ));
+            pb.inc(1);
+            if (step + 1) % a.checkpoint_every.max(1) == 0 {
+                checkpoint::save(self.dir, vm, opt, &state(opt))?;
+            }
+        }
+        pb.finish_and_clear();
+        Ok(Some(start.elapsed().as_secs_f64()))
+    }
+}
+
 /// `n` random training windows of `window` frames (shorter clips padded and masked), each cut
 /// from a clip augmented by 𝒜, with that clip's translation base over the window.
 fn pick(
@@ -123,7 +176,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut failures = loaded.failures;
     let mut clips = Vec::new();
     for c in &loaded.clips {
-        match world_clip(c) {
+        match world_clip_of_file(c) {
             Ok(w) => clips.push(w),
             Err(e) => {
                 eprintln!("skipping clip: {e}");
@@ -179,33 +232,24 @@ pub fn fit(
         sigma,
     };
     let mut budget = a.stop_after.unwrap_or(usize::MAX);
-    let pb = bar(a.qn_steps, "QN");
-    pb.set_position(first as u64);
-    let start = Instant::now();
-    for step in first..a.qn_steps {
-        if budget == 0 {
-            checkpoint::save(&qdir, &vq, &opt, &qn_state(&opt, None))?;
-            eprintln!("stopped at QN step {step} (--stop-after); continue with --resume");
-            return Ok(ExitCode::SUCCESS);
-        }
-        budget -= 1;
+    let stage = Stage {
+        name: "QN",
+        dir: &qdir,
+        steps: a.qn_steps,
+        first,
+    };
+    let qn_loss = |step: usize| -> Result<(Tensor, String)> {
         let mut rng = Rng::derive(a.seed, step as u64);
         let batch = pick(&mut rng, &clips, a.batch, window, &sigma_train, &base);
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let loss = quality_loss(&qn, &quality_batch(&refs, &model, &dev)?)?;
-        let stats = opt.step(&vq, &loss.backward()?)?;
-        pb.set_message(format!(
-            "loss {:.4} lr {:.2e} {:.1} it/s",
-            loss.to_scalar::<f32>()?,
-            stats.lr,
-            (step + 1 - first) as f64 / start.elapsed().as_secs_f64()
-        ));
-        pb.inc(1);
-        if (step + 1) % a.checkpoint_every.max(1) == 0 {
-            checkpoint::save(&qdir, &vq, &opt, &qn_state(&opt, None))?;
-        }
-    }
-    pb.finish_and_clear();
+        let shown = format!("loss {:.4}", loss.to_scalar::<f32>()?);
+        Ok((loss, shown))
+    };
+    let state = |opt: &AdamW| qn_state(opt, None);
+    let Some(secs) = stage.run(a, &vq, &mut opt, &mut budget, &state, qn_loss)? else {
+        return Ok(ExitCode::SUCCESS);
+    };
 
     // σ̂ from the frozen network's predictions on the (un-augmented) training clips (eq. deploy_sigma).
     let mut pred = Vec::new();
@@ -229,10 +273,8 @@ pub fn fit(
         sigma_train
     });
     eprintln!(
-        "QN done in {:.0} s; deployment σ̂: wrist {:.2} mm, fingers {:.2} mm",
-        start.elapsed().as_secs_f64(),
-        sigma_hat.wrist_mm,
-        sigma_hat.fingers_mm
+        "QN done in {secs:.0} s; deployment σ̂: wrist {:.2} mm, fingers {:.2} mm",
+        sigma_hat.wrist_mm, sigma_hat.fingers_mm
     );
     checkpoint::save(&qdir, &vq, &opt, &qn_state(&opt, Some(sigma_hat)))?;
 
@@ -257,16 +299,13 @@ pub fn fit(
         normalization: Some(norm.clone()),
         sigma: Some(sigma_hat),
     };
-    let pb = bar(a.dit_steps, "DiT");
-    pb.set_position(first as u64);
-    let start = Instant::now();
-    for step in first..a.dit_steps {
-        if budget == 0 {
-            checkpoint::save(&ddir, &vd, &opt, &dit_state(&opt))?;
-            eprintln!("stopped at DiT step {step} (--stop-after); continue with --resume");
-            return Ok(ExitCode::SUCCESS);
-        }
-        budget -= 1;
+    let stage = Stage {
+        name: "DiT",
+        dir: &ddir,
+        steps: a.dit_steps,
+        first,
+    };
+    let dit_loss = |step: usize| -> Result<(Tensor, String)> {
         let mut rng = Rng::derive(a.seed ^ 0xD17, step as u64);
         let batch = pick(&mut rng, &clips, a.batch, window, &sigma_train, &base);
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
@@ -289,24 +328,19 @@ pub fn fit(
             cond,
         };
         let loss = denoiser_loss(&dit, &db, &mut rng)?;
-        let stats = opt.step(&vd, &loss.total.backward()?)?;
-        pb.set_message(format!(
-            "loss {:.4} (fm {:.4}) lr {:.2e} {:.2} it/s",
+        let shown = format!(
+            "loss {:.4} (fm {:.4})",
             loss.total.to_scalar::<f32>()?,
-            loss.fm.to_scalar::<f32>()?,
-            stats.lr,
-            (step + 1 - first) as f64 / start.elapsed().as_secs_f64()
-        ));
-        pb.inc(1);
-        if (step + 1) % a.checkpoint_every.max(1) == 0 {
-            checkpoint::save(&ddir, &vd, &opt, &dit_state(&opt))?;
-        }
-    }
-    pb.finish_and_clear();
+            loss.fm.to_scalar::<f32>()?
+        );
+        Ok((loss.total, shown))
+    };
+    let Some(secs) = stage.run(a, &vd, &mut opt, &mut budget, &dit_state, dit_loss)? else {
+        return Ok(ExitCode::SUCCESS);
+    };
     checkpoint::save(&ddir, &vd, &opt, &dit_state(&opt))?;
     eprintln!(
-        "DiT done in {:.0} s; checkpoints in {}",
-        start.elapsed().as_secs_f64(),
+        "DiT done in {secs:.0} s; checkpoints in {}",
         a.out.display()
     );
     if !failures.is_empty() {

@@ -2,7 +2,7 @@
 //! linearly interpolated (paper Table 1).
 
 use super::Skipped;
-use super::convert::{motion_rows, world_clip_from_rows};
+use super::convert::{motion_rows, world_clip_of_world_rows};
 use crate::eval::slam_projection;
 use anyhow::Result;
 use stablehand_geometry::world::GapFill;
@@ -37,7 +37,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let method = a.method.unwrap_or_else(|| default.to_string());
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
-        match world_clip_from_rows(&clip, &rows) {
+        match world_clip_of_world_rows(&clip, &rows) {
             Ok(w) => {
                 out.send_rows(&motion_rows(&clip, &method, &slam_projection(&w, fill)))?;
                 out.end_clip(&clip)?;

@@ -8,7 +8,7 @@
 //! it in place of σ̂ from then on. Calibrate on clips that are not the evaluation set. The solve
 //! is the sampler's default (start noise temperature 0).
 
-use super::convert::world_clip_from_rows;
+use super::convert::world_clip_of_world_rows;
 use crate::eval::{from_states, score};
 use crate::progress::bar;
 use crate::weights::{CALIBRATION, Calibration, SweepPoint, load, resolve};
@@ -16,7 +16,7 @@ use anyhow::{Result, bail};
 use stablehand_graph::node::NodeContext;
 use stablehand_metrics::{Protocol, aggregate};
 use stablehand_nets::clip::WorldClip;
-use stablehand_quality::{Sigma, predicted_quality};
+use stablehand_quality::{Sigma, predicted_quality, select_bandwidth};
 use stablehand_schemas::rows::WorldObservation;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -24,7 +24,7 @@ use std::process::ExitCode;
 #[derive(clap::Parser)]
 pub struct Args {
     /// Trained weights (`qn/`, `dit/`); `calibration.json` is written here.
-    #[arg(long, default_value = "data/weights/small")]
+    #[arg(long, default_value = crate::weights::DEFAULT)]
     weights: PathBuf,
     /// Multiples of σ̂_W to try.
     #[arg(long, value_delimiter = ',', default_value = "1,1.5,2,3,4,6,8")]
@@ -63,21 +63,6 @@ fn sweep_point(
     Ok(aggregate(Protocol::Paper, &scored, &[0, 1]))
 }
 
-/// The smallest bandwidth whose W-MPJPE is within `tolerance` (relative) of the lowest.
-fn select(sweep: &[SweepPoint], tolerance: f64) -> Option<&SweepPoint> {
-    let lowest = sweep
-        .iter()
-        .filter_map(|s| s.w_mpjpe_mm)
-        .min_by(f64::total_cmp)?;
-    sweep
-        .iter()
-        .filter(|s| {
-            s.w_mpjpe_mm
-                .is_some_and(|w| w <= lowest * (1.0 + tolerance))
-        })
-        .min_by(|a, b| a.wrist_scale.total_cmp(&b.wrist_scale))
-}
-
 pub fn run(a: Args) -> Result<ExitCode> {
     if !(a.tolerance.is_finite() && a.tolerance >= 0.0) {
         bail!("--tolerance: a fraction ≥ 0, e.g. 0.01");
@@ -89,15 +74,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut input = ctx.input("world")?;
     let dir = resolve(&a.weights);
     let trained = load(&dir)?;
-    let p = stablehand_nets::infer::Pipeline {
-        temperature: 0.0,
-        gap_tau: None,
-        ..super::quality::pipeline(&trained, a.steps)
-    };
+    let p = trained.pipeline(a.steps, 0.0);
     let mut clips = Vec::new();
     let mut skipped = super::Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
-        match world_clip_from_rows(&clip, &rows) {
+        match world_clip_of_world_rows(&clip, &rows) {
             Ok(w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => {
                 let (errors, _) = p.quality(&w)?;
                 clips.push((w, errors));
@@ -132,7 +113,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     progress.finish_and_clear();
 
-    let Some(best) = select(&sweep, a.tolerance).cloned() else {
+    let points: Vec<_> = sweep
+        .iter()
+        .map(|s| (s.wrist_scale, s.w_mpjpe_mm))
+        .collect();
+    let Some(best) = select_bandwidth(&points, a.tolerance).map(|i| sweep[i].clone()) else {
         bail!(
             "{}: no W-MPJPE on any clip (no valid ground truth)",
             ctx.id()
@@ -182,36 +167,4 @@ pub fn run(a: Args) -> Result<ExitCode> {
         path.display()
     );
     Ok(skipped.exit(ctx.id()))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn point(k: f64, w: Option<f64>) -> SweepPoint {
-        SweepPoint {
-            wrist_scale: k,
-            sigma_wrist_mm: 10.0 * k,
-            pa_mpjpe_mm: None,
-            w_mpjpe_mm: w,
-            wa_mpjpe_mm: None,
-            accel_err_m_s2: None,
-        }
-    }
-
-    #[test]
-    fn selection_takes_the_smallest_bandwidth_on_the_flat_part() {
-        let sweep = [
-            point(4.0, Some(68.3)),
-            point(1.0, Some(81.1)),
-            point(3.0, Some(68.8)),
-            point(6.0, Some(68.2)),
-            point(2.0, None),
-        ];
-        assert_eq!(select(&sweep, 0.0).map(|s| s.wrist_scale), Some(6.0));
-        // 68.2 · 1.01 = 68.88: 3, 4 and 6 qualify; 3 is the smallest.
-        assert_eq!(select(&sweep, 0.01).map(|s| s.wrist_scale), Some(3.0));
-        assert_eq!(select(&sweep, 1.0).map(|s| s.wrist_scale), Some(1.0));
-        assert!(select(&[point(1.0, None)], 0.01).is_none());
-    }
 }

@@ -72,7 +72,7 @@ fn gt(state: Option<[f32; STATE_DIM]>, valid: Option<[bool; 2]>) -> ([HandState;
 }
 
 /// Camera-frame observations → the world frame with the camera track (the world node).
-pub fn world_clip(clip: &str, rows: &[Observation]) -> Result<WorldClip, String> {
+pub fn world_clip_of_observations(clip: &str, rows: &[Observation]) -> Result<WorldClip, String> {
     check_frames(clip, rows.iter().map(|r| r.frame))?;
     let obs: Vec<[HandState; 2]> = rows
         .iter()
@@ -177,7 +177,10 @@ pub fn world_rows(w: &WorldClip) -> Vec<WorldObservation> {
 }
 
 /// World-observation rows back into a world clip.
-pub fn world_clip_from_rows(clip: &str, rows: &[WorldObservation]) -> Result<WorldClip, String> {
+pub fn world_clip_of_world_rows(
+    clip: &str,
+    rows: &[WorldObservation],
+) -> Result<WorldClip, String> {
     check_frames(clip, rows.iter().map(|r| r.frame))?;
     let camera = rows
         .iter()
@@ -355,24 +358,24 @@ mod tests {
             scene: c.scene.clone(),
             visual: c.visual.clone(),
         };
-        let w = world_clip(&c.clip_id, &observations(&c)).unwrap();
+        let w = world_clip_of_observations(&c.clip_id, &observations(&c)).unwrap();
         assert_eq!(w.features, want);
-        let back = world_clip_from_rows(&c.clip_id, &world_rows(&w)).unwrap();
+        let back = world_clip_of_world_rows(&c.clip_id, &world_rows(&w)).unwrap();
         assert_eq!(back.features, want);
         // Without features, none appear; a frame of another width is named.
         let mut plain = c.clone();
         plain.scene = None;
         plain.visual = None;
-        let w = world_clip(&c.clip_id, &observations(&plain)).unwrap();
+        let w = world_clip_of_observations(&c.clip_id, &observations(&plain)).unwrap();
         assert_eq!(w.features, Features::default());
         let mut rows = observations(&c);
         rows[3].scene_token = Some(vec![0.0; 5]);
-        let err = world_clip(&c.clip_id, &rows).unwrap_err();
+        let err = world_clip_of_observations(&c.clip_id, &rows).unwrap_err();
         assert!(err.contains("scene_token at frame 3"), "{err}");
         // A hand without visual features on some frames gets zeros there.
         let mut rows = observations(&c);
         rows[2].hands[1].visual = None;
-        let w = world_clip(&c.clip_id, &rows).unwrap();
+        let w = world_clip_of_observations(&c.clip_id, &rows).unwrap();
         assert_eq!(w.features.visual.unwrap()[2][1], vec![0.0; 2]);
     }
 }

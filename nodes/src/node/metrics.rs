@@ -5,7 +5,7 @@
 //! (after a failure, or a resumed run) reports every clip once (`stablehand_graph::ledger`).
 
 use super::Skipped;
-use super::convert::{prediction, world_clip_from_rows};
+use super::convert::{prediction, world_clip_of_world_rows};
 use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
 use anyhow::{Context, Result};
 use stablehand_graph::node::NodeContext;
@@ -67,7 +67,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let status = out.join(STATUS_FILE);
     restore_status(&status, &done)?;
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
-        let w = match world_clip_from_rows(&clip, &rows) {
+        let w = match world_clip_of_world_rows(&clip, &rows) {
             Ok(w) => w,
             Err(e) => {
                 skipped.report(ctx.id(), e);

@@ -8,6 +8,7 @@
 mod baseline;
 mod calibrate;
 mod convert;
+mod fit;
 mod ingest;
 mod metrics;
 mod parquet;
@@ -48,6 +49,7 @@ macro_rules! built_in {
 
 built_in! {
     "ingest" => ingest,
+    "fit" => fit,
     "world" => world,
     "quality" => quality,
     "sampler" => sampler,

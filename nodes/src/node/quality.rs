@@ -7,11 +7,10 @@
 //! reads), q = exp(−max(expm1(o), 0)/σ) with the release's fixed σ, no override.
 
 use super::Skipped;
-use super::convert::{release_clip, world_clip_from_rows};
-use crate::weights::{Trained, load_if_present};
+use super::convert::{release_clip, world_clip_of_world_rows};
+use crate::weights::load_if_present;
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
-use stablehand_nets::infer::Pipeline;
 use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,7 +18,7 @@ use std::process::ExitCode;
 #[derive(clap::Parser)]
 pub struct Args {
     /// Trained weights (`qn/`, `dit/` as written by `stablehand train`).
-    #[arg(long, default_value = "data/weights/small")]
+    #[arg(long, default_value = crate::weights::DEFAULT)]
     weights: PathBuf,
     /// A released DiT checkpoint directory (`save/dit_hot3d/`: model.pt, args.json, mean.pt,
     /// std.pt); its QN is `../qn/model.pt` unless `--release-qn` names it.
@@ -32,21 +31,6 @@ pub struct Args {
     /// from `gravity_canonical`; the default).
     #[arg(long, requires = "release")]
     sigma: Option<String>,
-}
-
-pub fn pipeline(t: &Trained, steps: usize) -> Pipeline<'_> {
-    Pipeline {
-        qn: &t.qn,
-        dit: &t.dit,
-        sigma: t.sigma,
-        norm: &t.norm,
-        window: t.window,
-        base: t.base,
-        steps,
-        temperature: 1.0,
-        gap_tau: None,
-        device: candle_core::Device::Cpu,
-    }
 }
 
 /// The release path: the released QN on the observation stream's camera-frame proposals.
@@ -106,7 +90,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let trained = load_if_present(&a.weights, ctx.id())?;
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
-        let w = match world_clip_from_rows(&clip, &rows) {
+        let w = match world_clip_of_world_rows(&clip, &rows) {
             Ok(w) => w,
             Err(e) => {
                 skipped.report(ctx.id(), e);
@@ -114,7 +98,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         };
         let (errors, quality) = match &trained {
-            Some(t) => pipeline(t, 0).quality(&w)?,
+            Some(t) => t.pipeline(0, 1.0).quality(&w)?,
             None => (
                 vec![[0.0; 4]; w.frames()],
                 w.detected

@@ -11,8 +11,7 @@
 //! | `oracle_q` | q from the GT errors (eqs. e_W, e_F with the σ the quality node uses) |
 
 use super::Skipped;
-use super::convert::{motion_rows, release_clip, world_clip_from_rows};
-use super::quality::pipeline;
+use super::convert::{motion_rows, release_clip, world_clip_of_world_rows};
 use crate::weights::load_if_present;
 use anyhow::{Result, bail};
 use candle_core::Device;
@@ -55,7 +54,7 @@ impl Method {
 
 #[derive(clap::Parser)]
 pub struct Args {
-    #[arg(long, default_value = "data/weights/small")]
+    #[arg(long, default_value = crate::weights::DEFAULT)]
     weights: PathBuf,
     /// Which q drives the solve (see the table in the module docs).
     #[arg(long, value_enum, default_value = "stablehand")]
@@ -211,7 +210,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
-        let w = match world_clip_from_rows(&clip, &rows) {
+        let w = match world_clip_of_world_rows(&clip, &rows) {
             Ok(w) => w,
             Err(e) => {
                 skipped.report(ctx.id(), e);
@@ -233,10 +232,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
         let q = method_quality(a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
         let p = Pipeline {
-            temperature: a.temperature,
             // The ablations keep their own q on every frame (binary stays binary).
             gap_tau: (a.gap_tau > 0.0 && a.method == Method::Stablehand).then_some(a.gap_tau),
-            ..pipeline(t, a.steps)
+            ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a
             .seed

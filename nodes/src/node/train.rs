@@ -3,7 +3,7 @@
 //! GT errors of 𝒜-augmented observations, then the denoiser on the frozen network's q̂. Same
 //! options, checkpoints and `--resume` as `stablehand train`.
 
-use super::convert::world_clip_from_rows;
+use super::convert::world_clip_of_world_rows;
 use crate::cmd::train::{Opts, fit};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
@@ -21,7 +21,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut input = ctx.input("world")?;
     let (mut clips, mut failures) = (Vec::new(), Vec::new());
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
-        match world_clip_from_rows(&clip, &rows) {
+        match world_clip_of_world_rows(&clip, &rows) {
             Ok(w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => clips.push(w),
             Ok(_) => failures.push(format!("clip '{clip}': no ground truth to train on")),
             Err(e) => failures.push(e),

@@ -5,7 +5,7 @@
 //! (the release anchors its estimated camera to the GT one at frame 0, so the two agree).
 
 use super::Skipped;
-use super::convert::{world_clip, world_rows};
+use super::convert::{world_clip_of_observations, world_rows};
 use anyhow::Result;
 use stablehand_geometry::state::{join_hands, split_hands};
 use stablehand_geometry::{CameraPose, CanonicalFrame, Vec3};
@@ -99,7 +99,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             Some(g) => canonicalise(&mut rows, g),
             None => Ok(None),
         };
-        match canonical.and_then(|frame| Ok((frame, world_clip(&clip, &rows)?))) {
+        match canonical.and_then(|frame| Ok((frame, world_clip_of_observations(&clip, &rows)?))) {
             Ok((frame, w)) => {
                 let mut rows = world_rows(&w);
                 if let Some(f) = &frame {

@@ -350,7 +350,10 @@ fn graph_check_accepts_the_default_graph_and_names_what_is_wrong() {
         infer.replace("kind: world", "kind: nosuchkind"),
     );
     assert!(
-        kind.contains("nosuchkind") && kind.contains("ingest, world, quality"),
+        kind.contains("nosuchkind")
+            && ["built-in: ingest", "world", "sampler", "calibrate"]
+                .iter()
+                .all(|k| kind.contains(k)),
         "{kind}"
     );
     let cycle = check(
@@ -609,4 +612,39 @@ fn the_real_motion_dev_set_builds_and_every_method_is_scored_on_it() {
             "{method}: {r}"
         );
     }
+}
+
+/// `stablehand schema --json` describes every stream's Arrow schema, column for column, and an
+/// unknown stream is one line listing the known ones.
+#[test]
+fn schema_json_describes_every_stream() {
+    use stablehand_schemas::{SCHEMA_VERSION, Stream};
+    let out = stablehand(&["schema", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(doc["version"], SCHEMA_VERSION);
+    let streams = doc["streams"].as_array().unwrap();
+    assert_eq!(streams.len(), Stream::ALL.len());
+    for (s, d) in Stream::ALL.iter().zip(streams) {
+        assert_eq!(d["name"], s.name());
+        let schema = s.schema();
+        let cols = d["columns"].as_array().unwrap();
+        assert_eq!(cols.len(), schema.fields().len(), "{}", s.name());
+        for (c, f) in cols.iter().zip(schema.fields()) {
+            assert_eq!(c["name"], f.name().as_str());
+            assert_eq!(c["nullable"], f.is_nullable(), "{}.{}", s.name(), f.name());
+        }
+    }
+    let bad = stablehand(&["schema", "quality", "nope"]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success());
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("'nope'") && err.contains("world_observations"),
+        "{err}"
+    );
 }

@@ -4,6 +4,7 @@
 
 use stablehand_data::parquet_out::read_clip;
 use stablehand_graph::netns::Link;
+use stablehand_schemas::rows::HandFrame;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -823,15 +824,17 @@ nodes:
     );
 }
 
-/// An upstream estimator's landmarks (21 camera-frame keypoints per hand, made here by the open
-/// skeleton's FK of a synthetic clip's proposals plus 2 mm of noise) through a real graph: the
-/// joints written come back within a few millimetres of the proposals they were made from.
-#[test]
-fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
+/// World joints of one hand of one frame, `(frame, hand, joints)`.
+type WantJoints = Vec<(usize, usize, Vec<stablehand_geometry::Vec3>)>;
+
+/// An upstream estimator's landmarks file `DIR/take.json` (21 camera-frame keypoints per hand,
+/// made by the open skeleton's FK of a synthetic clip's proposals plus 2 mm of noise), and the
+/// world joints they were made from.
+fn landmarks_take(d: &Path) -> (PathBuf, WantJoints) {
     use stablehand_geometry::kinematics::{HandModel, HandPose};
     use stablehand_geometry::skeleton::{OPENPOSE_FROM_MANO, OpenSkeleton, Side};
+    use stablehand_geometry::state::HAND_DIM;
     use stablehand_geometry::{CameraPose, HandState};
-    let d = scratch("landmarks");
     let clips = d.join("clips");
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args([
@@ -852,15 +855,15 @@ fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
         .unwrap();
     let c = stablehand_data::ClipFile::read(&file).unwrap();
     let mut rng = stablehand_rng::Rng::new(3);
-    let mut want = Vec::new(); // (frame, hand, world joints)
+    let mut want = Vec::new();
     let frames: Vec<serde_json::Value> = (0..c.frames())
         .map(|t| {
             let cam = CameraPose::from_features(&c.cam_est[t]).unwrap();
             let hands: Vec<serde_json::Value> = (0..2)
                 .filter(|&h| c.detected[t][h])
                 .map(|h| {
-                    let mut s = [0.0; 54];
-                    s.copy_from_slice(&c.obs_cam[t][54 * h..54 * (h + 1)]);
+                    let mut s = [0.0; HAND_DIM];
+                    s.copy_from_slice(&c.obs_cam[t][HAND_DIM * h..HAND_DIM * (h + 1)]);
                     let side = Side::BOTH[h];
                     let k = OpenSkeleton.forward(side, &[], &HandPose::from_state(&HandState(s)).unwrap()).keypoints;
                     want.push((t, h, (0..16).map(|j| cam.rotation * k[j] + cam.centre).collect::<Vec<_>>()));
@@ -877,20 +880,17 @@ fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
         })
         .collect();
     let json = serde_json::json!({"fps": c.fps, "camera": c.cam_est, "frames": frames});
-    let lm = d.join("take.json");
-    std::fs::write(&lm, json.to_string()).unwrap();
-    let out_dir = d.join("out");
-    run_baseline_graph_with(
-        &d,
-        "landmarks",
-        &format!(r#""--landmarks", "{}""#, lm.display()),
-        "",
-        &out_dir,
-        &[],
-    );
-    let rows = read_clip(&out_dir.join("dataset/slam_projection/take.parquet")).unwrap();
+    let lm = d.join("landmarks");
+    std::fs::create_dir_all(&lm).unwrap();
+    std::fs::write(lm.join("take.json"), json.to_string()).unwrap();
+    (lm.join("take.json"), want)
+}
+
+/// The written joints of `rows` against the joints the landmarks were made from: their median
+/// error is within a few millimetres.
+fn assert_joints_kept(rows: &[HandFrame], want: &WantJoints) {
     let mut errors: Vec<f64> = Vec::new();
-    for (t, h, joints) in &want {
+    for (t, h, joints) in want {
         let r = rows
             .iter()
             .find(|r| r.frame as usize == *t && r.hand == ["left", "right"][*h])
@@ -910,6 +910,84 @@ fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
     assert!(errors.len() > 500, "{} joints compared", errors.len());
     let median = errors[errors.len() / 2];
     assert!(median < 0.004, "median joint error {median} m");
+}
+
+/// An upstream estimator's landmarks file through a real graph (`ingest --landmarks`): the
+/// joints written come back within a few millimetres of the proposals they were made from.
+#[test]
+fn estimator_landmarks_run_through_the_graph_and_keep_their_joints() {
+    let d = scratch("landmarks");
+    let (lm, want) = landmarks_take(&d);
+    let out_dir = d.join("out");
+    run_baseline_graph_with(
+        &d,
+        "landmarks",
+        &format!(r#""--landmarks", "{}""#, lm.display()),
+        "",
+        &out_dir,
+        &[],
+    );
+    let rows = read_clip(&out_dir.join("dataset/slam_projection/take.parquet")).unwrap();
+    assert_joints_kept(&rows, &want);
+}
+
+/// The Python upstream-estimator example (graph/examples/python-estimator.yaml): a Python source
+/// node on the SDK publishes the landmarks, the `fit` node fits the skeleton, and the whole
+/// inference graph runs on: both methods are written, the baseline keeps the landmarks' joints,
+/// and the method's output covers every frame of both hands. A take with a score outside
+/// [0, 1] is reported and skipped by `fit` (the run fails naming it), the good one goes on.
+#[test]
+fn a_python_estimator_node_feeds_the_whole_graph() {
+    let d = scratch("python-estimator");
+    let (lm, want) = landmarks_take(&d);
+    let mut bad: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&lm).unwrap()).unwrap();
+    let hand = bad["frames"]
+        .as_array_mut()
+        .unwrap()
+        .iter_mut()
+        .find_map(|f| {
+            f["hands"]
+                .as_array_mut()
+                .unwrap()
+                .first_mut()
+                .cloned()
+                .map(|_| f)
+        })
+        .unwrap();
+    hand["hands"][0]["score"] = serde_json::json!(1.5);
+    std::fs::write(lm.with_file_name("bad.json"), bad.to_string()).unwrap();
+    let (main, py) = (free_port(), free_port());
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/examples/python-estimator.yaml", "--set"])
+        .arg(format!("LANDMARKS={}", lm.parent().unwrap().display()))
+        .args(["--set", &format!("OUT={}", d.join("out").display())])
+        .args(["--set", &format!("MAIN_PORT={main}")])
+        .args(["--set", &format!("PY_PORT={py}"), "--set", "STEPS=4"])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a bad take must fail the run: {log}");
+    assert!(log.contains("take: 60 frame(s) of landmarks"), "{log}");
+    assert!(
+        log.contains("clip bad") && log.contains("_score") && log.contains("outside [0, 1]"),
+        "{log}"
+    );
+    assert!(!d.join("out/dataset/stablehand/bad.parquet").exists());
+    let dataset = d.join("out/dataset");
+    assert_joints_kept(
+        &read_clip(&dataset.join("slam_projection_interp/take.parquet")).unwrap(),
+        &want,
+    );
+    let method = read_clip(&dataset.join("stablehand/take.parquet")).unwrap();
+    assert_eq!(method.len(), 2 * 60);
+    assert!(
+        method
+            .iter()
+            .all(|r| r.joints_m.iter().all(|v| v.is_finite()))
+    );
+    std::fs::remove_dir_all(d).unwrap();
 }
 
 /// The two-host graph with Zenoh user/password authentication and access control, across

@@ -7,12 +7,12 @@ use super::sampler::{self, SolveInputs};
 use super::{DitInputs, HandDit, QnInputs, QualityGate, ReleaseQualityNet};
 use candle_core::{Device, Result, Tensor, bail};
 use stablehand_geometry::state::HandState;
-use stablehand_geometry::state::STATE_DIM;
+use stablehand_geometry::state::{STATE_DIM, THETA};
 use stablehand_geometry::translation_base::{BaseConfig, accepted, base_of_accepted};
 use stablehand_geometry::{Mat3, Vec3};
 
 /// Per-hand block width of the 108-d state.
-const HAND: usize = 54;
+const HAND: usize = stablehand_geometry::state::HAND_DIM;
 
 /// What the release needs of a clip, per frame (camera-frame proposals in the project layout
 /// [p 3, r6 columns, θ 45] with the estimator's raw rotation columns; the canonical camera
@@ -52,7 +52,7 @@ pub struct ClipSettings {
 fn to_release(block: &[f32; HAND]) -> [f32; HAND] {
     let mut out = [0f32; HAND];
     out[..6].copy_from_slice(&block[3..9]);
-    out[6..51].copy_from_slice(&block[9..54]);
+    out[6..51].copy_from_slice(&block[THETA]);
     out[51..].copy_from_slice(&block[..3]);
     out
 }
@@ -77,11 +77,11 @@ fn camera(g: &[f32; 9], eps: f32) -> (Mat3, Vec3) {
 /// `proposal_cam` [T,108] (the QN input, spec §3.6): each hand's camera-frame block in the
 /// release layout, zero where undetected.
 pub fn proposal_cam(c: &ClipInputs) -> Vec<f32> {
-    let mut out = vec![0f32; c.frames() * 108];
+    let mut out = vec![0f32; c.frames() * STATE_DIM];
     for (t, frame) in c.pose_cam.iter().enumerate() {
         for h in 0..2 {
             if c.detected[t][h] {
-                out[t * 108 + h * HAND..t * 108 + (h + 1) * HAND]
+                out[t * STATE_DIM + h * HAND..t * STATE_DIM + (h + 1) * HAND]
                     .copy_from_slice(&to_release(&frame[h]));
             }
         }
@@ -265,8 +265,11 @@ impl Release<'_> {
         let t = c.frames();
         let s = self.settings;
         let dev = &self.device;
-        if noise.len() != 108 * t {
-            bail!("noise has {} values, the clip needs 108 × {t}", noise.len());
+        if noise.len() != STATE_DIM * t {
+            bail!(
+                "noise has {} values, the clip needs {STATE_DIM} × {t}",
+                noise.len()
+            );
         }
         let (error_mm, quality) = match q {
             Some(q) => (vec![[0.0; 4]; t], q.to_vec()),
@@ -287,11 +290,11 @@ impl Release<'_> {
                 }
             }
         }
-        let mut norm = vec![0f32; t * 108];
+        let mut norm = vec![0f32; t * STATE_DIM];
         for (f, x) in prop.iter().enumerate() {
             if c.confidence[f][0] + c.confidence[f][1] > 0.0 {
-                for k in 0..108 {
-                    norm[f * 108 + k] = (x[k] - s.mean[k]) / (s.std[k] + 1e-12);
+                for k in 0..STATE_DIM {
+                    norm[f * STATE_DIM + k] = (x[k] - s.mean[k]) / (s.std[k] + 1e-12);
                 }
             }
         }
@@ -345,7 +348,7 @@ impl Release<'_> {
                 x_proposal: &x_prop,
                 q_dim: &q_dim,
                 q_hand: &q_hand.transpose(1, 2)?.contiguous()?,
-                noise: &tensor(noise.to_vec(), &[1, 108, t], dev)?,
+                noise: &tensor(noise.to_vec(), &[1, STATE_DIM, t], dev)?,
                 cond: &cond,
             },
             s.steps,
@@ -359,7 +362,7 @@ impl Release<'_> {
                     let mut v = [0f64; HAND];
                     for (k, o) in v.iter_mut().enumerate() {
                         let i = h * HAND + k;
-                        *o = f64::from(x[f * 108 + i] * (s.std[i] + 1e-12) + s.mean[i]);
+                        *o = f64::from(x[f * STATE_DIM + i] * (s.std[i] + 1e-12) + s.mean[i]);
                     }
                     for k in 0..3 {
                         v[51 + k] += f64::from(base[f][h][k]);

@@ -5,6 +5,7 @@
 use super::weights::StateDict;
 use candle_core::{Result, bail};
 use serde::Serialize;
+use stablehand_geometry::state::HAND_DIM;
 
 /// Width of one attention head in every release model.
 pub const HEAD_DIM: usize = 64;
@@ -416,10 +417,10 @@ impl GateConfig {
             missing_token: sd.contains("vit_missing"),
             gated: !args.flag("no_quality_cond_gate")?,
         };
-        let want = 54 + cfg.visual_width();
+        let want = HAND_DIM + cfg.visual_width();
         if enc[1] != want {
             bail!(
-                "{}: obs_encoder.0.weight takes {} inputs; 54 + visual {} = {want} expected",
+                "{}: obs_encoder.0.weight takes {} inputs; {HAND_DIM} + visual {} = {want} expected",
                 sd.source,
                 enc[1],
                 cfg.visual_width()
@@ -459,7 +460,7 @@ impl QnConfig {
     }
 
     pub fn input(&self) -> usize {
-        54 + self.visual + self.cam + self.depth + usize::from(self.det_flag)
+        HAND_DIM + self.visual + self.cam + self.depth + usize::from(self.det_flag)
     }
 
     pub fn from_weights(sd: &StateDict, args: &ReleaseArgs) -> Result<Self> {
@@ -483,10 +484,10 @@ impl QnConfig {
         let cam = count("qn_cam_feat_dim", 9)?;
         let depth = count("qn_da3_depth_dim", 0)?;
         let det_flag = !args.flag("qn_no_det_flag")?;
-        let fixed = 54 + cam + depth + usize::from(det_flag);
+        let fixed = HAND_DIM + cam + depth + usize::from(det_flag);
         let Some(visual) = inp[1].checked_sub(fixed) else {
             bail!(
-                "{}: input_proj.0.weight takes {} inputs, fewer than 54 + camera {cam} + depth {depth} + confidence {} of args.json",
+                "{}: input_proj.0.weight takes {} inputs, fewer than {HAND_DIM} + camera {cam} + depth {depth} + confidence {} of args.json",
                 sd.source,
                 inp[1],
                 usize::from(det_flag)

@@ -16,7 +16,7 @@ use candle_core::{D, Result, Tensor};
 use candle_nn::VarBuilder;
 
 /// Hand state width per hand: [r 6, θ 45, transl 3] (spec §6.1).
-const HAND: usize = 54;
+const HAND: usize = stablehand_geometry::state::HAND_DIM;
 const TIME_DIM: usize = 256;
 const CROP_DIM: usize = 64;
 const LN_EPS: f64 = 1e-5;

@@ -38,7 +38,7 @@ impl QualityGate {
             // Stored (and so loaded) even when `no_quality_cond_gate` leaves it unused.
             null_token: vb.get(cfg.dim, "null_token")?,
             obs_encoder: Mlp::new(
-                54 + cfg.visual_width(),
+                HAND_DIM + cfg.visual_width(),
                 cfg.dim,
                 cfg.dim,
                 false,

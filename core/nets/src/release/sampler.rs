@@ -4,11 +4,12 @@
 
 use super::dit::{DitInputs, HandDit};
 use candle_core::{DType, Result, Tensor};
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 
 /// Channel blocks of the 108-d state (spec §6.1), per hand: 0–5 and 51–53 are the wrist
 /// (r 6D, transl), 6–50 the fingers.
 fn is_wrist_channel(c: usize) -> bool {
-    let k = c % 54;
+    let k = c % HAND_DIM;
     !(6..51).contains(&k)
 }
 
@@ -40,8 +41,8 @@ pub fn per_hand(q: &Tensor) -> Result<Tensor> {
 
 /// The 108-channel map q_dim [B,108,T] of `q` [B,T,4] (spec §4).
 pub fn per_channel(q: &Tensor) -> Result<Tensor> {
-    let rows: Vec<Tensor> = (0..108)
-        .map(|c| q.narrow(2, 2 * (c / 54) + usize::from(!is_wrist_channel(c)), 1))
+    let rows: Vec<Tensor> = (0..STATE_DIM)
+        .map(|c| q.narrow(2, 2 * (c / HAND_DIM) + usize::from(!is_wrist_channel(c)), 1))
         .collect::<Result<_>>()?;
     Tensor::cat(&rows, 2)?.transpose(1, 2)?.contiguous()
 }

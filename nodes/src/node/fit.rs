@@ -1,0 +1,102 @@
+//! `fit`: an upstream estimator's hand landmarks (the `landmarks` stream, from a node in any
+//! language) → the open skeleton fitted to each hand's track (`stablehand_data::landmarks`, as
+//! `ingest --landmarks` does for files) → `observations`, with the scores as confidence and the
+//! frames' own timestamps. A clip with a bad row (a score outside [0, 1], non-finite keypoints of
+//! a found hand, frames out of order) or that the fit refuses is reported and skipped.
+
+use super::Skipped;
+use super::convert::observations;
+use anyhow::Result;
+use stablehand_data::landmarks::{FrameHands, Hand, Landmarks, fit_landmarks};
+use stablehand_graph::node::NodeContext;
+use stablehand_schemas::rows::{LandmarkRow, Rows};
+use std::process::ExitCode;
+
+#[derive(clap::Parser)]
+pub struct Args {}
+
+/// The frame rate of a clip's timestamps (median step); 30 for a single frame.
+fn fps(rows: &[LandmarkRow]) -> f64 {
+    let mut steps: Vec<i64> = rows
+        .windows(2)
+        .map(|w| w[1].timestamp_ns - w[0].timestamp_ns)
+        .collect();
+    steps.sort_unstable();
+    match steps.get(steps.len() / 2) {
+        Some(&dt) if dt > 0 => 1e9 / dt as f64,
+        _ => 30.0,
+    }
+}
+
+/// A clip's rows as the landmarks of one take.
+fn take(rows: &[LandmarkRow]) -> Landmarks {
+    let hand = |r: &LandmarkRow, h: usize| Hand {
+        handedness: ["left", "right"][h].to_string(),
+        score: f64::from(r.score[h]),
+        keypoints: r.keypoints[h]
+            .chunks(3)
+            .map(|p| [p[0], p[1], p[2]].map(f64::from))
+            .collect(),
+    };
+    Landmarks {
+        fps: fps(rows),
+        camera: Some(rows.iter().map(|r| r.camera_pose.map(f64::from)).collect()),
+        frames: rows
+            .iter()
+            .map(|r| FrameHands {
+                hands: (0..2)
+                    .filter(|&h| r.detected[h])
+                    .map(|h| hand(r, h))
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
+pub fn run(_: Args) -> Result<ExitCode> {
+    let mut ctx = NodeContext::from_env()?;
+    let mut input = ctx.input("landmarks")?;
+    let mut out = ctx.output("obs")?;
+    let mut skipped = Skipped::default();
+    while let Some((clip, batches)) = input.next_clip()? {
+        // Landmarks come from a node in any language: a bad row skips its clip, not the run.
+        let rows = match batches
+            .iter()
+            .map(LandmarkRow::from_batch)
+            .collect::<Result<Vec<_>, _>>()
+        {
+            Ok(rows) => rows.concat(),
+            Err(e) => {
+                skipped.report(ctx.id(), format!("clip {clip}: {e}"));
+                continue;
+            }
+        };
+        if let Some((i, r)) = rows
+            .iter()
+            .enumerate()
+            .find(|(i, r)| r.frame as usize != *i)
+        {
+            skipped.report(
+                ctx.id(),
+                format!(
+                    "clip {clip}: row {i} is frame {}, frames must run 0, 1, …",
+                    r.frame
+                ),
+            );
+            continue;
+        }
+        match fit_landmarks(&take(&rows), &clip, &format!("clip {clip}")) {
+            Ok(fitted) => {
+                let mut obs = observations(&fitted);
+                for (o, r) in obs.iter_mut().zip(&rows) {
+                    o.timestamp_ns = r.timestamp_ns;
+                }
+                out.send_rows(&obs)?;
+                out.end_clip(&clip)?;
+            }
+            Err(e) => skipped.report(ctx.id(), e),
+        }
+    }
+    out.end()?;
+    Ok(skipped.exit(ctx.id()))
+}
