@@ -59,16 +59,75 @@ impl Contract for LandmarkRow {
 
     fn columns() -> Vec<Column<Self>> {
         vec![
-            Self::column("clip_id", "the clip this frame belongs to", Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v)),
-            Self::column("frame", "frame index within the clip, from 0", Access::U32(|r| r.frame, |r, v| r.frame = v)),
-            Self::column("timestamp_ns", "capture time of the frame", Access::I64(|r| r.timestamp_ns, |r, v| r.timestamp_ns = v)).units("ns"),
-            Self::column("left_detected", "the estimator found the left hand", Access::Bool(|r| r.detected[0], |r, v| r.detected[0] = v)),
-            Self::column("left_score", "the estimator's score for the left hand", Access::F32(|r| r.score[0], |r, v| r.score[0] = v)).check(Check::Unit),
-            Self::column("left_keypoints", "21 left-hand keypoints × xyz in the camera frame, OpenPose/MediaPipe order; finite when detected", Access::Fixed(KEYPOINTS_DIM, |r| &r.keypoints[0], |r, v| r.keypoints[0] = array(v))).units("m"),
-            Self::column("right_detected", "the estimator found the right hand", Access::Bool(|r| r.detected[1], |r, v| r.detected[1] = v)),
-            Self::column("right_score", "the estimator's score for the right hand", Access::F32(|r| r.score[1], |r, v| r.score[1] = v)).check(Check::Unit),
-            Self::column("right_keypoints", "21 right-hand keypoints × xyz in the camera frame; finite when detected", Access::Fixed(KEYPOINTS_DIM, |r| &r.keypoints[1], |r, v| r.keypoints[1] = array(v))).units("m"),
-            Self::column("camera_pose", "camera-to-world g = [R_wc columns 0–1, centre]", Access::Fixed(CAMERA_DIM, |r| &r.camera_pose, |r, v| r.camera_pose = array(v))).units("m").check(Check::Finite),
+            Self::column(
+                "clip_id",
+                "the clip this frame belongs to",
+                Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "frame",
+                "frame index within the clip, from 0",
+                Access::U32(|r| r.frame, |r, v| r.frame = v),
+            ),
+            Self::column(
+                "timestamp_ns",
+                "capture time of the frame",
+                Access::I64(|r| r.timestamp_ns, |r, v| r.timestamp_ns = v),
+            )
+            .units("ns"),
+            Self::column(
+                "left_detected",
+                "the estimator found the left hand",
+                Access::Bool(|r| r.detected[0], |r, v| r.detected[0] = v),
+            ),
+            Self::column(
+                "left_score",
+                "the estimator's score for the left hand",
+                Access::F32(|r| r.score[0], |r, v| r.score[0] = v),
+            )
+            .check(Check::Unit),
+            Self::column(
+                "left_keypoints",
+                "21 keypoints × xyz, OpenPose/MediaPipe order, camera frame; finite if found",
+                Access::Fixed(
+                    KEYPOINTS_DIM,
+                    |r| &r.keypoints[0],
+                    |r, v| r.keypoints[0] = array(v),
+                ),
+            )
+            .units("m"),
+            Self::column(
+                "right_detected",
+                "the estimator found the right hand",
+                Access::Bool(|r| r.detected[1], |r, v| r.detected[1] = v),
+            ),
+            Self::column(
+                "right_score",
+                "the estimator's score for the right hand",
+                Access::F32(|r| r.score[1], |r, v| r.score[1] = v),
+            )
+            .check(Check::Unit),
+            Self::column(
+                "right_keypoints",
+                "the right hand's 21 keypoints × xyz in the camera frame; finite if found",
+                Access::Fixed(
+                    KEYPOINTS_DIM,
+                    |r| &r.keypoints[1],
+                    |r, v| r.keypoints[1] = array(v),
+                ),
+            )
+            .units("m"),
+            Self::column(
+                "camera_pose",
+                "camera-to-world g = [R_wc columns 0–1, centre]",
+                Access::Fixed(
+                    CAMERA_DIM,
+                    |r| &r.camera_pose,
+                    |r, v| r.camera_pose = array(v),
+                ),
+            )
+            .units("m")
+            .check(Check::Finite),
         ]
     }
 
@@ -263,7 +322,7 @@ impl Contract for Observation {
             ),
             Self::column(
                 "left_depth_signal",
-                "depth cues of the geometry model for the left hand (the release's depth_signal)",
+                "the geometry model's depth cues, left hand (the release's depth_signal)",
                 Access::List(|r| r.hands[0].depth.as_deref(), |r, v| r.hands[0].depth = v),
             ),
             Self::column(
@@ -273,7 +332,7 @@ impl Contract for Observation {
             ),
             Self::column(
                 "betas",
-                "MANO shape [left 10; right 10], the same on every frame of a clip, if known",
+                "MANO shape [left 10; right 10], the same on every frame, if known",
                 Access::List(|r| r.betas.as_deref(), |r, v| r.betas = v),
             ),
         ]
@@ -336,19 +395,96 @@ impl Contract for WorldObservation {
 
     fn columns() -> Vec<Column<Self>> {
         vec![
-            Self::column("clip_id", "the clip this frame belongs to", Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v)),
-            Self::column("frame", "frame index within the clip, from 0", Access::U32(|r| r.frame, |r, v| r.frame = v)),
-            Self::column("y_bar", "ȳ: the observed two-hand state in the world frame", Access::Fixed(STATE_DIM, |r| &r.y_bar, |r, v| r.y_bar = array(v))).units("m, rad").check(Check::Finite),
-            Self::column("left_detected", "δ: the estimator found the left hand", Access::Bool(|r| r.detected[0], |r, v| r.detected[0] = v)),
-            Self::column("right_detected", "δ: the estimator found the right hand", Access::Bool(|r| r.detected[1], |r, v| r.detected[1] = v)),
-            Self::column("camera_pose", "g: camera-to-world [R_wc columns 0–1, centre]", Access::Fixed(CAMERA_DIM, |r| &r.camera_pose, |r, v| r.camera_pose = array(v))).units("m").check(Check::Finite),
-            Self::column("gt_state", "ground-truth two-hand state in the world frame, if known", Access::OptFixed(STATE_DIM, |r| r.gt_state.as_ref().map(|s| &s[..]), |r, v| r.gt_state = v.map(array))).units("m, rad"),
-            Self::column("gt_left_valid", "the left hand's ground truth is valid in this frame", Access::OptBool(|r| r.gt_valid.map(|v| v[0]), |r, v| set_valid(&mut r.gt_valid, 0, v))),
-            Self::column("gt_right_valid", "the right hand's ground truth is valid in this frame", Access::OptBool(|r| r.gt_valid.map(|v| v[1]), |r, v| set_valid(&mut r.gt_valid, 1, v))),
-            Self::column("left_visual", "the observation's visual feature of the left hand", Access::List(|r| r.visual[0].as_deref(), |r, v| r.visual[0] = v)),
-            Self::column("right_visual", "the observation's visual feature of the right hand", Access::List(|r| r.visual[1].as_deref(), |r, v| r.visual[1] = v)),
-            Self::column("scene_token", "the observation's scene feature", Access::List(|r| r.scene_token.as_deref(), |r, v| r.scene_token = v)),
-            Self::column("to_source", "back to the source's world from the canonical frame, x_src = R·x + t, [R row-major, t]", Access::OptFixed(TRANSFORM_DIM, |r| r.to_source.as_ref().map(|s| &s[..]), |r, v| r.to_source = v.map(array))).units("m").check(Check::Finite),
+            Self::column(
+                "clip_id",
+                "the clip this frame belongs to",
+                Access::Text(|r| &r.clip_id, |r, v| r.clip_id = v),
+            ),
+            Self::column(
+                "frame",
+                "frame index within the clip, from 0",
+                Access::U32(|r| r.frame, |r, v| r.frame = v),
+            ),
+            Self::column(
+                "y_bar",
+                "ȳ: the observed two-hand state in the world frame",
+                Access::Fixed(STATE_DIM, |r| &r.y_bar, |r, v| r.y_bar = array(v)),
+            )
+            .units("m, rad")
+            .check(Check::Finite),
+            Self::column(
+                "left_detected",
+                "δ: the estimator found the left hand",
+                Access::Bool(|r| r.detected[0], |r, v| r.detected[0] = v),
+            ),
+            Self::column(
+                "right_detected",
+                "δ: the estimator found the right hand",
+                Access::Bool(|r| r.detected[1], |r, v| r.detected[1] = v),
+            ),
+            Self::column(
+                "camera_pose",
+                "g: camera-to-world [R_wc columns 0–1, centre]",
+                Access::Fixed(
+                    CAMERA_DIM,
+                    |r| &r.camera_pose,
+                    |r, v| r.camera_pose = array(v),
+                ),
+            )
+            .units("m")
+            .check(Check::Finite),
+            Self::column(
+                "gt_state",
+                "ground-truth two-hand state in the world frame, if known",
+                Access::OptFixed(
+                    STATE_DIM,
+                    |r| r.gt_state.as_ref().map(|s| &s[..]),
+                    |r, v| r.gt_state = v.map(array),
+                ),
+            )
+            .units("m, rad"),
+            Self::column(
+                "gt_left_valid",
+                "the left hand's ground truth is valid in this frame",
+                Access::OptBool(
+                    |r| r.gt_valid.map(|v| v[0]),
+                    |r, v| set_valid(&mut r.gt_valid, 0, v),
+                ),
+            ),
+            Self::column(
+                "gt_right_valid",
+                "the right hand's ground truth is valid in this frame",
+                Access::OptBool(
+                    |r| r.gt_valid.map(|v| v[1]),
+                    |r, v| set_valid(&mut r.gt_valid, 1, v),
+                ),
+            ),
+            Self::column(
+                "left_visual",
+                "the observation's visual feature of the left hand",
+                Access::List(|r| r.visual[0].as_deref(), |r, v| r.visual[0] = v),
+            ),
+            Self::column(
+                "right_visual",
+                "the observation's visual feature of the right hand",
+                Access::List(|r| r.visual[1].as_deref(), |r, v| r.visual[1] = v),
+            ),
+            Self::column(
+                "scene_token",
+                "the observation's scene feature",
+                Access::List(|r| r.scene_token.as_deref(), |r, v| r.scene_token = v),
+            ),
+            Self::column(
+                "to_source",
+                "canonical frame → source world, x_src = R·x + t, as [R row-major, t]",
+                Access::OptFixed(
+                    TRANSFORM_DIM,
+                    |r| r.to_source.as_ref().map(|s| &s[..]),
+                    |r, v| r.to_source = v.map(array),
+                ),
+            )
+            .units("m")
+            .check(Check::Finite),
         ]
     }
 
@@ -446,7 +582,7 @@ impl Contract for MotionRow {
             ),
             Self::column(
                 "method",
-                "the method that recovered it (as in metrics and the dataset's directories)",
+                "the method (the same name in metrics and the dataset's directories)",
                 Access::Text(|r| &r.method, |r, v| r.method = v),
             ),
             Self::column(
