@@ -4,10 +4,12 @@ mod checkpoint;
 mod clips;
 mod cmd;
 mod eval;
+mod graph_file;
 mod node;
 mod plot;
 mod progress;
 mod release;
+mod training;
 mod weights;
 
 use clap::{Parser, Subcommand};

@@ -42,7 +42,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         format!("STEPS={}", a.steps),
         format!("TEMPERATURE={}", a.temperature),
     ];
-    let graph = crate::cmd::graph::parse_graph(INFER_GRAPH, "graph/infer.yaml", &set, None)?;
+    let graph = crate::graph_file::parse_graph(INFER_GRAPH, "graph/infer.yaml", &set, None)?;
     eprintln!(
         "demo: {} synthetic clip(s) through graph/infer.yaml ({} processes) → {}",
         a.clips,

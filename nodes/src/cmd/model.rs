@@ -1,10 +1,11 @@
 //! `stablehand model`: facts about the networks.
 
-use anyhow::{Result, bail};
+use crate::training::presets;
+use anyhow::Result;
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use stablehand_nets::train::count_params;
-use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
+use stablehand_nets::{Denoiser, QualityNet};
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
@@ -23,14 +24,6 @@ pub enum What {
         #[arg(long)]
         json: bool,
     },
-}
-
-pub fn presets(name: &str) -> Result<(DenoiserConfig, QualityNetConfig)> {
-    match name {
-        "paper" => Ok((DenoiserConfig::paper(), QualityNetConfig::paper())),
-        "small" => Ok((DenoiserConfig::small(), QualityNetConfig::small())),
-        other => bail!("--preset: unknown preset '{other}' (expected paper or small)"),
-    }
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {

@@ -77,7 +77,7 @@ fn shard(a: &Args) -> Result<Shard> {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let graph = crate::cmd::graph::read_graph(&a.graph, &a.set, None)?;
+    let graph = crate::graph_file::read_graph(&a.graph, &a.set, None)?;
     if let Some(h) = &a.host
         && !graph.hosts.contains_key(h)
     {

@@ -4,7 +4,7 @@
 //! options, checkpoints and `--resume` as `stablehand train`.
 
 use super::convert::world_clip_of_world_rows;
-use crate::cmd::train::{Opts, fit};
+use crate::training::{Opts, fit};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::WorldObservation;

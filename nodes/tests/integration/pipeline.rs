@@ -263,6 +263,48 @@ fn a_python_node_replaces_the_quality_network() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// The SDK as a user installs it (`pip install ./graph/python`, here a copy of it into a target
+/// directory, so the checkout stays clean) runs the Python example node: the package, not the
+/// source tree on PYTHONPATH, joins the graph.
+#[test]
+fn the_pip_installed_sdk_runs_the_python_node() {
+    let d = scratch("pip-sdk");
+    let src = d.join("python");
+    std::fs::create_dir_all(src.join("stablehand_node")).unwrap();
+    let sdk = Path::new(ROOT).join("graph/python");
+    for f in ["pyproject.toml", "stablehand_node/__init__.py"] {
+        std::fs::copy(sdk.join(f), src.join(f)).unwrap();
+    }
+    let site = d.join("site");
+    let pip = Command::new("python3")
+        .args(["-m", "pip", "install", "--quiet", "--no-deps", "--target"])
+        .arg(&site)
+        .arg(&src)
+        .output()
+        .unwrap();
+    assert!(
+        pip.status.success(),
+        "{}",
+        String::from_utf8_lossy(&pip.stderr)
+    );
+    assert!(site.join("stablehand_node/__init__.py").exists());
+    let (main, py) = (free_port(), free_port());
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/examples/python-quality.yaml", "--set"])
+        .arg(format!("OUT={}", d.join("out").display()))
+        .args(["--set", &format!("SDK={}", site.display())])
+        .args(["--set", &format!("MAIN_PORT={main}")])
+        .args(["--set", &format!("PY_PORT={py}")])
+        .args(["--set", "CLIPS=2"])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(log.contains("published quality for 300 frame(s)"), "{log}");
+    std::fs::remove_dir_all(d).unwrap();
+}
+
 /// Wait for the two hosts' launchers; both must succeed (their logs otherwise).
 fn both_succeed(capture: std::process::Child, gpu: std::process::Child) {
     let (c, g) = (

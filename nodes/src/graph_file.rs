@@ -1,0 +1,68 @@
+//! Graph files as the binary reads them: substitution (`--set KEY=VALUE`), the runtime's
+//! validation (`stablehand_graph::load`), then every built-in node's arguments parsed by that
+//! node's own parser, and the shared-memory budget from the size of /dev/shm.
+
+use anyhow::{Context, Result};
+use stablehand_graph::spec::Program;
+use stablehand_graph::{Graph, load};
+use std::collections::HashMap;
+
+/// Size of /dev/shm from `df`-free sources: the tmpfs mount options in /proc/mounts.
+pub fn dev_shm_bytes() -> Option<u64> {
+    let mounts = std::fs::read_to_string("/proc/mounts").ok()?;
+    let line = mounts
+        .lines()
+        .find(|l| l.split_whitespace().nth(1) == Some("/dev/shm"))?;
+    let opts = line.split_whitespace().nth(3)?;
+    let size = opts.split(',').find_map(|o| o.strip_prefix("size="))?;
+    let (n, unit) = size.split_at(
+        size.find(|c: char| !c.is_ascii_digit())
+            .unwrap_or(size.len()),
+    );
+    let mul = match unit {
+        "k" => 1 << 10,
+        "m" => 1 << 20,
+        "g" => 1 << 30,
+        _ => 1,
+    };
+    n.parse::<u64>().ok().map(|v| v * mul)
+}
+
+/// Read, substitute (`--set KEY=VALUE`) and validate a graph file; shared by `graph` and `run`.
+pub fn read_graph(path: &std::path::Path, set: &[String], shm_limit: Option<u64>) -> Result<Graph> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    parse_graph(&text, &path.display().to_string(), set, shm_limit)
+}
+
+/// Substitute and validate graph-file text (`name` is what errors call the file).
+pub fn parse_graph(
+    text: &str,
+    name: &str,
+    set: &[String],
+    shm_limit: Option<u64>,
+) -> Result<Graph> {
+    let vars: HashMap<String, String> = set
+        .iter()
+        .map(|kv| {
+            kv.split_once('=')
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .with_context(|| format!("--set {kv}: expected KEY=VALUE"))
+        })
+        .collect::<Result<_>>()?;
+    let graph = load(text, name, &vars, shm_limit)?;
+    for node in &graph.nodes {
+        if let Program::BuiltIn(kind) = &node.program {
+            crate::node::validate(kind, &node.args).map_err(|e| {
+                let why = e.to_string();
+                let first = why
+                    .lines()
+                    .next()
+                    .unwrap_or_default()
+                    .trim_start_matches("error: ");
+                anyhow::anyhow!("{name}: node '{}' (kind {kind}): {first}", node.id)
+            })?;
+        }
+    }
+    Ok(graph)
+}
