@@ -56,8 +56,8 @@ nodes:
       slam_projection: { from: slam/motion, queue: 8 }
       slam_projection_interp: { from: slam_interp/motion, queue: 8 }
       stablehand: { from: stablehand/motion, queue: 8 }
-      ablation_standard_fm: { from: standard_fm/motion, queue: 8 }
-      ablation_scalar_q: { from: scalar_q/motion, queue: 8 }
-      ablation_binary_q: { from: binary_q/motion, queue: 8 }
-      ablation_median_q: { from: median_q/motion, queue: 8 }
-      ablation_oracle_q: { from: oracle_q/motion, queue: 8 }
+      standard_fm: { from: standard_fm/motion, queue: 8 }
+      scalar_q: { from: scalar_q/motion, queue: 8 }
+      binary_q: { from: binary_q/motion, queue: 8 }
+      median_q: { from: median_q/motion, queue: 8 }
+      oracle_q: { from: oracle_q/motion, queue: 8 }

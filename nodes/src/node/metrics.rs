@@ -7,7 +7,7 @@
 use super::Skipped;
 use super::convert::{prediction, world_clip_of_world_rows};
 use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use stablehand_graph::node::NodeContext;
 use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::{MotionRow, WorldObservation};
@@ -40,12 +40,13 @@ struct Scored {
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
-    // The paper's layout: the method, then the baselines, then the ablations.
+    // The paper's layout: the method, then the baselines, then the ablations (the sampler's
+    // other methods).
     let mut names = ctx.input_names();
     let rank = |n: &str| match n {
         "stablehand" => 0,
         _ if n.starts_with("slam") => 1,
-        _ if n.starts_with("ablation") => 2,
+        _ if super::sampler::Method::named(n).is_some() => 2,
         _ => 3,
     };
     names.sort_by_key(|n| (rank(n), n.clone()));
@@ -89,6 +90,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let rows = input
                 .take_clip_rows::<MotionRow>(&clip)?
                 .unwrap_or_default();
+            // One name per method in metrics, the report and the Parquet dataset (which files
+            // a method under its rows' name): the input must be named after it.
+            if let Some(r) = rows.iter().find(|r| r.method != *name) {
+                bail!(
+                    "input '{name}' carries the motion of method '{}' (clip {clip}): name the \
+                     input after the method, as the Parquet dataset files it",
+                    r.method
+                );
+            }
             let pred = prediction(&rows, w.frames());
             if let Some(paths) = &mut scored.paths {
                 let p = pred

@@ -50,6 +50,15 @@ impl Method {
             Method::OracleQ => "oracle_q",
         }
     }
+
+    /// The method of this name, if it is one of the sampler's.
+    pub fn named(name: &str) -> Option<Self> {
+        use clap::ValueEnum;
+        Self::value_variants()
+            .iter()
+            .copied()
+            .find(|m| m.name() == name)
+    }
 }
 
 #[derive(clap::Parser)]

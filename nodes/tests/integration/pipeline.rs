@@ -60,6 +60,52 @@ fn run_baseline_graph(
     slam_scores(out)
 }
 
+/// A method has one name in metrics, the report and the Parquet dataset: a metrics input named
+/// unlike the method its rows carry is one error naming both, not a report under another name.
+#[test]
+fn a_metrics_input_named_unlike_its_method_is_one_clear_error() {
+    let d = scratch("method-name");
+    let graph = d.join("g.yaml");
+    std::fs::write(
+        &graph,
+        format!(
+            r#"graph: method-name
+nodes:
+  - id: ingest
+    kind: ingest
+    args: ["--synth", "1"]
+    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}
+  - id: world
+    kind: world
+    inputs: {{ obs: ingest/obs }}
+    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}
+  - id: slam
+    kind: baseline
+    inputs: {{ world: world/world }}
+    outputs: {{ motion: {{ schema: motion, max_bytes: 4MiB }} }}
+  - id: metrics
+    kind: metrics
+    args: ["--out", "{}"]
+    inputs: {{ world: world/world, baseline: slam/motion }}
+"#,
+            d.join("out").display()
+        ),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .arg("run")
+        .arg(&graph)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{log}");
+    assert!(
+        log.contains("input 'baseline' carries the motion of method 'slam_projection'"),
+        "{log}"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
 /// [`run_baseline_graph`] with extra `stablehand run` arguments (e.g. `--shard K/N`).
 fn run_baseline_graph_with(
     dir: &Path,
