@@ -1,12 +1,11 @@
 #!/usr/bin/env python3
-"""An upstream hand estimator as a graph node in Python, on the node SDK (graph/python). It
-publishes the `landmarks` stream: per frame, per hand, 21 camera-frame 3D keypoints with a score.
-Here the keypoints come from landmarks files in the common JSON layout (data/src/landmarks.rs), as
-MediaPipe Hands and similar estimators write them; put your estimator's per-frame call in their
-place. The built-in `fit` node fits the open skeleton to them; the rest of the graph is unchanged."""
+"""An upstream hand estimator as a Python graph node (SDK: graph/python). It publishes the
+`landmarks` stream (per frame and hand: 21 camera-frame keypoints, a score), here read from
+landmarks JSON files as MediaPipe Hands and similar estimators write them (data/src/landmarks.rs):
+put your estimator's per-frame call there. The built-in `fit` node fits the open skeleton."""
 
 import json, pathlib, sys
-from stablehand_node import Node
+from stablehand_node import Node, RowError
 
 IDENTITY = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]  # camera-to-world: the camera is the world
 
@@ -23,6 +22,10 @@ with Node() as node:
                 row[f"{side}_score"] = hand["score"] if hand else 0.0
                 row[f"{side}_keypoints"] = [v for p in hand["keypoints"] for v in p] if hand else [0.0] * 63
             rows.append(row)
-        node.send("landmarks", rows)
+        try:
+            node.send("landmarks", rows)
+        except RowError as e:  # a bad take is reported and skipped; the others go on
+            node.skip(clip, e)
+            continue
         node.end_clip("landmarks", clip)
         node.log(f"{clip}: {len(rows)} frame(s) of landmarks")

@@ -75,6 +75,10 @@ pub struct OutputWire {
     /// node in another language builds its batches with (the contract, never copied by hand).
     #[serde(default)]
     pub arrow_schema_hex: String,
+    /// The contract's value checks of the stream's columns (`finite`, `unit`, `non_negative`),
+    /// by column: a node in another language refuses a bad row before sending it.
+    #[serde(default)]
+    pub checks: std::collections::BTreeMap<String, String>,
     pub max_bytes: usize,
     /// Consumers on this host, through iceoryx2.
     pub shm: Option<EdgeConfig>,
@@ -254,6 +258,13 @@ impl Wiring {
                     name: o.name.clone(),
                     schema: o.schema.name().to_string(),
                     arrow_schema_hex: schema_hex(o.schema),
+                    checks: o
+                        .schema
+                        .describe()
+                        .into_iter()
+                        .filter(|c| !c.check.is_empty())
+                        .map(|c| (c.name.to_string(), c.check.to_string()))
+                        .collect(),
                     max_bytes: o.max_bytes as usize,
                     shm,
                     zenoh,

@@ -303,6 +303,8 @@ pub struct ColumnInfo {
     pub ty: String,
     pub nullable: bool,
     pub units: &'static str,
+    /// What every present value must be: `finite`, `unit` (in [0, 1]), `non_negative` (finite,
+    /// ≥ 0), or empty.
     pub check: &'static str,
     pub doc: &'static str,
 }
@@ -319,8 +321,8 @@ pub fn describe<R: Contract>() -> Vec<ColumnInfo> {
             check: match c.check {
                 Check::Any => "",
                 Check::Finite => "finite",
-                Check::Unit => "in [0, 1]",
-                Check::NonNegative => "finite, >= 0",
+                Check::Unit => "unit",
+                Check::NonNegative => "non_negative",
             },
             doc: c.doc,
         })

@@ -28,6 +28,8 @@ import zenoh
 
 __all__ = ["Node", "RowError"]
 
+EXIT_PARTIAL = 3  # done, but some clips were skipped (the launcher's EXIT_PARTIAL)
+
 
 class RowError(ValueError):
     """Rows that do not fit an output's schema (the message names the output, field and row)."""
@@ -61,6 +63,22 @@ def _schema(hex_ipc):
     return pa.ipc.open_stream(bytes.fromhex(hex_ipc)).schema
 
 
+def _check(check, value):
+    """Why `value` (a number, a list of numbers or None) fails the contract's check, or None."""
+    if check is None or value is None:
+        return None
+    for x in value if isinstance(value, (list, tuple)) else [value]:
+        if not isinstance(x, (int, float)):
+            continue
+        if check == "finite" and not math.isfinite(x):
+            return f"{x} is not finite"
+        if check == "unit" and not 0.0 <= x <= 1.0:
+            return f"{x} is outside [0, 1]"
+        if check == "non_negative" and not (math.isfinite(x) and x >= 0.0):
+            return f"{x} is not a finite value >= 0"
+    return None
+
+
 def _ipc(batch):
     sink = io.BytesIO()
     with pa.ipc.new_stream(sink, batch.schema) as w:
@@ -75,6 +93,7 @@ class _Output:
         self.name, self.key = wire["name"], wire["zenoh"]["key"]
         self.want = wire["zenoh"]["subscribers"]
         self.schema = _schema(wire["arrow_schema_hex"])
+        self.checks = wire.get("checks", {})
         self.control_schema = control_schema
         cc = zenoh.CongestionControl.BLOCK if wire["zenoh"]["lossless"] else zenoh.CongestionControl.DROP
         self.publisher = session.declare_publisher(self.key, congestion_control=cc)
@@ -131,6 +150,9 @@ class _Output:
                         raise RowError(f"output '{self.name}': field '{f.name}' row {i}: {len(v)} values, expected {width}")
                     if any(isinstance(x, float) and not math.isfinite(x) for x in v):
                         raise RowError(f"output '{self.name}': field '{f.name}' row {i}: not finite")
+                why = _check(self.checks.get(f.name), v)
+                if why:
+                    raise RowError(f"output '{self.name}': field '{f.name}' row {i}: {why}")
             try:
                 cols.append(pa.array(values, f.type))
             except (pa.ArrowException, TypeError, ValueError) as e:
@@ -150,7 +172,7 @@ class Node:
         self.session = zenoh.open(_config(self.wiring["zenoh"]))
         control = _schema(self.wiring["control_schema_hex"])
         self._outputs = {w["name"]: _Output(self.session, w, control) for w in self.wiring["outputs"]}
-        self._inputs = {}
+        self._inputs, self._skipped = {}, []
         for w in self.wiring["inputs"]:
             key = w["link"]["Zenoh"]["key"]
             sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(max(2, 2 * w.get("queue", 4))))
@@ -191,6 +213,12 @@ class Node:
         out = self._outputs[name]
         out.put(out.batch(rows))
 
+    def skip(self, clip, why):
+        """Report `clip` as bad input and skipped: the node goes on with the others and, at the
+        end, exits 3 (done, some clips skipped), so the run finishes and then fails naming it."""
+        self.log(f"skipping: clip {clip}: {why}")
+        self._skipped.append(clip)
+
     def end_clip(self, name, clip):
         """Every row of `clip` has been sent on output `name`."""
         self._outputs[name].control("end_of_clip", clip)
@@ -214,6 +242,8 @@ class Node:
     def __exit__(self, kind, value, tb):
         if kind is None:
             self.close()
+            if self._skipped:
+                raise SystemExit(EXIT_PARTIAL)
         else:
             self.session.close()
         return False

@@ -51,9 +51,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
         println!("|---|---|---|---|---|---|");
         for c in s.describe() {
             let null = if c.nullable { "yes" } else { "" };
+            let check = match c.check {
+                "unit" => "in [0, 1]",
+                "non_negative" => "finite, ≥ 0",
+                other => other,
+            };
             println!(
                 "| {} | {} | {null} | {} | {} | {} |",
-                c.name, c.ty, c.units, c.check, c.doc
+                c.name, c.ty, c.units, check, c.doc
             );
         }
         println!();

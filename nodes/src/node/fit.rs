@@ -100,3 +100,39 @@ pub fn run(_: Args) -> Result<ExitCode> {
     out.end()?;
     Ok(skipped.exit(ctx.id()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(frame: u32, ns: i64, left: bool) -> LandmarkRow {
+        LandmarkRow {
+            clip_id: "c".into(),
+            frame,
+            timestamp_ns: ns,
+            detected: [left, true],
+            score: [0.5, 0.9],
+            keypoints: [[0.25; 63], [0.5; 63]],
+            camera_pose: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+        }
+    }
+
+    #[test]
+    fn a_take_has_the_rows_hands_and_the_median_frame_rate() {
+        // 30 fps with one late frame: the median step gives 30.
+        let rows = [
+            row(0, 0, true),
+            row(1, 33_333_333, false),
+            row(2, 66_666_667, true),
+            row(3, 150_000_000, true),
+        ];
+        let t = take(&rows);
+        assert!((t.fps - 30.0).abs() < 1e-3, "{}", t.fps);
+        assert_eq!(t.frames.len(), 4);
+        assert_eq!(t.frames[1].hands.len(), 1);
+        assert_eq!(t.frames[1].hands[0].handedness, "right");
+        assert_eq!(t.frames[0].hands[0].keypoints.len(), 21);
+        assert_eq!(t.frames[0].hands[0].keypoints[20], [0.25; 3]);
+        assert_eq!(fps(&rows[..1]), 30.0);
+    }
+}

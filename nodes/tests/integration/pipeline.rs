@@ -1215,6 +1215,7 @@ fn the_python_sdk_refuses_bad_rows_naming_the_field() {
         stablehand_graph::load(&text, "python-quality.yaml", &Default::default(), None).unwrap();
     let w = stablehand_graph::wiring::Wiring::for_node(&g, "pyquality", "t").unwrap();
     let hex = &w.outputs[0].arrow_schema_hex;
+    let checks = serde_json::to_string(&w.outputs[0].checks).unwrap();
     let script = r#"
 import json, sys
 import pyarrow as pa
@@ -1222,6 +1223,7 @@ from stablehand_node import _Output, RowError
 out = _Output.__new__(_Output)
 out.name = "q"
 out.schema = pa.ipc.open_stream(bytes.fromhex(sys.argv[1])).schema
+out.checks = json.loads(sys.argv[2])
 good = {"clip_id": ["c"], "frame": [0], "error_mm": [[0.0] * 4], "quality": [[1.0] * 4]}
 b = out.batch(good)
 assert b.schema.metadata[b"stablehand.stream"] == b"quality", b.schema.metadata
@@ -1231,6 +1233,8 @@ cases = [
     dict(good, error_mm=[[0.0, float("nan"), 0.0, 0.0]]),
     dict(good, extra=[1]),
     dict(good, frame=["zero"]),
+    dict(good, quality=[[1.0, 1.5, 0.0, 0.0]]),
+    dict(good, error_mm=[[0.0, -2.0, 0.0, 0.0]]),
 ]
 msgs = []
 for c in cases:
@@ -1243,7 +1247,7 @@ print(json.dumps(msgs))
 "#;
     let o = Command::new("python3")
         .env("PYTHONPATH", Path::new(ROOT).join("graph/python"))
-        .args(["-c", script, hex])
+        .args(["-c", script, hex, &checks])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -1254,7 +1258,10 @@ print(json.dumps(msgs))
         ("error_mm", "not finite"),
         ("extra", "unknown"),
         ("frame", "frame"),
+        ("quality", "outside [0, 1]"),
+        ("error_mm", ">= 0"),
     ];
+    assert_eq!(msgs.len(), want.len());
     for (m, (field, why)) in msgs.iter().zip(want) {
         let m = m
             .as_deref()
