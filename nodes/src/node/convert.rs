@@ -25,7 +25,7 @@ fn hands(x: &[f64; STATE_DIM]) -> [HandState; 2] {
 }
 
 /// Frames must be 0..n in order.
-fn check_frames(clip: &str, frames: impl Iterator<Item = u32>) -> Result<(), String> {
+pub fn check_frames(clip: &str, frames: impl Iterator<Item = u32>) -> Result<(), String> {
     for (i, f) in frames.enumerate() {
         if f as usize != i {
             return Err(format!(

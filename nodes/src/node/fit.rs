@@ -5,7 +5,7 @@
 //! a found hand, frames out of order) or that the fit refuses is reported and skipped.
 
 use super::Skipped;
-use super::convert::observations;
+use super::convert::{check_frames, observations};
 use anyhow::Result;
 use stablehand_data::landmarks::{FrameHands, Hand, Landmarks, fit_landmarks};
 use stablehand_graph::node::NodeContext;
@@ -71,18 +71,8 @@ pub fn run(_: Args) -> Result<ExitCode> {
                 continue;
             }
         };
-        if let Some((i, r)) = rows
-            .iter()
-            .enumerate()
-            .find(|(i, r)| r.frame as usize != *i)
-        {
-            skipped.report(
-                ctx.id(),
-                format!(
-                    "clip {clip}: row {i} is frame {}, frames must run 0, 1, …",
-                    r.frame
-                ),
-            );
+        if let Err(e) = check_frames(&clip, rows.iter().map(|r| r.frame)) {
+            skipped.report(ctx.id(), e);
             continue;
         }
         match fit_landmarks(&take(&rows), &clip, &format!("clip {clip}")) {

@@ -1030,20 +1030,13 @@ fn a_python_estimator_node_feeds_the_whole_graph() {
     let (lm, want) = landmarks_take(&d);
     let mut bad: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&lm).unwrap()).unwrap();
-    let hand = bad["frames"]
+    let frame = bad["frames"]
         .as_array_mut()
         .unwrap()
         .iter_mut()
-        .find_map(|f| {
-            f["hands"]
-                .as_array_mut()
-                .unwrap()
-                .first_mut()
-                .cloned()
-                .map(|_| f)
-        })
+        .find(|f| !f["hands"].as_array().unwrap().is_empty())
         .unwrap();
-    hand["hands"][0]["score"] = serde_json::json!(1.5);
+    frame["hands"][0]["score"] = serde_json::json!(1.5);
     std::fs::write(lm.with_file_name("bad.json"), bad.to_string()).unwrap();
     let (main, py) = (free_port(), free_port());
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
