@@ -133,9 +133,14 @@ pub struct ShmPublisher {
     publisher: Publisher<Svc, [u8], u64>,
     notifier: Notifier<Svc>,
     acks: Listener<Svc>,
+    /// The data service, to see which subscribers are still attached.
+    data: Factory,
     seq: std::cell::Cell<u64>,
     _node: Node<Svc>,
 }
+
+/// How often a waiting publisher looks whether its subscribers are still there.
+const PRESENCE_POLL: Duration = Duration::from_millis(250);
 
 impl ShmPublisher {
     pub fn new(cfg: EdgeConfig) -> Result<Self, ShmError> {
@@ -172,21 +177,38 @@ impl ShmPublisher {
             publisher,
             notifier,
             acks,
+            data,
             seq: std::cell::Cell::new(0),
             _node: node,
         })
     }
 
     /// Collect distinct subscriber signals with ids in `range` until every subscriber has sent
-    /// one or `timeout` passes; returns how many did.
-    fn collect(&self, range: std::ops::Range<usize>, timeout: Duration) -> Result<usize, ShmError> {
+    /// one or `timeout` passes; returns how many did. With `until_gone`, also stop once no
+    /// subscriber is attached to the data service any more: one that has detached cannot
+    /// receive anything, whether or not its signal arrived (see [`Self::wait_for_acks`]).
+    fn collect(
+        &self,
+        range: std::ops::Range<usize>,
+        timeout: Duration,
+        until_gone: bool,
+    ) -> Result<usize, ShmError> {
         let start = range.start;
         let deadline = std::time::Instant::now() + timeout;
         let mut seen = std::collections::BTreeSet::new();
+        let mut gone = false;
         while seen.len() < range.len() {
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() {
                 break;
+            }
+            if until_gone && self.data.dynamic_config().number_of_subscribers() == 0 {
+                // Look again after the signals queued so far are read: a subscriber signals
+                // before it detaches, so its signal is either read below or lost.
+                if gone {
+                    break;
+                }
+                gone = true;
             }
             let woke = self.acks.timed_wait(
                 |a| {
@@ -194,7 +216,7 @@ impl ShmPublisher {
                         seen.insert(a.id.as_value());
                     }
                 },
-                left,
+                left.min(PRESENCE_POLL),
             );
             spurious_ok(woke).map_err(|e| err(&self.cfg.service, e))?;
         }
@@ -203,10 +225,12 @@ impl ShmPublisher {
                 .filter(|i| !seen.contains(i))
                 .map(|i| i - start)
                 .collect();
-            eprintln!(
-                "{}: no signal yet from subscriber(s) {missing:?}",
-                self.cfg.service
-            );
+            let why = if gone {
+                "detached without a signal"
+            } else {
+                "no signal yet"
+            };
+            eprintln!("{}: subscriber(s) {missing:?}: {why}", self.cfg.service);
         }
         Ok(seen.len())
     }
@@ -215,13 +239,15 @@ impl ShmPublisher {
     /// within `timeout`.
     pub fn wait_until_connected(&self, timeout: Duration) -> Result<usize, ShmError> {
         let n = self.cfg.max_subscribers;
-        self.collect(n..2 * n, timeout)
+        self.collect(n..2 * n, timeout, false)
     }
 
-    /// Wait until every subscriber has acknowledged the end of the stream; returns how many
-    /// did within `timeout`.
+    /// Wait until every subscriber has acknowledged the end of the stream, or has detached
+    /// (its process ended: a subscriber acknowledges before it detaches, but an
+    /// acknowledgement sent as the process exits can be lost, and waiting for it would hold
+    /// this publisher for the whole `timeout`); returns how many acknowledged within `timeout`.
     pub fn wait_for_acks(&self, timeout: Duration) -> Result<usize, ShmError> {
-        self.collect(0..self.cfg.max_subscribers, timeout)
+        self.collect(0..self.cfg.max_subscribers, timeout, true)
     }
 
     /// Send batches as one IPC stream, written straight into the loaned sample (one copy). A

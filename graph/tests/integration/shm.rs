@@ -1,6 +1,7 @@
 //! Local edges over real iceoryx2 shared memory: Arrow frames arrive intact, in order, and are
 //! decoded zero-copy (the arrays point into the shared-memory sample); a second process
-//! publishes to this one.
+//! publishes to this one; the end handshake neither hangs on a subscriber that has gone nor
+//! leaves one that is still there.
 
 use arrow_array::{FixedSizeListArray, Float32Array};
 use stablehand_graph::shm::{EdgeConfig, ShmPublisher, ShmSubscriber};
@@ -75,6 +76,50 @@ fn frames_arrive_in_order_and_zero_copy() {
         );
         assert_eq!(r.sample_range.start % 64, 0, "samples are 64-byte aligned");
     }
+}
+
+/// A subscriber that detached without its end acknowledgement (one lost as its process exited)
+/// does not hold the publisher for the whole end timeout; one that acknowledged is counted;
+/// one still attached holds it until the timeout.
+#[test]
+fn the_end_wait_counts_acks_and_stops_when_subscribers_have_gone() {
+    let c = cfg("end");
+    let (a, b) = (
+        ShmSubscriber::new(c.clone(), 0).unwrap(),
+        ShmSubscriber::new(c.clone(), 1).unwrap(),
+    );
+    let publisher = ShmPublisher::new(c).unwrap();
+    assert!(a.attach().unwrap() && b.attach().unwrap());
+    assert_eq!(
+        publisher
+            .wait_until_connected(Duration::from_secs(10))
+            .unwrap(),
+        2
+    );
+    publisher
+        .send(&[QualityRow::to_batch(&rows("c", 4)).unwrap()])
+        .unwrap();
+    receive(&a);
+    receive(&b);
+
+    // Both attached, one acknowledged: the other holds the publisher until the timeout.
+    a.acknowledge_end().unwrap();
+    let t = Instant::now();
+    assert_eq!(publisher.wait_for_acks(Duration::from_secs(1)).unwrap(), 1);
+    assert!(
+        t.elapsed() >= Duration::from_secs(1),
+        "returned before the timeout"
+    );
+
+    // Both detach, the second without acknowledging: the wait ends long before its timeout.
+    drop((a, b));
+    let t = Instant::now();
+    assert_eq!(publisher.wait_for_acks(Duration::from_secs(60)).unwrap(), 0);
+    assert!(
+        t.elapsed() < Duration::from_secs(30),
+        "waited {:?} for subscribers that had gone",
+        t.elapsed()
+    );
 }
 
 #[test]
