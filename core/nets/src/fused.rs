@@ -137,6 +137,13 @@ fn matmul(
     }
 }
 
+/// `f(0)` and `f(1)` on the two cores at once, concatenated along dim 0: for the two hands'
+/// independent sequences, whose many small kernels would otherwise pay a fork-join apiece.
+pub fn both_halves(f: impl Fn(usize) -> Result<Tensor> + Sync) -> Result<Tensor> {
+    let (a, b) = rayon::join(|| f(0), || f(1));
+    Tensor::cat(&[a?, b?], 0)
+}
+
 struct LinearOp;
 
 impl CustomOp3 for LinearOp {

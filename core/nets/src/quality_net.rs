@@ -195,15 +195,23 @@ impl QualityNet {
             .camera_proj
             .forward_t(&Tensor::cat(&[input.camera, input.camera], 0)?, train)?;
         let geo = self.geo_token.broadcast_as((2 * b, 1, d))?;
-        let mut h = Tensor::cat(&[&geo, &x], 1)?;
+        let h = Tensor::cat(&[&geo, &x], 1)?;
         // [geo] sits at position 0, frames at 1..=T; camera tokens share their frame's position.
         let pos: Vec<f32> = (0..=t).map(|i| i as f32).collect();
         let head_dim = d / self.cfg.heads;
         let rope = Rope::new(&pos, head_dim, self.cfg.rope_base, x.device())?;
         let cam_rope = Rope::new(&pos[1..], head_dim, self.cfg.rope_base, x.device())?;
-        for layer in &self.layers {
-            h = layer.forward(&h, &cam, &rope, &cam_rope, train)?;
-        }
+        let encode = |mut h: Tensor, cam: Tensor| -> Result<Tensor> {
+            for layer in &self.layers {
+                h = layer.forward(&h, &cam, &rope, &cam_rope, train)?;
+            }
+            Ok(h)
+        };
+        let h = if fused::applies(&h, train) {
+            fused::both_halves(|i| encode(h.narrow(0, i * b, b)?, cam.narrow(0, i * b, b)?))?
+        } else {
+            encode(h, cam)?
+        };
         // The [geo] token's clip-level summary is broadcast back onto every frame.
         let frames = h.narrow(1, 1, t)?.broadcast_add(&h.narrow(1, 0, 1)?)?;
         let o = self.head.forward_t(&frames, train)?; // [2B, T, 2]

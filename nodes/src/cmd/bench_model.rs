@@ -44,6 +44,10 @@ pub struct Args {
     /// Inference only (no training steps): for profiling the solve and the QN.
     #[arg(long)]
     pub no_train: bool,
+    /// Time only these parts (default: all; the matmul peak always runs), e.g. `--only qn`
+    /// under a profiler.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub only: Vec<Part>,
     #[arg(long)]
     pub json: bool,
     /// Also time the same architecture in PyTorch with this Python (one that can `import
@@ -55,6 +59,27 @@ pub struct Args {
     /// (`nodes/benches/torch_release.py` imports them; nothing of it is in this repository).
     #[arg(long, value_name = "DIR", requires = "torch")]
     pub official: Option<std::path::PathBuf>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Part {
+    /// One DiT block.
+    Block,
+    /// The full ODE solve at each `--batches`.
+    Solve,
+    /// The quality network.
+    Qn,
+    /// The release family's solve and QN.
+    Release,
+    /// Training steps of both networks.
+    Train,
+}
+
+impl Args {
+    fn wants(&self, part: Part) -> bool {
+        (self.only.is_empty() || self.only.contains(&part))
+            && !(part == Part::Train && self.no_train)
+    }
 }
 
 struct Row {
@@ -187,28 +212,30 @@ pub fn run(a: Args) -> Result<ExitCode> {
     });
 
     let dcfg = DenoiserConfig::paper();
-    let vm = VarMap::new();
-    let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
-    let block = Block::new(&dcfg, vb.pp("block"))?;
-    let tokens = 4 * t;
-    let x = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
-    let m = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
-    let ctx = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
-    let pos: Vec<f32> = (0..tokens).map(|i| (i / 4) as f32).collect();
-    let rope = Rope::new(&pos, dcfg.hidden / dcfg.heads, dcfg.rope_base, &dev)?;
-    let cache = block.cache(&ctx, &rope, false)?;
-    let m_act = candle_nn::ops::silu(&m)?;
-    let s = time(10, || Ok(block.forward(&x, &m_act, &cache, &rope, false)?))?;
-    rows.push(Row {
-        name: format!("DiT block (1, {tokens}, {})", dcfg.hidden),
-        seconds: s,
-        gflop: flops::denoiser_block(&dcfg, 1, tokens, tokens) / 1e9,
-        torch_seconds: None,
-    });
+    if a.wants(Part::Block) {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let block = Block::new(&dcfg, vb.pp("block"))?;
+        let tokens = 4 * t;
+        let x = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
+        let m = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
+        let ctx = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
+        let pos: Vec<f32> = (0..tokens).map(|i| (i / 4) as f32).collect();
+        let rope = Rope::new(&pos, dcfg.hidden / dcfg.heads, dcfg.rope_base, &dev)?;
+        let cache = block.cache(&ctx, &rope, false)?;
+        let m_act = candle_nn::ops::silu(&m)?;
+        let s = time(10, || Ok(block.forward(&x, &m_act, &cache, &rope, false)?))?;
+        rows.push(Row {
+            name: format!("DiT block (1, {tokens}, {})", dcfg.hidden),
+            seconds: s,
+            gflop: flops::denoiser_block(&dcfg, 1, tokens, tokens) / 1e9,
+            torch_seconds: None,
+        });
+    }
 
     let vm = VarMap::new();
     let dit = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
-    for &b in &a.batches {
+    for &b in a.batches.iter().filter(|_| a.wants(Part::Solve)) {
         let cond = conditioning(&mut rng, b, t, &dcfg, &dev)?;
         let y = randn(&mut rng, &[b, t, STATE_DIM], &dev)?;
         let q = rand_uniform(&mut rng, &[b, t, 4], &dev)?;
@@ -238,16 +265,20 @@ pub fn run(a: Args) -> Result<ExitCode> {
         detected: &qb.detected,
         camera: &qb.camera,
     };
-    let s = time(5, || Ok(qn.forward(&input, false)?))?;
-    rows.push(Row {
-        name: format!("quality network, T = {t}"),
-        seconds: s,
-        gflop: flops::quality_forward(&qcfg, 1, t) / 1e9,
-        torch_seconds: None,
-    });
+    if a.wants(Part::Qn) {
+        let s = time(20, || Ok(qn.forward(&input, false)?))?;
+        rows.push(Row {
+            name: format!("quality network, T = {t}"),
+            seconds: s,
+            gflop: flops::quality_forward(&qcfg, 1, t) / 1e9,
+            torch_seconds: None,
+        });
+    }
 
-    release_rows(&mut rows, &mut rng, &a, &dev)?;
-    if !a.no_train {
+    if a.wants(Part::Release) {
+        release_rows(&mut rows, &mut rng, &a, &dev)?;
+    }
+    if a.wants(Part::Train) {
         train_rows(&mut rows, &mut rng, &a, &vq, &qn, &vm, &dit, &dcfg, &dev)?;
     }
     report(rows, peak, &a)

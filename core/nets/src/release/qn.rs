@@ -139,10 +139,18 @@ impl ReleaseQualityNet {
         // Both hands as one batch of 2B sequences [geo, f_0 … f_{T−1}].
         let x = self.input_proj.forward_t(&Tensor::cat(&hands, 0)?, false)?;
         let geo = self.geo_token.broadcast_as((2 * b, 1, self.cfg.d_model))?;
-        let mut h = Tensor::cat(&[&geo.to_dtype(x.dtype())?, &x], 1)?;
-        for layer in &self.layers {
-            h = layer.forward(&h)?;
-        }
+        let h = Tensor::cat(&[&geo.to_dtype(x.dtype())?, &x], 1)?;
+        let encode = |mut h: Tensor| -> Result<Tensor> {
+            for layer in &self.layers {
+                h = layer.forward(&h)?;
+            }
+            Ok(h)
+        };
+        let h = if crate::fused::applies(&h, false) {
+            crate::fused::both_halves(|i| encode(h.narrow(0, i * b, b)?))?
+        } else {
+            encode(h)?
+        };
         let frames = h.narrow(1, 1, t)?.broadcast_add(&h.narrow(1, 0, 1)?)?;
         let o = self.q_head.forward_t(&frames.contiguous()?, false)?; // [2B,T,2]
         Tensor::cat(&[o.narrow(0, 0, b)?, o.narrow(0, b, b)?], D::Minus1)
