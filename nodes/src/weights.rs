@@ -6,6 +6,7 @@ use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_nets::infer::Pipeline;
+use stablehand_nets::layers::frozen;
 use stablehand_nets::normalization::Normalization;
 use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
 use stablehand_quality::Sigma;
@@ -22,7 +23,6 @@ pub struct Trained {
     pub norm: Normalization,
     pub window: usize,
     pub base: Option<BaseConfig>,
-    _maps: (VarMap, VarMap),
 }
 
 impl Trained {
@@ -63,11 +63,16 @@ pub fn load(dir: &Path) -> Result<Trained> {
         ),
         None => None,
     };
+    // The checkpoints are checked and loaded into the networks' variables (every name and
+    // shape), then the networks are built on frozen copies: inference-only, so the gemm reads
+    // their weights in place (`layers::frozen`).
     let (vq, vd) = (VarMap::new(), VarMap::new());
-    let qn = QualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, &dev))?;
-    let dit = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vd, DType::F32, &dev))?;
+    QualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, &dev))?;
+    Denoiser::new(&dcfg, VarBuilder::from_varmap(&vd, DType::F32, &dev))?;
     load_weights(&dir.join("qn"), &vq)?;
     load_weights(&dir.join("dit"), &vd)?;
+    let qn = QualityNet::new(&qcfg, frozen(&vq, &dev)?)?;
+    let dit = Denoiser::new(&dcfg, frozen(&vd, &dev)?)?;
     let sigma_hat = ds.sigma.context("dit/train_state.json: no sigma")?;
     let sigma = deployed_sigma(dir, sigma_hat)?;
     Ok(Trained {
@@ -80,7 +85,6 @@ pub fn load(dir: &Path) -> Result<Trained> {
             .context("dit/train_state.json: no normalization")?,
         window,
         base,
-        _maps: (vq, vd),
     })
 }
 

@@ -144,7 +144,22 @@ pub fn both_halves(f: impl Fn(usize) -> Result<Tensor> + Sync) -> Result<Tensor>
     Tensor::cat(&[a?, b?], 0)
 }
 
-struct LinearOp;
+/// `x·Wᵀ + b` with the weight as stored, [out, in], or pre-transposed, Wᵀ = [in, out].
+struct LinearOp {
+    transposed: bool,
+}
+
+/// Set once a pre-transposed weight is used: with Wᵀ contiguous the gemm's left operand (after
+/// its own transposition to a column-major destination) is already column-major, so let it be
+/// read in place instead of packed anew on every call (the default thresholds repack it for
+/// more than 96 rows; packing was a third of the quality network's gemm time).
+fn read_frozen_weights_in_place() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        gemm::set_lhs_packing_threshold_multi_thread(256);
+        gemm::set_lhs_packing_threshold_single_thread(256);
+    });
+}
 
 impl CustomOp3 for LinearOp {
     fn name(&self) -> &'static str {
@@ -165,12 +180,18 @@ impl CustomOp3 for LinearOp {
             f32s(s2, l2, "linear")?,
             f32s(s3, l3, "linear")?,
         );
-        let (out_dim, in_dim) = l2.shape().dims2()?;
+        let (rows_w, cols_w) = l2.shape().dims2()?;
+        let (out_dim, in_dim) = if self.transposed {
+            (cols_w, rows_w)
+        } else {
+            (rows_w, cols_w)
+        };
         if width(l1, "linear")? != in_dim || b.len() != out_dim {
             bail!(
-                "fused linear: {:?} · {:?}ᵀ + {:?}",
+                "fused linear: {:?} · {:?}{} + {:?}",
                 l1.dims(),
                 l2.dims(),
+                if self.transposed { "" } else { "ᵀ" },
                 l3.dims()
             );
         }
@@ -179,32 +200,49 @@ impl CustomOp3 for LinearOp {
         for _ in 0..rows {
             y.extend_from_slice(b);
         }
-        // rhs = Wᵀ: element (k, n) is W[n, k], so row stride 1 and column stride `in_dim`.
+        // rhs(k, n) = W[n, k]: row stride 1 and column stride `in_dim` as stored, or row
+        // stride `out_dim` and column stride 1 when pre-transposed.
+        let rhs = if self.transposed {
+            read_frozen_weights_in_place();
+            (w.as_ptr(), out_dim, 1)
+        } else {
+            (w.as_ptr(), 1, in_dim)
+        };
         matmul(
             (rows, out_dim, in_dim),
             y.as_mut_ptr(),
             out_dim,
             true,
             (x.as_ptr(), in_dim, 1),
-            (w.as_ptr(), 1, in_dim),
+            rhs,
             threads(rows),
         );
         Ok((CpuStorage::F32(y), with_width(l1, out_dim)))
     }
 }
 
-/// x·Wᵀ + b for `x` [.., in], `weight` [out, in], `bias` [out] (zeros when `None`).
-pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+fn linear_op(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, transposed: bool) -> Result<Tensor> {
     let zeros;
     let bias = match bias {
         Some(b) => b,
         None => {
-            zeros = Tensor::zeros(weight.dim(0)?, DType::F32, weight.device())?;
+            zeros = Tensor::zeros(w.dim(usize::from(transposed))?, DType::F32, w.device())?;
             &zeros
         }
     };
     x.contiguous()?
-        .apply_op3_no_bwd(&weight.contiguous()?, bias, &LinearOp)
+        .apply_op3_no_bwd(&w.contiguous()?, bias, &LinearOp { transposed })
+}
+
+/// x·Wᵀ + b for `x` [.., in], `weight` [out, in], `bias` [out] (zeros when `None`).
+pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    linear_op(x, weight, bias, false)
+}
+
+/// x·Wᵀ + b for `weight_t` = Wᵀ [in, out] (contiguous), the layout the gemm reads without
+/// repacking: for weights that never change (see `layers::Frozen`).
+pub fn linear_transposed(x: &Tensor, weight_t: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    linear_op(x, weight_t, bias, true)
 }
 
 /// Shift and scale of adaLN stage `stage` are chunks `3·stage` and `3·stage + 1` of the

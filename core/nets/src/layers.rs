@@ -28,19 +28,71 @@ pub struct Linear {
     inner: candle_nn::Linear,
 }
 
+/// Weights that cannot change — they track no gradient, being neither Vars nor computed from
+/// one, as when loaded for inference ([`frozen`]) — are stored transposed: the weight is a view
+/// of a contiguous Wᵀ [in, out], the layout the gemm reads in place
+/// ([`fused::linear_transposed`]) instead of repacking W on every call. A model built on Vars
+/// (training) keeps W as it is, so nothing goes stale when an optimiser steps. (A `detach()`ed
+/// Var shares its storage: never build layers on one.)
+fn inference_layout(w: Tensor) -> Result<Tensor> {
+    if w.track_op() || w.dtype() != DType::F32 || w.rank() != 2 {
+        return Ok(w);
+    }
+    w.t()?.contiguous()?.t()
+}
+
+/// Wᵀ, contiguous, when `w` is stored in the inference layout.
+fn stored_transposed(w: &Tensor) -> Result<Option<Tensor>> {
+    if w.rank() != 2 || w.is_contiguous() {
+        return Ok(None);
+    }
+    let wt = w.t()?;
+    Ok(wt.is_contiguous().then_some(wt))
+}
+
+/// x·Wᵀ + b by the fused kernel, reading `w` in whichever layout it is stored.
+fn fused_linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
+    match stored_transposed(w)? {
+        Some(wt) => fused::linear_transposed(x, &wt, b),
+        None => fused::linear(x, w, b),
+    }
+}
+
+/// A VarBuilder over copies of `vm`'s variables that track no gradient: layers built on it are
+/// for inference only and store their weights in the inference layout.
+pub fn frozen(vm: &candle_nn::VarMap, dev: &Device) -> Result<VarBuilder<'static>> {
+    let data = vm
+        .data()
+        .lock()
+        .expect("a VarMap's lock is never poisoned here");
+    let tensors = data
+        .iter()
+        .map(|(name, var)| Ok((name.clone(), var.as_tensor().copy()?.detach())))
+        .collect::<Result<std::collections::HashMap<_, _>>>()?;
+    Ok(VarBuilder::from_tensors(tensors, DType::F32, dev))
+}
+
 impl Linear {
+    fn new(weight: Tensor, bias: Option<Tensor>) -> Result<Self> {
+        Ok(Self {
+            inner: candle_nn::Linear::new(inference_layout(weight)?, bias),
+        })
+    }
+
     /// From stored tensors whose names are not `weight`/`bias` (PyTorch's fused attention
     /// `in_proj_weight`/`in_proj_bias`).
-    pub fn from_parts(weight: Tensor, bias: Option<Tensor>) -> Self {
-        Self {
-            inner: candle_nn::Linear::new(weight, bias),
-        }
+    pub fn from_parts(weight: Tensor, bias: Option<Tensor>) -> Result<Self> {
+        Self::new(weight, bias)
+    }
+
+    fn frozen(&self) -> bool {
+        !self.inner.weight().track_op()
     }
 
     /// x·Wᵀ + b; at inference on CPU f32 one gemm into the bias ([`fused::linear`]).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if fused::applies(x, train) && self.inner.weight().dtype() == DType::F32 {
-            return fused::linear(x, self.inner.weight(), self.inner.bias());
+            return fused_linear(x, self.inner.weight(), self.inner.bias());
         }
         self.forward(x)
     }
@@ -90,9 +142,7 @@ pub fn linear(
     } else {
         None
     };
-    Ok(Linear {
-        inner: candle_nn::Linear::new(w, b),
-    })
+    Linear::new(w, b)
 }
 
 /// LayerNorm without affine parameters (no Vars at all, unlike `candle_nn::layer_norm` with
@@ -306,6 +356,9 @@ pub struct Attention {
     to_v: Linear,
     to_out: Linear,
     heads: usize,
+    /// The stacked projections of frozen weights, made once (see `inference_layout`).
+    qkv: std::sync::OnceLock<Stacked>,
+    kv: std::sync::OnceLock<Stacked>,
 }
 
 /// Keys and values of a context, computed once and reused (hoisted out of the ODE loop): split
@@ -327,16 +380,29 @@ pub struct Stacked {
 
 impl Stacked {
     pub fn new(parts: &[&Linear]) -> Result<Self> {
-        let weights: Vec<&Tensor> = parts.iter().map(|l| l.inner.weight()).collect();
         let biases: Option<Vec<&Tensor>> = parts.iter().map(|l| l.inner.bias()).collect();
+        let mut wts = Vec::with_capacity(parts.len());
+        for l in parts {
+            match stored_transposed(l.inner.weight())? {
+                Some(wt) => wts.push(wt),
+                None => break,
+            }
+        }
+        let weight = if wts.len() == parts.len() {
+            // Stacked along the output axis in the inference layout as well.
+            Tensor::cat(&wts, 1)?.t()?
+        } else {
+            let weights: Vec<&Tensor> = parts.iter().map(|l| l.inner.weight()).collect();
+            Tensor::cat(&weights, 0)?
+        };
         Ok(Self {
-            weight: Tensor::cat(&weights, 0)?,
+            weight,
             bias: biases.map(|b| Tensor::cat(&b, 0)).transpose()?,
         })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        fused::linear(x, &self.weight, self.bias.as_ref())
+        fused_linear(x, &self.weight, self.bias.as_ref())
     }
 }
 
@@ -354,7 +420,26 @@ impl Attention {
             to_v: linear(ctx_dim, dim, bias, InitKind::Xavier, vb.pp("to_v"))?,
             to_out: linear(dim, dim, bias, InitKind::Xavier, vb.pp("to_out"))?,
             heads,
+            qkv: Default::default(),
+            kv: Default::default(),
         })
+    }
+
+    /// `parts` stacked: kept in `cache` when their weights are frozen, else built anew (a
+    /// copy, so it never goes stale when training changes the weights).
+    fn stacked<'a>(
+        cache: &'a std::sync::OnceLock<Stacked>,
+        parts: &[&Linear],
+        built: &'a mut Option<Stacked>,
+    ) -> Result<&'a Stacked> {
+        if let Some(s) = cache.get() {
+            return Ok(s);
+        }
+        let s = Stacked::new(parts)?;
+        if !parts.iter().all(|l| l.frozen()) {
+            return Ok(built.insert(s));
+        }
+        Ok(cache.get_or_init(|| s))
     }
 
     /// [B, N, D] → [B, H, N, D/H].
@@ -367,14 +452,17 @@ impl Attention {
 
     /// The q, k and v projections stacked for one-gemm self-attention at inference. Build it
     /// once per solve ([`crate::Denoiser::prepare`]) or per forward: it copies the weights, so
-    /// it never goes stale when training changes them.
+    /// it never goes stale when training changes them (frozen weights: made once, kept).
     pub fn stacked_qkv(&self) -> Result<Stacked> {
-        Stacked::new(&[&self.to_q, &self.to_k, &self.to_v])
+        let mut built = None;
+        Self::stacked(&self.qkv, &[&self.to_q, &self.to_k, &self.to_v], &mut built).cloned()
     }
 
     pub fn key_value(&self, ctx: &Tensor, rope: Option<&Rope>, train: bool) -> Result<KeyValue> {
         if fused::applies(ctx, train) {
-            let kv = Stacked::new(&[&self.to_k, &self.to_v])?.forward(ctx)?;
+            let mut built = None;
+            let kv =
+                Self::stacked(&self.kv, &[&self.to_k, &self.to_v], &mut built)?.forward(ctx)?;
             return Ok(KeyValue::Packed(match rope {
                 Some(r) => fused::rope_rows(&kv, r.table(), self.heads)?,
                 None => kv,
@@ -442,13 +530,10 @@ impl Attention {
         if !fused::applies(x, train) {
             return self.forward(x, x, rope, rope, train);
         }
-        let stacked;
+        let mut built = None;
         let qkv = match qkv {
             Some(s) => s,
-            None => {
-                stacked = self.stacked_qkv()?;
-                &stacked
-            }
+            None => Self::stacked(&self.qkv, &[&self.to_q, &self.to_k, &self.to_v], &mut built)?,
         };
         let packed = qkv.forward(x)?; // [B,N,3D]
         let packed = match rope {
@@ -583,6 +668,49 @@ mod tests {
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         crate::train::max_abs(&(a - b).unwrap()).unwrap()
+    }
+
+    /// Frozen weights are stored as Wᵀ and read in place; Vars keep W; both give x·Wᵀ + b,
+    /// alone and stacked.
+    #[test]
+    fn frozen_weights_take_the_transposed_layout_and_compute_the_same() {
+        let dev = Device::Cpu;
+        let vm = VarMap::new();
+        let vars = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let build = |vb: VarBuilder| {
+            let p = |n: &str| linear(24, 40, true, InitKind::Xavier, vb.pp(n)).unwrap();
+            (p("a"), p("b"))
+        };
+        let (a, b) = build(vars);
+        for (_, v) in vm.data().lock().unwrap().iter() {
+            let t = v.as_tensor();
+            v.set(
+                &(t + crate::seeded::randn(&mut stablehand_rng::Rng::new(3), t.dims(), &dev)
+                    .unwrap())
+                .unwrap(),
+            )
+            .unwrap();
+        }
+        let (fa, fb) = build(frozen(&vm, &dev).unwrap());
+        assert!(stored_transposed(a.inner.weight()).unwrap().is_none());
+        assert!(stored_transposed(fa.inner.weight()).unwrap().is_some());
+        let x = crate::seeded::randn(&mut stablehand_rng::Rng::new(4), &[2, 5, 24], &dev).unwrap();
+        let reference = |l: &Linear| {
+            x.broadcast_matmul(&l.inner.weight().t().unwrap())
+                .unwrap()
+                .broadcast_add(l.inner.bias().unwrap())
+                .unwrap()
+        };
+        for (v, f) in [(&a, &fa), (&b, &fb)] {
+            let want = reference(v);
+            assert!(max_diff(&f.forward_t(&x, false).unwrap(), &want) < 1e-5);
+            assert!(max_diff(&f.forward_t(&x, true).unwrap(), &want) < 1e-5);
+            assert!(max_diff(&v.forward_t(&x, false).unwrap(), &want) < 1e-5);
+        }
+        let stacked = Stacked::new(&[&fa, &fb]).unwrap();
+        assert!(stored_transposed(&stacked.weight).unwrap().is_some());
+        let want = Tensor::cat(&[reference(&a), reference(&b)], 2).unwrap();
+        assert!(max_diff(&stacked.forward(&x).unwrap(), &want) < 1e-5);
     }
 
     #[test]

@@ -9,7 +9,7 @@ use candle_nn::{VarBuilder, VarMap};
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_nets::denoiser::Block;
 use stablehand_nets::flops;
-use stablehand_nets::layers::Rope;
+use stablehand_nets::layers::{Rope, frozen};
 use stablehand_nets::seeded::{rand_uniform, randn};
 use stablehand_nets::train::{
     AdamW, DenoiserBatch, OptimConfig, QualityBatch, denoiser_loss, quality_loss,
@@ -214,8 +214,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let dcfg = DenoiserConfig::paper();
     if a.wants(Part::Block) {
         let vm = VarMap::new();
-        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
-        let block = Block::new(&dcfg, vb.pp("block"))?;
+        Block::new(
+            &dcfg,
+            VarBuilder::from_varmap(&vm, DType::F32, &dev).pp("block"),
+        )?;
+        let block = Block::new(&dcfg, frozen(&vm, &dev)?.pp("block"))?;
         let tokens = 4 * t;
         let x = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
         let m = randn(&mut rng, &[1, tokens, dcfg.hidden], &dev)?;
@@ -233,8 +236,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         });
     }
 
+    // Inference runs on frozen copies of the weights, as after loading a checkpoint
+    // (`layers::frozen`); the training steps on the variables.
     let vm = VarMap::new();
-    let dit = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+    let dit_vars = Denoiser::new(&dcfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+    let dit = Denoiser::new(&dcfg, frozen(&vm, &dev)?)?;
     for &b in a.batches.iter().filter(|_| a.wants(Part::Solve)) {
         let cond = conditioning(&mut rng, b, t, &dcfg, &dev)?;
         let y = randn(&mut rng, &[b, t, STATE_DIM], &dev)?;
@@ -252,7 +258,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
 
     let qcfg = QualityNetConfig::paper();
     let vq = VarMap::new();
-    let qn = QualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, &dev))?;
+    let qn_vars = QualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, &dev))?;
+    let qn = QualityNet::new(&qcfg, frozen(&vq, &dev)?)?;
     let qb = QualityBatch {
         obs: randn(&mut rng, &[1, t, STATE_DIM], &dev)?,
         detected: Tensor::ones((1, t, 2), DType::F32, &dev)?,
@@ -279,7 +286,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         release_rows(&mut rows, &mut rng, &a, &dev)?;
     }
     if a.wants(Part::Train) {
-        train_rows(&mut rows, &mut rng, &a, &vq, &qn, &vm, &dit, &dcfg, &dev)?;
+        train_rows(
+            &mut rows, &mut rng, &a, &vq, &qn_vars, &vm, &dit_vars, &dcfg, &dev,
+        )?;
     }
     report(rows, peak, &a)
 }
@@ -296,7 +305,10 @@ fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> R
     let cfg = DitConfig::released(1024);
     let d = cfg.dim();
     let vm = VarMap::new();
-    let vb = VarBuilder::from_varmap(&vm, DType::F32, dev);
+    let vars = VarBuilder::from_varmap(&vm, DType::F32, dev);
+    HandDit::new(&cfg, vars.pp("model"))?;
+    QualityGate::new(&GateConfig::released(d, 1280, 256), vars.pp("gate"))?;
+    let vb = frozen(&vm, dev)?;
     let dit = HandDit::new(&cfg, vb.pp("model"))?;
     let gate = QualityGate::new(&GateConfig::released(d, 1280, 256), vb.pp("gate"))?;
     let q = rand_uniform(rng, &[1, t, 4], dev)?;
@@ -344,7 +356,8 @@ fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> R
     });
     let qcfg = QnConfig::released();
     let vq = VarMap::new();
-    let qn = ReleaseQualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, dev))?;
+    ReleaseQualityNet::new(&qcfg, VarBuilder::from_varmap(&vq, DType::F32, dev))?;
+    let qn = ReleaseQualityNet::new(&qcfg, frozen(&vq, dev)?)?;
     let (pc, conf, cam, depth) = (
         randn(rng, &[1, t, STATE_DIM], dev)?,
         rand_uniform(rng, &[1, t, 2], dev)?,

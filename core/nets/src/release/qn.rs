@@ -29,7 +29,7 @@ impl EncoderLayer {
         let in_proj = Linear::from_parts(
             attn.get((3 * d, d), "in_proj_weight")?,
             Some(attn.get(3 * d, "in_proj_bias")?),
-        );
+        )?;
         Ok(Self {
             in_proj,
             out_proj: linear(d, d, true, x, attn.pp("out_proj"))?,

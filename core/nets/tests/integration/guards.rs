@@ -5,6 +5,7 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use stablehand_nets::layers::frozen;
 use stablehand_nets::seeded::{rand_uniform, randn};
 use stablehand_nets::train::{
     AdamW, DenoiserBatch, OptimConfig, QualityBatch, count_params, denoiser_loss, load_params,
@@ -172,7 +173,18 @@ fn train_and_inference_paths_agree() {
         .forward(&b.x1, &tau, &b.quality, &b.cond, false)
         .unwrap();
     assert!(max_abs(&a) > 1e-3, "outputs are not trivially zero");
-    assert!(max_abs(&(a - c).unwrap()) < 1e-5);
+    assert!(max_abs(&(&a - c).unwrap()) < 1e-5);
+    // Built on frozen weights (stored transposed, read in place by the gemm), both paths.
+    let dit_frozen = Denoiser::new(&cfg, frozen(&vm, &DEV).unwrap()).unwrap();
+    for train in [false, true] {
+        let f = dit_frozen
+            .forward(&b.x1, &tau, &b.quality, &b.cond, train)
+            .unwrap();
+        assert!(
+            max_abs(&(&a - f).unwrap()) < 1e-5,
+            "frozen DiT, train {train}"
+        );
+    }
 
     let (vq, qn) = build(|vb| QualityNet::new(&tiny_qn(), vb));
     randomize(&vq, 9);
@@ -182,8 +194,14 @@ fn train_and_inference_paths_agree() {
         detected: &qb.detected,
         camera: &qb.camera,
     };
-    let d = (qn.forward(&input, true).unwrap() - qn.forward(&input, false).unwrap()).unwrap();
+    let composed = qn.forward(&input, true).unwrap();
+    let d = (&composed - qn.forward(&input, false).unwrap()).unwrap();
     assert!(max_abs(&d) < 1e-5);
+    let qn_frozen = QualityNet::new(&tiny_qn(), frozen(&vq, &DEV).unwrap()).unwrap();
+    for train in [false, true] {
+        let d = (&composed - qn_frozen.forward(&input, train).unwrap()).unwrap();
+        assert!(max_abs(&d) < 1e-5, "frozen QN, train {train}");
+    }
 }
 
 #[test]
