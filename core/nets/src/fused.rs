@@ -240,7 +240,7 @@ pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
 }
 
 /// x·Wᵀ + b for `weight_t` = Wᵀ [in, out] (contiguous), the layout the gemm reads without
-/// repacking: for weights that never change (see `layers::Frozen`).
+/// repacking: for weights that never change (see `layers::inference_layout`).
 pub fn linear_transposed(x: &Tensor, weight_t: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     linear_op(x, weight_t, bias, true)
 }
