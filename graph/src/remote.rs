@@ -239,15 +239,31 @@ impl ZenohPublisher {
         Ok(())
     }
 
-    /// Wait until `n` distinct subscribers have acknowledged the end of the stream; returns how
-    /// many did within `timeout`.
+    /// Wait until `n` distinct subscribers have acknowledged the end of the stream, or until no
+    /// subscriber's liveliness token is left (every consumer has gone: an acknowledgement lost
+    /// as its process exited must not hold this publisher for the whole `timeout`); returns how
+    /// many acknowledged within `timeout`.
     pub fn wait_for_acks(&self, n: usize, timeout: Duration) -> Result<usize, ZenohError> {
         let deadline = Instant::now() + timeout;
         let mut seen = std::collections::BTreeSet::new();
         while seen.len() < n {
-            match self.acks.recv_deadline(deadline) {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            match self
+                .acks
+                .recv_deadline(deadline.min(now + Duration::from_secs(1)))
+            {
                 Ok(Some(s)) => _ = seen.insert(s.key_expr().to_string()),
-                Ok(None) => break,
+                Ok(None) if self.subscribers()? == 0 => {
+                    // A subscriber acknowledges before its token goes: take what has arrived.
+                    while let Ok(Some(s)) = self.acks.try_recv() {
+                        seen.insert(s.key_expr().to_string());
+                    }
+                    break;
+                }
+                Ok(None) => {}
                 Err(e) => return Err(err(&self.edge.key, e)),
             }
         }

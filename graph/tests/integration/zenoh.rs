@@ -1,6 +1,7 @@
 //! Remote edges over real Zenoh sessions on loopback (explicit endpoints, scouting and Zenoh
 //! shared memory off): the publisher waits for its subscriber, frames arrive in order and
-//! intact with their sequence numbers, and a lossless edge loses nothing under load.
+//! intact with their sequence numbers, and a lossless edge loses nothing under load; the end
+//! wait holds for a subscriber that is there and not for one that has gone.
 
 use stablehand_graph::remote::{ZenohPublisher, ZenohSubscriber, open_session};
 use stablehand_graph::wiring::{ZenohEdge, ZenohPeer};
@@ -73,5 +74,26 @@ fn frames_cross_a_zenoh_link_in_order_and_intact() {
             rows(k, 1000)
         );
     }
-    drop(sender.join().unwrap());
+    let publisher = sender.join().unwrap();
+    let t = std::time::Instant::now();
+    assert_eq!(
+        publisher.wait_for_acks(1, Duration::from_secs(2)).unwrap(),
+        0
+    );
+    assert!(
+        t.elapsed() >= Duration::from_secs(2),
+        "returned before the timeout"
+    );
+    // The subscriber goes without acknowledging: the wait ends long before its timeout.
+    drop(sub);
+    let t = std::time::Instant::now();
+    assert_eq!(
+        publisher.wait_for_acks(1, Duration::from_secs(60)).unwrap(),
+        0
+    );
+    assert!(
+        t.elapsed() < Duration::from_secs(30),
+        "waited {:?} for a subscriber that had gone",
+        t.elapsed()
+    );
 }
