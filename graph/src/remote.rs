@@ -256,7 +256,8 @@ impl ZenohPublisher {
                 .recv_deadline(deadline.min(now + Duration::from_secs(1)))
             {
                 Ok(Some(s)) => _ = seen.insert(s.key_expr().to_string()),
-                Ok(None) if self.subscribers()? == 0 => {
+                // A failed liveliness query proves nothing: keep waiting.
+                Ok(None) if self.subscribers().is_ok_and(|n| n == 0) => {
                     // A subscriber acknowledges before its token goes: take what has arrived.
                     while let Ok(Some(s)) = self.acks.try_recv() {
                         seen.insert(s.key_expr().to_string());

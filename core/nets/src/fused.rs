@@ -152,7 +152,9 @@ struct LinearOp {
 /// Set once a pre-transposed weight is used: with Wᵀ contiguous the gemm's left operand (after
 /// its own transposition to a column-major destination) is already column-major, so let it be
 /// read in place instead of packed anew on every call (the default thresholds repack it for
-/// more than 96 rows; packing was a third of the quality network's gemm time).
+/// more than 96 rows; packing was a third of the quality network's gemm time). The setting is
+/// the gemm crate's and so process-wide; it only changes calls whose left operand is already
+/// column-major.
 fn read_frozen_weights_in_place() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {

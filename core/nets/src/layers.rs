@@ -7,6 +7,7 @@
 use crate::fused::{self, RopeTable};
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
+use std::borrow::Cow;
 use std::sync::Arc;
 
 /// How a Linear's weight starts.
@@ -85,7 +86,7 @@ impl Linear {
         Self::new(weight, bias)
     }
 
-    fn frozen(&self) -> bool {
+    fn is_frozen(&self) -> bool {
         !self.inner.weight().track_op()
     }
 
@@ -430,16 +431,15 @@ impl Attention {
     fn stacked<'a>(
         cache: &'a std::sync::OnceLock<Stacked>,
         parts: &[&Linear],
-        built: &'a mut Option<Stacked>,
-    ) -> Result<&'a Stacked> {
+    ) -> Result<Cow<'a, Stacked>> {
         if let Some(s) = cache.get() {
-            return Ok(s);
+            return Ok(Cow::Borrowed(s));
         }
         let s = Stacked::new(parts)?;
-        if !parts.iter().all(|l| l.frozen()) {
-            return Ok(built.insert(s));
+        if !parts.iter().all(|l| l.is_frozen()) {
+            return Ok(Cow::Owned(s));
         }
-        Ok(cache.get_or_init(|| s))
+        Ok(Cow::Borrowed(cache.get_or_init(|| s)))
     }
 
     /// [B, N, D] → [B, H, N, D/H].
@@ -454,15 +454,12 @@ impl Attention {
     /// once per solve ([`crate::Denoiser::prepare`]) or per forward: it copies the weights, so
     /// it never goes stale when training changes them (frozen weights: made once, kept).
     pub fn stacked_qkv(&self) -> Result<Stacked> {
-        let mut built = None;
-        Self::stacked(&self.qkv, &[&self.to_q, &self.to_k, &self.to_v], &mut built).cloned()
+        Ok(Self::stacked(&self.qkv, &[&self.to_q, &self.to_k, &self.to_v])?.into_owned())
     }
 
     pub fn key_value(&self, ctx: &Tensor, rope: Option<&Rope>, train: bool) -> Result<KeyValue> {
         if fused::applies(ctx, train) {
-            let mut built = None;
-            let kv =
-                Self::stacked(&self.kv, &[&self.to_k, &self.to_v], &mut built)?.forward(ctx)?;
+            let kv = Self::stacked(&self.kv, &[&self.to_k, &self.to_v])?.forward(ctx)?;
             return Ok(KeyValue::Packed(match rope {
                 Some(r) => fused::rope_rows(&kv, r.table(), self.heads)?,
                 None => kv,
@@ -530,10 +527,9 @@ impl Attention {
         if !fused::applies(x, train) {
             return self.forward(x, x, rope, rope, train);
         }
-        let mut built = None;
         let qkv = match qkv {
-            Some(s) => s,
-            None => Self::stacked(&self.qkv, &[&self.to_q, &self.to_k, &self.to_v], &mut built)?,
+            Some(s) => Cow::Borrowed(s),
+            None => Self::stacked(&self.qkv, &[&self.to_q, &self.to_k, &self.to_v])?,
         };
         let packed = qkv.forward(x)?; // [B,N,3D]
         let packed = match rope {
