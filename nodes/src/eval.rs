@@ -3,6 +3,7 @@
 
 use serde::Serialize;
 use stablehand_geometry::skeleton::{NUM_JOINTS, OpenSkeleton, Side};
+use stablehand_geometry::smooth;
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::world::{GapFill, fill_gaps};
 use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
@@ -22,6 +23,20 @@ pub fn from_states(states: &[[f64; STATE_DIM]]) -> Prediction {
             [Some(l), Some(r)]
         })
         .collect()
+}
+
+/// Each hand of `pred` through the temporal smoother (`smooth::smooth_track`) at the λ of
+/// `cutoff_hz` at `fps`; a cutoff of 0 returns it as it is.
+pub fn smoothed(pred: Prediction, cutoff_hz: f64, fps: f64) -> Prediction {
+    let lambda = smooth::lambda_for_cutoff(cutoff_hz, fps);
+    if lambda == 0.0 {
+        return pred;
+    }
+    let [l, r] = [0, 1].map(|h| {
+        let track: Vec<Option<HandState>> = pred.iter().map(|f| f[h]).collect();
+        smooth::smooth_track(&track, lambda)
+    });
+    l.into_iter().zip(r).map(|(l, r)| [l, r]).collect()
 }
 
 /// Observations lifted to the world with the estimated camera, no prior; gaps held or

@@ -39,6 +39,7 @@ impl Trained {
             steps,
             temperature,
             gap_tau: None,
+            trust: false,
             device: Device::Cpu,
         }
     }

@@ -12,6 +12,7 @@ pub mod mano;
 pub mod rotation;
 pub mod sim3;
 pub mod skeleton;
+pub mod smooth;
 pub mod state;
 pub mod translation_base;
 pub mod world;

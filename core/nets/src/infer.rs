@@ -7,9 +7,10 @@ use crate::batch::{
 use crate::clip::{WorldClip, add_base};
 use crate::normalization::Normalization;
 use crate::seeded::randn;
+use crate::trust::trust_region;
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
-use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM, join_hands, split_hands};
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_geometry::{HandState, Vec3};
 use stablehand_quality::{Sigma, predicted_quality};
@@ -73,6 +74,10 @@ pub struct Pipeline<'a> {
     /// Bridge detection gaps ([`bridge_gaps`]) with this decay length in frames; `None` starts
     /// every missing channel from the prior (the paper's sampler).
     pub gap_tau: Option<f64>,
+    /// Keep the output within the error radius r = −σ ln q that each observation's quality
+    /// states ([`trust::trust_region`]); with `gap_tau`, a gap's bridged interpolation counts as
+    /// an observation of its decayed quality.
+    pub trust: bool,
     pub device: Device,
 }
 
@@ -194,15 +199,18 @@ impl Pipeline<'_> {
         seed: u64,
     ) -> Result<Vec<[f64; STATE_DIM]>> {
         let t = clip.frames();
+        // Observations and q bridged across gaps, or as observed: the start's (of the residual
+        // clip) and the trust region's anchor (in the world).
+        let bridged = |c: &WorldClip| match self.gap_tau {
+            Some(tau) => bridge_gaps(&c.obs, &c.detected, quality, tau),
+            None => (c.obs.clone(), quality.to_vec()),
+        };
+        let anchor = self.trust.then(|| bridged(clip));
         let (clip, base) = match &self.base {
             Some(cfg) => clip.residual(cfg),
             None => (clip.clone(), vec![[Vec3::zeros(); 2]; t]),
         };
-        // The start's observation and q: bridged across gaps, or as observed.
-        let (start_obs, quality) = match self.gap_tau {
-            Some(tau) => bridge_gaps(&clip.obs, &clip.detected, quality, tau),
-            None => (clip.obs.clone(), quality.to_vec()),
-        };
+        let (start_obs, quality) = bridged(&clip);
         let quality = quality.as_slice();
         let start_clip = WorldClip {
             obs: start_obs,
@@ -251,6 +259,17 @@ impl Pipeline<'_> {
                 .collect::<Vec<_>>(),
         );
         add_base(&mut states, &base);
+        if let Some((anchor, q)) = anchor {
+            let mut hands: Vec<[HandState; 2]> = states
+                .iter()
+                .map(|x| {
+                    let (l, r) = split_hands(x);
+                    [l, r]
+                })
+                .collect();
+            trust_region(&mut hands, &anchor, &q, &self.sigma);
+            states = hands.iter().map(|[l, r]| join_hands(l, r)).collect();
+        }
         Ok(states)
     }
 }

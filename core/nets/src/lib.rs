@@ -19,6 +19,7 @@ pub mod release;
 pub mod seeded;
 mod simd;
 pub mod train;
+pub mod trust;
 
 pub use denoiser::{Conditioning, Denoiser, DenoiserConfig};
 pub use quality_net::{QualityInput, QualityNet, QualityNetConfig};

@@ -3,7 +3,7 @@
 
 use super::Skipped;
 use super::convert::{motion_rows, world_clip_of_world_rows};
-use crate::eval::slam_projection;
+use crate::eval::{slam_projection, smoothed};
 use anyhow::Result;
 use stablehand_geometry::world::GapFill;
 use stablehand_graph::node::NodeContext;
@@ -24,6 +24,13 @@ pub struct Args {
     /// Method name on the motion rows (default: `slam_projection`, `slam_projection_interp`).
     #[arg(long)]
     method: Option<String>,
+    /// Smooth the output in time with this cutoff in Hz (`geometry::smooth`, as the sampler's
+    /// `--smooth-hz`); 0, the default, is the paper's baseline.
+    #[arg(long, default_value_t = 0.0)]
+    smooth_hz: f64,
+    /// The clips' frame rate, for `--smooth-hz`.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -39,7 +46,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
         match world_clip_of_world_rows(&clip, &rows) {
             Ok(w) => {
-                out.send_rows(&motion_rows(&clip, &method, &slam_projection(&w, fill)))?;
+                out.send_rows(&motion_rows(
+                    &clip,
+                    &method,
+                    &smoothed(slam_projection(&w, fill), a.smooth_hz, a.fps),
+                ))?;
                 out.end_clip(&clip)?;
             }
             Err(e) => skipped.report(ctx.id(), e),

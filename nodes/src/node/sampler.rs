@@ -83,6 +83,20 @@ pub struct Args {
     /// development set (README, Results).
     #[arg(long, default_value_t = 15.0)]
     gap_tau: f64,
+    /// Smooth the output in time (method `stablehand` only; `geometry::smooth`, a Whittaker
+    /// smoother) with this cutoff in Hz, at which a sinusoid keeps half its amplitude; 0 keeps
+    /// the solve's output as it is. The default was chosen on held-out synthetic clips (2, 3 and
+    /// 5 Hz tried; README, Results on real motion).
+    #[arg(long, default_value_t = 2.0)]
+    smooth_hz: f64,
+    /// The clips' frame rate, for `--smooth-hz`.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Keep the output within the error radius r = −σ ln q that each observation's quality
+    /// states (method `stablehand` only; `trust::trust_region`): where the observation is good
+    /// the solve stays near it; with `--gap-tau`, the bridged gaps too.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    trust: bool,
     /// Noise seed (per clip: seed + FNV-1a of the clip id, so a clip's noise is the same
     /// whichever worker, shard or restart computes it).
     #[arg(long, default_value_t = 42)]
@@ -243,13 +257,19 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let p = Pipeline {
             // The ablations keep their own q on every frame (binary stays binary).
             gap_tau: (a.gap_tau > 0.0 && a.method == Method::Stablehand).then_some(a.gap_tau),
+            trust: a.trust && a.method == Method::Stablehand,
             ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a
             .seed
             .wrapping_add(stablehand_graph::shard::fnv1a(clip.as_bytes()));
         let states = p.solve(&w, &q, seed)?;
-        let pred = crate::eval::from_states(&states);
+        let smooth_hz = if a.method == Method::Stablehand {
+            a.smooth_hz
+        } else {
+            0.0
+        };
+        let pred = crate::eval::smoothed(crate::eval::from_states(&states), smooth_hz, a.fps);
         out.send_rows(&motion_rows(&clip, a.method.name(), &pred))?;
         out.end_clip(&clip)?;
     }
