@@ -50,6 +50,14 @@ nodes:
       world: { from: world/world, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
+  # Ablation: the baseline through the sampler's output smoother alone (no prior, no quality).
+  - id: slam_interp_smoothed
+    kind: baseline
+    args: ["--fill", "interp", "--smooth-hz", "2", "--method", "slam_projection_interp_smoothed"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
   - id: metrics
     kind: metrics
     args: ["--out", "${OUT:-out/realdev/eval}", "--note", "Real-motion development set (ManipNet mocap on an Aria head trajectory, our estimator-noise model); not a benchmark result."]
@@ -58,3 +66,4 @@ nodes:
       stablehand: { from: sampler/motion, queue: 8 }
       slam_projection: { from: slam/motion, queue: 8 }
       slam_projection_interp: { from: slam_interp/motion, queue: 8 }
+      slam_projection_interp_smoothed: { from: slam_interp_smoothed/motion, queue: 8 }

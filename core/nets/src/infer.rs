@@ -10,6 +10,7 @@ use crate::seeded::randn;
 use crate::trust::trust_region;
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
+use stablehand_geometry::smooth::smooth_track;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM, join_hands, split_hands};
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_geometry::{HandState, Vec3};
@@ -78,6 +79,9 @@ pub struct Pipeline<'a> {
     /// states ([`trust::trust_region`]); with `gap_tau`, a gap's bridged interpolation counts as
     /// an observation of its decayed quality.
     pub trust: bool,
+    /// The temporal smoother's λ (`smooth::whittaker`, `smooth::lambda_for_cutoff`) applied to
+    /// each hand's output last; 0 leaves it as solved.
+    pub smooth: f64,
     pub device: Device,
 }
 
@@ -259,7 +263,7 @@ impl Pipeline<'_> {
                 .collect::<Vec<_>>(),
         );
         add_base(&mut states, &base);
-        if let Some((anchor, q)) = anchor {
+        if anchor.is_some() || self.smooth > 0.0 {
             let mut hands: Vec<[HandState; 2]> = states
                 .iter()
                 .map(|x| {
@@ -267,7 +271,17 @@ impl Pipeline<'_> {
                     [l, r]
                 })
                 .collect();
-            trust_region(&mut hands, &anchor, &q, &self.sigma);
+            if let Some((anchor, q)) = anchor {
+                trust_region(&mut hands, &anchor, &q, &self.sigma);
+            }
+            if self.smooth > 0.0 {
+                for h in 0..2 {
+                    let track: Vec<Option<HandState>> = hands.iter().map(|f| Some(f[h])).collect();
+                    for (f, s) in hands.iter_mut().zip(smooth_track(&track, self.smooth)) {
+                        f[h] = s.unwrap_or(f[h]);
+                    }
+                }
+            }
             states = hands.iter().map(|[l, r]| join_hands(l, r)).collect();
         }
         Ok(states)

@@ -77,16 +77,17 @@ pub struct Args {
     temperature: f64,
     /// Bridge detection gaps (method `stablehand` only; the ablations keep their q): start the
     /// solve from their linear interpolation with a quality that decays over this many frames
-    /// from the nearer detection (`infer::bridge_gaps`);
-    /// 0 starts missing channels from the prior alone (the paper's sampler). The default, half
-    /// a second at 30 fps, helped on both the synthetic evaluation set and the real-motion
-    /// development set (README, Results).
-    #[arg(long, default_value_t = 15.0)]
+    /// from the nearer detection (`infer::bridge_gaps`); with `--trust`, the output stays within
+    /// the error radius that quality states. 0 starts missing channels from the prior alone (the
+    /// paper's sampler). The default was chosen on held-out synthetic clips with the trust region
+    /// and the smoother on (15, 30, 60, 200 and 10⁶ frames tried; README, Results on real motion):
+    /// longer than a clip, so an interpolated gap keeps nearly its edges' quality.
+    #[arg(long, default_value_t = 200.0)]
     gap_tau: f64,
     /// Smooth the output in time (method `stablehand` only; `geometry::smooth`, a Whittaker
     /// smoother) with this cutoff in Hz, at which a sinusoid keeps half its amplitude; 0 keeps
-    /// the solve's output as it is. The default was chosen on held-out synthetic clips (2, 3 and
-    /// 5 Hz tried; README, Results on real motion).
+    /// the solve's output as it is. The default was chosen on held-out synthetic clips (1, 1.5,
+    /// 2, 3 and 5 Hz tried; README, Results on real motion).
     #[arg(long, default_value_t = 2.0)]
     smooth_hz: f64,
     /// The clips' frame rate, for `--smooth-hz`.
@@ -254,22 +255,24 @@ pub fn run(a: Args) -> Result<ExitCode> {
         };
         let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
         let q = method_quality(a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
+        let stablehand = a.method == Method::Stablehand;
         let p = Pipeline {
-            // The ablations keep their own q on every frame (binary stays binary).
-            gap_tau: (a.gap_tau > 0.0 && a.method == Method::Stablehand).then_some(a.gap_tau),
-            trust: a.trust && a.method == Method::Stablehand,
+            // The ablations keep the paper's sampler: their own q on every frame (binary stays
+            // binary), no trust region, no smoothing.
+            gap_tau: (a.gap_tau > 0.0 && stablehand).then_some(a.gap_tau),
+            trust: a.trust && stablehand,
+            smooth: if stablehand {
+                stablehand_geometry::smooth::lambda_for_cutoff(a.smooth_hz, a.fps)
+            } else {
+                0.0
+            },
             ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a
             .seed
             .wrapping_add(stablehand_graph::shard::fnv1a(clip.as_bytes()));
         let states = p.solve(&w, &q, seed)?;
-        let smooth_hz = if a.method == Method::Stablehand {
-            a.smooth_hz
-        } else {
-            0.0
-        };
-        let pred = crate::eval::smoothed(crate::eval::from_states(&states), smooth_hz, a.fps);
+        let pred = crate::eval::from_states(&states);
         out.send_rows(&motion_rows(&clip, a.method.name(), &pred))?;
         out.end_clip(&clip)?;
     }

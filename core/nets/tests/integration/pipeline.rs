@@ -96,6 +96,7 @@ fn fully_trusted_channels_come_back_as_observed_with_and_without_the_base_and_pa
             temperature: 1.0,
             gap_tau: None,
             trust: false,
+            smooth: 0.0,
             device: dev.clone(),
         };
         let out = p.solve(&c, &vec![[1.0; 4]; 20], 7).unwrap();
