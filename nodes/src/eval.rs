@@ -100,8 +100,6 @@ pub fn score(clip: &WorldClip, pred: &Prediction, protocol: Protocol, fps: f64) 
 /// Missing-hand fraction bins of the stratified table (paper Fig. 4a), [lo, hi).
 pub const MISSING_BINS: [(f64, f64); 4] = [(0.0, 0.1), (0.1, 0.25), (0.25, 0.5), (0.5, 1.01)];
 
-/// One method's per-clip metrics under every protocol (in `Protocol::ALL` order), with each
-/// clip's missing-hand fraction per hand.
 /// One method's scores of one clip: every protocol's metrics (in [`Protocol::ALL`] order) and
 /// the fraction of frames each hand is missing.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -277,7 +275,8 @@ pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
     })
 }
 
-/// The summary table, one section per protocol, in the paper's column order.
+/// The summary table, one section per protocol, in the paper's column order, with each hand's
+/// table and the W-MPJPE stratified by the fraction of frames a hand is missing.
 pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
     let mut s = String::new();
     let f = |v: Option<f64>| v.map_or("—".to_string(), |x| format!("{x:.1}"));
@@ -303,26 +302,44 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
             );
         }
         let _ = writeln!(s);
-        if k == 0 {
-            let _ = writeln!(
-                s,
-                "W-MPJPE (mm) by the fraction of frames a hand is missing (paper Fig. 4a; hands in the bin):\n"
-            );
-            let head: Vec<String> = MISSING_BINS
-                .iter()
-                .map(|(lo, hi)| format!("{:.0}–{:.0} %", lo * 100.0, hi.min(1.0) * 100.0))
-                .collect();
-            let _ = writeln!(s, "| method | {} |", head.join(" | "));
-            let _ = writeln!(s, "|---|{}", "---:|".repeat(head.len()));
-            for r in results {
-                let cells: Vec<String> = r.stratified[k]
-                    .iter()
-                    .map(|(v, n)| format!("{} ({n})", f(*v)))
-                    .collect();
-                let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
+        let _ = writeln!(
+            s,
+            "Per hand:\n\n| method | hand | PA-MPJPE (mm) | W-MPJPE (mm) | WA-MPJPE (mm) | AccEr (m/s²) | hands |\n|---|---|---:|---:|---:|---:|---:|"
+        );
+        for r in results {
+            for (hand, m) in ["left", "right"].iter().zip(&r.per_hand) {
+                let m = &m[k];
+                let _ = writeln!(
+                    s,
+                    "| {} | {hand} | {} | {} | {} | {} | {} |",
+                    r.name,
+                    f(m.pa_mpjpe_mm),
+                    f(m.w_mpjpe_mm),
+                    f(m.wa_mpjpe_mm),
+                    f(m.accel_err_m_s2),
+                    m.n
+                );
             }
-            let _ = writeln!(s);
         }
+        let _ = writeln!(s);
+        let _ = writeln!(
+            s,
+            "W-MPJPE (mm) by the fraction of frames a hand is missing (paper Fig. 4a; hands in the bin):\n"
+        );
+        let head: Vec<String> = MISSING_BINS
+            .iter()
+            .map(|(lo, hi)| format!("{:.0}–{:.0} %", lo * 100.0, hi.min(1.0) * 100.0))
+            .collect();
+        let _ = writeln!(s, "| method | {} |", head.join(" | "));
+        let _ = writeln!(s, "|---|{}", "---:|".repeat(head.len()));
+        for r in results {
+            let cells: Vec<String> = r.stratified[k]
+                .iter()
+                .map(|(v, n)| format!("{} ({n})", f(*v)))
+                .collect();
+            let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
+        }
+        let _ = writeln!(s);
     }
     s
 }

@@ -138,3 +138,116 @@ fn the_residual_moves_only_wrists_and_adds_back_exactly() {
         .fold(0.0, f64::max);
     assert!(worst < 0.01, "{worst}");
 }
+
+/// The "never worse than the observation where it is good": a randomly initialised
+/// denoiser (the worst prior there is) is held within the error radius r = −σ ln q each
+/// detection's quality states, and inside a gap within the bridged interpolation's radius; the
+/// smoother then leaves a track smoother than the jittered proposals.
+#[test]
+fn the_trust_region_holds_a_poor_prior_near_good_observations_and_the_smoother_smooths() {
+    use stablehand_geometry::skeleton::{OpenSkeleton, Side};
+    use stablehand_geometry::smooth::lambda_for_cutoff;
+    use stablehand_nets::infer::bridge_gaps;
+    use stablehand_nets::trust::radius_mm;
+    use stablehand_quality::hand_errors;
+    let dev = Device::Cpu;
+    let dcfg = DenoiserConfig {
+        hidden: 32,
+        depth: 1,
+        time_embed_dim: 16,
+        ..DenoiserConfig::small()
+    };
+    let qcfg = QualityNetConfig {
+        hidden: 16,
+        layers: 1,
+        ffn: 32,
+        head_hidden: 8,
+        ..QualityNetConfig::small()
+    };
+    let (vd, vq) = (VarMap::new(), VarMap::new());
+    let dit = Denoiser::new(&dcfg, seeded_var_builder(&vd, 5, &dev)).unwrap();
+    let qn = QualityNet::new(&qcfg, seeded_var_builder(&vq, 6, &dev)).unwrap();
+    let mut c = clip();
+    // Jittered proposals, and a gap in the left hand.
+    for (t, f) in c.obs.iter_mut().enumerate() {
+        for s in f.iter_mut() {
+            let j = if t % 2 == 0 { 0.004 } else { -0.004 };
+            s.shift_wrist(&Vec3::new(j, -j, j));
+        }
+    }
+    for t in 8..12 {
+        c.detected[t][0] = false;
+        c.obs[t][0] = HandState([0.0; 54]);
+    }
+    let rows: Vec<[f64; 108]> = c.obs.iter().map(|p| join_hands(&p[0], &p[1])).collect();
+    let norm = Normalization::fit(&rows);
+    let sigma = Sigma {
+        wrist_mm: 50.0,
+        fingers_mm: 5.0,
+    };
+    // Wrists trusted to 10 mm, fingers to 2 mm; nothing in the gap.
+    let q: Vec<[f64; 4]> = c
+        .detected
+        .iter()
+        .map(|d| {
+            let (w, f) = ((-10.0f64 / 50.0).exp(), (-2.0f64 / 5.0).exp());
+            [0, 1]
+                .map(|h| if d[h] { [w, f] } else { [0.0; 2] })
+                .concat()
+                .try_into()
+                .unwrap()
+        })
+        .collect();
+    let tau = 6.0;
+    let (anchor, bridged_q) = bridge_gaps(&c.obs, &c.detected, &q, tau);
+    let pipeline = |trust: bool, smooth: f64| Pipeline {
+        qn: &qn,
+        dit: &dit,
+        sigma,
+        norm: &norm,
+        window: 8,
+        base: Some(BaseConfig::default()),
+        steps: 4,
+        temperature: 1.0,
+        gap_tau: Some(tau),
+        trust,
+        smooth,
+        device: dev.clone(),
+    };
+    let worst_excess = |out: &[[f64; 108]]| {
+        let mut worst = f64::NEG_INFINITY;
+        for (t, x) in out.iter().enumerate() {
+            let (l, r) = stablehand_geometry::state::split_hands(x);
+            for (h, (side, s)) in [(Side::Left, l), (Side::Right, r)].into_iter().enumerate() {
+                let e = hand_errors(&OpenSkeleton, side, &[], &s, &anchor[t][h]).unwrap();
+                let rw = radius_mm(bridged_q[t][2 * h], sigma.wrist_mm);
+                let rf = radius_mm(bridged_q[t][2 * h + 1], sigma.fingers_mm);
+                // Wrists land on the radius exactly; fingers to first order (FK is not linear).
+                worst = worst.max(e[0] - rw - 1e-6).max(e[1] - 1.1 * rf);
+            }
+        }
+        worst
+    };
+    let free = pipeline(false, 0.0).solve(&c, &q, 7).unwrap();
+    assert!(
+        worst_excess(&free) > 1.0,
+        "the random prior strays past the radius when nothing holds it"
+    );
+    let held = pipeline(true, 0.0).solve(&c, &q, 7).unwrap();
+    assert!(worst_excess(&held) <= 0.0, "{}", worst_excess(&held));
+    // Smoothed: the wrists' second differences shrink below the proposals'.
+    let rough = |wrist: &dyn Fn(usize) -> Vec3| -> f64 {
+        (1..19)
+            .map(|t| (wrist(t - 1) - 2.0 * wrist(t) + wrist(t + 1)).norm_squared())
+            .sum()
+    };
+    let smoothed = pipeline(true, lambda_for_cutoff(2.0, 30.0))
+        .solve(&c, &q, 7)
+        .unwrap();
+    let right = |x: &[[f64; 108]]| {
+        let x = x.to_vec();
+        move |t: usize| Vec3::new(x[t][54], x[t][55], x[t][56])
+    };
+    let proposals: Vec<[f64; 108]> = rows.clone();
+    assert!(rough(&right(&smoothed)) < 0.25 * rough(&right(&proposals)));
+}
