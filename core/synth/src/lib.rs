@@ -10,6 +10,7 @@
 
 pub mod config;
 pub mod motion;
+pub mod motion_stats;
 pub mod observe;
 pub mod stats;
 

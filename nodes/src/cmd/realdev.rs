@@ -6,7 +6,10 @@
 //! go where `--out` says and must never be committed, shipped or trained on.
 
 use anyhow::{Context, Result, bail};
+use stablehand_data::ClipFile;
 use stablehand_data::bvh::{Frame, read_take};
+use stablehand_geometry::state::split_hands;
+use stablehand_synth::motion_stats::MotionStats;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
@@ -61,6 +64,14 @@ pub enum What {
         #[arg(long, default_value = "python3")]
         python: String,
     },
+    /// Compare the ground-truth motion of clip-file directories (e.g. `out/realdev/mocap`, the
+    /// fitted real takes, beside a corpus from `stablehand synth`): wrist and finger speeds,
+    /// finger bends, grasp synergies and joint coupling, one column per directory.
+    Stats {
+        /// Directories of clip files (`.npz`).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+    },
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -109,8 +120,89 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 bail!("the dev-set builder failed ({status})");
             }
         }
+        What::Stats { dirs } => {
+            let stats = dirs
+                .iter()
+                .map(|d| motion_stats(d))
+                .collect::<Result<Vec<_>>>()?;
+            print!("{}", stats_table(&dirs, &stats));
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The ground-truth motion statistics of every clip file in `dir` (each at its own frame rate,
+/// which must agree).
+fn motion_stats(dir: &Path) -> Result<MotionStats> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "npz"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("{}: no clip files (.npz)", dir.display());
+    }
+    let mut tracks = Vec::new();
+    let mut fps = None;
+    for f in &files {
+        let c = ClipFile::read(f).with_context(|| format!("reading {}", f.display()))?;
+        if fps.is_some_and(|r| r != c.fps) {
+            bail!(
+                "{}: {} fps where the others have {:?}",
+                f.display(),
+                c.fps,
+                fps
+            );
+        }
+        fps = Some(c.fps);
+        let states = c.gt_state.iter().map(|x| {
+            let (l, r) = split_hands(x);
+            [l, r]
+        });
+        tracks.push((states.collect(), c.gt_valid.clone()));
+    }
+    Ok(MotionStats::compute(&tracks, fps.unwrap_or(30.0)))
+}
+
+fn stats_table(dirs: &[PathBuf], stats: &[MotionStats]) -> String {
+    let mut s = format!(
+        "| statistic | {} |\n|---|{}\n",
+        dirs.iter()
+            .map(|d| d.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---:|".repeat(dirs.len())
+    );
+    let rows: [(&str, fn(&MotionStats) -> String); 7] = [
+        ("hand-frames", |m| m.frames.to_string()),
+        ("wrist speed p50 / p95 (m/s)", |m| {
+            format!("{:.2} / {:.2}", m.wrist_speed_m_s[0], m.wrist_speed_m_s[1])
+        }),
+        ("finger joint speed p50 / p95 (rad/s)", |m| {
+            format!(
+                "{:.2} / {:.2}",
+                m.finger_speed_rad_s[0], m.finger_speed_rad_s[1]
+            )
+        }),
+        ("finger joint bend p50 / p95 (rad)", |m| {
+            format!("{:.2} / {:.2}", m.finger_bend_rad[0], m.finger_bend_rad[1])
+        }),
+        ("articulation variance in PC1", |m| {
+            format!("{:.2}", m.synergy_pc1)
+        }),
+        ("articulation variance in PC1–2", |m| {
+            format!("{:.2}", m.synergy_pc2)
+        }),
+        ("PIP–DIP bend correlation", |m| {
+            format!("{:.2}", m.distal_coupling)
+        }),
+    ];
+    for (name, f) in &rows {
+        let cells: Vec<String> = stats.iter().map(f).collect();
+        s += &format!("| {name} | {} |\n", cells.join(" | "));
+    }
+    s
 }
 
 /// Every take under `dir` → `<out>/<take>.npz` (GT only), with the fit residual printed.

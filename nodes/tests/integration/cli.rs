@@ -66,6 +66,32 @@ fn synth_is_deterministic_and_reports_statistics() {
     ]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--difficulty"));
+    // The motion statistics of the two (identical) corpora: one column each, the same numbers;
+    // a directory without clip files is an error that names it.
+    let stats = stablehand(&["realdev", "stats", a.to_str().unwrap(), b.to_str().unwrap()]);
+    assert!(
+        stats.status.success(),
+        "{}",
+        String::from_utf8_lossy(&stats.stderr)
+    );
+    let text = String::from_utf8_lossy(&stats.stdout);
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("| hand-frames"))
+        .unwrap_or_else(|| panic!("{text}"));
+    assert_eq!(
+        row, "| hand-frames | 360 | 360 |",
+        "3 clips × 60 frames × 2 hands: {text}"
+    );
+    let synergy = text.lines().find(|l| l.contains("PC1–2")).unwrap();
+    let cells: Vec<&str> = synergy.split('|').map(str::trim).collect();
+    assert_eq!(cells[2], cells[3], "{synergy}");
+    let empty = scratch("stats-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let bad = stablehand(&["realdev", "stats", empty.to_str().unwrap()]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("no clip files"));
+    std::fs::remove_dir_all(empty).unwrap();
     for d in [a, b] {
         std::fs::remove_dir_all(d).unwrap();
     }
