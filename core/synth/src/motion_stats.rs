@@ -7,6 +7,9 @@ use stablehand_geometry::HandState;
 use stablehand_geometry::state::THETA;
 use stablehand_quality::percentile;
 
+/// One clip's ground truth: per frame both hands' state and whether it is valid.
+pub type Track = (Vec<[HandState; 2]>, Vec<[bool; 2]>);
+
 /// Motion statistics of a set of ground-truth tracks, both hands pooled.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct MotionStats {
@@ -43,9 +46,8 @@ fn pearson(a: &[f64], b: &[f64]) -> f64 {
 }
 
 impl MotionStats {
-    /// Statistics of `tracks` (per clip: per frame both hands' state and whether it is valid) at
-    /// `fps`. Empty input gives NaN statistics and 0 frames.
-    pub fn compute(tracks: &[(Vec<[HandState; 2]>, Vec<[bool; 2]>)], fps: f64) -> Self {
+    /// Statistics of `tracks` at `fps`. Empty input gives NaN statistics and 0 frames.
+    pub fn compute(tracks: &[Track], fps: f64) -> Self {
         let (mut wrist, mut finger, mut bend) = (vec![], vec![], vec![]);
         let mut thetas: Vec<[f64; 45]> = vec![];
         for (states, valid) in tracks {

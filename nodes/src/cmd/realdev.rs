@@ -174,7 +174,8 @@ fn stats_table(dirs: &[PathBuf], stats: &[MotionStats]) -> String {
             .join(" | "),
         "---:|".repeat(dirs.len())
     );
-    let rows: [(&str, fn(&MotionStats) -> String); 7] = [
+    type Row = (&'static str, fn(&MotionStats) -> String);
+    let rows: [Row; 7] = [
         ("hand-frames", |m| m.frames.to_string()),
         ("wrist speed p50 / p95 (m/s)", |m| {
             format!("{:.2} / {:.2}", m.wrist_speed_m_s[0], m.wrist_speed_m_s[1])
