@@ -25,18 +25,15 @@ pub fn from_states(states: &[[f64; STATE_DIM]]) -> Prediction {
         .collect()
 }
 
-/// Each hand of `pred` through the temporal smoother (`smooth::smooth_track`) at the λ of
+/// Both hands of `pred` through the temporal smoother (`smooth::smooth_hands`) at the λ of
 /// `cutoff_hz` at `fps`; a cutoff of 0 returns it as it is.
 pub fn smoothed(pred: Prediction, cutoff_hz: f64, fps: f64) -> Prediction {
     let lambda = smooth::lambda_for_cutoff(cutoff_hz, fps);
-    if lambda == 0.0 {
-        return pred;
+    if lambda > 0.0 {
+        smooth::smooth_hands(&pred, lambda)
+    } else {
+        pred
     }
-    let [l, r] = [0, 1].map(|h| {
-        let track: Vec<Option<HandState>> = pred.iter().map(|f| f[h]).collect();
-        smooth::smooth_track(&track, lambda)
-    });
-    l.into_iter().zip(r).map(|(l, r)| [l, r]).collect()
 }
 
 /// Observations lifted to the world with the estimated camera, no prior; gaps held or
@@ -288,15 +285,19 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
             "| method | PA-MPJPE (mm) | W-MPJPE (mm) | WA-MPJPE (mm) | AccEr (m/s²) | MRRPE (mm) | clips |"
         );
         let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|");
+        // PA, W, WA, AccEr: the columns both tables share.
+        let cells = |m: &Summary| {
+            [m.pa_mpjpe_mm, m.w_mpjpe_mm, m.wa_mpjpe_mm, m.accel_err_m_s2]
+                .map(f)
+                .join(" | ")
+        };
         for r in results {
-            let (name, m) = (&r.name, &r.both[k]);
+            let m = &r.both[k];
             let _ = writeln!(
                 s,
-                "| {name} | {} | {} | {} | {} | {} | {} |",
-                f(m.pa_mpjpe_mm),
-                f(m.w_mpjpe_mm),
-                f(m.wa_mpjpe_mm),
-                f(m.accel_err_m_s2),
+                "| {} | {} | {} | {} |",
+                r.name,
+                cells(m),
                 f(m.mrrpe_mm),
                 m.n_clips
             );
@@ -309,16 +310,7 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
         for r in results {
             for (hand, m) in ["left", "right"].iter().zip(&r.per_hand) {
                 let m = &m[k];
-                let _ = writeln!(
-                    s,
-                    "| {} | {hand} | {} | {} | {} | {} | {} |",
-                    r.name,
-                    f(m.pa_mpjpe_mm),
-                    f(m.w_mpjpe_mm),
-                    f(m.wa_mpjpe_mm),
-                    f(m.accel_err_m_s2),
-                    m.n
-                );
+                let _ = writeln!(s, "| {} | {hand} | {} | {} |", r.name, cells(m), m.n);
             }
         }
         let _ = writeln!(s);

@@ -122,6 +122,15 @@ pub fn smooth_track(track: &[Option<HandState>], lambda: f64) -> Vec<Option<Hand
         .collect()
 }
 
+/// [`smooth_track`] for both hands of a two-hand track.
+pub fn smooth_hands(frames: &[[Option<HandState>; 2]], lambda: f64) -> Vec<[Option<HandState>; 2]> {
+    let [l, r] = [0, 1].map(|h| {
+        let track: Vec<Option<HandState>> = frames.iter().map(|f| f[h]).collect();
+        smooth_track(&track, lambda)
+    });
+    l.into_iter().zip(r).map(|(l, r)| [l, r]).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -10,7 +10,7 @@ use crate::seeded::randn;
 use crate::trust::trust_region;
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
-use stablehand_geometry::smooth::smooth_track;
+use stablehand_geometry::smooth::smooth_hands;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM, join_hands, split_hands};
 use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_geometry::{HandState, Vec3};
@@ -275,10 +275,11 @@ impl Pipeline<'_> {
                 trust_region(&mut hands, &anchor, &q, &self.sigma);
             }
             if self.smooth > 0.0 {
-                for h in 0..2 {
-                    let track: Vec<Option<HandState>> = hands.iter().map(|f| Some(f[h])).collect();
-                    for (f, s) in hands.iter_mut().zip(smooth_track(&track, self.smooth)) {
-                        f[h] = s.unwrap_or(f[h]);
+                let track: Vec<[Option<HandState>; 2]> =
+                    hands.iter().map(|f| f.map(Some)).collect();
+                for (f, s) in hands.iter_mut().zip(smooth_hands(&track, self.smooth)) {
+                    for h in 0..2 {
+                        f[h] = s[h].unwrap_or(f[h]);
                     }
                 }
             }

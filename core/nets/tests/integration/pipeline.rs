@@ -54,8 +54,8 @@ fn clip() -> WorldClip {
     }
 }
 
-#[test]
-fn fully_trusted_channels_come_back_as_observed_with_and_without_the_base_and_padding() {
+/// A small, randomly initialised denoiser and quality network, seeded.
+fn tiny_networks(dit_seed: u64, qn_seed: u64) -> (Denoiser, QualityNet) {
     let dev = Device::Cpu;
     let dcfg = DenoiserConfig {
         hidden: 32,
@@ -71,8 +71,16 @@ fn fully_trusted_channels_come_back_as_observed_with_and_without_the_base_and_pa
         ..QualityNetConfig::small()
     };
     let (vd, vq) = (VarMap::new(), VarMap::new());
-    let dit = Denoiser::new(&dcfg, seeded_var_builder(&vd, 3, &dev)).unwrap();
-    let qn = QualityNet::new(&qcfg, seeded_var_builder(&vq, 4, &dev)).unwrap();
+    (
+        Denoiser::new(&dcfg, seeded_var_builder(&vd, dit_seed, &dev)).unwrap(),
+        QualityNet::new(&qcfg, seeded_var_builder(&vq, qn_seed, &dev)).unwrap(),
+    )
+}
+
+#[test]
+fn fully_trusted_channels_come_back_as_observed_with_and_without_the_base_and_padding() {
+    let dev = Device::Cpu;
+    let (dit, qn) = tiny_networks(3, 4);
     let c = clip();
     let rows: Vec<[f64; 108]> = c.obs.iter().map(|p| join_hands(&p[0], &p[1])).collect();
     let norm = Normalization::fit(&rows);
@@ -151,22 +159,7 @@ fn the_trust_region_holds_a_poor_prior_near_good_observations_and_the_smoother_s
     use stablehand_nets::trust::radius_mm;
     use stablehand_quality::hand_errors;
     let dev = Device::Cpu;
-    let dcfg = DenoiserConfig {
-        hidden: 32,
-        depth: 1,
-        time_embed_dim: 16,
-        ..DenoiserConfig::small()
-    };
-    let qcfg = QualityNetConfig {
-        hidden: 16,
-        layers: 1,
-        ffn: 32,
-        head_hidden: 8,
-        ..QualityNetConfig::small()
-    };
-    let (vd, vq) = (VarMap::new(), VarMap::new());
-    let dit = Denoiser::new(&dcfg, seeded_var_builder(&vd, 5, &dev)).unwrap();
-    let qn = QualityNet::new(&qcfg, seeded_var_builder(&vq, 6, &dev)).unwrap();
+    let (dit, qn) = tiny_networks(5, 6);
     let mut c = clip();
     // Jittered proposals, and a gap in the left hand.
     for (t, f) in c.obs.iter_mut().enumerate() {
