@@ -7,14 +7,16 @@
 //! r from the observation, so an output farther than r has moved past it: the output is pulled
 //! back along the way it moved until its distance, measured as the paper measures e_W and e_F,
 //! is r. Inside a detection gap, the anchor is the gap's interpolation with its decaying quality
-//! (`infer::bridge_gaps`): its radius grows with the distance to the nearer detection. Not a paper equation: an inference-time guard that makes the solve never stray further
-//! from a good observation than the observation's own error, where the motion prior it learned
-//! does not fit the data (a real estimator, a real hand).
+//! (`infer::bridge_gaps`): its radius grows with the distance to the nearer detection.
+//!
+//! Not a paper equation: an inference-time guard that keeps the solve from straying further from
+//! a good observation than the observation's own error, where the motion prior it learned does
+//! not fit the data (a real estimator, a real hand).
 
 use stablehand_geometry::rotation::{axis_angle_to_matrix, matrix_to_axis_angle};
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_geometry::state::{P, THETA};
-use stablehand_geometry::{HandModel, HandState};
+use stablehand_geometry::{HandModel, HandState, Vec3};
 use stablehand_quality::{Sigma, hand_errors};
 
 /// The error radius (mm) that quality q states at bandwidth σ: r = −σ ln q (∞ at q = 0).
@@ -56,11 +58,7 @@ pub fn pull_within(
     }
     let rot = ra * axis_angle_to_matrix(&(matrix_to_axis_angle(&(ra.transpose() * ro)) * aw));
     let theta = std::array::from_fn(|k| s[THETA.start + k]);
-    HandState::new(
-        &stablehand_geometry::Vec3::new(s[0], s[1], s[2]),
-        &rot,
-        &theta,
-    )
+    HandState::new(&Vec3::new(s[0], s[1], s[2]), &rot, &theta)
 }
 
 /// [`pull_within`] over a clip, both hands, on the open skeleton: each frame's anchor and its
@@ -88,7 +86,6 @@ pub fn trust_region(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use stablehand_geometry::Vec3;
 
     fn hand(p: Vec3, aa: Vec3, bend: f64) -> HandState {
         let theta: [f64; 45] = std::array::from_fn(|k| bend * (1.0 + (k % 3) as f64) / 3.0);
