@@ -58,6 +58,14 @@ nodes:
       world: { from: world/world, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
+  # Ablation: gaps interpolated in the camera frame (a missing hand moves on with the head).
+  - id: slam_interp_camera
+    kind: baseline
+    args: ["--fill", "interp", "--carry", "camera", "--method", "slam_projection_interp_camera"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
   - id: metrics
     kind: metrics
     args: ["--out", "${OUT:-out/realdev/eval}", "--note", "Real-motion development set (ManipNet mocap on an Aria head trajectory, our estimator-noise model); not a benchmark result."]
@@ -67,3 +75,4 @@ nodes:
       slam_projection: { from: slam/motion, queue: 8 }
       slam_projection_interp: { from: slam_interp/motion, queue: 8 }
       slam_projection_interp_smoothed: { from: slam_interp_smoothed/motion, queue: 8 }
+      slam_projection_interp_camera: { from: slam_interp_camera/motion, queue: 8 }

@@ -5,7 +5,7 @@ use serde::Serialize;
 use stablehand_geometry::skeleton::{NUM_JOINTS, OpenSkeleton, Side};
 use stablehand_geometry::smooth;
 use stablehand_geometry::state::STATE_DIM;
-use stablehand_geometry::world::{GapFill, fill_gaps};
+use stablehand_geometry::world::{Carry, GapFill, fill_gaps_carried};
 use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
 use stablehand_metrics::{ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip};
 use stablehand_nets::clip::WorldClip;
@@ -37,8 +37,9 @@ pub fn smoothed(pred: Prediction, cutoff_hz: f64, fps: f64) -> Prediction {
 }
 
 /// Observations lifted to the world with the estimated camera, no prior; gaps held or
-/// interpolated (paper Table 1's SLAM-projection baseline).
-pub fn slam_projection(clip: &WorldClip, fill: GapFill) -> Prediction {
+/// interpolated (paper Table 1's SLAM-projection baseline) in the world, or in a frame carried
+/// by the camera (`world::Carry`).
+pub fn slam_projection(clip: &WorldClip, fill: GapFill, carry: Carry) -> Prediction {
     let hands: Vec<Vec<Option<HandState>>> = Side::BOTH
         .iter()
         .map(|s| {
@@ -49,7 +50,7 @@ pub fn slam_projection(clip: &WorldClip, fill: GapFill) -> Prediction {
                 .zip(&clip.detected)
                 .map(|(o, d)| d[h].then_some(o[h]))
                 .collect();
-            match fill_gaps(&track, fill) {
+            match fill_gaps_carried(&track, &clip.camera, fill, carry) {
                 Some(filled) => filled.into_iter().map(Some).collect(),
                 None => vec![None; clip.frames()],
             }
@@ -97,12 +98,64 @@ pub fn score(clip: &WorldClip, pred: &Prediction, protocol: Protocol, fps: f64) 
 /// Missing-hand fraction bins of the stratified table (paper Fig. 4a), [lo, hi).
 pub const MISSING_BINS: [(f64, f64); 4] = [(0.0, 0.1), (0.1, 0.25), (0.25, 0.5), (0.5, 1.01)];
 
+/// Gap-length bins (frames, inclusive) of the by-gap table; detected frames come first.
+pub const GAP_BINS: [(usize, usize); 4] = [(1, 5), (6, 15), (16, 45), (46, usize::MAX)];
+
+/// Sum and count of per-frame joint errors (mm, 16 joints, no alignment: the `release` W of one
+/// frame) over the GT-valid frames a method predicts, both hands pooled: on detected frames, then
+/// inside detection gaps of each [`GAP_BINS`] length.
+pub fn errors_by_gap(clip: &WorldClip, pred: &Prediction) -> [(f64, usize); 1 + GAP_BINS.len()] {
+    let mut out = [(0.0, 0usize); 1 + GAP_BINS.len()];
+    for side in Side::BOTH {
+        let h = side.index();
+        let seen: Vec<bool> = clip.detected.iter().map(|d| d[h]).collect();
+        // The length of the gap each frame lies in (0 on detected frames).
+        let mut gap = vec![0usize; seen.len()];
+        let mut t = 0;
+        while t < seen.len() {
+            let end = (t..seen.len()).find(|&u| seen[u]).unwrap_or(seen.len());
+            gap[t..end].fill(end - t);
+            t = end + 1;
+        }
+        for t in 0..clip.frames() {
+            if !clip.gt_valid[t][h] {
+                continue;
+            }
+            let (Some(g), Some(p)) = (
+                joints(side, &clip.gt[t][h]),
+                pred.get(t)
+                    .and_then(|p| p[h])
+                    .and_then(|s| joints(side, &s)),
+            ) else {
+                continue;
+            };
+            let e = g.iter().zip(&p).map(|(g, p)| (g - p).norm()).sum::<f64>() * 1000.0
+                / NUM_JOINTS as f64;
+            let bin = match gap[t] {
+                0 => 0,
+                l => {
+                    1 + GAP_BINS
+                        .iter()
+                        .position(|&(lo, hi)| (lo..=hi).contains(&l))
+                        .unwrap_or(0)
+                }
+            };
+            out[bin].0 += e;
+            out[bin].1 += 1;
+        }
+    }
+    out
+}
+
 /// One method's scores of one clip: every protocol's metrics (in [`Protocol::ALL`] order) and
 /// the fraction of frames each hand is missing.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ClipScores {
     pub missing: [f64; 2],
     pub per_protocol: Vec<ClipMetrics>,
+    /// [`errors_by_gap`] (absent from ledgers written before it: empty).
+    #[serde(default)]
+    pub by_gap: [(f64, usize); 1 + GAP_BINS.len()],
 }
 
 impl ClipScores {
@@ -116,6 +169,7 @@ impl ClipScores {
                 .iter()
                 .map(|p| score(clip, pred, *p, fps))
                 .collect(),
+            by_gap: errors_by_gap(clip, pred),
         }
     }
 }
@@ -124,6 +178,7 @@ impl ClipScores {
 pub struct MethodScores {
     pub per_protocol: Vec<Vec<ClipMetrics>>,
     pub missing: Vec<[f64; 2]>,
+    pub by_gap: [(f64, usize); 1 + GAP_BINS.len()],
 }
 
 impl MethodScores {
@@ -133,6 +188,10 @@ impl MethodScores {
             self.per_protocol = vec![Vec::new(); Protocol::ALL.len()];
         }
         self.missing.push(c.missing);
+        for (acc, (sum, n)) in self.by_gap.iter_mut().zip(c.by_gap) {
+            acc.0 += sum;
+            acc.1 += n;
+        }
         for (k, m) in c
             .per_protocol
             .into_iter()
@@ -182,6 +241,9 @@ pub struct MethodResult {
     pub per_hand: [Vec<Summary>; 2],
     /// Per protocol: W-MPJPE by missing-hand fraction bin.
     pub stratified: Vec<Vec<(Option<f64>, usize)>>,
+    /// The frame-weighted mean per-frame error (mm) on detected frames, then in each gap-length
+    /// bin, with the frames counted.
+    pub by_gap: Vec<(Option<f64>, usize)>,
 }
 
 impl MethodResult {
@@ -192,6 +254,11 @@ impl MethodResult {
             per_hand: [scores.summaries(&[0]), scores.summaries(&[1])],
             stratified: (0..Protocol::ALL.len())
                 .map(|k| scores.stratified(k))
+                .collect(),
+            by_gap: scores
+                .by_gap
+                .iter()
+                .map(|&(sum, n)| ((n > 0).then(|| sum / n as f64), n))
                 .collect(),
         }
     }
@@ -264,11 +331,30 @@ pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
             )
         })
         .collect();
+    let by_gap: serde_json::Map<_, _> = results
+        .iter()
+        .map(|r| {
+            let bins: Vec<serde_json::Value> = r
+                .by_gap
+                .iter()
+                .enumerate()
+                .map(|(i, (v, n))| match i.checked_sub(1).map(|b| GAP_BINS[b]) {
+                    None => serde_json::json!({"frames": "detected", "w_mpjpe_mm": v, "count": n}),
+                    Some((lo, hi)) => serde_json::json!({
+                        "frames": "gap", "gap_from": lo, "gap_to": (hi < usize::MAX).then_some(hi),
+                        "w_mpjpe_mm": v, "count": n
+                    }),
+                })
+                .collect();
+            (r.name.clone(), serde_json::Value::from(bins))
+        })
+        .collect();
     serde_json::json!({
         "note": note,
         "protocol": Protocol::ALL[0].name(),
         "methods": at(0),
         "protocols": protocols,
+        "w_by_gap_length": by_gap,
     })
 }
 
@@ -333,5 +419,91 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
         }
         let _ = writeln!(s);
     }
+    let _ = writeln!(
+        s,
+        "## Per-frame W-MPJPE by frame kind\n\nThe mean per-frame joint error (mm, no alignment, as `release` W) on detected frames and inside detection gaps by the gap's length; frames in brackets:\n"
+    );
+    let head: Vec<String> = GAP_BINS
+        .iter()
+        .map(|&(lo, hi)| match hi {
+            usize::MAX => format!("gaps of ≥ {lo}"),
+            _ => format!("gaps of {lo}–{hi}"),
+        })
+        .collect();
+    let _ = writeln!(s, "| method | detected | {} |", head.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---:|".repeat(head.len() + 1));
+    for r in results {
+        let cells: Vec<String> = r
+            .by_gap
+            .iter()
+            .map(|(v, n)| format!("{} ({n})", f(*v)))
+            .collect();
+        let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
+    }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablehand_geometry::camera::CameraPose;
+    use stablehand_geometry::rotation::axis_angle_to_matrix;
+
+    #[test]
+    fn frame_errors_land_in_the_bin_of_their_gap_length() {
+        let t = 60;
+        let hand = |f: usize| {
+            HandState::new(
+                &Vec3::new(0.01 * f as f64, 0.2, 0.4),
+                &axis_angle_to_matrix(&Vec3::new(0.1, 0.02 * f as f64, 0.0)),
+                &[0.1; 45],
+            )
+        };
+        let gt: Vec<[HandState; 2]> = (0..t).map(|f| [hand(f), hand(f)]).collect();
+        // Left: a 3-frame gap (10..13) and a 20-frame gap running off the end (40..60); right: all
+        // seen but GT-invalid on 5 frames.
+        let detected: Vec<[bool; 2]> = (0..t)
+            .map(|f| [!((10..13).contains(&f) || f >= 40), true])
+            .collect();
+        let mut gt_valid = vec![[true, true]; t];
+        for v in gt_valid.iter_mut().take(5) {
+            v[1] = false;
+        }
+        let clip = WorldClip {
+            id: "c".into(),
+            obs: gt.clone(),
+            detected,
+            camera: vec![
+                CameraPose {
+                    rotation: stablehand_geometry::Mat3::identity(),
+                    centre: Vec3::zeros(),
+                };
+                t
+            ],
+            gt: gt.clone(),
+            gt_valid,
+            features: Default::default(),
+        };
+        // Every joint off by 3 mm along x: every frame's error is 3 mm.
+        let pred: Prediction = gt
+            .iter()
+            .map(|f| {
+                f.map(|mut s| {
+                    s.shift_wrist(&Vec3::new(0.003, 0.0, 0.0));
+                    Some(s)
+                })
+            })
+            .collect();
+        let b = errors_by_gap(&clip, &pred);
+        let counts: Vec<usize> = b.iter().map(|(_, n)| *n).collect();
+        // Detected: left 60 − 3 − 20, right 60 − 5; gaps 1–5: 3; 16–45: 20.
+        assert_eq!(counts, vec![37 + 55, 3, 0, 20, 0]);
+        for (sum, n) in b.iter().filter(|(_, n)| *n > 0) {
+            assert!((sum / *n as f64 - 3.0).abs() < 1e-9);
+        }
+        // A frame the method does not predict is not counted.
+        let mut partial = pred.clone();
+        partial[11][0] = None;
+        assert_eq!(errors_by_gap(&clip, &partial)[1].1, 2);
+    }
 }

@@ -5,7 +5,7 @@ use super::Skipped;
 use super::convert::{motion_rows, world_clip_of_world_rows};
 use crate::eval::{slam_projection, smoothed};
 use anyhow::Result;
-use stablehand_geometry::world::GapFill;
+use stablehand_geometry::world::{Carry, GapFill};
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::WorldObservation;
 use std::process::ExitCode;
@@ -16,8 +16,20 @@ enum Fill {
     Interp,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum CarryArg {
+    World,
+    Translation,
+    Camera,
+}
+
 #[derive(clap::Parser)]
 pub struct Args {
+    /// The frame gaps are held or interpolated in: `world` (the paper's baseline), `translation`
+    /// (the hand keeps its offset from the moving camera centre), `camera` (its pose relative to
+    /// the camera).
+    #[arg(long, value_enum, default_value = "world")]
+    carry: CarryArg,
     /// How gaps (undetected frames) are filled.
     #[arg(long, value_enum, default_value = "hold")]
     fill: Fill,
@@ -42,6 +54,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Fill::Interp => (GapFill::Interpolate, "slam_projection_interp"),
     };
     let method = a.method.unwrap_or_else(|| default.to_string());
+    let carry = match a.carry {
+        CarryArg::World => Carry::World,
+        CarryArg::Translation => Carry::Translation,
+        CarryArg::Camera => Carry::Camera,
+    };
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
         match world_clip_of_world_rows(&clip, &rows) {
@@ -49,7 +66,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 out.send_rows(&motion_rows(
                     &clip,
                     &method,
-                    &smoothed(slam_projection(&w, fill), a.smooth_hz, a.fps),
+                    &smoothed(slam_projection(&w, fill, carry), a.smooth_hz, a.fps),
                 ))?;
                 out.end_clip(&clip)?;
             }
