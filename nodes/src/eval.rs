@@ -117,8 +117,8 @@ pub fn errors_by_gap(clip: &WorldClip, pred: &Prediction) -> [(f64, usize); 1 + 
             gap[t..end].fill(end - t);
             t = end + 1;
         }
-        for t in 0..clip.frames() {
-            if !clip.gt_valid[t][h] {
+        for (t, &len) in gap.iter().enumerate() {
+            if !clip.gt_valid.get(t).is_some_and(|v| v[h]) {
                 continue;
             }
             let (Some(g), Some(p)) = (
@@ -131,7 +131,7 @@ pub fn errors_by_gap(clip: &WorldClip, pred: &Prediction) -> [(f64, usize); 1 + 
             };
             let e = g.iter().zip(&p).map(|(g, p)| (g - p).norm()).sum::<f64>() * 1000.0
                 / NUM_JOINTS as f64;
-            let bin = match gap[t] {
+            let bin = match len {
                 0 => 0,
                 l => {
                     1 + GAP_BINS
