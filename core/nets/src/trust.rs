@@ -15,8 +15,7 @@
 
 use stablehand_geometry::rotation::{axis_angle_to_matrix, matrix_to_axis_angle};
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
-use stablehand_geometry::state::{P, THETA};
-use stablehand_geometry::{HandModel, HandState, Vec3};
+use stablehand_geometry::{HandModel, HandState};
 use stablehand_quality::{Sigma, hand_errors};
 
 /// The error radius (mm) that quality q states at bandwidth σ: r = −σ ln q (∞ at q = 0).
@@ -48,17 +47,11 @@ pub fn pull_within(
     };
     let alpha = |r: f64, e: f64| if e > r { (r / e).max(0.0) } else { 1.0 };
     let (aw, af) = (alpha(radius[0], e[0]), alpha(radius[1], e[1]));
-    let lerp = |a: f64, o: f64, t: f64| a + t * (o - a);
-    let mut s = out.0;
-    for c in P {
-        s[c] = lerp(anchor.0[c], out.0[c], aw);
-    }
-    for c in THETA {
-        s[c] = lerp(anchor.0[c], out.0[c], af);
-    }
+    let p = anchor.wrist() + (out.wrist() - anchor.wrist()) * aw;
     let rot = ra * axis_angle_to_matrix(&(matrix_to_axis_angle(&(ra.transpose() * ro)) * aw));
-    let theta = std::array::from_fn(|k| s[THETA.start + k]);
-    HandState::new(&Vec3::new(s[0], s[1], s[2]), &rot, &theta)
+    let (ta, to) = (anchor.theta(), out.theta());
+    let theta = std::array::from_fn(|k| ta[k] + af * (to[k] - ta[k]));
+    HandState::new(&p, &rot, &theta)
 }
 
 /// [`pull_within`] over a clip, both hands, on the open skeleton: each frame's anchor and its
@@ -86,6 +79,7 @@ pub fn trust_region(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stablehand_geometry::Vec3;
 
     fn hand(p: Vec3, aa: Vec3, bend: f64) -> HandState {
         let theta: [f64; 45] = std::array::from_fn(|k| bend * (1.0 + (k % 3) as f64) / 3.0);

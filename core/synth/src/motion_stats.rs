@@ -4,7 +4,6 @@
 //! few principal components; Santello et al., J. Neurosci. 1998).
 
 use stablehand_geometry::HandState;
-use stablehand_geometry::state::THETA;
 use stablehand_quality::percentile;
 
 /// One clip's ground truth: per frame both hands' state and whether it is valid.
@@ -45,6 +44,15 @@ fn pearson(a: &[f64], b: &[f64]) -> f64 {
     sab / (saa * sbb).sqrt().max(f64::MIN_POSITIVE)
 }
 
+/// ‖θ_j‖ of finger joint j (0..15) of a 45-d articulation.
+fn joint_angle(theta: &[f64; 45], j: usize) -> f64 {
+    theta[3 * j..3 * j + 3]
+        .iter()
+        .map(|v| v * v)
+        .sum::<f64>()
+        .sqrt()
+}
+
 impl MotionStats {
     /// Statistics of `tracks` at `fps`. Empty input gives NaN statistics and 0 frames.
     pub fn compute(tracks: &[Track], fps: f64) -> Self {
@@ -58,27 +66,14 @@ impl MotionStats {
                     }
                     let theta = states[t][h].theta();
                     thetas.push(theta);
-                    bend.extend((0..15).map(|j| {
-                        (theta[3 * j].powi(2) + theta[3 * j + 1].powi(2) + theta[3 * j + 2].powi(2))
-                            .sqrt()
-                    }));
+                    bend.extend((0..15).map(|j| joint_angle(&theta, j)));
                     if t > 0 && valid[t - 1][h] {
                         let prev = &states[t - 1][h];
                         wrist.push((states[t][h].wrist() - prev.wrist()).norm() * fps);
-                        let dtheta = (0..15)
-                            .map(|j| {
-                                (0..3)
-                                    .map(|k| {
-                                        (states[t][h].0[THETA.start + 3 * j + k]
-                                            - prev.0[THETA.start + 3 * j + k])
-                                            .powi(2)
-                                    })
-                                    .sum::<f64>()
-                                    .sqrt()
-                            })
-                            .sum::<f64>()
-                            / 15.0;
-                        finger.push(dtheta * fps);
+                        let before = prev.theta();
+                        let step: [f64; 45] = std::array::from_fn(|k| theta[k] - before[k]);
+                        let mean = (0..15).map(|j| joint_angle(&step, j)).sum::<f64>() / 15.0;
+                        finger.push(mean * fps);
                     }
                 }
             }
@@ -88,15 +83,8 @@ impl MotionStats {
         // MANO order: each finger's joints are consecutive triples (index, middle, pinky, ring, thumb).
         let coupling = (0..5)
             .map(|f| {
-                let b = |j: usize| -> Vec<f64> {
-                    thetas
-                        .iter()
-                        .map(|th| {
-                            (th[3 * j].powi(2) + th[3 * j + 1].powi(2) + th[3 * j + 2].powi(2))
-                                .sqrt()
-                        })
-                        .collect()
-                };
+                let b =
+                    |j: usize| -> Vec<f64> { thetas.iter().map(|th| joint_angle(th, j)).collect() };
                 pearson(&b(3 * f + 1), &b(3 * f + 2))
             })
             .sum::<f64>()

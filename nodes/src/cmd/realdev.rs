@@ -147,12 +147,11 @@ fn motion_stats(dir: &Path) -> Result<MotionStats> {
     let mut fps = None;
     for f in &files {
         let c = ClipFile::read(f).with_context(|| format!("reading {}", f.display()))?;
-        if fps.is_some_and(|r| r != c.fps) {
+        if let Some(first) = fps.filter(|&r| r != c.fps) {
             bail!(
-                "{}: {} fps where the others have {:?}",
+                "{}: {} fps where the others have {first}",
                 f.display(),
-                c.fps,
-                fps
+                c.fps
             );
         }
         fps = Some(c.fps);
