@@ -40,6 +40,7 @@ impl Trained {
             temperature,
             gap_tau: None,
             trust: false,
+            carry: stablehand_geometry::world::Carry::World,
             smooth: 0.0,
             device: Device::Cpu,
         }

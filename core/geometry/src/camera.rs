@@ -22,6 +22,12 @@ pub struct CameraPose {
 pub const CAMERA_DIM: usize = 9;
 
 impl CameraPose {
+    /// The camera at the world origin, axes along the world's.
+    pub const IDENTITY: Self = Self {
+        rotation: Mat3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+        centre: Vec3::new(0.0, 0.0, 0.0),
+    };
+
     pub fn world_to_camera(&self, x: &Vec3) -> Vec3 {
         self.rotation.transpose() * (x - self.centre)
     }

@@ -10,9 +10,11 @@ use crate::seeded::randn;
 use crate::trust::trust_region;
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
+use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::smooth::smooth_hands;
-use stablehand_geometry::state::{HAND_DIM, STATE_DIM, join_hands, split_hands};
+use stablehand_geometry::state::{STATE_DIM, join_hands, split_hands};
 use stablehand_geometry::translation_base::BaseConfig;
+use stablehand_geometry::world::{Carry, GapFill, fill_gaps, fill_gaps_carried};
 use stablehand_geometry::{HandState, Vec3};
 use stablehand_quality::{Sigma, predicted_quality};
 use stablehand_rng::Rng;
@@ -79,6 +81,8 @@ pub struct Pipeline<'a> {
     /// states ([`trust::trust_region`]); with `gap_tau`, a gap's bridged interpolation counts as
     /// an observation of its decayed quality.
     pub trust: bool,
+    /// The frame in which `gap_tau` bridges a gap (`world::Carry`).
+    pub carry: Carry,
     /// The temporal smoother's λ (`smooth::whittaker`, `smooth::lambda_for_cutoff`) applied to
     /// each hand's output last; 0 leaves it as solved.
     pub smooth: f64,
@@ -87,42 +91,46 @@ pub struct Pipeline<'a> {
 
 /// Start the solve from linear interpolation across each detection gap instead of from the
 /// prior alone: inside a gap of hand h, ȳ is interpolated between the detections on either side
-/// (held beyond the first and last), and its quality decays with the distance d (frames) to the
-/// nearer detection, q = q_edge · exp(−d/τ), q_edge the smaller of the two edges' q. Near a
-/// detection the interpolation is nearly kept (the velocity is gated by 1 − q̃); deep inside a
-/// long gap the prior regenerates the motion. An inference-time use of the quality-aware start
-/// (not a paper equation): a short gap's interpolation is itself an observation of known
-/// quality. The bridged q drives the start, the velocity gate and the denoiser's quality
-/// embedding; its observation tokens still see the gap as missing (zero).
+/// (held beyond the first and last) in the frame `carry` names (`world::fill_gaps_carried`, the
+/// camera track `cams`), and its quality decays with the distance d (frames) to the nearer
+/// detection, q = q_edge · exp(−d/τ), q_edge the smaller of the two edges' q. Near a detection
+/// the interpolation is nearly kept (the velocity is gated by 1 − q̃); deep inside a long gap the
+/// prior regenerates the motion. An inference-time use of the quality-aware start (not a paper
+/// equation): a short gap's interpolation is itself an observation of known quality. The bridged
+/// q drives the start, the velocity gate and the denoiser's quality embedding; its observation
+/// tokens still see the gap as missing (zero). A hand never detected is left as it is.
 pub fn bridge_gaps(
     obs: &[[HandState; 2]],
     detected: &[[bool; 2]],
     quality: &[[f64; 4]],
+    cams: &[CameraPose],
+    carry: Carry,
     tau: f64,
 ) -> (Vec<[HandState; 2]>, Vec<[f64; 4]>) {
     let t = obs.len();
     let (mut out, mut q) = (obs.to_vec(), quality.to_vec());
     for h in 0..2 {
-        let seen: Vec<usize> = (0..t).filter(|&f| detected[f][h]).collect();
-        if seen.is_empty() {
+        let track: Vec<Option<HandState>> = (0..t)
+            .map(|f| detected[f][h].then_some(obs[f][h]))
+            .collect();
+        let Some(filled) = fill_gaps_carried(&track, cams, GapFill::Interpolate, carry)
+            .or_else(|| fill_gaps(&track, GapFill::Interpolate))
+        else {
             continue;
-        }
+        };
+        let seen: Vec<usize> = (0..t).filter(|&f| detected[f][h]).collect();
         for f in (0..t).filter(|&f| !detected[f][h]) {
             let prev = seen.iter().rev().find(|&&s| s < f).copied();
             let next = seen.iter().find(|&&s| s > f).copied();
-            let (a, b, w) = match (prev, next) {
-                (Some(a), Some(b)) => (a, b, (f - a) as f64 / (b - a) as f64),
-                (Some(a), None) => (a, a, 0.0),
-                (None, Some(b)) => (b, b, 0.0),
+            let (a, b) = match (prev, next) {
+                (Some(a), Some(b)) => (a, b),
+                (Some(a), None) => (a, a),
+                (None, Some(b)) => (b, b),
                 (None, None) => continue,
             };
             let d = (f.abs_diff(a)).min(f.abs_diff(b)) as f64;
             let decay = (-d / tau).exp();
-            let mut s = [0.0; HAND_DIM];
-            for (k, v) in s.iter_mut().enumerate() {
-                *v = (1.0 - w) * obs[a][h].0[k] + w * obs[b][h].0[k];
-            }
-            out[f][h] = HandState(s);
+            out[f][h] = filled[f];
             for c in 0..2 {
                 let i = 2 * h + c;
                 q[f][i] = quality[a][i].min(quality[b][i]) * decay;
@@ -130,6 +138,30 @@ pub fn bridge_gaps(
         }
     }
     (out, q)
+}
+
+/// `bridged` less the translation base (the start of a residual solve), on every frame of each
+/// hand detected anywhere in the clip; a hand never detected stays zero, as the residual clip has
+/// it.
+fn minus_base(
+    bridged: &[[HandState; 2]],
+    detected: &[[bool; 2]],
+    base: &[[Vec3; 2]],
+) -> Vec<[HandState; 2]> {
+    let seen = [0, 1].map(|h| detected.iter().any(|d| d[h]));
+    bridged
+        .iter()
+        .zip(base)
+        .map(|(f, b)| {
+            std::array::from_fn(|h| {
+                let mut s = f[h];
+                if seen[h] {
+                    s.shift_wrist(&-b[h]);
+                }
+                s
+            })
+        })
+        .collect()
 }
 
 /// ê (mm) and q̂ per frame, [L_W, L_F, R_W, R_F].
@@ -203,18 +235,31 @@ impl Pipeline<'_> {
         seed: u64,
     ) -> Result<Vec<[f64; STATE_DIM]>> {
         let t = clip.frames();
-        // Observations and q bridged across gaps, or as observed: the start's (of the residual
-        // clip) and the trust region's anchor (in the world).
-        let bridged = |c: &WorldClip| match self.gap_tau {
-            Some(tau) => bridge_gaps(&c.obs, &c.detected, quality, tau),
-            None => (c.obs.clone(), quality.to_vec()),
-        };
-        let anchor = self.trust.then(|| bridged(clip));
+        // Observations and q bridged across gaps (in the world), or as observed: the trust
+        // region's anchor, and (less the translation base) the start.
+        let bridged = self.gap_tau.map(|tau| {
+            bridge_gaps(
+                &clip.obs,
+                &clip.detected,
+                quality,
+                &clip.camera,
+                self.carry,
+                tau,
+            )
+        });
+        let anchor = self.trust.then(|| {
+            bridged
+                .clone()
+                .unwrap_or_else(|| (clip.obs.clone(), quality.to_vec()))
+        });
         let (clip, base) = match &self.base {
             Some(cfg) => clip.residual(cfg),
             None => (clip.clone(), vec![[Vec3::zeros(); 2]; t]),
         };
-        let (start_obs, quality) = bridged(&clip);
+        let (start_obs, quality) = match bridged {
+            Some((obs, q)) => (minus_base(&obs, &clip.detected, &base), q),
+            None => (clip.obs.clone(), quality.to_vec()),
+        };
         let quality = quality.as_slice();
         let start_clip = WorldClip {
             obs: start_obs,
@@ -292,6 +337,7 @@ impl Pipeline<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stablehand_geometry::state::HAND_DIM;
 
     #[test]
     fn gaps_are_bridged_linearly_with_a_quality_that_decays_from_the_nearer_detection() {
@@ -311,7 +357,8 @@ mod tests {
         let mut q = vec![[0.0; 4]; 6];
         q[0] = [0.8, 0.5, 0.0, 0.0];
         q[4] = [0.6, 0.9, 0.0, 0.0];
-        let (b, bq) = bridge_gaps(&obs, &detected, &q, tau);
+        let still = vec![CameraPose::IDENTITY; 6];
+        let (b, bq) = bridge_gaps(&obs, &detected, &q, &still, Carry::World, tau);
         for f in 1..4 {
             assert!(
                 (b[f][0].0[7] - f as f64).abs() < 1e-12,
@@ -333,6 +380,25 @@ mod tests {
         // Detected frames and the never-seen hand are untouched.
         assert_eq!((bq[0], bq[4]), (q[0], q[4]));
         assert!(b.iter().all(|f| f[1].0 == [0.0; HAND_DIM]) && bq.iter().all(|f| f[2] == 0.0));
+        // Carried by the head's translation (centre x = 0.1 f²): the wrist keeps its offset
+        // from the head, interpolated between the edges and held beyond them; the rest as before.
+        let moving: Vec<CameraPose> = (0..6)
+            .map(|f| CameraPose {
+                centre: Vec3::new(0.1 * (f * f) as f64, 0.0, 0.0),
+                ..CameraPose::IDENTITY
+            })
+            .collect();
+        let (c, cq) = bridge_gaps(&obs, &detected, &q, &moving, Carry::Translation, tau);
+        for (f, c) in c.iter().enumerate().take(4).skip(1) {
+            let x = f as f64;
+            assert!(
+                (c[0].0[0] - (0.6 * x + 0.1 * x * x)).abs() < 1e-12,
+                "frame {f}"
+            );
+            assert!((c[0].0[7] - x).abs() < 1e-12);
+        }
+        assert!((c[5][0].0[0] - 4.9).abs() < 1e-12);
+        assert_eq!(cq, bq);
     }
 
     #[test]

@@ -4,9 +4,9 @@
 //! system works, not how it compares on HOT3D or ARCTIC.
 //!
 //! Each clip is a pure function of (corpus seed, clip index, config): a scripted bimanual
-//! tabletop task (reach, grasp, move, release, handover) in a z-up world, seen by a walking,
-//! head-turning egocentric camera, observed by a simulated per-frame estimator ([`observe`]) and
-//! a drifting camera tracker. Ground truth rides along.
+//! tabletop task (reach, grasp, move, release, handover) in a z-up world, carried by a walking
+//! wearer and seen by their head-turning egocentric camera, observed by a simulated per-frame
+//! estimator ([`observe`]) and a drifting camera tracker. Ground truth rides along.
 
 pub mod config;
 pub mod motion;
@@ -54,9 +54,11 @@ pub fn clip_id(seed: u64, index: usize) -> String {
 /// Generate clip `index` of the corpus described by `cfg`.
 pub fn generate_clip(cfg: &SynthConfig, index: usize) -> Clip {
     let mut rng = Rng::derive(cfg.seed, index as u64);
-    let gt = motion::hand_motion(&mut rng, cfg.frames, cfg.fps);
+    let mut gt = motion::hand_motion(&mut rng, cfg.frames, cfg.fps);
     let d = &cfg.difficulty;
-    let cam_gt = motion::camera_motion(&mut rng, &gt, cfg.fps, d.walk_speed, d.head_turn_rate);
+    let wearer = motion::Wearer::draw(&mut rng, d.walk_speed);
+    wearer.carry(&mut gt, cfg.fps);
+    let cam_gt = motion::camera_motion(&mut rng, &wearer, &gt, cfg.fps, d.head_turn_rate);
     let observations = observe::observe(&mut rng, &gt, &cam_gt, cfg.fps, d);
     Clip {
         id: clip_id(cfg.seed, index),
@@ -89,6 +91,36 @@ mod tests {
         assert_eq!(a.observations.obs_cam, b.observations.obs_cam);
         assert_ne!(a.gt, c.gt);
         assert_eq!(a.id, "synth-5-00000");
+    }
+
+    /// The body carries the hands: however far the wearer walks, both wrists stay within an
+    /// arm's reach of the eye (horizontally).
+    #[test]
+    fn a_walking_wearer_keeps_its_hands_within_reach() {
+        let cfg = SynthConfig {
+            seed: 3,
+            difficulty: config::Difficulty::hard(),
+            ..SynthConfig::default()
+        };
+        let mut walked = 0.0f64;
+        for i in 0..12 {
+            let c = generate_clip(&cfg, i);
+            let eye = |f: usize| c.cam_gt[f].centre;
+            walked = walked.max((eye(c.frames() - 1) - eye(0)).xy().norm());
+            for (f, pair) in c.gt.iter().enumerate() {
+                for s in pair {
+                    let reach = (s.wrist() - eye(f)).xy().norm();
+                    assert!(
+                        reach < 1.0,
+                        "clip {i} frame {f}: wrist {reach:.2} m from the eye"
+                    );
+                }
+            }
+        }
+        assert!(
+            walked > 1.0,
+            "the hard preset walks (the longest walk was {walked:.2} m)"
+        );
     }
 
     /// The real-like family under-articulates fingers, which the medium preset does not.

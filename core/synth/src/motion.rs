@@ -327,23 +327,57 @@ impl HeadTurn {
     }
 }
 
-/// Ground-truth head-mounted camera poses: walking drift, gait bob, gaze that follows the hands
-/// with a lag, and `head_turn_rate` expected fast head turns.
+/// The wearer: where they stand and how they walk. The body carries the hands, so a walking
+/// wearer's task moves with them ([`Wearer::carry`]); the head rides on the body
+/// ([`camera_motion`]).
+pub struct Wearer {
+    /// The eye at t = 0, world metres.
+    head0: Vec3,
+    /// Walking velocity, m/s (horizontal).
+    walk: Vec3,
+}
+
+impl Wearer {
+    /// A standing point near the table's edge and a walk of up to `walk_speed` m/s in a random
+    /// heading.
+    pub fn draw(rng: &mut Rng, walk_speed: f64) -> Self {
+        let head0 = Vec3::new(
+            rng.range(-0.12, 0.0),
+            rng.range(-0.05, 0.05),
+            rng.range(1.45, 1.65),
+        );
+        let heading = rng.range(0.0, std::f64::consts::TAU);
+        let walk = Vec3::new(heading.cos(), heading.sin(), 0.0) * rng.range(0.0, walk_speed);
+        Self { head0, walk }
+    }
+
+    /// How far the body has walked at time t (s).
+    pub fn walked(&self, t: f64) -> Vec3 {
+        self.walk * t
+    }
+
+    /// Move a task scripted in the body's frame at t = 0 along with the walking body.
+    pub fn carry(&self, hands: &mut [[HandState; 2]], fps: f64) {
+        for (f, pair) in hands.iter_mut().enumerate() {
+            let d = self.walked(f as f64 / fps);
+            for s in pair {
+                s.shift_wrist(&d);
+            }
+        }
+    }
+}
+
+/// Ground-truth head-mounted camera poses of `wearer`, whose hands are `hands` (already
+/// carried): walking, gait bob, gaze that follows the hands with a lag, and `head_turn_rate`
+/// expected fast head turns.
 pub fn camera_motion(
     rng: &mut Rng,
+    wearer: &Wearer,
     hands: &[[HandState; 2]],
     fps: f64,
-    walk_speed: f64,
     head_turn_rate: f64,
 ) -> Vec<CameraPose> {
     let duration = hands.len() as f64 / fps;
-    let head0 = Vec3::new(
-        rng.range(-0.12, 0.0),
-        rng.range(-0.05, 0.05),
-        rng.range(1.45, 1.65),
-    );
-    let heading = rng.range(0.0, std::f64::consts::TAU);
-    let walk = Vec3::new(heading.cos(), heading.sin(), 0.0) * rng.range(0.0, walk_speed);
     let bob = Wobble::new(rng, 0.01, 2.0);
     let micro: [Wobble; 3] = std::array::from_fn(|_| Wobble::new(rng, 0.004, 3.0));
     let turns: Vec<HeadTurn> = (0..rng.poisson(head_turn_rate))
@@ -363,7 +397,7 @@ pub fn camera_motion(
             // Gaze follows the midpoint of the hands with a ~0.5 s lag.
             let mid = (pair[0].wrist() + pair[1].wrist()) / 2.0;
             gaze += (mid - gaze) * (1.0 / (0.5 * fps)).min(1.0);
-            let eye = head0 + walk * t + Vec3::new(0.0, 0.0, bob.at(t));
+            let eye = wearer.head0 + wearer.walked(t) + Vec3::new(0.0, 0.0, bob.at(t));
             let base = look_at(&eye, &gaze);
             let (yaw, pitch) = turns.iter().fold((0.0, 0.0), |(y, p), turn| {
                 let o = turn.offset(t);

@@ -16,20 +16,13 @@ enum Fill {
     Interp,
 }
 
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum CarryArg {
-    World,
-    Translation,
-    Camera,
-}
-
 #[derive(clap::Parser)]
 pub struct Args {
     /// The frame gaps are held or interpolated in: `world` (the paper's baseline), `translation`
     /// (the hand keeps its offset from the moving camera centre), `camera` (its pose relative to
     /// the camera).
     #[arg(long, value_enum, default_value = "world")]
-    carry: CarryArg,
+    carry: super::CarryArg,
     /// How gaps (undetected frames) are filled.
     #[arg(long, value_enum, default_value = "hold")]
     fill: Fill,
@@ -54,11 +47,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Fill::Interp => (GapFill::Interpolate, "slam_projection_interp"),
     };
     let method = a.method.unwrap_or_else(|| default.to_string());
-    let carry = match a.carry {
-        CarryArg::World => Carry::World,
-        CarryArg::Translation => Carry::Translation,
-        CarryArg::Camera => Carry::Camera,
-    };
+    let carry = Carry::from(a.carry);
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
         match world_clip_of_world_rows(&clip, &rows) {

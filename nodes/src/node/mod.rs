@@ -22,6 +22,24 @@ use anyhow::Result;
 use stablehand_graph::launch::EXIT_PARTIAL;
 use std::process::ExitCode;
 
+/// `--carry` / `--gap-carry`: the frame a gap is held or interpolated in (`world::Carry`).
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub(crate) enum CarryArg {
+    World,
+    Translation,
+    Camera,
+}
+
+impl From<CarryArg> for stablehand_geometry::world::Carry {
+    fn from(a: CarryArg) -> Self {
+        match a {
+            CarryArg::World => Self::World,
+            CarryArg::Translation => Self::Translation,
+            CarryArg::Camera => Self::Camera,
+        }
+    }
+}
+
 /// Every built-in kind once: its name in graph files and the module whose `Args` parse its
 /// arguments and whose `run` runs it. `run` and `validate` are generated from this one table.
 macro_rules! built_in {

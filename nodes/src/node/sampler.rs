@@ -90,6 +90,14 @@ pub struct Args {
     /// 2, 3 and 5 Hz tried; README, Results on real motion).
     #[arg(long, default_value_t = 2.0)]
     smooth_hz: f64,
+    /// The frame `--gap-tau` bridges a gap in: `world` (the hand holds still), `translation` (it
+    /// keeps its offset from the moving camera centre), `camera` (its pose relative to the
+    /// camera). The default is the physical one: the body carries both the hands and the head,
+    /// so a wearer who walks takes an unseen hand along, and a head that only turns moves its
+    /// centre little. On held-out synthetic clips (seed 8) `translation` and `world` score
+    /// within 0.4 mm under every preset; `camera` is 7 mm worse (README, Results on real motion).
+    #[arg(long, value_enum, default_value = "translation")]
+    gap_carry: super::CarryArg,
     /// The clips' frame rate, for `--smooth-hz`.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
@@ -261,6 +269,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             // binary), no trust region, no smoothing.
             gap_tau: (a.gap_tau > 0.0 && stablehand).then_some(a.gap_tau),
             trust: a.trust && stablehand,
+            carry: a.gap_carry.into(),
             smooth: if stablehand {
                 stablehand_geometry::smooth::lambda_for_cutoff(a.smooth_hz, a.fps)
             } else {

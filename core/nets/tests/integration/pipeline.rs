@@ -8,6 +8,7 @@ use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::rotation::axis_angle_to_matrix;
 use stablehand_geometry::state::{HandState, join_hands};
 use stablehand_geometry::translation_base::BaseConfig;
+use stablehand_geometry::world::Carry;
 use stablehand_nets::clip::WorldClip;
 use stablehand_nets::infer::Pipeline;
 use stablehand_nets::normalization::Normalization;
@@ -104,6 +105,7 @@ fn fully_trusted_channels_come_back_as_observed_with_and_without_the_base_and_pa
             temperature: 1.0,
             gap_tau: None,
             trust: false,
+            carry: Carry::World,
             smooth: 0.0,
             device: dev.clone(),
         };
@@ -192,7 +194,7 @@ fn the_trust_region_holds_a_poor_prior_near_good_observations_and_the_smoother_s
         })
         .collect();
     let tau = 6.0;
-    let (anchor, bridged_q) = bridge_gaps(&c.obs, &c.detected, &q, tau);
+    let (anchor, bridged_q) = bridge_gaps(&c.obs, &c.detected, &q, &c.camera, Carry::World, tau);
     let pipeline = |trust: bool, smooth: f64| Pipeline {
         qn: &qn,
         dit: &dit,
@@ -204,6 +206,7 @@ fn the_trust_region_holds_a_poor_prior_near_good_observations_and_the_smoother_s
         temperature: 1.0,
         gap_tau: Some(tau),
         trust,
+        carry: Carry::World,
         smooth,
         device: dev.clone(),
     };
