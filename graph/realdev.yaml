@@ -66,6 +66,15 @@ nodes:
       world: { from: world/world, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
+  # Ablation: gaps interpolated in the frame of the camera centre's translation (the sampler's
+  # default gap frame) without the prior, the trust region or the smoother.
+  - id: slam_interp_translation
+    kind: baseline
+    args: ["--fill", "interp", "--carry", "translation", "--method", "slam_projection_interp_translation"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
   - id: metrics
     kind: metrics
     args: ["--out", "${OUT:-out/realdev/eval}", "--note", "Real-motion development set (ManipNet mocap on an Aria head trajectory, our estimator-noise model); not a benchmark result."]
@@ -76,3 +85,4 @@ nodes:
       slam_projection_interp: { from: slam_interp/motion, queue: 8 }
       slam_projection_interp_smoothed: { from: slam_interp_smoothed/motion, queue: 8 }
       slam_projection_interp_camera: { from: slam_interp_camera/motion, queue: 8 }
+      slam_projection_interp_translation: { from: slam_interp_translation/motion, queue: 8 }

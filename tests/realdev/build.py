@@ -6,8 +6,12 @@ Inputs are the shared CC BY-NC material, read at run time; the output goes to a 
 name (out/ or a temp dir) and must never be committed, shipped or trained on.
 
 usage: build.py MOCAP_CLIPS ARIA_CSV_GZ OUT [--seed S] [--frames T] [--max-clips N]
+                [--without drift,depth,occlusion]
   MOCAP_CLIPS  clip files of `stablehand realdev fit` (the open-skeleton fit of each take: GT)
   ARIA_CSV_GZ  closed_loop_trajectory.csv.gz (Project Aria MPS, z-up world, 1 kHz)
+  --without    switch error sources off (the error budget: how much each costs a method), the
+               random draws unchanged: `drift` (the camera is exact), `depth` (no error along the
+               ray), `occlusion` (a hand is missed only outside the image)
 
 The world is Aria's (z up, gravity −z). Per clip:
 - head: a 30 fps window of the real trajectory; camera = the device's forward axis pitched 25°
@@ -116,7 +120,12 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--max-clips", type=int, default=0, help="stop after this many clips (0: all)")
+    ap.add_argument("--without", default="", help="comma-separated: drift, depth, occlusion")
     a = ap.parse_args()
+    without = {w for w in a.without.split(",") if w}
+    unknown = without - {"drift", "depth", "occlusion"}
+    if unknown:
+        ap.error(f"--without: unknown error source(s) {sorted(unknown)} (drift, depth, occlusion)")
     rng = np.random.default_rng(a.seed)
     head_pos, head_rot = head_track(a.aria)
     cam_rot_all = camera_from_device(head_rot)
@@ -185,7 +194,7 @@ def main():
                 state = False
                 for f in range(T):
                     state = (rng.random() < 1 / 8) != state if state else rng.random() < 0.03
-                    occ[f] = state
+                    occ[f] = state and "occlusion" not in without
                 det = in_img & ~occ
                 t_cam = pc.copy()
                 r_cam = np.einsum("tji,tjk->tik", cr, hands_R[:, h])
@@ -196,6 +205,8 @@ def main():
                     dist = np.linalg.norm(pc[s:e], axis=1, keepdims=True)
                     ray = pc[s:e] / dist
                     depth = dist[:, 0] * (rng.normal(0, 0.03) + ar1(rng, n, 0.9, 0.04)[:, 0])
+                    if "depth" in without:
+                        depth[:] = 0.0
                     lateral = ar1(rng, n, 0.8, 0.006, 3) + rng.normal(0, 0.003, (n, 3))
                     lateral -= ray * np.sum(lateral * ray, axis=1, keepdims=True)
                     t_cam[s:e] += ray * depth[:, None] + lateral
@@ -228,6 +239,8 @@ def main():
             drift_t -= drift_t[0]
             yaw = np.cumsum(rng.normal(0, np.radians(0.04), T))
             yaw -= yaw[0]
+            if "drift" in without:
+                drift_t[:], yaw[:] = 0.0, 0.0
             w2c = []
             for f in range(T):
                 d = np.eye(4)

@@ -63,6 +63,11 @@ pub enum What {
         /// A Python with numpy and scipy.
         #[arg(long, default_value = "python3")]
         python: String,
+        /// Switch error sources off to measure what each costs (`drift`: an exact camera,
+        /// `depth`: no error along the viewing ray, `occlusion`: misses only outside the image);
+        /// the random draws are unchanged, so the rest of the set stays the same.
+        #[arg(long, value_enum, value_delimiter = ',')]
+        without: Vec<ErrorSource>,
     },
     /// Compare the ground-truth motion of clip-file directories (e.g. `out/realdev/mocap`, the
     /// fitted real takes, beside a corpus from `stablehand synth`): wrist and finger speeds,
@@ -72,6 +77,24 @@ pub enum What {
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
     },
+}
+
+/// An error source of the dev-set builder's observation model (`realdev build --without`).
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum ErrorSource {
+    Drift,
+    Depth,
+    Occlusion,
+}
+
+impl ErrorSource {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Drift => "drift",
+            Self::Depth => "depth",
+            Self::Occlusion => "occlusion",
+        }
+    }
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -96,6 +119,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             frames,
             max_clips,
             python,
+            without,
         } => {
             let mocap = out.join("mocap");
             let frame = Frame {
@@ -114,6 +138,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 .arg(&out)
                 .args(["--seed", &seed.to_string(), "--frames", &frames.to_string()])
                 .args(["--max-clips", &max_clips.to_string()])
+                .arg(format!(
+                    "--without={}",
+                    without.iter().map(|w| w.name()).collect::<Vec<_>>().join(",")
+                ))
                 .status()
                 .with_context(|| format!("running {python} (numpy and scipy are needed)"))?;
             if !status.success() {

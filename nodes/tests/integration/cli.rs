@@ -611,6 +611,57 @@ fn the_real_motion_dev_set_builds_and_every_method_is_scored_on_it() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(String::from_utf8_lossy(&out.stderr).contains("fit residual"));
+    // `--without drift`: the same observations (the random draws are unchanged) under an exact
+    // camera, whose frame-0-anchored extrinsics give back the GT camera centres.
+    let exact = dir.join("exact");
+    let out = stablehand(&[
+        "realdev",
+        "build",
+        "--realdata",
+        realdata.to_str().unwrap(),
+        "--out",
+        exact.to_str().unwrap(),
+        "--max-clips",
+        "1",
+        "--seed",
+        "5",
+        "--without",
+        "drift",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let check = r#"
+import sys, numpy as np
+full, exact = sys.argv[1], sys.argv[2]
+c = "clip-000000.npz"
+a, b = np.load(f"{full}/wilor/{c}"), np.load(f"{exact}/wilor/{c}")
+assert all(np.array_equal(a[k], b[k]) for k in a.files), "observations changed"
+g = np.load(f"{exact}/clips_gt/{c}")
+x = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
+def pose(r6, t):
+    r = r6.reshape(2, 3); u = r[0] / np.linalg.norm(r[0]); v = r[1] - u * (u @ r[1]); v /= np.linalg.norm(v)
+    m = np.eye(4); m[:3, :3] = np.stack([u, v, np.cross(u, v)]); m[:3, 3] = t; return m
+g0 = pose(g["cam_rot_6d"][0], g["cam_trans"][0])
+def centres(d):
+    e = np.load(f"{d}/camera/{c}")["camera_extrinsics"]
+    return np.array([np.linalg.inv(x.T @ np.vstack([w, [0, 0, 0, 1]]) @ x @ np.linalg.inv(g0))[:3, 3] for w in e])
+assert np.abs(centres(exact) - g["cam_trans"]).max() < 1e-9, "the exact camera is not the GT"
+assert np.abs(centres(full) - g["cam_trans"]).max() > 1e-3, "the full set's camera does not drift"
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", check])
+        .arg(&dev)
+        .arg(&exact)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let graph = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/realdev.yaml");
     let eval = dir.join("eval");
     let out = stablehand(&[
