@@ -640,7 +640,7 @@ c = "clip-000000.npz"
 a, b = np.load(f"{full}/wilor/{c}"), np.load(f"{exact}/wilor/{c}")
 assert all(np.array_equal(a[k], b[k]) for k in a.files), "observations changed"
 g = np.load(f"{exact}/clips_gt/{c}")
-x = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
+x = np.eye(4); x[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
 def pose(r6, t):
     r = r6.reshape(2, 3); u = r[0] / np.linalg.norm(r[0]); v = r[1] - u * (u @ r[1]); v /= np.linalg.norm(v)
     m = np.eye(4); m[:3, :3] = np.stack([u, v, np.cross(u, v)]); m[:3, 3] = t; return m
