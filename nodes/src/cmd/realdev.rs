@@ -140,7 +140,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 .args(["--max-clips", &max_clips.to_string()])
                 .arg(format!(
                     "--without={}",
-                    without.iter().map(|w| w.name()).collect::<Vec<_>>().join(",")
+                    without
+                        .iter()
+                        .map(|w| w.name())
+                        .collect::<Vec<_>>()
+                        .join(",")
                 ))
                 .status()
                 .with_context(|| format!("running {python} (numpy and scipy are needed)"))?;
