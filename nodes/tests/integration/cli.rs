@@ -1,7 +1,7 @@
 //! The `stablehand` binary as a user runs it: outputs, determinism, and one-line errors.
 
 use serde_json::{Value, json};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn stablehand(args: &[&str]) -> Output {
@@ -592,47 +592,31 @@ fn the_real_motion_dev_set_builds_and_every_method_is_scored_on_it() {
         return;
     }
     let dir = scratch("realdev");
+    let build = |out: &Path, clips: &str, extra: &[&str]| {
+        let mut args = vec!["realdev", "build", "--realdata", realdata.to_str().unwrap()];
+        args.extend([
+            "--out",
+            out.to_str().unwrap(),
+            "--max-clips",
+            clips,
+            "--seed",
+            "5",
+        ]);
+        args.extend(extra);
+        let out = stablehand(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
     let dev = dir.join("dev");
-    let out = stablehand(&[
-        "realdev",
-        "build",
-        "--realdata",
-        realdata.to_str().unwrap(),
-        "--out",
-        dev.to_str().unwrap(),
-        "--max-clips",
-        "3",
-        "--seed",
-        "5",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(String::from_utf8_lossy(&out.stderr).contains("fit residual"));
+    assert!(build(&dev, "3", &[]).contains("fit residual"));
     // `--without drift`: the same observations (the random draws are unchanged) under an exact
     // camera, whose frame-0-anchored extrinsics give back the GT camera centres.
     let exact = dir.join("exact");
-    let out = stablehand(&[
-        "realdev",
-        "build",
-        "--realdata",
-        realdata.to_str().unwrap(),
-        "--out",
-        exact.to_str().unwrap(),
-        "--max-clips",
-        "1",
-        "--seed",
-        "5",
-        "--without",
-        "drift",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    build(&exact, "1", &["--without", "drift"]);
     let check = r#"
 import sys, numpy as np
 full, exact = sys.argv[1], sys.argv[2]
