@@ -473,13 +473,7 @@ mod tests {
             id: "c".into(),
             obs: gt.clone(),
             detected,
-            camera: vec![
-                CameraPose {
-                    rotation: stablehand_geometry::Mat3::identity(),
-                    centre: Vec3::zeros(),
-                };
-                t
-            ],
+            camera: vec![CameraPose::IDENTITY; t],
             gt: gt.clone(),
             gt_valid,
             features: Default::default(),

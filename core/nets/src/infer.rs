@@ -118,11 +118,23 @@ pub fn bridge_gaps(
         else {
             continue;
         };
-        let seen: Vec<usize> = (0..t).filter(|&f| detected[f][h]).collect();
+        // The nearest detection at or before, and at or after, each frame (one pass each way).
+        let prev: Vec<Option<usize>> = (0..t)
+            .scan(None, |last, f| {
+                *last = if detected[f][h] { Some(f) } else { *last };
+                Some(*last)
+            })
+            .collect();
+        let mut next: Vec<Option<usize>> = (0..t)
+            .rev()
+            .scan(None, |last, f| {
+                *last = if detected[f][h] { Some(f) } else { *last };
+                Some(*last)
+            })
+            .collect();
+        next.reverse();
         for f in (0..t).filter(|&f| !detected[f][h]) {
-            let prev = seen.iter().rev().find(|&&s| s < f).copied();
-            let next = seen.iter().find(|&&s| s > f).copied();
-            let (a, b) = match (prev, next) {
+            let (a, b) = match (prev[f], next[f]) {
                 (Some(a), Some(b)) => (a, b),
                 (Some(a), None) => (a, a),
                 (None, Some(b)) => (b, b),
