@@ -66,11 +66,20 @@ nodes:
       world: { from: world/world, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
-  # Ablation: gaps interpolated in the frame of the camera centre's translation (the sampler's
-  # default gap frame) without the prior, the trust region or the smoother.
+  # Ablation: gaps interpolated in the frame of the camera centre's translation, without the
+  # prior, the trust region or the smoother.
   - id: slam_interp_translation
     kind: baseline
     args: ["--fill", "interp", "--carry", "translation", "--method", "slam_projection_interp_translation"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
+  # Ablation: the same in the walking body's frame (`world::walking_body`, the sampler's default
+  # gap frame).
+  - id: slam_interp_walk
+    kind: baseline
+    args: ["--fill", "interp", "--carry", "walk", "--method", "slam_projection_interp_walk"]
     inputs:
       world: { from: world/world, queue: 4 }
     outputs:
@@ -86,3 +95,4 @@ nodes:
       slam_projection_interp_smoothed: { from: slam_interp_smoothed/motion, queue: 8 }
       slam_projection_interp_camera: { from: slam_interp_camera/motion, queue: 8 }
       slam_projection_interp_translation: { from: slam_interp_translation/motion, queue: 8 }
+      slam_projection_interp_walk: { from: slam_interp_walk/motion, queue: 8 }

@@ -61,7 +61,7 @@ pub fn fill_gaps(track: &[Option<HandState>], fill: GapFill) -> Option<Vec<HandS
 }
 
 /// The frame in which [`fill_gaps_carried`] holds or interpolates a hand across a gap.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Carry {
     /// The world: a missing hand stays where it was last seen (the paper's baseline).
     World,
@@ -70,6 +70,72 @@ pub enum Carry {
     Translation,
     /// The camera: a missing hand keeps its pose relative to the head, turns included.
     Camera,
+    /// The walking body ([`walking_body`], the camera track at `fps` frames per second): a
+    /// missing hand keeps its offset from the camera centre and turns with the direction the
+    /// wearer walks in; a wearer who stands or walks straight carries it as `Translation` does.
+    Walk { fps: f64 },
+}
+
+/// Below this speed (m/s) the wearer of [`walking_body`] is taken to stand, its heading held;
+/// from [`WALK_FULL`] on its body faces where it walks. Brisk indoor walking is 0.5–1 m/s; a
+/// wearer at a table drifts at a few cm/s.
+pub const WALK_FROM: f64 = 0.2;
+/// See [`WALK_FROM`].
+pub const WALK_FULL: f64 = 0.5;
+/// The walking velocity of [`walking_body`] is the camera centre's mean velocity over this many
+/// seconds (centred): about two strides, so each step's sway cancels.
+pub const WALK_WINDOW_S: f64 = 1.0;
+
+/// The frame of a walking body, per frame of a camera track at `fps`: centred on the camera and
+/// turned about the up axis ū (the mean of the cameras' image-up axes, −y in OpenCV axes: a head
+/// rolls little) from one frame to the next by the change of the body's heading, scaled by how
+/// fast the wearer walks (none below [`WALK_FROM`], all of it from [`WALK_FULL`]). The heading is
+/// the camera's forward axis averaged over [`WALK_WINDOW_S`] and projected off ū: a walker's
+/// torso follows where the head looks over a second or so, and the hands go with the torso;
+/// a wearer standing at a task turns its head alone. Frame 0's rotation is the identity. Built
+/// from the track alone (no gravity, no axis convention), it turns with any rigid change of the
+/// world.
+pub fn walking_body(cams: &[CameraPose], fps: f64) -> Vec<CameraPose> {
+    let n = cams.len();
+    let half = ((WALK_WINDOW_S * fps / 2.0).round() as usize).max(1);
+    let window = |t: usize| (t.saturating_sub(half), (t + half).min(n - 1));
+    let up = -cams
+        .iter()
+        .map(|c| c.rotation.column(1).into_owned())
+        .sum::<crate::Vec3>();
+    let Some(up) = up.try_normalize(1e-9) else {
+        return cams.to_vec();
+    };
+    let flat = |v: crate::Vec3| v - up * up.dot(&v);
+    let heading = |t: usize| {
+        let (a, b) = window(t);
+        flat(
+            (a..=b)
+                .map(|k| cams[k].rotation.column(2).into_owned())
+                .sum(),
+        )
+    };
+    let speed = |t: usize| {
+        let (a, b) = window(t);
+        flat(cams[b].centre - cams[a].centre).norm() * fps / (b - a).max(1) as f64
+    };
+    let gate = |v: f64| ((v - WALK_FROM) / (WALK_FULL - WALK_FROM)).clamp(0.0, 1.0);
+    let (mut yaw, mut last) = (0.0, heading(0));
+    cams.iter()
+        .enumerate()
+        .map(|(t, cam)| {
+            let h = heading(t);
+            if t > 0 {
+                let turn = up.dot(&last.cross(&h)).atan2(last.dot(&h));
+                yaw += turn * gate(speed(t - 1).min(speed(t)));
+            }
+            last = h;
+            CameraPose {
+                rotation: crate::rotation::axis_angle_to_matrix(&(up * yaw)),
+                centre: cam.centre,
+            }
+        })
+        .collect()
 }
 
 impl Carry {
@@ -82,8 +148,8 @@ impl Carry {
                 s.shift_wrist(&if back { cam.centre } else { -cam.centre });
                 Some(s)
             }
-            (Carry::Camera, false) => cam.hand_to_camera(s).ok(),
-            (Carry::Camera, true) => cam.hand_to_world(s).ok(),
+            (Carry::Camera | Carry::Walk { .. }, false) => cam.hand_to_camera(s).ok(),
+            (Carry::Camera | Carry::Walk { .. }, true) => cam.hand_to_world(s).ok(),
         }
     }
 }
@@ -96,6 +162,14 @@ pub fn fill_gaps_carried(
     fill: GapFill,
     carry: Carry,
 ) -> Option<Vec<HandState>> {
+    let body;
+    let cams = match carry {
+        Carry::Walk { fps } => {
+            body = walking_body(cams, fps);
+            &body[..]
+        }
+        _ => cams,
+    };
     let carried: Vec<Option<HandState>> = track
         .iter()
         .zip(cams)
@@ -199,5 +273,117 @@ mod tests {
             fill_gaps_carried(&track, &cams, GapFill::Hold, Carry::World),
             fill_gaps(&track, GapFill::Hold)
         );
+    }
+
+    /// A camera on a circle of `radius` m at `speed` m/s, looking along its path, image-up +z.
+    fn circling(n: usize, radius: f64, speed: f64) -> Vec<CameraPose> {
+        (0..n)
+            .map(|t| {
+                let a = speed / radius * t as f64 / 30.0;
+                let forward = Vec3::new(-a.sin(), a.cos(), 0.0);
+                let up = Vec3::z();
+                CameraPose {
+                    rotation: Mat3::from_columns(&[forward.cross(&up), -up, forward]),
+                    centre: Vec3::new(radius * a.cos(), radius * a.sin(), 1.6),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_walker_takes_an_unseen_hand_round_its_turns() {
+        // Walking a circle at 1 m/s facing the path: a hand fixed to the walker is bridged and
+        // held exactly wherever the heading window is whole (15 frames each side at 30 fps).
+        let cams = circling(150, 2.0, 1.0);
+        let in_body = at(0.3, 0.4);
+        let truth: Vec<HandState> = cams
+            .iter()
+            .map(|c| c.hand_to_world(&in_body).unwrap())
+            .collect();
+        let track: Vec<Option<HandState>> = (0..150)
+            .map(|t| [20, 100].contains(&t).then_some(truth[t]))
+            .collect();
+        let walk = Carry::Walk { fps: 30.0 };
+        let filled = fill_gaps_carried(&track, &cams, GapFill::Interpolate, walk).unwrap();
+        for t in 20..=134 {
+            let d = filled[t].0.iter().zip(&truth[t].0);
+            assert!(
+                d.into_iter().all(|(x, y)| (x - y).abs() < 1e-9),
+                "frame {t}"
+            );
+        }
+        // Carried by the translation alone it would stay behind the turn by metres' worth.
+        let still = fill_gaps_carried(&track, &cams, GapFill::Interpolate, Carry::Translation);
+        assert!((still.unwrap()[134].wrist() - truth[134].wrist()).norm() > 0.1);
+    }
+
+    #[test]
+    fn a_standing_wearer_turns_its_head_alone() {
+        // Head turns at a standstill (and a slow shuffle below the walking speed) leave an
+        // unseen hand where the translation carry puts it.
+        let mut cams = circling(90, 0.05, 0.05);
+        for (t, c) in cams.iter_mut().enumerate() {
+            c.rotation = axis_angle_to_matrix(&Vec3::new(0.0, 0.0, 0.8 * (t as f64 / 20.0).sin()))
+                * c.rotation;
+        }
+        let track: Vec<Option<HandState>> = (0..90)
+            .map(|t| {
+                [10, 70]
+                    .contains(&t)
+                    .then(|| at(0.1 * t as f64, 0.02 * t as f64))
+            })
+            .collect();
+        let walk = fill_gaps_carried(
+            &track,
+            &cams,
+            GapFill::Interpolate,
+            Carry::Walk { fps: 30.0 },
+        );
+        let translation =
+            fill_gaps_carried(&track, &cams, GapFill::Interpolate, Carry::Translation);
+        for (a, b) in walk.unwrap().iter().zip(&translation.unwrap()) {
+            assert!(a.0.iter().zip(&b.0).all(|(x, y)| (x - y).abs() < 1e-9));
+        }
+    }
+
+    #[test]
+    fn the_walking_body_turns_with_the_world() {
+        // Any rigid change of the world (an axis change, a turn and an offset) moves the bridge
+        // with it: the walking body needs no gravity or axis convention.
+        let cams = circling(120, 1.5, 0.8);
+        let track: Vec<Option<HandState>> = (0..120)
+            .map(|t| {
+                [5, 40, 90]
+                    .contains(&t)
+                    .then(|| at(0.2 + 0.01 * t as f64, 0.1))
+            })
+            .collect();
+        let q = axis_angle_to_matrix(&Vec3::new(0.3, 1.2, -0.7));
+        let c = Vec3::new(2.0, -1.0, 0.5);
+        let moved = |s: &HandState| {
+            HandState::new(
+                &(q * s.wrist() + c),
+                &(q * s.rotation().unwrap()),
+                &s.theta(),
+            )
+        };
+        let moved_cams: Vec<CameraPose> = cams
+            .iter()
+            .map(|p| CameraPose {
+                rotation: q * p.rotation,
+                centre: q * p.centre + c,
+            })
+            .collect();
+        let moved_track: Vec<_> = track.iter().map(|s| s.map(|s| moved(&s))).collect();
+        let walk = Carry::Walk { fps: 30.0 };
+        let a = fill_gaps_carried(&track, &cams, GapFill::Interpolate, walk).unwrap();
+        let b = fill_gaps_carried(&moved_track, &moved_cams, GapFill::Interpolate, walk).unwrap();
+        for (t, (a, b)) in a.iter().zip(&b).enumerate() {
+            let a = moved(a);
+            assert!(
+                a.0.iter().zip(&b.0).all(|(x, y)| (x - y).abs() < 1e-9),
+                "frame {t}"
+            );
+        }
     }
 }

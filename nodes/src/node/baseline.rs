@@ -5,7 +5,7 @@ use super::Skipped;
 use super::convert::{motion_rows, world_clip_of_world_rows};
 use crate::eval::{slam_projection, smoothed};
 use anyhow::Result;
-use stablehand_geometry::world::{Carry, GapFill};
+use stablehand_geometry::world::GapFill;
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::WorldObservation;
 use std::process::ExitCode;
@@ -20,7 +20,7 @@ enum Fill {
 pub struct Args {
     /// The frame gaps are held or interpolated in: `world` (the paper's baseline), `translation`
     /// (the hand keeps its offset from the moving camera centre), `camera` (its pose relative to
-    /// the camera).
+    /// the camera), `walk` (the translation, turned with a walking wearer's heading).
     #[arg(long, value_enum, default_value = "world")]
     carry: super::CarryArg,
     /// How gaps (undetected frames) are filled.
@@ -47,7 +47,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Fill::Interp => (GapFill::Interpolate, "slam_projection_interp"),
     };
     let method = a.method.unwrap_or_else(|| default.to_string());
-    let carry = Carry::from(a.carry);
+    let carry = a.carry.at(a.fps);
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
         match world_clip_of_world_rows(&clip, &rows) {

@@ -28,14 +28,18 @@ pub(crate) enum CarryArg {
     World,
     Translation,
     Camera,
+    Walk,
 }
 
-impl From<CarryArg> for stablehand_geometry::world::Carry {
-    fn from(a: CarryArg) -> Self {
-        match a {
-            CarryArg::World => Self::World,
-            CarryArg::Translation => Self::Translation,
-            CarryArg::Camera => Self::Camera,
+impl CarryArg {
+    /// The carry, for clips at `fps` frames per second.
+    pub(crate) fn at(self, fps: f64) -> stablehand_geometry::world::Carry {
+        use stablehand_geometry::world::Carry;
+        match self {
+            CarryArg::World => Carry::World,
+            CarryArg::Translation => Carry::Translation,
+            CarryArg::Camera => Carry::Camera,
+            CarryArg::Walk => Carry::Walk { fps },
         }
     }
 }

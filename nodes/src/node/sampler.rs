@@ -92,11 +92,14 @@ pub struct Args {
     smooth_hz: f64,
     /// The frame `--gap-tau` bridges a gap in: `world` (the hand holds still), `translation` (it
     /// keeps its offset from the moving camera centre), `camera` (its pose relative to the
-    /// camera). The default is the physical one: the body carries both the hands and the head,
-    /// so a wearer who walks takes an unseen hand along, and a head that only turns moves its
-    /// centre little. On held-out synthetic clips (seed 8) `translation` and `world` score
-    /// within 0.4 mm under every preset; `camera` is 7 mm worse (README, Results on real motion).
-    #[arg(long, value_enum, default_value = "translation")]
+    /// camera), `walk` (as `translation`, and it turns with the heading of a wearer who walks:
+    /// `world::walking_body`). The default is the physical one: the body carries the hands and
+    /// the head, a walker's torso turns with where it looks, and a head that turns at a
+    /// standstill leaves the hands where they were. On held-out synthetic clips (seed 8)
+    /// `walk` equals `translation` where the wearer does not walk (`medium`, `real`) and is
+    /// 0.3 mm better under `hard`; `translation` and `world` are within 0.4 mm under every
+    /// preset; `camera` is 7 mm worse (README, Results on real motion).
+    #[arg(long, value_enum, default_value = "walk")]
     gap_carry: super::CarryArg,
     /// The clips' frame rate, for `--smooth-hz`.
     #[arg(long, default_value_t = 30.0)]
@@ -269,7 +272,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             // binary), no trust region, no smoothing.
             gap_tau: (a.gap_tau > 0.0 && stablehand).then_some(a.gap_tau),
             trust: a.trust && stablehand,
-            carry: a.gap_carry.into(),
+            carry: a.gap_carry.at(a.fps),
             smooth: if stablehand {
                 stablehand_geometry::smooth::lambda_for_cutoff(a.smooth_hz, a.fps)
             } else {
