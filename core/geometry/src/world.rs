@@ -1,6 +1,7 @@
 //! Camera-frame observations → world frame, and the gap handling of the SLAM-projection
 //! baseline (paper Tables 1, 3: "observations to world, no prior, gaps held or interpolated").
 
+use crate::Vec3;
 use crate::camera::CameraPose;
 use crate::rotation::{Rot6Convention, matrix_from_6d, matrix_to_6d};
 use crate::state::{HAND_DIM, HandState, R};
@@ -70,10 +71,11 @@ pub enum Carry {
     Translation,
     /// The camera: a missing hand keeps its pose relative to the head, turns included.
     Camera,
-    /// The walking body ([`walking_body`], the camera track at `fps` frames per second): a
-    /// missing hand keeps its offset from the camera centre and turns with the direction the
-    /// wearer walks in; a wearer who stands or walks straight carries it as `Translation` does.
-    Walk { fps: f64 },
+    /// The walking body ([`walking_body`], the camera track at `fps` frames per second, `up`
+    /// the world's up axis where it is known): a missing hand keeps its offset from the camera
+    /// centre and turns with the heading of a wearer who walks; a wearer who stands carries it
+    /// as `Translation` does.
+    Walk { fps: f64, up: Option<Vec3> },
 }
 
 /// Below this speed (m/s) the wearer of [`walking_body`] is taken to stand, its heading held;
@@ -87,26 +89,28 @@ pub const WALK_FULL: f64 = 0.5;
 pub const WALK_WINDOW_S: f64 = 1.0;
 
 /// The frame of a walking body, per frame of a camera track at `fps`: centred on the camera and
-/// turned about the up axis ū (the mean of the cameras' image-up axes, −y in OpenCV axes: a head
-/// rolls little) from one frame to the next by the change of the body's heading, scaled by how
+/// turned about the up axis ū (`up` where the world's is known, else the mean of the cameras'
+/// image-up axes, −y in OpenCV axes: a head rolls little) from one frame to the next by the change of the body's heading, scaled by how
 /// fast the wearer walks (none below [`WALK_FROM`], all of it from [`WALK_FULL`]). The heading is
 /// the camera's forward axis averaged over [`WALK_WINDOW_S`] and projected off ū: a walker's
 /// torso follows where the head looks over a second or so, and the hands go with the torso;
 /// a wearer standing at a task turns its head alone. Frame 0's rotation is the identity. Built
-/// from the track alone (no gravity, no axis convention), it turns with any rigid change of the
-/// world.
-pub fn walking_body(cams: &[CameraPose], fps: f64) -> Vec<CameraPose> {
+/// from the track alone (without `up`: no gravity, no axis convention needed), it turns with any
+/// rigid change of the world that turns `up` with it.
+pub fn walking_body(cams: &[CameraPose], fps: f64, up: Option<Vec3>) -> Vec<CameraPose> {
     let n = cams.len();
     let half = ((WALK_WINDOW_S * fps / 2.0).round() as usize).max(1);
     let window = |t: usize| (t.saturating_sub(half), (t + half).min(n - 1));
-    let up = -cams
-        .iter()
-        .map(|c| c.rotation.column(1).into_owned())
-        .sum::<crate::Vec3>();
+    let up = up.unwrap_or_else(|| {
+        -cams
+            .iter()
+            .map(|c| c.rotation.column(1).into_owned())
+            .sum::<Vec3>()
+    });
     let Some(up) = up.try_normalize(1e-9) else {
         return cams.to_vec();
     };
-    let flat = |v: crate::Vec3| v - up * up.dot(&v);
+    let flat = |v: Vec3| v - up * up.dot(&v);
     let heading = |t: usize| {
         let (a, b) = window(t);
         flat(
@@ -164,8 +168,8 @@ pub fn fill_gaps_carried(
 ) -> Option<Vec<HandState>> {
     let body;
     let cams = match carry {
-        Carry::Walk { fps } => {
-            body = walking_body(cams, fps);
+        Carry::Walk { fps, up } => {
+            body = walking_body(cams, fps, up);
             &body[..]
         }
         _ => cams,
@@ -303,7 +307,10 @@ mod tests {
         let track: Vec<Option<HandState>> = (0..150)
             .map(|t| [20, 100].contains(&t).then_some(truth[t]))
             .collect();
-        let walk = Carry::Walk { fps: 30.0 };
+        let walk = Carry::Walk {
+            fps: 30.0,
+            up: None,
+        };
         let filled = fill_gaps_carried(&track, &cams, GapFill::Interpolate, walk).unwrap();
         for t in 20..=134 {
             let d = filled[t].0.iter().zip(&truth[t].0);
@@ -337,7 +344,10 @@ mod tests {
             &track,
             &cams,
             GapFill::Interpolate,
-            Carry::Walk { fps: 30.0 },
+            Carry::Walk {
+                fps: 30.0,
+                up: None,
+            },
         );
         let translation =
             fill_gaps_carried(&track, &cams, GapFill::Interpolate, Carry::Translation);
@@ -375,15 +385,19 @@ mod tests {
             })
             .collect();
         let moved_track: Vec<_> = track.iter().map(|s| s.map(|s| moved(&s))).collect();
-        let walk = Carry::Walk { fps: 30.0 };
-        let a = fill_gaps_carried(&track, &cams, GapFill::Interpolate, walk).unwrap();
-        let b = fill_gaps_carried(&moved_track, &moved_cams, GapFill::Interpolate, walk).unwrap();
-        for (t, (a, b)) in a.iter().zip(&b).enumerate() {
-            let a = moved(a);
-            assert!(
-                a.0.iter().zip(&b.0).all(|(x, y)| (x - y).abs() < 1e-9),
-                "frame {t}"
-            );
+        // Up from the cameras, or given (and turned with the world).
+        for up in [None, Some(Vec3::z())] {
+            let walk = |up| Carry::Walk { fps: 30.0, up };
+            let a = fill_gaps_carried(&track, &cams, GapFill::Interpolate, walk(up)).unwrap();
+            let moved_up = walk(up.map(|u| q * u));
+            let b = fill_gaps_carried(&moved_track, &moved_cams, GapFill::Interpolate, moved_up);
+            for (t, (a, b)) in a.iter().zip(&b.unwrap()).enumerate() {
+                let a = moved(a);
+                assert!(
+                    a.0.iter().zip(&b.0).all(|(x, y)| (x - y).abs() < 1e-9),
+                    "frame {t}"
+                );
+            }
         }
     }
 }

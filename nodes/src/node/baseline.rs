@@ -47,7 +47,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Fill::Interp => (GapFill::Interpolate, "slam_projection_interp"),
     };
     let method = a.method.unwrap_or_else(|| default.to_string());
-    let carry = a.carry.at(a.fps);
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
         match world_clip_of_world_rows(&clip, &rows) {
@@ -55,7 +54,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 out.send_rows(&motion_rows(
                     &clip,
                     &method,
-                    &smoothed(slam_projection(&w, fill, carry), a.smooth_hz, a.fps),
+                    &smoothed(
+                        slam_projection(&w, fill, a.carry.for_clip(a.fps, &rows)),
+                        a.smooth_hz,
+                        a.fps,
+                    ),
                 ))?;
                 out.end_clip(&clip)?;
             }

@@ -32,14 +32,26 @@ pub(crate) enum CarryArg {
 }
 
 impl CarryArg {
-    /// The carry, for clips at `fps` frames per second.
-    pub(crate) fn at(self, fps: f64) -> stablehand_geometry::world::Carry {
+    /// The carry for one clip at `fps` frames per second, given its world rows: a clip the world
+    /// node moved into its canonical frame has gravity along −y there, so its up is +y; any
+    /// other's is left to `world::walking_body` to find from the cameras.
+    pub(crate) fn for_clip(
+        self,
+        fps: f64,
+        rows: &[stablehand_schemas::rows::WorldObservation],
+    ) -> stablehand_geometry::world::Carry {
         use stablehand_geometry::world::Carry;
         match self {
             CarryArg::World => Carry::World,
             CarryArg::Translation => Carry::Translation,
             CarryArg::Camera => Carry::Camera,
-            CarryArg::Walk => Carry::Walk { fps },
+            CarryArg::Walk => Carry::Walk {
+                fps,
+                up: rows
+                    .first()
+                    .and_then(|r| r.to_source)
+                    .map(|_| stablehand_geometry::Vec3::y()),
+            },
         }
     }
 }

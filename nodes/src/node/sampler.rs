@@ -272,7 +272,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             // binary), no trust region, no smoothing.
             gap_tau: (a.gap_tau > 0.0 && stablehand).then_some(a.gap_tau),
             trust: a.trust && stablehand,
-            carry: a.gap_carry.at(a.fps),
+            carry: a.gap_carry.for_clip(a.fps, &rows),
             smooth: if stablehand {
                 stablehand_geometry::smooth::lambda_for_cutoff(a.smooth_hz, a.fps)
             } else {
