@@ -84,19 +84,20 @@ pub enum Carry {
 pub const WALK_FROM: f64 = 0.2;
 /// See [`WALK_FROM`].
 pub const WALK_FULL: f64 = 0.5;
-/// The walking velocity of [`walking_body`] is the camera centre's mean velocity over this many
-/// seconds (centred): about two strides, so each step's sway cancels.
+/// [`walking_body`] averages the heading and the walking speed over this many seconds
+/// (centred): about two strides, so each step's sway cancels.
 pub const WALK_WINDOW_S: f64 = 1.0;
 
 /// The frame of a walking body, per frame of a camera track at `fps`: centred on the camera and
 /// turned about the up axis ū (`up` where the world's is known, else the mean of the cameras'
-/// image-up axes, −y in OpenCV axes: a head rolls little) from one frame to the next by the change of the body's heading, scaled by how
-/// fast the wearer walks (none below [`WALK_FROM`], all of it from [`WALK_FULL`]). The heading is
-/// the camera's forward axis averaged over [`WALK_WINDOW_S`] and projected off ū: a walker's
-/// torso follows where the head looks over a second or so, and the hands go with the torso;
-/// a wearer standing at a task turns its head alone. Frame 0's rotation is the identity. Built
-/// from the track alone (without `up`: no gravity, no axis convention needed), it turns with any
-/// rigid change of the world that turns `up` with it.
+/// image-up axes, −y in OpenCV axes: a head rolls little) from one frame to the next by the
+/// change of the body's heading, scaled by how fast the wearer walks (none below [`WALK_FROM`],
+/// all of it from [`WALK_FULL`]). The heading is the camera's forward axis averaged over
+/// [`WALK_WINDOW_S`] and projected off ū: a walker's torso follows where the head looks over a
+/// second or so, and the hands go with the torso; a wearer standing at a task turns its head
+/// alone. Frame 0's rotation is the identity. Built from the track alone (without `up`, no
+/// gravity or axis convention is needed), it turns with any rigid change of the world that
+/// turns `up` with it.
 pub fn walking_body(cams: &[CameraPose], fps: f64, up: Option<Vec3>) -> Vec<CameraPose> {
     let n = cams.len();
     let half = ((WALK_WINDOW_S * fps / 2.0).round() as usize).max(1);
