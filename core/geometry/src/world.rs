@@ -112,32 +112,29 @@ pub fn walking_body(cams: &[CameraPose], fps: f64, up: Option<Vec3>) -> Vec<Came
         return cams.to_vec();
     };
     let flat = |v: Vec3| v - up * up.dot(&v);
-    let heading = |t: usize| {
-        let (a, b) = window(t);
-        flat(
-            (a..=b)
-                .map(|k| cams[k].rotation.column(2).into_owned())
-                .sum(),
-        )
-    };
-    let speed = |t: usize| {
-        let (a, b) = window(t);
-        flat(cams[b].centre - cams[a].centre).norm() * fps / (b - a).max(1) as f64
-    };
     let gate = |v: f64| ((v - WALK_FROM) / (WALK_FULL - WALK_FROM)).clamp(0.0, 1.0);
-    let (mut yaw, mut last) = (0.0, heading(0));
-    cams.iter()
-        .enumerate()
-        .map(|(t, cam)| {
-            let h = heading(t);
+    // Per frame: the heading, and how far the wearer walks (the speed's gate), over the window.
+    let (headings, walking): (Vec<Vec3>, Vec<f64>) = (0..n)
+        .map(|t| {
+            let (a, b) = window(t);
+            let forward: Vec3 = (a..=b)
+                .map(|k| cams[k].rotation.column(2).into_owned())
+                .sum();
+            let speed = flat(cams[b].centre - cams[a].centre).norm() * fps / (b - a).max(1) as f64;
+            (flat(forward), gate(speed))
+        })
+        .unzip();
+    let mut yaw = 0.0;
+    (0..n)
+        .map(|t| {
             if t > 0 {
+                let (last, h) = (headings[t - 1], headings[t]);
                 let turn = up.dot(&last.cross(&h)).atan2(last.dot(&h));
-                yaw += turn * gate(speed(t - 1).min(speed(t)));
+                yaw += turn * walking[t - 1].min(walking[t]);
             }
-            last = h;
             CameraPose {
                 rotation: crate::rotation::axis_angle_to_matrix(&(up * yaw)),
-                centre: cam.centre,
+                centre: cams[t].centre,
             }
         })
         .collect()

@@ -119,19 +119,16 @@ pub fn bridge_gaps(
             continue;
         };
         // The nearest detection at or before, and at or after, each frame (one pass each way).
-        let prev: Vec<Option<usize>> = (0..t)
-            .scan(None, |last, f| {
-                *last = if detected[f][h] { Some(f) } else { *last };
-                Some(*last)
-            })
-            .collect();
-        let mut next: Vec<Option<usize>> = (0..t)
-            .rev()
-            .scan(None, |last, f| {
-                *last = if detected[f][h] { Some(f) } else { *last };
-                Some(*last)
-            })
-            .collect();
+        let nearest = |frames: &mut dyn Iterator<Item = usize>| -> Vec<Option<usize>> {
+            frames
+                .scan(None, |last, f| {
+                    *last = if detected[f][h] { Some(f) } else { *last };
+                    Some(*last)
+                })
+                .collect()
+        };
+        let prev = nearest(&mut (0..t));
+        let mut next = nearest(&mut (0..t).rev());
         next.reverse();
         for f in (0..t).filter(|&f| !detected[f][h]) {
             let (a, b) = match (prev[f], next[f]) {
