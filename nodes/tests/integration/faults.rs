@@ -8,8 +8,10 @@
 //! `STABLEHAND_FAULT_KILLS` sets the number of node kills (default 20).
 
 use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// Clips of the poison test; the kill matrix needs more (a clip finishes every two kills).
@@ -106,8 +108,49 @@ impl Lcg {
     }
 }
 
-fn wait(child: Child) -> Output {
-    child.wait_with_output().unwrap()
+/// A launcher whose stderr is gathered as it comes, so the test can see each restart.
+struct Launcher {
+    child: Child,
+    log: Arc<Mutex<String>>,
+    reader: std::thread::JoinHandle<()>,
+}
+
+impl Launcher {
+    fn spawn(mut cmd: Command) -> Self {
+        let mut child = cmd.spawn().unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let log = Arc::new(Mutex::new(String::new()));
+        let sink = Arc::clone(&log);
+        let reader = std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let mut log = sink.lock().unwrap();
+                log.push_str(&line);
+                log.push('\n');
+            }
+        });
+        Self { child, log, reader }
+    }
+
+    /// How many times this launcher has started the graph again.
+    fn restarts(&self) -> usize {
+        self.log
+            .lock()
+            .unwrap()
+            .matches("starting the graph again")
+            .count()
+    }
+
+    fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Wait for the end; its exit status and everything it printed.
+    fn wait(mut self) -> (ExitStatus, String) {
+        let status = self.child.wait().unwrap();
+        self.reader.join().unwrap();
+        let log = self.log.lock().unwrap().clone();
+        (status, log)
+    }
 }
 
 #[test]
@@ -132,21 +175,23 @@ fn every_clip_comes_out_exactly_once_through_node_and_launcher_kills() {
         "sampler", "world", "quality", "parquet", "metrics", "slam", "ingest", "record",
     ];
     let mut rng = Lcg(7);
-    let mut launcher = infer(MATRIX_CLIPS, &out, &state, &run).spawn().unwrap();
-    let mut logs = Vec::new();
-    let (mut done, mut launcher_killed) = (0, false);
+    let mut launcher = Launcher::spawn(infer(MATRIX_CLIPS, &out, &state, &run));
+    let mut log = String::new();
+    // Kills that started the graph again; a kill that lands while the launcher is already
+    // taking the graph down after the previous one restarts nothing and is not counted.
+    let (mut landed, mut missed, mut launcher_killed) = (0, 0, false);
     let deadline = Instant::now() + Duration::from_secs(600);
     let mut target = 0;
-    while done < kills && Instant::now() < deadline {
-        if matches!(launcher.try_wait(), Ok(Some(_))) {
+    while landed < kills && Instant::now() < deadline {
+        if !launcher.running() {
             break; // finished before every kill landed: checked below
         }
         // Half-way, the launcher itself, then the same command again.
-        if done == kills / 2 && !launcher_killed {
-            launcher.kill().unwrap();
-            logs.push(wait(launcher));
+        if landed == kills / 2 && !launcher_killed {
+            launcher.child.kill().unwrap();
+            log += &launcher.wait().1;
             launcher_killed = true;
-            let until = Instant::now() + Duration::from_secs(5);
+            let until = Instant::now() + Duration::from_secs(10);
             while !pids(&run, None).is_empty() && Instant::now() < until {
                 std::thread::sleep(Duration::from_millis(20));
             }
@@ -154,52 +199,59 @@ fn every_clip_comes_out_exactly_once_through_node_and_launcher_kills() {
                 pids(&run, None).is_empty(),
                 "nodes outlived the SIGKILLed launcher"
             );
-            launcher = infer(MATRIX_CLIPS, &out, &state, &run).spawn().unwrap();
+            launcher = Launcher::spawn(infer(MATRIX_CLIPS, &out, &state, &run));
         }
-        let node = targets[target % targets.len()];
-        target += 1;
-        // Find the node's process (it may have finished its stream already: next target).
-        let until = Instant::now() + Duration::from_secs(3);
+        // The next target that runs now (a node may have finished its stream already).
+        let until = Instant::now() + Duration::from_secs(10);
         let mut pid = None;
-        while pid.is_none() && Instant::now() < until {
-            pid = pids(&run, Some(node)).first().copied();
+        while pid.is_none() && Instant::now() < until && launcher.running() {
+            pid = (0..targets.len())
+                .map(|k| (target + k) % targets.len())
+                .find_map(|k| Some((k, *pids(&run, Some(targets[k])).first()?)))
+                .map(|(k, pid)| {
+                    target = k + 1;
+                    pid
+                });
             std::thread::sleep(Duration::from_millis(5));
         }
         let Some(pid) = pid else { continue };
         // A random point: as it starts, mid-clip or between clips.
         std::thread::sleep(Duration::from_millis(rng.below(400)));
-        let before = finished(&state);
+        let (before, restarts) = (finished(&state), launcher.restarts());
         // SAFETY: plain syscall on a process of this test's run.
-        if unsafe { libc::kill(pid, libc::SIGKILL) } == 0 {
-            done += 1;
+        if unsafe { libc::kill(pid, libc::SIGKILL) } != 0 {
+            continue;
         }
+        let until = Instant::now() + Duration::from_secs(20);
+        while launcher.restarts() == restarts && Instant::now() < until && launcher.running() {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if launcher.restarts() == restarts {
+            missed += 1;
+            continue;
+        }
+        landed += 1;
         // Let a clip finish after every second kill, so that no innocent clip is blamed three
         // times (the poison rule), and killing faster than clips finish cannot go on forever.
-        if done % 2 == 0 {
+        if landed % 2 == 0 {
             let until = Instant::now() + Duration::from_secs(60);
-            while finished(&state) <= before
-                && Instant::now() < until
-                && matches!(launcher.try_wait(), Ok(None))
-            {
+            while finished(&state) <= before && Instant::now() < until && launcher.running() {
                 std::thread::sleep(Duration::from_millis(10));
             }
         }
     }
-    let last = wait(launcher);
-    let log: String = logs
-        .iter()
-        .chain([&last])
-        .map(|o| String::from_utf8_lossy(&o.stderr).into_owned())
-        .collect();
-    assert!(last.status.success(), "{log}");
+    let (status, last) = launcher.wait();
+    log += &last;
+    // The launcher's log first: a CI tail shows the reason, which comes last.
     assert!(
-        launcher_killed && done >= kills,
-        "only {done} of {kills} kills landed:\n{log}"
+        status.success(),
+        "{log}\nthe interrupted run failed: {status}"
     );
     assert!(
-        log.matches("starting the graph again").count() >= kills - 2,
-        "the kills did not restart the graph:\n{log}"
+        launcher_killed && landed >= kills,
+        "{log}\nonly {landed} of {kills} kills started the graph again ({missed} restarted nothing)"
     );
+    eprintln!("{landed} kills started the graph again, {missed} restarted nothing");
     // Every clip once, byte-identical to the uninterrupted run; the recording only covers the
     // last start, so it is left out.
     let (mut want, mut got) = (files(&d.join("ref")), files(&out));
