@@ -6,12 +6,13 @@ Inputs are the shared CC BY-NC material, read at run time; the output goes to a 
 name (out/ or a temp dir) and must never be committed, shipped or trained on.
 
 usage: build.py MOCAP_CLIPS ARIA_CSV_GZ OUT [--seed S] [--frames T] [--max-clips N]
-                [--without drift,depth,occlusion]
+                [--without drift,depth,occlusion,orientation,fingers]
   MOCAP_CLIPS  clip files of `stablehand realdev fit` (the open-skeleton fit of each take: GT)
   ARIA_CSV_GZ  closed_loop_trajectory.csv.gz (Project Aria MPS, z-up world, 1 kHz)
   --without    switch error sources off (the error budget: how much each costs a method), the
                random draws unchanged: `drift` (the camera is exact), `depth` (no error along the
-               ray), `occlusion` (a hand is missed only outside the image)
+               ray), `occlusion` (a hand is missed only outside the image), `orientation` (no
+               global-orientation error), `fingers` (no under-articulation, frozen run or noise)
 
 The world is Aria's (z up, gravity −z). Per clip:
 - head: a 30 fps window of the real trajectory; camera = the device's forward axis pitched 25°
@@ -42,6 +43,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 FPS = 30.0
 FOCAL, SIZE = 596.0, 1408.0
+SOURCES = ("drift", "depth", "occlusion", "orientation", "fingers")
 ROLL = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=float)
 
 
@@ -120,12 +122,12 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--max-clips", type=int, default=0, help="stop after this many clips (0: all)")
-    ap.add_argument("--without", default="", help="comma-separated: drift, depth, occlusion")
+    ap.add_argument("--without", default="", help="comma-separated: " + ", ".join(SOURCES))
     a = ap.parse_args()
     without = {w for w in a.without.split(",") if w}
-    unknown = without - {"drift", "depth", "occlusion"}
+    unknown = without - set(SOURCES)
     if unknown:
-        ap.error(f"--without: unknown error source(s) {sorted(unknown)} (drift, depth, occlusion)")
+        ap.error(f"--without: unknown error source(s) {sorted(unknown)} ({', '.join(SOURCES)})")
     rng = np.random.default_rng(a.seed)
     head_pos, head_rot = head_track(a.aria)
     cam_rot_all = camera_from_device(head_rot)
@@ -211,11 +213,15 @@ def main():
                     lateral -= ray * np.sum(lateral * ray, axis=1, keepdims=True)
                     t_cam[s:e] += ray * depth[:, None] + lateral
                     rot_err = Rotation.from_rotvec(ar1(rng, n, 0.9, np.radians(6), 3)).as_matrix()
-                    r_cam[s:e] = rot_err @ r_cam[s:e]
-                    theta[s:e] *= rng.uniform(0.6, 0.95)
-                    if rng.random() < 0.15:
-                        theta[s:e] = theta[s]
-                    theta[s:e] += rng.normal(0, 0.06, (n, 45))
+                    if "orientation" not in without:
+                        r_cam[s:e] = rot_err @ r_cam[s:e]
+                    # The draws come first, so that switching a source off leaves the rest alike.
+                    under, frozen, noise = rng.uniform(0.6, 0.95), rng.random() < 0.15, rng.normal(0, 0.06, (n, 45))
+                    if "fingers" not in without:
+                        theta[s:e] *= under
+                        if frozen:
+                            theta[s:e] = theta[s]
+                        theta[s:e] += noise
                     err_mm[s:e] = 1e3 * np.linalg.norm(t_cam[s:e] - pc[s:e], axis=1)
                 conf = np.where(det, np.clip(0.35 + 0.6 * np.exp(-err_mm / 40.0) * rng.uniform(0.6, 1, T), 0, 1), 0)
                 obs.append(dict(det=det, t=t_cam, r=r_cam, theta=theta, conf=conf))

@@ -64,7 +64,8 @@ pub enum What {
         #[arg(long, default_value = "python3")]
         python: String,
         /// Switch error sources off to measure what each costs (`drift`: an exact camera,
-        /// `depth`: no error along the viewing ray, `occlusion`: misses only outside the image);
+        /// `depth`: no error along the viewing ray, `occlusion`: misses only outside the image,
+        /// `orientation`: no global-orientation error, `fingers`: no finger error);
         /// the random draws are unchanged, so the rest of the set stays the same.
         #[arg(long, value_enum, value_delimiter = ',')]
         without: Vec<ErrorSource>,
@@ -85,6 +86,8 @@ pub enum ErrorSource {
     Drift,
     Depth,
     Occlusion,
+    Orientation,
+    Fingers,
 }
 
 impl ErrorSource {
@@ -93,6 +96,8 @@ impl ErrorSource {
             Self::Drift => "drift",
             Self::Depth => "depth",
             Self::Occlusion => "occlusion",
+            Self::Orientation => "orientation",
+            Self::Fingers => "fingers",
         }
     }
 }

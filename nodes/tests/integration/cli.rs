@@ -646,6 +646,47 @@ assert np.abs(centres(full) - g["cam_trans"]).max() > 1e-3, "the full set's came
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // `--without orientation,fingers`: the same detections, wrists and confidences, with the
+    // hand's rotation and finger angles exactly the truth's (the other hand's on a swapped frame).
+    let hand = dir.join("hand");
+    build(&hand, "1", &["--without", "orientation,fingers"]);
+    let check = r#"
+import sys, numpy as np
+from scipy.spatial.transform import Rotation
+full, hand = sys.argv[1], sys.argv[2]
+c = "clip-000000.npz"
+a, b, g = np.load(f"{full}/wilor/{c}"), np.load(f"{hand}/wilor/{c}"), np.load(f"{hand}/clips_gt/{c}")
+for k in ("L_present", "R_present", "L_t", "R_t", "L_conf", "R_conf"):
+    assert np.array_equal(a[k], b[k]), f"{k} changed"
+def rows(r6):
+    r = r6.reshape(-1, 2, 3); u = r[:, 0] / np.linalg.norm(r[:, 0], axis=1, keepdims=True)
+    v = r[:, 1] - u * np.sum(u * r[:, 1], axis=1, keepdims=True); v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return np.stack([u, v, np.cross(u, v)], axis=1)
+cam = rows(g["cam_rot_6d"])
+truth = {s: (g[f"{n}_aa"], np.einsum("tji,tjk->tik", cam, rows(g[f"{n}_rot_6d"]))) for s, n in (("L", "left"), ("R", "right"))}
+seen = 0
+for s in "LR":
+    for t in np.flatnonzero(b[f"{s}_present"] > 0):
+        q = b[f"{s}_q"][t]
+        r = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+        poses = b[f"{s}_poses"][t].reshape(45)
+        assert any(np.abs(poses - aa[t]).max() < 1e-5 and np.abs(r - rot[t]).max() < 1e-5
+                   for aa, rot in truth.values()), f"{s} frame {t} is not the truth"
+        seen += 1
+assert seen > 100, seen
+assert np.abs(a["L_poses"] - b["L_poses"]).max() > 0.05, "the full set has no finger error"
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", check])
+        .arg(&dev)
+        .arg(&hand)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let graph = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/realdev.yaml");
     let eval = dir.join("eval");
     let out = stablehand(&[
