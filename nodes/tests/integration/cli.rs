@@ -579,6 +579,21 @@ fn training_skips_a_malformed_clip_reports_it_and_keeps_the_rest() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// Run a Python check on the sets `full` and `other` (its two arguments); it must pass.
+fn python_check(script: &str, full: &Path, other: &Path) {
+    let out = std::process::Command::new("python3")
+        .args(["-c", script])
+        .arg(full)
+        .arg(other)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// The real-motion development set from the shared material (read at run time; written to a
 /// temp dir only) through `graph/realdev.yaml`: every method is scored on every clip.
 #[test]
@@ -635,17 +650,7 @@ def centres(d):
 assert np.abs(centres(exact) - g["cam_trans"]).max() < 1e-9, "the exact camera is not the GT"
 assert np.abs(centres(full) - g["cam_trans"]).max() > 1e-3, "the full set's camera does not drift"
 "#;
-    let out = std::process::Command::new("python3")
-        .args(["-c", check])
-        .arg(&dev)
-        .arg(&exact)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    python_check(check, &dev, &exact);
     // `--without orientation,fingers`: the same detections, wrists and confidences, with the
     // hand's rotation and finger angles exactly the truth's (the other hand's on a swapped frame).
     let hand = dir.join("hand");
@@ -676,17 +681,7 @@ for s in "LR":
 assert seen > 100, seen
 assert np.abs(a["L_poses"] - b["L_poses"]).max() > 0.05, "the full set has no finger error"
 "#;
-    let out = std::process::Command::new("python3")
-        .args(["-c", check])
-        .arg(&dev)
-        .arg(&hand)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    python_check(check, &dev, &hand);
     let graph = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/realdev.yaml");
     let eval = dir.join("eval");
     let out = stablehand(&[
