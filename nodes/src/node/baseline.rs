@@ -33,7 +33,7 @@ pub struct Args {
     /// `--smooth-hz`); 0, the default, is the paper's baseline.
     #[arg(long, default_value_t = 0.0)]
     smooth_hz: f64,
-    /// The clips' frame rate, for `--smooth-hz`.
+    /// The clips' frame rate, for `--smooth-hz` and the `walk` gap frame.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
 }

@@ -101,7 +101,7 @@ pub struct Args {
     /// preset; `camera` is 7 mm worse (README, Results on real motion).
     #[arg(long, value_enum, default_value = "walk")]
     gap_carry: super::CarryArg,
-    /// The clips' frame rate, for `--smooth-hz`.
+    /// The clips' frame rate, for `--smooth-hz` and the `walk` gap frame.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
     /// Keep the output within the error radius r = −σ ln q that each observation's quality
