@@ -147,6 +147,63 @@ pub fn errors_by_gap(clip: &WorldClip, pred: &Prediction) -> [(f64, usize); 1 + 
     out
 }
 
+/// The wrist error split along the viewing ray and across it, summed over frames: `along` and
+/// `across` are sums of squared error (m²), `frames` the frames counted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RaySplit {
+    pub along: f64,
+    pub across: f64,
+    pub frames: usize,
+}
+
+impl RaySplit {
+    /// Root-mean-square along and across the ray (mm), `None` without frames.
+    pub fn rms_mm(&self) -> Option<(f64, f64)> {
+        let n = self.frames as f64;
+        (self.frames > 0).then(|| {
+            (
+                1000.0 * (self.along / n).sqrt(),
+                1000.0 * (self.across / n).sqrt(),
+            )
+        })
+    }
+
+    fn add(&mut self, o: RaySplit) {
+        self.along += o.along;
+        self.across += o.across;
+        self.frames += o.frames;
+    }
+}
+
+/// Each GT-valid frame's wrist error (no alignment) split along the ray from the camera centre
+/// to the true wrist and across it, both hands pooled: on detected frames, then in detection
+/// gaps. A monocular estimator's depth error lies along the ray; a drifting camera track adds
+/// error in every direction.
+pub fn wrist_error_by_ray(clip: &WorldClip, pred: &Prediction) -> [RaySplit; 2] {
+    let mut out = [RaySplit::default(); 2];
+    for h in 0..2 {
+        for t in 0..clip.frames() {
+            let (Some(p), Some(cam)) = (pred.get(t).and_then(|p| p[h]), clip.camera.get(t)) else {
+                continue;
+            };
+            if !clip.gt_valid.get(t).is_some_and(|v| v[h]) {
+                continue;
+            }
+            let g = clip.gt[t][h].wrist();
+            let Some(ray) = (g - cam.centre).try_normalize(1e-9) else {
+                continue;
+            };
+            let e = p.wrist() - g;
+            let along = e.dot(&ray);
+            let s = &mut out[usize::from(!clip.detected[t][h])];
+            s.along += along * along;
+            s.across += e.norm_squared() - along * along;
+            s.frames += 1;
+        }
+    }
+    out
+}
+
 /// One method's scores of one clip: every protocol's metrics (in [`Protocol::ALL`] order) and
 /// the fraction of frames each hand is missing.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -156,6 +213,9 @@ pub struct ClipScores {
     /// [`errors_by_gap`] (absent from ledgers written before it: empty).
     #[serde(default)]
     pub by_gap: [(f64, usize); 1 + GAP_BINS.len()],
+    /// [`wrist_error_by_ray`] (absent from older ledgers: empty).
+    #[serde(default)]
+    pub by_ray: [RaySplit; 2],
 }
 
 impl ClipScores {
@@ -170,6 +230,7 @@ impl ClipScores {
                 .map(|p| score(clip, pred, *p, fps))
                 .collect(),
             by_gap: errors_by_gap(clip, pred),
+            by_ray: wrist_error_by_ray(clip, pred),
         }
     }
 }
@@ -179,6 +240,7 @@ pub struct MethodScores {
     pub per_protocol: Vec<Vec<ClipMetrics>>,
     pub missing: Vec<[f64; 2]>,
     pub by_gap: [(f64, usize); 1 + GAP_BINS.len()],
+    pub by_ray: [RaySplit; 2],
 }
 
 impl MethodScores {
@@ -191,6 +253,9 @@ impl MethodScores {
         for (acc, (sum, n)) in self.by_gap.iter_mut().zip(c.by_gap) {
             acc.0 += sum;
             acc.1 += n;
+        }
+        for (acc, r) in self.by_ray.iter_mut().zip(c.by_ray) {
+            acc.add(r);
         }
         for (k, m) in c
             .per_protocol
@@ -244,6 +309,8 @@ pub struct MethodResult {
     /// The frame-weighted mean per-frame error (mm) on detected frames, then in each gap-length
     /// bin, with the frames counted.
     pub by_gap: Vec<(Option<f64>, usize)>,
+    /// The wrist error along the viewing ray and across it: detected frames, gaps.
+    pub by_ray: [RaySplit; 2],
 }
 
 impl MethodResult {
@@ -260,6 +327,7 @@ impl MethodResult {
                 .iter()
                 .map(|&(sum, n)| ((n > 0).then(|| sum / n as f64), n))
                 .collect(),
+            by_ray: scores.by_ray,
         }
     }
 }
@@ -349,12 +417,24 @@ pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
             (r.name.clone(), serde_json::Value::from(bins))
         })
         .collect();
+    let by_ray: serde_json::Map<_, _> = results
+        .iter()
+        .map(|r| {
+            let part = |k: &RaySplit| {
+                let (along, across) = k.rms_mm().unzip();
+                serde_json::json!({"along_rms_mm": along, "across_rms_mm": across, "frames": k.frames})
+            };
+            let v = serde_json::json!({"detected": part(&r.by_ray[0]), "gaps": part(&r.by_ray[1])});
+            (r.name.clone(), v)
+        })
+        .collect();
     serde_json::json!({
         "note": note,
         "protocol": Protocol::ALL[0].name(),
         "methods": at(0),
         "protocols": protocols,
         "w_by_gap_length": by_gap,
+        "wrist_error_by_ray": by_ray,
     })
 }
 
@@ -440,6 +520,25 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
             .collect();
         let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
     }
+    let _ = writeln!(
+        s,
+        "\n## Wrist error along the viewing ray and across it\n\nThe root-mean-square wrist error (mm, no alignment), split along the ray from the camera centre to the true wrist and across it; a monocular estimator's depth error lies along the ray, a drifting camera track adds error in every direction; frames in brackets:\n"
+    );
+    let _ = writeln!(
+        s,
+        "| method | detected: along | detected: across | gaps: along | gaps: across |\n|---|---:|---:|---:|---:|"
+    );
+    for r in results {
+        let cells: Vec<String> = r
+            .by_ray
+            .iter()
+            .flat_map(|k| {
+                let (a, c) = k.rms_mm().unzip();
+                [format!("{} ({})", f(a), k.frames), f(c)]
+            })
+            .collect();
+        let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
+    }
     s
 }
 
@@ -499,5 +598,51 @@ mod tests {
         let mut partial = pred.clone();
         partial[11][0] = None;
         assert_eq!(errors_by_gap(&clip, &partial)[1].1, 2);
+    }
+
+    #[test]
+    fn the_wrist_error_splits_along_the_viewing_ray_and_across_it() {
+        let t = 10;
+        let at = |p: Vec3| HandState::new(&p, &axis_angle_to_matrix(&Vec3::zeros()), &[0.0; 45]);
+        // The camera at (0, 0.1, 0); the left wrist 0.5 m ahead of it, the right one along the
+        // unit ray (0.6, 0, 0.8).
+        let cam = CameraPose {
+            centre: Vec3::new(0.0, 0.1, 0.0),
+            ..CameraPose::IDENTITY
+        };
+        let ray = [Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.6, 0.0, 0.8)];
+        let gt: Vec<[HandState; 2]> =
+            vec![[at(cam.centre + 0.5 * ray[0]), at(cam.centre + 0.5 * ray[1])]; t];
+        // Left: 4 mm along its ray, 3 mm across; right: 5 mm along, 2 mm across (along y, ⊥ ray).
+        let err = [
+            0.004 * ray[0] + Vec3::new(0.003, 0.0, 0.0),
+            0.005 * ray[1] + Vec3::new(0.0, 0.002, 0.0),
+        ];
+        let pred: Prediction = gt
+            .iter()
+            .map(|f| std::array::from_fn(|h| Some(at(f[h].wrist() + err[h]))))
+            .collect();
+        // Left missed on frames 6..10; right seen throughout, its GT invalid on frame 0.
+        let detected: Vec<[bool; 2]> = (0..t).map(|f| [f < 6, true]).collect();
+        let mut gt_valid = vec![[true, true]; t];
+        gt_valid[0][1] = false;
+        let clip = WorldClip {
+            id: "c".into(),
+            obs: gt.clone(),
+            detected,
+            camera: vec![cam; t],
+            gt,
+            gt_valid,
+            features: Default::default(),
+        };
+        let [seen, gaps] = wrist_error_by_ray(&clip, &pred);
+        assert_eq!((seen.frames, gaps.frames), (6 + 9, 4));
+        // Detected: 6 left frames (4, 3 mm) and 9 right ones (5, 2 mm), pooled in quadrature.
+        let (along, across) = seen.rms_mm().unwrap();
+        assert!((along - ((6.0 * 16.0 + 9.0 * 25.0) / 15.0_f64).sqrt()).abs() < 1e-6);
+        assert!((across - ((6.0 * 9.0 + 9.0 * 4.0) / 15.0_f64).sqrt()).abs() < 1e-6);
+        let (along, across) = gaps.rms_mm().unwrap();
+        assert!((along - 4.0).abs() < 1e-6 && (across - 3.0).abs() < 1e-6);
+        assert_eq!(RaySplit::default().rms_mm(), None);
     }
 }
