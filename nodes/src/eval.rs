@@ -175,9 +175,9 @@ impl RaySplit {
     }
 }
 
-/// Each GT-valid frame's wrist error (no alignment) split along the ray from the camera centre
-/// to the true wrist and across it, both hands pooled: on detected frames, then in detection
-/// gaps. A monocular estimator's depth error lies along the ray; a drifting camera track adds
+/// Each GT-valid frame's wrist error (no alignment) split along the ray from the clip's
+/// (estimated) camera centre to the true wrist and across it, both hands pooled: on detected
+/// frames, then in detection gaps. A monocular estimator's depth error lies along the ray; a drifting camera track adds
 /// error in every direction.
 pub fn wrist_error_by_ray(clip: &WorldClip, pred: &Prediction) -> [RaySplit; 2] {
     let mut out = [RaySplit::default(); 2];
@@ -195,7 +195,8 @@ pub fn wrist_error_by_ray(clip: &WorldClip, pred: &Prediction) -> [RaySplit; 2] 
             };
             let e = p.wrist() - g;
             let along = e.dot(&ray);
-            let s = &mut out[usize::from(!clip.detected[t][h])];
+            let seen = clip.detected.get(t).is_some_and(|d| d[h]);
+            let s = &mut out[usize::from(!seen)];
             s.along += along * along;
             s.across += e.norm_squared() - along * along;
             s.frames += 1;
