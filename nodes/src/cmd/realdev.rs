@@ -51,7 +51,9 @@ pub enum What {
         /// Where to write the set (never commit it: it derives from CC BY-NC material).
         #[arg(long, default_value = "out/realdev")]
         out: PathBuf,
-        /// Seed of the observation model.
+        /// Seed of the observation model: its noise, occlusions, swaps and camera drift (the takes
+        /// and head windows stay the same). Sets of other seeds measure how much a result owes
+        /// to the draws (README, Results on real motion).
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Frames per clip.
