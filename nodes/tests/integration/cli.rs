@@ -682,8 +682,20 @@ assert seen > 100, seen
 assert np.abs(a["L_poses"] - b["L_poses"]).max() > 0.05, "the full set has no finger error"
 "#;
     python_check(check, &dev, &hand);
-    let graph = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/realdev.yaml");
+    // The graph as shipped, plus a recording of the streams `tests/realdev/what_if.py` reads.
     let eval = dir.join("eval");
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/realdev.yaml");
+    let graph = dir.join("realdev.yaml");
+    let recording = eval.join("run.mcap");
+    std::fs::write(
+        &graph,
+        format!(
+            "{}\nrecord: {{ path: \"{}\", topics: [world/world, sampler/motion] }}\n",
+            std::fs::read_to_string(&shipped).unwrap(),
+            recording.display()
+        ),
+    )
+    .unwrap();
     let out = stablehand(&[
         "run",
         graph.to_str().unwrap(),
@@ -709,6 +721,30 @@ assert np.abs(a["L_poses"] - b["L_poses"]).max() > 0.05, "the full set has no fi
             "{method}: {r}"
         );
     }
+    // The report's split of the wrist error along the viewing ray, recomputed in Python from
+    // the recorded streams; and `what_if.py` on the same recording.
+    let check = concat!(
+        "import sys, json, numpy as np\nsys.path.insert(0, '",
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/realdev')\n",
+        r#"import what_if
+rec, metrics = what_if.read(sys.argv[1]), json.load(open(sys.argv[2]))
+along, across = [], []
+for gt, pred, centre, seen in what_if.hand_clips(rec):
+    ray = (gt - centre) / np.linalg.norm(gt - centre, axis=1, keepdims=True)
+    e = (pred - gt)[seen]
+    a = np.sum(e * ray[seen], axis=1)
+    along += list(a**2); across += list(np.sum(e**2, axis=1) - a**2)
+got = metrics["wrist_error_by_ray"]["stablehand"]["detected"]
+assert got["frames"] == len(along), (got, len(along))
+for k, v in (("along_rms_mm", along), ("across_rms_mm", across)):
+    want = 1000 * np.sqrt(np.mean(v))
+    assert abs(got[k] - want) < 1e-3 * max(1.0, want), (k, got[k], want)
+sys.argv = ["what_if.py", sys.argv[1]]
+what_if.main()
+"#
+    );
+    python_check(check, &recording, &eval.join("metrics.json"));
 }
 
 /// `stablehand schema --json` describes every stream's Arrow schema, column for column, and an
