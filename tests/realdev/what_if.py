@@ -58,11 +58,17 @@ def hand_clips(rec):
             yield gt[:, wrist], pred[:, wrist], centre, seen
 
 
+def wrist_error(pred, gt):
+    """Mean per-frame wrist error, mm."""
+    return 1000.0 * np.linalg.norm(pred - gt, axis=1).mean()
+
+
 def momentum(pred, centre, seen):
     out = pred.copy()
     idx = np.flatnonzero(seen)
     rel = pred - centre
-    for edge, step, frames in ((idx[0], 1, range(idx[0])), (idx[-1], -1, range(idx[-1] + 1, len(seen)))):
+    ends = ((idx[0], 1, range(idx[0])), (idx[-1], -1, range(idx[-1] + 1, len(seen))))
+    for edge, step, frames in ends:
         back = edge + step * K
         if 0 <= back < len(seen):
             v = (rel[edge] - rel[back]) / K  # per frame, pointing away from the detections
@@ -111,17 +117,17 @@ def main():
                 exits.append(speed[idx[0]])
             if idx[-1] < len(seen) - 1:
                 exits.append(speed[idx[-1] - 1])
-            err = lambda p: 1000.0 * np.linalg.norm(p - gt, axis=1).mean()
-            base.append(err(pred))
+            base.append(wrist_error(pred, gt))
             for name, what_if in (("momentum", momentum), ("hermite", hermite)):
-                changed[name].append(err(what_if(pred, centre, seen)))
+                changed[name].append(wrist_error(what_if(pred, centre, seen), gt))
         p5, p50, p95 = np.percentile(dist, [5, 50, 95])
         print(f"{path}: {len(base)} hand-clips")
         print(f"  wrist to camera (detected): p5 {p5:.2f} p50 {p50:.2f} p95 {p95:.2f} m")
         print(f"  unseen at a clip's start or end: {len(exits)}, head-relative speed at the "
               f"nearest detection: median {np.median(exits) if exits else float('nan'):.2f} m/s")
-        print(f"  wrist error: {np.mean(base):.2f} mm; momentum {np.mean(changed['momentum']) - np.mean(base):+.2f}, "
-              f"hermite {np.mean(changed['hermite']) - np.mean(base):+.2f}")
+        delta = {k: np.mean(v) - np.mean(base) for k, v in changed.items()}
+        print(f"  wrist error: {np.mean(base):.2f} mm; momentum {delta['momentum']:+.2f}, "
+              f"hermite {delta['hermite']:+.2f}")
 
 
 if __name__ == "__main__":
