@@ -2,8 +2,9 @@
 # of real-like estimators (`--difficulty real`: per-run depth re-locks, finger under-articulation,
 # loose confidence, knobs randomised per clip), each clip in its canonical gravity-aligned frame
 # (the synthetic world is z-up), so the weights do not depend on the world's convention. Use the
-# result with a graph whose world node canonicalises too (graph/realdev.yaml does). 74 min on 2
-# cores; measured results in the README ("Results on real motion").
+# result with a graph whose world node canonicalises too (graph/realdev.yaml does). 34 min on 2
+# cores (QN 33 s, DiT 34 min; 2026-12-22); measured results in the README ("Results on real
+# motion").
 #   stablehand run graph/train-real.yaml --set OUT=out/weights-real
 #   stablehand run graph/calibrate.yaml --set WEIGHTS=out/weights-real --set DIFFICULTY=real \
 #     --set GRAVITY=0,0,-1                    (σ_W on held-out synthetic clips, never on real ones)

@@ -17,6 +17,10 @@ Per recording it prints:
 - and from `hermite`: gaps of at least 6 frames bridged by a cubic Hermite curve whose edge
   velocities (over 6 frames, at half weight) replace the straight line.
 Both what-ifs act on the method's output, relative to the camera centre, on the wrist only.
+
+If the recording also holds `quality/q` (and `ingest/obs`), it prints how well the quality
+network's predicted wrist error ê_W (and the estimator's confidence) tell the true one on detected
+frames: e_W = ‖ȳ_p − p‖ + 85 mm · geodesic angle, as the quality signal defines it.
 """
 
 import sys
@@ -102,12 +106,54 @@ def hermite(pred, centre, seen):
     return out
 
 
+def rotation(r6):
+    """[r6 columns] → R (Gram–Schmidt)."""
+    a, b = np.asarray(r6[:3]), np.asarray(r6[3:6])
+    x = a / np.linalg.norm(a)
+    y = b - x * (x @ b)
+    y /= np.linalg.norm(y)
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
+def quality_report(rec):
+    """Predicted ê_W (and the confidence) against the true e_W on detected frames."""
+    world, q = rec["world/world"], rec["quality/q"]
+    obs = rec.get("ingest/obs")
+    row = {(c, f): i for i, (c, f) in enumerate(zip(q["clip_id"], q["frame"]))}
+    obs_row = obs and {(c, f): i for i, (c, f) in enumerate(zip(obs["clip_id"], obs["frame"]))}
+    predicted, true, confidence = [], [], []
+    for i, key in enumerate(zip(world["clip_id"], world["frame"])):
+        for h, side in enumerate(("left", "right")):
+            if not world[f"{side}_detected"][i]:
+                continue
+            y, g = world["y_bar"][i][54 * h:54 * h + 9], world["gt_state"][i][54 * h:54 * h + 9]
+            cos = (np.trace(rotation(y[3:]).T @ rotation(g[3:])) - 1) / 2
+            true.append(1000 * np.linalg.norm(np.subtract(y[:3], g[:3])) + 85 * np.arccos(np.clip(cos, -1, 1)))
+            predicted.append(q["error_mm"][row[key]][2 * h])
+            if obs_row:
+                confidence.append(obs[f"{side}_confidence"][obs_row[key]])
+    rank = lambda v: np.argsort(np.argsort(v))
+    for name, v in (("predicted ê_W", predicted), ("true e_W", true)):
+        p20, p50, p80 = np.percentile(v, [20, 50, 80])
+        print(f"  {name}: median {p50:.1f} mm (p20–p80 {p20:.1f}–{p80:.1f}) on {len(v)} hand-frames")
+    for name, v in (("predicted ê_W", predicted), ("confidence", confidence)):
+        if v:
+            print(f"  {name} vs true e_W: Pearson {np.corrcoef(v, true)[0, 1]:+.2f}, "
+                  f"Spearman {np.corrcoef(rank(v), rank(true))[0, 1]:+.2f}")
+
+
 def main():
     if len(sys.argv) < 2:
         sys.exit(__doc__)
     for path in sys.argv[1:]:
+        rec = read(path)
+        if "quality/q" in rec:
+            print(f"{path}: the quality network against the truth")
+            quality_report(rec)
+        if "sampler/motion" not in rec:
+            continue
         dist, exits, base, changed = [], [], [], {"momentum": [], "hermite": []}
-        for gt, pred, centre, seen in hand_clips(read(path)):
+        for gt, pred, centre, seen in hand_clips(rec):
             if not seen.any():
                 continue
             dist += list(np.linalg.norm(gt - centre, axis=1)[seen])
