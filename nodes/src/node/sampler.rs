@@ -75,7 +75,7 @@ pub struct Args {
     /// at q̃ ⊙ ȳ, a deterministic solve that scores lower errors on our synthetic set.
     #[arg(long, default_value_t = 0.0)]
     temperature: f64,
-    /// Bridge detection gaps (method `stablehand` only; the ablations keep their q): start the
+    /// Bridge detection gaps (the output stage: see `--output-stage`): start the
     /// solve from their linear interpolation with a quality that decays over this many frames
     /// from the nearer detection (`infer::bridge_gaps`); with `--trust`, the output stays within
     /// the error radius that quality states. 0 starts missing channels from the prior alone (the
@@ -84,7 +84,7 @@ pub struct Args {
     /// longer than a clip, so an interpolated gap keeps nearly its edges' quality.
     #[arg(long, default_value_t = 200.0)]
     gap_tau: f64,
-    /// Smooth the output in time (method `stablehand` only; `geometry::smooth`, a Whittaker
+    /// Smooth the output in time (the output stage; `geometry::smooth`, a Whittaker
     /// smoother) with this cutoff in Hz, at which a sinusoid keeps half its amplitude; 0 keeps
     /// the solve's output as it is. The default was chosen on held-out synthetic clips (1, 1.5,
     /// 2, 3 and 5 Hz tried; README, Results on real motion).
@@ -105,10 +105,15 @@ pub struct Args {
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
     /// Keep the output within the error radius r = −σ ln q that each observation's quality
-    /// states (method `stablehand` only; `trust::trust_region`): where the observation is good
+    /// states (the output stage; `trust::trust_region`): where the observation is good
     /// the solve stays near it; with `--gap-tau`, the bridged gaps too.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     trust: bool,
+    /// Give this method the output stage (`--gap-tau`, `--trust`, `--smooth-hz`), which by
+    /// default only `stablehand` has: `--method oracle_q --output-stage true` is the true errors'
+    /// q through the same stage (README, Results on real motion).
+    #[arg(long, action = clap::ArgAction::Set)]
+    output_stage: Option<bool>,
     /// Noise seed (per clip: seed + FNV-1a of the clip id, so a clip's noise is the same
     /// whichever worker, shard or restart computes it).
     #[arg(long, default_value_t = 42)]
@@ -266,14 +271,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
         };
         let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
         let q = method_quality(a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
-        let stablehand = a.method == Method::Stablehand;
+        // The ablations keep the paper's sampler unless asked: their own q on every frame
+        // (binary stays binary), no trust region, no smoothing.
+        let stage = a.output_stage.unwrap_or(a.method == Method::Stablehand);
         let p = Pipeline {
-            // The ablations keep the paper's sampler: their own q on every frame (binary stays
-            // binary), no trust region, no smoothing.
-            gap_tau: (a.gap_tau > 0.0 && stablehand).then_some(a.gap_tau),
-            trust: a.trust && stablehand,
+            gap_tau: (a.gap_tau > 0.0 && stage).then_some(a.gap_tau),
+            trust: a.trust && stage,
             carry: a.gap_carry.for_clip(a.fps, &rows),
-            smooth: if stablehand {
+            smooth: if stage {
                 stablehand_geometry::smooth::lambda_for_cutoff(a.smooth_hz, a.fps)
             } else {
                 0.0
