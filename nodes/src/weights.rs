@@ -42,6 +42,7 @@ impl Trained {
             trust: false,
             carry: stablehand_geometry::world::Carry::World,
             smooth: 0.0,
+            depth_prior: None,
             device: Device::Cpu,
         }
     }

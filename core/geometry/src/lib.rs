@@ -6,6 +6,7 @@
 
 pub mod camera;
 pub mod canonical;
+pub mod depth_prior;
 pub mod fit;
 pub mod kinematics;
 pub mod mano;

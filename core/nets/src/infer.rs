@@ -11,6 +11,7 @@ use crate::trust::trust_region;
 use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
 use stablehand_geometry::camera::CameraPose;
+use stablehand_geometry::depth_prior::DepthPrior;
 use stablehand_geometry::smooth::smooth_hands;
 use stablehand_geometry::state::{STATE_DIM, join_hands, split_hands};
 use stablehand_geometry::translation_base::BaseConfig;
@@ -86,6 +87,9 @@ pub struct Pipeline<'a> {
     /// The temporal smoother's λ (`smooth::whittaker`, `smooth::lambda_for_cutoff`) applied to
     /// each hand's output last; 0 leaves it as solved.
     pub smooth: f64,
+    /// The depth prior (`depth_prior::shrink_depth`) applied to each hand before the smoother;
+    /// `None` leaves the distances to the camera as they are.
+    pub depth_prior: Option<DepthPrior>,
     pub device: Device,
 }
 
@@ -317,7 +321,7 @@ impl Pipeline<'_> {
                 .collect::<Vec<_>>(),
         );
         add_base(&mut states, &base);
-        if anchor.is_some() || self.smooth > 0.0 {
+        if anchor.is_some() || self.smooth > 0.0 || self.depth_prior.is_some() {
             let mut hands: Vec<[HandState; 2]> = states
                 .iter()
                 .map(|x| {
@@ -327,6 +331,16 @@ impl Pipeline<'_> {
                 .collect();
             if let Some((anchor, q)) = anchor {
                 trust_region(&mut hands, &anchor, &q, &self.sigma);
+            }
+            // Before the smoother, which then also smooths the camera's jitter that the
+            // shift along each ray carries.
+            if let Some(prior) = &self.depth_prior {
+                for h in 0..2 {
+                    let mut track: Vec<HandState> = hands.iter().map(|f| f[h]).collect();
+                    let seen: Vec<bool> = clip.detected.iter().map(|d| d[h]).collect();
+                    prior.apply(&mut track, &clip.camera, &seen);
+                    hands.iter_mut().zip(track).for_each(|(f, s)| f[h] = s);
+                }
             }
             if self.smooth > 0.0 {
                 let track: Vec<[Option<HandState>; 2]> =

@@ -16,6 +16,7 @@ use crate::weights::load_if_present;
 use anyhow::{Result, bail};
 use candle_core::Device;
 use stablehand_geometry::HandState;
+use stablehand_geometry::depth_prior::DepthPrior;
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_graph::node::NodeContext;
@@ -101,6 +102,13 @@ pub struct Args {
     /// preset; `camera` is 7 mm worse (README, Results on real motion).
     #[arg(long, value_enum, default_value = "walk")]
     gap_carry: super::CarryArg,
+    /// The depth prior (the output stage; `depth_prior::shrink_depth`): the upstream
+    /// estimator's depth error along the viewing ray, standard deviation in mm, by which each
+    /// hand's distance to the camera is shrunk toward its 4-second running mean; 0 turns it off.
+    /// The default was chosen on held-out synthetic clips (72 per preset, seed 8: 0, 10 and
+    /// 15 mm tried; README, Results on real motion); set it to your estimator's error.
+    #[arg(long, default_value_t = 10.0)]
+    depth_sd_mm: f64,
     /// The clips' frame rate, for `--smooth-hz` and the `walk` gap frame.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
@@ -239,6 +247,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(dir) = &a.release {
         return run_release(&a, dir);
     }
+    if a.depth_sd_mm.is_nan() || a.depth_sd_mm < 0.0 {
+        bail!(
+            "--depth-sd-mm takes a standard deviation ≥ 0 mm, got {}",
+            a.depth_sd_mm
+        );
+    }
     if a.median_q.as_ref().is_some_and(|m| m.len() != 4) {
         bail!("--median-q takes four values LW,LF,RW,RF");
     }
@@ -283,6 +297,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
             } else {
                 0.0
             },
+            depth_prior: (stage && a.depth_sd_mm > 0.0)
+                .then(|| DepthPrior::new(a.depth_sd_mm / 1000.0, a.fps)),
             ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a
