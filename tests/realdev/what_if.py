@@ -8,7 +8,8 @@ The recording must hold the topics `world/world` (ground truth, camera, detectio
   record: { path: "OUT/run.mcap", topics: [world/world, sampler/motion] }
 
 Per recording it prints:
-- the wrist's distance to the camera on detected frames (p5, p50, p95);
+- the wrist's distance to the camera on detected frames (p5, p50, p95), and its standard
+  deviation within a hand-clip (median over hand-clips: what the depth prior can take);
 - the hands unseen at a clip's start or end, and the head-relative wrist speed at the nearest
   detection (median);
 - the change of the wrist error (mean over hand-clips of the mean per-frame error, mm) from
@@ -152,11 +153,14 @@ def main():
             quality_report(rec)
         if "sampler/motion" not in rec:
             continue
-        dist, exits, base, changed = [], [], [], {"momentum": [], "hermite": []}
+        dist, spread, exits, base = [], [], [], []
+        changed = {"momentum": [], "hermite": []}
         for gt, pred, centre, seen in hand_clips(rec):
             if not seen.any():
                 continue
-            dist += list(np.linalg.norm(gt - centre, axis=1)[seen])
+            d = np.linalg.norm(gt - centre, axis=1)[seen]
+            dist += list(d)
+            spread.append(d.std())
             speed = np.linalg.norm(np.diff(gt - centre, axis=0), axis=1) * 30.0
             idx = np.flatnonzero(seen)
             if idx[0] > 0:
@@ -168,7 +172,8 @@ def main():
                 changed[name].append(wrist_error(what_if(pred, centre, seen), gt))
         p5, p50, p95 = np.percentile(dist, [5, 50, 95])
         print(f"{path}: {len(base)} hand-clips")
-        print(f"  wrist to camera (detected): p5 {p5:.2f} p50 {p50:.2f} p95 {p95:.2f} m")
+        print(f"  wrist to camera (detected): p5 {p5:.2f} p50 {p50:.2f} p95 {p95:.2f} m, "
+              f"within a hand-clip sd {1000 * np.median(spread):.0f} mm (median)")
         print(f"  unseen at a clip's start or end: {len(exits)}, head-relative speed at the "
               f"nearest detection: median {np.median(exits) if exits else float('nan'):.2f} m/s")
         delta = {k: np.mean(v) - np.mean(base) for k, v in changed.items()}
