@@ -28,6 +28,14 @@ impl CameraPose {
         centre: Vec3::new(0.0, 0.0, 0.0),
     };
 
+    /// This camera after the rigid change of the world x ↦ R x + t.
+    pub fn moved(&self, r: &Mat3, t: &Vec3) -> Self {
+        Self {
+            rotation: r * self.rotation,
+            centre: r * self.centre + t,
+        }
+    }
+
     pub fn world_to_camera(&self, x: &Vec3) -> Vec3 {
         self.rotation.transpose() * (x - self.centre)
     }

@@ -103,14 +103,8 @@ mod tests {
         // Camera at the origin, the hand on the x axis at 0.5 m ± 0.02 m alternating: the
         // running mean over the whole clip is 0.5 m, the deviations' variance 0.0004 m².
         let n = 40;
-        let cams = vec![
-            CameraPose {
-                rotation: Mat3::identity(),
-                centre: Vec3::zeros(),
-            };
-            n
-        ];
-        let d = |t: usize| 0.5 + if t % 2 == 0 { 0.02 } else { -0.02 };
+        let cams = vec![CameraPose::IDENTITY; n];
+        let d = |t: usize| 0.5 + if t.is_multiple_of(2) { 0.02 } else { -0.02 };
         let mut track: Vec<HandState> =
             (0..n).map(|t| hand_at(Vec3::new(d(t), 0.0, 0.0))).collect();
         let detected = vec![true; n];
@@ -153,13 +147,7 @@ mod tests {
         // A rigid change g of the world: shrink(g·x) = g·shrink(x).
         let r = crate::rotation::axis_angle_to_matrix(&Vec3::new(0.3, -1.1, 0.4));
         let off = Vec3::new(2.0, -1.0, 0.5);
-        let moved: Vec<CameraPose> = cams
-            .iter()
-            .map(|c| CameraPose {
-                rotation: r * c.rotation,
-                centre: r * c.centre + off,
-            })
-            .collect();
+        let moved: Vec<CameraPose> = cams.iter().map(|c| c.moved(&r, &off)).collect();
         let mut b: Vec<HandState> = (0..n).map(|t| hand_at(r * hand(t) + off)).collect();
         shrink_depth(&mut b, &moved, &detected, 0.02, 5);
         for t in 0..n {
@@ -172,13 +160,7 @@ mod tests {
 
     #[test]
     fn leaves_a_hand_seen_once_or_a_zero_sd_alone() {
-        let cams = vec![
-            CameraPose {
-                rotation: Mat3::identity(),
-                centre: Vec3::zeros(),
-            };
-            3
-        ];
+        let cams = vec![CameraPose::IDENTITY; 3];
         let orig: Vec<HandState> = [0.4, 0.6, 0.5]
             .iter()
             .map(|&x| hand_at(Vec3::new(x, 0.0, 0.0)))

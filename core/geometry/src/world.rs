@@ -375,13 +375,7 @@ mod tests {
                 &s.theta(),
             )
         };
-        let moved_cams: Vec<CameraPose> = cams
-            .iter()
-            .map(|p| CameraPose {
-                rotation: q * p.rotation,
-                centre: q * p.centre + c,
-            })
-            .collect();
+        let moved_cams: Vec<CameraPose> = cams.iter().map(|p| p.moved(&q, &c)).collect();
         let moved_track: Vec<_> = track.iter().map(|s| s.map(|s| moved(&s))).collect();
         // Up from the cameras, or given (and turned with the world).
         for up in [None, Some(Vec3::z())] {
