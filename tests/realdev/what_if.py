@@ -30,6 +30,8 @@ import numpy as np
 import pyarrow as pa
 from mcap.reader import make_reader
 
+from build import rot_from_state  # the dev-set builder beside this script
+
 K, TAU, MIN_GAP, HALF = 6, 5.0, 6, 0.5
 
 
@@ -107,15 +109,6 @@ def hermite(pred, centre, seen):
     return out
 
 
-def rotation(r6):
-    """[r6 columns] → R (Gram–Schmidt)."""
-    a, b = np.asarray(r6[:3]), np.asarray(r6[3:6])
-    x = a / np.linalg.norm(a)
-    y = b - x * (x @ b)
-    y /= np.linalg.norm(y)
-    return np.stack([x, y, np.cross(x, y)], axis=1)
-
-
 def quality_report(rec):
     """Predicted ê_W (and the confidence) against the true e_W on detected frames."""
     world, q = rec["world/world"], rec["quality/q"]
@@ -128,7 +121,8 @@ def quality_report(rec):
             if not world[f"{side}_detected"][i]:
                 continue
             y, g = world["y_bar"][i][54 * h:54 * h + 9], world["gt_state"][i][54 * h:54 * h + 9]
-            cos = (np.trace(rotation(y[3:]).T @ rotation(g[3:])) - 1) / 2
+            ry, rg = rot_from_state(np.asarray(y[3:])), rot_from_state(np.asarray(g[3:]))
+            cos = (np.trace(ry.T @ rg) - 1) / 2
             true.append(1000 * np.linalg.norm(np.subtract(y[:3], g[:3])) + 85 * np.arccos(np.clip(cos, -1, 1)))
             predicted.append(q["error_mm"][row[key]][2 * h])
             if obs_row:

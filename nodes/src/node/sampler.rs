@@ -117,9 +117,9 @@ pub struct Args {
     /// the solve stays near it; with `--gap-tau`, the bridged gaps too.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     trust: bool,
-    /// Give this method the output stage (`--gap-tau`, `--trust`, `--smooth-hz`), which by
-    /// default only `stablehand` has: `--method oracle_q --output-stage true` is the true errors'
-    /// q through the same stage (README, Results on real motion).
+    /// Give this method the output stage (`--gap-tau`, `--trust`, `--depth-sd-mm`,
+    /// `--smooth-hz`), which by default only `stablehand` has: `--method oracle_q --output-stage
+    /// true` is the true errors' q through the same stage (README, Results on real motion).
     #[arg(long, action = clap::ArgAction::Set)]
     output_stage: Option<bool>,
     /// Noise seed (per clip: seed + FNV-1a of the clip id, so a clip's noise is the same
