@@ -93,7 +93,8 @@ pub const WALK_WINDOW_S: f64 = 1.0;
 /// image-up axes, −y in OpenCV axes: a head rolls little) from one frame to the next by the
 /// change of the body's heading, scaled by how fast the wearer walks (none below [`WALK_FROM`],
 /// all of it from [`WALK_FULL`]). The heading is the camera's forward axis averaged over
-/// [`WALK_WINDOW_S`] and projected off ū: a walker's torso follows where the head looks over a
+/// [`WALK_WINDOW_S`] centred on the frame (narrower near the clip's ends, so it does not lag)
+/// and projected off ū: a walker's torso follows where the head looks over a
 /// second or so, and the hands go with the torso; a wearer standing at a task turns its head
 /// alone. Frame 0's rotation is the identity. Built from the track alone (without `up`, no
 /// gravity or axis convention is needed), it turns with any rigid change of the world that
@@ -117,7 +118,10 @@ pub fn walking_body(cams: &[CameraPose], fps: f64, up: Option<Vec3>) -> Vec<Came
     let (headings, walking): (Vec<Vec3>, Vec<f64>) = (0..n)
         .map(|t| {
             let (a, b) = window(t);
-            let forward: Vec3 = (a..=b)
+            // The heading's window stays centred on t (it narrows near the clip's ends, where a
+            // one-sided window would lag behind the head); the speed's spans the whole window.
+            let m = half.min(t).min(n - 1 - t);
+            let forward: Vec3 = (t - m..=t + m)
                 .map(|k| cams[k].rotation.column(2).into_owned())
                 .sum();
             let speed = flat(cams[b].centre - cams[a].centre).norm() * fps / (b - a).max(1) as f64;
@@ -295,7 +299,8 @@ mod tests {
     #[test]
     fn a_walker_takes_an_unseen_hand_round_its_turns() {
         // Walking a circle at 1 m/s facing the path: a hand fixed to the walker is bridged and
-        // held exactly wherever the heading window is whole (15 frames each side at 30 fps).
+        // held exactly, to the clip's last frame: the heading's window stays centred there (a
+        // one-sided window would lag behind the turn).
         let cams = circling(150, 2.0, 1.0);
         let in_body = at(0.3, 0.4);
         let truth: Vec<HandState> = cams
@@ -310,7 +315,7 @@ mod tests {
             up: None,
         };
         let filled = fill_gaps_carried(&track, &cams, GapFill::Interpolate, walk).unwrap();
-        for t in 20..=134 {
+        for t in 20..150 {
             let d = filled[t].0.iter().zip(&truth[t].0);
             assert!(
                 d.into_iter().all(|(x, y)| (x - y).abs() < 1e-9),
@@ -319,7 +324,7 @@ mod tests {
         }
         // Carried by the translation alone it would stay behind the turn by metres' worth.
         let still = fill_gaps_carried(&track, &cams, GapFill::Interpolate, Carry::Translation);
-        assert!((still.unwrap()[134].wrist() - truth[134].wrist()).norm() > 0.1);
+        assert!((still.unwrap()[149].wrist() - truth[149].wrist()).norm() > 0.1);
     }
 
     #[test]
