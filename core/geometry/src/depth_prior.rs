@@ -1,9 +1,15 @@
 //! A depth prior for a monocular estimator: its error along the viewing ray is large (a few
 //! percent of the distance, slow and biased per detection run), while a working hand's distance
-//! to the head changes little over a few seconds. Not a paper equation: an output-stage step of
-//! this project (README, Results on real motion).
+//! to the head changes little over a few seconds. Two steps, both along each ray: the offset
+//! each detection run re-locks at ([`run_offsets`]), then the running mean's shrinkage
+//! ([`shrink_depth`]). Not a paper equation: an output-stage step of this project (README,
+//! Results on real motion).
 
 use crate::{CameraPose, HandState};
+
+/// The edge of a detection run that [`run_offsets`] compares across a gap, frames: short, so
+/// the hand moves little within it.
+pub const RUN_EDGE: usize = 3;
 
 /// The running mean of [`shrink_depth`] reaches this far either side, seconds (4 s in all):
 /// longer than a monocular estimator's depth error stays correlated, shorter than a wearer takes
@@ -17,21 +23,129 @@ pub struct DepthPrior {
     pub sd: f64,
     /// Frames either side of the running mean.
     pub half_window: usize,
+    /// How much a detection run's depth offset varies from run to run, standard deviation as a
+    /// fraction of the distance ([`run_offsets`]); 0 leaves the runs alone.
+    pub run_sd: f64,
+    /// How fast a hand's true distance to the camera may change across a gap, metres per frame
+    /// ([`run_offsets`]).
+    pub change_per_frame: f64,
 }
 
 impl DepthPrior {
-    /// `sd` metres at `fps` frames per second, the window [`HALF_WINDOW_S`] either side.
-    pub fn new(sd: f64, fps: f64) -> Self {
+    /// `sd` metres at `fps` frames per second, the window [`HALF_WINDOW_S`] either side; runs
+    /// re-lock with an offset of `run_sd` of the distance, and the distance changes across a
+    /// gap at up to `change` m/s.
+    pub fn new(sd: f64, run_sd: f64, change: f64, fps: f64) -> Self {
         Self {
             sd,
             half_window: (HALF_WINDOW_S * fps).round().max(1.0) as usize,
+            run_sd,
+            change_per_frame: change / fps,
         }
     }
 
-    /// [`shrink_depth`] with this prior.
+    /// [`run_offsets`] taken off each frame's distance, then [`shrink_depth`].
     pub fn apply(&self, track: &mut [HandState], cams: &[CameraPose], detected: &[bool]) {
+        let n = track.len().min(cams.len()).min(detected.len());
+        let dist: Vec<f64> = (0..n)
+            .map(|t| (track[t].wrist() - cams[t].centre).norm())
+            .collect();
+        if self.run_sd > 0.0 && dist.iter().all(|&d| d > 1e-9) {
+            let offsets = run_offsets(&dist, &detected[..n], self, self.sd);
+            for t in 0..n {
+                let ray = track[t].wrist() - cams[t].centre;
+                track[t].shift_wrist(&(ray * (-offsets[t] / dist[t])));
+            }
+        }
         shrink_depth(track, cams, detected, self.sd, self.half_window);
     }
+}
+
+/// The detection runs of a hand: maximal spans of detected frames, in order.
+fn detection_runs(detected: &[bool]) -> Vec<std::ops::Range<usize>> {
+    let mut runs = Vec::new();
+    let mut t = 0;
+    while t < detected.len() {
+        if detected[t] {
+            let start = t;
+            while t < detected.len() && detected[t] {
+                t += 1;
+            }
+            runs.push(start..t);
+        } else {
+            t += 1;
+        }
+    }
+    runs
+}
+
+/// The depth offset each detection run re-locks at, per frame (metres, to be taken off the
+/// distance): a real estimator re-detecting a hand settles at a new depth, a few percent off.
+///
+/// Gaussian model of one hand's distances `dist` to the camera: run k carries an offset
+/// b_k ~ N(0, (ρ d̄)²), ρ = `prior.run_sd`, d̄ the median distance on detected frames. Across the
+/// gap between runs k and k+1 the jump J_k between the means of the [`RUN_EDGE`] frames either
+/// side is b_{k+1} − b_k plus the edges' depth noise (`edge_sd` per frame) plus the hand's true
+/// change over the L_k frames between the edges' centres (up to `prior.change_per_frame` per
+/// frame): J_k ~ N(b_{k+1} − b_k, s_k²), s_k² = edge_sd² (1/m_k + 1/m_{k+1}) + (v L_k)². The
+/// posterior mean of b minimises Σ_k (J_k − b_{k+1} + b_k)² / s_k² + Σ_k b_k² / (ρ d̄)², a
+/// tridiagonal system. Runs keep their offset; a gap's frames move from one edge's offset to
+/// the other's linearly, and frames before the first run or after the last keep its offset.
+/// With fewer than two runs every offset is 0. Only distances enter.
+pub fn run_offsets(dist: &[f64], detected: &[bool], prior: &DepthPrior, edge_sd: f64) -> Vec<f64> {
+    let n = dist.len().min(detected.len());
+    let runs = detection_runs(&detected[..n]);
+    let mut offsets = vec![0.0; n];
+    if runs.len() < 2 || prior.run_sd <= 0.0 {
+        return offsets;
+    }
+    let mut seen: Vec<f64> = runs.iter().flat_map(|r| dist[r.clone()].to_vec()).collect();
+    seen.sort_by(f64::total_cmp);
+    let prior_var = (prior.run_sd * seen[seen.len() / 2]).powi(2);
+    let mean = |r: std::ops::Range<usize>| dist[r.clone()].iter().sum::<f64>() / r.len() as f64;
+    // The normal equations: diagonal `a`, off-diagonal `c` (a[k], c[k] = M(k, k+1)), rhs `y`.
+    let k = runs.len();
+    let (mut a, mut c, mut y) = (vec![1.0 / prior_var; k], vec![0.0; k - 1], vec![0.0; k]);
+    for j in 0..k - 1 {
+        let (before, after) = (&runs[j], &runs[j + 1]);
+        let (m0, m1) = (RUN_EDGE.min(before.len()), RUN_EDGE.min(after.len()));
+        let jump = mean(after.start..after.start + m1) - mean(before.end - m0..before.end);
+        let lag = (after.start as f64 + m1 as f64 / 2.0) - (before.end as f64 - m0 as f64 / 2.0);
+        let var = edge_sd.powi(2) * (1.0 / m0 as f64 + 1.0 / m1 as f64)
+            + (prior.change_per_frame * lag).powi(2);
+        let w = 1.0 / var.max(1e-18);
+        a[j] += w;
+        a[j + 1] += w;
+        c[j] = -w;
+        y[j] -= w * jump;
+        y[j + 1] += w * jump;
+    }
+    // Thomas algorithm (the matrix is symmetric positive definite).
+    for j in 1..k {
+        let f = c[j - 1] / a[j - 1];
+        a[j] -= f * c[j - 1];
+        y[j] -= f * y[j - 1];
+    }
+    let mut b = vec![0.0; k];
+    b[k - 1] = y[k - 1] / a[k - 1];
+    for j in (0..k - 1).rev() {
+        b[j] = (y[j] - c[j] * b[j + 1]) / a[j];
+    }
+    for (j, run) in runs.iter().enumerate() {
+        offsets[run.clone()].fill(b[j]);
+        let next = runs.get(j + 1).map_or(n, |r| r.start);
+        for t in run.end..next {
+            offsets[t] = match runs.get(j + 1) {
+                Some(r) => {
+                    let u = (t + 1 - run.end) as f64 / (r.start + 1 - run.end) as f64;
+                    b[j] + (b[j + 1] - b[j]) * u
+                }
+                None => b[j],
+            };
+        }
+    }
+    offsets[..runs[0].start].fill(b[0]);
+    offsets
 }
 
 /// Empirical-Bayes shrinkage of one hand's distance to the camera toward its running mean.
@@ -156,6 +270,89 @@ mod tests {
                 "frame {t}"
             );
         }
+    }
+
+    #[test]
+    fn two_runs_split_their_jump_by_the_closed_form() {
+        // Runs at 0.50 m (frames 0..10) and 0.54 m (14..20), a gap of 4 frames: J = 0.04 m,
+        // the edges' centres L = 14 + 1.5 − (10 − 1.5) = 7 frames apart. With M = [[p + w, −w],
+        // [−w, p + w]], p = 1/(ρ d̄)², w = 1/s², the posterior mean is b₁ = −b₀ = wJ/(p + 2w).
+        let dist: Vec<f64> = (0..20).map(|t| if t < 12 { 0.50 } else { 0.54 }).collect();
+        let detected: Vec<bool> = (0..20).map(|t| !(10..14).contains(&t)).collect();
+        let prior = DepthPrior::new(0.01, 0.03, 0.3, 30.0);
+        let b = run_offsets(&dist, &detected, &prior, 0.01);
+        let s2 = 0.01f64.powi(2) * (2.0 / 3.0) + (0.01 * 7.0f64).powi(2);
+        let median = 0.50; // the 9th of the 16 detected distances, sorted
+        let (p, w) = (1.0 / (0.03f64 * median).powi(2), 1.0 / s2);
+        let b1 = w * 0.04 / (p + 2.0 * w);
+        for t in 0..10 {
+            assert!((b[t] + b1).abs() < 1e-12, "frame {t}");
+        }
+        for t in 14..20 {
+            assert!((b[t] - b1).abs() < 1e-12, "frame {t}");
+        }
+        // Inside the gap, linearly from one edge's offset to the other's.
+        for t in 10..14 {
+            let u = (t - 9) as f64 / 5.0;
+            assert!((b[t] - (-b1 + 2.0 * b1 * u)).abs() < 1e-12, "frame {t}");
+        }
+        // The same jump across a longer gap tells less about the offsets.
+        let far: Vec<bool> = (0..20).map(|t| !(6..16).contains(&t)).collect();
+        assert!(run_offsets(&dist, &far, &prior, 0.01)[0].abs() < b1);
+    }
+
+    #[test]
+    fn the_prior_moves_along_the_ray_and_commutes_with_a_rigid_change_of_the_world() {
+        let n = 40;
+        let cams: Vec<CameraPose> = (0..n)
+            .map(|t| CameraPose {
+                rotation: Mat3::identity(),
+                centre: Vec3::new(0.01 * t as f64, 0.0, 1.5),
+            })
+            .collect();
+        // Three runs, each re-locked 3 cm nearer or farther.
+        let hand = |t: usize| {
+            let s = t as f64;
+            let relock = [0.0, 0.03, -0.03][t / 14];
+            Vec3::new(0.3 + 0.01 * s, 0.1 * (0.3 * s).sin(), 1.0 + relock)
+        };
+        let detected: Vec<bool> = (0..n).map(|t| t % 14 > 2).collect();
+        let prior = DepthPrior::new(0.01, 0.03, 0.2, 30.0);
+        let mut a: Vec<HandState> = (0..n).map(|t| hand_at(hand(t))).collect();
+        prior.apply(&mut a, &cams, &detected);
+        for t in 0..n {
+            let (before, after) = (hand(t) - cams[t].centre, a[t].wrist() - cams[t].centre);
+            assert!(
+                before.normalize().dot(&after.normalize()) > 1.0 - 1e-12,
+                "frame {t}"
+            );
+        }
+        let r = crate::rotation::axis_angle_to_matrix(&Vec3::new(-0.4, 0.9, 1.3));
+        let off = Vec3::new(-1.0, 3.0, 0.2);
+        let moved: Vec<CameraPose> = cams.iter().map(|c| c.moved(&r, &off)).collect();
+        let mut b: Vec<HandState> = (0..n).map(|t| hand_at(r * hand(t) + off)).collect();
+        prior.apply(&mut b, &moved, &detected);
+        for t in 0..n {
+            assert!(
+                (b[t].wrist() - (r * a[t].wrist() + off)).norm() < 1e-12,
+                "frame {t}"
+            );
+        }
+    }
+
+    #[test]
+    fn one_run_or_a_zero_run_sd_has_no_offsets() {
+        let dist = [0.5, 0.6, 0.55, 0.7, 0.65];
+        let prior = DepthPrior::new(0.01, 0.03, 0.2, 30.0);
+        let one_run = [false, true, true, true, false];
+        assert_eq!(run_offsets(&dist, &one_run, &prior, 0.01), vec![0.0; 5]);
+        let off = DepthPrior {
+            run_sd: 0.0,
+            ..prior
+        };
+        let two_runs = [true, true, false, true, true];
+        assert_eq!(run_offsets(&dist, &two_runs, &off, 0.01), vec![0.0; 5]);
+        assert!(run_offsets(&dist, &two_runs, &prior, 0.01)[0] != 0.0);
     }
 
     #[test]

@@ -87,7 +87,8 @@ pub struct Pipeline<'a> {
     /// The temporal smoother's λ (`smooth::whittaker`, `smooth::lambda_for_cutoff`) applied to
     /// each hand's output last; 0 leaves it as solved.
     pub smooth: f64,
-    /// The depth prior (`depth_prior::shrink_depth`) applied to each hand before the smoother;
+    /// The depth prior (`DepthPrior::apply`: the runs' offsets, then the running mean's
+    /// shrinkage) applied to each hand before the smoother;
     /// `None` leaves the distances to the camera as they are.
     pub depth_prior: Option<DepthPrior>,
     pub device: Device,

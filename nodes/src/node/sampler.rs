@@ -102,13 +102,22 @@ pub struct Args {
     /// preset; `camera` is 7 mm worse (README, Results on real motion).
     #[arg(long, value_enum, default_value = "walk")]
     gap_carry: super::CarryArg,
-    /// The depth prior (the output stage; `depth_prior::shrink_depth`): the upstream
+    /// The depth prior (the output stage; `depth_prior::DepthPrior`): the upstream
     /// estimator's depth error along the viewing ray, standard deviation in mm, by which each
     /// hand's distance to the camera is shrunk toward its 4-second running mean; 0 turns it off.
     /// The default was chosen on held-out synthetic clips (72 per preset, seed 8: 0, 10 and
     /// 15 mm tried; README, Results on real motion); set it to your estimator's error.
     #[arg(long, default_value_t = 10.0)]
     depth_sd_mm: f64,
+    /// The depth prior's run offsets (`depth_prior::run_offsets`): how far a re-detected hand's
+    /// depth re-locks from the last run's, standard deviation as a fraction of the distance; 0
+    /// leaves each run where the estimator put it. Read off each gap's jump in distance.
+    #[arg(long, default_value_t = 0.03)]
+    depth_run_sd: f64,
+    /// How fast a hand's distance to the camera may change across a gap (m/s), against which
+    /// `--depth-run-sd` weighs each jump: longer gaps tell less about the offset.
+    #[arg(long, default_value_t = 0.2)]
+    depth_change: f64,
     /// The clips' frame rate, for `--smooth-hz` and the `walk` gap frame.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
@@ -247,11 +256,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(dir) = &a.release {
         return run_release(&a, dir);
     }
-    if a.depth_sd_mm.is_nan() || a.depth_sd_mm < 0.0 {
-        bail!(
-            "--depth-sd-mm takes a standard deviation ≥ 0 mm, got {}",
-            a.depth_sd_mm
-        );
+    for (flag, v) in [
+        ("--depth-sd-mm", a.depth_sd_mm),
+        ("--depth-run-sd", a.depth_run_sd),
+        ("--depth-change", a.depth_change),
+    ] {
+        if v.is_nan() || v < 0.0 {
+            bail!("{flag} takes a value ≥ 0, got {v}");
+        }
     }
     if a.median_q.as_ref().is_some_and(|m| m.len() != 4) {
         bail!("--median-q takes four values LW,LF,RW,RF");
@@ -297,8 +309,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             } else {
                 0.0
             },
-            depth_prior: (stage && a.depth_sd_mm > 0.0)
-                .then(|| DepthPrior::new(a.depth_sd_mm / 1000.0, a.fps)),
+            depth_prior: (stage && a.depth_sd_mm > 0.0).then(|| {
+                let sd = a.depth_sd_mm / 1000.0;
+                DepthPrior::new(sd, a.depth_run_sd, a.depth_change, a.fps)
+            }),
             ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a
