@@ -133,15 +133,13 @@ pub fn run_offsets(dist: &[f64], detected: &[bool], prior: &DepthPrior, edge_sd:
     }
     for (j, run) in runs.iter().enumerate() {
         offsets[run.clone()].fill(b[j]);
-        let next = runs.get(j + 1).map_or(n, |r| r.start);
-        for t in run.end..next {
-            offsets[t] = match runs.get(j + 1) {
-                Some(r) => {
-                    let u = (t + 1 - run.end) as f64 / (r.start + 1 - run.end) as f64;
-                    b[j] + (b[j + 1] - b[j]) * u
-                }
-                None => b[j],
-            };
+        let Some(after) = runs.get(j + 1) else {
+            offsets[run.end..].fill(b[j]);
+            continue;
+        };
+        let span = (after.start + 1 - run.end) as f64;
+        for (i, o) in offsets[run.end..after.start].iter_mut().enumerate() {
+            *o = b[j] + (b[j + 1] - b[j]) * (i + 1) as f64 / span;
         }
     }
     offsets[..runs[0].start].fill(b[0]);
@@ -285,16 +283,14 @@ mod tests {
         let median = 0.50; // the 9th of the 16 detected distances, sorted
         let (p, w) = (1.0 / (0.03f64 * median).powi(2), 1.0 / s2);
         let b1 = w * 0.04 / (p + 2.0 * w);
-        for t in 0..10 {
-            assert!((b[t] + b1).abs() < 1e-12, "frame {t}");
-        }
-        for t in 14..20 {
-            assert!((b[t] - b1).abs() < 1e-12, "frame {t}");
-        }
-        // Inside the gap, linearly from one edge's offset to the other's.
-        for t in 10..14 {
-            let u = (t - 9) as f64 / 5.0;
-            assert!((b[t] - (-b1 + 2.0 * b1 * u)).abs() < 1e-12, "frame {t}");
+        // Runs keep their offset; inside the gap, linearly from one edge's offset to the other's.
+        for (t, b) in b.iter().enumerate() {
+            let want = match t {
+                0..10 => -b1,
+                10..14 => -b1 + 2.0 * b1 * (t - 9) as f64 / 5.0,
+                _ => b1,
+            };
+            assert!((b - want).abs() < 1e-12, "frame {t}");
         }
         // The same jump across a longer gap tells less about the offsets.
         let far: Vec<bool> = (0..20).map(|t| !(6..16).contains(&t)).collect();
