@@ -43,6 +43,7 @@ impl Trained {
             carry: stablehand_geometry::world::Carry::World,
             smooth: 0.0,
             depth_prior: None,
+            unswap: false,
             device: Device::Cpu,
         }
     }

@@ -8,6 +8,7 @@ pub mod camera;
 pub mod canonical;
 pub mod depth_prior;
 pub mod fit;
+pub mod handedness;
 pub mod kinematics;
 pub mod mano;
 pub mod rotation;

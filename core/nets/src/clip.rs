@@ -99,6 +99,25 @@ impl WorldClip {
         }
     }
 
+    /// The clip with the two hands' labels exchanged on the frames `swap` marks (their
+    /// observations, detections, visual features and q = [LW, LF, RW, RF] alike): the
+    /// estimator's left/right swaps (`handedness::swapped`) undone.
+    pub fn relabelled(&self, swap: &[bool], quality: &[[f64; 4]]) -> (Self, Vec<[f64; 4]>) {
+        let mut clip = self.clone();
+        let mut quality = quality.to_vec();
+        for (t, _) in swap.iter().enumerate().filter(|(_, s)| **s) {
+            clip.obs[t].swap(0, 1);
+            clip.detected[t].swap(0, 1);
+            if let Some(v) = clip.features.visual.as_mut().and_then(|v| v.get_mut(t)) {
+                v.swap(0, 1);
+            }
+            if let Some(q) = quality.get_mut(t) {
+                *q = [q[2], q[3], q[0], q[1]];
+            }
+        }
+        (clip, quality)
+    }
+
     pub fn frames(&self) -> usize {
         self.obs.len()
     }
@@ -305,5 +324,35 @@ pub(crate) mod tests {
                 .all(|e| e.iter().all(Option::is_none))
         );
         assert_eq!(c.padded(4).frames(), 6, "never cut");
+    }
+
+    #[test]
+    fn relabelling_exchanges_the_hands_on_the_marked_frames_only() {
+        let c = clip();
+        let q: Vec<[f64; 4]> = (0..6).map(|t| [0.1, 0.2, 0.3, t as f64]).collect();
+        let swap = [false, false, true, true, false, false];
+        let (r, rq) = c.relabelled(&swap, &q);
+        for t in 0..6 {
+            if swap[t] {
+                assert_eq!(
+                    (r.obs[t], r.detected[t]),
+                    (
+                        [c.obs[t][1], c.obs[t][0]],
+                        [c.detected[t][1], c.detected[t][0]]
+                    )
+                );
+                assert_eq!(rq[t], [0.3, t as f64, 0.1, 0.2]);
+            } else {
+                assert_eq!(
+                    (r.obs[t], r.detected[t], rq[t]),
+                    (c.obs[t], c.detected[t], q[t])
+                );
+            }
+        }
+        assert_eq!(
+            (r.gt, r.camera),
+            (c.gt.clone(), c.camera.clone()),
+            "the truth and camera stay"
+        );
     }
 }

@@ -12,6 +12,7 @@ use crate::{Conditioning, Denoiser, QualityNet};
 use candle_core::{Device, Result, Tensor};
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::depth_prior::DepthPrior;
+use stablehand_geometry::handedness::swapped;
 use stablehand_geometry::smooth::smooth_hands;
 use stablehand_geometry::state::{STATE_DIM, join_hands, split_hands};
 use stablehand_geometry::translation_base::BaseConfig;
@@ -91,6 +92,8 @@ pub struct Pipeline<'a> {
     /// shrinkage) applied to each hand before the smoother;
     /// `None` leaves the distances to the camera as they are.
     pub depth_prior: Option<DepthPrior>,
+    /// Undo the estimator's left/right swaps (`handedness::swapped`) before the solve.
+    pub unswap: bool,
     pub device: Device,
 }
 
@@ -249,6 +252,16 @@ impl Pipeline<'_> {
         seed: u64,
     ) -> Result<Vec<[f64; STATE_DIM]>> {
         let t = clip.frames();
+        let relabelled = self.unswap.then(|| {
+            let wrists: Vec<[Option<Vec3>; 2]> = (0..t)
+                .map(|f| [0, 1].map(|h| clip.detected[f][h].then(|| clip.obs[f][h].wrist())))
+                .collect();
+            clip.relabelled(&swapped(&wrists), quality)
+        });
+        let (clip, quality) = match &relabelled {
+            Some((clip, quality)) => (clip, quality.as_slice()),
+            None => (clip, quality),
+        };
         // Observations and q bridged across gaps (in the world), or as observed: the trust
         // region's anchor, and (less the translation base) the start.
         let bridged = self.gap_tau.map(|tau| {

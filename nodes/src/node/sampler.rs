@@ -118,6 +118,11 @@ pub struct Args {
     /// `--depth-run-sd` weighs each jump: longer gaps tell less about the offset.
     #[arg(long, default_value_t = 0.2)]
     depth_change: f64,
+    /// Undo the estimator's left/right swaps before the solve (the output stage;
+    /// `handedness::swapped`): where both hands jump to each other's place and back, their
+    /// labels are exchanged back on the frames between.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    unswap: bool,
     /// The clips' frame rate, for `--smooth-hz` and the `walk` gap frame.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
@@ -313,6 +318,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 let sd = a.depth_sd_mm / 1000.0;
                 DepthPrior::new(sd, a.depth_run_sd, a.depth_change, a.fps)
             }),
+            unswap: a.unswap && stage,
             ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a

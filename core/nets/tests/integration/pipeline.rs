@@ -108,6 +108,7 @@ fn fully_trusted_channels_come_back_as_observed_with_and_without_the_base_and_pa
             carry: Carry::World,
             smooth: 0.0,
             depth_prior: None,
+            unswap: false,
             device: dev.clone(),
         };
         let out = p.solve(&c, &vec![[1.0; 4]; 20], 7).unwrap();
@@ -210,6 +211,7 @@ fn the_trust_region_holds_a_poor_prior_near_good_observations_and_the_smoother_s
         carry: Carry::World,
         smooth,
         depth_prior: None,
+        unswap: false,
         device: dev.clone(),
     };
     let worst_excess = |out: &[[f64; 108]]| {
