@@ -51,7 +51,7 @@ impl DepthPrior {
             .map(|t| (track[t].wrist() - cams[t].centre).norm())
             .collect();
         if self.run_sd > 0.0 && dist.iter().all(|&d| d > 1e-9) {
-            let offsets = run_offsets(&dist, &detected[..n], self, self.sd);
+            let offsets = run_offsets(&dist, &detected[..n], self);
             for t in 0..n {
                 let ray = track[t].wrist() - cams[t].centre;
                 track[t].shift_wrist(&(ray * (-offsets[t] / dist[t])));
@@ -85,14 +85,14 @@ fn detection_runs(detected: &[bool]) -> Vec<std::ops::Range<usize>> {
 /// Gaussian model of one hand's distances `dist` to the camera: run k carries an offset
 /// b_k ~ N(0, (ρ d̄)²), ρ = `prior.run_sd`, d̄ the median distance on detected frames. Across the
 /// gap between runs k and k+1 the jump J_k between the means of the [`RUN_EDGE`] frames either
-/// side is b_{k+1} − b_k plus the edges' depth noise (`edge_sd` per frame) plus the hand's true
+/// side is b_{k+1} − b_k plus the edges' depth noise (`prior.sd` per frame) plus the hand's true
 /// change over the L_k frames between the edges' centres (up to `prior.change_per_frame` per
-/// frame): J_k ~ N(b_{k+1} − b_k, s_k²), s_k² = edge_sd² (1/m_k + 1/m_{k+1}) + (v L_k)². The
+/// frame): J_k ~ N(b_{k+1} − b_k, s_k²), s_k² = sd² (1/m_k + 1/m_{k+1}) + (v L_k)². The
 /// posterior mean of b minimises Σ_k (J_k − b_{k+1} + b_k)² / s_k² + Σ_k b_k² / (ρ d̄)², a
 /// tridiagonal system. Runs keep their offset; a gap's frames move from one edge's offset to
 /// the other's linearly, and frames before the first run or after the last keep its offset.
 /// With fewer than two runs every offset is 0. Only distances enter.
-pub fn run_offsets(dist: &[f64], detected: &[bool], prior: &DepthPrior, edge_sd: f64) -> Vec<f64> {
+pub fn run_offsets(dist: &[f64], detected: &[bool], prior: &DepthPrior) -> Vec<f64> {
     let n = dist.len().min(detected.len());
     let runs = detection_runs(&detected[..n]);
     let mut offsets = vec![0.0; n];
@@ -111,7 +111,7 @@ pub fn run_offsets(dist: &[f64], detected: &[bool], prior: &DepthPrior, edge_sd:
         let (m0, m1) = (RUN_EDGE.min(before.len()), RUN_EDGE.min(after.len()));
         let jump = mean(after.start..after.start + m1) - mean(before.end - m0..before.end);
         let lag = (after.start as f64 + m1 as f64 / 2.0) - (before.end as f64 - m0 as f64 / 2.0);
-        let var = edge_sd.powi(2) * (1.0 / m0 as f64 + 1.0 / m1 as f64)
+        let var = prior.sd.powi(2) * (1.0 / m0 as f64 + 1.0 / m1 as f64)
             + (prior.change_per_frame * lag).powi(2);
         let w = 1.0 / var.max(1e-18);
         a[j] += w;
@@ -278,7 +278,7 @@ mod tests {
         let dist: Vec<f64> = (0..20).map(|t| if t < 12 { 0.50 } else { 0.54 }).collect();
         let detected: Vec<bool> = (0..20).map(|t| !(10..14).contains(&t)).collect();
         let prior = DepthPrior::new(0.01, 0.03, 0.3, 30.0);
-        let b = run_offsets(&dist, &detected, &prior, 0.01);
+        let b = run_offsets(&dist, &detected, &prior);
         let s2 = 0.01f64.powi(2) * (2.0 / 3.0) + (0.01 * 7.0f64).powi(2);
         let median = 0.50; // the 9th of the 16 detected distances, sorted
         let (p, w) = (1.0 / (0.03f64 * median).powi(2), 1.0 / s2);
@@ -294,7 +294,7 @@ mod tests {
         }
         // The same jump across a longer gap tells less about the offsets.
         let far: Vec<bool> = (0..20).map(|t| !(6..16).contains(&t)).collect();
-        assert!(run_offsets(&dist, &far, &prior, 0.01)[0].abs() < b1);
+        assert!(run_offsets(&dist, &far, &prior)[0].abs() < b1);
     }
 
     #[test]
@@ -341,14 +341,14 @@ mod tests {
         let dist = [0.5, 0.6, 0.55, 0.7, 0.65];
         let prior = DepthPrior::new(0.01, 0.03, 0.2, 30.0);
         let one_run = [false, true, true, true, false];
-        assert_eq!(run_offsets(&dist, &one_run, &prior, 0.01), vec![0.0; 5]);
+        assert_eq!(run_offsets(&dist, &one_run, &prior), vec![0.0; 5]);
         let off = DepthPrior {
             run_sd: 0.0,
             ..prior
         };
         let two_runs = [true, true, false, true, true];
-        assert_eq!(run_offsets(&dist, &two_runs, &off, 0.01), vec![0.0; 5]);
-        assert!(run_offsets(&dist, &two_runs, &prior, 0.01)[0] != 0.0);
+        assert_eq!(run_offsets(&dist, &two_runs, &off), vec![0.0; 5]);
+        assert!(run_offsets(&dist, &two_runs, &prior)[0] != 0.0);
     }
 
     #[test]
