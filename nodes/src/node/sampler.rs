@@ -131,8 +131,8 @@ pub struct Args {
     /// the solve stays near it; with `--gap-tau`, the bridged gaps too.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     trust: bool,
-    /// Give this method the output stage (`--gap-tau`, `--trust`, `--depth-sd-mm`,
-    /// `--smooth-hz`), which by default only `stablehand` has: `--method oracle_q --output-stage
+    /// Give this method the output stage (`--unswap`, `--gap-tau`, `--trust`, `--depth-sd-mm`
+    /// and its run offsets, `--smooth-hz`), which by default only `stablehand` has: `--method oracle_q --output-stage
     /// true` is the true errors' q through the same stage (README, Results on real motion).
     #[arg(long, action = clap::ArgAction::Set)]
     output_stage: Option<bool>,
