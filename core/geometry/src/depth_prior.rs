@@ -61,24 +61,6 @@ impl DepthPrior {
     }
 }
 
-/// The detection runs of a hand: maximal spans of detected frames, in order.
-fn detection_runs(detected: &[bool]) -> Vec<std::ops::Range<usize>> {
-    let mut runs = Vec::new();
-    let mut t = 0;
-    while t < detected.len() {
-        if detected[t] {
-            let start = t;
-            while t < detected.len() && detected[t] {
-                t += 1;
-            }
-            runs.push(start..t);
-        } else {
-            t += 1;
-        }
-    }
-    runs
-}
-
 /// The depth offset each detection run re-locks at, per frame (metres, to be taken off the
 /// distance): a real estimator re-detecting a hand settles at a new depth, a few percent off.
 ///
@@ -94,12 +76,16 @@ fn detection_runs(detected: &[bool]) -> Vec<std::ops::Range<usize>> {
 /// With fewer than two runs every offset is 0. Only distances enter.
 pub fn run_offsets(dist: &[f64], detected: &[bool], prior: &DepthPrior) -> Vec<f64> {
     let n = dist.len().min(detected.len());
-    let runs = detection_runs(&detected[..n]);
+    let runs = crate::world::runs(&detected[..n]);
     let mut offsets = vec![0.0; n];
     if runs.len() < 2 || prior.run_sd <= 0.0 {
         return offsets;
     }
-    let mut seen: Vec<f64> = runs.iter().flat_map(|r| dist[r.clone()].to_vec()).collect();
+    let mut seen: Vec<f64> = runs
+        .iter()
+        .flat_map(|r| &dist[r.clone()])
+        .copied()
+        .collect();
     seen.sort_by(f64::total_cmp);
     let prior_var = (prior.run_sd * seen[seen.len() / 2]).powi(2);
     let mean = |r: std::ops::Range<usize>| dist[r.clone()].iter().sum::<f64>() / r.len() as f64;

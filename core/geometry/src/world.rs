@@ -21,6 +21,24 @@ pub fn lift_to_world(
         .collect()
 }
 
+/// Maximal runs of consecutive `true` frames (a hand's detection runs, a track's valid
+/// spans), as index ranges in order.
+pub fn runs(flags: &[bool]) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let mut start = None;
+    for (t, &v) in flags.iter().chain(std::iter::once(&false)).enumerate() {
+        match (v, start) {
+            (true, None) => start = Some(t),
+            (false, Some(s)) => {
+                out.push(s..t);
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
 /// How the SLAM-projection baseline fills frames without an observation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GapFill {
@@ -357,6 +375,13 @@ mod tests {
         for (a, b) in walk.unwrap().iter().zip(&translation.unwrap()) {
             assert!(a.0.iter().zip(&b.0).all(|(x, y)| (x - y).abs() < 1e-9));
         }
+    }
+
+    #[test]
+    fn runs_are_maximal() {
+        let v = [true, true, false, true, false, false, true];
+        assert_eq!(runs(&v), vec![0..2, 3..4, 6..7]);
+        assert!(runs(&[false, false]).is_empty());
     }
 
     #[test]

@@ -3,6 +3,7 @@
 use crate::{ClipMetrics, HAWOR_MIN_RUN, HAWOR_WINDOW, HandMetrics, Protocol, Stat, Track};
 use stablehand_geometry::Vec3;
 use stablehand_geometry::sim3::{Fit, Sim3, umeyama};
+use stablehand_geometry::world;
 
 /// e(P, G) = (1/K) Σ_k ‖P_k − G_k‖ in mm (metrics.md §1.3), after mapping P through `sim`.
 fn frame_error_mm(sim: Option<&Sim3>, pred: &[Vec3], gt: &[Vec3]) -> f64 {
@@ -72,23 +73,6 @@ fn rte_run(pred: &[Vec3], gt: &[Vec3], out: &mut Stat) -> bool {
     true
 }
 
-/// Maximal runs of consecutive valid frames, as index ranges.
-fn valid_runs(valid: &[bool]) -> Vec<std::ops::Range<usize>> {
-    let mut runs = Vec::new();
-    let mut start = None;
-    for (t, &v) in valid.iter().chain(std::iter::once(&false)).enumerate() {
-        match (v, start) {
-            (true, None) => start = Some(t),
-            (false, Some(s)) => {
-                runs.push(s..t);
-                start = None;
-            }
-            _ => {}
-        }
-    }
-    runs
-}
-
 /// Score one hand of one clip. `None` when the protocol does not score the hand at all
 /// (`paper`/`release`: fewer than 2 valid frames; `hawor`: no run of ≥ 16 frames).
 pub fn evaluate_hand(protocol: Protocol, track: &Track, fps: f64) -> Option<HandMetrics> {
@@ -148,7 +132,7 @@ fn evaluate_clip_protocol(protocol: Protocol, track: &Track, fps: f64) -> Option
 }
 
 fn evaluate_hawor(track: &Track, fps: f64) -> Option<HandMetrics> {
-    let runs: Vec<_> = valid_runs(track.valid)
+    let runs: Vec<_> = world::runs(track.valid)
         .into_iter()
         .filter(|r| r.len() >= HAWOR_MIN_RUN)
         .collect();
@@ -436,11 +420,5 @@ mod tests {
         assert!(st.mean().unwrap() < 1e-6);
         let still = vec![Vec3::zeros(); 20];
         assert!(!rte_run(&still, &still, &mut Stat::default()));
-    }
-
-    #[test]
-    fn runs_are_maximal() {
-        let v = [true, true, false, true, false, false, true];
-        assert_eq!(valid_runs(&v), vec![0..2, 3..4, 6..7]);
     }
 }

@@ -111,7 +111,8 @@ pub struct Args {
     depth_sd_mm: f64,
     /// The depth prior's run offsets (`depth_prior::run_offsets`): how far a re-detected hand's
     /// depth re-locks from the last run's, standard deviation as a fraction of the distance; 0
-    /// leaves each run where the estimator put it. Read off each gap's jump in distance.
+    /// leaves each run where the estimator put it (as does `--depth-sd-mm 0`). Read off each
+    /// gap's jump in distance.
     #[arg(long, default_value_t = 0.03)]
     depth_run_sd: f64,
     /// How fast a hand's distance to the camera may change across a gap (m/s), against which
@@ -132,8 +133,9 @@ pub struct Args {
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     trust: bool,
     /// Give this method the output stage (`--unswap`, `--gap-tau`, `--trust`, `--depth-sd-mm`
-    /// and its run offsets, `--smooth-hz`), which by default only `stablehand` has: `--method oracle_q --output-stage
-    /// true` is the true errors' q through the same stage (README, Results on real motion).
+    /// and its run offsets, `--smooth-hz`), which by default only `stablehand` has: `--method
+    /// oracle_q --output-stage true` is the true errors' q through the same stage (README,
+    /// Results on real motion).
     #[arg(long, action = clap::ArgAction::Set)]
     output_stage: Option<bool>,
     /// Noise seed (per clip: seed + FNV-1a of the clip id, so a clip's noise is the same
