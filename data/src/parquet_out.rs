@@ -8,6 +8,7 @@ use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
+use parquet::file::reader::{FileReader, SerializedFileReader};
 use stablehand_schemas::rows::{HandFrame, Rows};
 use std::path::{Path, PathBuf};
 
@@ -54,6 +55,17 @@ pub fn write_clip(dir: &Path, clip_id: &str, rows: &[HandFrame]) -> Result<Writt
     w.close().map_err(|e| file_err(e.to_string()))?;
     crate::write_atomic(&path, &buf)?;
     Ok(Written::New(path))
+}
+
+/// The number of rows of a clip file, read from its footer alone (0: the method's stated
+/// outcome for the clip is "no rows").
+pub fn clip_rows(path: &Path) -> Result<i64, DataError> {
+    let f = std::fs::File::open(path).map_err(|e| DataError::io(path, e))?;
+    let reader = SerializedFileReader::new(f).map_err(|e| DataError::Format {
+        file: path.display().to_string(),
+        why: e.to_string(),
+    })?;
+    Ok(reader.metadata().file_metadata().num_rows())
 }
 
 /// Read a clip file back (validating the schema and values).

@@ -13,6 +13,7 @@ pub mod replica;
 pub mod shard;
 pub mod shm;
 pub mod spec;
+pub mod vars;
 pub mod wiring;
 
 pub use spec::{Edge, Graph, GraphError, Transport, load};

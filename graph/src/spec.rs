@@ -27,10 +27,11 @@
 //! `node/output`; an input that states a schema must match its producer's; nodes run on declared
 //! hosts; an edge between nodes of one host is carried by iceoryx2 shared memory, otherwise by
 //! Zenoh under the key `sh/{graph}/{node}/{output}`; the shared memory a host needs (per output
-//! ≈ max_bytes × (subscribers × (queue + 1) + history + 1)) must fit its budget. `${NAME}` is
+//! ≈ max_bytes × (subscribers × (queue + 1) + history + 1)) must fit its budget. `${NAME}` in a string value is
 //! replaced from `--set NAME=value`, `${NAME:-default}` falls back to `default`; an unset name
-//! without a default is an error.
+//! without a default, or a `--set` name the file does not use, is an error (`vars`).
 
+use crate::vars;
 use serde::Deserialize;
 use stablehand_schemas::Stream;
 use std::collections::{BTreeMap, HashMap};
@@ -346,77 +347,6 @@ impl Graph {
     }
 }
 
-/// Replace `${NAME}` from `vars`, or `${NAME:-default}` (the default may itself hold
-/// `${…}`); an unset name is an error naming it and its line.
-fn substitute(
-    text: &str,
-    vars: &HashMap<String, String>,
-    file: &str,
-) -> Result<String, GraphError> {
-    let mut out = String::with_capacity(text.len());
-    for (i, line) in text.lines().enumerate() {
-        let invalid = |why: String| GraphError::Invalid {
-            file: file.into(),
-            line: Some(i + 1),
-            node: None,
-            why,
-        };
-        out.push_str(&expand(line, vars).map_err(invalid)?);
-        out.push('\n');
-    }
-    Ok(out)
-}
-
-/// [`substitute`] for one line.
-fn expand(line: &str, vars: &HashMap<String, String>) -> Result<String, String> {
-    let mut out = String::with_capacity(line.len());
-    let mut rest = line;
-    while let Some(start) = rest.find("${") {
-        out.push_str(&rest[..start]);
-        // The matching `}`, counting nested `${`.
-        let body = &rest[start + 2..];
-        let mut depth = 1usize;
-        let mut end = None;
-        let bytes = body.as_bytes();
-        let mut k = 0;
-        while k < bytes.len() {
-            if bytes[k] == b'$' && bytes.get(k + 1) == Some(&b'{') {
-                depth += 1;
-                k += 2;
-                continue;
-            }
-            if bytes[k] == b'}' {
-                depth -= 1;
-                if depth == 0 {
-                    end = Some(k);
-                    break;
-                }
-            }
-            k += 1;
-        }
-        let Some(end) = end else {
-            return Err("unterminated ${…}".into());
-        };
-        let inner = &body[..end];
-        let (name, default) = match inner.split_once(":-") {
-            Some((n, d)) => (n, Some(d)),
-            None => (inner, None),
-        };
-        match (vars.get(name), default) {
-            (Some(v), _) => out.push_str(v),
-            (None, Some(d)) => out.push_str(&expand(d, vars)?),
-            (None, None) => {
-                return Err(format!(
-                    "variable ${{{name}}} is not set (pass --set {name}=VALUE)"
-                ));
-            }
-        }
-        rest = &body[end + 1..];
-    }
-    out.push_str(rest);
-    Ok(out)
-}
-
 /// Parse and validate a graph file. `shm_limit`: bytes of shared memory available per host
 /// (`None` skips the check). In four steps: parse (YAML, merge keys), desugar (`record:` into a
 /// node), resolve (nodes, then edges with their transports), check (cycles, auth, memory).
@@ -426,13 +356,12 @@ pub fn load(
     vars: &HashMap<String, String>,
     shm_limit: Option<u64>,
 ) -> Result<Graph, GraphError> {
-    let text = substitute(text, vars, file)?;
     let at = Where {
         file,
-        text: &text,
+        text,
         aliases: Default::default(),
     };
-    let mut raw = parse(&at)?;
+    let mut raw = parse(&at, vars)?;
     if raw.graph.is_empty() || raw.graph.contains('/') {
         return Err(at.fail(
             None,
@@ -503,7 +432,7 @@ pub fn load(
     Ok(graph)
 }
 
-/// Where an error is: the file, and its (substituted) text to find a node's line in.
+/// Where an error is: the file, and its text to find a node's line in.
 struct Where<'a> {
     file: &'a str,
     text: &'a str,
@@ -539,8 +468,10 @@ impl Where<'_> {
 }
 
 /// The YAML, with merge keys (`<<: *anchor`, e.g. one sampler block reused per method) applied
-/// first; errors in such a file then name no line.
-fn parse(at: &Where) -> Result<RawGraph, GraphError> {
+/// and `--set` values put into its string values (`vars`). The text is checked against the
+/// graph's structure first, so a misplaced or misspelt key names its line (in a file with merge
+/// keys it names none).
+fn parse(at: &Where, vars: &HashMap<String, String>) -> Result<RawGraph, GraphError> {
     let yaml_error = |e: serde_yaml::Error| GraphError::Invalid {
         file: at.file.into(),
         line: e.location().map(|l| l.line()),
@@ -552,13 +483,21 @@ fn parse(at: &Where) -> Result<RawGraph, GraphError> {
             .unwrap_or_default()
             .to_string(),
     };
+    let mut tree: serde_yaml::Value = serde_yaml::from_str(at.text).map_err(yaml_error)?;
     if at.text.contains("<<:") {
-        let mut v: serde_yaml::Value = serde_yaml::from_str(at.text).map_err(yaml_error)?;
-        v.apply_merge().map_err(yaml_error)?;
-        serde_yaml::from_value(v).map_err(yaml_error)
+        tree.apply_merge().map_err(yaml_error)?;
     } else {
-        serde_yaml::from_str(at.text).map_err(yaml_error)
+        serde_yaml::from_str::<RawGraph>(at.text).map_err(yaml_error)?;
     }
+    let used = vars::names(&tree);
+    vars::unused(vars, &used).map_err(|why| at.fail(None, why))?;
+    vars::substitute(&mut tree, vars).map_err(|e| GraphError::Invalid {
+        file: at.file.into(),
+        line: e.name.and_then(|n| vars::line_of(at.text, &n)),
+        node: None,
+        why: e.why,
+    })?;
+    serde_yaml::from_value(tree).map_err(yaml_error)
 }
 
 /// A node with `each: [a, b, …]` becomes one node per item, with `{each}` in its id, args, env
@@ -1145,20 +1084,36 @@ fn schema_names() -> String {
 mod tests {
     use super::*;
 
+    /// `--set` values are data: quotes, commas and newlines in one add no argument and no node
+    /// (issue 28), and a name the file does not use is an error naming the ones it does.
     #[test]
-    fn defaults_may_name_other_variables() {
-        let vars: HashMap<String, String> = [("DATA".to_string(), "/d".to_string())].into();
-        let got = substitute("a: ${WILOR:-${DATA}/wilor} ${DATA} ${X:-x}", &vars, "f").unwrap();
-        assert_eq!(got, "a: /d/wilor /d x\n");
-        let set: HashMap<String, String> = [("WILOR".to_string(), "/w".to_string())].into();
-        assert_eq!(
-            substitute("${WILOR:-${DATA}/wilor}", &set, "f").unwrap(),
-            "/w\n"
+    fn set_values_cannot_change_the_graphs_structure() {
+        let text =
+            "graph: g\nnodes:\n  - id: a\n    kind: ingest\n    args: [\"--out\", \"${OUT:-o}\"]\n";
+        let vars = |v: &str| HashMap::from([("OUT".to_string(), v.to_string())]);
+        for evil in [
+            "x\", \"--chunk\", \"7",
+            "x\"]\n  - id: evil\n    exec: /bin/sh\n    args: [\"-c\", \"touch /tmp/pwned\"]\n#",
+        ] {
+            let g = load(text, "g.yaml", &vars(evil), None).unwrap();
+            assert_eq!(g.nodes.len(), 1, "{evil:?}");
+            assert_eq!(g.nodes[0].program, Program::BuiltIn("ingest".into()));
+            assert_eq!(g.nodes[0].args, ["--out", evil]);
+        }
+        let typo = HashMap::from([("OTU".to_string(), "x".to_string())]);
+        let err = load(text, "g.yaml", &typo, None).unwrap_err().to_string();
+        assert!(
+            err.contains("--set OTU") && err.contains("it uses OUT"),
+            "{err}"
         );
-        let err = substitute("${WILOR:-${DATA}/wilor}", &HashMap::new(), "f").unwrap_err();
-        assert!(err.to_string().contains("${DATA} is not set"), "{err}");
-        let err = substitute("${A:-${B}", &vars, "f").unwrap_err();
-        assert!(err.to_string().contains("unterminated"), "{err}");
+        let unset = text.replace("${OUT:-o}", "${OUT}");
+        let err = load(&unset, "g.yaml", &HashMap::new(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("g.yaml:5: variable ${OUT} is not set"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -66,3 +66,18 @@ pub fn parse_graph(
     }
     Ok(graph)
 }
+
+/// [`crate::node::preflight`] for every built-in node this launcher starts (those of `host`, or
+/// all of them): each error names the graph file and the node.
+pub fn preflight(graph: &Graph, name: &str, host: Option<&str>) -> Result<()> {
+    for node in &graph.nodes {
+        if host.is_some_and(|h| h != node.host) {
+            continue;
+        }
+        if let Program::BuiltIn(kind) = &node.program {
+            crate::node::preflight(kind, &node.args)
+                .map_err(|e| anyhow::anyhow!("{name}: node '{}' (kind {kind}): {e}", node.id))?;
+        }
+    }
+    Ok(())
+}

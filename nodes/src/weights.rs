@@ -174,17 +174,77 @@ pub fn resolve(dir: &Path) -> std::path::PathBuf {
     }
 }
 
-/// The trained pair at `dir`, or `None` (said on stderr, naming `node`) when there is none.
-pub fn load_if_present(dir: &Path, node: &str) -> Result<Option<Trained>> {
-    let dir = &resolve(dir);
-    if dir.join("dit").exists() && dir.join("qn").exists() {
-        Ok(Some(load(dir)?))
-    } else {
-        eprintln!(
-            "{node}: no trained weights at {} (run `stablehand train` or `stablehand run graph/train.yaml`)",
-            dir.display()
-        );
-        Ok(None)
+/// `--weights`: a trained pair's directory (`qn/`, `dit/`), or `none` for a graph that runs
+/// the baselines only (the quality node then emits the detection mask as q, the sampler's
+/// method gets an empty outcome per clip). A directory named `none` is `./none`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum WeightsArg {
+    None,
+    Dir(std::path::PathBuf),
+}
+
+impl std::str::FromStr for WeightsArg {
+    type Err = std::convert::Infallible;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(if s == "none" {
+            Self::None
+        } else {
+            Self::Dir(s.into())
+        })
+    }
+}
+
+impl std::fmt::Display for WeightsArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::None => f.write_str("none"),
+            Self::Dir(d) => write!(f, "{}", d.display()),
+        }
+    }
+}
+
+impl WeightsArg {
+    /// The directory, resolved ([`resolve`]) and checked to hold a trained pair; `None` for
+    /// `none`. A missing or incomplete directory is an error naming the path: a wrong path must
+    /// fail the run, not turn it into a baseline-only run that reports success.
+    pub fn checked(&self) -> Result<Option<std::path::PathBuf>> {
+        let Self::Dir(dir) = self else {
+            return Ok(None);
+        };
+        let dir = resolve(dir);
+        if !dir.is_dir() {
+            anyhow::bail!(
+                "--weights {}: no such directory (a trained pair is a directory with qn/ and dit/, \
+                 as `stablehand train` writes; `--weights none` runs the baselines only)",
+                dir.display()
+            );
+        }
+        for part in ["qn", "dit"] {
+            let state = dir.join(part).join("train_state.json");
+            if !state.is_file() {
+                anyhow::bail!(
+                    "--weights {}: {} is missing (not a trained pair, or an unfinished training run)",
+                    dir.display(),
+                    state.display()
+                );
+            }
+        }
+        Ok(Some(dir))
+    }
+
+    /// The trained pair, or `None` for `none` (said on stderr, naming `node`).
+    pub fn open(&self, node: &str) -> Result<Option<Trained>> {
+        match self.checked()? {
+            Some(dir) => {
+                Ok(Some(load(&dir).with_context(|| {
+                    format!("loading the weights at {}", dir.display())
+                })?))
+            }
+            None => {
+                eprintln!("{node}: --weights none: no networks, the baselines' inputs only");
+                Ok(None)
+            }
+        }
     }
 }
 

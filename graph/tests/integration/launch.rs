@@ -13,13 +13,17 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
-/// A graph of `/bin/sh -c SCRIPT` nodes; `${DIR}` is the scratch directory.
+/// A graph of `/bin/sh -c SCRIPT` nodes; `${DIR}`, where a script uses it, is the scratch
+/// directory.
 fn graph(nodes: &[(&str, &str, &str)], d: &std::path::Path) -> stablehand_graph::Graph {
     let mut text = String::from("graph: t\nnodes:\n");
     for (id, restart, script) in nodes {
         text.push_str(&format!("  - id: {id}\n    exec: /bin/sh\n    restart: {restart}\n    args: [\"-c\", {script:?}]\n"));
     }
-    let vars = HashMap::from([("DIR".to_string(), d.display().to_string())]);
+    let mut vars = HashMap::new();
+    if text.contains("${DIR}") {
+        vars.insert("DIR".to_string(), d.display().to_string());
+    }
     load(&text, "t.yaml", &vars, None).unwrap()
 }
 

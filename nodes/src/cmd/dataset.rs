@@ -106,12 +106,25 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let (done, missing): (Vec<&String>, Vec<&String>) =
             keys.iter().partition(|k| clip_path(&dir, k).exists());
         complete &= missing.is_empty();
+        // Done with no rows: the method's stated outcome (e.g. a sampler run with `--weights
+        // none`), counted as done and said apart.
+        let empty = done
+            .iter()
+            .filter(|k| {
+                stablehand_data::parquet_out::clip_rows(&clip_path(&dir, k)).is_ok_and(|n| n == 0)
+            })
+            .count();
         if !a.json {
             let first: Vec<&str> = missing.iter().take(8).map(|s| s.as_str()).collect();
             println!(
-                "{m:<20} {:>7} / {} done{}",
+                "{m:<20} {:>7} / {} done{}{}",
                 done.len(),
                 keys.len(),
+                if empty > 0 {
+                    format!(" ({empty} with no rows)")
+                } else {
+                    String::new()
+                },
                 if missing.is_empty() {
                     String::new()
                 } else {
@@ -130,7 +143,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         report.insert(
             m.clone(),
-            serde_json::json!({"done": done.len(), "total": keys.len(), "missing": missing}),
+            serde_json::json!({"done": done.len(), "empty": empty, "total": keys.len(), "missing": missing}),
         );
     }
     if a.json {

@@ -22,9 +22,10 @@ pub struct Args {
     /// Corpus seed.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
-    /// Trained weights (`qn/`, `dit/`); the embedded default when present.
+    /// Trained weights (`qn/`, `dit/`; default: the embedded pair), or `none` for the
+    /// baselines only.
     #[arg(long, default_value = crate::weights::DEFAULT)]
-    pub weights: PathBuf,
+    pub weights: crate::weights::WeightsArg,
     /// ODE steps of the sampler.
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
@@ -38,11 +39,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
         format!("OUT={}", a.out.display()),
         format!("CLIPS={}", a.clips),
         format!("SEED={}", a.seed),
-        format!("WEIGHTS={}", a.weights.display()),
+        format!("WEIGHTS={}", a.weights),
         format!("STEPS={}", a.steps),
         format!("TEMPERATURE={}", a.temperature),
     ];
     let graph = crate::graph_file::parse_graph(INFER_GRAPH, "graph/infer.yaml", &set, None)?;
+    crate::graph_file::preflight(&graph, "graph/infer.yaml", None)?;
     eprintln!(
         "demo: {} synthetic clip(s) through graph/infer.yaml ({} processes) → {}",
         a.clips,

@@ -87,6 +87,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             graph.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
         );
     }
+    crate::graph_file::preflight(&graph, &a.graph.display().to_string(), a.host.as_deref())?;
     let shard = shard(&a)?;
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)

@@ -95,6 +95,17 @@ built_in! {
     "calibrate" => calibrate,
 }
 
+/// What must hold on this machine before a graph starts (`run`, `demo`): the weights quality
+/// and sampler nodes name are there (`weights::WeightsArg::checked`), so a wrong path fails the
+/// run before any clip, naming the node and the path. A node of another host is its launcher's.
+pub fn preflight(kind: &str, args: &[String]) -> Result<()> {
+    match kind {
+        "quality" => quality::preflight(&parse(kind, args.to_vec())?),
+        "sampler" => sampler::preflight(&parse(kind, args.to_vec())?),
+        _ => Ok(()),
+    }
+}
+
 fn unknown(kind: &str) -> anyhow::Error {
     anyhow::anyhow!(
         "unknown built-in node kind '{kind}' (built-in: {})",

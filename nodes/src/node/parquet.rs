@@ -1,7 +1,10 @@
 //! `parquet`: the motion dataset — one Parquet file per clip × method directory, one row per
 //! frame × hand (world-space state, 16 joints, quality, method and run ids), each file written
-//! atomically; a clip already on disk is skipped, so a re-run adds no duplicates. Each finished
-//! clip goes to the node's ledger (`stablehand_graph::ledger`).
+//! atomically and synced; a clip already on disk is skipped, so a re-run adds no duplicates. A
+//! clip goes to the node's ledger (`stablehand_graph::ledger`) only once every method's file of
+//! it is on disk: a write that fails (after a few tries) is reported and left out of the
+//! ledger, so the same command run again writes it. A method with no rows for a clip gets an
+//! empty file, its stated outcome.
 //! Inputs: `world` (clip order and detection flags), `q` (optional: quality columns), and
 //! every other input one method's motion. A clip the world node canonicalised is written back in
 //! the source's world (its `to_source`), so the dataset is in the frame the data came in.
@@ -79,6 +82,23 @@ fn hand_frames(
         .collect()
 }
 
+/// Tries of a clip file's write before it is reported: a short outage (a file server's
+/// failover, a directory briefly unwritable) is ridden out, a full disk is not.
+const WRITE_TRIES: u32 = 4;
+
+/// `write` until it succeeds, [`WRITE_TRIES`] times at most, waiting 0.25, 0.5, 1 s between.
+fn retry<T>(mut write: impl FnMut() -> Result<T>) -> Result<T> {
+    let mut wait = std::time::Duration::from_millis(250);
+    for _ in 1..WRITE_TRIES {
+        match write() {
+            Ok(v) => return Ok(v),
+            Err(_) => std::thread::sleep(wait),
+        }
+        wait *= 2;
+    }
+    write()
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
@@ -87,8 +107,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .contains(&"q".to_string())
         .then(|| ctx.input("q"))
         .transpose()?;
-    let mut motions = ctx
-        .input_names()
+    let names = ctx.input_names();
+    let mut motions = names
         .iter()
         .map(|n| ctx.input(n))
         .collect::<Result<Vec<_>, _>>()?;
@@ -108,28 +128,48 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .into_iter()
         .map(|r| (r.frame, r.quality))
         .collect();
-        for input in &mut motions {
-            let rows = input
-                .take_clip_rows::<MotionRow>(&clip)?
-                .unwrap_or_default();
-            let Some(method) = rows.first().map(|r| r.method.clone()) else {
+        // The clip is finished only when every method's file of it is on disk and synced.
+        let mut finished = true;
+        for (name, input) in names.iter().zip(&mut motions) {
+            let Some(rows) = input.take_clip_rows::<MotionRow>(&clip)? else {
+                // Its producer skipped the clip (and reported it): not finished, so a rerun
+                // takes it again.
+                eprintln!("{}: clip '{clip}': no motion from input '{name}'", ctx.id());
+                finished = false;
                 continue;
             };
-            let dir = a.out.join(&method);
-            if cleaned.insert(method.clone()) {
-                std::fs::create_dir_all(&dir)?;
-                // What a killed writer of an earlier start left half-written.
-                stablehand_data::remove_stale_temps(&dir);
-            }
+            // A method with no rows for the clip (a sampler run with `--weights none`) gets an
+            // empty file: a stated outcome, which resume and `dataset status` count as done.
+            let method = rows.first().map_or(name.as_str(), |r| r.method.as_str());
+            let dir = a.out.join(method);
             let frames = hand_frames(&run_id, &rows, &q, &detected, to_source.as_ref());
-            match write_clip(&dir, &clip, &frames) {
+            let written = retry(|| {
+                if !cleaned.contains(method) {
+                    std::fs::create_dir_all(&dir)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+                    // What a killed writer of an earlier start left half-written.
+                    stablehand_data::remove_stale_temps(&dir);
+                    cleaned.insert(method.to_string());
+                }
+                Ok(write_clip(&dir, &clip, &frames)?)
+            });
+            match written {
                 Ok(Written::New(_)) => new += 1,
                 Ok(Written::Skipped(_)) => kept += 1,
-                Err(e) => skipped.report(ctx.id(), e),
+                Err(e) => {
+                    cleaned.remove(method);
+                    finished = false;
+                    skipped.report(
+                        ctx.id(),
+                        format!(
+                            "clip '{clip}': {e:#}; not recorded as done, so the same command \
+                             run again writes it"
+                        ),
+                    );
+                }
             }
         }
-        // Every method's file of the clip is on disk (written atomically): the clip is finished.
-        if let Some(l) = &ledger {
+        if finished && let Some(l) = &ledger {
             l.commit(&clip, &())?;
         }
     }

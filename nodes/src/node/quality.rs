@@ -1,6 +1,6 @@
 //! `quality`: the quality network → ê, q̂ per frame (σ from the weights' `calibration.json`, else
-//! the σ̂ recorded at training; δ overrides). Without weights it says so and emits the detection
-//! mask as q (the binary-q ablation), ê = 0.
+//! the σ̂ recorded at training; δ overrides). With `--weights none` it emits the detection mask
+//! as q (the binary-q ablation), ê = 0; a weights path that holds no trained pair is an error.
 //!
 //! With `--release DIR` it runs the authors' released QN instead (`release::clip`): inputs
 //! `world` and `obs` (the camera-frame proposals, confidences and depth cues the released QN
@@ -8,7 +8,7 @@
 
 use super::Skipped;
 use super::convert::{release_clip, world_clip_of_world_rows};
-use crate::weights::load_if_present;
+use crate::weights::WeightsArg;
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};
@@ -17,9 +17,11 @@ use std::process::ExitCode;
 
 #[derive(clap::Parser)]
 pub struct Args {
-    /// Trained weights (`qn/`, `dit/` as written by `stablehand train`).
+    /// Trained weights (`qn/`, `dit/` as `stablehand train` writes them; default: the embedded
+    /// pair), or `none` for a graph that runs the baselines only. A path that holds no trained
+    /// pair is an error.
     #[arg(long, default_value = crate::weights::DEFAULT)]
-    weights: PathBuf,
+    weights: WeightsArg,
     /// A released DiT checkpoint directory (`save/dit_hot3d/`: model.pt, args.json, mean.pt,
     /// std.pt); its QN is `../qn/model.pt` unless `--release-qn` names it.
     #[arg(long)]
@@ -80,6 +82,14 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
     Ok(skipped.exit(ctx.id()))
 }
 
+/// Before the graph starts: the weights are there (the release path checks its own).
+pub fn preflight(a: &Args) -> Result<()> {
+    if a.release.is_none() {
+        a.weights.checked()?;
+    }
+    Ok(())
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(dir) = &a.release {
         return run_release(&a, dir);
@@ -87,7 +97,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("world")?;
     let mut out = ctx.output("q")?;
-    let trained = load_if_present(&a.weights, ctx.id())?;
+    let trained = a.weights.open(ctx.id())?;
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
         let w = match world_clip_of_world_rows(&clip, &rows) {

@@ -12,7 +12,7 @@
 
 use super::Skipped;
 use super::convert::{motion_rows, release_clip, world_clip_of_world_rows};
-use crate::weights::load_if_present;
+use crate::weights::WeightsArg;
 use anyhow::{Result, bail};
 use candle_core::Device;
 use stablehand_geometry::HandState;
@@ -64,8 +64,11 @@ impl Method {
 
 #[derive(clap::Parser)]
 pub struct Args {
+    /// Trained weights (`qn/`, `dit/` as `stablehand train` writes them; default: the embedded
+    /// pair), or `none` for a graph that runs the baselines only. A path that holds no trained
+    /// pair is an error.
     #[arg(long, default_value = crate::weights::DEFAULT)]
-    weights: PathBuf,
+    weights: WeightsArg,
     /// Which q drives the solve (see the table in the module docs).
     #[arg(long, value_enum, default_value = "stablehand")]
     method: Method,
@@ -259,6 +262,14 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
     Ok(skipped.exit(ctx.id()))
 }
 
+/// Before the graph starts: the weights are there (the release path checks its own).
+pub fn preflight(a: &Args) -> Result<()> {
+    if a.release.is_none() {
+        a.weights.checked()?;
+    }
+    Ok(())
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(dir) = &a.release {
         return run_release(&a, dir);
@@ -279,7 +290,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut world = ctx.input("world")?;
     let mut q_in = ctx.input("q")?;
     let mut out = ctx.output("motion")?;
-    let trained = load_if_present(&a.weights, ctx.id())?;
+    let trained = a.weights.open(ctx.id())?;
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;

@@ -781,3 +781,167 @@ fn schema_json_describes_every_stream() {
         "{err}"
     );
 }
+
+/// Issue 28: a `--set` value is data. Quotes and commas in it add no argument, newlines add no
+/// node: the echo node prints the value as one argument and the injected `exec: /bin/sh` never
+/// runs. A `--set` name the graph does not use is an error naming those it uses.
+#[test]
+fn set_values_are_taken_literally_and_start_no_process_the_file_does_not_name() {
+    let d = scratch("set-injection");
+    let g = d.join("g.yaml");
+    std::fs::write(
+        &g,
+        "graph: inj\nnodes:\n  - id: echo\n    exec: /bin/echo\n    args: [\"--out\", \"${OUT:-o}\"]\n",
+    )
+    .unwrap();
+    let marker = d.join("pwned");
+    let node = format!(
+        "x\"]\n  - id: evil\n    exec: /bin/sh\n    args: [\"-c\", \"touch {}\"]\n#",
+        marker.display()
+    );
+    for value in ["x\", \"--chunk\", \"7", node.as_str()] {
+        let set = format!("OUT={value}");
+        let state = d.join("state");
+        let check = stablehand(&["graph", "show", g.to_str().unwrap(), "--set", &set]);
+        let shown = String::from_utf8_lossy(&check.stdout);
+        assert!(
+            check.status.success(),
+            "{}",
+            String::from_utf8_lossy(&check.stderr)
+        );
+        assert!(!shown.contains("evil"), "{shown}");
+        let out = stablehand(&[
+            "run",
+            g.to_str().unwrap(),
+            "--set",
+            &set,
+            "--state",
+            state.to_str().unwrap(),
+        ]);
+        let log = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{log}");
+        let printed = String::from_utf8_lossy(&out.stdout);
+        // echo joins its arguments with spaces: exactly `--out` and the value, nothing else.
+        let first = value.lines().next().unwrap();
+        assert!(
+            printed.contains(&format!("[echo] --out {first}")),
+            "{printed}"
+        );
+        assert!(
+            !log.contains("[evil]") && !printed.contains("[evil]"),
+            "{log}"
+        );
+        assert!(!marker.exists(), "the injected node ran");
+    }
+    let typo = stablehand(&["graph", "check", g.to_str().unwrap(), "--set", "OTU=x"]);
+    let err = String::from_utf8_lossy(&typo.stderr);
+    assert!(!typo.status.success());
+    assert!(
+        err.contains("--set OTU") && err.contains("it uses OUT"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// Issue 28: a weights path that holds no trained pair fails the run before any clip, naming
+/// the path, for `run` and `demo` alike; `--weights none` is how a graph asks for the baselines
+/// only, and the method then has a stated empty outcome per clip that `dataset status` counts.
+#[test]
+fn a_wrong_weights_path_fails_before_any_clip_and_none_runs_the_baselines() {
+    let d = scratch("weights-path");
+    let out = d.join("out");
+    let infer = concat!(env!("CARGO_MANIFEST_DIR"), "/../graph/infer.yaml");
+    let run = stablehand(&[
+        "run",
+        infer,
+        "--set",
+        "WEIGHTS=/tmp/weigths",
+        "--set",
+        &format!("OUT={}", out.display()),
+        "--state",
+        d.join("state").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "{err}");
+    assert!(
+        err.contains("node 'quality'")
+            && err.contains("/tmp/weigths")
+            && err.contains("--weights none"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a clip was processed: {err}");
+    let demo = stablehand(&[
+        "demo",
+        "--weights",
+        "/tmp/weigths",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&demo.stderr);
+    assert!(
+        !demo.status.success() && err.contains("/tmp/weigths"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a clip was processed: {err}");
+    // An incomplete pair (no dit/) is refused too, naming what is missing.
+    let half = d.join("half");
+    std::fs::create_dir_all(half.join("qn")).unwrap();
+    std::fs::write(half.join("qn/train_state.json"), "{}").unwrap();
+    let demo = stablehand(&[
+        "demo",
+        "--weights",
+        half.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&demo.stderr);
+    assert!(
+        !demo.status.success() && err.contains("dit/train_state.json"),
+        "{err}"
+    );
+
+    let demo = stablehand(&[
+        "demo",
+        "--clips",
+        "2",
+        "--weights",
+        "none",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        demo.status.success(),
+        "{}",
+        String::from_utf8_lossy(&demo.stderr)
+    );
+    for (method, rows) in [("stablehand", 0), ("slam_projection", 300)] {
+        let dir = out.join("dataset").join(method);
+        let files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(files.len(), 2, "{method}: {files:?}");
+        for f in files {
+            assert_eq!(
+                stablehand_data::parquet_out::read_clip(&f).unwrap().len(),
+                rows,
+                "{f:?}"
+            );
+        }
+    }
+    let status = stablehand(&[
+        "dataset",
+        "status",
+        out.join("dataset").to_str().unwrap(),
+        "--synth",
+        "2",
+    ]);
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(status.status.success(), "{said}");
+    assert!(
+        said.lines()
+            .any(|l| l.starts_with("stablehand") && l.contains("2 / 2 done (2 with no rows)")),
+        "{said}"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}

@@ -327,3 +327,114 @@ fn a_poison_clip_is_reported_and_skipped_and_the_rest_finishes() {
     assert!(pids(&run, None).is_empty());
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// The dataset under `dir` is exactly the complete one of `clips` synthetic clips (seed 7):
+/// for each method one file per clip, each with every frame of both hands, and nothing else.
+fn assert_complete_dataset(dir: &Path, clips: usize) {
+    for method in ["stablehand", "slam_projection"] {
+        let mut names: Vec<String> = std::fs::read_dir(dir.join(method))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        let want: Vec<String> = (0..clips)
+            .map(|i| format!("synth-7-{i:05}.parquet"))
+            .collect();
+        assert_eq!(names, want, "{method}");
+        for n in &names {
+            let rows = stablehand_data::parquet_out::read_clip(&dir.join(method).join(n)).unwrap();
+            assert_eq!(rows.len(), 2 * 150, "{method}/{n}");
+        }
+    }
+}
+
+/// Issue 28: the dataset on a full disk (a 2 MiB tmpfs, room for about half of it). The clips
+/// whose files could not be written are reported and never recorded as done; once space is
+/// freed, the same command writes exactly the complete dataset.
+#[test]
+fn a_full_disk_loses_no_clip_once_space_is_freed() {
+    let d = scratch("full-disk");
+    let (out, state) = (d.join("out"), d.join("state"));
+    let dataset = out.join("dataset");
+    std::fs::create_dir_all(&dataset).unwrap();
+    // Needs root (CI has it); fails loudly rather than passing silently.
+    let mount = |args: &[&str]| {
+        let s = Command::new("mount")
+            .args(args)
+            .arg(&dataset)
+            .status()
+            .unwrap();
+        assert!(
+            s.success(),
+            "mount {args:?} {} (needs root)",
+            dataset.display()
+        );
+    };
+    mount(&["-t", "tmpfs", "-o", "size=2m", "tmpfs"]);
+    let run = format!("full-disk-{}", std::process::id());
+    let first = infer(CLIPS, &out, &state, &run).output().unwrap();
+    let log = String::from_utf8_lossy(&first.stderr).into_owned();
+    let freed = Command::new("mount")
+        .args(["-o", "remount,size=256m"])
+        .arg(&dataset)
+        .status()
+        .unwrap();
+    assert!(
+        !first.status.success(),
+        "{log}\nthe run on a full disk succeeded"
+    );
+    assert!(log.contains("not recorded as done"), "{log}");
+    assert!(freed.success());
+    let second = infer(CLIPS, &out, &state, &run).output().unwrap();
+    let log2 = String::from_utf8_lossy(&second.stderr).into_owned();
+    let checked = std::panic::catch_unwind(|| {
+        assert!(second.status.success(), "{log}\n{log2}\nthe rerun failed");
+        assert_complete_dataset(&out.join("dataset"), CLIPS);
+    });
+    let _ = Command::new("umount").arg(&dataset).status();
+    if let Err(e) = checked {
+        std::panic::resume_unwind(e);
+    }
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// Issue 28: the method's dataset directory unwritable for 4 s mid-run (swapped for a plain
+/// file: root ignores permissions), then the launcher killed with SIGKILL and the same command
+/// run again: the failed writes were not recorded as done, so the rerun writes them and the
+/// dataset is exactly the complete one.
+#[test]
+fn a_transient_write_failure_then_a_killed_launcher_loses_no_clip() {
+    let d = scratch("transient");
+    let (out, state) = (d.join("out"), d.join("state"));
+    let run = format!("transient-{}", std::process::id());
+    let mut launcher = Launcher::spawn(infer(CLIPS, &out, &state, &run));
+    let until = Instant::now() + Duration::from_secs(300);
+    while finished(&state) < 2 && Instant::now() < until && launcher.running() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(launcher.running(), "{}", launcher.wait().1);
+    let (dir, away) = (out.join("dataset/stablehand"), out.join("dataset/away"));
+    std::fs::rename(&dir, &away).unwrap();
+    std::fs::write(&dir, b"").unwrap();
+    std::thread::sleep(Duration::from_secs(4));
+    std::fs::remove_file(&dir).unwrap();
+    std::fs::rename(&away, &dir).unwrap();
+    launcher.child.kill().unwrap();
+    let (_, log) = launcher.wait();
+    assert!(
+        log.contains("not recorded as done"),
+        "{log}\nno write failed in the outage"
+    );
+    let until = Instant::now() + Duration::from_secs(10);
+    while !pids(&run, None).is_empty() && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let again = infer(CLIPS, &out, &state, &run).output().unwrap();
+    assert!(
+        again.status.success(),
+        "{log}\n{}\nthe rerun failed",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    assert_complete_dataset(&out.join("dataset"), CLIPS);
+    std::fs::remove_dir_all(d).unwrap();
+}

@@ -478,7 +478,7 @@ fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
         .arg(&graph)
         .args(["--set", &format!("CLIPS={}", clips.display())])
         .args(["--set", &format!("OUT={}", d.join("out").display())])
-        .args(["--set", &format!("WEIGHTS={}", d.join("none").display())])
+        .args(["--set", "WEIGHTS=none"])
         .output()
         .unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
@@ -651,7 +651,7 @@ fn a_recorded_run_reads_in_python_and_replays_to_the_same_scores() {
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args(["demo", "--clips", "3", "--out"])
         .arg(&demo)
-        .args(["--weights", "/nonexistent"])
+        .args(["--weights", "none"])
         .output()
         .unwrap();
     assert!(
