@@ -53,6 +53,8 @@ nodes:
     args: ["--out", "${OUT:-out/eval}", "--note", "Synthetic evaluation set (stablehand synth); not a benchmark result."]
     inputs:
       world: { from: world/world, queue: 8 }
+      q: { from: quality/q, queue: 8 }
+      obs: { from: ingest/obs, queue: 4 }
       slam_projection: { from: slam/motion, queue: 8 }
       slam_projection_interp: { from: slam_interp/motion, queue: 8 }
       stablehand: { from: stablehand/motion, queue: 8 }

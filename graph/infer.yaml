@@ -44,6 +44,8 @@ nodes:
     args: ["--out", "${OUT:-out/demo}", "--note", "Synthetic evaluation set (stablehand synth); not a benchmark result."]
     inputs:
       world: { from: world/world, queue: 8 }
+      q: { from: quality/q, queue: 8 }
+      obs: { from: ingest/obs, queue: 4 }
       stablehand: { from: sampler/motion, queue: 8 }
       slam_projection: { from: slam/motion, queue: 8 }
   - id: parquet

@@ -89,6 +89,8 @@ nodes:
     args: ["--out", "${OUT:-out/realdev/eval}", "--note", "Real-motion development set (ManipNet mocap on an Aria head trajectory, our estimator-noise model); not a benchmark result."]
     inputs:
       world: { from: world/world, queue: 8 }
+      q: { from: quality/q, queue: 8 }
+      obs: { from: ingest/obs, queue: 4 }
       stablehand: { from: sampler/motion, queue: 8 }
       slam_projection: { from: slam/motion, queue: 8 }
       slam_projection_interp: { from: slam_interp/motion, queue: 8 }

@@ -8,6 +8,7 @@ mod graph_file;
 mod node;
 mod plot;
 mod progress;
+mod quality_eval;
 mod release;
 mod training;
 mod weights;

@@ -8,6 +8,7 @@
 //! a mean over (clip, hand) entries (`paper`, `release`) and one frame-weighted mean (`hawor`) —
 //! can be recomputed from per-hand results.
 
+pub mod calibration;
 mod protocol;
 
 pub use protocol::{evaluate_clip, evaluate_hand, mrrpe};

@@ -1,16 +1,19 @@
 //! `metrics`: scores every method against the GT carried by the world stream, per clip and
 //! hand, under every protocol; at the end of the stream writes `metrics.json` and `report.md`.
-//! Input `world` carries the GT; every other input is one method's motion, named by the input.
+//! Input `world` carries the GT; `q` (optional) the quality stream, measured against the true
+//! errors (`quality_eval`: ρ(q̂, q), deciles, figures), with the estimator's confidence from
+//! `obs` (optional) beside it; every other input is one method's motion, named by the input.
 //! Each clip's scores go to the node's ledger as they are made, so a new start of the run
 //! (after a failure, or a resumed run) reports every clip once (`stablehand_graph::ledger`).
 
 use super::Skipped;
 use super::convert::{prediction, world_clip_of_world_rows};
 use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
+use crate::quality_eval::ClipSamples;
 use anyhow::{Context, Result, bail};
 use stablehand_graph::node::NodeContext;
 use stablehand_graph::shard::Shard;
-use stablehand_schemas::rows::{MotionRow, WorldObservation};
+use stablehand_schemas::rows::{MotionRow, Observation, QualityRow, WorldObservation};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -32,6 +35,9 @@ pub struct Args {
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Scored {
     methods: BTreeMap<String, ClipScores>,
+    /// The quality stream's samples against the true errors (with a `q` input).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    quality: Option<ClipSamples>,
     /// Left-wrist paths of the first clip (for the trajectory figure).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     paths: Option<Vec<(String, Vec<[f64; 2]>)>>,
@@ -40,6 +46,14 @@ struct Scored {
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
+    let mut optional = |name: &str| {
+        ctx.input_names()
+            .iter()
+            .any(|n| n == name)
+            .then(|| ctx.input(name))
+            .transpose()
+    };
+    let (mut q_in, mut obs_in) = (optional("q")?, optional("obs")?);
     // The paper's layout: the method, then the baselines, then the ablations (the sampler's
     // other methods).
     let mut names = ctx.input_names();
@@ -76,7 +90,27 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         };
         let first = done.is_empty();
+        let quality = match &mut q_in {
+            Some(i) => {
+                let q = i.take_clip_rows::<QualityRow>(&clip)?.unwrap_or_default();
+                let confidence: Option<Vec<[f32; 2]>> = match &mut obs_in {
+                    Some(o) => o.take_clip_rows::<Observation>(&clip)?.map(|rows| {
+                        let mut c = vec![[0.0; 2]; w.frames()];
+                        for r in &rows {
+                            if let Some(f) = c.get_mut(r.frame as usize) {
+                                *f = r.hands.each_ref().map(|h| h.confidence);
+                            }
+                        }
+                        c
+                    }),
+                    None => None,
+                };
+                Some(ClipSamples::new(&w, &q, confidence.as_deref()))
+            }
+            None => None,
+        };
         let mut scored = Scored {
+            quality,
             methods: BTreeMap::new(),
             // The first clip's left-wrist paths (top-down x, y) for the trajectory figure.
             paths: first.then(|| {
@@ -131,7 +165,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .first()
         .and_then(|(_, s)| s.paths.clone())
         .unwrap_or_default();
-    for (_, s) in done {
+    let samples: Vec<&ClipSamples> = done
+        .iter()
+        .filter_map(|(_, s)| s.quality.as_ref())
+        .collect();
+    let quality =
+        (!samples.is_empty()).then(|| crate::quality_eval::channels(samples.iter().copied()));
+    for (_, s) in &done {
         for (name, _, scores) in &mut methods {
             if let Some(c) = s.methods.get(name) {
                 scores.push(c.clone());
@@ -143,16 +183,26 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .map(|(n, _, s)| MethodResult::new(n, s))
         .collect();
     stablehand_data::remove_stale_temps(&out);
-    let doc = metrics_json(&results, &a.note);
+    let mut doc = metrics_json(&results, &a.note);
+    if let Some(q) = &quality {
+        doc["quality_network"] = serde_json::json!({ "channels": q });
+    }
     stablehand_data::write_atomic(
         &out.join("metrics.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
-    let table = report(
+    let mut table = report(
         &format!("stablehand — {} clip(s)", clips),
         &a.note,
         &results,
     );
+    if let Some(q) = &quality {
+        table.push('\n');
+        table.push_str(&crate::quality_eval::markdown(q));
+        for (file, svg) in crate::quality_eval::figures(q) {
+            stablehand_data::write_atomic(&out.join(file), svg.as_bytes())?;
+        }
+    }
     stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
     write_figures(&out, &results, &paths)?;
     println!("{table}");
