@@ -273,6 +273,21 @@ fn demo_writes_metrics_and_report() {
         let dir = d.join("dataset").join(method);
         assert_eq!(std::fs::read_dir(dir).unwrap().count(), 3, "{method}");
     }
+    // The quality network measured against the true errors, per channel (issue 29).
+    let q = m["quality_network"]["channels"].as_array().unwrap();
+    assert_eq!(q.len(), 4, "{q:?}");
+    for c in q {
+        let rho = c["rho_q"].as_f64().unwrap();
+        assert!((-1.0..=1.0).contains(&rho), "{c}");
+        assert!(c["samples"].as_u64().unwrap() > 100, "{c}");
+        assert_eq!(c["deciles"].as_array().unwrap().len(), 10, "{c}");
+        assert!(c["mean_true_mm"].as_f64().unwrap() > 0.0, "{c}");
+    }
+    assert!(report.contains("## The quality network"), "{report}");
+    for fig in ["quality-wrist.svg", "quality-fingers.svg"] {
+        let svg = std::fs::read_to_string(d.join(fig)).unwrap();
+        assert!(svg.contains("left wrist") || svg.contains("left fingers"), "{fig}");
+    }
     std::fs::remove_dir_all(d).unwrap();
 }
 
