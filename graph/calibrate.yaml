@@ -23,3 +23,4 @@ nodes:
            "--steps", "${STEPS:-20}", "--tolerance", "${TOLERANCE:-0.01}"]
     inputs:
       world: { from: world/world, queue: 4 }
+      obs: { from: ingest/obs, queue: 4 }

@@ -22,6 +22,7 @@ nodes:
     args: ["--weights", "${WEIGHTS:-data/weights/small}"]
     inputs:
       world: { from: world/world, queue: 4 }
+      obs: { from: ingest/obs, queue: 4 }
     outputs:
       q: { schema: quality, max_bytes: 256KiB }
   # One sampler per method: `each:` makes a node per item, `{each}` replaced in its id and args.

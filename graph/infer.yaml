@@ -21,6 +21,7 @@ nodes:
     args: ["--weights", "${WEIGHTS:-data/weights/small}"]
     inputs:
       world: { from: world/world, queue: 4, schema: world_observations }
+      obs: { from: ingest/obs, queue: 4 }
     outputs:
       q: { schema: quality, max_bytes: 256KiB }
   - id: sampler

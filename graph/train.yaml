@@ -23,3 +23,4 @@ nodes:
            "--warmup", "${WARMUP:-100}", "--checkpoint-every", "250"]
     inputs:
       world: { from: world/world, queue: 4 }
+      obs: { from: ingest/obs, queue: 4 }

@@ -62,12 +62,14 @@ pub fn world_clip_of_file(c: &ClipFile) -> Result<WorldClip, String> {
             .collect()
     };
     let cam = cams(&c.cam_est, "cam_est")?;
-    Ok(WorldClip::from_camera_frame(
+    let mut w = WorldClip::from_camera_frame(
         &c.clip_id,
         &hands(&c.obs_cam),
         &c.detected,
         &cam,
         &hands(&c.gt_state),
         &c.gt_valid,
-    ))
+    );
+    w.features.confidence = Some(c.confidence.iter().map(|v| v.map(|x| x as f32)).collect());
+    Ok(w)
 }

@@ -35,9 +35,10 @@ pub struct Sample {
 pub struct ClipSamples(pub [Vec<Sample>; 4]);
 
 impl ClipSamples {
-    /// The samples of clip `w` from its quality rows (one per frame, any order) and, when the
-    /// source has it, the estimator's per-frame confidence (left, right).
-    pub fn new(w: &WorldClip, q: &[QualityRow], confidence: Option<&[[f32; 2]]>) -> Self {
+    /// The samples of clip `w` from its quality rows (one per frame, any order), with the
+    /// estimator's confidence where the clip has it.
+    pub fn new(w: &WorldClip, q: &[QualityRow]) -> Self {
+        let confidence = w.features.confidence.as_deref();
         let mut out = Self::default();
         for r in q {
             let f = r.frame as usize;

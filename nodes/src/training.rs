@@ -14,6 +14,7 @@ use stablehand_geometry::{OpenSkeleton, Vec3};
 use stablehand_nets::batch::{denoiser_inputs, predicted_errors, quality_batch, quality_tensor};
 use stablehand_nets::clip::WorldClip;
 use stablehand_nets::normalization::Normalization;
+use stablehand_nets::quality_net::QnInputs;
 use stablehand_nets::seeded::seeded_var_builder;
 use stablehand_nets::train::{
     AdamW, DenoiserBatch, OptimConfig, TrainState, denoiser_loss, quality_loss,
@@ -35,6 +36,11 @@ pub struct Opts {
     /// Network sizes: small or paper.
     #[arg(long, default_value = "small")]
     pub preset: String,
+    /// What the quality network reads: `paper` (world-frame ȳ and the camera feature g) or
+    /// `evidence` (camera-frame observations and per-hand cues the same in any world, the
+    /// estimator's confidence among them; `stablehand_nets::evidence`).
+    #[arg(long, value_parser = ["paper", "evidence"], default_value = "paper")]
+    pub qn_inputs: String,
     #[arg(long, default_value_t = 2000)]
     pub qn_steps: usize,
     #[arg(long, default_value_t = 20000)]
@@ -145,6 +151,9 @@ impl Stage<'_> {
     }
 }
 
+/// The share of training windows shown without the estimator's confidence.
+const NO_CONFIDENCE: f64 = 0.3;
+
 /// `n` random training windows of `window` frames (shorter clips padded and masked), each cut
 /// from a clip augmented by 𝒜, with that clip's translation base over the window.
 fn pick(
@@ -158,7 +167,11 @@ fn pick(
     (0..n)
         .map(|_| {
             let c = &clips[(rng.uniform() * clips.len() as f64) as usize % clips.len()];
-            let c = c.augmented(rng, sigma, &OpenSkeleton);
+            let mut c = c.augmented(rng, sigma, &OpenSkeleton);
+            // The quality network must also serve estimators that give no confidence.
+            if rng.uniform() < NO_CONFIDENCE {
+                c.features.confidence = None;
+            }
             let mut b = c.translation_base(base);
             if window >= c.frames() {
                 b.resize(window, b.last().copied().unwrap_or_default());
@@ -178,7 +191,10 @@ pub fn fit(
     source: &str,
     failures: Vec<String>,
 ) -> Result<ExitCode> {
-    let (dcfg, qcfg) = presets(&a.preset)?;
+    let (dcfg, mut qcfg) = presets(&a.preset)?;
+    if a.qn_inputs == "evidence" {
+        qcfg.inputs = QnInputs::Evidence;
+    }
     clips.retain(|c| c.frames() > 0);
     if clips.is_empty() {
         bail!("{source}: no usable clips");
@@ -226,7 +242,7 @@ pub fn fit(
         let mut rng = Rng::derive(a.seed, step as u64);
         let batch = pick(&mut rng, &clips, a.batch, window, &sigma_train, &base);
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
-        let loss = quality_loss(&qn, &quality_batch(&refs, &model, &dev)?)?;
+        let loss = quality_loss(&qn, &quality_batch(qcfg.inputs, &refs, &model, &dev)?)?;
         let shown = format!("loss {:.4}", loss.to_scalar::<f32>()?);
         Ok((loss, shown))
     };

@@ -4,6 +4,7 @@
 use crate::clip::WorldClip;
 use crate::denoiser::{Conditioning, DenoiserConfig};
 use crate::normalization::Normalization;
+use crate::quality_net::QnInputs;
 use crate::train::QualityBatch;
 use candle_core::{Device, Result, Tensor};
 use stablehand_geometry::HandModel;
@@ -57,13 +58,27 @@ pub fn quality_inputs(clips: &[&WorldClip], device: &Device) -> Result<(Tensor, 
     Ok((obs, det, cam))
 }
 
+/// The inputs a quality network reading `inputs` takes: (obs, δ, context) of
+/// [`quality_inputs`] for the paper's, of [`crate::evidence::evidence_inputs`] for the evidence.
+pub fn qn_inputs(
+    inputs: QnInputs,
+    clips: &[&WorldClip],
+    device: &Device,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    match inputs {
+        QnInputs::Paper => quality_inputs(clips, device),
+        QnInputs::Evidence => crate::evidence::evidence_inputs(clips, device),
+    }
+}
+
 /// A quality-network training batch: targets log(1 + e) and the valid (t, h) mask.
 pub fn quality_batch(
+    inputs: QnInputs,
     clips: &[&WorldClip],
     model: &dyn HandModel,
     device: &Device,
 ) -> Result<QualityBatch> {
-    let (obs, detected, camera) = quality_inputs(clips, device)?;
+    let (obs, detected, context) = qn_inputs(inputs, clips, device)?;
     let t = clips[0].frames();
     let (mut target, mut valid) = (Vec::new(), Vec::new());
     for c in clips {
@@ -76,7 +91,7 @@ pub fn quality_batch(
     Ok(QualityBatch {
         obs,
         detected,
-        camera,
+        context,
         target_log1p: Tensor::from_vec(target, (b, t, 4), device)?,
         valid: Tensor::from_vec(valid, (b, t, 2), device)?,
     })
@@ -180,12 +195,12 @@ pub fn predicted_errors(
     clips: &[&WorldClip],
     device: &Device,
 ) -> Result<Vec<Vec<[f64; 4]>>> {
-    let (obs, detected, camera) = quality_inputs(clips, device)?;
+    let (obs, detected, context) = qn_inputs(qn.config().inputs, clips, device)?;
     let o = qn.forward(
         &crate::QualityInput {
             obs: &obs,
             detected: &detected,
-            camera: &camera,
+            context: &context,
         },
         false,
     )?;
@@ -227,6 +242,7 @@ mod tests {
                     .map(|t| [vec![t as f32, 0.5], vec![-1.0, t as f32]])
                     .collect(),
             ),
+            confidence: None,
         };
         let cfg = DenoiserConfig {
             scene_dim: 3,
@@ -268,8 +284,11 @@ mod tests {
     #[test]
     fn batches_have_the_documented_shapes() {
         let c = clip();
-        let b = quality_batch(&[&c, &c], &OpenSkeleton, &Device::Cpu).unwrap();
+        let b = quality_batch(QnInputs::Paper, &[&c, &c], &OpenSkeleton, &Device::Cpu).unwrap();
         assert_eq!(b.obs.dims(), &[2, 6, 108]);
+        assert_eq!(b.context.dims(), &[2, 6, 9]);
+        let e = quality_batch(QnInputs::Evidence, &[&c, &c], &OpenSkeleton, &Device::Cpu).unwrap();
+        assert_eq!(e.context.dims(), &[2, 6, 24]);
         assert_eq!(b.target_log1p.dims(), &[2, 6, 4]);
         assert_eq!(b.valid.to_vec3::<f32>().unwrap()[0][2], vec![1.0, 0.0]);
         let norm = Normalization {

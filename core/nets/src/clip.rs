@@ -36,13 +36,16 @@ pub struct Features {
     pub scene: Option<Vec<Vec<f32>>>,
     /// f per frame and hand (left first), [T][2][V].
     pub visual: Option<Vec<[Vec<f32>; 2]>>,
+    /// The estimator's confidence per frame and hand (left first), where it gives one.
+    pub confidence: Option<Vec<[f32; 2]>>,
 }
 
 impl Features {
     fn window(&self, r: std::ops::Range<usize>) -> Self {
         Self {
             scene: self.scene.as_ref().map(|v| v[r.clone()].to_vec()),
-            visual: self.visual.as_ref().map(|v| v[r].to_vec()),
+            visual: self.visual.as_ref().map(|v| v[r.clone()].to_vec()),
+            confidence: self.confidence.as_ref().map(|v| v[r].to_vec()),
         }
     }
 
@@ -55,6 +58,9 @@ impl Features {
         if let Some(v) = &mut self.visual {
             let w = v.first().map_or(0, |f| f[0].len());
             v.extend(std::iter::repeat_n([vec![0.0; w], vec![0.0; w]], extra));
+        }
+        if let Some(v) = &mut self.confidence {
+            v.extend(std::iter::repeat_n([0.0; 2], extra));
         }
     }
 }
@@ -110,6 +116,9 @@ impl WorldClip {
             clip.detected[t].swap(0, 1);
             if let Some(v) = clip.features.visual.as_mut().and_then(|v| v.get_mut(t)) {
                 v.swap(0, 1);
+            }
+            if let Some(c) = clip.features.confidence.as_mut().and_then(|c| c.get_mut(t)) {
+                c.swap(0, 1);
             }
             if let Some(q) = quality.get_mut(t) {
                 *q = [q[2], q[3], q[0], q[1]];

@@ -2,7 +2,7 @@
 //! report achieved GFLOP/s. Elementwise work, norms and softmax are not counted.
 
 use crate::denoiser::DenoiserConfig;
-use crate::quality_net::{QN_INPUT, QualityNetConfig};
+use crate::quality_net::QualityNetConfig;
 use stablehand_geometry::state::{HAND_DIM, THETA};
 
 fn mm(m: f64, n: f64, k: f64) -> f64 {
@@ -49,9 +49,9 @@ pub fn quality_forward(cfg: &QualityNetConfig, b: usize, t: usize) -> f64 {
         cfg.hidden as f64,
         cfg.ffn as f64,
     );
-    let input = mm(hb * tf, d, QN_INPUT as f64)
+    let input = mm(hb * tf, d, cfg.inputs.width() as f64)
         + mm(hb * tf, d, d)
-        + mm(hb * tf, d, 9.0)
+        + mm(hb * tf, d, cfg.inputs.context() as f64)
         + mm(hb * tf, d, d);
     let per_layer =
         mm(hb * s, 4.0 * d, d) + 2.0 * mm(hb * s, s, d) + mm(hb * s, f, d) + mm(hb * s, d, f);

@@ -8,6 +8,7 @@
 pub mod batch;
 pub mod clip;
 pub mod denoiser;
+pub mod evidence;
 pub mod flops;
 pub mod flow;
 pub mod fused;

@@ -3,15 +3,54 @@
 //! temporal self-attention encoder with RoPE, camera-state cross-attention, and a per-frame
 //! two-layer MLP predicting log(1 + ê^h_t) for (wrist, fingers). Weights are shared between the
 //! hands (they run as two batch entries).
+//!
+//! Beyond the paper, [`QnInputs::Evidence`] feeds the inputs of `evidence` instead: the
+//! observation in the camera frame in place of the world-frame ȳ, and in place of g per-hand
+//! cues that are the same in any world (the estimator's confidence, jumps, depth and
+//! articulation against the clip, camera motion, nearness of a gap, position in the view),
+//! which also make the cross-attention tokens.
 
+use crate::evidence::EVIDENCE_DIM;
 use crate::fused;
 use crate::layers::{Attention, FeedForward, InitKind, LayerNorm, Mlp, Rope};
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
+use stablehand_geometry::camera::CAMERA_DIM;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 
-/// Per-hand, per-frame input width: ȳ (54) + δ (1) + g (9).
-pub const QN_INPUT: usize = HAND_DIM + 1 + 9;
+/// What the network reads per hand and frame beside δ.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QnInputs {
+    /// The paper's: world-frame ȳ (54) and the camera feature g (9), shared by both hands.
+    #[default]
+    Paper,
+    /// Camera-frame observation (54) and the hand's [`EVIDENCE_DIM`] cues (`evidence`).
+    Evidence,
+}
+
+impl QnInputs {
+    /// Width of the per-hand context beside the observation and δ (g, or the cues).
+    pub fn context(self) -> usize {
+        match self {
+            Self::Paper => CAMERA_DIM,
+            Self::Evidence => EVIDENCE_DIM,
+        }
+    }
+
+    /// Width of the context tensor for both hands: g is shared, the cues are per hand.
+    pub fn context_tensor(self) -> usize {
+        match self {
+            Self::Paper => CAMERA_DIM,
+            Self::Evidence => 2 * EVIDENCE_DIM,
+        }
+    }
+
+    /// Per-hand, per-frame input width: observation (54) + δ (1) + context.
+    pub fn width(self) -> usize {
+        HAND_DIM + 1 + self.context()
+    }
+}
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -24,6 +63,9 @@ pub struct QualityNetConfig {
     /// Encoder layers that also cross-attend to the camera-state tokens.
     pub camera_cross_layers: Vec<usize>,
     pub rope_base: f64,
+    /// The paper's inputs unless stated (a config without the key is the paper's).
+    #[serde(default)]
+    pub inputs: QnInputs,
 }
 
 impl QualityNetConfig {
@@ -38,6 +80,7 @@ impl QualityNetConfig {
             head_hidden: 128,
             camera_cross_layers: vec![0],
             rope_base: 10000.0,
+            inputs: QnInputs::Paper,
         }
     }
 
@@ -50,6 +93,7 @@ impl QualityNetConfig {
             head_hidden: 64,
             camera_cross_layers: vec![0],
             rope_base: 10000.0,
+            inputs: QnInputs::Paper,
         }
     }
 }
@@ -120,12 +164,13 @@ pub struct QualityNet {
     head: Mlp,
 }
 
-/// Quality-network inputs: `obs` ȳ (world frame) [B,T,108], `detected` δ [B,T,2] (0/1),
-/// `camera` g [B,T,9].
+/// Quality-network inputs (`batch::qn_inputs`): `obs` [B,T,108] (ȳ, or the camera-frame
+/// observations), `detected` δ [B,T,2] (0/1), `context` g [B,T,9] or the cues [B,T,2·12]
+/// ([`QnInputs`]).
 pub struct QualityInput<'a> {
     pub obs: &'a Tensor,
     pub detected: &'a Tensor,
-    pub camera: &'a Tensor,
+    pub context: &'a Tensor,
 }
 
 impl QualityNet {
@@ -141,8 +186,22 @@ impl QualityNet {
             })
             .collect::<Result<_>>()?;
         Ok(Self {
-            input_proj: Mlp::new(QN_INPUT, d, d, false, InitKind::Xavier, vb.pp("input_proj"))?,
-            camera_proj: Mlp::new(9, d, d, false, InitKind::Xavier, vb.pp("camera_proj"))?,
+            input_proj: Mlp::new(
+                cfg.inputs.width(),
+                d,
+                d,
+                false,
+                InitKind::Xavier,
+                vb.pp("input_proj"),
+            )?,
+            camera_proj: Mlp::new(
+                cfg.inputs.context(),
+                d,
+                d,
+                false,
+                InitKind::Xavier,
+                vb.pp("camera_proj"),
+            )?,
             geo_token: vb.get_with_hints(
                 (1, 1, d),
                 "geo_token",
@@ -177,23 +236,37 @@ impl QualityNet {
                 input.obs.shape()
             );
         }
+        let (inputs, k) = (self.cfg.inputs, self.cfg.inputs.context());
+        if input.context.dim(2)? != inputs.context_tensor() {
+            candle_core::bail!(
+                "the {inputs:?} inputs' context must be [B, T, {}], got {:?}",
+                inputs.context_tensor(),
+                input.context.shape()
+            );
+        }
         let d = self.cfg.hidden;
+        // g is shared by both hands; the cues are each hand's own.
+        let context = |h: usize| match inputs {
+            QnInputs::Paper => Ok(input.context.clone()),
+            QnInputs::Evidence => input.context.narrow(2, h * k, k),
+        };
         // Both hands as batch entries 0..B (left) and B..2B (right): shared weights.
         let per_hand = |h: usize| -> Result<Tensor> {
             Tensor::cat(
                 &[
                     input.obs.narrow(2, h * HAND_DIM, HAND_DIM)?,
                     input.detected.narrow(2, h, 1)?,
-                    input.camera.clone(),
+                    context(h)?,
                 ],
                 2,
             )
         };
         let x = Tensor::cat(&[per_hand(0)?, per_hand(1)?], 0)?;
         let x = self.input_proj.forward_t(&x, train)?;
-        let cam = self
-            .camera_proj
-            .forward_t(&Tensor::cat(&[input.camera, input.camera], 0)?, train)?;
+        let cam = self.camera_proj.forward_t(
+            &Tensor::cat(&[context(0)?, context(1)?], 0)?.contiguous()?,
+            train,
+        )?;
         let geo = self.geo_token.broadcast_as((2 * b, 1, d))?;
         let h = Tensor::cat(&[&geo, &x], 1)?;
         // [geo] sits at position 0, frames at 1..=T; camera tokens share their frame's position.

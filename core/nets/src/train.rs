@@ -246,7 +246,7 @@ pub fn denoiser_loss(model: &Denoiser, batch: &DenoiserBatch, rng: &mut Rng) -> 
 pub struct QualityBatch {
     pub obs: Tensor,
     pub detected: Tensor,
-    pub camera: Tensor,
+    pub context: Tensor,
     pub target_log1p: Tensor,
     pub valid: Tensor,
 }
@@ -256,7 +256,7 @@ pub fn quality_loss(model: &QualityNet, batch: &QualityBatch) -> Result<Tensor> 
     let input = QualityInput {
         obs: &batch.obs,
         detected: &batch.detected,
-        camera: &batch.camera,
+        context: &batch.context,
     };
     let o = model.forward(&input, true)?;
     qn_loss(&o, &batch.target_log1p, &batch.valid, 1.0)

@@ -263,14 +263,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let qb = QualityBatch {
         obs: randn(&mut rng, &[1, t, STATE_DIM], &dev)?,
         detected: Tensor::ones((1, t, 2), DType::F32, &dev)?,
-        camera: randn(&mut rng, &[1, t, 9], &dev)?,
+        context: randn(&mut rng, &[1, t, 9], &dev)?,
         target_log1p: rand_uniform(&mut rng, &[1, t, 4], &dev)?,
         valid: Tensor::ones((1, t, 2), DType::F32, &dev)?,
     };
     let input = QualityInput {
         obs: &qb.obs,
         detected: &qb.detected,
-        camera: &qb.camera,
+        context: &qb.context,
     };
     if a.wants(Part::Qn) {
         let s = time(20, || Ok(qn.forward(&input, false)?))?;
@@ -398,7 +398,7 @@ fn train_rows(
     let qb16 = QualityBatch {
         obs: randn(rng, &[16, t, STATE_DIM], dev)?,
         detected: Tensor::ones((16, t, 2), DType::F32, dev)?,
-        camera: randn(rng, &[16, t, 9], dev)?,
+        context: randn(rng, &[16, t, 9], dev)?,
         target_log1p: rand_uniform(rng, &[16, t, 4], dev)?,
         valid: Tensor::ones((16, t, 2), DType::F32, dev)?,
     };

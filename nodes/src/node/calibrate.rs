@@ -8,7 +8,7 @@
 //! it in place of σ̂ from then on. Calibrate on clips that are not the evaluation set. The solve
 //! is the sampler's default (start noise temperature 0).
 
-use super::convert::world_clip_of_world_rows;
+use super::convert::{add_confidence, optional_input, take_observations, world_clip_of_world_rows};
 use crate::eval::{from_states, score};
 use crate::progress::bar;
 use crate::weights::{CALIBRATION, Calibration, SweepPoint, load, resolve};
@@ -72,14 +72,19 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("world")?;
+    let mut obs = optional_input(&mut ctx, "obs")?;
     let dir = resolve(&a.weights);
     let trained = load(&dir)?;
     let p = trained.pipeline(a.steps, 0.0);
     let mut clips = Vec::new();
     let mut skipped = super::Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
+        let obs_rows = take_observations(&mut obs, &clip)?;
         match world_clip_of_world_rows(&clip, &rows) {
-            Ok(w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => {
+            Ok(mut w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => {
+                if let Some(o) = &obs_rows {
+                    add_confidence(&mut w, o);
+                }
                 let (errors, _) = p.quality(&w)?;
                 clips.push((w, errors));
             }
@@ -87,7 +92,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             Err(e) => skipped.report(ctx.id(), e),
         }
     }
-    drop(input);
+    drop((input, obs));
     if clips.is_empty() {
         bail!("{}: no clips with ground truth to calibrate on", ctx.id());
     }

@@ -152,7 +152,50 @@ fn features<'a>(
         ),
         None => None,
     };
-    Ok(Features { scene, visual })
+    Ok(Features {
+        scene,
+        visual,
+        confidence: None,
+    })
+}
+
+/// Input `name` when the graph gives the node one.
+pub fn optional_input(
+    ctx: &mut stablehand_graph::node::NodeContext,
+    name: &str,
+) -> Result<Option<stablehand_graph::node::Receiver>, stablehand_graph::node::NodeError> {
+    if ctx.input_names().iter().any(|n| n == name) {
+        ctx.input(name).map(Some)
+    } else {
+        Ok(None)
+    }
+}
+
+/// The clip's observation rows from input `obs`, when the node has one (its confidence for the
+/// quality network and the reports).
+pub fn take_observations(
+    obs: &mut Option<stablehand_graph::node::Receiver>,
+    clip: &str,
+) -> Result<Option<Vec<Observation>>, stablehand_graph::node::NodeError> {
+    match obs {
+        Some(o) => o.take_clip_rows::<Observation>(clip),
+        None => Ok(None),
+    }
+}
+
+/// The estimator's per-frame confidence (left, right) from the clip's observation rows, into
+/// `w`'s features (0 where a frame has no row or no detection).
+pub fn add_confidence(w: &mut WorldClip, rows: &[Observation]) {
+    let mut c = vec![[0.0; 2]; w.frames()];
+    for r in rows {
+        if let Some(f) = c.get_mut(r.frame as usize) {
+            *f = r
+                .hands
+                .each_ref()
+                .map(|h| if h.detected { h.confidence } else { 0.0 });
+        }
+    }
+    w.features.confidence = Some(c);
 }
 
 /// A world clip as world-observation rows.
@@ -357,6 +400,7 @@ mod tests {
         let want = Features {
             scene: c.scene.clone(),
             visual: c.visual.clone(),
+            confidence: None,
         };
         let w = world_clip_of_observations(&c.clip_id, &observations(&c)).unwrap();
         assert_eq!(w.features, want);

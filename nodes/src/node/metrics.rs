@@ -7,13 +7,15 @@
 //! (after a failure, or a resumed run) reports every clip once (`stablehand_graph::ledger`).
 
 use super::Skipped;
-use super::convert::{prediction, world_clip_of_world_rows};
+use super::convert::{
+    add_confidence, optional_input, prediction, take_observations, world_clip_of_world_rows,
+};
 use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
 use crate::quality_eval::ClipSamples;
 use anyhow::{Context, Result, bail};
 use stablehand_graph::node::NodeContext;
 use stablehand_graph::shard::Shard;
-use stablehand_schemas::rows::{MotionRow, Observation, QualityRow, WorldObservation};
+use stablehand_schemas::rows::{MotionRow, QualityRow, WorldObservation};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -46,14 +48,10 @@ struct Scored {
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
-    let mut optional = |name: &str| {
-        ctx.input_names()
-            .iter()
-            .any(|n| n == name)
-            .then(|| ctx.input(name))
-            .transpose()
-    };
-    let (mut q_in, mut obs_in) = (optional("q")?, optional("obs")?);
+    let (mut q_in, mut obs_in) = (
+        optional_input(&mut ctx, "q")?,
+        optional_input(&mut ctx, "obs")?,
+    );
     // The paper's layout: the method, then the baselines, then the ablations (the sampler's
     // other methods).
     let mut names = ctx.input_names();
@@ -90,22 +88,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         };
         let first = done.is_empty();
+        let obs_rows = take_observations(&mut obs_in, &clip)?;
         let quality = match &mut q_in {
             Some(i) => {
                 let q = i.take_clip_rows::<QualityRow>(&clip)?.unwrap_or_default();
-                let confidence: Option<Vec<[f32; 2]>> = match &mut obs_in {
-                    Some(o) => o.take_clip_rows::<Observation>(&clip)?.map(|rows| {
-                        let mut c = vec![[0.0; 2]; w.frames()];
-                        for r in &rows {
-                            if let Some(f) = c.get_mut(r.frame as usize) {
-                                *f = r.hands.each_ref().map(|h| h.confidence);
-                            }
-                        }
-                        c
-                    }),
-                    None => None,
-                };
-                Some(ClipSamples::new(&w, &q, confidence.as_deref()))
+                let mut w = w.clone();
+                if let Some(o) = &obs_rows {
+                    add_confidence(&mut w, o);
+                }
+                Some(ClipSamples::new(&w, &q))
             }
             None => None,
         };

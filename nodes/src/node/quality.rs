@@ -2,12 +2,16 @@
 //! the σ̂ recorded at training; δ overrides). With `--weights none` it emits the detection mask
 //! as q (the binary-q ablation), ê = 0; a weights path that holds no trained pair is an error.
 //!
+//! Input `obs` (optional) brings the estimator's confidence to the network (`evidence`).
+//!
 //! With `--release DIR` it runs the authors' released QN instead (`release::clip`): inputs
 //! `world` and `obs` (the camera-frame proposals, confidences and depth cues the released QN
 //! reads), q = exp(−max(expm1(o), 0)/σ) with the release's fixed σ, no override.
 
 use super::Skipped;
-use super::convert::{release_clip, world_clip_of_world_rows};
+use super::convert::{
+    add_confidence, optional_input, release_clip, take_observations, world_clip_of_world_rows,
+};
 use crate::weights::WeightsArg;
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
@@ -96,12 +100,19 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("world")?;
+    let mut obs = optional_input(&mut ctx, "obs")?;
     let mut out = ctx.output("q")?;
     let trained = a.weights.open(ctx.id())?;
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
+        let obs_rows = take_observations(&mut obs, &clip)?;
         let w = match world_clip_of_world_rows(&clip, &rows) {
-            Ok(w) => w,
+            Ok(mut w) => {
+                if let Some(o) = &obs_rows {
+                    add_confidence(&mut w, o);
+                }
+                w
+            }
             Err(e) => {
                 skipped.report(ctx.id(), e);
                 continue;

@@ -3,7 +3,7 @@
 //! GT errors of 𝒜-augmented observations, then the denoiser on the frozen network's q̂. Same
 //! options, checkpoints and `--resume` as `stablehand train`.
 
-use super::convert::world_clip_of_world_rows;
+use super::convert::{add_confidence, optional_input, take_observations, world_clip_of_world_rows};
 use crate::training::{Opts, fit};
 use anyhow::Result;
 use stablehand_graph::node::NodeContext;
@@ -19,15 +19,22 @@ pub struct Args {
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("world")?;
+    let mut obs = optional_input(&mut ctx, "obs")?;
     let (mut clips, mut failures) = (Vec::new(), Vec::new());
     while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
+        let obs_rows = take_observations(&mut obs, &clip)?;
         match world_clip_of_world_rows(&clip, &rows) {
-            Ok(w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => clips.push(w),
+            Ok(mut w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => {
+                if let Some(o) = &obs_rows {
+                    add_confidence(&mut w, o);
+                }
+                clips.push(w)
+            }
             Ok(_) => failures.push(format!("clip '{clip}': no ground truth to train on")),
             Err(e) => failures.push(e),
         }
     }
-    drop(input);
+    drop((input, obs));
     for f in &failures {
         eprintln!("{}: skipping: {f}", ctx.id());
     }

@@ -286,7 +286,10 @@ fn demo_writes_metrics_and_report() {
     assert!(report.contains("## The quality network"), "{report}");
     for fig in ["quality-wrist.svg", "quality-fingers.svg"] {
         let svg = std::fs::read_to_string(d.join(fig)).unwrap();
-        assert!(svg.contains("left wrist") || svg.contains("left fingers"), "{fig}");
+        assert!(
+            svg.contains("left wrist") || svg.contains("left fingers"),
+            "{fig}"
+        );
     }
     std::fs::remove_dir_all(d).unwrap();
 }

@@ -38,6 +38,7 @@ fn tiny_qn() -> QualityNetConfig {
         head_hidden: 16,
         camera_cross_layers: vec![1],
         rope_base: 10000.0,
+        inputs: Default::default(),
     }
 }
 
@@ -74,7 +75,7 @@ fn qn_batch(seed: u64, b: usize, t: usize) -> QualityBatch {
     QualityBatch {
         obs: randn(&mut rng, &[b, t, 108], &DEV).unwrap(),
         detected: Tensor::from_vec(valid.clone(), (b, t, 2), &DEV).unwrap(),
-        camera: randn(&mut rng, &[b, t, 9], &DEV).unwrap(),
+        context: randn(&mut rng, &[b, t, 9], &DEV).unwrap(),
         target_log1p: (rand_uniform(&mut rng, &[b, t, 4], &DEV).unwrap() * 3.0).unwrap(),
         valid: Tensor::from_vec(valid, (b, t, 2), &DEV).unwrap(),
     }
@@ -192,7 +193,7 @@ fn train_and_inference_paths_agree() {
     let input = stablehand_nets::QualityInput {
         obs: &qb.obs,
         detected: &qb.detected,
-        camera: &qb.camera,
+        context: &qb.context,
     };
     let composed = qn.forward(&input, true).unwrap();
     let d = (&composed - qn.forward(&input, false).unwrap()).unwrap();
