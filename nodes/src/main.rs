@@ -39,10 +39,13 @@ enum Command {
     Train(cmd::train::Args),
     /// Run a graph: every node its own supervised process.
     Run(cmd::run::Args),
-    /// Run a built-in node (started by `stablehand run`).
+    /// Run a built-in node (started by `stablehand run`); `stablehand node KIND --help` lists
+    /// that kind's flags.
+    #[command(disable_help_flag = true)]
     Node {
         /// ingest, fit, world, quality, sampler, baseline, metrics, parquet, record, train,
-        /// calibrate.
+        /// calibrate (or --help).
+        #[arg(allow_hyphen_values = true)]
         kind: String,
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,

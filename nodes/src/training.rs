@@ -151,8 +151,10 @@ impl Stage<'_> {
     }
 }
 
-/// The share of training windows shown without the estimator's confidence.
+/// The shares of training windows shown without the estimator's confidence, and with one drawn
+/// from the training family's confidence law (`WorldClip::rescored`).
 const NO_CONFIDENCE: f64 = 0.3;
+const RESCORED: f64 = 0.4;
 
 /// `n` random training windows of `window` frames (shorter clips padded and masked), each cut
 /// from a clip augmented by 𝒜, with that clip's translation base over the window.
@@ -168,9 +170,14 @@ fn pick(
         .map(|_| {
             let c = &clips[(rng.uniform() * clips.len() as f64) as usize % clips.len()];
             let mut c = c.augmented(rng, sigma, &OpenSkeleton);
-            // The quality network must also serve estimators that give no confidence.
-            if rng.uniform() < NO_CONFIDENCE {
+            // Estimators of every kind: some give no confidence, some one that follows their
+            // error at a random strength (after 𝒜, which changed the error), the rest the
+            // source's own.
+            let u = rng.uniform();
+            if u < NO_CONFIDENCE {
                 c.features.confidence = None;
+            } else if u < NO_CONFIDENCE + RESCORED {
+                c = c.rescored(rng, sigma, &OpenSkeleton);
             }
             let mut b = c.translation_base(base);
             if window >= c.frames() {

@@ -212,6 +212,38 @@ impl WorldClip {
         out
     }
 
+    /// The clip as a random estimator of the training family would score it: a confidence per
+    /// detected hand-frame that falls with this clip's own true error at a random strength
+    /// (none to strong), around a random level, with random noise; so a network learns to
+    /// read a confidence as far as it tells the error, and no further. c = clamp(b − s·tanh(r /
+    /// k) + n·N(0, 1), 0.05, 1), r = e_W/σ_W + e_F/σ_F; b ~ U(0.7, 1), s ~ U(0, 0.8), k ~ U(0.5,
+    /// 3), n ~ U(0.01, 0.2), drawn per clip.
+    pub fn rescored(&self, rng: &mut Rng, sigma: &Sigma, model: &dyn HandModel) -> Self {
+        let (level, strength, scale, noise) = (
+            rng.range(0.7, 1.0),
+            rng.range(0.0, 0.8),
+            rng.range(0.5, 3.0),
+            rng.range(0.01, 0.2),
+        );
+        let confidence = self
+            .errors(model)
+            .iter()
+            .map(|e| {
+                std::array::from_fn(|h| match (e[2 * h], e[2 * h + 1]) {
+                    (Some(w), Some(f)) => {
+                        let r = w / sigma.wrist_mm + f / sigma.fingers_mm;
+                        let c = level - strength * (r / scale).tanh() + noise * rng.normal();
+                        c.clamp(0.05, 1.0) as f32
+                    }
+                    _ => 0.0,
+                })
+            })
+            .collect();
+        let mut out = self.clone();
+        out.features.confidence = Some(confidence);
+        out
+    }
+
     /// The denoiser's view of this clip: wrist positions minus the residual translation base
     /// built from its observations (official-release.md §7), on the GT everywhere and on the
     /// observations where detected, with the base to add back after sampling. Built over the
@@ -308,6 +340,29 @@ pub(crate) mod tests {
         let mut det = vec![[true, true]; 6];
         det[2][1] = false;
         WorldClip::from_camera_frame("c", &obs_cam, &det, &vec![cam; 6], &gt, &[[true, true]; 6])
+    }
+
+    /// The training family's confidence falls with the clip's own error: over many draws a
+    /// frame 5 cm off scores lower than an exact one; undetected frames score 0.
+    #[test]
+    fn a_rescored_confidence_follows_the_error() {
+        let mut c = clip();
+        c.obs[4][0].0[0] += 0.05;
+        let sigma = Sigma {
+            wrist_mm: 20.0,
+            fingers_mm: 2.0,
+        };
+        let mut rng = Rng::new(5);
+        let (mut exact, mut off) = (0.0, 0.0);
+        for _ in 0..400 {
+            let r = c.rescored(&mut rng, &sigma, &OpenSkeleton);
+            let conf = r.features.confidence.unwrap();
+            assert_eq!(conf[2][1], 0.0, "undetected");
+            assert!(conf.iter().flatten().all(|&v| (0.0..=1.0).contains(&v)));
+            exact += f64::from(conf[3][0]);
+            off += f64::from(conf[4][0]);
+        }
+        assert!(off < exact - 0.05 * 400.0, "{off} vs {exact}");
     }
 
     #[test]

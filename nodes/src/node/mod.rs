@@ -62,9 +62,19 @@ macro_rules! built_in {
     ($($name:literal => $module:ident),* $(,)?) => {
         pub const KINDS: &[&str] = &[$($name),*];
 
+        /// Run node `kind` with `args` as `stablehand node KIND ARGS…` gives them: `--help`
+        /// prints that kind's flags (exit 0), a bad argument is clap's message (exit 2).
         pub fn run(kind: &str, args: Vec<String>) -> Result<ExitCode> {
             match kind {
-                $($name => $module::run(parse(kind, args)?),)*
+                $($name => $module::run(parse_or_exit(kind, args)),)*
+                "-h" | "--help" | "help" => {
+                    println!(
+                        "Usage: stablehand node <KIND> [ARGS]...\n\nBuilt-in node kinds \
+                         (`stablehand node KIND --help` for each one's flags):\n  {}",
+                        KINDS.join(", ")
+                    );
+                    Ok(ExitCode::SUCCESS)
+                }
                 other => Err(unknown(other)),
             }
         }
@@ -111,6 +121,13 @@ fn unknown(kind: &str) -> anyhow::Error {
         "unknown built-in node kind '{kind}' (built-in: {})",
         KINDS.join(", ")
     )
+}
+
+/// [`parse`] for a node being started: help, version and errors are clap's own (help on
+/// stdout with exit 0, an error on stderr with exit 2).
+fn parse_or_exit<A: clap::Parser>(kind: &str, args: Vec<String>) -> A {
+    A::try_parse_from(std::iter::once(format!("stablehand node {kind}")).chain(args))
+        .unwrap_or_else(|e| e.exit())
 }
 
 fn parse<A: clap::Parser>(kind: &str, args: Vec<String>) -> Result<A> {

@@ -963,3 +963,45 @@ fn a_wrong_weights_path_fails_before_any_clip_and_none_runs_the_baselines() {
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// `stablehand node KIND --help` prints that kind's own flags and exits 0, for every kind; a
+/// missing argument is one clap error (exit 2), not `error: error:` (issue 33).
+#[test]
+fn every_node_kind_prints_its_own_help() {
+    for (kind, flag) in [
+        ("ingest", "--synth"),
+        ("fit", "--help"),
+        ("world", "--gravity"),
+        ("quality", "--weights"),
+        ("sampler", "--method"),
+        ("baseline", "--fill"),
+        ("metrics", "--note"),
+        ("parquet", "--out"),
+        ("record", "--out"),
+        ("train", "--qn-inputs"),
+        ("calibrate", "--scales"),
+    ] {
+        let out = stablehand(&["node", kind, "--help"]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{kind}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            text.contains(&format!("Usage: stablehand node {kind}")),
+            "{kind}: {text}"
+        );
+        assert!(text.contains(flag), "{kind} --help lacks {flag}: {text}");
+    }
+    let list = stablehand(&["node", "--help"]);
+    assert!(list.status.success());
+    assert!(String::from_utf8_lossy(&list.stdout).contains("calibrate"));
+    let bare = stablehand(&["node", "ingest"]);
+    let err = String::from_utf8_lossy(&bare.stderr);
+    assert_eq!(bare.status.code(), Some(2), "{err}");
+    assert!(
+        err.starts_with("error: the following required") && !err.contains("error: error"),
+        "{err}"
+    );
+}
