@@ -116,9 +116,20 @@ pub fn run(a: Args) -> Result<ExitCode> {
         &launch::RunOptions {
             run_id,
             host: a.host.clone(),
-            state: Some(state),
+            state: Some(state.clone()),
         },
-    )?;
+    )
+    .map_err(|e| match e {
+        // The state is kept for exactly this: say so.
+        launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. } => {
+            anyhow::anyhow!(
+                "{e}\nthe run's state is kept in {}: the same command resumes where it stopped \
+                 (--fresh starts over)",
+                state.display()
+            )
+        }
+        e => e.into(),
+    })?;
     let restarts: usize = report.restarts.iter().map(|(_, n)| n).sum();
     eprintln!(
         "[launcher] graph '{}' finished: {} node(s), {restarts} restart(s)",

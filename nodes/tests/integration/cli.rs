@@ -464,7 +464,7 @@ fn sleeper_graph(d: &std::path::Path) -> PathBuf {
 fn ctrl_c_stops_the_graph_without_orphans() {
     let d = scratch("sigint");
     let g = sleeper_graph(&d);
-    let mut launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+    let launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args(["run", g.to_str().unwrap(), "--state"])
         .arg(d.join("state"))
         .stderr(std::process::Stdio::piped())
@@ -474,8 +474,13 @@ fn ctrl_c_stops_the_graph_without_orphans() {
     assert!(alive(pid));
     // SAFETY: signalling our own child.
     unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
-    let status = launcher.wait().unwrap();
-    assert!(!status.success(), "an interrupted run exits non-zero");
+    let out = launcher.wait_with_output().unwrap();
+    assert!(!out.status.success(), "an interrupted run exits non-zero");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("the same command resumes where it stopped"),
+        "{err}"
+    );
     std::thread::sleep(std::time::Duration::from_millis(100));
     assert!(!alive(pid), "node {pid} survived Ctrl-C");
     std::fs::remove_dir_all(d).unwrap();
