@@ -116,11 +116,25 @@ struct RawOutput {
     history: usize,
 }
 
-#[derive(Clone, Debug, Deserialize)]
-#[serde(untagged)]
+/// An input: `node/output`, or `{from: node/output, queue: …}`.
+#[derive(Clone, Debug)]
 enum RawInput {
     Short(String),
     Long(RawInputLong),
+}
+
+/// By shape, not `untagged`: a mistake inside the long form (`queu: 4`, `policy: losless`)
+/// gets the long form's own message (the key and the keys allowed, the value and the values
+/// allowed), not "did not match any variant".
+impl<'de> Deserialize<'de> for RawInput {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        match serde_yaml::Value::deserialize(d)? {
+            serde_yaml::Value::String(s) => Ok(Self::Short(s)),
+            other => RawInputLong::deserialize(other)
+                .map(Self::Long)
+                .map_err(serde::de::Error::custom),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]

@@ -22,7 +22,7 @@ pub fn save(dir: &Path, params: &VarMap, opt: &AdamW, state: &TrainState) -> Res
     stablehand_data::remove_stale_temps(parent);
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp)?;
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     candle_core::safetensors::save(&param_tensors(params)?, tmp.join("model.safetensors"))?;
     candle_core::safetensors::save(&opt.state_tensors(), tmp.join("optim.safetensors"))?;
     std::fs::write(

@@ -334,6 +334,21 @@ fn each_mistake_gives_one_clear_error() {
             GOOD.replace("history: 1", "histroy: 1"),
             vec!["bad.yaml:", "histroy"],
         ),
+        // Inside an input's long form: the key and the keys allowed, the value and the values
+        // allowed (issue 33), not "did not match any variant".
+        (
+            GOOD.replace("queue: 3,", "queu: 3,"),
+            vec![
+                "bad.yaml:",
+                "unknown field `queu`",
+                "expected one of",
+                "`queue`",
+            ],
+        ),
+        (
+            GOOD.replace("policy: lossless", "policy: losless"),
+            vec!["bad.yaml:", "unknown variant `losless`", "`lossless`"],
+        ),
         (
             GOOD.replace("id: world", "id: ingest"),
             vec!["node 'ingest'", "duplicate"],

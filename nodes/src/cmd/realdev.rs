@@ -255,7 +255,7 @@ fn fit(dir: &Path, out: &Path, frame: Frame, fps: f64) -> Result<()> {
     if takes.is_empty() {
         bail!("{}: no take directories", dir.display());
     }
-    std::fs::create_dir_all(out)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     for take in takes {
         let (clip, fits) = read_take(&take, frame, fps)?;
         for (side, f) in ["left", "right"].iter().zip(&fits) {

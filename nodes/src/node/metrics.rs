@@ -76,7 +76,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let out = Shard::from_env()
         .map_err(|e| anyhow::anyhow!("metrics: {e}"))?
         .dir(&a.out);
-    std::fs::create_dir_all(&out)?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let status = out.join(STATUS_FILE);
     restore_status(&status, &done)?;
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {

@@ -1010,3 +1010,29 @@ fn every_node_kind_prints_its_own_help() {
         "{err}"
     );
 }
+
+/// An output under a plain file: the error names the path it could not create (issue 33), not
+/// only "Not a directory (os error 20)".
+#[test]
+fn an_output_that_cannot_be_created_is_named() {
+    let d = scratch("out-under-file");
+    std::fs::write(d.join("file"), b"").unwrap();
+    let out = d.join("file/demo");
+    let run = stablehand(&[
+        "demo",
+        "--clips",
+        "1",
+        "--weights",
+        "none",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains("Not a directory")).collect();
+    assert!(!lines.is_empty(), "{err}");
+    for l in lines {
+        assert!(l.contains(&out.display().to_string()), "no path in: {l}");
+    }
+    std::fs::remove_dir_all(d).unwrap();
+}
