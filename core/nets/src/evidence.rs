@@ -37,7 +37,7 @@ fn norm(v: impl Iterator<Item = f64>) -> f64 {
 }
 
 /// One hand of a clip: the camera-frame observation per frame (zeros where undetected) and the
-/// cues, per frame:
+/// cues (the unbounded ones squashed, [`SCALES`]), per frame:
 /// 0 confidence (0 without one), 1 whether the clip has confidences, 2–3 the wrist's jump from
 /// the previous and to the next detected frame (m per frame), 4 depth minus the clip's median
 /// depth (m), 5 ‖θ − median θ‖ and 6 ‖θ − θ of the previous detected frame‖ (rad), 7 the camera's
@@ -99,8 +99,29 @@ pub fn hand_evidence(
             0.0
         };
     }
+    // Every unbounded cue squashed by tanh at a scale typical of it, so an estimator or a
+    // camera unlike the training family's (a jittery SLAM track, a real estimator's jumps)
+    // saturates a cue instead of driving the network far outside what it was trained on.
+    for c in &mut cues {
+        for (k, scale) in SCALES {
+            c[k] = (c[k] / scale).tanh();
+        }
+    }
     (obs, cues)
 }
+
+/// The cues squashed by [`hand_evidence`], with their scales: jumps and camera speed (m per
+/// frame), depth offset (m), articulation (rad), camera turn (rad), angle off axis (tan).
+const SCALES: [(usize, f64); 8] = [
+    (2, 0.05),
+    (3, 0.05),
+    (4, 0.1),
+    (5, 0.5),
+    (6, 0.5),
+    (7, 0.05),
+    (8, 0.05),
+    (11, 1.0),
+];
 
 /// The quality network's inputs for a batch of equal-length clips: camera-frame observations
 /// [B,T,108], δ [B,T,2], cues [B,T,2·EVIDENCE_DIM] (left hand's, then the right's).

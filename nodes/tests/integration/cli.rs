@@ -1029,10 +1029,79 @@ fn an_output_that_cannot_be_created_is_named() {
     ]);
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success(), "{err}");
-    let lines: Vec<&str> = err.lines().filter(|l| l.contains("Not a directory")).collect();
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("Not a directory"))
+        .collect();
     assert!(!lines.is_empty(), "{err}");
     for l in lines {
         assert!(l.contains(&out.display().to_string()), "no path in: {l}");
     }
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// Every source kind: a missing path or a source with no clips is one error at once; an empty
+/// shard of a non-empty corpus is a success that says so (issue 33).
+#[test]
+fn an_empty_or_missing_source_is_one_clear_outcome() {
+    let d = scratch("empty-source");
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let graph = |source: &str| {
+        let g = d.join("g.yaml");
+        std::fs::write(
+            &g,
+            format!(
+                "graph: src\nnodes:\n  - id: ingest\n    kind: ingest\n    args: [{source}]\n    outputs: {{ obs: {{ schema: observations, max_bytes: 4MiB }} }}\n  - id: world\n    kind: world\n    inputs: {{ obs: ingest/obs }}\n    outputs: {{ world: {{ schema: world_observations, max_bytes: 2MiB }} }}\n"
+            ),
+        )
+        .unwrap();
+        g
+    };
+    let run = |source: &str, extra: &[&str]| {
+        let g = graph(source);
+        let mut args = vec!["run", g.to_str().unwrap(), "--fresh"];
+        args.extend(extra);
+        stablehand(&args)
+    };
+    for (source, said) in [
+        (
+            format!("\"--clips\", \"{}\"", empty.display()),
+            format!("--clips {} holds no clips", empty.display()),
+        ),
+        (
+            format!("\"--landmarks\", \"{}/nope\"", d.display()),
+            format!("--landmarks {}/nope: no such file", d.display()),
+        ),
+        (
+            format!("\"--clips\", \"{}/nope\"", d.display()),
+            format!("--clips {}/nope: no such file", d.display()),
+        ),
+        (
+            "\"--synth\", \"0\"".to_string(),
+            "the source holds no clips".to_string(),
+        ),
+    ] {
+        let out = run(&source, &[]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{source}: {err}");
+        assert!(err.contains(&said), "{source}: {err}");
+    }
+    // Two clips over 64 shards: a shard that holds neither succeeds and says so.
+    let ids = [
+        stablehand_synth::clip_id(7, 0),
+        stablehand_synth::clip_id(7, 1),
+    ];
+    let k = (0..64)
+        .find(|&k| {
+            let s = stablehand_graph::shard::Shard::parse(&format!("{k}/64")).unwrap();
+            ids.iter().all(|id| !s.keeps(id))
+        })
+        .unwrap();
+    let shard = format!("{k}/64");
+    let out = run("\"--synth\", \"2\"", &["--shard", &shard]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("holds none of this corpus's clips"), "{err}");
     std::fs::remove_dir_all(d).unwrap();
 }

@@ -122,7 +122,29 @@ pub trait Source {
     fn remaining(&self) -> usize;
 }
 
-fn open(a: &Args) -> Result<Box<dyn Source>> {
+/// The source's path argument, if it has one, with its flag.
+fn source_path(a: &Args) -> Option<(&'static str, &std::path::Path)> {
+    [
+        ("--clips", &a.clips),
+        ("--release", &a.release),
+        ("--landmarks", &a.landmarks),
+        ("--bvh", &a.bvh),
+        ("--arctic", &a.arctic),
+        ("--hot3d", &a.hot3d),
+        ("--mcap", &a.mcap),
+    ]
+    .into_iter()
+    .find_map(|(flag, p)| p.as_deref().map(|p| (flag, p)))
+}
+
+/// The source of `a`, taking `shard`'s clips.
+fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
+    // Every source kind treats a missing path alike: one error naming it, before any clip.
+    if let Some((flag, p)) = source_path(a)
+        && !p.exists()
+    {
+        anyhow::bail!("ingest: {flag} {}: no such file or directory", p.display());
+    }
     let mano = || -> Result<Option<std::rc::Rc<_>>> {
         let Some(dir) = &a.mano else {
             eprintln!("ingest: no --mano: wrists are MANO's transl (J0(β) unknown)");
@@ -133,8 +155,6 @@ fn open(a: &Args) -> Result<Box<dyn Source>> {
         let hands = stablehand_data::mano_file::read_mano_hands(dir, false, patch_left)?;
         Ok(Some(std::rc::Rc::new(hands)))
     };
-    // A sharded run (`stablehand run --shard K/N`) takes only its shard's clips.
-    let shard = Shard::from_env().map_err(|e| anyhow::anyhow!("ingest: {e}"))?;
     Ok(if let Some(dir) = &a.clips {
         Box::new(files::ClipDir::open(dir, shard)?)
     } else if let Some(n) = a.synth {
@@ -177,7 +197,23 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let ctx = NodeContext::from_env()?;
     let mut out = ctx.output("obs")?;
     let mut skipped = Skipped::default();
-    let mut source = open(&a)?;
+    // A sharded run (`stablehand run --shard K/N`) takes only its shard's clips.
+    let shard = Shard::from_env().map_err(|e| anyhow::anyhow!("ingest: {e}"))?;
+    let mut source = open(&a, shard)?;
+    if source.remaining() == 0 {
+        // An empty shard of a corpus is a fine outcome (a 64-way job over 20 clips); a source
+        // with no clips at all is a mistake, said at once, the same for every kind.
+        if shard.is_all() || open(&a, Shard::ALL)?.remaining() == 0 {
+            let what = source_path(&a).map_or("the source".to_string(), |(flag, p)| {
+                format!("{flag} {}", p.display())
+            });
+            anyhow::bail!("ingest: {what} holds no clips");
+        }
+        eprintln!(
+            "{}: shard {shard} holds none of this corpus's clips: nothing to do",
+            ctx.id()
+        );
+    }
     stablehand_graph::ledger::note_total(source.remaining());
     // A resumed run (or a new start after a failure) does not send clips again that every sink
     // has finished, nor poison clips (`stablehand_graph::ledger`).
