@@ -27,9 +27,10 @@
 //! `node/output`; an input that states a schema must match its producer's; nodes run on declared
 //! hosts; an edge between nodes of one host is carried by iceoryx2 shared memory, otherwise by
 //! Zenoh under the key `sh/{graph}/{node}/{output}`; the shared memory a host needs (per output
-//! ≈ max_bytes × (subscribers × (queue + 1) + history + 1)) must fit its budget. `${NAME}` in a string value is
-//! replaced from `--set NAME=value`, `${NAME:-default}` falls back to `default`; an unset name
-//! without a default, or a `--set` name the file does not use, is an error (`vars`).
+//! ≈ max_bytes × (subscribers × (queue + 1) + history + 1)) must fit its budget. `${NAME}` in
+//! a string value is replaced from `--set NAME=value`, `${NAME:-default}` falls back to
+//! `default`; an unset name without a default, or a `--set` name the file does not use, is an
+//! error (`vars`).
 
 use crate::vars;
 use serde::Deserialize;
