@@ -157,7 +157,10 @@ const NO_CONFIDENCE: f64 = 0.3;
 const RESCORED: f64 = 0.4;
 
 /// `n` random training windows of `window` frames (shorter clips padded and masked), each cut
-/// from a clip augmented by 𝒜, with that clip's translation base over the window.
+/// from a clip augmented by 𝒜, with that clip's translation base over the window. With
+/// `confidences` (a quality network that reads them), each window's confidence is also drawn
+/// from the estimator family; otherwise nothing is drawn for it, so training a network that
+/// does not read one is what it was before.
 fn pick(
     rng: &mut Rng,
     clips: &[WorldClip],
@@ -165,6 +168,7 @@ fn pick(
     window: usize,
     sigma: &Sigma,
     base: &BaseConfig,
+    confidences: bool,
 ) -> Vec<(WorldClip, Vec<[Vec3; 2]>)> {
     (0..n)
         .map(|_| {
@@ -173,11 +177,13 @@ fn pick(
             // Estimators of every kind: some give no confidence, some one that follows their
             // error at a random strength (after 𝒜, which changed the error), the rest the
             // source's own.
-            let u = rng.uniform();
-            if u < NO_CONFIDENCE {
-                c.features.confidence = None;
-            } else if u < NO_CONFIDENCE + RESCORED {
-                c = c.rescored(rng, sigma, &OpenSkeleton);
+            if confidences {
+                let u = rng.uniform();
+                if u < NO_CONFIDENCE {
+                    c.features.confidence = None;
+                } else if u < NO_CONFIDENCE + RESCORED {
+                    c = c.rescored(rng, sigma, &OpenSkeleton);
+                }
             }
             let mut b = c.translation_base(base);
             if window >= c.frames() {
@@ -202,6 +208,7 @@ pub fn fit(
     if a.qn_inputs == "evidence" {
         qcfg.inputs = QnInputs::Evidence;
     }
+    let reads_confidence = qcfg.inputs == QnInputs::Evidence;
     clips.retain(|c| c.frames() > 0);
     if clips.is_empty() {
         bail!("{source}: no usable clips");
@@ -247,7 +254,15 @@ pub fn fit(
     };
     let qn_loss = |step: usize| -> Result<(Tensor, String)> {
         let mut rng = Rng::derive(a.seed, step as u64);
-        let batch = pick(&mut rng, &clips, a.batch, window, &sigma_train, &base);
+        let batch = pick(
+            &mut rng,
+            &clips,
+            a.batch,
+            window,
+            &sigma_train,
+            &base,
+            reads_confidence,
+        );
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let loss = quality_loss(&qn, &quality_batch(qcfg.inputs, &refs, &model, &dev)?)?;
         let shown = format!("loss {:.4}", loss.to_scalar::<f32>()?);
@@ -314,7 +329,15 @@ pub fn fit(
     };
     let dit_loss = |step: usize| -> Result<(Tensor, String)> {
         let mut rng = Rng::derive(a.seed ^ 0xD17, step as u64);
-        let batch = pick(&mut rng, &clips, a.batch, window, &sigma_train, &base);
+        let batch = pick(
+            &mut rng,
+            &clips,
+            a.batch,
+            window,
+            &sigma_train,
+            &base,
+            false,
+        );
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let q: Vec<Vec<[f64; 4]>> = predicted_errors(&qn, &refs, &dev)?
             .iter()

@@ -82,9 +82,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let obs_rows = take_observations(&mut obs, &clip)?;
         match world_clip_of_world_rows(&clip, &rows) {
             Ok(mut w) if w.gt_valid.iter().any(|v| v[0] || v[1]) => {
-                if let Some(o) = &obs_rows {
-                    add_confidence(&mut w, o);
-                }
+                add_confidence(&mut w, obs_rows.as_deref());
                 let (errors, _) = p.quality(&w)?;
                 clips.push((w, errors));
             }

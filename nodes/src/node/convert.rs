@@ -183,9 +183,10 @@ pub fn take_observations(
     }
 }
 
-/// The estimator's per-frame confidence (left, right) from the clip's observation rows, into
-/// `w`'s features (0 where a frame has no row or no detection).
-pub fn add_confidence(w: &mut WorldClip, rows: &[Observation]) {
+/// The estimator's per-frame confidence (left, right) from the clip's observation rows, when
+/// there are any, into `w`'s features (0 where a frame has no row or no detection).
+pub fn add_confidence(w: &mut WorldClip, rows: Option<&[Observation]>) {
+    let Some(rows) = rows else { return };
     let mut c = vec![[0.0; 2]; w.frames()];
     for r in rows {
         if let Some(f) = c.get_mut(r.frame as usize) {

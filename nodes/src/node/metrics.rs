@@ -80,22 +80,21 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let status = out.join(STATUS_FILE);
     restore_status(&status, &done)?;
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
+        let obs_rows = take_observations(&mut obs_in, &clip)?;
         let w = match world_clip_of_world_rows(&clip, &rows) {
-            Ok(w) => w,
+            Ok(mut w) => {
+                add_confidence(&mut w, obs_rows.as_deref());
+                w
+            }
             Err(e) => {
                 skipped.report(ctx.id(), e);
                 continue;
             }
         };
         let first = done.is_empty();
-        let obs_rows = take_observations(&mut obs_in, &clip)?;
         let quality = match &mut q_in {
             Some(i) => {
                 let q = i.take_clip_rows::<QualityRow>(&clip)?.unwrap_or_default();
-                let mut w = w.clone();
-                if let Some(o) = &obs_rows {
-                    add_confidence(&mut w, o);
-                }
                 Some(ClipSamples::new(&w, &q))
             }
             None => None,

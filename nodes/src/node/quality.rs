@@ -108,9 +108,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let obs_rows = take_observations(&mut obs, &clip)?;
         let w = match world_clip_of_world_rows(&clip, &rows) {
             Ok(mut w) => {
-                if let Some(o) = &obs_rows {
-                    add_confidence(&mut w, o);
-                }
+                add_confidence(&mut w, obs_rows.as_deref());
                 w
             }
             Err(e) => {
