@@ -33,6 +33,16 @@ nodes:
       q: { from: quality/q, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
+  # The no-learning pipeline: the interpolated observation through the sampler's output stage
+  # (swaps undone, gaps bridged in the walking body's frame, depth prior, smoother), no network:
+  # the row the method has to beat, first after it in the report.
+  - id: no_learning
+    kind: baseline
+    args: ["--output-stage", "true"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
   - id: slam
     kind: baseline
     args: ["--fill", "hold"]
@@ -48,6 +58,7 @@ nodes:
       q: { from: quality/q, queue: 8 }
       obs: { from: ingest/obs, queue: 4 }
       stablehand: { from: sampler/motion, queue: 8 }
+      no_learning: { from: no_learning/motion, queue: 8 }
       slam_projection: { from: slam/motion, queue: 8 }
   - id: parquet
     kind: parquet

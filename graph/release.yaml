@@ -41,6 +41,15 @@ nodes:
       q: { from: quality/q, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
+  # The no-learning pipeline (the interpolated observation through the output stage, no
+  # network): the row the method has to beat.
+  - id: no_learning
+    kind: baseline
+    args: ["--output-stage", "true"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
   - id: slam
     kind: baseline
     args: ["--fill", "interp"]
@@ -54,6 +63,7 @@ nodes:
     inputs:
       world: { from: world/world, queue: 8 }
       stablehand: { from: sampler/motion, queue: 8 }
+      no_learning: { from: no_learning/motion, queue: 8 }
       slam_projection_interp: { from: slam/motion, queue: 8 }
   - id: parquet
     kind: parquet

@@ -354,6 +354,24 @@ fn method_json(s: &Summary) -> MethodJson {
     }
 }
 
+/// The method whose gain every report states, and the method it is stated against: the
+/// no-learning pipeline (`baseline --output-stage true`), the same output stage with the
+/// observation in place of the learned prior.
+pub const GAIN: (&str, &str) = ("stablehand", "no_learning");
+
+/// The relative change (%) of `method` against `against` under protocol `k` on PA-, W-,
+/// WA-MPJPE and AccEr (negative: lower error), where both have the metric.
+pub fn gain(results: &[MethodResult], k: usize) -> Option<[Option<f64>; 4]> {
+    let find = |n: &str| results.iter().find(|r| r.name == n).map(|r| &r.both[k]);
+    let (m, b) = (find(GAIN.0)?, find(GAIN.1)?);
+    let pick = |s: &Summary| [s.pa_mpjpe_mm, s.w_mpjpe_mm, s.wa_mpjpe_mm, s.accel_err_m_s2];
+    let (m, b) = (pick(m), pick(b));
+    Some(std::array::from_fn(|i| match (m[i], b[i]) {
+        (Some(m), Some(b)) if b > 0.0 => Some(100.0 * (m - b) / b),
+        _ => None,
+    }))
+}
+
 /// `metrics.json`: `methods` under the `paper` protocol, then every protocol, per hand too.
 pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
     let at = |k: usize| -> serde_json::Map<String, serde_json::Value> {
@@ -390,13 +408,27 @@ pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
             .collect::<serde_json::Map<_, _>>()
             .into()
     };
+    // The method against the no-learning pipeline (null where either is missing).
+    let gain_json = |k: usize| {
+        gain(results, k).map(|[pa, w, wa, acc]| {
+            serde_json::json!({
+                "method": GAIN.0, "against": GAIN.1,
+                "pa_mpjpe": pa, "w_mpjpe": w, "wa_mpjpe": wa, "accel_err": acc,
+            })
+        })
+    };
     let protocols: serde_json::Map<_, _> = Protocol::ALL
         .iter()
         .enumerate()
         .map(|(k, p)| {
             (
                 p.name().to_string(),
-                serde_json::json!({"methods": at(k), "per_hand": per_hand(k), "stratified_by_missing": stratified(k)}),
+                serde_json::json!({
+                    "methods": at(k),
+                    "per_hand": per_hand(k),
+                    "stratified_by_missing": stratified(k),
+                    "gain_over_no_learning_pct": gain_json(k),
+                }),
             )
         })
         .collect();
@@ -467,6 +499,21 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
                 cells(m),
                 f(m.mrrpe_mm),
                 m.n_clips
+            );
+        }
+        if let Some(g) = gain(results, k) {
+            let pct = |v: Option<f64>| v.map_or("—".to_string(), |x| format!("{x:+.1} %"));
+            let _ = writeln!(
+                s,
+                "\n`{}` against the no-learning pipeline `{}` (the interpolated observation \
+                 through the same output stage, no network): PA {}, W {}, WA {}, AccEr {} \
+                 (negative: lower error).",
+                GAIN.0,
+                GAIN.1,
+                pct(g[0]),
+                pct(g[1]),
+                pct(g[2]),
+                pct(g[3])
             );
         }
         let _ = writeln!(s);

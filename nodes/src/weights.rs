@@ -38,12 +38,7 @@ impl Trained {
             base: self.base,
             steps,
             temperature,
-            gap_tau: None,
-            trust: false,
-            carry: stablehand_geometry::world::Carry::World,
-            smooth: 0.0,
-            depth_prior: None,
-            unswap: false,
+            stage: stablehand_nets::output_stage::OutputStage::OFF,
             device: Device::Cpu,
         }
     }

@@ -15,6 +15,7 @@ pub mod fused;
 pub mod infer;
 pub mod layers;
 pub mod normalization;
+pub mod output_stage;
 pub mod quality_net;
 pub mod release;
 pub mod seeded;

@@ -11,6 +11,7 @@ mod convert;
 mod fit;
 mod ingest;
 mod metrics;
+mod output_stage;
 mod parquet;
 mod quality;
 mod record;
@@ -21,40 +22,6 @@ mod world;
 use anyhow::Result;
 use stablehand_graph::launch::EXIT_PARTIAL;
 use std::process::ExitCode;
-
-/// `--carry` / `--gap-carry`: the frame a gap is held or interpolated in (`world::Carry`).
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub(crate) enum CarryArg {
-    World,
-    Translation,
-    Camera,
-    Walk,
-}
-
-impl CarryArg {
-    /// The carry for one clip at `fps` frames per second, given its world rows: a clip the world
-    /// node moved into its canonical frame has gravity along −y there, so its up is +y; any
-    /// other's is left to `world::walking_body` to find from the cameras.
-    pub(crate) fn for_clip(
-        self,
-        fps: f64,
-        rows: &[stablehand_schemas::rows::WorldObservation],
-    ) -> stablehand_geometry::world::Carry {
-        use stablehand_geometry::world::Carry;
-        match self {
-            CarryArg::World => Carry::World,
-            CarryArg::Translation => Carry::Translation,
-            CarryArg::Camera => Carry::Camera,
-            CarryArg::Walk => Carry::Walk {
-                fps,
-                up: rows
-                    .first()
-                    .and_then(|r| r.to_source)
-                    .map(|_| stablehand_geometry::Vec3::y()),
-            },
-        }
-    }
-}
 
 /// Every built-in kind once: its name in graph files and the module whose `Args` parse its
 /// arguments and whose `run` runs it. `run` and `validate` are generated from this one table.

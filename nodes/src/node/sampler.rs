@@ -16,7 +16,6 @@ use crate::weights::WeightsArg;
 use anyhow::{Result, bail};
 use candle_core::Device;
 use stablehand_geometry::HandState;
-use stablehand_geometry::depth_prior::DepthPrior;
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_graph::node::NodeContext;
@@ -79,68 +78,8 @@ pub struct Args {
     /// at q̃ ⊙ ȳ, a deterministic solve that scores lower errors on our synthetic set.
     #[arg(long, default_value_t = 0.0)]
     temperature: f64,
-    /// Bridge detection gaps (the output stage: see `--output-stage`): start the
-    /// solve from their linear interpolation with a quality that decays over this many frames
-    /// from the nearer detection (`infer::bridge_gaps`); with `--trust`, the output stays within
-    /// the error radius that quality states. 0 starts missing channels from the prior alone (the
-    /// paper's sampler). The default was chosen on held-out synthetic clips with the trust region
-    /// and the smoother on (15, 30, 60, 200 and 10⁶ frames tried; README, Results on real motion):
-    /// longer than a clip, so an interpolated gap keeps nearly its edges' quality.
-    #[arg(long, default_value_t = 200.0)]
-    gap_tau: f64,
-    /// Smooth the output in time (the output stage; `geometry::smooth`, a Whittaker
-    /// smoother) with this cutoff in Hz, at which a sinusoid keeps half its amplitude; 0 keeps
-    /// the solve's output as it is. The default was chosen on held-out synthetic clips (1, 1.5,
-    /// 2, 3 and 5 Hz tried; README, Results on real motion).
-    #[arg(long, default_value_t = 2.0)]
-    smooth_hz: f64,
-    /// The frame `--gap-tau` bridges a gap in: `world` (the hand holds still), `translation` (it
-    /// keeps its offset from the moving camera centre), `camera` (its pose relative to the
-    /// camera), `walk` (as `translation`, and it turns with the heading of a wearer who walks:
-    /// `world::walking_body`). The default is the physical one: the body carries the hands and
-    /// the head, a walker's torso turns with where it looks, and a head that turns at a
-    /// standstill leaves the hands where they were. On held-out synthetic clips (seed 8)
-    /// `walk` equals `translation` where the wearer does not walk (`medium`, `real`) and is
-    /// 0.3 mm better under `hard`; `translation` and `world` are within 0.4 mm under every
-    /// preset; `camera` is 7 mm worse (README, Results on real motion).
-    #[arg(long, value_enum, default_value = "walk")]
-    gap_carry: super::CarryArg,
-    /// The depth prior (the output stage; `depth_prior::DepthPrior`): the upstream
-    /// estimator's depth error along the viewing ray, standard deviation in mm, by which each
-    /// hand's distance to the camera is shrunk toward its 4-second running mean; 0 turns it off.
-    /// The default was chosen on held-out synthetic clips (72 per preset, seed 8: 0, 10 and
-    /// 15 mm tried; README, Results on real motion); set it to your estimator's error.
-    #[arg(long, default_value_t = 10.0)]
-    depth_sd_mm: f64,
-    /// The depth prior's run offsets (`depth_prior::run_offsets`): how far a re-detected hand's
-    /// depth re-locks from the last run's, standard deviation as a fraction of the distance; 0
-    /// leaves each run where the estimator put it (as does `--depth-sd-mm 0`). Read off each
-    /// gap's jump in distance.
-    #[arg(long, default_value_t = 0.03)]
-    depth_run_sd: f64,
-    /// How fast a hand's distance to the camera may change across a gap (m/s), against which
-    /// `--depth-run-sd` weighs each jump: longer gaps tell less about the offset.
-    #[arg(long, default_value_t = 0.2)]
-    depth_change: f64,
-    /// Undo the estimator's left/right swaps before the solve (the output stage;
-    /// `handedness::swapped`): where both hands jump to each other's place and back, their
-    /// labels are exchanged back on the frames between.
-    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
-    unswap: bool,
-    /// The clips' frame rate, for `--smooth-hz` and the `walk` gap frame.
-    #[arg(long, default_value_t = 30.0)]
-    fps: f64,
-    /// Keep the output within the error radius r = −σ ln q that each observation's quality
-    /// states (the output stage; `trust::trust_region`): where the observation is good
-    /// the solve stays near it; with `--gap-tau`, the bridged gaps too.
-    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
-    trust: bool,
-    /// Give this method the output stage (`--unswap`, `--gap-tau`, `--trust`, `--depth-sd-mm`
-    /// and its run offsets, `--smooth-hz`), which by default only `stablehand` has: `--method
-    /// oracle_q --output-stage true` is the true errors' q through the same stage (README,
-    /// Results on real motion).
-    #[arg(long, action = clap::ArgAction::Set)]
-    output_stage: Option<bool>,
+    #[command(flatten)]
+    stage: super::output_stage::StageArgs,
     /// Noise seed (per clip: seed + FNV-1a of the clip id, so a clip's noise is the same
     /// whichever worker, shard or restart computes it).
     #[arg(long, default_value_t = 42)]
@@ -274,15 +213,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(dir) = &a.release {
         return run_release(&a, dir);
     }
-    for (flag, v) in [
-        ("--depth-sd-mm", a.depth_sd_mm),
-        ("--depth-run-sd", a.depth_run_sd),
-        ("--depth-change", a.depth_change),
-    ] {
-        if v.is_nan() || v < 0.0 {
-            bail!("{flag} takes a value ≥ 0, got {v}");
-        }
-    }
+    a.stage.check()?;
     if a.median_q.as_ref().is_some_and(|m| m.len() != 4) {
         bail!("--median-q takes four values LW,LF,RW,RF");
     }
@@ -317,21 +248,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let q = method_quality(a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
         // The ablations keep the paper's sampler unless asked: their own q on every frame
         // (binary stays binary), no trust region, no smoothing.
-        let stage = a.output_stage.unwrap_or(a.method == Method::Stablehand);
+        let on = a
+            .stage
+            .output_stage
+            .unwrap_or(a.method == Method::Stablehand);
         let p = Pipeline {
-            gap_tau: (a.gap_tau > 0.0 && stage).then_some(a.gap_tau),
-            trust: a.trust && stage,
-            carry: a.gap_carry.for_clip(a.fps, &rows),
-            smooth: if stage {
-                stablehand_geometry::smooth::lambda_for_cutoff(a.smooth_hz, a.fps)
-            } else {
-                0.0
-            },
-            depth_prior: (stage && a.depth_sd_mm > 0.0).then(|| {
-                let sd = a.depth_sd_mm / 1000.0;
-                DepthPrior::new(sd, a.depth_run_sd, a.depth_change, a.fps)
-            }),
-            unswap: a.unswap && stage,
+            stage: a.stage.stage(on, &rows),
             ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a

@@ -233,7 +233,7 @@ fn demo_writes_metrics_and_report() {
         serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
     let slam = &m["methods"]["slam_projection"];
     // The method runs on the embedded weights (`data/weights/small`), found from any directory.
-    for method in ["slam_projection", "stablehand"] {
+    for method in ["slam_projection", "stablehand", "no_learning"] {
         let row = &m["methods"][method];
         for key in [
             "pa_mpjpe_mm",
@@ -252,6 +252,24 @@ fn demo_writes_metrics_and_report() {
     assert!(slam["pa_mpjpe_mm"].as_f64() < slam["w_mpjpe_mm"].as_f64());
     let report = std::fs::read_to_string(d.join("report.md")).unwrap();
     assert!(report.contains("not a benchmark"));
+    // The no-learning pipeline is the first row after the method, and the gain is stated
+    // against it: the relative W difference of the two rows above it.
+    let rows: Vec<&str> = report
+        .lines()
+        .filter(|l| l.starts_with("| stablehand |") || l.starts_with("| no_learning |"))
+        .take(2)
+        .collect();
+    assert!(rows[0].starts_with("| stablehand |") && rows[1].starts_with("| no_learning |"));
+    let w = |method: &str| m["methods"][method]["w_mpjpe_mm"].as_f64().unwrap();
+    let gain = m["protocols"]["paper"]["gain_over_no_learning_pct"]["w_mpjpe"]
+        .as_f64()
+        .unwrap();
+    let expected = 100.0 * (w("stablehand") - w("no_learning")) / w("no_learning");
+    assert!((gain - expected).abs() < 1e-9, "{gain} vs {expected}");
+    assert!(
+        report.contains(&format!("W {gain:+.1} %")),
+        "no gain line in {report}"
+    );
     for fig in ["bars.svg", "stratified.svg", "trajectory.svg"] {
         let svg = std::fs::read_to_string(d.join(fig)).unwrap();
         assert!(

@@ -12,6 +12,7 @@ use stablehand_geometry::world::Carry;
 use stablehand_nets::clip::WorldClip;
 use stablehand_nets::infer::Pipeline;
 use stablehand_nets::normalization::Normalization;
+use stablehand_nets::output_stage::OutputStage;
 use stablehand_nets::seeded::seeded_var_builder;
 use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
 use stablehand_quality::Sigma;
@@ -103,12 +104,7 @@ fn fully_trusted_channels_come_back_as_observed_with_and_without_the_base_and_pa
             base,
             steps: 4,
             temperature: 1.0,
-            gap_tau: None,
-            trust: false,
-            carry: Carry::World,
-            smooth: 0.0,
-            depth_prior: None,
-            unswap: false,
+            stage: OutputStage::OFF,
             device: dev.clone(),
         };
         let out = p.solve(&c, &vec![[1.0; 4]; 20], 7).unwrap();
@@ -159,7 +155,7 @@ fn the_residual_moves_only_wrists_and_adds_back_exactly() {
 fn the_trust_region_holds_a_poor_prior_near_good_observations_and_the_smoother_smooths() {
     use stablehand_geometry::skeleton::{OpenSkeleton, Side};
     use stablehand_geometry::smooth::lambda_for_cutoff;
-    use stablehand_nets::infer::bridge_gaps;
+    use stablehand_nets::output_stage::bridge_gaps;
     use stablehand_nets::trust::radius_mm;
     use stablehand_quality::hand_errors;
     let dev = Device::Cpu;
@@ -206,12 +202,12 @@ fn the_trust_region_holds_a_poor_prior_near_good_observations_and_the_smoother_s
         base: Some(BaseConfig::default()),
         steps: 4,
         temperature: 1.0,
-        gap_tau: Some(tau),
-        trust,
-        carry: Carry::World,
-        smooth,
-        depth_prior: None,
-        unswap: false,
+        stage: OutputStage {
+            gap_tau: Some(tau),
+            trust,
+            smooth,
+            ..OutputStage::OFF
+        },
         device: dev.clone(),
     };
     let worst_excess = |out: &[[f64; 108]]| {
