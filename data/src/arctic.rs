@@ -35,7 +35,7 @@ const EGO_SIZE: (f64, f64) = (2800.0, 2000.0);
 
 /// The dict an ARCTIC `.npy` holds.
 fn read_dict(path: &Path) -> Result<Value, DataError> {
-    let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+    let bytes = crate::read_file(path)?;
     let name = path.display().to_string();
     let bad = |why: String| DataError::Format {
         file: name.clone(),

@@ -58,7 +58,7 @@ const MAX_VALUES: usize = 1 << 28;
 impl Bvh {
     /// Read a `.bvh` or `.bvh.gz` file.
     pub fn read(path: &Path) -> Result<Self, DataError> {
-        let raw = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+        let raw = crate::read_file(path)?;
         let name = path.display().to_string();
         let text = if raw.starts_with(&[0x1f, 0x8b]) {
             let mut s = String::new();

@@ -51,7 +51,7 @@ fn floats(v: Option<&Value>, n: usize) -> Option<Vec<f64>> {
 /// One clip tar; `model` decodes the MANO PCA articulation (see the module notes without one).
 pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile, DataError> {
     let name = tar.display().to_string();
-    let bytes = std::fs::read(tar).map_err(|e| DataError::io(tar, e))?;
+    let bytes = crate::read_file(tar)?;
     let field = |key: String, why: String| DataError::Field {
         file: name.clone(),
         key,

@@ -50,7 +50,7 @@ pub struct Hand {
 
 /// Read one landmarks file into a clip of observations (no GT).
 pub fn read_landmarks(path: &Path) -> Result<ClipFile, DataError> {
-    let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    let text = crate::read_text(path)?;
     parse_landmarks(&text, &path.display().to_string())
 }
 

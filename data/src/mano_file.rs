@@ -10,7 +10,7 @@ use std::path::Path;
 
 /// Read a model file by extension (`.pkl` or `.npz`).
 pub fn read_mano(path: &Path) -> Result<ManoArrays, DataError> {
-    let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+    let bytes = crate::read_file(path)?;
     let name = path.display().to_string();
     match path.extension().and_then(|e| e.to_str()) {
         Some("npz") => from_npz(&Npz::from_bytes(&bytes, &name)?),

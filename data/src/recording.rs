@@ -148,7 +148,7 @@ pub struct Recording {
 }
 
 pub fn read(path: &Path) -> Result<Recording, DataError> {
-    let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+    let bytes = crate::read_file(path)?;
     read_bytes(&bytes, path)
 }
 

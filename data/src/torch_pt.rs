@@ -84,7 +84,7 @@ pub struct PtFile {
 
 impl PtFile {
     pub fn read(path: &Path) -> Result<Self, DataError> {
-        let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+        let bytes = crate::read_file(path)?;
         Self::from_bytes(&bytes, &path.display().to_string())
     }
 

@@ -171,16 +171,57 @@ pub struct RunMeta {
     pub poison: BTreeMap<String, String>,
 }
 
-/// The launcher's side of the state directory.
+/// The launcher's side of the state directory, held by one launcher at a time.
 pub struct RunState {
     pub dir: PathBuf,
+    /// The open lock file: its `flock` is the claim, released by the kernel however the
+    /// launcher ends (a `kill -9` included), so a lock is never stale.
+    _lock: std::fs::File,
 }
 
+/// The lock file in a state directory; it holds the holder's pid, host and start time.
+pub const LOCK_FILE: &str = "launcher.lock";
+
 impl RunState {
+    /// Open (creating) the state directory and claim it: a second launcher on the same
+    /// directory is refused with the first one's pid and host (`ErrorKind::WouldBlock`).
     pub fn open(dir: &Path) -> std::io::Result<Self> {
+        use std::io::Write;
+        use std::os::fd::AsRawFd;
         std::fs::create_dir_all(dir)?;
+        let path = dir.join(LOCK_FILE);
+        let mut lock = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&path)?;
+        // SAFETY: flock on a descriptor this function owns.
+        if unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let holder = std::fs::read_to_string(&path).unwrap_or_default();
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::WouldBlock,
+                format!(
+                    "another launcher is running on this state directory ({}): wait for it to \
+                     end, stop it, or give this run its own --state",
+                    holder.trim()
+                ),
+            ));
+        }
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+        let since = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        lock.set_len(0)?;
+        write!(
+            lock,
+            "pid {} on host {}, since Unix time {since}",
+            std::process::id(),
+            host.trim()
+        )?;
         Ok(Self {
             dir: dir.to_path_buf(),
+            _lock: lock,
         })
     }
 
@@ -258,6 +299,24 @@ impl RunState {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_launcher_holds_a_state_directory_and_its_end_frees_it() {
+        let dir = std::env::temp_dir().join(format!("stablehand-lock-{}", std::process::id()));
+        let first = RunState::open(&dir).unwrap();
+        let e = RunState::open(&dir)
+            .err()
+            .expect("a second claim is refused");
+        assert_eq!(e.kind(), std::io::ErrorKind::WouldBlock);
+        let msg = e.to_string();
+        assert!(
+            msg.contains(&format!("pid {}", std::process::id())),
+            "{msg}"
+        );
+        drop(first);
+        let again = RunState::open(&dir).unwrap();
+        again.remove().unwrap();
+    }
 
     #[test]
     fn a_torn_last_line_is_not_a_finished_clip() {

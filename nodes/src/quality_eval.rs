@@ -9,8 +9,9 @@ use crate::plot;
 use stablehand_geometry::skeleton::{OpenSkeleton, Side};
 use stablehand_metrics::calibration::{Bin, binned, rises, spearman};
 use stablehand_nets::clip::WorldClip;
-use stablehand_quality::hand_errors;
+use stablehand_quality::{SIGMA_PERCENTILE, hand_errors, percentile};
 use stablehand_schemas::rows::QualityRow;
+use std::f64::consts::LN_10;
 use std::fmt::Write as _;
 
 /// The channels in the quality stream's order.
@@ -79,6 +80,10 @@ pub struct Channel {
     pub rho_confidence: Option<f64>,
     pub mean_predicted_mm: Option<f64>,
     pub mean_true_mm: Option<f64>,
+    /// The bandwidth eq. deploy_sigma gives from the predicted errors (σ̂ = p80(ê)/ln 10) and from
+    /// the true ones (this corpus's own σ = p80(e)/ln 10), mm.
+    pub sigma_predicted_mm: Option<f64>,
+    pub sigma_true_mm: Option<f64>,
     /// Mean predicted and true error per decile of predicted error.
     pub deciles: Vec<Bin>,
     /// Whether the true error rises across the deciles (level steps within 5 % of the mean).
@@ -104,6 +109,7 @@ pub fn channels<'a>(clips: impl Iterator<Item = &'a ClipSamples> + Clone) -> Vec
                 .collect::<Option<_>>()
                 .filter(|v: &Vec<f64>| !v.is_empty());
             let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+            let sigma = |v: &[f64]| percentile(v, SIGMA_PERCENTILE).map(|p| p / LN_10);
             let pairs: Vec<(f64, f64)> = pred.iter().copied().zip(truth.iter().copied()).collect();
             let deciles = binned(&pairs, DECILES);
             Channel {
@@ -113,6 +119,8 @@ pub fn channels<'a>(clips: impl Iterator<Item = &'a ClipSamples> + Clone) -> Vec
                 rho_confidence: conf.as_deref().and_then(rho),
                 mean_predicted_mm: mean(&pred),
                 mean_true_mm: mean(&truth),
+                sigma_predicted_mm: sigma(&pred),
+                sigma_true_mm: sigma(&truth),
                 true_error_rises: deciles.len() > 1 && rises(&deciles, 0.05),
                 deciles,
             }
@@ -128,19 +136,22 @@ pub fn markdown(ch: &[Channel]) -> String {
          correlation of the predicted quality q̂ with the true quality q (from the true errors), \
          the estimator's confidence beside it, and the mean true error per decile of predicted \
          error (`quality-wrist.svg`, `quality-fingers.svg`).\n\n\
-         | channel | hand-frames | ρ(q̂, q) | ρ(confidence, q) | mean ê (mm) | mean e (mm) | e rises over the deciles |\n\
-         |---|---:|---:|---:|---:|---:|---|\n",
+         σ̂ and σ are eq. deploy_sigma's p80/ln 10 of the predicted and of the true errors.\n\n\
+         | channel | hand-frames | ρ(q̂, q) | ρ(confidence, q) | mean ê (mm) | mean e (mm) | σ̂ (mm) | σ (mm) | e rises over the deciles |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
     for c in ch {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             c.channel,
             c.samples,
             f(c.rho_q, 2),
             f(c.rho_confidence, 2),
             f(c.mean_predicted_mm, 1),
             f(c.mean_true_mm, 1),
+            f(c.sigma_predicted_mm, 1),
+            f(c.sigma_true_mm, 1),
             if c.true_error_rises { "yes" } else { "no" }
         );
     }
@@ -224,6 +235,9 @@ mod tests {
         assert_eq!(ch[0].deciles.len(), DECILES);
         assert!(ch[0].true_error_rises);
         assert_eq!(ch[0].mean_true_mm, Some(24.5));
+        // Errors 5, 6, …, 44: numpy's p80 is 5 + 0.8 · 39 = 36.2, and σ = p80 / ln 10.
+        assert!((ch[0].sigma_true_mm.unwrap() - 36.2 / 10f64.ln()).abs() < 1e-9);
+        assert_eq!(ch[0].sigma_predicted_mm, ch[0].sigma_true_mm);
         assert_eq!(ch[3].samples, 0);
         assert_eq!(ch[3].rho_q, None);
         // The detection flag as q̂ (no network): constant on detected frames, no ρ.

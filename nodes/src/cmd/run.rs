@@ -108,6 +108,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         None => default_state(&a, &graph.name, &shard)?,
     };
     if a.fresh && state.exists() {
+        // Never discard the state of a run that is still going.
+        drop(
+            stablehand_graph::ledger::RunState::open(&state)
+                .map_err(|e| anyhow::anyhow!("--fresh: run state {}: {e}", state.display()))?,
+        );
         std::fs::remove_dir_all(&state)?;
         eprintln!("[launcher] --fresh: discarded {}", state.display());
     }

@@ -24,14 +24,19 @@ fn hands(x: &[f64; STATE_DIM]) -> [HandState; 2] {
     [l, r]
 }
 
-/// Frames must be 0..n in order.
+/// Frames must be 0..n in order, and there must be at least one.
 pub fn check_frames(clip: &str, frames: impl Iterator<Item = u32>) -> Result<(), String> {
+    let mut n = 0;
     for (i, f) in frames.enumerate() {
         if f as usize != i {
             return Err(format!(
                 "clip '{clip}': frame {f} arrived at position {i} (frames must be 0, 1, 2, … in order)"
             ));
         }
+        n += 1;
+    }
+    if n == 0 {
+        return Err(format!("clip '{clip}' has no frames"));
     }
     Ok(())
 }

@@ -71,6 +71,10 @@ pub struct Args {
     /// Which q drives the solve (see the table in the module docs).
     #[arg(long, value_enum, default_value = "stablehand")]
     method: Method,
+    /// The method's name on the motion rows, in the metrics and the Parquet directory
+    /// (default: `--method`'s), for two runs of one method in a graph (e.g. two temperatures).
+    #[arg(long)]
+    name: Option<String>,
     /// ODE steps.
     #[arg(long, default_value_t = 20)]
     steps: usize,
@@ -84,6 +88,12 @@ pub struct Args {
     /// whichever worker, shard or restart computes it).
     #[arg(long, default_value_t = 42)]
     seed: u64,
+    /// The bandwidth `oracle_q` turns the true errors into q with, `WRIST_MM,FINGERS_MM`
+    /// (default: the weights' σ, as the quality node uses): e.g. the corpus's own σ = p80(e)/ln 10
+    /// that the metrics report gives (`σ (mm)` in its quality section). The trust region's
+    /// radius −σ ln q is then the true error whatever σ is.
+    #[arg(long, value_delimiter = ',')]
+    oracle_sigma: Option<Vec<f64>>,
     /// A fixed per-corpus median q for `median_q`: `LW,LF,RW,RF`.
     #[arg(long, value_delimiter = ',')]
     median_q: Option<Vec<f64>>,
@@ -191,7 +201,11 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
             Ok(o) => {
                 let pred: Vec<[Option<HandState>; 2]> =
                     o.states.into_iter().map(|s| s.map(Some)).collect();
-                out.send_rows(&motion_rows(&clip, a.method.name(), &pred))?;
+                out.send_rows(&motion_rows(
+                    &clip,
+                    a.name.as_deref().unwrap_or(a.method.name()),
+                    &pred,
+                ))?;
                 out.end_clip(&clip)?;
             }
             Err(e) => skipped.report(ctx.id(), e),
@@ -217,11 +231,23 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.median_q.as_ref().is_some_and(|m| m.len() != 4) {
         bail!("--median-q takes four values LW,LF,RW,RF");
     }
+    let oracle_sigma = match a.oracle_sigma.as_deref() {
+        None => None,
+        Some(&[w, f]) if w > 0.0 && f > 0.0 => Some(stablehand_quality::Sigma {
+            wrist_mm: w,
+            fingers_mm: f,
+        }),
+        Some(v) => bail!("--oracle-sigma takes two bandwidths > 0, WRIST_MM,FINGERS_MM; got {v:?}"),
+    };
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
     let mut q_in = ctx.input("q")?;
     let mut out = ctx.output("motion")?;
     let trained = a.weights.open(ctx.id())?;
+    let name = a
+        .name
+        .clone()
+        .unwrap_or_else(|| a.method.name().to_string());
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
@@ -245,7 +271,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
             continue;
         };
         let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
-        let q = method_quality(a.method, &w, &q_hat, &t.sigma, a.median_q.as_deref());
+        let sigma = oracle_sigma.unwrap_or(t.sigma);
+        let q = method_quality(a.method, &w, &q_hat, &sigma, a.median_q.as_deref());
         // The ablations keep the paper's sampler unless asked: their own q on every frame
         // (binary stays binary), no trust region, no smoothing.
         let on = a
@@ -254,6 +281,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             .unwrap_or(a.method == Method::Stablehand);
         let p = Pipeline {
             stage: a.stage.stage(on, &rows),
+            sigma,
             ..t.pipeline(a.steps, a.temperature)
         };
         let seed = a
@@ -261,7 +289,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             .wrapping_add(stablehand_graph::shard::fnv1a(clip.as_bytes()));
         let states = p.solve(&w, &q, seed)?;
         let pred = crate::eval::from_states(&states);
-        out.send_rows(&motion_rows(&clip, a.method.name(), &pred))?;
+        out.send_rows(&motion_rows(&clip, &name, &pred))?;
         out.end_clip(&clip)?;
     }
     out.end()?;

@@ -438,3 +438,44 @@ fn a_transient_write_failure_then_a_killed_launcher_loses_no_clip() {
     assert_complete_dataset(&out.join("dataset"), CLIPS);
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// Issue 32: a second launcher on the state directory of a live run is refused at once, naming
+/// the first one's pid (so it can neither "resume" a live run nor `--fresh` its state away); once
+/// the first is killed with SIGKILL its lock is gone and the same command resumes the run to
+/// exactly the complete dataset.
+#[test]
+fn a_second_launcher_on_a_live_state_is_refused_and_a_killed_ones_lock_is_not_stale() {
+    let d = scratch("lock");
+    let (out, state) = (d.join("out"), d.join("state"));
+    let run = format!("lock-{}", std::process::id());
+    let mut first = Launcher::spawn(infer(CLIPS, &out, &state, &run));
+    let until = Instant::now() + Duration::from_secs(300);
+    while finished(&state) < 1 && Instant::now() < until && first.running() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(first.running(), "{}", first.wait().1);
+    let pid = first.child.id();
+    for extra in [None, Some("--fresh")] {
+        let mut cmd = infer(CLIPS, &out, &state, &run);
+        cmd.args(extra);
+        let second = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&second.stderr);
+        assert!(!second.status.success(), "{extra:?}: {err}");
+        assert!(
+            err.contains("another launcher") && err.contains(&format!("pid {pid}")),
+            "{extra:?}: {err}"
+        );
+    }
+    assert!(first.running(), "the refused launchers disturbed the first");
+    first.child.kill().unwrap();
+    let _ = first.wait();
+    let until = Instant::now() + Duration::from_secs(10);
+    while !pids(&run, None).is_empty() && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let again = infer(CLIPS, &out, &state, &run).output().unwrap();
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success() && err.contains("resuming"), "{err}");
+    assert_complete_dataset(&out.join("dataset"), CLIPS);
+    std::fs::remove_dir_all(d).unwrap();
+}

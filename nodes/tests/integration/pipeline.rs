@@ -464,6 +464,57 @@ fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
     });
     let bytes = std::fs::read(&good[1]).unwrap();
     std::fs::write(clips.join("bad-truncated.npz"), &bytes[..bytes.len() / 2]).unwrap();
+    // Issue 32: what the file reader accepts but no clip may be. A value the stream contract
+    // refuses (a confidence of 5: a node failure downstream before), an id with a newline (it
+    // broke the poison list), two ids that make one file name, an id used twice, no frames;
+    // and files that are no files: a FIFO (it blocked the reader) and a link to an endless
+    // device (it filled memory).
+    let file = |name: &str, c: &ClipFile| {
+        c.to_npz()
+            .write(&clips.join(format!("{name}.npz")))
+            .unwrap()
+    };
+    let with = |id: &str, edit: &dyn Fn(&mut ClipFile)| {
+        let mut c = ClipFile {
+            clip_id: id.into(),
+            ..base.clone()
+        };
+        edit(&mut c);
+        c
+    };
+    file(
+        "bad-confidence",
+        &with("bad-confidence", &|c| c.confidence[3][0] = 5.0),
+    );
+    file("bad-newline", &with("evil\nsynth-5-00001", &|_| {}));
+    file("bad-collide-1", &with("pair/x", &|_| {}));
+    file("bad-collide-2", &with("pair_x", &|_| {}));
+    file("bad-twice", &with("pair/x", &|_| {}));
+    file(
+        "bad-empty",
+        &with("bad-empty", &|c| {
+            c.gt_state.clear();
+            c.gt_valid.clear();
+            c.obs_cam.clear();
+            c.detected.clear();
+            c.confidence.clear();
+            c.cam_gt.clear();
+            c.cam_est.clear();
+            c.in_view.clear();
+            c.occluded.clear();
+            c.locked.clear();
+            c.flipped.clear();
+        }),
+    );
+    let fifo = clips.join("bad-fifo.npz");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    std::os::unix::fs::symlink("/dev/zero", clips.join("bad-endless.npz")).unwrap();
 
     let graph = d.join("g.yaml");
     let text = std::fs::read_to_string(format!("{ROOT}/graph/infer.yaml"))
@@ -490,23 +541,36 @@ fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
         ("bad-missing.npz", "detected"),
         ("bad-version.npz", "version"),
         ("bad-truncated.npz", ""),
+        ("bad-confidence", "confidence"),
+        ("evil\\nsynth-5-00001", "control character"),
+        ("pair_x", "share its output file"),
+        ("pair/x", "comes twice"),
+        ("bad-empty", "no frames"),
+        ("bad-fifo.npz", "FIFO"),
+        ("bad-endless.npz", "character device"),
     ] {
         let line = log
             .lines()
-            .find(|l| l.contains("skipping") && l.contains(file))
-            .unwrap_or_else(|| panic!("no report for {file}:\n{log}"));
+            .find(|l| l.contains("skipping") && l.contains(file) && l.contains(field))
+            .unwrap_or_else(|| panic!("no report for {file} naming {field}:\n{log}"));
         assert!(line.contains(field), "{line}");
     }
-    // Every good clip went all the way through.
+    // Nothing was a node failure: no restart.
+    assert!(!log.contains("starting the graph again"), "{log}");
+    // Every good clip went all the way through, and the first of the two colliding ids.
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("out/metrics.json")).unwrap())
             .unwrap();
-    assert_eq!(m["methods"]["slam_projection"]["clips"], 3);
-    assert_eq!(
-        std::fs::read_dir(d.join("out/dataset/slam_projection"))
-            .unwrap()
-            .count(),
-        3
+    assert_eq!(m["methods"]["slam_projection"]["clips"], 4);
+    let mut written: Vec<String> = std::fs::read_dir(d.join("out/dataset/slam_projection"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    written.sort();
+    assert_eq!(written.len(), 4, "{written:?}");
+    assert!(
+        written.contains(&"pair_x.parquet".to_string()),
+        "{written:?}"
     );
     std::fs::remove_dir_all(d).unwrap();
 }

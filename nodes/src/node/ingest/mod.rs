@@ -109,6 +109,61 @@ pub struct Args {
     /// Frames per message (0: a whole clip per message).
     #[arg(long, default_value_t = 0)]
     chunk: usize,
+    /// The largest input file read, in MiB: a larger one is reported and skipped (its clip,
+    /// or the source when it is the source's only file).
+    #[arg(long, default_value_t = 8192)]
+    max_file_mb: u64,
+    /// The most frames one clip may have (default: two hours at 30 fps); a longer clip is
+    /// reported and skipped.
+    #[arg(long, default_value_t = 216_000)]
+    max_frames: usize,
+}
+
+/// What every clip must be before it is sent, whatever its source: an id that is non-empty,
+/// free of control characters and distinct from every earlier clip's — also once it is made a
+/// file name (`parquet_out::clip_path`), so that no two clips share an output file — at least
+/// one frame and at most `max_frames`, and rows the observation stream's contract accepts (so a
+/// bad value skips its clip here instead of failing a node downstream). `seen` maps each file
+/// name given out so far to its clip.
+fn admit(
+    id: &str,
+    rows: &[Observation],
+    seen: &mut std::collections::HashMap<std::path::PathBuf, String>,
+    max_frames: usize,
+) -> Result<(), String> {
+    use stablehand_schemas::rows::Rows;
+    if id.is_empty() {
+        return Err("a clip with an empty id".into());
+    }
+    if id.chars().any(char::is_control) {
+        return Err(format!("clip {id:?}: its id has a control character"));
+    }
+    let file = stablehand_data::parquet_out::clip_path(std::path::Path::new(""), id);
+    if let Some(first) = seen.get(&file) {
+        return Err(if first == id {
+            format!("clip '{id}' comes twice in the source (this is its second)")
+        } else {
+            format!(
+                "clip '{id}' would share its output file {} with clip '{first}' (give \
+                 the clips ids that differ in letters, digits, '-', '_' or '.')",
+                file.display()
+            )
+        });
+    }
+    if rows.is_empty() {
+        return Err(format!("clip '{id}' has no frames"));
+    }
+    if rows.len() > max_frames {
+        return Err(format!(
+            "clip '{id}' has {} frames, more than --max-frames {max_frames}",
+            rows.len()
+        ));
+    }
+    Observation::to_batch(rows)
+        .and_then(|b| Observation::from_batch(&b))
+        .map_err(|e| format!("clip '{id}': {e}"))?;
+    seen.insert(file, id.to_string());
+    Ok(())
 }
 
 /// One clip's observation frames in order, or why the clip was skipped (naming its file and
@@ -199,6 +254,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut skipped = Skipped::default();
     // A sharded run (`stablehand run --shard K/N`) takes only its shard's clips.
     let shard = Shard::from_env().map_err(|e| anyhow::anyhow!("ingest: {e}"))?;
+    stablehand_data::set_max_file_bytes(a.max_file_mb.saturating_mul(1 << 20));
     let mut source = open(&a, shard)?;
     if source.remaining() == 0 {
         // An empty shard of a corpus is a fine outcome (a 64-way job over 20 clips); a source
@@ -226,10 +282,21 @@ pub fn run(a: Args) -> Result<ExitCode> {
         );
     }
     let mut n = 0;
+    let mut seen = std::collections::HashMap::new();
     while let Some(clip) = source.next_clip() {
         let (id, rows) = match clip {
-            Ok((id, _)) if done.contains(&id) => continue,
-            Ok(c) => c,
+            Ok((id, _)) if done.contains(&id) => {
+                let file = stablehand_data::parquet_out::clip_path(std::path::Path::new(""), &id);
+                seen.insert(file, id);
+                continue;
+            }
+            Ok((id, rows)) => match admit(&id, &rows, &mut seen, a.max_frames) {
+                Ok(()) => (id, rows),
+                Err(e) => {
+                    skipped.report(ctx.id(), e);
+                    continue;
+                }
+            },
             Err(e) => {
                 skipped.report(ctx.id(), e);
                 continue;
