@@ -7,3 +7,4 @@ mod fleet;
 mod pipeline;
 mod release;
 mod schedulers;
+mod video;

@@ -1,0 +1,74 @@
+# Your own egocentric video through a real upstream estimator: MediaPipe Hands in a Python node
+# (nodes/python/video_hands.py, on the node SDK graph/python) finds and lifts the hands of every
+# frame, the built-in `fit` fits the open skeleton, and the rest is the inference graph: world
+# frame, quality network, the sampler, the no-learning pipeline beside it, the Parquet motion
+# dataset. VIDEO is a video file or a directory of them (one clip each). A camera track is read
+# from `<video stem>.camera.json` beside a video; without one the camera is the world (the log
+# says which). No ground truth: no metrics. MediaPipe needs its own environment (it pins
+# numpy < 2):
+#   python3 -m venv ~/.venvs/stablehand-video
+#   ~/.venvs/stablehand-video/bin/pip install -r nodes/python/requirements-video.txt
+#   stablehand run graph/video.yaml --set VIDEO=clip.mp4 --set PYTHON=~/.venvs/stablehand-video/bin/python
+#     [--set FOV_DEG=100] [--set OUT=out/video]
+graph: video
+hosts:
+  main: { zenoh: "tcp/127.0.0.1:${MAIN_PORT:-7520}" }
+  py: { zenoh: "tcp/127.0.0.1:${PY_PORT:-7525}" }
+nodes:
+  - id: estimator
+    exec: "${PYTHON:-python3}"
+    args: ["${NODES:-nodes/python}/video_hands.py", "${VIDEO}", "--fov-deg", "${FOV_DEG:-100}",
+           "--landmarks-out", "${OUT:-out/video}/landmarks"]
+    env: { PYTHONPATH: "${SDK:-graph/python}" }
+    host: py
+    outputs:
+      landmarks: { schema: landmarks, max_bytes: 4MiB }
+  - id: fit
+    kind: fit
+    host: main
+    inputs:
+      landmarks: { from: estimator/landmarks, queue: 8 }
+    outputs:
+      obs: { schema: observations, max_bytes: 4MiB }
+  - id: world
+    kind: world
+    host: main
+    inputs:
+      obs: fit/obs
+    outputs:
+      world: { schema: world_observations, max_bytes: 4MiB }
+  - id: quality
+    kind: quality
+    host: main
+    args: ["--weights", "${WEIGHTS:-data/weights/small}"]
+    inputs:
+      world: world/world
+      obs: fit/obs
+    outputs:
+      q: { schema: quality, max_bytes: 256KiB }
+  - id: sampler
+    kind: sampler
+    host: main
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "stablehand", "--steps", "${STEPS:-20}"]
+    inputs:
+      world: world/world
+      q: quality/q
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
+  - id: no_learning
+    kind: baseline
+    host: main
+    args: ["--output-stage", "true"]
+    inputs:
+      world: world/world
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
+  - id: parquet
+    kind: parquet
+    host: main
+    args: ["--out", "${OUT:-out/video}/dataset"]
+    inputs:
+      world: world/world
+      q: quality/q
+      stablehand: sampler/motion
+      no_learning: no_learning/motion
