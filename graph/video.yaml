@@ -2,7 +2,8 @@
 # (nodes/python/video_hands.py, on the node SDK graph/python) finds and lifts the hands of every
 # frame, the built-in `fit` fits the open skeleton, and the rest is the inference graph: world
 # frame, quality network, the sampler, the no-learning pipeline beside it, the Parquet motion
-# dataset. VIDEO is a video file or a directory of them (one clip each). A camera track is read
+# dataset, and a Rerun recording per clip (nodes/python/rerun_sink.py: the video, the 2D
+# landmarks, both hands' 3D joints per method, the camera, the quality). VIDEO is a video file or a directory of them (one clip each). A camera track is read
 # from `<video stem>.camera.json` beside a video; without one the camera is the world (the log
 # says which). No ground truth: no metrics. MediaPipe needs its own environment (it pins
 # numpy < 2):
@@ -67,6 +68,17 @@ nodes:
     kind: parquet
     host: main
     args: ["--out", "${OUT:-out/video}/dataset"]
+    inputs:
+      world: world/world
+      q: quality/q
+      stablehand: sampler/motion
+      no_learning: no_learning/motion
+  - id: rerun
+    exec: "${PYTHON:-python3}"
+    args: ["${NODES:-nodes/python}/rerun_sink.py", "--out", "${OUT:-out/video}/rerun", "--video", "${VIDEO}",
+           "--intrinsics-dir", "${OUT:-out/video}/landmarks"]
+    env: { PYTHONPATH: "${SDK:-graph/python}" }
+    host: py
     inputs:
       world: world/world
       q: quality/q

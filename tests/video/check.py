@@ -3,11 +3,13 @@
 Hands run here on its own (the same model and settings) gives the frames where it finds a hand;
 the graph must find a hand on at least 90 % of them, write a row for every frame of every clip,
 lift each hand so that its 3D keypoints reproject onto MediaPipe's 2D points (median within 8 px),
-and place the wrists at a plausible distance from the camera.
+and place the wrists at a plausible distance from the camera; and each clip's Rerun recording must
+load (`rerun rrd verify`) and hold the video, the 2D landmarks, both hands of every method, the
+camera and the four quality channels (`rerun rrd print`).
 
     check.py OUT_DIR VIDEO...  → one JSON line per video; exit 1 naming every failed check"""
 
-import json, math, pathlib, sys
+import json, pathlib, subprocess, sys
 
 import cv2
 import mediapipe as mp
@@ -25,6 +27,20 @@ def alone(path):
                 return found
             r = hands.process(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
             found.append(bool(r.multi_hand_landmarks))
+
+
+RERUN = pathlib.Path(sys.executable).parent / "rerun"
+ENTITIES = ["/world/camera", "/world/camera/video", "/world/camera/video/landmarks/left",
+            "/world/camera/video/landmarks/right", "/quality/left_wrist", "/quality/left_fingers",
+            "/quality/right_wrist", "/quality/right_fingers"] + [
+    f"/world/{m}/{s}" for m in ("stablehand", "no_learning") for s in ("left", "right", "left/bones", "right/bones")]
+
+
+def recording(path):
+    """Whether the .rrd loads, and the entity paths it holds."""
+    ok = subprocess.run([RERUN, "rrd", "verify", path], capture_output=True).returncode == 0
+    text = subprocess.run([RERUN, "rrd", "print", path], capture_output=True, text=True).stdout
+    return ok, {e for e in ENTITIES if f" - {e} - " in text}
 
 
 def main(out, videos):
@@ -55,6 +71,8 @@ def main(out, videos):
             "graph_frames_of_those": kept, "reprojection_px_median": float(np.median(reproj)),
             "reprojection_px_p95": float(np.percentile(reproj, 95)), "wrist_distance_m_median": float(np.median(depth)),
         }
+        loads, held = recording(out / "rerun" / f"{clip}.rrd")
+        report["rerun_entities"] = len(held)
         print(json.dumps(report), flush=True)
         checks = [
             (len(seen) == frames and len(rows) == 2 * frames, "a row for every frame and hand"),
@@ -62,6 +80,8 @@ def main(out, videos):
             (report["reprojection_px_median"] < 8.0 and report["reprojection_px_p95"] < 30.0,
              "3D reprojects within 8 px (median) and 30 px (p95)"),
             (0.15 < report["wrist_distance_m_median"] < 1.2, "wrists 0.15–1.2 m from the camera"),
+            (loads, "the Rerun recording loads"),
+            (held == set(ENTITIES), f"the recording lacks {sorted(set(ENTITIES) - held)}"),
         ]
         failed += [f"{clip}: {what}" for ok, what in checks if not ok]
     if failed:

@@ -17,7 +17,7 @@ fn video_python() -> PathBuf {
     let python = venv.join("bin/python");
     let ready = |p: &Path| {
         Command::new(p)
-            .args(["-c", "import mediapipe, pyarrow, zenoh"])
+            .args(["-c", "import mediapipe, pyarrow, rerun, zenoh"])
             .status()
             .is_ok_and(|s| s.success())
     };
@@ -101,15 +101,18 @@ fn real_video_goes_through_a_real_estimator_to_the_dataset_and_bad_videos_are_sk
             "no report for {bad}:\n{log}"
         );
     }
-    // The good ones: every clip in the dataset for both methods.
-    for method in ["stablehand", "no_learning"] {
-        for c in clips {
-            let f = out.join(format!("dataset/{method}/{c}.parquet"));
+    // The good ones: every clip in the dataset for both methods, and its Rerun recording.
+    for c in clips {
+        let mut files: Vec<PathBuf> = ["stablehand", "no_learning"]
+            .map(|m| out.join(format!("dataset/{m}/{c}.parquet")))
+            .into();
+        files.push(out.join(format!("rerun/{c}.rrd")));
+        for f in files {
             assert!(f.is_file(), "{} missing\n{log}", f.display());
         }
     }
     // Checked against MediaPipe on its own: detections kept, a row per frame, the lifted 3D
-    // reprojecting onto the 2D, plausible wrist distances.
+    // reprojecting onto the 2D, plausible wrist distances; the recordings read back by Rerun.
     let check = Command::new(&python)
         .arg(format!("{ROOT}/tests/video/check.py"))
         .arg(&out)
