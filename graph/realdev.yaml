@@ -47,6 +47,17 @@ nodes:
       world: { from: world/world, queue: 4 }
     outputs:
       motion: { schema: motion, max_bytes: 4MiB }
+  # The same sampler trusting every detected observation (q ≡ 1 where a hand is seen) through
+  # the same output stage: what the learned quality has to add to.
+  - id: trust_all
+    kind: sampler
+    args: ["--weights", "${WEIGHTS:-data/weights/small}", "--method", "median_q", "--median-q", "1,1,1,1",
+           "--output-stage", "true", "--name", "trust_all", "--steps", "${STEPS:-20}"]
+    inputs:
+      world: { from: world/world, queue: 4 }
+      q: { from: quality/q, queue: 4 }
+    outputs:
+      motion: { schema: motion, max_bytes: 4MiB }
   - id: slam
     kind: baseline
     args: ["--fill", "hold"]
@@ -104,6 +115,7 @@ nodes:
       obs: { from: ingest/obs, queue: 4 }
       stablehand: { from: sampler/motion, queue: 8 }
       no_learning: { from: no_learning/motion, queue: 8 }
+      trust_all: { from: trust_all/motion, queue: 8 }
       slam_projection: { from: slam/motion, queue: 8 }
       slam_projection_interp: { from: slam_interp/motion, queue: 8 }
       slam_projection_interp_smoothed: { from: slam_interp_smoothed/motion, queue: 8 }

@@ -17,6 +17,7 @@ pub mod bench_transport;
 pub mod dataset;
 pub mod demo;
 pub mod graph;
+pub mod loo;
 pub mod metrics;
 pub mod model;
 pub mod realdev;

@@ -72,6 +72,15 @@ pub enum What {
         #[arg(long, value_enum, value_delimiter = ',')]
         without: Vec<ErrorSource>,
     },
+    /// Leave-one-take-out: train both networks on six takes, score the seventh on the
+    /// development seeds beside the no-learning pipeline (resumable; `loo-summary` tables the
+    /// folds). Weights trained here stay under `--out`: never commit or ship them.
+    Loo(super::loo::Args),
+    /// The table of every leave-one-take-out fold scored so far.
+    LooSummary {
+        #[arg(long, default_value = "out/loo")]
+        out: PathBuf,
+    },
     /// Compare the ground-truth motion of clip-file directories (e.g. `out/realdev/mocap`, the
     /// fitted real takes, beside a corpus from `stablehand synth`): wrist and finger speeds,
     /// finger bends, grasp synergies and joint coupling, one column per directory.
@@ -129,36 +138,21 @@ pub fn run(a: Args) -> Result<ExitCode> {
             without,
         } => {
             let mocap = out.join("mocap");
-            let frame = Frame {
-                scale: 0.1,
-                flip_z: true,
-            };
-            fit(&realdata.join("manipnet"), &mocap, frame, 30.0)?;
-            let aria = realdata.join("aria_trajectory/closed_loop_trajectory.csv.gz");
-            if !aria.is_file() {
-                bail!("{}: no Aria trajectory", aria.display());
-            }
-            let status = Command::new(&python)
-                .args(["-c", BUILD])
-                .arg(&mocap)
-                .arg(&aria)
-                .arg(&out)
-                .args(["--seed", &seed.to_string(), "--frames", &frames.to_string()])
-                .args(["--max-clips", &max_clips.to_string()])
-                .arg(format!(
-                    "--without={}",
-                    without
-                        .iter()
-                        .map(|w| w.name())
-                        .collect::<Vec<_>>()
-                        .join(",")
-                ))
-                .status()
-                .with_context(|| format!("running {python} (numpy and scipy are needed)"))?;
-            if !status.success() {
-                bail!("the dev-set builder failed ({status})");
-            }
+            fit_manipnet(&realdata, &mocap)?;
+            let without: Vec<&str> = without.iter().map(|w| w.name()).collect();
+            build_set(
+                &python,
+                &realdata,
+                &mocap,
+                &out,
+                seed,
+                frames,
+                max_clips,
+                &without.join(","),
+            )?;
         }
+        What::Loo(a) => return super::loo::fold(&a),
+        What::LooSummary { out } => return super::loo::summary(&out),
         What::Stats { dirs } => {
             let stats = dirs
                 .iter()
@@ -168,6 +162,49 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The ManipNet takes under `realdata/manipnet` fitted into `mocap` (one GT clip file per take).
+pub fn fit_manipnet(realdata: &Path, mocap: &Path) -> Result<()> {
+    let frame = Frame {
+        scale: 0.1,
+        flip_z: true,
+    };
+    fit(&realdata.join("manipnet"), mocap, frame, 30.0)
+}
+
+/// One set of the dev-set builder (`tests/realdev/build.py`) from the fitted takes in `mocap`
+/// into `out`: `seed` draws the observation noise, `without` (comma-separated) switches error
+/// sources off.
+#[allow(clippy::too_many_arguments)]
+pub fn build_set(
+    python: &str,
+    realdata: &Path,
+    mocap: &Path,
+    out: &Path,
+    seed: u64,
+    frames: usize,
+    max_clips: usize,
+    without: &str,
+) -> Result<()> {
+    let aria = realdata.join("aria_trajectory/closed_loop_trajectory.csv.gz");
+    if !aria.is_file() {
+        bail!("{}: no Aria trajectory", aria.display());
+    }
+    let status = Command::new(python)
+        .args(["-c", BUILD])
+        .arg(mocap)
+        .arg(&aria)
+        .arg(out)
+        .args(["--seed", &seed.to_string(), "--frames", &frames.to_string()])
+        .args(["--max-clips", &max_clips.to_string()])
+        .arg(format!("--without={without}"))
+        .status()
+        .with_context(|| format!("running {python} (numpy and scipy are needed)"))?;
+    if !status.success() {
+        bail!("the dev-set builder failed ({status})");
+    }
+    Ok(())
 }
 
 /// The ground-truth motion statistics of every clip file in `dir` (each at its own frame rate,

@@ -52,15 +52,16 @@ pub fn run(a: Args) -> Result<ExitCode> {
         optional_input(&mut ctx, "q")?,
         optional_input(&mut ctx, "obs")?,
     );
-    // The method, then the no-learning pipeline it has to beat, then the paper's baselines,
-    // then the ablations (the sampler's other methods).
+    // The method, then the no-learning pipeline it has to beat and the sampler trusting every
+    // observation, then the paper's baselines, then the ablations (the sampler's other methods).
     let mut names = ctx.input_names();
     let rank = |n: &str| match n {
         "stablehand" => 0,
         super::baseline::NO_LEARNING => 1,
-        _ if n.starts_with("slam") => 2,
-        _ if super::sampler::Method::named(n).is_some() => 3,
-        _ => 4,
+        "trust_all" => 2,
+        _ if n.starts_with("slam") => 3,
+        _ if super::sampler::Method::named(n).is_some() => 4,
+        _ => 5,
     };
     names.sort_by_key(|n| (rank(n), n.clone()));
     let mut methods = names
