@@ -24,6 +24,20 @@ pub const MAX_RESTARTS: usize = 3;
 /// A node's exit code for "finished, but reported and skipped some inputs": the graph runs on
 /// to the end, then the run fails naming the node.
 pub const EXIT_PARTIAL: u8 = 3;
+/// How long a node may go without a heartbeat (`ledger::start_heartbeat`) before the launcher
+/// takes it for stopped or hung and kills it, so that its restart policy applies; the
+/// environment variable `STABLEHAND_LIVENESS_S` sets it (seconds, 0: never).
+pub const LIVENESS: Duration = Duration::from_secs(60);
+
+fn liveness() -> Option<Duration> {
+    let s = std::env::var("STABLEHAND_LIVENESS_S").ok();
+    match s.and_then(|v| v.parse::<f64>().ok()) {
+        Some(v) if v <= 0.0 => None,
+        Some(v) => Some(Duration::from_secs_f64(v)),
+        None => Some(LIVENESS),
+    }
+}
+
 /// How long children get to exit after SIGTERM before SIGKILL.
 pub const GRACE: Duration = Duration::from_secs(2);
 
@@ -528,7 +542,13 @@ fn generation(
     state: &RunState,
     mut progress: Option<&mut Progress>,
 ) -> Outcome {
+    let limit = liveness();
     for i in 0..running.len() {
+        // A heartbeat left by an earlier start must not count against this one.
+        let _ = std::fs::remove_file(crate::ledger::heartbeat_path(
+            &state.dir,
+            &running[i].node.id,
+        ));
         match spawn(
             graph,
             running[i].node,
@@ -557,6 +577,22 @@ fn generation(
                 continue;
             };
             let Some((status, cpu, rss)) = try_reap(p.child.id()) else {
+                let age = crate::ledger::heartbeat_age(&state.dir, &r.node.id);
+                if let (Some(limit), Some(age)) = (limit, age)
+                    && age > limit
+                {
+                    eprintln!(
+                        "[launcher] node '{}': no heartbeat for {:.0} s (stopped or hung): \
+                         killing it",
+                        r.node.id,
+                        age.as_secs_f64()
+                    );
+                    // SAFETY: plain syscall on the node's own process group; it is reaped
+                    // next time round, killed by a signal, and its restart policy applies.
+                    unsafe { libc::kill(-(p.child.id() as i32), libc::SIGKILL) };
+                    let _ =
+                        std::fs::remove_file(crate::ledger::heartbeat_path(&state.dir, &r.node.id));
+                }
                 continue;
             };
             r.cpu += cpu;

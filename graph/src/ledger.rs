@@ -36,6 +36,52 @@ fn node_id() -> Option<String> {
     std::env::var("STABLEHAND_NODE_ID").ok()
 }
 
+/// How often a node under a launcher touches its heartbeat file.
+pub const HEARTBEAT_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// The heartbeat file of `node` under a state directory (`<state>/heartbeat/<node>`): its
+/// modification time is the node's last sign of life.
+pub fn heartbeat_path(dir: &Path, node: &str) -> PathBuf {
+    dir.join("heartbeat").join(node)
+}
+
+/// Start this process's heartbeat (once; a no-op outside a launcher): a thread that touches
+/// [`heartbeat_path`] every [`HEARTBEAT_EVERY`], so the launcher can tell a node that stopped
+/// (SIGSTOP, a hung machine) from one that waits for input.
+pub fn start_heartbeat() {
+    static STARTED: std::sync::Once = std::sync::Once::new();
+    let (Some(dir), Some(node)) = (state_dir(), node_id()) else {
+        return;
+    };
+    STARTED.call_once(|| {
+        let path = heartbeat_path(&dir, &node);
+        let _ = std::fs::create_dir_all(path.parent().unwrap_or(&dir));
+        std::thread::spawn(move || {
+            loop {
+                let touched = std::fs::File::options()
+                    .create(true)
+                    .truncate(false)
+                    .write(true)
+                    .open(&path)
+                    .and_then(|f| f.set_modified(std::time::SystemTime::now()));
+                if touched.is_err() {
+                    return; // the state is gone: the run is over
+                }
+                std::thread::sleep(HEARTBEAT_EVERY);
+            }
+        });
+    });
+}
+
+/// Seconds since the heartbeat of `node` under `dir` was last touched (`None`: it has none).
+pub fn heartbeat_age(dir: &Path, node: &str) -> Option<std::time::Duration> {
+    let m = std::fs::metadata(heartbeat_path(dir, node))
+        .ok()?
+        .modified()
+        .ok()?;
+    Some(m.elapsed().unwrap_or_default())
+}
+
 /// The clips a source must not send again (complete or poisoned), from `<state>/skip`.
 pub fn skipped_clips() -> BTreeSet<String> {
     state_dir()

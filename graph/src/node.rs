@@ -94,6 +94,7 @@ impl NodeContext {
     }
 
     pub fn new(wiring: Wiring) -> Result<Self, NodeError> {
+        crate::ledger::start_heartbeat();
         let session = wiring.zenoh.as_ref().map(open_session).transpose()?;
         let mut inputs = HashMap::new();
         for w in &wiring.inputs {

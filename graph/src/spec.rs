@@ -355,7 +355,9 @@ impl Graph {
                     .collect();
                 let slots: u64 =
                     local.iter().map(|e| e.queue as u64 + 1).sum::<u64>() + o.history as u64 + 1;
-                *out.entry(n.host.clone()).or_default() += o.max_bytes * slots;
+                // Saturating: a size no machine has is refused by the check, not an overflow.
+                let need = out.entry(n.host.clone()).or_default();
+                *need = need.saturating_add(o.max_bytes.saturating_mul(slots));
             }
         }
         out
@@ -423,6 +425,7 @@ pub fn load(
     if let Some(a) = &raw.auth {
         check_auth(a, &at)?;
     }
+    check_transport_names(&edges, &at)?;
     let graph = Graph {
         name: raw.graph,
         hosts,
@@ -814,6 +817,49 @@ fn edge_transport(graph: &str, producer: &Node, output: &str, consumer: &Node) -
     }
 }
 
+/// Room left in a shared-memory service name for the run id in front of it
+/// (`wiring`: `{run}/{service}`; `{pid}-{seconds}.{generation}` by default, `--run-id` sets it).
+pub const RUN_ID_ROOM: usize = 48;
+
+/// Every name the transports will be given, checked as they will check it, so that `graph check`
+/// refuses what iceoryx2 or Zenoh would refuse at run time: each shared-memory service name (with
+/// [`RUN_ID_ROOM`] bytes of run id in front and its longest suffix, `/wake`) and each Zenoh key
+/// expression (with the suffixes the node SDK adds, `/ack/{node}` the longest).
+fn check_transport_names(edges: &[Edge], at: &Where) -> Result<(), GraphError> {
+    for e in edges {
+        let refused = match &e.transport {
+            Transport::Iceoryx2 { service } => {
+                let longest = format!("{}/{service}/wake", "r".repeat(RUN_ID_ROOM));
+                iceoryx2::prelude::ServiceName::new(&longest)
+                    .err()
+                    .map(|why| {
+                        format!(
+                            "its shared-memory service name '{service}' is refused by iceoryx2 \
+                         ({why}; at most {} bytes with the run id in front)",
+                            iceoryx2::prelude::ServiceName::max_len()
+                        )
+                    })
+            }
+            Transport::Zenoh { key } => {
+                let longest = format!("{key}/ack/{}", e.to_node);
+                zenoh::key_expr::KeyExpr::try_from(longest)
+                    .err()
+                    .map(|why| format!("its Zenoh key '{key}' is refused by Zenoh ({why})"))
+            }
+        };
+        if let Some(why) = refused {
+            return Err(at.fail(
+                Some(&e.from_node),
+                format!(
+                    "output '{}': {why}: shorten or simplify the graph name, node id or output name",
+                    e.output
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Plain hosts (name → endpoint) and replica sets (name → member hosts), each checked: a set
 /// lists two or more distinct declared hosts with endpoints.
 #[allow(clippy::type_complexity)]
@@ -1128,6 +1174,47 @@ mod tests {
         assert!(
             err.starts_with("g.yaml:5: variable ${OUT} is not set"),
             "{err}"
+        );
+    }
+
+    /// Issue 32: what iceoryx2 or Zenoh would refuse at run time is refused by the check: a
+    /// service name too long for iceoryx2, a key Zenoh cannot parse; a size whose shared-memory
+    /// arithmetic would overflow is refused by the memory check, never a panic.
+    #[test]
+    fn names_and_sizes_the_transports_refuse_are_refused_by_the_check() {
+        let graph = |producer: &str, consumer_host: &str, size: &str| {
+            format!(
+                "graph: g\nhosts:\n  a: {{ zenoh: \"tcp/127.0.0.1:7000\" }}\n  b: {{ zenoh: \"tcp/127.0.0.1:7001\" }}\nnodes:\n  - id: \"{producer}\"\n    kind: ingest\n    host: a\n    outputs:\n      obs: {{ schema: observations, max_bytes: {size} }}\n  - id: c\n    kind: world\n    host: {consumer_host}\n    inputs:\n      obs: {{ from: \"{producer}/obs\", queue: 8 }}\n"
+            )
+        };
+        let long = "n".repeat(300);
+        let err = load(&graph(&long, "a", "1MiB"), "g.yaml", &HashMap::new(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("refused by iceoryx2") && err.contains("output 'obs'"),
+            "{err}"
+        );
+        let err = load(&graph("p*q", "b", "1MiB"), "g.yaml", &HashMap::new(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("refused by Zenoh"), "{err}");
+        let huge = graph("p", "a", &u64::MAX.to_string());
+        let g = load(&huge, "g.yaml", &HashMap::new(), None).unwrap();
+        assert_eq!(g.shm_budget()["a"], u64::MAX);
+        let err = load(&huge, "g.yaml", &HashMap::new(), Some(1 << 30))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("shared memory"), "{err}");
+        // Ordinary names pass.
+        assert!(
+            load(
+                &graph("ingest", "a", "1MiB"),
+                "g.yaml",
+                &HashMap::new(),
+                None
+            )
+            .is_ok()
         );
     }
 

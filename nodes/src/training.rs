@@ -144,6 +144,19 @@ impl Stage<'_> {
             pb.inc(1);
             if (step + 1) % a.checkpoint_every.max(1) == 0 {
                 checkpoint::save(self.dir, vm, opt, &state(opt))?;
+                // The bar is hidden off a terminal (a graph's node log): a line per checkpoint.
+                if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+                    let rate = (step + 1 - self.first) as f64 / start.elapsed().as_secs_f64();
+                    eprintln!(
+                        "{}: step {}/{}, {shown}, {rate:.2} steps/s, about {:.0} min to go; \
+                         checkpoint in {}",
+                        self.name,
+                        step + 1,
+                        self.steps,
+                        (self.steps - step - 1) as f64 / rate.max(1e-9) / 60.0,
+                        self.dir.display()
+                    );
+                }
             }
         }
         pb.finish_and_clear();

@@ -21,6 +21,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 
 import pyarrow as pa
@@ -160,12 +161,34 @@ class _Output:
         return pa.record_batch(cols, schema=self.schema)
 
 
+def _heartbeat(node):
+    """Touch `<state>/heartbeat/<node>` every second (the launcher's liveness check, as the Rust
+    SDK does): a stopped or hung process stops touching it."""
+    state = os.environ.get("STABLEHAND_STATE")
+    if not state:
+        return
+    path = os.path.join(state, "heartbeat", node)
+
+    def beat():
+        while True:
+            try:
+                os.makedirs(os.path.dirname(path), exist_ok=True)
+                with open(path, "a"):
+                    os.utime(path)
+            except OSError:
+                return  # the state is gone: the run is over
+            time.sleep(1.0)
+
+    threading.Thread(target=beat, daemon=True).start()
+
+
 class Node:
     """This process's node: its wiring from the launcher, its session, inputs and outputs."""
 
     def __init__(self):
         self.wiring = json.loads(os.environ["STABLEHAND_WIRING"])
         self.id = self.wiring["node"]
+        _heartbeat(self.id)
         self.run_id = self.wiring["run_id"]
         if not self.wiring.get("zenoh"):
             raise RuntimeError(f"node '{self.id}': no Zenoh edges (a Python node sits on a host of its own)")

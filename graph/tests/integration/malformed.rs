@@ -59,8 +59,10 @@ fn the_default_graph_file_is_valid() {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/infer.yaml")).unwrap();
     // Every variable has a default.
     let g = load(&text, "infer.yaml", &HashMap::new(), None).unwrap();
-    // Seven pipeline nodes and the recorder its `record:` section adds.
-    assert_eq!(g.nodes.len(), 8);
+    // Eight pipeline nodes (the no-learning pipeline among them) and the recorder its `record:`
+    // section adds.
+    assert_eq!(g.nodes.len(), 9);
+    assert!(g.nodes.iter().any(|n| n.id == "no_learning"));
     assert!(g.nodes.iter().any(|n| n.id == "record"));
     assert!(
         g.edges

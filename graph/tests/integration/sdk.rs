@@ -170,41 +170,62 @@ fn a_lossy_edge_into_a_slow_sink_drops_and_counts_what_it_lost() {
 
 #[test]
 fn a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded() {
-    if let Ok(role) = std::env::var("SDK_ROLE") {
-        node_role(&role);
-        return;
+    const TEST: &str =
+        "a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded";
+    match std::env::var("SDK_ROLE").as_deref() {
+        // The launcher runs in a fresh process of this binary: a node's peak RSS (wait4's
+        // ru_maxrss) includes what it inherited by fork before its exec, so a launcher inside
+        // this test process, with the other tests' memory, would inflate it.
+        Ok("launcher") => {
+            let (s, report, took) = burst_into_slow_sink(TEST, "lossless");
+            let rss = |id: &str| {
+                report
+                    .usage
+                    .iter()
+                    .find(|u| u.node == id)
+                    .map(|u| u.peak_rss)
+            };
+            let result = serde_json::json!({
+                "stats": s, "took_s": took.as_secs_f64(),
+                "rss_burst": rss("burst"), "rss_slow": rss("slow"),
+            });
+            std::fs::write(std::env::var("SDK_RESULT").unwrap(), result.to_string()).unwrap();
+            return;
+        }
+        Ok(role) => {
+            node_role(role);
+            return;
+        }
+        Err(_) => {}
     }
-    let (s, report, took) = burst_into_slow_sink(
-        "a_sink_ten_times_slower_than_its_source_loses_nothing_and_memory_stays_bounded",
-        "lossless",
-    );
+    let out = std::env::temp_dir().join(format!("sdk-bp-result-{}.json", std::process::id()));
+    let status = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([&format!("sdk::{TEST}"), "--exact", "--nocapture"])
+        .env("SDK_ROLE", "launcher")
+        .env("SDK_RESULT", &out)
+        .status()
+        .unwrap();
+    assert!(status.success(), "the launcher process failed");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let _ = std::fs::remove_file(&out);
+    let s = &r["stats"];
     assert_eq!(s["clips"], BURST as u64, "the lossless edge lost clips");
     assert_eq!(s["frames"], (BURST * BURST_FRAMES) as u64);
     assert_eq!(s["dropped"], 0);
     // The sink set the pace: the run took at least its sleeps.
+    let took = std::time::Duration::from_secs_f64(r["took_s"].as_f64().unwrap());
     assert!(took >= SLOW_SINK * BURST, "{took:?}");
     // Held back, the source never had the stream in memory: its peak RSS stays below the
     // bytes it sent (an unbounded queue in the sender would hold most of them).
     let sent = BURST as u64 * BURST_FRAMES as u64 * 36;
-    let rss = |id: &str| {
-        report
-            .usage
-            .iter()
-            .find(|u| u.node == id)
-            .map(|u| u.peak_rss)
-            .unwrap()
-    };
-    eprintln!(
-        "backpressure: {sent} B sent; peak RSS source {} B, sink {} B",
-        rss("burst"),
-        rss("slow")
+    let (burst, slow) = (
+        r["rss_burst"].as_u64().unwrap(),
+        r["rss_slow"].as_u64().unwrap(),
     );
-    assert!(rss("burst") > 0 && rss("slow") > 0, "{:?}", report.usage);
-    assert!(
-        rss("burst") < sent,
-        "source peak RSS {} B for {sent} B sent",
-        rss("burst")
-    );
+    eprintln!("backpressure: {sent} B sent; peak RSS source {burst} B, sink {slow} B");
+    assert!(burst > 0 && slow > 0, "{r}");
+    assert!(burst < sent, "source peak RSS {burst} B for {sent} B sent");
 }
 
 #[test]

@@ -479,3 +479,36 @@ fn a_second_launcher_on_a_live_state_is_refused_and_a_killed_ones_lock_is_not_st
     assert_complete_dataset(&out.join("dataset"), CLIPS);
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// Issue 32: a node stopped with SIGSTOP (it neither dies nor works) is found by its missing
+/// heartbeat, killed and started again by its restart policy; the run then finishes with exactly
+/// the complete dataset.
+#[test]
+fn a_stopped_node_is_found_by_its_heartbeat_and_the_run_still_completes() {
+    let d = scratch("liveness");
+    let (out, state) = (d.join("out"), d.join("state"));
+    let run = format!("liveness-{}", std::process::id());
+    let mut cmd = infer(CLIPS, &out, &state, &run);
+    cmd.env("STABLEHAND_LIVENESS_S", "3");
+    let mut launcher = Launcher::spawn(cmd);
+    let until = Instant::now() + Duration::from_secs(300);
+    while finished(&state) < 2 && Instant::now() < until && launcher.running() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(launcher.running(), "{}", launcher.wait().1);
+    let sampler = pids(&run, Some("sampler"));
+    assert!(!sampler.is_empty(), "no sampler process");
+    for p in &sampler {
+        // SAFETY: plain syscall on a process of this test's run.
+        unsafe { libc::kill(*p, libc::SIGSTOP) };
+    }
+    let (status, log) = launcher.wait();
+    assert!(
+        log.contains("node 'sampler': no heartbeat"),
+        "{log}\nthe stopped node was not found"
+    );
+    assert!(log.contains("starting the graph again"), "{log}");
+    assert!(status.success(), "{log}");
+    assert_complete_dataset(&out.join("dataset"), CLIPS);
+    std::fs::remove_dir_all(d).unwrap();
+}
