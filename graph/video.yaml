@@ -2,11 +2,11 @@
 # (nodes/python/video_hands.py, on the node SDK graph/python) finds and lifts the hands of every
 # frame, the built-in `fit` fits the open skeleton, and the rest is the inference graph: world
 # frame, quality network, the sampler, the no-learning pipeline beside it, the Parquet motion
-# dataset, and a Rerun recording per clip (nodes/python/rerun_sink.py: the video, the 2D
-# landmarks, both hands' 3D joints per method, the camera, the quality). VIDEO is a video file or a directory of them (one clip each). A camera track is read
-# from `<video stem>.camera.json` beside a video; without one the camera is the world (the log
-# says which). No ground truth: no metrics. MediaPipe needs its own environment (it pins
-# numpy < 2):
+# dataset, the report (no ground truth: what the run produced, per method) and a Rerun recording
+# per clip (nodes/python/rerun_sink.py: the video, the 2D landmarks, both hands' 3D joints per
+# method, the camera, the quality). VIDEO is a video file or a directory of them (one clip each).
+# A camera track is read from `<video stem>.camera.json` beside a video; without one the camera is
+# the world (the log says which). MediaPipe needs an environment of its own (it pins numpy < 2):
 #   python3 -m venv ~/.venvs/stablehand-video
 #   ~/.venvs/stablehand-video/bin/pip install -r nodes/python/requirements-video.txt
 #   stablehand run graph/video.yaml --set VIDEO=clip.mp4 --set PYTHON=~/.venvs/stablehand-video/bin/python
@@ -68,6 +68,15 @@ nodes:
     kind: parquet
     host: main
     args: ["--out", "${OUT:-out/video}/dataset"]
+    inputs:
+      world: world/world
+      q: quality/q
+      stablehand: sampler/motion
+      no_learning: no_learning/motion
+  - id: metrics
+    kind: metrics
+    host: main
+    args: ["--out", "${OUT:-out/video}", "--note", "Your own video through MediaPipe Hands (no ground truth)."]
     inputs:
       world: world/world
       q: quality/q

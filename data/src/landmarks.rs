@@ -20,32 +20,78 @@ use stablehand_geometry::state::{STATE_DIM, join_hands};
 use stablehand_geometry::{CameraPose, HandState, Intrinsics, Mat3, Vec3};
 use std::path::Path;
 
+/// Fields a file may carry that this reader does not use (a `bbox`, a tracker's id): kept to
+/// be named in one warning, never an error.
+pub type Extra = std::collections::BTreeMap<String, serde_json::Value>;
+
 /// One take of landmarks: the file's content, or what the `fit` node gathers from the
 /// `landmarks` stream.
 #[derive(Clone, Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct Landmarks {
     pub fps: f64,
     /// Camera-to-world per frame, [R columns 0–1, centre]; `None`: the camera is the world.
     #[serde(default)]
     pub camera: Option<Vec<[f64; 9]>>,
+    /// The camera's pinhole (pixels); `None`: [`DEFAULT_INTRINSICS`].
+    #[serde(default)]
+    pub intrinsics: Option<LandmarkIntrinsics>,
     pub frames: Vec<FrameHands>,
+    #[serde(flatten)]
+    pub extra: Extra,
 }
 
+/// A landmarks file's `intrinsics`: fx, fy, cx, cy and the image size, in pixels.
+#[derive(Clone, Copy, Debug, serde::Deserialize)]
+pub struct LandmarkIntrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: f64,
+    pub height: f64,
+}
+
+/// The pinhole a file without `intrinsics` is given (a 640 × 480 image, fx = fy = 600): the
+/// clip's in-view flags and the quality cues use it; the landmarks themselves are metric.
+pub const DEFAULT_INTRINSICS: Intrinsics = Intrinsics {
+    fx: 600.0,
+    fy: 600.0,
+    cx: 320.0,
+    cy: 240.0,
+    width: 640.0,
+    height: 480.0,
+};
+
 #[derive(Clone, Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct FrameHands {
     pub hands: Vec<Hand>,
+    #[serde(flatten)]
+    pub extra: Extra,
 }
 
 #[derive(Clone, Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct Hand {
     /// `left` or `right` (any case).
     pub handedness: String,
     pub score: f64,
     /// 21 keypoints, OpenPose/MediaPipe order, metres, camera frame.
     pub keypoints: Vec<[f64; 3]>,
+    #[serde(flatten)]
+    pub extra: Extra,
+}
+
+impl Landmarks {
+    /// The names of the fields this reader ignored, once each (top level, frame, hand).
+    pub fn ignored_fields(&self) -> Vec<String> {
+        let mut names: std::collections::BTreeSet<String> = self.extra.keys().cloned().collect();
+        for f in &self.frames {
+            names.extend(f.extra.keys().map(|k| format!("frames[].{k}")));
+            for h in &f.hands {
+                names.extend(h.extra.keys().map(|k| format!("frames[].hands[].{k}")));
+            }
+        }
+        names.into_iter().collect()
+    }
 }
 
 /// Read one landmarks file into a clip of observations (no GT).
@@ -63,6 +109,13 @@ pub fn parse_landmarks(text: &str, name: &str) -> Result<ClipFile, DataError> {
     };
     let f: Landmarks =
         serde_json::from_str(text).map_err(|e| bad(format!("not a landmarks file: {e}")))?;
+    let ignored = f.ignored_fields();
+    if !ignored.is_empty() {
+        eprintln!(
+            "{name}: ignoring field(s) this reader does not use: {}",
+            ignored.join(", ")
+        );
+    }
     let clip_id = Path::new(name)
         .file_stem()
         .map(|s| s.to_string_lossy().to_string())
@@ -172,14 +225,14 @@ pub fn fit_landmarks(f: &Landmarks, clip_id: &str, name: &str) -> Result<ClipFil
         vec![[0.0; STATE_DIM]; t],
         vec![[false; 2]; t],
         cams,
-        Intrinsics {
-            fx: 600.0,
-            fy: 600.0,
-            cx: 320.0,
-            cy: 240.0,
-            width: 640.0,
-            height: 480.0,
-        },
+        f.intrinsics.map_or(DEFAULT_INTRINSICS, |k| Intrinsics {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            width: k.width,
+            height: k.height,
+        }),
     );
     clip.obs_cam = obs.iter().map(|o| join_hands(&o[0], &o[1])).collect();
     clip.detected = detected;
@@ -229,6 +282,22 @@ mod tests {
         for j in 0..NUM_JOINTS {
             assert!((back[j] - kp[j]).norm() < 1e-9, "joint {j}");
         }
+        // Without `intrinsics` the clip gets the documented default pinhole.
+        assert_eq!(c.intrinsics, DEFAULT_INTRINSICS);
+        // Extra fields (a box, an id) are ignored and named; `intrinsics` is read.
+        let mut extra = json.clone();
+        extra["tracker"] = "x".into();
+        extra["intrinsics"] = serde_json::json!({"fx": 500, "fy": 510, "cx": 240, "cy": 250, "width": 480, "height": 500});
+        extra["frames"][0]["hands"][0]["bbox"] = serde_json::json!([0, 0, 10, 10]);
+        let f: Landmarks = serde_json::from_value(extra.clone()).unwrap();
+        assert_eq!(f.ignored_fields(), ["frames[].hands[].bbox", "tracker"]);
+        std::fs::write(&path, extra.to_string()).unwrap();
+        let c = read_landmarks(&path).unwrap();
+        assert_eq!(
+            (c.intrinsics.fx, c.intrinsics.fy, c.intrinsics.height),
+            (500.0, 510.0, 500.0)
+        );
+        assert_eq!(c.detected, vec![[false, true], [false, false]]);
         let bad = json.to_string().replace("Right", "Middle");
         std::fs::write(&path, bad).unwrap();
         let e = read_landmarks(&path).unwrap_err().to_string();

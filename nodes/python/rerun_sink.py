@@ -10,7 +10,7 @@ other input (each method's 3D joints). Per clip, on the `frame` timeline:
   the directory of videos the estimator read; a clip's video is `<clip>.<ext>` there) as a video
   asset with a frame reference per frame, so no pixels travel through the graph;
 - `world/camera/video/landmarks/{left,right}`: the estimator's 2D landmarks, from the
-  `<clip>.2d.json` files of `video_hands.py --landmarks-out` (`--intrinsics-dir`, which also gives
+  `2d/<clip>.json` files of `video_hands.py --landmarks-out` (`--intrinsics-dir`, which also gives
   the pinhole);
 - `world/<method>/{left,right}`: both hands' 16 joints and bones in the world;
 - `quality/{left_wrist,left_fingers,right_wrist,right_fingers}`: q̂ per frame.
@@ -62,8 +62,8 @@ def record(clip, streams, args, node):
     world, quality = streams.pop("world"), streams.pop("q", [])
     frames = column(world, "frame")
     planar = None
-    if args.intrinsics_dir and (pathlib.Path(args.intrinsics_dir) / f"{clip}.2d.json").is_file():
-        planar = json.loads((pathlib.Path(args.intrinsics_dir) / f"{clip}.2d.json").read_text())
+    if args.intrinsics_dir and (pathlib.Path(args.intrinsics_dir) / "2d" / f"{clip}.json").is_file():
+        planar = json.loads((pathlib.Path(args.intrinsics_dir) / "2d" / f"{clip}.json").read_text())
         k = planar["intrinsics"]
         rec.log("world/camera", rr.Pinhole(focal_length=[k["fx"], k["fy"]], principal_point=[k["cx"], k["cy"]],
                                            width=2 * k["cx"], height=2 * k["cy"]), static=True)

@@ -18,7 +18,7 @@ Camera track: `<video stem>.camera.json` beside a video (`{"camera": [[r00, r10,
 r21, cx, cy, cz], …]}`, camera-to-world per frame, the landmarks layout of data/src/landmarks.rs);
 without one the camera is the world, which the log says. `--landmarks-out DIR` also writes each
 clip's landmarks as a landmarks JSON file (`ingest --landmarks` reads it back) with MediaPipe's 2D
-points beside it (`<clip>.2d.json`).
+points beside it (`2d/<clip>.json`).
 
 A video that cannot be opened or decoded, or has no frames, is reported and skipped; the others go
 on. Usage (graph/video.yaml): video_hands.py VIDEO [--fov-deg D] [--intrinsics F] [--landmarks-out D]
@@ -165,11 +165,13 @@ def clip_rows(path, hands_model, args, node):
     if args.landmarks_out:
         out = pathlib.Path(args.landmarks_out)
         out.mkdir(parents=True, exist_ok=True)
-        doc = {"fps": fps, "frames": flat}
+        doc = {"fps": fps, "intrinsics": {"fx": k[0], "fy": k[1], "cx": k[2], "cy": k[3], "width": width, "height": height},
+               "frames": flat}
         if cams is not None:
             doc["camera"] = cams[: len(rows)]
         (out / f"{clip}.json").write_text(json.dumps(doc))
-        (out / f"{clip}.2d.json").write_text(json.dumps({"intrinsics": dict(zip(("fx", "fy", "cx", "cy"), k)), "frames": planar}))
+        (out / "2d").mkdir(exist_ok=True)
+        (out / "2d" / f"{clip}.json").write_text(json.dumps({"intrinsics": dict(zip(("fx", "fy", "cx", "cy"), k)), "frames": planar}))
     return clip, rows
 
 

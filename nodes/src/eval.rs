@@ -217,6 +217,10 @@ pub struct ClipScores {
     /// [`wrist_error_by_ray`] (absent from older ledgers: empty).
     #[serde(default)]
     pub by_ray: [RaySplit; 2],
+    /// What the method output, for the report without ground truth (absent from older
+    /// ledgers: empty).
+    #[serde(default)]
+    pub motion: crate::motion_report::Motion,
 }
 
 impl ClipScores {
@@ -232,6 +236,7 @@ impl ClipScores {
                 .collect(),
             by_gap: errors_by_gap(clip, pred),
             by_ray: wrist_error_by_ray(clip, pred),
+            motion: crate::motion_report::Motion::new(clip, pred, fps),
         }
     }
 }
@@ -242,6 +247,7 @@ pub struct MethodScores {
     pub missing: Vec<[f64; 2]>,
     pub by_gap: [(f64, usize); 1 + GAP_BINS.len()],
     pub by_ray: [RaySplit; 2],
+    pub motion: crate::motion_report::Motion,
 }
 
 impl MethodScores {
@@ -251,6 +257,7 @@ impl MethodScores {
             self.per_protocol = vec![Vec::new(); Protocol::ALL.len()];
         }
         self.missing.push(c.missing);
+        self.motion.add(&c.motion);
         for (acc, (sum, n)) in self.by_gap.iter_mut().zip(c.by_gap) {
             acc.0 += sum;
             acc.1 += n;

@@ -5,6 +5,7 @@ mod clips;
 mod cmd;
 mod eval;
 mod graph_file;
+mod motion_report;
 mod node;
 mod plot;
 mod progress;

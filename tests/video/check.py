@@ -57,7 +57,7 @@ def main(out, videos):
         both = sum(mine)
         kept = sum(g for g, m in zip(graph_found, mine) if m)
         lm = json.loads((out / "landmarks" / f"{clip}.json").read_text())
-        planar = json.loads((out / "landmarks" / f"{clip}.2d.json").read_text())
+        planar = json.loads((out / "landmarks" / "2d" / f"{clip}.json").read_text())
         k = planar["intrinsics"]
         reproj, depth = [], []
         for f3, f2 in zip(lm["frames"], planar["frames"]):

@@ -35,6 +35,12 @@ pub struct Status {
     /// The corpus: this many synthetic clips (with `--seed`).
     #[arg(long, group = "source")]
     pub synth: Option<usize>,
+    /// The corpus: landmarks JSON files (`*.json` in this directory, or one file).
+    #[arg(long, group = "source")]
+    pub landmarks: Option<PathBuf>,
+    /// The corpus: BVH mocap takes (one subdirectory each).
+    #[arg(long, group = "source")]
+    pub bvh: Option<PathBuf>,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Only this shard's clips (as `run --shard K/N` takes them).
@@ -68,8 +74,48 @@ fn expected(a: &Status, shard: Shard) -> Result<Vec<String>> {
         (0..n)
             .map(|i| stablehand_synth::clip_id(a.seed, i))
             .collect()
+    } else if let Some(p) = &a.landmarks {
+        if p.is_dir() {
+            let mut v: Vec<String> = std::fs::read_dir(p)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|q| q.extension().is_some_and(|x| x == "json"))
+                .map(|q| {
+                    q.file_stem()
+                        .unwrap_or_default()
+                        .to_string_lossy()
+                        .into_owned()
+                })
+                .collect();
+            v.sort();
+            v
+        } else {
+            anyhow::ensure!(p.is_file(), "{}: no such file or directory", p.display());
+            vec![
+                p.file_stem()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned(),
+            ]
+        }
+    } else if let Some(dir) = &a.bvh {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|q| q.is_dir())
+            .map(|q| {
+                q.file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned()
+            })
+            .collect();
+        v.sort();
+        v
     } else {
-        anyhow::bail!("dataset status: give the corpus with --clips, --release or --synth");
+        anyhow::bail!(
+            "dataset status: give the corpus with --clips, --release, --synth, --landmarks or --bvh"
+        );
     };
     Ok(all.into_iter().filter(|k| shard.keeps(k)).collect())
 }

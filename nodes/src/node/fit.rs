@@ -37,10 +37,13 @@ fn take(rows: &[LandmarkRow]) -> Landmarks {
             .chunks(3)
             .map(|p| [p[0], p[1], p[2]].map(f64::from))
             .collect(),
+        extra: Default::default(),
     };
     Landmarks {
         fps: fps(rows),
         camera: Some(rows.iter().map(|r| r.camera_pose.map(f64::from)).collect()),
+        intrinsics: None,
+        extra: Default::default(),
         frames: rows
             .iter()
             .map(|r| FrameHands {
@@ -48,6 +51,7 @@ fn take(rows: &[LandmarkRow]) -> Landmarks {
                     .filter(|&h| r.detected[h])
                     .map(|h| hand(r, h))
                     .collect(),
+                extra: Default::default(),
             })
             .collect(),
     }

@@ -43,6 +43,10 @@ struct Scored {
     /// Left-wrist paths of the first clip (for the trajectory figure).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     paths: Option<Vec<(String, Vec<[f64; 2]>)>>,
+    /// The quality stream's q̂ per channel summed over observed frames (with a `q` input), for
+    /// the report without ground truth.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    q_sums: Option<crate::motion_report::QualitySums>,
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -94,22 +98,30 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         };
         let first = done.is_empty();
-        let quality = match &mut q_in {
+        let (quality, q_sums) = match &mut q_in {
             Some(i) => {
                 let q = i.take_clip_rows::<QualityRow>(&clip)?.unwrap_or_default();
-                Some(ClipSamples::new(&w, &q))
+                (Some(ClipSamples::new(&w, &q)), Some(quality_sums(&w, &q)))
             }
-            None => None,
+            None => (None, None),
         };
+        // The first clip's left-wrist paths (top-down x, y) for the trajectory figure, the
+        // ground truth's where the clip has it.
+        let gt_path: Vec<[f64; 2]> =
+            w.gt.iter()
+                .zip(&w.gt_valid)
+                .filter(|(_, v)| v[0])
+                .map(|(g, _)| [g[0].0[0], g[0].0[1]])
+                .collect();
         let mut scored = Scored {
             quality,
+            q_sums,
             methods: BTreeMap::new(),
-            // The first clip's left-wrist paths (top-down x, y) for the trajectory figure.
             paths: first.then(|| {
-                vec![(
-                    "GT".into(),
-                    w.gt.iter().map(|g| [g[0].0[0], g[0].0[1]]).collect(),
-                )]
+                (!gt_path.is_empty())
+                    .then(|| ("GT".to_string(), gt_path))
+                    .into_iter()
+                    .collect()
             }),
         };
         for (name, input, _) in &mut methods {
@@ -170,11 +182,47 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         }
     }
+    stablehand_data::remove_stale_temps(&out);
+    // Data without ground truth (your own video or landmarks): what the run produced, not
+    // empty metric tables.
+    if clips > 0 && methods.iter().all(|(_, _, s)| s.motion.with_gt == 0) {
+        let produced: Vec<(String, crate::motion_report::Motion)> = methods
+            .iter()
+            .map(|(n, _, s)| (n.clone(), s.motion))
+            .collect();
+        let mut sums: Option<crate::motion_report::QualitySums> = None;
+        for q in done.iter().filter_map(|(_, s)| s.q_sums.as_ref()) {
+            let acc = sums.get_or_insert([(0.0, 0); 4]);
+            for (a, b) in acc.iter_mut().zip(q) {
+                a.0 += b.0;
+                a.1 += b.1;
+            }
+        }
+        let doc = crate::motion_report::json(&a.note, &produced, sums.as_ref());
+        stablehand_data::write_atomic(
+            &out.join("metrics.json"),
+            serde_json::to_string_pretty(&doc)?.as_bytes(),
+        )?;
+        let title = format!("stablehand — {clips} clip(s)");
+        let table = crate::motion_report::markdown(&title, &a.note, &produced, sums.as_ref());
+        stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
+        let fig = crate::plot::paths(
+            "Left wrist, first clip, top-down (the world's x, y)",
+            &paths,
+        );
+        stablehand_data::write_atomic(&out.join("trajectory.svg"), fig.as_bytes())?;
+        println!("{table}");
+        eprintln!(
+            "{}: no ground truth: wrote what the run produced to {}/metrics.json and report.md",
+            ctx.id(),
+            out.display()
+        );
+        return Ok(skipped.exit(ctx.id()));
+    }
     let results: Vec<_> = methods
         .iter()
         .map(|(n, _, s)| MethodResult::new(n, s))
         .collect();
-    stablehand_data::remove_stale_temps(&out);
     let mut doc = metrics_json(&results, &a.note);
     if let Some(q) = &quality {
         doc["quality_network"] = serde_json::json!({ "channels": q });
@@ -204,6 +252,26 @@ pub fn run(a: Args) -> Result<ExitCode> {
         out.display()
     );
     Ok(skipped.exit(ctx.id()))
+}
+
+/// q̂ per channel summed over the frames where its hand is observed.
+fn quality_sums(
+    w: &stablehand_nets::clip::WorldClip,
+    q: &[QualityRow],
+) -> crate::motion_report::QualitySums {
+    let mut s = [(0.0, 0); 4];
+    for r in q {
+        let Some(d) = w.detected.get(r.frame as usize) else {
+            continue;
+        };
+        for (c, acc) in s.iter_mut().enumerate() {
+            if d[c / 2] {
+                acc.0 += f64::from(r.quality[c]);
+                acc.1 += 1;
+            }
+        }
+    }
+    s
 }
 
 /// Per-clip status rows beside `metrics.json`, one JSON line per clip as it is scored, for a

@@ -1329,3 +1329,56 @@ print(json.dumps(msgs))
         );
     }
 }
+
+/// Issue 33: own data without ground truth through the shipped `graph/landmarks.yaml`: the
+/// report says there is no ground truth and gives what the run produced per method (no empty
+/// metric tables, no "GT" in the trajectory figure), the dataset has both methods, and
+/// `dataset status --landmarks` counts the take as done.
+#[test]
+fn own_landmarks_without_ground_truth_get_a_report_of_what_the_run_produced() {
+    let d = scratch("landmarks-graph");
+    let (lm, _) = landmarks_take(&d);
+    let out = d.join("out");
+    let run = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/landmarks.yaml", "--state"])
+        .arg(d.join("state"))
+        .args(["--set", &format!("LANDMARKS={}", lm.display())])
+        .args(["--set", &format!("OUT={}", out.display())])
+        .args(["--set", "STEPS=2"])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{log}");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("No ground truth"), "{report}");
+    assert!(
+        !report.contains("PA-MPJPE (mm) |"),
+        "an empty metric table:\n{report}"
+    );
+    assert!(
+        report.contains("| stablehand | 120 |") && report.contains("| no_learning | 120 |"),
+        "{report}"
+    );
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["ground_truth"], false);
+    let q = m["mean_quality_observed"]["left_wrist"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&q), "{m}");
+    let svg = std::fs::read_to_string(out.join("trajectory.svg")).unwrap();
+    assert!(!svg.contains(">GT<"), "a GT legend without GT");
+    let status = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["dataset", "status"])
+        .arg(out.join("dataset"))
+        .arg("--landmarks")
+        .arg(&lm)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        status.status.success(),
+        "{said}{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}

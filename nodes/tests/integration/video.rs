@@ -111,6 +111,12 @@ fn real_video_goes_through_a_real_estimator_to_the_dataset_and_bad_videos_are_sk
             assert!(f.is_file(), "{} missing\n{log}", f.display());
         }
     }
+    // The report of data without ground truth: what the run produced per method.
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("No ground truth") && report.contains("| no_learning |"),
+        "{report}"
+    );
     // Checked against MediaPipe on its own: detections kept, a row per frame, the lifted 3D
     // reprojecting onto the 2D, plausible wrist distances; the recordings read back by Rerun.
     let check = Command::new(&python)
