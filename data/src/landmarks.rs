@@ -32,23 +32,13 @@ pub struct Landmarks {
     /// Camera-to-world per frame, [R columns 0–1, centre]; `None`: the camera is the world.
     #[serde(default)]
     pub camera: Option<Vec<[f64; 9]>>,
-    /// The camera's pinhole (pixels); `None`: [`DEFAULT_INTRINSICS`].
+    /// The camera's pinhole (pixels: fx, fy, cx, cy, width, height); `None`:
+    /// [`DEFAULT_INTRINSICS`].
     #[serde(default)]
-    pub intrinsics: Option<LandmarkIntrinsics>,
+    pub intrinsics: Option<Intrinsics>,
     pub frames: Vec<FrameHands>,
     #[serde(flatten)]
     pub extra: Extra,
-}
-
-/// A landmarks file's `intrinsics`: fx, fy, cx, cy and the image size, in pixels.
-#[derive(Clone, Copy, Debug, serde::Deserialize)]
-pub struct LandmarkIntrinsics {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub width: f64,
-    pub height: f64,
 }
 
 /// The pinhole a file without `intrinsics` is given (a 640 × 480 image, fx = fy = 600): the
@@ -225,14 +215,7 @@ pub fn fit_landmarks(f: &Landmarks, clip_id: &str, name: &str) -> Result<ClipFil
         vec![[0.0; STATE_DIM]; t],
         vec![[false; 2]; t],
         cams,
-        f.intrinsics.map_or(DEFAULT_INTRINSICS, |k| Intrinsics {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-            width: k.width,
-            height: k.height,
-        }),
+        f.intrinsics.unwrap_or(DEFAULT_INTRINSICS),
     );
     clip.obs_cam = obs.iter().map(|o| join_hands(&o[0], &o[1])).collect();
     clip.detected = detected;

@@ -53,6 +53,34 @@ pub struct Status {
     pub json: bool,
 }
 
+/// A path's file name without its extension.
+fn stem(p: &Path) -> String {
+    p.file_stem()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .into_owned()
+}
+
+/// The clip keys of the entries of `dir` that `keep` admits, sorted: a file's stem, a
+/// directory's name.
+fn names(dir: &Path, keep: &dyn Fn(&Path) -> bool) -> Result<Vec<String>> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|q| keep(q))
+        .map(|q| match q.is_dir() {
+            true => q
+                .file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned(),
+            false => stem(&q),
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
 /// The clip keys of the corpus that `shard` takes, in source order.
 fn expected(a: &Status, shard: Shard) -> Result<Vec<String>> {
     let stems = |dir: &Path| -> Result<Vec<String>> {
@@ -76,42 +104,13 @@ fn expected(a: &Status, shard: Shard) -> Result<Vec<String>> {
             .collect()
     } else if let Some(p) = &a.landmarks {
         if p.is_dir() {
-            let mut v: Vec<String> = std::fs::read_dir(p)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|q| q.extension().is_some_and(|x| x == "json"))
-                .map(|q| {
-                    q.file_stem()
-                        .unwrap_or_default()
-                        .to_string_lossy()
-                        .into_owned()
-                })
-                .collect();
-            v.sort();
-            v
+            names(p, &|q| q.extension().is_some_and(|x| x == "json"))?
         } else {
             anyhow::ensure!(p.is_file(), "{}: no such file or directory", p.display());
-            vec![
-                p.file_stem()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .into_owned(),
-            ]
+            vec![stem(p)]
         }
     } else if let Some(dir) = &a.bvh {
-        let mut v: Vec<String> = std::fs::read_dir(dir)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|q| q.is_dir())
-            .map(|q| {
-                q.file_name()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .into_owned()
-            })
-            .collect();
-        v.sort();
-        v
+        names(dir, &|q| q.is_dir())?
     } else {
         anyhow::bail!(
             "dataset status: give the corpus with --clips, --release, --synth, --landmarks or --bvh"
