@@ -18,9 +18,9 @@ hosts:
 nodes:
   - id: estimator
     exec: "${PYTHON:-python3}"
-    args: ["${NODES:-nodes/python}/video_hands.py", "${VIDEO}", "--fov-deg", "${FOV_DEG:-100}",
+    args: ["${NODES:-${GRAPH_DIR:-graph}/../nodes/python}/video_hands.py", "${VIDEO}", "--fov-deg", "${FOV_DEG:-100}",
            "--landmarks-out", "${OUT:-out/video}/landmarks"]
-    env: { PYTHONPATH: "${SDK:-graph/python}" }
+    env: { PYTHONPATH: "${SDK:-${GRAPH_DIR:-graph}/python}" }
     host: py
     outputs:
       landmarks: { schema: landmarks, max_bytes: 4MiB }
@@ -84,9 +84,9 @@ nodes:
       no_learning: no_learning/motion
   - id: rerun
     exec: "${PYTHON:-python3}"
-    args: ["${NODES:-nodes/python}/rerun_sink.py", "--out", "${OUT:-out/video}/rerun", "--video", "${VIDEO}",
+    args: ["${NODES:-${GRAPH_DIR:-graph}/../nodes/python}/rerun_sink.py", "--out", "${OUT:-out/video}/rerun", "--video", "${VIDEO}",
            "--intrinsics-dir", "${OUT:-out/video}/landmarks"]
-    env: { PYTHONPATH: "${SDK:-graph/python}" }
+    env: { PYTHONPATH: "${SDK:-${GRAPH_DIR:-graph}/python}" }
     host: py
     inputs:
       world: world/world

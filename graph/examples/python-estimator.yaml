@@ -12,8 +12,8 @@ hosts:
 nodes:
   - id: estimator
     exec: python3
-    args: ["${EXAMPLES:-graph/examples}/python_estimator.py", "${LANDMARKS}"]
-    env: { PYTHONPATH: "${SDK:-graph/python}" }
+    args: ["${EXAMPLES:-${GRAPH_DIR:-graph/examples}}/python_estimator.py", "${LANDMARKS}"]
+    env: { PYTHONPATH: "${SDK:-${GRAPH_DIR:-graph/examples}/../python}" }
     host: py
     outputs:
       landmarks: { schema: landmarks, max_bytes: 1MiB }

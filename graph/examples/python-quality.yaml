@@ -23,8 +23,8 @@ nodes:
       world: { schema: world_observations, max_bytes: 2MiB }
   - id: pyquality
     exec: python3
-    args: ["${EXAMPLES:-graph/examples}/python_quality.py"]
-    env: { PYTHONPATH: "${SDK:-graph/python}" }
+    args: ["${EXAMPLES:-${GRAPH_DIR:-graph/examples}}/python_quality.py"]
+    env: { PYTHONPATH: "${SDK:-${GRAPH_DIR:-graph/examples}/../python}" }
     host: py
     inputs:
       world: { from: world/world, queue: 8 }

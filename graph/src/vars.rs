@@ -60,12 +60,17 @@ pub fn names(tree: &Value) -> BTreeSet<String> {
     out
 }
 
+/// The variable a graph file's reader sets to the file's own directory (absolute), so a graph
+/// can name the files beside it wherever it is run from: `${GRAPH_DIR:-graph}/python`. It is
+/// never "unused".
+pub const GRAPH_DIR: &str = "GRAPH_DIR";
+
 /// `--set` names the graph does not use: an error naming them and the names it does use (a
 /// misspelt `--set CLIP=3` would otherwise be ignored and the default taken).
 pub fn unused(vars: &HashMap<String, String>, used: &BTreeSet<String>) -> Result<(), String> {
     let mut extra: Vec<&str> = vars
         .keys()
-        .filter(|k| !used.contains(*k))
+        .filter(|k| !used.contains(*k) && *k != GRAPH_DIR)
         .map(String::as_str)
         .collect();
     if extra.is_empty() {

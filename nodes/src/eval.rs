@@ -556,6 +556,12 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
     }
     let _ = writeln!(
         s,
+        "Figures: [bars.svg](bars.svg) (every method under the `paper` protocol), \
+         [stratified.svg](stratified.svg) (W-MPJPE by the fraction of frames a hand is missing), \
+         [trajectory.svg](trajectory.svg) (the first clip's left wrist, top-down).\n"
+    );
+    let _ = writeln!(
+        s,
         "## Per-frame W-MPJPE by frame kind\n\nThe mean per-frame joint error (mm, no alignment, as `release` W) on detected frames and inside detection gaps by the gap's length; frames in brackets:\n"
     );
     let head: Vec<String> = GAP_BINS

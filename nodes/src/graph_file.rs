@@ -32,7 +32,16 @@ pub fn dev_shm_bytes() -> Option<u64> {
 pub fn read_graph(path: &std::path::Path, set: &[String], shm_limit: Option<u64>) -> Result<Graph> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    parse_graph(&text, &path.display().to_string(), set, shm_limit)
+    // The file's own directory, for the files it names beside it (unless `--set` gives one).
+    let dir = std::fs::canonicalize(path)
+        .ok()
+        .and_then(|p| p.parent().map(|d| d.display().to_string()));
+    let dir_var = stablehand_graph::vars::GRAPH_DIR;
+    let mut set = set.to_vec();
+    if let Some(d) = dir.filter(|_| !set.iter().any(|kv| kv.starts_with(&format!("{dir_var}=")))) {
+        set.push(format!("{dir_var}={d}"));
+    }
+    parse_graph(&text, &path.display().to_string(), &set, shm_limit)
 }
 
 /// Substitute and validate graph-file text (`name` is what errors call the file).

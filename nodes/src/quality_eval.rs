@@ -135,7 +135,7 @@ pub fn markdown(ch: &[Channel]) -> String {
         "## The quality network\n\nPer channel, on detected hand-frames with GT: the rank \
          correlation of the predicted quality q̂ with the true quality q (from the true errors), \
          the estimator's confidence beside it, and the mean true error per decile of predicted \
-         error (`quality-wrist.svg`, `quality-fingers.svg`).\n\n\
+         error ([quality-wrist.svg](quality-wrist.svg), [quality-fingers.svg](quality-fingers.svg)).\n\n\
          σ̂ and σ are eq. deploy_sigma's p80/ln 10 of the predicted and of the true errors.\n\n\
          | channel | hand-frames | ρ(q̂, q) | ρ(confidence, q) | mean ê (mm) | mean e (mm) | σ̂ (mm) | σ (mm) | e rises over the deciles |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|---|\n",

@@ -378,7 +378,7 @@ fn write_figures(
         })
         .collect();
     let fig = plot::bars(
-        "Per-method errors (paper protocol; synthetic data)",
+        "Per-method errors (paper protocol)",
         &["PA-MPJPE", "W-MPJPE", "WA-MPJPE", "MRRPE"],
         &bars,
     );

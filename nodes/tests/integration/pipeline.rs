@@ -1103,9 +1103,12 @@ fn a_python_estimator_node_feeds_the_whole_graph() {
     frame["hands"][0]["score"] = serde_json::json!(1.5);
     std::fs::write(lm.with_file_name("bad.json"), bad.to_string()).unwrap();
     let (main, py) = (free_port(), free_port());
+    // Run from elsewhere: the graph names its script and the SDK beside it (`${GRAPH_DIR}`).
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-        .current_dir(ROOT)
-        .args(["run", "graph/examples/python-estimator.yaml", "--set"])
+        .current_dir(&d)
+        .arg("run")
+        .arg(format!("{ROOT}/graph/examples/python-estimator.yaml"))
+        .arg("--set")
         .arg(format!("LANDMARKS={}", lm.parent().unwrap().display()))
         .args(["--set", &format!("OUT={}", d.join("out").display())])
         .args(["--set", &format!("MAIN_PORT={main}")])

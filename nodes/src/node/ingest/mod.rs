@@ -102,7 +102,8 @@ pub struct Args {
     #[arg(long, default_value_t = 7)]
     seed: u64,
     /// Difficulty preset of `--synth`: easy, medium, hard, or real (a family of real-like
-    /// estimators, randomised per clip; what the embedded default was trained on).
+    /// estimators, randomised per clip: a training corpus toward real data; the embedded
+    /// default was not trained on it).
     #[arg(long, default_value = "medium", requires = "synth",
           value_parser = crate::cmd::synth::parse_difficulty)]
     difficulty: stablehand_synth::Difficulty,
