@@ -87,11 +87,36 @@ fn service_name(service: &str) -> Result<ServiceName, ShmError> {
     service.try_into().map_err(|e| err(service, e))
 }
 
+/// The iceoryx2 configuration of every edge: its root directory and shared-memory prefix are the
+/// user's own (`/tmp/iceoryx2-u{uid}/`, `iox2_u{uid}_`), so that several users of one machine
+/// can run graphs (the default `/tmp/iceoryx2` is owned by whoever ran first, mode 750).
+pub fn config() -> &'static Config {
+    static CONFIG: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+    CONFIG.get_or_init(|| {
+        // SAFETY: getuid cannot fail.
+        let uid = unsafe { libc::getuid() };
+        let mut c = Config::global_config().clone();
+        let root = format!("/tmp/iceoryx2-u{uid}/");
+        if let Ok(p) = iceoryx2_bb_system_types::path::Path::new(root.as_bytes()) {
+            c.global.set_root_path(&p);
+        }
+        if let Ok(f) =
+            iceoryx2_bb_system_types::file_name::FileName::new(format!("iox2_u{uid}_").as_bytes())
+        {
+            c.global.prefix = f;
+        }
+        c
+    })
+}
+
 /// An iceoryx2 node and the edge's services, opened or created with every limit of `cfg`.
 fn open(cfg: &EdgeConfig) -> Result<Services, ShmError> {
     quiet_logs();
     let e = |why: &dyn std::fmt::Debug| err(&cfg.service, format!("{why:?}"));
-    let node = NodeBuilder::new().create::<Svc>().map_err(|x| e(&x))?;
+    let node = NodeBuilder::new()
+        .config(config())
+        .create::<Svc>()
+        .map_err(|x| e(&x))?;
     let data = node
         .service_builder(&service_name(&cfg.service)?)
         .publish_subscribe::<[u8]>()
@@ -450,7 +475,7 @@ fn spurious_ok(
 pub fn remove_stale_resources() -> usize {
     quiet_logs();
     let mut cleaned = 0;
-    let _ = Node::<Svc>::list(Config::global_config(), |state| {
+    let _ = Node::<Svc>::list(config(), |state| {
         if let NodeState::Dead(view) = state
             && view.try_remove_stale_resources().is_ok()
         {

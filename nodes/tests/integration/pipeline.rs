@@ -1385,3 +1385,54 @@ fn own_landmarks_without_ground_truth_get_a_report_of_what_the_run_produced() {
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// Issue 33: a second user of the machine can run a graph after root has (iceoryx2's files are
+/// per user: `/tmp/iceoryx2-u{uid}/`, `iox2_u{uid}_` in /dev/shm; its default directory is owned
+/// by whoever ran first, mode 750). Root runs the default graph, then `nobody` runs the same from
+/// a copy of the binary it can read.
+#[test]
+fn a_second_user_can_run_a_graph_after_root() {
+    // SAFETY: plain syscall.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: skipped (it needs to run as two users)");
+        return;
+    }
+    let d = std::env::temp_dir().join(format!("stablehand-users-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&d, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let exe = d.join("stablehand");
+    std::fs::copy(env!("CARGO_BIN_EXE_stablehand"), &exe).unwrap();
+    std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let graph = d.join("infer.yaml");
+    std::fs::copy(format!("{ROOT}/graph/infer.yaml"), &graph).unwrap();
+    std::fs::set_permissions(&graph, std::fs::Permissions::from_mode(0o644)).unwrap();
+    for user in ["root", "nobody"] {
+        let out = d.join(format!("out-{user}"));
+        let mut cmd = Command::new("setpriv");
+        if user == "nobody" {
+            cmd.args(["--reuid=nobody", "--regid=nogroup", "--clear-groups"]);
+        }
+        let run = cmd
+            .current_dir(&d)
+            .arg(&exe)
+            .arg("run")
+            .arg(&graph)
+            .arg("--state")
+            .arg(d.join(format!("state-{user}")))
+            .args(["--set", "CLIPS=2", "--set", "WEIGHTS=none"])
+            .args(["--set", &format!("OUT={}", out.display())])
+            .env("HOME", &d)
+            .output()
+            .unwrap();
+        let log = String::from_utf8_lossy(&run.stderr);
+        assert!(run.status.success(), "{user}: {log}");
+        assert_eq!(
+            std::fs::read_dir(out.join("dataset/slam_projection")).unwrap().count(),
+            2,
+            "{user}"
+        );
+    }
+    std::fs::remove_dir_all(d).unwrap();
+}
