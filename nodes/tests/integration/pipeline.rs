@@ -1429,7 +1429,9 @@ fn a_second_user_can_run_a_graph_after_root() {
         let log = String::from_utf8_lossy(&run.stderr);
         assert!(run.status.success(), "{user}: {log}");
         assert_eq!(
-            std::fs::read_dir(out.join("dataset/slam_projection")).unwrap().count(),
+            std::fs::read_dir(out.join("dataset/slam_projection"))
+                .unwrap()
+                .count(),
             2,
             "{user}"
         );
