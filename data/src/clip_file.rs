@@ -21,11 +21,15 @@ use crate::DataError;
 use crate::array::{Array, Dtype};
 use crate::npz::Npz;
 use stablehand_geometry::camera::{CAMERA_DIM, CameraPose, Intrinsics};
-use stablehand_geometry::state::STATE_DIM;
+use stablehand_geometry::state::{HAND_DIM, STATE_DIM};
 use stablehand_synth::Clip;
 use std::path::Path;
 
 pub const CLIP_FORMAT: &str = "stablehand-clip";
+/// The highest frame rate a clip may state.
+pub const MAX_FPS: f64 = 1000.0;
+/// How far a hand may be from its camera, in metres (a farther one is a file in another unit).
+pub const MAX_REACH_M: f64 = 20.0;
 pub const CLIP_FORMAT_VERSION: i64 = 1;
 
 /// A clip as stored: plain arrays, validated on read.
@@ -250,20 +254,37 @@ impl ClipFile {
                 .map(|c| c.try_into().expect("chunk of CAMERA_DIM"))
                 .collect())
         };
+        // Flags are 0 or 1: anything else is a field written wrong, not a truth value.
+        let flags = |key: &str, shape: &[usize]| -> Result<Vec<bool>, DataError> {
+            let v = z.numbers(key, shape)?;
+            match v.iter().position(|&x| x != 0.0 && x != 1.0) {
+                Some(i) => Err(z.field_error(
+                    key,
+                    format!("a flag of {} at flat index {i} (flags are 0 or 1)", v[i]),
+                )),
+                None => Ok(v.iter().map(|&x| x == 1.0).collect()),
+            }
+        };
         let pairs = |key: &str| -> Result<Vec<[bool; 2]>, DataError> {
-            Ok(z.numbers(key, &[t, 2])?
+            Ok(flags(key, &[t, 2])?
                 .chunks(2)
-                .map(|c| [c[0] != 0.0, c[1] != 0.0])
+                .map(|c| [c[0], c[1]])
                 .collect())
         };
         let fps = z.numbers("fps", &[])?[0];
-        if !(fps > 0.0 && fps.is_finite()) {
-            return Err(z.field_error("fps", format!("must be positive, got {fps}")));
+        if !(fps > 0.0 && fps <= MAX_FPS) {
+            return Err(z.field_error("fps", format!("must be in (0, {MAX_FPS}], got {fps}")));
         }
         let conf = z.numbers("confidence", &[t, 2])?;
         finite("confidence", conf)?;
         let k = z.numbers("intrinsics", &[6])?;
         finite("intrinsics", k)?;
+        if [k[0], k[1], k[4], k[5]].iter().any(|&v| v <= 0.0) {
+            return Err(z.field_error(
+                "intrinsics",
+                format!("fx, fy, width and height must be positive, got {k:?}"),
+            ));
+        }
         // Optional learned features: [T, W] (scene) or [T, 2, W] (visual).
         let features =
             |key: &str, shape: &[usize]| -> Result<Option<(Vec<f32>, usize)>, DataError> {
@@ -286,18 +307,63 @@ impl ClipFile {
                 .map(|f| std::array::from_fn(|h| std::array::from_fn(|k| f[3 * h + k])))
                 .collect()
         });
+        let cam_gt = cams("cam_gt")?;
+        let cam_est = cams("cam_est")?;
+        for (key, track) in [("cam_gt", &cam_gt), ("cam_est", &cam_est)] {
+            if let Some((f, why)) = track.iter().enumerate().find_map(|(f, c)| {
+                stablehand_geometry::rotation::check_columns(&c[0..3], &c[3..6])
+                    .err()
+                    .map(|e| (f, e))
+            }) {
+                return Err(z.field_error(key, format!("frame {f}: {why}")));
+            }
+        }
+        let gt_state = rows("gt_state")?;
+        let gt_valid = pairs("gt_valid")?;
+        let obs_cam = rows("obs_cam")?;
+        let detected = pairs("detected")?;
+        // Metres: a hand more than MAX_REACH_M from its camera is a file in another unit.
+        let far = |key: &str, f: usize, h: usize, d: f64| {
+            z.field_error(
+                key,
+                format!(
+                    "frame {f}: hand {h} is {d:.0} m from the camera (more than {MAX_REACH_M} m: \
+                     are the positions in metres?)"
+                ),
+            )
+        };
+        for (f, (x, v)) in gt_state.iter().zip(&gt_valid).enumerate() {
+            for h in (0..2).filter(|&h| v[h]) {
+                let p = &x[h * HAND_DIM..h * HAND_DIM + 3];
+                let c = &cam_gt[f][6..9];
+                let d =
+                    ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
+                if d > MAX_REACH_M {
+                    return Err(far("gt_state", f, h, d));
+                }
+            }
+        }
+        for (f, (x, v)) in obs_cam.iter().zip(&detected).enumerate() {
+            for h in (0..2).filter(|&h| v[h]) {
+                let p = &x[h * HAND_DIM..h * HAND_DIM + 3];
+                let d = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                if d > MAX_REACH_M {
+                    return Err(far("obs_cam", f, h, d));
+                }
+            }
+        }
         Ok(Self {
             betas,
             depth,
             clip_id,
             fps,
-            gt_state: rows("gt_state")?,
-            gt_valid: pairs("gt_valid")?,
-            obs_cam: rows("obs_cam")?,
-            detected: pairs("detected")?,
+            gt_state,
+            gt_valid,
+            obs_cam,
+            detected,
             confidence: conf.chunks(2).map(|c| [c[0], c[1]]).collect(),
-            cam_gt: cams("cam_gt")?,
-            cam_est: cams("cam_est")?,
+            cam_gt,
+            cam_est,
             intrinsics: Intrinsics {
                 fx: k[0],
                 fy: k[1],
@@ -309,11 +375,7 @@ impl ClipFile {
             in_view: pairs("in_view")?,
             occluded: pairs("occluded")?,
             locked: pairs("locked")?,
-            flipped: z
-                .numbers("flipped", &[t])?
-                .iter()
-                .map(|&v| v != 0.0)
-                .collect(),
+            flipped: flags("flipped", &[t])?,
             scene,
             visual,
         })
@@ -417,6 +479,42 @@ mod tests {
             (
                 "fps",
                 Box::new(|z: &mut Npz| z.insert("fps", Array::f64(&[], vec![0.0]))),
+            ),
+            // Issue 32: values a reader used to take.
+            (
+                "fps",
+                Box::new(|z: &mut Npz| z.insert("fps", Array::f64(&[], vec![1e6]))),
+            ),
+            (
+                "intrinsics",
+                Box::new(|z: &mut Npz| z.insert("intrinsics", Array::f64(&[6], vec![0.0; 6]))),
+            ),
+            (
+                "detected",
+                Box::new(|z: &mut Npz| z.insert("detected", Array::f64(&[40, 2], vec![2.0; 80]))),
+            ),
+            (
+                "cam_gt",
+                Box::new(|z: &mut Npz| {
+                    let mut v = z.get("cam_gt").unwrap().as_f64().unwrap().to_vec();
+                    v.iter_mut().take(6).for_each(|x| *x *= 3.0); // a scaled rotation
+                    z.insert("cam_gt", Array::f64(&[40, 9], v));
+                }),
+            ),
+            (
+                "gt_state",
+                Box::new(|z: &mut Npz| {
+                    // Millimetres where metres belong.
+                    let v: Vec<f64> = z
+                        .get("gt_state")
+                        .unwrap()
+                        .as_f64()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x * 1000.0)
+                        .collect();
+                    z.insert("gt_state", Array::f64(&[40, STATE_DIM], v));
+                }),
             ),
         ];
         for (key, mutate) in cases {

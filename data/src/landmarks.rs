@@ -163,6 +163,18 @@ pub fn fit_landmarks(f: &Landmarks, clip_id: &str, name: &str) -> Result<ClipFil
                     hand.handedness
                 )));
             }
+            let reach = crate::clip_file::MAX_REACH_M;
+            if let Some(p) = hand
+                .keypoints
+                .iter()
+                .find(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() > reach)
+            {
+                return Err(bad(format!(
+                    "frame {i}, {} hand: a keypoint at {p:?}, more than {reach} m from the camera \
+                     (keypoints are metres in the camera frame)",
+                    hand.handedness
+                )));
+            }
             if tracks[h].last().is_some_and(|(f, _, _)| *f == i) {
                 return Err(bad(format!("frame {i}: two {} hands", hand.handedness)));
             }
@@ -281,6 +293,15 @@ mod tests {
             (500.0, 510.0, 500.0)
         );
         assert_eq!(c.detected, vec![[false, true], [false, false]]);
+        // Issue 32: a keypoint a kilometre away (or at 1e30 m) is refused, naming the frame.
+        let mut far = json.clone();
+        far["frames"][0]["hands"][0]["keypoints"][3] = serde_json::json!([0.0, 0.0, 1e30]);
+        std::fs::write(&path, far.to_string()).unwrap();
+        let e = read_landmarks(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("frame 0") && e.contains("from the camera"),
+            "{e}"
+        );
         let bad = json.to_string().replace("Right", "Middle");
         std::fs::write(&path, bad).unwrap();
         let e = read_landmarks(&path).unwrap_err().to_string();

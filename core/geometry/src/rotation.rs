@@ -106,6 +106,24 @@ pub fn matrix_to_quaternion_wxyz(r: &Mat3) -> [f64; 4] {
     [s * q.w, s * q.i, s * q.j, s * q.k]
 }
 
+/// Whether two stored columns of a rotation are one — unit length and perpendicular, to 1e-3 —
+/// or why not: a scaled or sheared camera is a file written wrong, not a rotation to be fixed.
+pub fn check_columns(a: &[f64], b: &[f64]) -> Result<(), String> {
+    let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>();
+    let (na, nb, ab) = (dot(a, a).sqrt(), dot(b, b).sqrt(), dot(a, b));
+    if (na - 1.0).abs() > 1e-3 || (nb - 1.0).abs() > 1e-3 {
+        return Err(format!(
+            "the rotation's columns have lengths {na:.4} and {nb:.4} (a rotation's are 1)"
+        ));
+    }
+    if ab.abs() > 1e-3 {
+        return Err(format!(
+            "the rotation's columns are not perpendicular (dot product {ab:.4})"
+        ));
+    }
+    Ok(())
+}
+
 /// Geodesic angle between two rotations, arccos((tr(AᵀB) − 1)/2) ∈ [0, π] (paper eq. q_wrist).
 ///
 /// Computed as 2·atan2(‖v‖, |w|) of the relative quaternion AᵀB, which equals the arccos form
