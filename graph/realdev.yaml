@@ -6,6 +6,7 @@
 # on it, never commit what it writes.
 #   stablehand realdev build --out out/realdev
 #   stablehand run graph/realdev.yaml [--set DEV=out/realdev --set OUT=out/realdev/eval --set WEIGHTS=DIR]
+# The second, frozen observation model (`realdev build --model b`) is y-up: add --set GRAVITY=0,-1,0.
 graph: realdev
 nodes:
   - id: ingest
@@ -15,7 +16,7 @@ nodes:
       obs: { schema: observations, max_bytes: 4MiB }
   - id: world
     kind: world
-    args: ["--gravity", "0,0,-1"]
+    args: ["--gravity", "${GRAVITY:-0,0,-1}"]
     inputs:
       obs: { from: ingest/obs, queue: 4 }
     outputs:

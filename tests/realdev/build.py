@@ -6,7 +6,7 @@ Inputs are the shared CC BY-NC material, read at run time; the output goes to a 
 name (out/ or a temp dir) and must never be committed, shipped or trained on.
 
 usage: build.py MOCAP_CLIPS ARIA_CSV_GZ OUT [--seed S] [--frames T] [--max-clips N]
-                [--without drift,depth,occlusion,orientation,fingers]
+                [--without drift,depth,occlusion,orientation,fingers] [--model a|b]
   MOCAP_CLIPS  clip files of `stablehand realdev fit` (the open-skeleton fit of each take: GT)
   ARIA_CSV_GZ  closed_loop_trajectory.csv.gz (Project Aria MPS, z-up world, 1 kHz)
   --without    switch error sources off (the error budget: how much each costs a method), the
@@ -31,7 +31,18 @@ The world is Aria's (z up, gravity −z). Per clip:
 - estimated camera: the true one with a random-walk drift (2 mm and 0.04° of yaw per frame),
   written as VGGT-style world-to-camera extrinsics that the release's rebase / 90° roll / frame-0
   anchor (datasets.md §3.5) turn back into the drifted track.
+
+`--model b` is a second, frozen estimator that no training run uses, for measuring transfer
+(`graph/realdev.yaml --set GRAVITY=0,-1,0`): the world is y-up (gravity −y), turned by a random
+heading and moved by up to 5 m per clip; misses start on 5 % of frames and last 15 frames on
+average (8 % image margin as above, widened to 10 %); per detection run a depth bias N(0, 5 %)
+and an AR(1) depth error (ρ 0.95, σ 2 %); AR(1) lateral error (ρ 0.9, σ 10 mm) with
+heavy-tailed jumps (Student-t, 3 degrees of freedom, scale 4 mm); AR(1) orientation error
+(ρ 0.8, σ 10°); finger under-articulation s ~ U(0.75, 1), a frozen run with probability 0.3,
+finger noise N(0, 0.1 rad); swaps on 1 % of frames; a **flat** confidence (0.9 wherever a hand
+is detected: it says nothing); camera drift 3 mm and 0.06° of yaw per frame.
 """
+
 
 import argparse
 import csv
@@ -45,6 +56,20 @@ FPS = 30.0
 FOCAL, SIZE = 596.0, 1408.0
 SOURCES = ("drift", "depth", "occlusion", "orientation", "fingers")
 ROLL = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=float)
+
+# The two observation models: `a` (the development set) and `b` (a second, frozen estimator).
+MODELS = {
+    "a": dict(occ_start=0.03, occ_len=8, margin=0.42, bias=0.03, depth_rho=0.9, depth_sd=0.04,
+              lat_rho=0.8, lat_sd=0.006, white=0.003, jump=0.0, rot_rho=0.9, rot_deg=6.0,
+              under=(0.6, 0.95), frozen=0.15, finger_sd=0.06, swap=0.005, flat_conf=None,
+              drift_m=0.002, drift_deg=0.04, y_up=False),
+    "b": dict(occ_start=0.05, occ_len=15, margin=0.40, bias=0.05, depth_rho=0.95, depth_sd=0.02,
+              lat_rho=0.9, lat_sd=0.010, white=0.0, jump=0.004, rot_rho=0.8, rot_deg=10.0,
+              under=(0.75, 1.0), frozen=0.3, finger_sd=0.1, swap=0.01, flat_conf=0.9,
+              drift_m=0.003, drift_deg=0.06, y_up=True),
+}
+# z-up → y-up: x stays, z becomes y, y becomes −z.
+Z_TO_Y = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
 
 
 def rot_from_state(v):
@@ -123,7 +148,9 @@ def main():
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--max-clips", type=int, default=0, help="stop after this many clips (0: all)")
     ap.add_argument("--without", default="", help="comma-separated: " + ", ".join(SOURCES))
+    ap.add_argument("--model", default="a", choices=sorted(MODELS), help="observation model")
     a = ap.parse_args()
+    M = MODELS[a.model]
     without = {w for w in a.without.split(",") if w}
     unknown = without - set(SOURCES)
     if unknown:
@@ -173,6 +200,14 @@ def main():
                 hands_p.append(ps)
                 hands_theta.append(ths)
             hands_R, hands_p, hands_theta = np.array(hands_R), np.array(hands_p), np.array(hands_theta)
+            if M["y_up"]:
+                # Another world convention: y up, a random heading, metres of offset.
+                yaw = Rotation.from_rotvec([0, rng.uniform(-np.pi, np.pi), 0]).as_matrix()
+                W, off = yaw @ Z_TO_Y, rng.uniform(-5, 5, 3)
+                hands_R = np.einsum("ij,thjk->thik", W, hands_R)
+                hands_p = np.einsum("ij,thj->thi", W, hands_p) + off
+                cr = np.einsum("ij,tjk->tik", W, cr)
+                hp = hp @ W.T + off
             # GT in the release layout.
             g = {}
             for h, side in enumerate(["left", "right"]):
@@ -190,12 +225,12 @@ def main():
             obs = []
             for h in range(2):
                 pc = np.einsum("tji,tj->ti", cr, hands_p[:, h] - hp)  # camera frame
-                in_img = (pc[:, 2] > 0.1) & (np.abs(FOCAL * pc[:, 0] / np.maximum(pc[:, 2], 1e-3)) < 0.42 * SIZE) \
-                    & (np.abs(FOCAL * pc[:, 1] / np.maximum(pc[:, 2], 1e-3)) < 0.42 * SIZE)
+                in_img = (pc[:, 2] > 0.1) & (np.abs(FOCAL * pc[:, 0] / np.maximum(pc[:, 2], 1e-3)) < M["margin"] * SIZE) \
+                    & (np.abs(FOCAL * pc[:, 1] / np.maximum(pc[:, 2], 1e-3)) < M["margin"] * SIZE)
                 occ = np.zeros(T, bool)
                 state = False
                 for f in range(T):
-                    state = (rng.random() < 1 / 8) != state if state else rng.random() < 0.03
+                    state = (rng.random() < 1 / M["occ_len"]) != state if state else rng.random() < M["occ_start"]
                     occ[f] = state and "occlusion" not in without
                 det = in_img & ~occ
                 t_cam = pc.copy()
@@ -206,26 +241,32 @@ def main():
                     n = e - s
                     dist = np.linalg.norm(pc[s:e], axis=1, keepdims=True)
                     ray = pc[s:e] / dist
-                    depth = dist[:, 0] * (rng.normal(0, 0.03) + ar1(rng, n, 0.9, 0.04)[:, 0])
+                    depth = dist[:, 0] * (rng.normal(0, M["bias"]) + ar1(rng, n, M["depth_rho"], M["depth_sd"])[:, 0])
                     if "depth" in without:
                         depth[:] = 0.0
-                    lateral = ar1(rng, n, 0.8, 0.006, 3) + rng.normal(0, 0.003, (n, 3))
+                    lateral = ar1(rng, n, M["lat_rho"], M["lat_sd"], 3) + rng.normal(0, M["white"] or 1e-12, (n, 3))
+                    if M["jump"]:
+                        lateral += M["jump"] * rng.standard_t(3, (n, 3))
                     lateral -= ray * np.sum(lateral * ray, axis=1, keepdims=True)
                     t_cam[s:e] += ray * depth[:, None] + lateral
-                    rot_err = Rotation.from_rotvec(ar1(rng, n, 0.9, np.radians(6), 3)).as_matrix()
+                    rot_err = Rotation.from_rotvec(ar1(rng, n, M["rot_rho"], np.radians(M["rot_deg"]), 3)).as_matrix()
                     if "orientation" not in without:
                         r_cam[s:e] = rot_err @ r_cam[s:e]
                     # The draws come first, so that switching a source off leaves the rest alike.
-                    under, frozen, noise = rng.uniform(0.6, 0.95), rng.random() < 0.15, rng.normal(0, 0.06, (n, 45))
+                    under, frozen = rng.uniform(*M["under"]), rng.random() < M["frozen"]
+                    noise = rng.normal(0, M["finger_sd"], (n, 45))
                     if "fingers" not in without:
                         theta[s:e] *= under
                         if frozen:
                             theta[s:e] = theta[s]
                         theta[s:e] += noise
                     err_mm[s:e] = 1e3 * np.linalg.norm(t_cam[s:e] - pc[s:e], axis=1)
-                conf = np.where(det, np.clip(0.35 + 0.6 * np.exp(-err_mm / 40.0) * rng.uniform(0.6, 1, T), 0, 1), 0)
+                if M["flat_conf"] is None:
+                    conf = np.where(det, np.clip(0.35 + 0.6 * np.exp(-err_mm / 40.0) * rng.uniform(0.6, 1, T), 0, 1), 0)
+                else:
+                    conf = np.where(det, M["flat_conf"], 0.0)
                 obs.append(dict(det=det, t=t_cam, r=r_cam, theta=theta, conf=conf))
-            swap = obs[0]["det"] & obs[1]["det"] & (rng.random(T) < 0.005)
+            swap = obs[0]["det"] & obs[1]["det"] & (rng.random(T) < M["swap"])
             for key in ("det", "t", "r", "theta", "conf"):
                 a0, a1 = obs[0][key].copy(), obs[1][key].copy()
                 obs[0][key][swap], obs[1][key][swap] = a1[swap], a0[swap]
@@ -241,9 +282,9 @@ def main():
             # Estimated camera: drifted, then encoded so that §3.5 recovers the drifted track.
             g0 = np.eye(4)
             g0[:3, :3], g0[:3, 3] = cr[0], hp[0]
-            drift_t = np.cumsum(rng.normal(0, 0.002, (T, 3)), axis=0)
+            drift_t = np.cumsum(rng.normal(0, M["drift_m"], (T, 3)), axis=0)
             drift_t -= drift_t[0]
-            yaw = np.cumsum(rng.normal(0, np.radians(0.04), T))
+            yaw = np.cumsum(rng.normal(0, np.radians(M["drift_deg"]), T))
             yaw -= yaw[0]
             if "drift" in without:
                 drift_t[:], yaw[:] = 0.0, 0.0

@@ -110,7 +110,7 @@ fn link_release(from: &Path, to: &Path, prefix: &str, keep: &dyn Fn(&str) -> boo
 fn built(a: &Args, mocap: &Path, out: &Path, seed: u64) -> Result<()> {
     let done = out.join("done");
     if !done.exists() {
-        build_set(&a.python, &a.realdata, mocap, out, seed, 150, 0, "")?;
+        build_set(&a.python, &a.realdata, mocap, out, seed, 150, 0, "", "a")?;
         std::fs::write(&done, b"")?;
     }
     Ok(())

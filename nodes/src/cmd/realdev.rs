@@ -71,6 +71,12 @@ pub enum What {
         /// the random draws are unchanged, so the rest of the set stays the same.
         #[arg(long, value_enum, value_delimiter = ',')]
         without: Vec<ErrorSource>,
+        /// The observation model: `a`, the development set's; `b`, a second, frozen estimator
+        /// that no training run uses (another world convention — y-up, a random heading,
+        /// metres of offset: evaluate with `--set GRAVITY=0,-1,0` — other error laws, a flat
+        /// confidence; `tests/realdev/build.py` states both).
+        #[arg(long, default_value = "a", value_parser = ["a", "b"])]
+        model: String,
     },
     /// Leave-one-take-out: train both networks on six takes, score the seventh on the
     /// development seeds beside the no-learning pipeline (resumable; `loo-summary` tables the
@@ -136,6 +142,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             max_clips,
             python,
             without,
+            model,
         } => {
             let mocap = out.join("mocap");
             fit_manipnet(&realdata, &mocap)?;
@@ -149,6 +156,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 frames,
                 max_clips,
                 &without.join(","),
+                &model,
             )?;
         }
         What::Loo(a) => return super::loo::fold(&a),
@@ -175,7 +183,7 @@ pub fn fit_manipnet(realdata: &Path, mocap: &Path) -> Result<()> {
 
 /// One set of the dev-set builder (`tests/realdev/build.py`) from the fitted takes in `mocap`
 /// into `out`: `seed` draws the observation noise, `without` (comma-separated) switches error
-/// sources off.
+/// sources off, `model` picks the observation model (`a`, `b`).
 #[allow(clippy::too_many_arguments)]
 pub fn build_set(
     python: &str,
@@ -186,6 +194,7 @@ pub fn build_set(
     frames: usize,
     max_clips: usize,
     without: &str,
+    model: &str,
 ) -> Result<()> {
     let aria = realdata.join("aria_trajectory/closed_loop_trajectory.csv.gz");
     if !aria.is_file() {
@@ -199,6 +208,7 @@ pub fn build_set(
         .args(["--seed", &seed.to_string(), "--frames", &frames.to_string()])
         .args(["--max-clips", &max_clips.to_string()])
         .arg(format!("--without={without}"))
+        .arg(format!("--model={model}"))
         .status()
         .with_context(|| format!("running {python} (numpy and scipy are needed)"))?;
     if !status.success() {
