@@ -5,7 +5,7 @@
 //! killed with SIGKILL. (The death signal reaches the node's own process; a node that forks
 //! helpers of its own must make them follow it, e.g. with `exec` or its own death signal.)
 
-use crate::ledger::{RunMeta, RunState, STATE_ENV};
+use crate::ledger::{HEARTBEAT_EVERY, RunMeta, RunState, STATE_ENV};
 use crate::progress::Progress;
 use crate::shm::remove_stale_resources;
 use crate::spec::{Graph, Node, Program, Restart};
@@ -543,6 +543,8 @@ fn generation(
     mut progress: Option<&mut Progress>,
 ) -> Outcome {
     let limit = liveness();
+    // Heartbeats are read once a second (they are touched once a second), not every poll.
+    let mut last_beat_check = std::time::Instant::now();
     for i in 0..running.len() {
         // A heartbeat left by an earlier start must not count against this one.
         let _ = std::fs::remove_file(crate::ledger::heartbeat_path(
@@ -568,6 +570,10 @@ fn generation(
         if STOP.load(Ordering::SeqCst) {
             return Outcome::Interrupted(stop_all(running));
         }
+        let check_beats = limit.is_some() && last_beat_check.elapsed() >= HEARTBEAT_EVERY;
+        if check_beats {
+            last_beat_check = std::time::Instant::now();
+        }
         for i in 0..running.len() {
             let r = &mut running[i];
             if r.done {
@@ -577,7 +583,9 @@ fn generation(
                 continue;
             };
             let Some((status, cpu, rss)) = try_reap(p.child.id()) else {
-                let age = crate::ledger::heartbeat_age(&state.dir, &r.node.id);
+                let age = check_beats
+                    .then(|| crate::ledger::heartbeat_age(&state.dir, &r.node.id))
+                    .flatten();
                 if let (Some(limit), Some(age)) = (limit, age)
                     && age > limit
                 {

@@ -106,7 +106,8 @@ fn link_release(from: &Path, to: &Path, prefix: &str, keep: &dyn Fn(&str) -> boo
     Ok(())
 }
 
-/// A set of the builder, unless a finished one is there (its `camera/` holds every clip).
+/// A set of the builder, unless a finished one is there (its `done` marker, written after the
+/// builder returns).
 fn built(a: &Args, mocap: &Path, out: &Path, seed: u64) -> Result<()> {
     let done = out.join("done");
     if !done.exists() {

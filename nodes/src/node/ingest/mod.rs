@@ -125,13 +125,13 @@ pub struct Args {
 /// file name (`parquet_out::clip_path`), so that no two clips share an output file — at least
 /// one frame and at most `max_frames`, and rows the observation stream's contract accepts (so a
 /// bad value skips its clip here instead of failing a node downstream). `seen` maps each file
-/// name given out so far to its clip.
+/// name given out so far to its clip. Returns the clip's rows as one checked batch.
 fn admit(
     id: &str,
     rows: &[Observation],
     seen: &mut std::collections::HashMap<std::path::PathBuf, String>,
     max_frames: usize,
-) -> Result<(), String> {
+) -> Result<arrow_array::RecordBatch, String> {
     use stablehand_schemas::rows::Rows;
     if id.is_empty() {
         return Err("a clip with an empty id".into());
@@ -160,11 +160,11 @@ fn admit(
             rows.len()
         ));
     }
-    Observation::to_batch(rows)
-        .and_then(|b| Observation::from_batch(&b))
-        .map_err(|e| format!("clip '{id}': {e}"))?;
+    // The stream's own reader is the check; the checked batch is what a whole-clip message sends.
+    let batch = Observation::to_batch(rows).map_err(|e| format!("clip '{id}': {e}"))?;
+    Observation::from_batch(&batch).map_err(|e| format!("clip '{id}': {e}"))?;
     seen.insert(file, id.to_string());
-    Ok(())
+    Ok(batch)
 }
 
 /// One clip's observation frames in order, or why the clip was skipped (naming its file and
@@ -285,14 +285,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut n = 0;
     let mut seen = std::collections::HashMap::new();
     while let Some(clip) = source.next_clip() {
-        let (id, rows) = match clip {
+        let (id, rows, batch) = match clip {
             Ok((id, _)) if done.contains(&id) => {
                 let file = stablehand_data::parquet_out::clip_path(std::path::Path::new(""), &id);
                 seen.insert(file, id);
                 continue;
             }
             Ok((id, rows)) => match admit(&id, &rows, &mut seen, a.max_frames) {
-                Ok(()) => (id, rows),
+                Ok(batch) => (id, rows, batch),
                 Err(e) => {
                     skipped.report(ctx.id(), e);
                     continue;
@@ -303,13 +303,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 continue;
             }
         };
-        let chunk = if a.chunk == 0 {
-            rows.len().max(1)
+        if a.chunk == 0 || a.chunk >= rows.len() {
+            out.send(&batch)?;
         } else {
-            a.chunk
-        };
-        for part in rows.chunks(chunk) {
-            out.send_rows(part)?;
+            for part in rows.chunks(a.chunk) {
+                out.send_rows(part)?;
+            }
         }
         out.end_clip(&id)?;
         n += 1;
