@@ -3,8 +3,9 @@ of `core/nets` written in PyTorch, layer for layer and FLOP for FLOP (same width
 RoPE, adaLN with per-token modulation, cross-attention keys/values computed once per clip,
 GeGLU), timed on inputs of the same shapes with the same repetition rule as the Rust bench.
 
-Takes one JSON object as its argument ({"frames", "steps", "batches", "threads"}) and prints one
-JSON list of {"name", "ms"} records on stdout (names as the Rust bench's rows). Weights are
+Takes one JSON object as its argument ({"frames", "steps", "batches", "threads"}, and optionally
+"only": the parts to time, of "block", "solve", "qn"; the 1024³ matmul always runs) and prints
+one JSON list of {"name", "ms"} records on stdout (names as the Rust bench's rows). Weights are
 random: this measures speed only.
 """
 
@@ -216,6 +217,7 @@ def main():
     t, steps = cfg["frames"], cfg["steps"]
     torch.set_num_threads(cfg["threads"])
     torch.manual_seed(0)
+    only = set(cfg.get("only", ["block", "solve", "qn"]))
     rows = []
     with torch.inference_mode():
         a, b_ = torch.randn(1024, 1024), torch.randn(1024, 1024)
@@ -226,15 +228,17 @@ def main():
         x, m, ctx = (torch.randn(1, n, 512) for _ in range(3))
         r = rope_tables([float(i // 4) for i in range(n)], 64)
         kv = blk.cross.key_value(ctx, r)
-        rows.append({"name": f"DiT block (1, {n}, 512)", "ms": 1e3 * timed(3, lambda: blk(x, m, kv, r))})
-        for b in cfg["batches"]:
+        if "block" in only:
+            rows.append({"name": f"DiT block (1, {n}, 512)", "ms": 1e3 * timed(3, lambda: blk(x, m, kv, r))})
+        for b in cfg["batches"] if "solve" in only else []:
             cond = (torch.randn(b, t, 9), torch.randn(b, t, 108), torch.randn(b, t, 3072), torch.randn(b, t, 2, 1280))
             y, q, eps = torch.randn(b, t, 108), torch.rand(b, t, 4), torch.randn(b, t, 108)
             s = timed(0, lambda: dit.sample(y, q, cond, eps, steps))
             rows.append({"name": f"{steps}-step solve, batch {b}", "ms": 1e3 * s})
         qn = QualityNet().eval()
         obs, det, cam = torch.randn(1, t, 108), torch.ones(1, t, 2), torch.randn(1, t, 9)
-        rows.append({"name": f"quality network, T = {t}", "ms": 1e3 * timed(5, lambda: qn(obs, det, cam))})
+        if "qn" in only:
+            rows.append({"name": f"quality network, T = {t}", "ms": 1e3 * timed(5, lambda: qn(obs, det, cam))})
     print(json.dumps(rows))
 
 

@@ -149,20 +149,6 @@ struct LinearOp {
     transposed: bool,
 }
 
-/// Set once a pre-transposed weight is used: with Wᵀ contiguous the gemm's left operand (after
-/// its own transposition to a column-major destination) is already column-major, so let it be
-/// read in place instead of packed anew on every call (the default thresholds repack it for
-/// more than 96 rows; packing was a third of the quality network's gemm time). The setting is
-/// the gemm crate's and so process-wide; it only changes calls whose left operand is already
-/// column-major.
-fn read_frozen_weights_in_place() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        gemm::set_lhs_packing_threshold_multi_thread(256);
-        gemm::set_lhs_packing_threshold_single_thread(256);
-    });
-}
-
 impl CustomOp3 for LinearOp {
     fn name(&self) -> &'static str {
         "fused-linear"
@@ -205,7 +191,6 @@ impl CustomOp3 for LinearOp {
         // rhs(k, n) = W[n, k]: row stride 1 and column stride `in_dim` as stored, or row
         // stride `out_dim` and column stride 1 when pre-transposed.
         let rhs = if self.transposed {
-            read_frozen_weights_in_place();
             (w.as_ptr(), out_dim, 1)
         } else {
             (w.as_ptr(), 1, in_dim)
@@ -241,8 +226,10 @@ pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
     linear_op(x, weight, bias, false)
 }
 
-/// x·Wᵀ + b for `weight_t` = Wᵀ [in, out] (contiguous), the layout the gemm reads without
-/// repacking: for weights that never change (see `layers::inference_layout`).
+/// x·Wᵀ + b for `weight_t` = Wᵀ [in, out] (contiguous): for weights that never change (see
+/// `layers::inference_layout`). The gemm still packs the weight panels it reuses: reading them
+/// in place (raising the gemm's packing threshold) ran the paper-size solve at 0.6 of the
+/// matmul peak, packing at 0.9 or more.
 pub fn linear_transposed(x: &Tensor, weight_t: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     linear_op(x, weight_t, bias, true)
 }

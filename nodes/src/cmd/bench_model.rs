@@ -2,6 +2,13 @@
 //! plain f32 1024³ matmul measured in the same run (the faster of candle's and, with `--torch`,
 //! PyTorch's: the machine's practical peak for this work), and with `--torch` beside the same
 //! architecture in PyTorch (`nodes/benches/torch_model.py`) on inputs of the same shapes.
+//!
+//! With `--torch`, ours and PyTorch's runs alternate part by part (one DiT block, each solve
+//! batch, the quality network, the release family) for `--rounds` rounds, so that both sides of
+//! a ratio see the same minute of the machine; each row gives the median and the spread, and the
+//! 1-minute load average before and after says whether the machine was quiet enough for the
+//! ratio to mean anything (other processes on the cores move it either way: PyTorch's threads
+//! suffer more from contention).
 
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
@@ -26,7 +33,7 @@ const TORCH_MODEL: &str = include_str!("../../benches/torch_model.py");
 /// Times the official release's own modules, run by `--torch --official DIR`.
 const TORCH_RELEASE: &str = include_str!("../../benches/torch_release.py");
 
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone)]
 pub struct Args {
     /// Batch sizes for the full ODE solve.
     #[arg(long, value_delimiter = ',', default_value = "1,8")]
@@ -59,6 +66,24 @@ pub struct Args {
     /// (`nodes/benches/torch_release.py` imports them; nothing of it is in this repository).
     #[arg(long, value_name = "DIR", requires = "torch")]
     pub official: Option<std::path::PathBuf>,
+    /// With `--torch`: rounds of ours then PyTorch's, alternating (each row: the median and the
+    /// spread over the rounds).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=100))]
+    pub rounds: u64,
+}
+
+/// Below this 1-minute load average before the run, the machine counts as quiet: a ratio
+/// measured on a busier one is flagged as unreliable.
+const QUIET_LOAD: f64 = 0.3;
+
+/// The 1-minute load average (`/proc/loadavg`), where the system has one.
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -86,20 +111,60 @@ struct Row {
     name: String,
     seconds: f64,
     gflop: f64,
-    torch_seconds: Option<f64>,
+}
+
+/// One row's timings over the rounds.
+struct Samples {
+    name: String,
+    gflop: f64,
+    ours: Vec<f64>,
+    torch: Vec<f64>,
+}
+
+fn median(xs: &[f64]) -> f64 {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// PyTorch / ours per round (the two ran minutes apart at most, on the same machine): a ratio
+/// the machine's drift between rounds does not move; empty when a side is missing a run.
+fn paired_ratios(r: &Samples) -> Vec<f64> {
+    if r.ours.len() != r.torch.len() {
+        return Vec::new();
+    }
+    r.torch.iter().zip(&r.ours).map(|(t, o)| t / o).collect()
+}
+
+/// (max − min) / median, as a percentage.
+fn spread_pct(xs: &[f64]) -> f64 {
+    let (lo, hi) = xs
+        .iter()
+        .fold((f64::INFINITY, 0f64), |(l, h), &x| (l.min(x), h.max(x)));
+    100.0 * (hi - lo) / median(xs)
 }
 
 /// Runs the PyTorch twin; its rows carry the names of ours. An import failure is reported with
 /// the interpreter named, and the bench goes on without the PyTorch column.
 fn torch_rows(python: &str, a: &Args) -> Result<Vec<(String, f64)>> {
+    let only: Vec<&str> = [
+        (Part::Block, "block"),
+        (Part::Solve, "solve"),
+        (Part::Qn, "qn"),
+    ]
+    .into_iter()
+    .filter(|&(p, _)| a.wants(p))
+    .map(|(_, name)| name)
+    .collect();
     let cfg = serde_json::json!({
         "frames": a.frames,
         "steps": a.steps,
         "batches": a.batches,
         "threads": rayon_threads(),
+        "only": only,
     });
     let mut recs = python_rows(python, TORCH_MODEL, &cfg, "the PyTorch twin")?;
-    if let Some(dir) = &a.official {
+    if let Some(dir) = a.official.as_ref().filter(|_| a.wants(Part::Release)) {
         let cfg = serde_json::json!({
             "official": dir,
             "frames": a.frames,
@@ -189,13 +254,84 @@ fn conditioning(
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    eprintln!(
+        "bench model: paper presets on CPU, {} frames (the full solve takes minutes on 2 cores)",
+        a.frames
+    );
+    let load_before = load_average();
+    let rounds = if a.torch.is_some() { a.rounds } else { 1 };
+    let mut samples: Vec<Samples> = Vec::new();
+    for round in 1..=rounds {
+        if rounds > 1 {
+            eprintln!("round {round}/{rounds}");
+        }
+        for unit in units(&a) {
+            for r in our_rows(&unit)? {
+                match samples.iter_mut().find(|s| s.name == r.name) {
+                    Some(s) => s.ours.push(r.seconds),
+                    None => samples.push(Samples {
+                        name: r.name,
+                        gflop: r.gflop,
+                        ours: vec![r.seconds],
+                        torch: Vec::new(),
+                    }),
+                }
+            }
+            let Some(python) = unit.torch.as_deref().filter(|_| !unit.wants(Part::Train)) else {
+                continue;
+            };
+            match torch_rows(python, &unit) {
+                Ok(torch) => {
+                    for (name, secs) in torch {
+                        if let Some(s) = samples.iter_mut().find(|s| s.name == name) {
+                            s.torch.push(secs);
+                        }
+                    }
+                }
+                Err(e) => eprintln!("  {e:#}"),
+            }
+        }
+    }
+    report(&samples, &a, rounds, (load_before, load_average()))
+}
+
+/// The parts to time, one at a time (each solve batch its own): ours and PyTorch's runs of a
+/// part follow each other. Without `--torch`, everything in one unit.
+fn units(a: &Args) -> Vec<Args> {
+    if a.torch.is_none() {
+        return vec![a.clone()];
+    }
+    let one = |part: Part, batches: Vec<usize>| Args {
+        only: vec![part],
+        batches,
+        ..a.clone()
+    };
+    let mut out = Vec::new();
+    for part in [
+        Part::Block,
+        Part::Solve,
+        Part::Qn,
+        Part::Release,
+        Part::Train,
+    ] {
+        if !a.wants(part) {
+            continue;
+        }
+        if part == Part::Solve {
+            out.extend(a.batches.iter().map(|&b| one(part, vec![b])));
+        } else {
+            out.push(one(part, a.batches.clone()));
+        }
+    }
+    out
+}
+
+/// Our timings of the parts `a` asks for; the first row is the 1024³ matmul.
+fn our_rows(a: &Args) -> Result<Vec<Row>> {
     let dev = Device::Cpu;
     let t = a.frames;
     let mut rng = Rng::new(42);
     let mut rows = Vec::new();
-    eprintln!(
-        "bench model: paper presets on CPU, {t} frames (the full solve takes minutes on 2 cores)"
-    );
 
     let n = 1024;
     let (ma, mb) = (
@@ -203,12 +339,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
         randn(&mut rng, &[n, n], &dev)?,
     );
     let peak_s = time(5, || Ok(ma.matmul(&mb)?))?;
-    let peak = 2.0 * (n as f64).powi(3) / peak_s / 1e9;
     rows.push(Row {
         name: format!("f32 matmul {n}^3"),
         seconds: peak_s,
         gflop: 2.0 * (n as f64).powi(3) / 1e9,
-        torch_seconds: None,
     });
 
     let dcfg = DenoiserConfig::paper();
@@ -232,7 +366,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
             name: format!("DiT block (1, {tokens}, {})", dcfg.hidden),
             seconds: s,
             gflop: flops::denoiser_block(&dcfg, 1, tokens, tokens) / 1e9,
-            torch_seconds: None,
         });
     }
 
@@ -252,7 +385,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
             name: format!("{}-step solve, batch {b}", a.steps),
             seconds: s,
             gflop: a.steps as f64 * flops::denoiser_forward(&dcfg, b, t) / 1e9,
-            torch_seconds: None,
         });
     }
 
@@ -278,19 +410,18 @@ pub fn run(a: Args) -> Result<ExitCode> {
             name: format!("quality network, T = {t}"),
             seconds: s,
             gflop: flops::quality_forward(&qcfg, 1, t) / 1e9,
-            torch_seconds: None,
         });
     }
 
     if a.wants(Part::Release) {
-        release_rows(&mut rows, &mut rng, &a, &dev)?;
+        release_rows(&mut rows, &mut rng, a, &dev)?;
     }
     if a.wants(Part::Train) {
         train_rows(
-            &mut rows, &mut rng, &a, &vq, &qn_vars, &vm, &dit_vars, &dcfg, &dev,
+            &mut rows, &mut rng, a, &vq, &qn_vars, &vm, &dit_vars, &dcfg, &dev,
         )?;
     }
-    report(rows, peak, &a)
+    Ok(rows)
 }
 
 /// The release family at the released size (D 512, 8 layers, S 1024, V 1280 → P 256, QN d 256):
@@ -352,7 +483,6 @@ fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> R
         name: format!("release {}-step solve, batch 1", a.steps),
         seconds: s,
         gflop: a.steps as f64 * flops::release_dit_forward(&cfg, 1, t) / 1e9,
-        torch_seconds: None,
     });
     let qcfg = QnConfig::released();
     let vq = VarMap::new();
@@ -376,7 +506,6 @@ fn release_rows(rows: &mut Vec<Row>, rng: &mut Rng, a: &Args, dev: &Device) -> R
         name: format!("release QN, T = {t}"),
         seconds: s,
         gflop: flops::release_qn_forward(&qcfg, 1, t) / 1e9,
-        torch_seconds: None,
     });
     Ok(())
 }
@@ -411,7 +540,6 @@ fn train_rows(
         name: "QN train step, batch 16".into(),
         seconds: s,
         gflop: 3.0 * flops::quality_forward(&qcfg, 16, t) / 1e9,
-        torch_seconds: None,
     });
 
     let tb = a.train_batch;
@@ -430,71 +558,129 @@ fn train_rows(
         name: format!("DiT train step, batch {tb}"),
         seconds: s,
         gflop: 3.0 * flops::denoiser_forward(dcfg, tb, t) / 1e9,
-        torch_seconds: None,
     });
 
     Ok(())
 }
 
-/// Adds the PyTorch column where asked and prints the table (and the JSON records).
-fn report(mut rows: Vec<Row>, peak: f64, a: &Args) -> Result<ExitCode> {
-    let mut peak = peak;
-    if let Some(python) = &a.torch {
-        match torch_rows(python, a) {
-            Ok(torch) => {
-                for r in rows.iter_mut() {
-                    r.torch_seconds = torch.iter().find(|(n, _)| *n == r.name).map(|(_, s)| *s);
-                }
-                if let Some(s) = rows[0].torch_seconds {
-                    peak = peak.max(rows[0].gflop / s);
-                }
-            }
-            Err(e) => eprintln!("  {e:#}"),
-        }
-    }
+/// Prints the table (and the JSON records): medians over the rounds, with their spread.
+fn report(
+    rows: &[Samples],
+    a: &Args,
+    rounds: u64,
+    load: (Option<f64>, Option<f64>),
+) -> Result<ExitCode> {
+    // The machine's practical peak: the faster 1024³ matmul (first row), ours or PyTorch's.
+    let first = &rows[0];
+    let peak = first.gflop
+        / std::iter::once(median(&first.ours))
+            .chain((!first.torch.is_empty()).then(|| median(&first.torch)))
+            .fold(f64::INFINITY, f64::min);
     table!(
         a.json,
-        "{:<30} {:>11} {:>9} {:>9} {:>8} {:>11} {:>9}",
+        "{:<30} {:>11} {:>7} {:>9} {:>8} {:>11} {:>7} {:>9} {:>11}",
         "what",
         "time (ms)",
-        "GFLOP",
+        "spread",
         "GFLOP/s",
         "x peak",
         "torch (ms)",
-        "x torch"
+        "spread",
+        "x torch",
+        "range"
     );
-    for r in &rows {
-        let rate = r.gflop / r.seconds;
-        let (tms, speedup) = match r.torch_seconds {
-            Some(ts) => (format!("{:.1}", ts * 1e3), format!("{:.2}", ts / r.seconds)),
-            None => ("-".into(), "-".into()),
+    let spread = |xs: &[f64]| {
+        if xs.len() > 1 {
+            format!("{:.0}%", spread_pct(xs))
+        } else {
+            "-".into()
+        }
+    };
+    for r in rows {
+        let ours = median(&r.ours);
+        let rate = r.gflop / ours;
+        let ratios = paired_ratios(r);
+        let (tms, tspread, speedup, range) = if r.torch.is_empty() {
+            ("-".into(), "-".into(), "-".into(), "-".into())
+        } else {
+            let ts = median(&r.torch);
+            let range = match ratios.len() {
+                0 | 1 => "-".into(),
+                _ => format!(
+                    "{:.2}-{:.2}",
+                    ratios.iter().copied().fold(f64::INFINITY, f64::min),
+                    ratios.iter().copied().fold(0.0, f64::max)
+                ),
+            };
+            (
+                format!("{:.1}", ts * 1e3),
+                spread(&r.torch),
+                format!(
+                    "{:.2}",
+                    if ratios.is_empty() {
+                        ts / ours
+                    } else {
+                        median(&ratios)
+                    }
+                ),
+                range,
+            )
         };
         table!(
             a.json,
-            "{:<30} {:>11.1} {:>9.2} {:>9.1} {:>8.2} {:>11} {:>9}",
+            "{:<30} {:>11.1} {:>7} {:>9.1} {:>8.2} {:>11} {:>7} {:>9} {:>11}",
             r.name,
-            r.seconds * 1e3,
-            r.gflop,
+            ours * 1e3,
+            spread(&r.ours),
             rate,
             rate / peak,
             tms,
-            speedup
+            tspread,
+            speedup,
+            range
         );
     }
     table!(
         a.json,
-        "peak = the faster 1024^3 matmul ({peak:.1} GFLOP/s); x torch = PyTorch time / ours (> 1: we are faster); {} threads",
+        "peak = the faster 1024^3 matmul ({peak:.1} GFLOP/s); x torch = PyTorch time / ours (> 1: we are faster), the median over rounds of each round's ratio, range = its smallest and largest; times: medians of {rounds} round(s){}, spread = (max - min) / median; {} threads",
+        if a.torch.is_some() && rounds > 1 {
+            ", ours and PyTorch's alternating"
+        } else {
+            ""
+        },
         rayon_threads()
+    );
+    let show = |l: Option<f64>| l.map_or("unknown".into(), |l| format!("{l:.2}"));
+    let quiet = load.0.is_some_and(|l| l < QUIET_LOAD);
+    table!(
+        a.json,
+        "1-minute load average {} before, {} after: {}",
+        show(load.0),
+        show(load.1),
+        if quiet {
+            "a quiet machine"
+        } else {
+            "NOT QUIET: the machine was busy before the run (quiet: below 0.3, nothing else running), so the ratios are unreliable"
+        }
     );
     if a.json {
         let recs: Vec<_> = rows
             .iter()
             .map(|r| {
-                let mut rec = serde_json::json!({"name": r.name, "ms": r.seconds * 1e3, "gflop": r.gflop, "gflop_s": r.gflop / r.seconds, "ratio_to_matmul_peak": r.gflop / r.seconds / peak});
-                if let Some(ts) = r.torch_seconds {
+                let ours = median(&r.ours);
+                let mut rec = serde_json::json!({"name": r.name, "ms": ours * 1e3, "ms_runs": r.ours.iter().map(|s| s * 1e3).collect::<Vec<_>>(), "gflop": r.gflop, "gflop_s": r.gflop / ours, "ratio_to_matmul_peak": r.gflop / ours / peak, "load_before": load.0, "load_after": load.1, "quiet": quiet});
+                if !r.torch.is_empty() {
+                    let ts = median(&r.torch);
                     rec["torch_ms"] = serde_json::json!(ts * 1e3);
+                    rec["torch_ms_runs"] = serde_json::json!(r.torch.iter().map(|s| s * 1e3).collect::<Vec<_>>());
                     rec["torch_gflop_s"] = serde_json::json!(r.gflop / ts);
-                    rec["speedup_vs_torch"] = serde_json::json!(ts / r.seconds);
+                    let ratios = paired_ratios(r);
+                    rec["speedup_vs_torch"] = serde_json::json!(if ratios.is_empty() {
+                        ts / ours
+                    } else {
+                        median(&ratios)
+                    });
+                    rec["speedup_vs_torch_runs"] = serde_json::json!(ratios);
                 }
                 rec
             })
