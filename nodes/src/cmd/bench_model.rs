@@ -86,7 +86,7 @@ fn load_average() -> Option<f64> {
         .ok()
 }
 
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Part {
     /// One DiT block.
     Block,
@@ -688,4 +688,59 @@ fn report(
         println!("{}", serde_json::to_string_pretty(&recs)?);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn samples(ours: &[f64], torch: &[f64]) -> Samples {
+        Samples {
+            name: "row".into(),
+            gflop: 1.0,
+            ours: ours.to_vec(),
+            torch: torch.to_vec(),
+        }
+    }
+
+    #[test]
+    fn medians_spreads_and_per_round_ratios() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(spread_pct(&[1.0, 2.0, 3.0]), 100.0);
+        assert_eq!(spread_pct(&[5.0]), 0.0);
+        // The machine slows 2× in round 2: each round's ratio is still 1.5.
+        let r = samples(&[1.0, 2.0, 1.0], &[1.5, 3.0, 1.5]);
+        assert_eq!(paired_ratios(&r), vec![1.5, 1.5, 1.5]);
+        // A side missing a round: no pairing.
+        assert!(paired_ratios(&samples(&[1.0, 2.0], &[1.0])).is_empty());
+    }
+
+    #[test]
+    fn with_torch_each_part_and_solve_batch_is_its_own_unit() {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            a: Args,
+        }
+        let cli =
+            |args: &[&str]| Cli::parse_from(std::iter::once("bench").chain(args.iter().copied())).a;
+        let plain = cli(&["--no-train", "--batches", "1,8"]);
+        assert_eq!(units(&plain).len(), 1);
+        let torch = cli(&["--no-train", "--batches", "1,8", "--torch", "python3"]);
+        let parts: Vec<_> = units(&torch)
+            .iter()
+            .map(|u| (u.only.clone(), u.batches.clone()))
+            .collect();
+        assert_eq!(
+            parts,
+            vec![
+                (vec![Part::Block], vec![1, 8]),
+                (vec![Part::Solve], vec![1]),
+                (vec![Part::Solve], vec![8]),
+                (vec![Part::Qn], vec![1, 8]),
+                (vec![Part::Release], vec![1, 8]),
+            ]
+        );
+    }
 }
