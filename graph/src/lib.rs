@@ -5,6 +5,7 @@
 
 pub mod launch;
 pub mod ledger;
+pub mod link;
 pub mod netns;
 pub mod node;
 pub mod progress;

@@ -23,7 +23,7 @@
 
 use crate::remote::{ZenohError, ZenohPublisher, ZenohSubscriber, open_session};
 use crate::replica::{DealerWatch, Dispatcher, Item, Merge, MergedInput};
-use crate::shm::{ShmError, ShmPublisher, ShmSubscriber};
+use crate::shm::{ShmPublisher, ShmSubscriber};
 use crate::wiring::{InputWire, Link, OutputWire, Wiring};
 use arrow_array::RecordBatch;
 use stablehand_schemas::ipc::encode_parts;
@@ -33,28 +33,7 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// How long a sender waits for the graph's consumers to connect.
-pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(60);
-/// How long a finished sender waits for its consumers to acknowledge the end of the stream.
-pub const END_TIMEOUT: Duration = Duration::from_secs(600);
-
-#[derive(Debug, thiserror::Error)]
-pub enum NodeError {
-    #[error("{0}")]
-    Wiring(String),
-    #[error(transparent)]
-    Shm(#[from] ShmError),
-    #[error(transparent)]
-    Zenoh(#[from] ZenohError),
-    #[error("{edge}: {source}")]
-    Schema { edge: String, source: SchemaError },
-    #[error("input '{input}': nothing arrived from {from} for {ms} ms (timeout_ms)")]
-    Timeout {
-        input: String,
-        from: String,
-        ms: u64,
-    },
-}
+pub use crate::link::{CONNECT_TIMEOUT, END_TIMEOUT, NodeError};
 
 /// A received message.
 #[derive(Debug)]

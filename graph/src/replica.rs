@@ -21,7 +21,7 @@
 //!   the end of the stream; the dispatcher waits for their acknowledgements. The first end a
 //!   merging consumer sees ends its input: by then every clip had reached it.
 
-use crate::node::{END_TIMEOUT, NodeError};
+use crate::link::{END_TIMEOUT, NodeError};
 use crate::remote::{Origin, ZenohError, ZenohSubscriber};
 use crate::wiring::Dispatch;
 use arrow_array::RecordBatch;
@@ -40,7 +40,7 @@ pub const CREDIT: usize = 2;
 /// Clips held ready beyond those in flight before the producer is held back.
 pub const BACKLOG: usize = 4;
 /// How long work may wait with no live replica before the run fails.
-pub const ALONE_TIMEOUT: Duration = crate::node::CONNECT_TIMEOUT;
+pub const ALONE_TIMEOUT: Duration = crate::link::CONNECT_TIMEOUT;
 
 fn err(key: &str, why: impl std::fmt::Display) -> ZenohError {
     ZenohError {
