@@ -7,25 +7,19 @@ use stablehand_graph::spec::Program;
 use stablehand_graph::{Graph, load};
 use std::collections::HashMap;
 
-/// Size of /dev/shm from `df`-free sources: the tmpfs mount options in /proc/mounts.
+/// Size of the file system under /dev/shm (total bytes, as `df` shows it), by `statvfs`: also
+/// right for a tmpfs mounted without `size=` (its default, half the memory) and where /dev/shm is
+/// a directory of the root file system.
 pub fn dev_shm_bytes() -> Option<u64> {
-    let mounts = std::fs::read_to_string("/proc/mounts").ok()?;
-    let line = mounts
-        .lines()
-        .find(|l| l.split_whitespace().nth(1) == Some("/dev/shm"))?;
-    let opts = line.split_whitespace().nth(3)?;
-    let size = opts.split(',').find_map(|o| o.strip_prefix("size="))?;
-    let (n, unit) = size.split_at(
-        size.find(|c: char| !c.is_ascii_digit())
-            .unwrap_or(size.len()),
-    );
-    let mul = match unit {
-        "k" => 1 << 10,
-        "m" => 1 << 20,
-        "g" => 1 << 30,
-        _ => 1,
-    };
-    n.parse::<u64>().ok().map(|v| v * mul)
+    let path = c"/dev/shm";
+    let mut st = std::mem::MaybeUninit::<libc::statvfs>::uninit();
+    // SAFETY: `path` is NUL-terminated and `st` is writable; statvfs fills it when it returns 0.
+    if unsafe { libc::statvfs(path.as_ptr(), st.as_mut_ptr()) } != 0 {
+        return None;
+    }
+    // SAFETY: initialised by the successful call above.
+    let st = unsafe { st.assume_init() };
+    Some(st.f_blocks.saturating_mul(st.f_frsize))
 }
 
 /// Read, substitute (`--set KEY=VALUE`) and validate a graph file; shared by `graph` and `run`.
@@ -89,4 +83,22 @@ pub fn preflight(graph: &Graph, name: &str, host: Option<&str>) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_shm_size_is_what_df_reports() {
+        let Ok(out) = std::process::Command::new("df")
+            .args(["-B1", "--output=size", "/dev/shm"])
+            .output()
+        else {
+            return eprintln!("skipped: no df");
+        };
+        let df: Option<u64> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .nth(1)
+            .and_then(|l| l.trim().parse().ok());
+        assert_eq!(super::dev_shm_bytes(), df.filter(|_| out.status.success()));
+    }
 }
