@@ -8,7 +8,7 @@
 use crate::ledger::{HEARTBEAT_EVERY, RunMeta, RunState, STATE_ENV};
 use crate::progress::Progress;
 use crate::shm::remove_stale_resources;
-use crate::spec::{Graph, Node, Program, Restart};
+use crate::spec::{self, Graph, Node, Program, Restart};
 use crate::wiring::{WIRING_ENV, Wiring};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::process::CommandExt;
@@ -268,9 +268,6 @@ pub struct RunOptions {
     pub state: Option<PathBuf>,
 }
 
-/// Node kinds that record each finished clip in their ledger.
-const LEDGER_KINDS: &[&str] = &["parquet", "metrics"];
-
 /// The sinks whose ledgers say which clips are complete; `None` when some sink keeps no ledger
 /// (a `train` node, an `exec` sink), so that no clip may be left out of a new start. The
 /// recorder is not counted: a new start records only what it sends.
@@ -281,8 +278,8 @@ fn ledger_sinks(graph: &Graph, nodes: &[&Node]) -> Option<Vec<String>> {
         .filter(|n| n.outputs.is_empty() && !n.inputs.is_empty())
     {
         match &n.program {
-            Program::BuiltIn(k) if LEDGER_KINDS.contains(&k.as_str()) => sinks.push(n.id.clone()),
-            Program::BuiltIn(k) if k == "record" => {}
+            Program::BuiltIn(k) if spec::keeps_ledger(k) => sinks.push(n.id.clone()),
+            Program::BuiltIn(k) if k == spec::RECORDER => {}
             _ => return None,
         }
     }
