@@ -158,6 +158,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     let tmp = temp_path(path);
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
+        // Held until the file is renamed and closed: what tells `remove_stale_temps` that this
+        // writer still runs, whatever its pid has become.
+        f.lock()?;
         f.write_all(bytes)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)?;
@@ -180,7 +183,10 @@ pub fn temp_path(path: &Path) -> std::path::PathBuf {
 }
 
 /// Remove what atomic writes of processes that no longer run left in `dir` (a writer killed
-/// between staging and rename); returns how many. Another live writer's files are left alone.
+/// between staging and rename); returns how many. Another live writer's files are left alone:
+/// a file whose pid is alive is kept while it is locked (every writer locks its staged file,
+/// `write_atomic`, `Recorder`), since the pid may be a later process's (pid namespaces reuse
+/// small pids within moments); a staged directory is kept while its pid is alive.
 pub fn remove_stale_temps(dir: &Path) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
@@ -196,10 +202,11 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
         else {
             continue;
         };
-        if Path::new(&format!("/proc/{pid}")).exists() {
+        let p = e.path();
+        let unlocked = || std::fs::File::open(&p).is_ok_and(|f| f.try_lock().is_ok());
+        if Path::new(&format!("/proc/{pid}")).exists() && !(p.is_file() && unlocked()) {
             continue;
         }
-        let p = e.path();
         let gone = if p.is_dir() {
             std::fs::remove_dir_all(&p)
         } else {
@@ -265,12 +272,19 @@ mod tests {
         // Beyond pid_max (2²² on Linux): never a live process; ours is alive.
         let dead = dir.join(".a.parquet.tmp-999999999");
         let live = super::temp_path(&dir.join("b.parquet"));
+        // A live pid whose staged file nobody locks: a dead writer whose pid was reused.
+        let reused = super::temp_path(&dir.join("d.parquet"));
         std::fs::write(&dead, b"x").unwrap();
         std::fs::write(&live, b"x").unwrap();
+        let writing = std::fs::File::open(&live).unwrap();
+        writing.lock().unwrap();
+        std::fs::write(&reused, b"x").unwrap();
         std::fs::create_dir_all(dir.join(".ckpt.tmp-999999998")).unwrap();
         std::fs::write(dir.join("c.parquet"), b"x").unwrap();
-        assert_eq!(super::remove_stale_temps(&dir), 2);
-        assert!(!dead.exists() && live.exists() && dir.join("c.parquet").exists());
+        assert_eq!(super::remove_stale_temps(&dir), 3);
+        assert!(!dead.exists() && !reused.exists());
+        assert!(live.exists() && dir.join("c.parquet").exists());
+        drop(writing);
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
