@@ -159,8 +159,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         // Held until the file is renamed and closed: what tells `remove_stale_temps` that this
-        // writer still runs, whatever its pid has become.
-        f.lock()?;
+        // writer still runs, whatever its pid has become. Best effort: on a file system without
+        // locks the write goes on, and the sweep, unable to lock either, keeps the file.
+        let _ = f.lock();
         f.write_all(bytes)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)?;

@@ -39,8 +39,9 @@ impl Recorder {
         }
         let tmp = crate::temp_path(path);
         let file = std::fs::File::create(&tmp).map_err(|e| DataError::io(&tmp, e))?;
-        // Held while recording: this writer runs (`remove_stale_temps`).
-        file.lock().map_err(|e| DataError::io(&tmp, e))?;
+        // Held while recording: this writer runs (`remove_stale_temps`; best effort, as in
+        // `write_atomic`).
+        let _ = file.lock();
         let writer = mcap::WriteOptions::new()
             .profile("stablehand")
             .library(concat!("stablehand ", env!("CARGO_PKG_VERSION")))
