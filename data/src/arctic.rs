@@ -137,6 +137,16 @@ fn hand(
         .collect()
 }
 
+/// The clip id of the sequence whose MANO file is `mano_npy`: `<subject>_<seq>` for
+/// `<subject>/<seq>.mano.npy` (e.g. `s05_box_grab_01`); `None` for a file not so named.
+pub fn clip_id(mano_npy: &Path) -> Option<String> {
+    let seq = mano_npy.file_name()?.to_str()?.strip_suffix(".mano.npy")?;
+    Some(match mano_npy.parent().and_then(|d| d.file_name()) {
+        Some(subject) => format!("{}_{seq}", subject.to_string_lossy()),
+        None => seq.to_string(),
+    })
+}
+
 /// The sequence whose MANO file is `mano_npy` (`<dir>/<seq>.mano.npy`; the camera is
 /// `<dir>/<seq>.egocam.dist.npy`). The clip id is `<subject>_<seq>` (e.g. `s05_box_grab_01`).
 pub fn read_arctic_sequence(
@@ -208,13 +218,9 @@ pub fn read_arctic_sequence(
             })
         })
         .collect();
-    let subject = mano_npy
-        .parent()
-        .and_then(|d| d.file_name())
-        .map(|s| s.to_string_lossy().to_string());
     let features: Vec<_> = cams.iter().map(CameraPose::to_features).collect();
     let mut clip = ClipFile::ground_truth(
-        subject.map_or_else(|| name.to_string(), |s| format!("{s}_{name}")),
+        clip_id(mano_npy).unwrap_or_else(|| name.to_string()),
         FPS,
         (0..t).map(|f| join_hands(&left[f], &right[f])).collect(),
         vec![[true; 2]; t],

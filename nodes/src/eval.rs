@@ -478,6 +478,15 @@ pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
     })
 }
 
+/// What a summary's `n` counts under `protocol`: (clip, hand) entries under `paper` and
+/// `release`, which average per hand, and hand-frames under `hawor`, which weights every frame.
+pub fn count_label(protocol: Protocol) -> &'static str {
+    match protocol {
+        Protocol::Hawor => "hand-frames",
+        Protocol::Paper | Protocol::Release => "hands",
+    }
+}
+
 /// The summary table, one section per protocol, in the paper's column order, with each hand's
 /// table and the W-MPJPE stratified by the fraction of frames a hand is missing.
 pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
@@ -526,7 +535,8 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
         let _ = writeln!(s);
         let _ = writeln!(
             s,
-            "Per hand:\n\n| method | hand | PA-MPJPE (mm) | W-MPJPE (mm) | WA-MPJPE (mm) | AccEr (m/s²) | hands |\n|---|---|---:|---:|---:|---:|---:|"
+            "Per hand:\n\n| method | hand | PA-MPJPE (mm) | W-MPJPE (mm) | WA-MPJPE (mm) | AccEr (m/s²) | {} |\n|---|---|---:|---:|---:|---:|---:|",
+            count_label(*p)
         );
         for r in results {
             for (hand, m) in ["left", "right"].iter().zip(&r.per_hand) {
@@ -558,7 +568,8 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
         s,
         "Figures: [bars.svg](bars.svg) (every method under the `paper` protocol), \
          [stratified.svg](stratified.svg) (W-MPJPE by the fraction of frames a hand is missing), \
-         [trajectory.svg](trajectory.svg) (the first clip's left wrist, top-down).\n"
+         [trajectory.svg](trajectory.svg) (the first clip's left wrist, top-down); a PNG beside \
+         each, for viewers that show no SVG.\n"
     );
     let _ = writeln!(
         s,

@@ -30,7 +30,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the embedded-default demo: synthetic clips → SLAM-projection baseline → metrics.
+    /// Run the embedded-default demo (`graph/infer.yaml`): synthetic clips → the method on the
+    /// embedded weights, the no-learning pipeline and the SLAM-projection baseline → metrics,
+    /// report and Parquet dataset.
     Demo(cmd::demo::Args),
     /// Generate a synthetic egocentric corpus (test/demo/training data, not a benchmark).
     Synth(cmd::synth::Args),
@@ -80,9 +82,20 @@ fn keep_freed_memory() {
     }
 }
 
+/// `stablehand help node KIND …` as `stablehand node KIND --help`: node kinds are not clap
+/// subcommands (their flags are parsed by each node), so clap's own `help` cannot reach them.
+fn help_for_node_kinds(mut args: Vec<std::ffi::OsString>) -> Vec<std::ffi::OsString> {
+    if args.get(1).is_some_and(|a| a == "help") && args.get(2).is_some_and(|a| a == "node") {
+        args.remove(1);
+        args.truncate(3);
+        args.push("--help".into());
+    }
+    args
+}
+
 fn main() -> ExitCode {
     keep_freed_memory();
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(help_for_node_kinds(std::env::args_os().collect()));
     let result = match cli.command {
         Command::Demo(a) => cmd::demo::run(a),
         Command::Synth(a) => cmd::synth::run(a),
@@ -104,6 +117,26 @@ fn main() -> ExitCode {
             // One line for the user: the whole context chain, outermost first.
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn help_node_kind_asks_the_node_for_its_help() {
+        let args = |v: &[&str]| v.iter().map(Into::into).collect::<Vec<std::ffi::OsString>>();
+        let cases = [
+            (&["sh", "help", "node", "ingest"][..], &["sh", "node", "ingest", "--help"][..]),
+            (&["sh", "help", "node"], &["sh", "node", "--help"]),
+            (&["sh", "help", "node", "fit", "x"], &["sh", "node", "fit", "--help"]),
+            (&["sh", "help", "run"], &["sh", "help", "run"]),
+            (&["sh", "node", "help"], &["sh", "node", "help"]),
+        ];
+        for (given, want) in cases {
+            assert_eq!(help_for_node_kinds(args(given)), args(want), "{given:?}");
         }
     }
 }

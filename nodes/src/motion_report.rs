@@ -107,7 +107,7 @@ pub fn markdown(
         );
     }
     s.push_str(
-        "\n`trajectory.svg`: the first clip's left wrist, top-down in the world's x and y as the \
+        "\n[trajectory.svg](trajectory.svg) ([PNG](trajectory.png)): the first clip's left wrist, top-down in the world's x and y as the \
          source gives them (with no camera track, the camera is the world: x right, y down).\n",
     );
     s

@@ -135,7 +135,8 @@ pub fn markdown(ch: &[Channel]) -> String {
         "## The quality network\n\nPer channel, on detected hand-frames with GT: the rank \
          correlation of the predicted quality q̂ with the true quality q (from the true errors), \
          the estimator's confidence beside it, and the mean true error per decile of predicted \
-         error ([quality-wrist.svg](quality-wrist.svg), [quality-fingers.svg](quality-fingers.svg)).\n\n\
+         error ([quality-wrist.svg](quality-wrist.svg), [quality-fingers.svg](quality-fingers.svg); \
+         PNG beside each).\n\n\
          σ̂ and σ are eq. deploy_sigma's p80/ln 10 of the predicted and of the true errors.\n\n\
          | channel | hand-frames | ρ(q̂, q) | ρ(confidence, q) | mean ê (mm) | mean e (mm) | σ̂ (mm) | σ (mm) | e rises over the deciles |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|---|\n",
@@ -174,16 +175,16 @@ pub fn markdown(ch: &[Channel]) -> String {
     s
 }
 
-/// `quality-wrist.svg` and `quality-fingers.svg`: mean predicted and true error per decile of
+/// `quality-wrist` and `quality-fingers` (figure names, without extension): mean predicted and true error per decile of
 /// predicted error, both hands (a calibrated network's two lines coincide).
 pub fn figures(ch: &[Channel]) -> Vec<(&'static str, String)> {
     let bins: Vec<String> = (1..=DECILES).map(|k| k.to_string()).collect();
     [
-        ("quality-wrist.svg", 0, "Wrist"),
-        ("quality-fingers.svg", 1, "Fingers"),
+        ("quality-wrist", 0, "Wrist"),
+        ("quality-fingers", 1, "Fingers"),
     ]
     .into_iter()
-    .map(|(file, k, part)| {
+    .map(|(name, k, part)| {
         let series: Vec<(String, Vec<Option<f64>>)> = [k, 2 + k]
             .iter()
             .flat_map(|&c| {
@@ -201,7 +202,7 @@ pub fn figures(ch: &[Channel]) -> Vec<(&'static str, String)> {
             })
             .collect();
         let title = format!("{part} error per decile of predicted error");
-        (file, plot::lines(&title, &bins, &series, "error (mm)"))
+        (name, plot::lines(&title, &bins, &series, "error (mm)"))
     })
     .collect()
 }

@@ -41,6 +41,18 @@ pub struct Status {
     /// The corpus: BVH mocap takes (one subdirectory each).
     #[arg(long, group = "source")]
     pub bvh: Option<PathBuf>,
+    /// The corpus: raw ARCTIC sequences (every `*.mano.npy` under this directory).
+    #[arg(long, group = "source")]
+    pub arctic: Option<PathBuf>,
+    /// The corpus: HOT3D-Clips tars (`*.tar` in this directory).
+    #[arg(long, group = "source")]
+    pub hot3d: Option<PathBuf>,
+    /// The corpus: the clips of a recorded run (`record:` in a graph file).
+    #[arg(long, group = "source")]
+    pub mcap: Option<PathBuf>,
+    /// The recorded topic whose clips `--mcap` counts.
+    #[arg(long, default_value = "ingest/obs", requires = "mcap")]
+    pub topic: String,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Only this shard's clips (as `run --shard K/N` takes them).
@@ -49,6 +61,7 @@ pub struct Status {
     /// Only this method (default: every method directory in DIR).
     #[arg(long)]
     pub method: Option<String>,
+    /// One JSON object (per method: done, empty, total, missing) instead of the table.
     #[arg(long)]
     pub json: bool,
 }
@@ -81,42 +94,86 @@ fn names(dir: &Path, keep: &dyn Fn(&Path) -> bool) -> Result<Vec<String>> {
     Ok(v)
 }
 
-/// The clip keys of the corpus that `shard` takes, in source order.
-fn expected(a: &Status, shard: Shard) -> Result<Vec<String>> {
+/// The corpus's clips in source order, each as (shard key, clip id). The shard key is what
+/// `ingest` shards by: the clip id, but for ARCTIC the file's stem (`<seq>.mano`).
+fn corpus(a: &Status) -> Result<Vec<(String, String)>> {
+    let same = |ids: Vec<String>| ids.into_iter().map(|k| (k.clone(), k)).collect();
     let stems = |dir: &Path| -> Result<Vec<String>> {
-        Ok(crate::clips::npz_paths(dir)?
-            .iter()
-            .map(|p| {
-                p.file_stem()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .into_owned()
-            })
-            .collect())
+        Ok(crate::clips::npz_paths(dir)?.iter().map(|p| stem(p)).collect())
     };
-    let all = if let Some(dir) = &a.clips {
-        stems(dir)?
+    Ok(if let Some(dir) = &a.clips {
+        same(stems(dir)?)
     } else if let Some(dir) = &a.release {
-        stems(&dir.join("clips_gt"))?
+        same(stems(&dir.join("clips_gt"))?)
     } else if let Some(n) = a.synth {
-        (0..n)
-            .map(|i| stablehand_synth::clip_id(a.seed, i))
-            .collect()
+        same((0..n).map(|i| stablehand_synth::clip_id(a.seed, i)).collect())
     } else if let Some(p) = &a.landmarks {
         if p.is_dir() {
-            names(p, &|q| q.extension().is_some_and(|x| x == "json"))?
+            same(names(p, &|q| q.extension().is_some_and(|x| x == "json"))?)
         } else {
             anyhow::ensure!(p.is_file(), "{}: no such file or directory", p.display());
-            vec![stem(p)]
+            same(vec![stem(p)])
         }
     } else if let Some(dir) = &a.bvh {
-        names(dir, &|q| q.is_dir())?
+        same(names(dir, &|q| q.is_dir())?)
+    } else if let Some(dir) = &a.arctic {
+        stablehand_data::arctic::sequences(dir)?
+            .iter()
+            .filter_map(|p| Some((stem(p), stablehand_data::arctic::clip_id(p)?)))
+            .collect()
+    } else if let Some(dir) = &a.hot3d {
+        same(names(dir, &|q| q.extension().is_some_and(|x| x == "tar"))?)
+    } else if let Some(file) = &a.mcap {
+        same(recorded_clips(file, &a.topic)?)
     } else {
         anyhow::bail!(
-            "dataset status: give the corpus with --clips, --release, --synth, --landmarks or --bvh"
+            "dataset status: give the corpus with --clips, --release, --synth, --landmarks, \
+             --bvh, --arctic, --hot3d or --mcap"
         );
-    };
-    Ok(all.into_iter().filter(|k| shard.keeps(k)).collect())
+    })
+}
+
+/// The corpus as given on the command line, e.g. `--hot3d DIR`.
+fn source(a: &Status) -> String {
+    let paths = [
+        ("--clips", &a.clips),
+        ("--release", &a.release),
+        ("--landmarks", &a.landmarks),
+        ("--bvh", &a.bvh),
+        ("--arctic", &a.arctic),
+        ("--hot3d", &a.hot3d),
+        ("--mcap", &a.mcap),
+    ];
+    match (a.synth, paths.iter().find(|(_, p)| p.is_some())) {
+        (Some(n), _) => format!("--synth {n}"),
+        (None, Some((flag, Some(p)))) => format!("{flag} {}", p.display()),
+        _ => "the corpus".into(),
+    }
+}
+
+/// The clip ids recorded on `topic` of the recording `file`, in recorded order.
+fn recorded_clips(file: &Path, topic: &str) -> Result<Vec<String>> {
+    use stablehand_schemas::rows::{Observation, Rows};
+    let rec = stablehand_data::recording::read(file)?;
+    let batches = rec.batches.get(topic).ok_or_else(|| {
+        let have: Vec<_> = rec.batches.keys().cloned().collect();
+        anyhow::anyhow!(
+            "{}: no Arrow channel '{topic}' (recorded: {})",
+            file.display(),
+            have.join(", ")
+        )
+    })?;
+    let (mut ids, mut seen) = (Vec::new(), std::collections::HashSet::new());
+    for (i, b) in batches.iter().enumerate() {
+        let rows = Observation::from_batch(b)
+            .map_err(|e| anyhow::anyhow!("{}: '{topic}' message {i}: {e}", file.display()))?;
+        for r in rows {
+            if seen.insert(r.clip_id.clone()) {
+                ids.push(r.clip_id);
+            }
+        }
+    }
+    Ok(ids)
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -125,7 +182,18 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Some(s) => Shard::parse(s).map_err(|e| anyhow::anyhow!("--shard: {e}"))?,
         None => Shard::ALL,
     };
-    let keys = expected(&a, shard)?;
+    let all = corpus(&a)?;
+    // A corpus with no clips is a wrong path or an empty source; a shard that takes none of a
+    // non-empty corpus's clips is complete (as `run --shard` says).
+    anyhow::ensure!(!all.is_empty(), "dataset status: {} holds no clips", source(&a));
+    let keys: Vec<String> = all
+        .into_iter()
+        .filter(|(key, _)| shard.keeps(key))
+        .map(|(_, id)| id)
+        .collect();
+    if keys.is_empty() {
+        eprintln!("shard {shard} holds none of this corpus's clips: nothing to do");
+    }
     let methods: Vec<String> = match &a.method {
         Some(m) => vec![m.clone()],
         None => {

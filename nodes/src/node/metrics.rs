@@ -210,7 +210,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             "Left wrist, first clip, top-down (the world's x, y)",
             &paths,
         );
-        stablehand_data::write_atomic(&out.join("trajectory.svg"), fig.as_bytes())?;
+        crate::plot::write_figure(&out, "trajectory", &fig)?;
         println!("{table}");
         eprintln!(
             "{}: no ground truth: wrote what the run produced to {}/metrics.json and report.md",
@@ -239,8 +239,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(q) = &quality {
         table.push('\n');
         table.push_str(&crate::quality_eval::markdown(q));
-        for (file, svg) in crate::quality_eval::figures(q) {
-            stablehand_data::write_atomic(&out.join(file), svg.as_bytes())?;
+        for (name, svg) in crate::quality_eval::figures(q) {
+            crate::plot::write_figure(&out, name, &svg)?;
         }
     }
     stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
@@ -358,8 +358,8 @@ fn summary(clip: &serde_json::Value) -> serde_json::Value {
     out.into()
 }
 
-/// `bars.svg` (paper protocol, per method), `stratified.svg` (W-MPJPE by missing fraction) and
-/// `trajectory.svg` (the first clip's left wrist, GT vs every method).
+/// `bars` (paper protocol, per method), `stratified` (W-MPJPE by missing fraction) and
+/// `trajectory` (the first clip's left wrist, GT vs every method), each as SVG and PNG.
 fn write_figures(
     out: &std::path::Path,
     results: &[crate::eval::MethodResult],
@@ -382,7 +382,7 @@ fn write_figures(
         &["PA-MPJPE", "W-MPJPE", "WA-MPJPE", "MRRPE"],
         &bars,
     );
-    stablehand_data::write_atomic(&out.join("bars.svg"), fig.as_bytes())?;
+    plot::write_figure(out, "bars", &fig)?;
     let bins: Vec<String> = MISSING_BINS
         .iter()
         .map(|(lo, hi)| format!("{:.0}–{:.0} %", lo * 100.0, hi.min(1.0) * 100.0))
@@ -402,8 +402,8 @@ fn write_figures(
         &lines,
         "W-MPJPE (mm)",
     );
-    stablehand_data::write_atomic(&out.join("stratified.svg"), fig.as_bytes())?;
+    plot::write_figure(out, "stratified", &fig)?;
     let fig = plot::paths("Left wrist, first clip, top-down (x, y)", paths);
-    stablehand_data::write_atomic(&out.join("trajectory.svg"), fig.as_bytes())?;
+    plot::write_figure(out, "trajectory", &fig)?;
     Ok(())
 }

@@ -270,6 +270,23 @@ fn demo_writes_metrics_and_report() {
         report.contains(&format!("W {gain:+.1} %")),
         "no gain line in {report}"
     );
+    // The per-hand count says what it counts: hands under `paper`, hand-frames under `hawor`
+    // (3 clips: at most 3 hands a side, and far more frames).
+    for (protocol, label) in [("paper", "hands"), ("hawor", "hand-frames")] {
+        let section = report
+            .split(&format!("## protocol `{protocol}`"))
+            .nth(1)
+            .unwrap();
+        let per_hand = section.split("Per hand:").nth(1).unwrap();
+        let header = per_hand.lines().find(|l| l.starts_with("| method")).unwrap();
+        assert!(header.ends_with(&format!("| {label} |")), "{header}");
+        let row = per_hand
+            .lines()
+            .find(|l| l.starts_with("| slam_projection | left |"))
+            .unwrap();
+        let n: usize = row.trim_end_matches(" |").rsplit("| ").next().unwrap().parse().unwrap();
+        assert_eq!(n <= 3, protocol == "paper", "{protocol}: {row}");
+    }
     for fig in ["bars.svg", "stratified.svg", "trajectory.svg"] {
         let svg = std::fs::read_to_string(d.join(fig)).unwrap();
         assert!(
@@ -286,11 +303,35 @@ fn demo_writes_metrics_and_report() {
             .unwrap()
             .contains("<polyline")
     );
-    // The Parquet dataset: one file per clip and method.
+    // A PNG beside each figure, at twice the SVG's size, for viewers that show no SVG.
+    for fig in [
+        "bars",
+        "stratified",
+        "trajectory",
+        "quality-wrist",
+        "quality-fingers",
+    ] {
+        let png = std::fs::read(d.join(format!("{fig}.png"))).unwrap();
+        assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "{fig}.png");
+        let be = |i: usize| u32::from_be_bytes(png[i..i + 4].try_into().unwrap());
+        assert_eq!(be(20), 720, "{fig}.png: IHDR height");
+        assert!(be(16) >= 2 * 516, "{fig}.png: IHDR width {}", be(16));
+    }
+    // The Parquet dataset: one file per clip and method, which `dataset status` counts against
+    // the clips of the run's own recording.
     for method in ["slam_projection", "stablehand"] {
         let dir = d.join("dataset").join(method);
         assert_eq!(std::fs::read_dir(dir).unwrap().count(), 3, "{method}");
     }
+    let status = stablehand(&[
+        "dataset",
+        "status",
+        d.join("dataset").to_str().unwrap(),
+        "--mcap",
+        d.join("run.mcap").to_str().unwrap(),
+    ]);
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(status.status.success() && said.contains("3 / 3 done"), "{said}");
     // The quality network measured against the true errors, per channel (issue 29).
     let q = m["quality_network"]["channels"].as_array().unwrap();
     assert_eq!(q.len(), 4, "{q:?}");
@@ -309,6 +350,61 @@ fn demo_writes_metrics_and_report() {
             "{fig}"
         );
     }
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// Issue 33: `dataset status` reads every source kind `ingest` does, keyed as the ingest names
+/// the clips: raw ARCTIC (`<subject>_<seq>`) and HOT3D-Clips (the tar's stem), written by Python
+/// in their real formats, whose clip ids the fixture script computes itself. A source with no
+/// clips is one clear error.
+#[test]
+fn dataset_status_reads_the_raw_dataset_sources() {
+    let d = scratch("status-raw");
+    let fixture = Command::new("python3")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../tests/python/make_raw_datasets.py"
+        ))
+        .arg(&d)
+        .arg("5")
+        .output()
+        .unwrap();
+    assert!(fixture.status.success(), "{fixture:?}");
+    let ids: Value = serde_json::from_slice(&fixture.stdout).unwrap();
+    let dataset = d.join("dataset");
+    std::fs::create_dir_all(dataset.join("m")).unwrap();
+    for (flag, dir) in [("--arctic", "arctic"), ("--hot3d", "hot3d")] {
+        let id = ids[dir]["clip_id"].as_str().unwrap();
+        let corpus = d.join(dir);
+        let status = || {
+            stablehand(&[
+                "dataset",
+                "status",
+                dataset.to_str().unwrap(),
+                flag,
+                corpus.to_str().unwrap(),
+            ])
+        };
+        let missing = status();
+        let said = String::from_utf8_lossy(&missing.stdout);
+        assert_eq!(missing.status.code(), Some(1), "{flag}: {said}");
+        assert!(said.contains(&format!("0 / 1 done, 1 missing: {id}")), "{flag}: {said}");
+        std::fs::write(dataset.join("m").join(format!("{id}.parquet")), b"").unwrap();
+        let done = status();
+        let said = String::from_utf8_lossy(&done.stdout);
+        assert!(done.status.success() && said.contains("1 / 1 done"), "{flag}: {said}");
+    }
+    let empty = d.join("no-tars");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = stablehand(&[
+        "dataset",
+        "status",
+        dataset.to_str().unwrap(),
+        "--hot3d",
+        empty.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("holds no clips"), "{err}");
     std::fs::remove_dir_all(d).unwrap();
 }
 
@@ -1017,6 +1113,10 @@ fn every_node_kind_prints_its_own_help() {
         );
         assert!(text.contains(flag), "{kind} --help lacks {flag}: {text}");
     }
+    // clap's own `help` reaches the node kinds too.
+    let help = stablehand(&["help", "node", "ingest"]);
+    assert!(help.status.success(), "{help:?}");
+    assert!(String::from_utf8_lossy(&help.stdout).contains("--synth"));
     let list = stablehand(&["node", "--help"]);
     assert!(list.status.success());
     assert!(String::from_utf8_lossy(&list.stdout).contains("calibrate"));
