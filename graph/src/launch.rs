@@ -340,12 +340,13 @@ pub fn run_with(graph: &Graph, opts: &RunOptions) -> Result<RunReport, LaunchErr
     let state = RunState::open(&dir).map_err(|e| LaunchError::State(dir.clone(), e))?;
     let result = supervise(graph, opts, &state, &self_exe);
     // A finished run's state has served its purpose (the same command again is a new run); a
-    // failed or interrupted one keeps it for a resume, unless it was temporary.
+    // failed or interrupted one keeps it for a resume, unless it was temporary or nothing was
+    // done that a resume would keep.
     let finished = !matches!(
         result,
         Err(LaunchError::NodeFailed { .. } | LaunchError::Interrupted(_) | LaunchError::State(..))
     );
-    if finished || temporary {
+    if finished || temporary || !state.holds_progress() {
         let _ = state.remove();
     }
     result

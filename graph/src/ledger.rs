@@ -194,14 +194,32 @@ impl Ledger {
         line.push('\n');
         let mut f = std::fs::OpenOptions::new()
             .create(true)
+            .read(true)
             .append(true)
             .open(&self.path)?;
+        // A torn last line (a writer killed mid-line) is ended first, or this line would join
+        // it and be lost with it.
+        if ends_torn(&mut f)? {
+            line.insert(0, '\n');
+        }
         // One write of the whole line: a kill leaves at most a torn last line.
         f.write_all(line.as_bytes())?;
         f.sync_data()?;
         mark_current(None);
         Ok(())
     }
+}
+
+/// Whether `f` is non-empty and does not end with a newline.
+fn ends_torn(f: &mut std::fs::File) -> std::io::Result<bool> {
+    use std::io::{Read, Seek, SeekFrom};
+    if f.metadata()?.len() == 0 {
+        return Ok(false);
+    }
+    f.seek(SeekFrom::End(-1))?;
+    let mut last = [0u8];
+    f.read_exact(&mut last)?;
+    Ok(last[0] != b'\n')
 }
 
 /// What `run.json` keeps across generations and launchers.
@@ -336,6 +354,23 @@ impl RunState {
             .unwrap_or(0)
     }
 
+    /// Whether a resume would gain anything: some ledger has a finished clip, or some clip has
+    /// been blamed for a failure (its count decides when it becomes poison).
+    pub fn holds_progress(&self) -> bool {
+        let ledgers = std::fs::read_dir(&self.dir).into_iter().flatten().flatten();
+        let finished = ledgers
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+            .any(|p| {
+                let node = p.file_stem().unwrap_or_default().to_string_lossy();
+                !Ledger::at(&self.dir, &node).clips().is_empty()
+            });
+        finished
+            || self
+                .load()
+                .is_some_and(|m| !m.blamed.is_empty() || !m.poison.is_empty())
+    }
+
     /// The run finished: its state is no longer needed (a new command is a new run).
     pub fn remove(&self) -> std::io::Result<()> {
         std::fs::remove_dir_all(&self.dir)
@@ -381,11 +416,32 @@ mod tests {
             a.entries::<u32>(),
             vec![("c1".to_string(), 1), ("c2".to_string(), 2)]
         );
+        // The next commit after the torn line is kept (a restarted sink's first clip).
+        a.commit("c3", &3u32).unwrap();
+        assert_eq!(a.entries::<u32>().last(), Some(&("c3".to_string(), 3)));
         Ledger::at(&dir, "b").commit("c2", &()).unwrap();
         let done = state.complete(&["a", "b"]);
         assert_eq!(done.into_iter().collect::<Vec<_>>(), vec!["c2"]);
         assert!(state.complete(&[]).is_empty());
         state.remove().unwrap();
         assert!(!dir.exists());
+    }
+
+    #[test]
+    fn a_state_holds_progress_once_a_clip_is_finished_or_blamed() {
+        let dir = std::env::temp_dir().join(format!("progress-{}", std::process::id()));
+        let state = RunState::open(&dir).unwrap();
+        assert!(!state.holds_progress(), "a fresh state");
+        // A torn line only: still nothing finished.
+        std::fs::write(dir.join("parquet.jsonl"), br#"{"clip":"c1","va"#).unwrap();
+        assert!(!state.holds_progress(), "a torn line");
+        Ledger::at(&dir, "parquet").commit("c1", &()).unwrap();
+        assert!(state.holds_progress(), "a finished clip");
+        std::fs::remove_file(dir.join("parquet.jsonl")).unwrap();
+        let mut meta = RunMeta::default();
+        meta.blamed.insert("c2".into(), 1);
+        state.save(&meta).unwrap();
+        assert!(state.holds_progress(), "a blamed clip");
+        state.remove().unwrap();
     }
 }

@@ -127,11 +127,21 @@ mod tests {
 
     #[test]
     fn help_node_kind_asks_the_node_for_its_help() {
-        let args = |v: &[&str]| v.iter().map(Into::into).collect::<Vec<std::ffi::OsString>>();
+        let args = |v: &[&str]| {
+            v.iter()
+                .map(Into::into)
+                .collect::<Vec<std::ffi::OsString>>()
+        };
         let cases = [
-            (&["sh", "help", "node", "ingest"][..], &["sh", "node", "ingest", "--help"][..]),
+            (
+                &["sh", "help", "node", "ingest"][..],
+                &["sh", "node", "ingest", "--help"][..],
+            ),
             (&["sh", "help", "node"], &["sh", "node", "--help"]),
-            (&["sh", "help", "node", "fit", "x"], &["sh", "node", "fit", "--help"]),
+            (
+                &["sh", "help", "node", "fit", "x"],
+                &["sh", "node", "fit", "--help"],
+            ),
             (&["sh", "help", "run"], &["sh", "help", "run"]),
             (&["sh", "node", "help"], &["sh", "node", "help"]),
         ];

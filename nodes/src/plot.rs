@@ -12,12 +12,26 @@ use std::sync::LazyLock;
 static FONTS: LazyLock<Option<resvg::usvg::FontdbResolver>> = LazyLock::new(|| {
     let mut db = resvg::usvg::fontdb::Database::new();
     db.load_system_fonts();
-    let has = |name: &str| db.faces().any(|f| f.families.iter().any(|(n, _)| n == name));
-    let sans = ["DejaVu Sans", "Liberation Sans", "Noto Sans", "Arial", "Helvetica"]
-        .into_iter()
-        .find(|f| has(f))
-        .or_else(|| db.faces().next().and_then(|f| f.families.first()).map(|(n, _)| n.as_str()))?
-        .to_string();
+    let has = |name: &str| {
+        db.faces()
+            .any(|f| f.families.iter().any(|(n, _)| n == name))
+    };
+    let sans = [
+        "DejaVu Sans",
+        "Liberation Sans",
+        "Noto Sans",
+        "Arial",
+        "Helvetica",
+    ]
+    .into_iter()
+    .find(|f| has(f))
+    .or_else(|| {
+        db.faces()
+            .next()
+            .and_then(|f| f.families.first())
+            .map(|(n, _)| n.as_str())
+    })?
+    .to_string();
     db.set_sans_serif_family(sans);
     Some(resvg::usvg::FontdbResolver::new(move || db))
 });
@@ -32,7 +46,10 @@ pub fn write_figure(dir: &Path, name: &str, svg: &str) -> Result<()> {
         return Ok(());
     };
     let png = render_png(svg, fonts).with_context(|| format!("rendering {name}.svg"))?;
-    Ok(stablehand_data::write_atomic(&dir.join(format!("{name}.png")), &png)?)
+    Ok(stablehand_data::write_atomic(
+        &dir.join(format!("{name}.png")),
+        &png,
+    )?)
 }
 
 fn render_png(svg: &str, fonts: &resvg::usvg::FontdbResolver) -> Result<Vec<u8>> {
@@ -42,10 +59,18 @@ fn render_png(svg: &str, fonts: &resvg::usvg::FontdbResolver) -> Result<Vec<u8>>
         ..Default::default()
     };
     let tree = usvg::Tree::from_str(svg, &usvg::Options::default(), &resolvers)?;
-    let size = tree.size().to_int_size().scale_by(2.0).context("empty figure")?;
+    let size = tree
+        .size()
+        .to_int_size()
+        .scale_by(2.0)
+        .context("empty figure")?;
     let mut pixmap =
         tiny_skia::Pixmap::new(size.width(), size.height()).context("figure too large")?;
-    resvg::render(&tree, tiny_skia::Transform::from_scale(2.0, 2.0), &mut pixmap.as_mut());
+    resvg::render(
+        &tree,
+        tiny_skia::Transform::from_scale(2.0, 2.0),
+        &mut pixmap.as_mut(),
+    );
     Ok(pixmap.encode_png()?)
 }
 
@@ -100,7 +125,11 @@ fn legend(s: &mut String, names: &[String]) {
 /// Round y ticks from 0 past `max`: a step of 1, 2, 2.5 or 5 × 10^k giving 3 to 6 intervals.
 /// Returns the step and the axis top (a whole number of steps, ≥ `max`).
 pub fn nice_ticks(max: f64) -> (f64, f64) {
-    let max = if max.is_finite() && max > 0.0 { max } else { 1.0 };
+    let max = if max.is_finite() && max > 0.0 {
+        max
+    } else {
+        1.0
+    };
     let mag = 10f64.powf((max / 6.0).log10().floor());
     let step = [1.0, 2.0, 2.5, 5.0, 10.0]
         .iter()
@@ -294,7 +323,10 @@ mod tests {
             (0.0, 0.2, 1.0),
         ] {
             let (s, t) = nice_ticks(max);
-            assert!((s - step).abs() < 1e-9 && (t - top).abs() < 1e-9, "{max}: {s} {t}");
+            assert!(
+                (s - step).abs() < 1e-9 && (t - top).abs() < 1e-9,
+                "{max}: {s} {t}"
+            );
         }
     }
 
@@ -320,14 +352,21 @@ mod tests {
             ("stablehand".to_string(), vec![Some(29.4), Some(3.1)]),
             (long.clone(), vec![Some(118.0), None]),
         ];
-        let svg = bars("A title as long as the figure's, or longer", &["W", "PA"], &methods);
+        let svg = bars(
+            "A title as long as the figure's, or longer",
+            &["W", "PA"],
+            &methods,
+        );
         let w: f64 = {
             let v = svg.split("width=\"").nth(1).unwrap();
             v[..v.find('"').unwrap()].parse().unwrap()
         };
         let t = texts(&svg);
         let entry = t.iter().find(|(_, _, s)| *s == long).unwrap();
-        assert!(entry.0 + CHAR_W * long.len() as f64 <= w, "{entry:?} in {w}");
+        assert!(
+            entry.0 + CHAR_W * long.len() as f64 <= w,
+            "{entry:?} in {w}"
+        );
         assert!(entry.0 > PAD + PLOT_W, "the legend overlaps the plot");
         let first = t.iter().find(|(_, _, s)| s == "stablehand").unwrap();
         assert!(first.1 - 11.0 > 18.0, "the legend overlaps the title");

@@ -99,14 +99,21 @@ fn names(dir: &Path, keep: &dyn Fn(&Path) -> bool) -> Result<Vec<String>> {
 fn corpus(a: &Status) -> Result<Vec<(String, String)>> {
     let same = |ids: Vec<String>| ids.into_iter().map(|k| (k.clone(), k)).collect();
     let stems = |dir: &Path| -> Result<Vec<String>> {
-        Ok(crate::clips::npz_paths(dir)?.iter().map(|p| stem(p)).collect())
+        Ok(crate::clips::npz_paths(dir)?
+            .iter()
+            .map(|p| stem(p))
+            .collect())
     };
     Ok(if let Some(dir) = &a.clips {
         same(stems(dir)?)
     } else if let Some(dir) = &a.release {
         same(stems(&dir.join("clips_gt"))?)
     } else if let Some(n) = a.synth {
-        same((0..n).map(|i| stablehand_synth::clip_id(a.seed, i)).collect())
+        same(
+            (0..n)
+                .map(|i| stablehand_synth::clip_id(a.seed, i))
+                .collect(),
+        )
     } else if let Some(p) = &a.landmarks {
         if p.is_dir() {
             same(names(p, &|q| q.extension().is_some_and(|x| x == "json"))?)
@@ -185,7 +192,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let all = corpus(&a)?;
     // A corpus with no clips is a wrong path or an empty source; a shard that takes none of a
     // non-empty corpus's clips is complete (as `run --shard` says).
-    anyhow::ensure!(!all.is_empty(), "dataset status: {} holds no clips", source(&a));
+    anyhow::ensure!(
+        !all.is_empty(),
+        "dataset status: {} holds no clips",
+        source(&a)
+    );
     let keys: Vec<String> = all
         .into_iter()
         .filter(|(key, _)| shard.keeps(key))

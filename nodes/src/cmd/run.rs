@@ -125,13 +125,18 @@ pub fn run(a: Args) -> Result<ExitCode> {
         },
     )
     .map_err(|e| match e {
-        // The state is kept for exactly this: say so.
-        launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. } => {
+        // The state is kept for exactly this, when anything was done: say so.
+        launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. }
+            if state.exists() =>
+        {
             anyhow::anyhow!(
                 "{e}\nthe run's state is kept in {}: the same command resumes where it stopped \
                  (--fresh starts over)",
                 state.display()
             )
+        }
+        launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. } => {
+            anyhow::anyhow!("{e}\nno clip was finished: no state is kept")
         }
         e => e.into(),
     })?;

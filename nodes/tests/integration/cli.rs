@@ -278,13 +278,22 @@ fn demo_writes_metrics_and_report() {
             .nth(1)
             .unwrap();
         let per_hand = section.split("Per hand:").nth(1).unwrap();
-        let header = per_hand.lines().find(|l| l.starts_with("| method")).unwrap();
+        let header = per_hand
+            .lines()
+            .find(|l| l.starts_with("| method"))
+            .unwrap();
         assert!(header.ends_with(&format!("| {label} |")), "{header}");
         let row = per_hand
             .lines()
             .find(|l| l.starts_with("| slam_projection | left |"))
             .unwrap();
-        let n: usize = row.trim_end_matches(" |").rsplit("| ").next().unwrap().parse().unwrap();
+        let n: usize = row
+            .trim_end_matches(" |")
+            .rsplit("| ")
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
         assert_eq!(n <= 3, protocol == "paper", "{protocol}: {row}");
     }
     for fig in ["bars.svg", "stratified.svg", "trajectory.svg"] {
@@ -331,7 +340,10 @@ fn demo_writes_metrics_and_report() {
         d.join("run.mcap").to_str().unwrap(),
     ]);
     let said = String::from_utf8_lossy(&status.stdout);
-    assert!(status.status.success() && said.contains("3 / 3 done"), "{said}");
+    assert!(
+        status.status.success() && said.contains("3 / 3 done"),
+        "{said}"
+    );
     // The quality network measured against the true errors, per channel (issue 29).
     let q = m["quality_network"]["channels"].as_array().unwrap();
     assert_eq!(q.len(), 4, "{q:?}");
@@ -388,11 +400,17 @@ fn dataset_status_reads_the_raw_dataset_sources() {
         let missing = status();
         let said = String::from_utf8_lossy(&missing.stdout);
         assert_eq!(missing.status.code(), Some(1), "{flag}: {said}");
-        assert!(said.contains(&format!("0 / 1 done, 1 missing: {id}")), "{flag}: {said}");
+        assert!(
+            said.contains(&format!("0 / 1 done, 1 missing: {id}")),
+            "{flag}: {said}"
+        );
         std::fs::write(dataset.join("m").join(format!("{id}.parquet")), b"").unwrap();
         let done = status();
         let said = String::from_utf8_lossy(&done.stdout);
-        assert!(done.status.success() && said.contains("1 / 1 done"), "{flag}: {said}");
+        assert!(
+            done.status.success() && said.contains("1 / 1 done"),
+            "{flag}: {said}"
+        );
     }
     let empty = d.join("no-tars");
     std::fs::create_dir_all(&empty).unwrap();
@@ -404,7 +422,10 @@ fn dataset_status_reads_the_raw_dataset_sources() {
         empty.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("holds no clips"), "{err}");
+    assert!(
+        !out.status.success() && err.contains("holds no clips"),
+        "{err}"
+    );
     std::fs::remove_dir_all(d).unwrap();
 }
 
@@ -574,30 +595,47 @@ fn sleeper_graph(d: &std::path::Path) -> PathBuf {
     g
 }
 
+/// Ctrl-C stops every node. A run that had finished a clip keeps its state and says that the
+/// same command resumes; one that had finished none keeps nothing (issue 33: failed runs left
+/// state directories behind).
 #[test]
 fn ctrl_c_stops_the_graph_without_orphans() {
-    let d = scratch("sigint");
-    let g = sleeper_graph(&d);
-    let launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
-        .args(["run", g.to_str().unwrap(), "--state"])
-        .arg(d.join("state"))
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let pid = wait_for_pid(&d.join("pid"));
-    assert!(alive(pid));
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
-    let out = launcher.wait_with_output().unwrap();
-    assert!(!out.status.success(), "an interrupted run exits non-zero");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("the same command resumes where it stopped"),
-        "{err}"
-    );
-    std::thread::sleep(std::time::Duration::from_millis(100));
-    assert!(!alive(pid), "node {pid} survived Ctrl-C");
-    std::fs::remove_dir_all(d).unwrap();
+    for progress in [true, false] {
+        let d = scratch(&format!("sigint-{progress}"));
+        let g = sleeper_graph(&d);
+        let state = d.join("state");
+        if progress {
+            // A sink's ledger with one finished clip, as an earlier generation left it.
+            std::fs::create_dir_all(&state).unwrap();
+            std::fs::write(
+                state.join("parquet.jsonl"),
+                "{\"clip\":\"c1\",\"value\":null}\n",
+            )
+            .unwrap();
+        }
+        let launcher = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+            .args(["run", g.to_str().unwrap(), "--state"])
+            .arg(&state)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let pid = wait_for_pid(&d.join("pid"));
+        assert!(alive(pid));
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
+        let out = launcher.wait_with_output().unwrap();
+        assert!(!out.status.success(), "an interrupted run exits non-zero");
+        let err = String::from_utf8_lossy(&out.stderr);
+        let said = match progress {
+            true => "the same command resumes where it stopped",
+            false => "no clip was finished: no state is kept",
+        };
+        assert!(err.contains(said), "{err}");
+        assert_eq!(state.exists(), progress, "{err}");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        assert!(!alive(pid), "node {pid} survived Ctrl-C");
+        std::fs::remove_dir_all(d).unwrap();
+    }
 }
 
 #[test]
