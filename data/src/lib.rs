@@ -1,9 +1,10 @@
 //! File formats for stablehand: NumPy `.npy`/`.npz`, Python pickles (the MANO model files), the
 //! clip format written by `stablehand synth`, the dataset sources (StableHand release caches, raw
-//! ARCTIC, HOT3D-Clips tars), MCAP recordings and the Parquet motion dataset. The embedded default data set lives beside this
+//! ARCTIC, HOT3D-Clips tars, Project Aria MPS folders), MCAP recordings and the Parquet motion dataset. The embedded default data set lives beside this
 //! crate in `data/` (see `data/README.md`).
 
 pub mod arctic;
+pub mod aria;
 pub mod array;
 pub mod bvh;
 pub mod clip_file;
