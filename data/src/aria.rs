@@ -144,7 +144,11 @@ impl Csv {
     }
 
     fn cols3(&self, name: impl Fn(char) -> String) -> Result<[usize; 3], DataError> {
-        Ok([self.col(&name('x'))?, self.col(&name('y'))?, self.col(&name('z'))?])
+        Ok([
+            self.col(&name('x'))?,
+            self.col(&name('y'))?,
+            self.col(&name('z'))?,
+        ])
     }
 }
 
@@ -270,7 +274,11 @@ pub fn read_online_calibration(
     let text = crate::read_text(path)?;
     let file = path.display().to_string();
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
         let bad = |why: String| DataError::Format {
             file: file.clone(),
             why: format!("line {}: {why}", i + 1),
@@ -316,7 +324,9 @@ pub fn read_online_calibration(
         };
         let params = nums(&cam["Projection"]["Params"], "Projection.Params")?;
         if params.len() < 3 || params[0] <= 0.0 {
-            return Err(bad(format!("{label}: 'Projection.Params' has no focal length")));
+            return Err(bad(format!(
+                "{label}: 'Projection.Params' has no focal length"
+            )));
         }
         let tr = nums(&cam["T_Device_Camera"]["Translation"], "Translation")?;
         let q = &cam["T_Device_Camera"]["UnitQuaternion"];
@@ -532,7 +542,11 @@ fn palm_normal(side: Side, index: &Vec3, pinky: &Vec3) -> Vec3 {
 fn hand_frame(along: &Vec3, normal: &Vec3) -> Option<stablehand_geometry::Mat3> {
     let a = along.try_normalize(1e-9)?;
     let n = (normal - a * a.dot(normal)).try_normalize(1e-9)?;
-    Some(stablehand_geometry::Mat3::from_columns(&[a, n, a.cross(&n)]))
+    Some(stablehand_geometry::Mat3::from_columns(&[
+        a,
+        n,
+        a.cross(&n),
+    ]))
 }
 
 /// The files of one MPS recording folder.
@@ -587,6 +601,28 @@ impl MpsFolder {
 /// Whether `dir` looks like one MPS recording folder (it has a `hand_tracking` folder).
 pub fn is_mps_folder(dir: &Path) -> bool {
     dir.join("hand_tracking").is_dir()
+}
+
+/// The recordings under `dir`: `dir` itself when it is an MPS folder, else its subfolders that
+/// are, sorted; an error when there are none.
+pub fn recordings(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
+    if is_mps_folder(dir) {
+        return Ok(vec![dir.to_path_buf()]);
+    }
+    let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| DataError::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| is_mps_folder(p))
+        .collect();
+    found.sort();
+    if found.is_empty() {
+        return Err(DataError::Format {
+            file: dir.display().to_string(),
+            why: "no MPS recording folder (one with hand_tracking/) here or in its subfolders"
+                .into(),
+        });
+    }
+    Ok(found)
 }
 
 /// The recording in the MPS folder `dir` as a take of landmarks in the RGB camera's frame, with
@@ -772,7 +808,10 @@ mod tests {
         // The chains of Aria's skeleton (wrist 5 → 8 → 9 → 10 → fingertip 1 for the index)
         // land on OpenPose's (wrist 0 → 5 → 6 → 7 → 8).
         let place = |a: usize| OPENPOSE_FROM_ARIA.iter().position(|&x| x == Some(a));
-        let index: Vec<_> = [5, 8, 9, 10, 1].iter().map(|&a| place(a).unwrap()).collect();
+        let index: Vec<_> = [5, 8, 9, 10, 1]
+            .iter()
+            .map(|&a| place(a).unwrap())
+            .collect();
         assert_eq!(index, [0, 5, 6, 7, 8]);
         let thumb: Vec<_> = [5, 6, 7, 0].iter().map(|&a| place(a).unwrap()).collect();
         assert_eq!(thumb, [0, 2, 3, 4]);

@@ -47,6 +47,9 @@ pub struct Status {
     /// The corpus: HOT3D-Clips tars (`*.tar` in this directory).
     #[arg(long, group = "source")]
     pub hot3d: Option<PathBuf>,
+    /// The corpus: Project Aria MPS recording folders (this one, or each one in it).
+    #[arg(long, group = "source")]
+    pub aria: Option<PathBuf>,
     /// The corpus: the clips of a recorded run (`record:` in a graph file).
     #[arg(long, group = "source")]
     pub mcap: Option<PathBuf>,
@@ -130,12 +133,24 @@ fn corpus(a: &Status) -> Result<Vec<(String, String)>> {
             .collect()
     } else if let Some(dir) = &a.hot3d {
         same(names(dir, &|q| q.extension().is_some_and(|x| x == "tar"))?)
+    } else if let Some(dir) = &a.aria {
+        same(
+            stablehand_data::aria::recordings(dir)?
+                .iter()
+                .map(|p| {
+                    p.file_name()
+                        .unwrap_or_default()
+                        .to_string_lossy()
+                        .into_owned()
+                })
+                .collect(),
+        )
     } else if let Some(file) = &a.mcap {
         same(recorded_clips(file, &a.topic)?)
     } else {
         anyhow::bail!(
             "dataset status: give the corpus with --clips, --release, --synth, --landmarks, \
-             --bvh, --arctic, --hot3d or --mcap"
+             --bvh, --arctic, --hot3d, --aria or --mcap"
         );
     })
 }
@@ -149,6 +164,7 @@ fn source(a: &Status) -> String {
         ("--bvh", &a.bvh),
         ("--arctic", &a.arctic),
         ("--hot3d", &a.hot3d),
+        ("--aria", &a.aria),
         ("--mcap", &a.mcap),
     ];
     match (a.synth, paths.iter().find(|(_, p)| p.is_some())) {

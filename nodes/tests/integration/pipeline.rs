@@ -1386,6 +1386,71 @@ fn own_landmarks_without_ground_truth_get_a_report_of_what_the_run_produced() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// Issue 31: Project Aria MPS folders through `graph/aria.yaml` — one written by Python in the
+/// real formats, one missing its trajectory: the good one becomes a row per frame and hand for
+/// both methods (its tracking dropout included, as gaps), the broken one is reported by the file
+/// it lacks and skipped, and `dataset status --aria` says which is missing.
+#[test]
+fn aria_mps_folders_run_through_their_graph_and_a_missing_file_is_named() {
+    let d = scratch("aria-graph");
+    let corpus = d.join("mps");
+    let fixture = Command::new("python3")
+        .arg(format!("{ROOT}/tests/python/make_aria_mps.py"))
+        .arg(corpus.join("rec-good"))
+        .output()
+        .unwrap();
+    assert!(fixture.status.success(), "{fixture:?}");
+    let broken = corpus.join("rec-broken");
+    std::fs::create_dir_all(broken.join("slam")).unwrap();
+    std::fs::create_dir_all(broken.join("hand_tracking")).unwrap();
+    for f in [
+        "slam/online_calibration.jsonl",
+        "hand_tracking/hand_tracking_results.csv",
+    ] {
+        std::fs::copy(corpus.join("rec-good").join(f), broken.join(f)).unwrap();
+    }
+    let out = d.join("out");
+    let run = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .current_dir(ROOT)
+        .args(["run", "graph/aria.yaml", "--state"])
+        .arg(d.join("state"))
+        .args(["--set", &format!("ARIA={}", corpus.display())])
+        .args(["--set", &format!("OUT={}", out.display())])
+        .args(["--set", "STEPS=2"])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success(),
+        "a skipped clip is not a clean run: {log}"
+    );
+    assert!(
+        log.contains("rec-broken: an MPS folder without slam/closed_loop_trajectory.csv"),
+        "{log}"
+    );
+    for method in ["stablehand", "no_learning"] {
+        let file = out.join("dataset").join(method).join("rec-good.parquet");
+        let rows = stablehand_data::parquet_out::clip_rows(&file).unwrap();
+        assert_eq!(rows, 60 * 2, "{method}: a row per frame and hand");
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    // 120 hand-frames less the untracked ones: 5 left, 1 right, 3 × 2 in the dropout.
+    assert!(
+        report.contains("| stablehand | 120 | 100 % | 108 | 12 |"),
+        "{report}"
+    );
+    let status = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["dataset", "status"])
+        .arg(out.join("dataset"))
+        .arg("--aria")
+        .arg(&corpus)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(said.contains("1 / 2 done, 1 missing: rec-broken"), "{said}");
+    std::fs::remove_dir_all(d).unwrap();
+}
+
 /// Issue 33: a second user of the machine can run a graph after root has (iceoryx2's files are
 /// per user: `/tmp/iceoryx2-u{uid}/`, `iox2_u{uid}_` in /dev/shm; its default directory is owned
 /// by whoever ran first, mode 750). Root runs the default graph, then `nobody` runs the same from

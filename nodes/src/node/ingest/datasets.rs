@@ -1,7 +1,8 @@
-//! Sources over the raw datasets: ARCTIC sequences and HOT3D-Clips tars, one clip per sequence
-//! or tar (long sequences are windowed downstream, by the sampler).
+//! Sources over the raw datasets: ARCTIC sequences, HOT3D-Clips tars and Project Aria MPS
+//! folders, one clip per sequence, tar or folder (long sequences are windowed downstream, by the
+//! sampler).
 
-use super::files::by_stem;
+use super::files::{by_name, by_stem};
 use super::{Clip, Source};
 use crate::node::convert::observations;
 use stablehand_data::{ClipFile, DataError};
@@ -60,5 +61,15 @@ pub fn hot3d(dir: &Path, mano: Option<Rc<ManoHands>>, shard: Shard) -> anyhow::R
         paths: by_stem(paths, shard).into_iter(),
         mano,
         read: stablehand_data::hot3d::read_hot3d_clip,
+    })
+}
+
+/// `--aria DIR`: one MPS recording folder, or every such folder in DIR (by name).
+pub fn aria(dir: &Path, shard: Shard) -> anyhow::Result<Files> {
+    let folders = stablehand_data::aria::recordings(dir)?;
+    Ok(Files {
+        paths: by_name(folders, shard).into_iter(),
+        mano: None,
+        read: |p, _| stablehand_data::aria::read_mps(p),
     })
 }

@@ -25,6 +25,13 @@ impl ClipDir {
     }
 }
 
+/// The directories of `shard`, keyed by their name.
+pub fn by_name(dirs: Vec<PathBuf>, shard: Shard) -> Vec<PathBuf> {
+    dirs.into_iter()
+        .filter(|p| shard.keeps(&p.file_name().unwrap_or_default().to_string_lossy()))
+        .collect()
+}
+
 /// The files of `shard`, keyed by their stem (a clip's file name without `.npz`).
 pub fn by_stem(paths: Vec<PathBuf>, shard: Shard) -> Vec<PathBuf> {
     paths

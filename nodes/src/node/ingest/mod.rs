@@ -92,6 +92,11 @@ pub struct Args {
     /// transl and HOT3D fingers stay at rest.
     #[arg(long)]
     mano: Option<PathBuf>,
+    /// Project Aria MPS output: one recording's folder (`hand_tracking/`, `slam/`), or a
+    /// directory of such folders, one clip each (`stablehand_data::aria` says what is read). Its
+    /// world is z-up: run the world node with `--gravity 0,0,-1`.
+    #[arg(long, group = "source")]
+    aria: Option<PathBuf>,
     /// Replay the observations of an MCAP recording (`record:` in a graph file).
     #[arg(long, group = "source")]
     mcap: Option<PathBuf>,
@@ -187,6 +192,7 @@ fn source_path(a: &Args) -> Option<(&'static str, &std::path::Path)> {
         ("--bvh", &a.bvh),
         ("--arctic", &a.arctic),
         ("--hot3d", &a.hot3d),
+        ("--aria", &a.aria),
         ("--mcap", &a.mcap),
     ]
     .into_iter()
@@ -240,11 +246,13 @@ fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
         Box::new(datasets::arctic(dir, mano()?, shard)?)
     } else if let Some(dir) = &a.hot3d {
         Box::new(datasets::hot3d(dir, mano()?, shard)?)
+    } else if let Some(dir) = &a.aria {
+        Box::new(datasets::aria(dir, shard)?)
     } else if let Some(file) = &a.mcap {
         Box::new(replay::Replay::open(file, &a.topic, shard)?)
     } else {
         anyhow::bail!(
-            "ingest: give one of --clips, --synth, --release, --landmarks, --bvh, --arctic, --hot3d, --mcap"
+            "ingest: give one of --clips, --synth, --release, --landmarks, --bvh, --arctic, --hot3d, --aria, --mcap"
         )
     })
 }
