@@ -6,7 +6,9 @@
 # per clip (nodes/python/rerun_sink.py: the video, the 2D landmarks, both hands' 3D joints per
 # method, the camera, the quality). VIDEO is a video file or a directory of them (one clip each).
 # A camera track is read from `<video stem>.camera.json` beside a video; without one the camera is
-# the world (the log says which). MediaPipe needs an environment of its own (it pins numpy < 2):
+# the world (the log says which). For a Project Aria recording with MPS output, write it with
+#   stablehand aria camera-track MPS_DIR --timestamps FRAME_TIMES --out clip.camera.json
+# and run with --set GRAVITY=0,0,-1 (Aria's world is z-up). MediaPipe needs an environment of its own (it pins numpy < 2):
 #   python3 -m venv ~/.venvs/stablehand-video
 #   ~/.venvs/stablehand-video/bin/pip install -r nodes/python/requirements-video.txt
 #   stablehand run graph/video.yaml --set VIDEO=clip.mp4 --set PYTHON=~/.venvs/stablehand-video/bin/python
@@ -34,6 +36,7 @@ nodes:
   - id: world
     kind: world
     host: main
+    args: ["--gravity", "${GRAVITY:-none}"]
     inputs:
       obs: fit/obs
     outputs:

@@ -625,37 +625,80 @@ pub fn recordings(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
     Ok(found)
 }
 
+/// The RGB camera's track of a recording: the trajectory and the camera's calibrations.
+pub struct CameraTrack {
+    pub trajectory: Trajectory,
+    pub calibration: Vec<CameraCalibration>,
+    file: String,
+}
+
+impl CameraTrack {
+    /// `closed_loop_trajectory.csv` and the `camera-rgb` records of `online_calibration.jsonl`.
+    pub fn read(trajectory: &Path, calibration: &Path) -> Result<Self, DataError> {
+        Ok(Self {
+            trajectory: Trajectory::read(trajectory)?,
+            calibration: read_online_calibration(calibration, "camera-rgb")?,
+            file: trajectory.display().to_string(),
+        })
+    }
+
+    /// The track of the MPS folder `dir` (`slam/`, or the older `trajectory/`).
+    pub fn of_folder(dir: &Path) -> Result<Self, DataError> {
+        let files = MpsFolder::find(dir)?;
+        Self::read(&files.trajectory, &files.calibration)
+    }
+
+    /// The calibration record nearest `t_us`.
+    pub fn calibration_at(&self, t_us: i64) -> &CameraCalibration {
+        let c = &self.calibration;
+        let i = c.partition_point(|c| c.t_us <= t_us);
+        let near = |k: usize| c[k].t_us.abs_diff(t_us);
+        match i {
+            0 => &c[0],
+            i if i == c.len() => &c[i - 1],
+            i if near(i) < near(i - 1) => &c[i],
+            i => &c[i - 1],
+        }
+    }
+
+    /// `T_world_camera` at `t_us`: the device's pose then the camera's place on the device.
+    pub fn world_camera(&self, t_us: i64) -> Result<Rigid, DataError> {
+        let poses = &self.trajectory.poses;
+        let device = self.trajectory.at(t_us).ok_or_else(|| DataError::Format {
+            file: self.file.clone(),
+            why: format!(
+                "timestamp {t_us} µs is outside the trajectory ({} to {} µs)",
+                poses[0].0,
+                poses[poses.len() - 1].0
+            ),
+        })?;
+        Ok(device.then(&self.calibration_at(t_us).device_camera))
+    }
+
+    /// The camera pose at `t_us` as a camera feature (camera-to-world; the landmarks layout).
+    pub fn feature_at(
+        &self,
+        t_us: i64,
+    ) -> Result<[f64; stablehand_geometry::camera::CAMERA_DIM], DataError> {
+        let pose = self.world_camera(t_us)?;
+        Ok(CameraPose {
+            rotation: pose.rotation.to_rotation_matrix().into_inner(),
+            centre: pose.translation,
+        }
+        .to_features())
+    }
+}
+
 /// The recording in the MPS folder `dir` as a take of landmarks in the RGB camera's frame, with
 /// its camera track (the module's doc says how).
 pub fn read_mps_landmarks(dir: &Path) -> Result<Landmarks, DataError> {
     let files = MpsFolder::find(dir)?;
-    let trajectory = Trajectory::read(&files.trajectory)?;
-    let calibration = read_online_calibration(&files.calibration, "camera-rgb")?;
-    let calib_at = |t: i64| {
-        let i = calibration.partition_point(|c| c.t_us <= t);
-        let near = |k: usize| calibration[k].t_us.abs_diff(t);
-        match i {
-            0 => &calibration[0],
-            i if i == calibration.len() => &calibration[i - 1],
-            i if near(i) < near(i - 1) => &calibration[i],
-            i => &calibration[i - 1],
-        }
-    };
+    let track = CameraTrack::read(&files.trajectory, &files.calibration)?;
+    let calib_at = |t: i64| track.calibration_at(t);
     let file = files.hands.display().to_string();
     let bad = |why: String| DataError::Format {
         file: file.clone(),
         why,
-    };
-    // World → camera at a time, and back: the RGB camera's pose in the world.
-    let world_camera = |t: i64| -> Result<Rigid, DataError> {
-        let device = trajectory.at(t).ok_or_else(|| {
-            bad(format!(
-                "timestamp {t} µs is outside the trajectory ({} to {} µs)",
-                trajectory.poses[0].0,
-                trajectory.poses[trajectory.poses.len() - 1].0
-            ))
-        })?;
-        Ok(device.then(&calib_at(t).device_camera))
     };
     let frames = if files.wrists_only {
         let centre = |t: i64| calib_at(t).device_camera.translation;
@@ -726,14 +769,7 @@ pub fn read_mps_landmarks(dir: &Path) -> Result<Landmarks, DataError> {
         });
     }
     for t in &times {
-        let pose = world_camera(*t)?;
-        camera.push(
-            CameraPose {
-                rotation: pose.rotation.to_rotation_matrix().into_inner(),
-                centre: pose.translation,
-            }
-            .to_features(),
-        );
+        camera.push(track.feature_at(*t)?);
     }
     Ok(Landmarks {
         fps,

@@ -15,8 +15,10 @@ told apart by their place in the image (the left one is the left hand).
 Intrinsics: `--intrinsics FILE` (JSON `{"fx", "fy", "cx", "cy"}` in pixels), or a pinhole of
 `--fov-deg` horizontal field of view centred in the image (default 100°, stated in the log).
 Camera track: `<video stem>.camera.json` beside a video (`{"camera": [[r00, r10, r20, r01, r11,
-r21, cx, cy, cz], …]}`, camera-to-world per frame, the landmarks layout of data/src/landmarks.rs);
-without one the camera is the world, which the log says. `--landmarks-out DIR` also writes each
+r21, cx, cy, cz], …], "intrinsics": {…}}`, camera-to-world per frame, the layout of data/README.md;
+`stablehand aria camera-track` writes one from Project Aria MPS output); its intrinsics, scaled to
+the video's width, are used unless `--intrinsics` is given. Without one the camera is the world,
+which the log says. `--landmarks-out DIR` also writes each
 clip's landmarks as a landmarks JSON file (`ingest --landmarks` reads it back) with MediaPipe's 2D
 points beside it (`2d/<clip>.json`).
 
@@ -59,12 +61,18 @@ def videos(path):
     return [p]
 
 
-def intrinsics(args, width, height):
+def intrinsics(args, width, height, track=None):
+    """`--intrinsics`, else the camera file's (scaled to the video's size), else a pinhole of
+    `--fov-deg`; and where they came from."""
     if args.intrinsics:
         k = json.loads(pathlib.Path(args.intrinsics).read_text())
-        return float(k["fx"]), float(k["fy"]), float(k["cx"]), float(k["cy"])
+        return (float(k["fx"]), float(k["fy"]), float(k["cx"]), float(k["cy"])), "from --intrinsics"
+    if track and "intrinsics" in track:
+        k = track["intrinsics"]
+        s = width / float(k.get("width", width))
+        return (s * k["fx"], s * k["fy"], s * k["cx"], s * k["cy"]), "from the camera file"
     f = (width / 2) / math.tan(math.radians(args.fov_deg) / 2)
-    return f, f, width / 2, height / 2
+    return (f, f, width / 2, height / 2), f"a {args.fov_deg:g}° horizontal field of view"
 
 
 def lift(world, image, k, width, height):
@@ -117,10 +125,11 @@ def clip_rows(path, hands_model, args, node):
     if not video.isOpened():
         raise ValueError(f"{path}: cannot be opened as a video")
     fps = video.get(cv2.CAP_PROP_FPS) or 30.0
-    cams = None
+    cams, doc = None, None
     track = path.with_suffix(".camera.json")
     if track.exists():
-        cams = json.loads(track.read_text())["camera"]
+        doc = json.loads(track.read_text())
+        cams = doc["camera"]
     clip, rows, flat, planar, k = path.stem, [], [], [], None
     started = time.process_time()
     while True:
@@ -130,7 +139,7 @@ def clip_rows(path, hands_model, args, node):
         t = len(rows)
         height, width = bgr.shape[:2]
         if k is None:
-            k = intrinsics(args, width, height)
+            k, fov = intrinsics(args, width, height, doc)
         result = hands_model.process(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
         if cams is not None and t >= len(cams):
             raise ValueError(f"{track}: {len(cams)} camera(s) for a video of more frames")
@@ -156,7 +165,6 @@ def clip_rows(path, hands_model, args, node):
     cpu = time.process_time() - started
     found = sum(r["left_detected"] or r["right_detected"] for r in rows)
     both = sum(r["left_detected"] and r["right_detected"] for r in rows)
-    fov = "from --intrinsics" if args.intrinsics else f"a {args.fov_deg:g}° horizontal field of view"
     node.log(
         f"{clip}: {len(rows)} frame(s), a hand on {found}, both on {both}; intrinsics fx {k[0]:.1f} "
         f"({fov}); {'camera track ' + track.name if cams is not None else 'no camera track: the camera is the world'}; "

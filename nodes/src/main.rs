@@ -67,6 +67,8 @@ enum Command {
     Release(cmd::release::Args),
     /// The real-motion development set: fit real mocap, build the release-layout clips.
     Realdev(cmd::realdev::Args),
+    /// Project Aria recordings: the RGB camera's track at a video's frames, from MPS output.
+    Aria(cmd::aria::Args),
 }
 
 /// Keep freed tensor buffers in the heap for reuse. glibc otherwise maps the large ones afresh
@@ -110,6 +112,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cmd::bench::run(a),
         Command::Release(a) => cmd::release::run(a),
         Command::Realdev(a) => cmd::realdev::run(a),
+        Command::Aria(a) => cmd::aria::run(a),
     };
     match result {
         Ok(code) => code,

@@ -10,6 +10,7 @@ macro_rules! table {
     };
 }
 
+pub mod aria;
 pub mod bench;
 pub mod bench_fleet;
 pub mod bench_model;

@@ -429,6 +429,98 @@ fn dataset_status_reads_the_raw_dataset_sources() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// Issue 31: the RGB camera's track of a Project Aria recording at a video's frames, from its MPS
+/// trajectory and online calibration (written by Python in the real formats, with the camera
+/// poses computed there by scipy), by evenly spaced frames or by a timestamps file; a frame
+/// outside the trajectory is one error naming the file.
+#[test]
+fn aria_camera_track_matches_the_frames_by_device_time() {
+    let d = scratch("aria-track");
+    let mps = d.join("mps");
+    let fixture = Command::new("python3")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../tests/python/make_aria_mps.py"
+        ))
+        .arg(&mps)
+        .output()
+        .unwrap();
+    assert!(fixture.status.success(), "{fixture:?}");
+    let want: Value = serde_json::from_slice(&fixture.stdout).unwrap();
+    // The fixture's frames: 5 s of device time, then every 33,333 µs.
+    let times: Vec<i64> = (0..60).map(|k| 5_000_000 + 33_333 * k).collect();
+    let csv = d.join("frames.csv");
+    let lines: Vec<String> = times.iter().map(|t| format!("{t},x")).collect();
+    std::fs::write(
+        &csv,
+        format!("tracking_timestamp_us,other\n{}\n", lines.join("\n")),
+    )
+    .unwrap();
+    let out = d.join("clip.camera.json");
+    let by_time = [
+        vec!["--timestamps", csv.to_str().unwrap()],
+        vec!["--start-us", "5000000", "--fps", "30.0003", "--count", "60"],
+    ];
+    for how in by_time {
+        let mut args = vec!["aria", "camera-track", mps.to_str().unwrap(), "--out"];
+        args.push(out.to_str().unwrap());
+        args.extend(how.iter().copied());
+        let run = stablehand(&args);
+        assert!(
+            run.status.success(),
+            "{how:?}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let doc: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        let cams = doc["camera"].as_array().unwrap();
+        assert_eq!(cams.len(), 60, "{how:?}");
+        for (k, g) in cams.iter().enumerate() {
+            for (i, w) in want["camera_centre"][k]
+                .as_array()
+                .unwrap()
+                .iter()
+                .enumerate()
+            {
+                let got = g[6 + i].as_f64().unwrap();
+                assert!(
+                    (got - w.as_f64().unwrap()).abs() < 1e-4,
+                    "{how:?} frame {k}: {g}"
+                );
+            }
+            // The first rotation column, R_wc's camera x axis in the world.
+            for r in 0..3 {
+                let w = want["camera_rotation"][k][r][0].as_f64().unwrap();
+                assert!(
+                    (g[r].as_f64().unwrap() - w).abs() < 1e-4,
+                    "{how:?} frame {k}"
+                );
+            }
+        }
+        assert!(doc["intrinsics"]["fx"].as_f64().unwrap() > 0.0);
+    }
+    let late = stablehand(&[
+        "aria",
+        "camera-track",
+        mps.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--start-us",
+        "9000000",
+        "--fps",
+        "30",
+        "--count",
+        "3",
+    ]);
+    let err = String::from_utf8_lossy(&late.stderr);
+    assert!(
+        !late.status.success()
+            && err.contains("closed_loop_trajectory.csv")
+            && err.contains("outside"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
 #[test]
 fn interrupted_training_resumes_bit_identically() {
     let d = scratch("train");
