@@ -7,7 +7,7 @@
 use stablehand_data::aria::read_mps;
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::state::split_hands;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn fixture(name: &str, extra: &[&str]) -> (PathBuf, serde_json::Value) {
@@ -35,7 +35,7 @@ fn v3(v: &serde_json::Value) -> [f64; 3] {
 }
 
 /// Checks the clip against the expectation; returns the largest wrist error (m).
-fn check(dir: &PathBuf, e: &serde_json::Value) -> f64 {
+fn check(dir: &Path, e: &serde_json::Value) -> f64 {
     let c = read_mps(dir).unwrap();
     assert_eq!(
         c.frames(),
