@@ -11,7 +11,7 @@ use crate::shm::remove_stale_resources;
 use crate::spec::{self, Graph, Node, Program, Restart};
 use crate::wiring::{WIRING_ENV, Wiring};
 use std::io::{BufRead, BufReader, Write};
-use std::os::unix::process::CommandExt;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -95,7 +95,6 @@ pub struct NodeUsage {
 /// and the children it waited for. The `Child` handle is then stale and must not be waited on
 /// again.
 fn try_reap(pid: u32) -> Option<(ExitStatus, Duration, u64)> {
-    use std::os::unix::process::ExitStatusExt;
     let mut status = 0;
     // SAFETY: rusage is plain old data, zero-initialised; wait4 writes it and `status`.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
@@ -141,10 +140,11 @@ struct Running<'a> {
     partial: bool,
     cpu: Duration,
     peak_rss: u64,
+    /// The node's memory cgroup (or the counter standing in for it): OOM kills told apart.
+    memory: crate::cgroup::MemoryWatch,
 }
 
 fn describe(status: ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
     match (status.code(), status.signal()) {
         (Some(c), _) => format!("exit status {c}"),
         (None, Some(s)) => format!("killed by signal {s}"),
@@ -394,8 +394,18 @@ fn supervise(
             partial: false,
             cpu: Duration::ZERO,
             peak_rss: 0,
+            memory: crate::cgroup::MemoryWatch::new(&node.id, node.memory),
         })
         .collect();
+    for r in &running {
+        if let (Some(limit), Some(why)) = (r.memory.limit, &r.memory.fallback) {
+            eprintln!(
+                "[launcher] node '{}': its memory limit ({} MiB) is not applied: {why}",
+                r.node.id,
+                limit >> 20
+            );
+        }
+    }
     let complete = |meta: &RunMeta| -> std::collections::BTreeSet<String> {
         match &sinks {
             Some(s) => {
@@ -449,16 +459,27 @@ fn supervise(
             meta.blamed.clear();
         }
         let r = &mut running[i];
+        // Killed by SIGKILL while its memory cgroup counted an OOM kill: out of memory, not
+        // preempted.
+        let oom = (status.signal() == Some(libc::SIGKILL))
+            .then(|| r.memory.oom_evidence())
+            .flatten();
+        let why = match &oom {
+            Some(evidence) => format!("was killed by the kernel's OOM killer ({evidence})"),
+            None => describe(status),
+        };
         let fail = |r: &Running| LaunchError::NodeFailed {
             node: r.node.id.clone(),
-            status: describe(status),
+            status: why.clone(),
             restarts: r.restarts,
         };
         // A built-in node that exits with an error before it took a single clip failed to set
-        // up (bad weights, bad arguments): starting it again cannot help. Killed (a signal), it
-        // was preempted: that is worth a restart.
-        let setup_error = matches!(r.node.program, Program::BuiltIn(_))
+        // up (bad weights, bad arguments): starting it again cannot help; nor can it for any
+        // node out of memory before its first clip. Killed otherwise (a signal), it was
+        // preempted: that is worth a restart.
+        let setup_error = (matches!(r.node.program, Program::BuiltIn(_))
             && status.code().is_some()
+            || oom.is_some())
             && !state.took_a_clip(&r.node.id);
         if r.node.restart == Restart::Never || setup_error {
             return Err(fail(r));
@@ -480,11 +501,8 @@ fn supervise(
         }
         r.restarts += 1;
         eprintln!(
-            "[launcher] node '{}' {}; starting the graph again ({} restart(s) of it, {} in a row)",
-            r.node.id,
-            describe(status),
-            r.restarts,
-            r.stalled
+            "[launcher] node '{}' {why}; starting the graph again ({} restart(s) of it, {} in a row)",
+            r.node.id, r.restarts, r.stalled
         );
         for r in running.iter_mut() {
             r.done = false;
@@ -557,7 +575,10 @@ fn generation(
             transport,
             &state.dir,
         ) {
-            Ok(child) => running[i].child = Some(child),
+            Ok(child) => {
+                running[i].memory.enter(child.child.id());
+                running[i].child = Some(child);
+            }
             Err(e) => {
                 stop_all(running);
                 return Outcome::Error(e);

@@ -3,6 +3,7 @@
 //! validates everything and points at the offending line and node; the launcher/supervisor
 //! that runs it; and the node SDK over iceoryx2 (same host) and Zenoh (across hosts).
 
+pub mod cgroup;
 pub mod launch;
 pub mod ledger;
 pub mod link;

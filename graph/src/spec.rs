@@ -99,6 +99,8 @@ struct RawNode {
     env: BTreeMap<String, String>,
     host: Option<String>,
     restart: Option<Restart>,
+    /// The node's memory limit (e.g. `4GiB`), swap included, where cgroups allow (`cgroup`).
+    memory: Option<ByteSize>,
     /// One node per item, `{each}` in the id, args, env values and inputs replaced by it.
     #[serde(default)]
     each: Vec<String>,
@@ -285,6 +287,8 @@ pub struct Node {
     pub env: BTreeMap<String, String>,
     pub host: String,
     pub restart: Restart,
+    /// Memory limit in bytes (`memory:`), applied through the node's cgroup.
+    pub memory: Option<u64>,
     pub outputs: Vec<Output>,
     pub inputs: Vec<Input>,
     /// Its place in a replica set, for a node declared on one.
@@ -604,6 +608,7 @@ fn desugar_record(
         env: BTreeMap::new(),
         host: r.host,
         restart: None,
+        memory: None,
         each: Vec::new(),
         outputs: BTreeMap::new(),
         inputs: r
@@ -719,6 +724,14 @@ fn resolve_node(
         None if one_host && matches!(program, Program::BuiltIn(_)) => Restart::OnFailure,
         None => Restart::Never,
     };
+    let memory = match n.memory {
+        Some(ByteSize(b)) if b < 1 << 20 => {
+            return Err(fail(format!(
+                "memory: {b} bytes is below 1 MiB (e.g. 512MiB, 4GiB)"
+            )));
+        }
+        m => m.map(|m| m.0),
+    };
     Ok(Node {
         id: id.into(),
         program,
@@ -726,6 +739,7 @@ fn resolve_node(
         env: n.env.clone(),
         host,
         restart,
+        memory,
         outputs,
         inputs,
         replica: None,

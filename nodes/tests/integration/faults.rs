@@ -512,3 +512,54 @@ fn a_stopped_node_is_found_by_its_heartbeat_and_the_run_still_completes() {
     assert_complete_dataset(&out.join("dataset"), CLIPS);
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// Issue 32: a node the kernel's OOM killer ends is told apart from a preempted one (its memory
+/// cgroup, made by the launcher with the node's `memory:` limit, counts the kill), said so, and
+/// not started again when it had not taken a clip (it would run out of memory again). Skipped
+/// where the launcher may not make memory cgroups (it says so).
+#[test]
+fn a_node_out_of_memory_is_told_apart_from_preemption() {
+    let d = scratch("oom");
+    let g = d.join("g.yaml");
+    std::fs::write(
+        &g,
+        "graph: oom\nnodes:\n  - id: hog\n    exec: python3\n    args: [\"-c\", \"import time; b = b'x' * (512 * 2**20); time.sleep(5)\"]\n    memory: 64MiB\n    restart: on-failure\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+        .args(["run", g.to_str().unwrap(), "--state"])
+        .arg(d.join("state"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    if err.contains("is not applied") {
+        eprintln!("no memory cgroup here: skipped ({err})");
+        std::fs::remove_dir_all(d).unwrap();
+        return;
+    }
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("was killed by the kernel's OOM killer") && err.contains("64 MiB"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("starting the graph again"),
+        "restarted: {err}"
+    );
+    // The node's cgroup went with the run.
+    let cgroups = std::fs::read_to_string("/proc/self/cgroup").unwrap();
+    let left = cgroups.lines().any(|l| {
+        let path = l.rsplit(':').next().unwrap_or_default();
+        ["/sys/fs/cgroup/memory", "/sys/fs/cgroup"]
+            .iter()
+            .any(|root| {
+                std::fs::read_dir(format!("{root}{path}"))
+                    .into_iter()
+                    .flatten()
+                    .flatten()
+                    .any(|e| e.file_name().to_string_lossy().contains("-hog"))
+            })
+    });
+    assert!(!left, "a node cgroup was left behind");
+    std::fs::remove_dir_all(d).unwrap();
+}
