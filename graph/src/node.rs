@@ -26,7 +26,7 @@ use crate::replica::{DealerWatch, Dispatcher, Item, Merge, MergedInput};
 use crate::shm::{ShmPublisher, ShmSubscriber};
 use crate::wiring::{InputWire, Link, OutputWire, Wiring};
 use arrow_array::RecordBatch;
-use stablehand_schemas::ipc::encode_parts;
+use stablehand_schemas::ipc::{encode_parts, parts_len};
 use stablehand_schemas::rows::{Control, Rows};
 use stablehand_schemas::{SchemaError, Stream};
 use std::collections::HashMap;
@@ -174,6 +174,8 @@ pub struct Sender {
     zenoh: Option<ZenohPublisher>,
     /// A replica set reading this output: its clips dealt out.
     dispatch: Option<Dispatcher>,
+    /// The edge's largest message (`max_bytes`): a larger batch is sent in row slices.
+    max_bytes: usize,
     connected: bool,
     pub sent: u64,
     /// Clips ended so far.
@@ -246,6 +248,7 @@ impl Sender {
             shm,
             zenoh,
             dispatch,
+            max_bytes: w.max_bytes,
             connected: false,
             sent: 0,
             ended: 0,
@@ -281,6 +284,14 @@ impl Sender {
                 edge: self.edge.clone(),
                 source,
             })?;
+        // Over the edge's message size: the rows go in two halves, each split again as needed
+        // (consumers gather a clip's messages until its end; a single row over the size is
+        // the transport's error, naming the edge).
+        let rows = batch.num_rows();
+        if parts_len(&parts) > self.max_bytes && rows > 1 {
+            self.publish(&batch.slice(0, rows / 2))?;
+            return self.publish(&batch.slice(rows / 2, rows - rows / 2));
+        }
         if let Some((p, _)) = &self.shm {
             p.send_parts(&parts)?;
         }

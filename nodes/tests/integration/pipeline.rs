@@ -1386,6 +1386,75 @@ fn own_landmarks_without_ground_truth_get_a_report_of_what_the_run_produced() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// Issue 32: a clip larger than an edge's `max_bytes` is not a failure: the SDK sends it in row
+/// slices that fit (consumers gather a clip until its end), so every node on a small edge gives
+/// exactly the dataset of a run on a large one (the same run id: byte-identical files).
+#[test]
+fn a_clip_over_an_edges_max_bytes_goes_in_slices_and_the_dataset_is_the_same() {
+    let d = scratch("slices");
+    let mut datasets = Vec::new();
+    for size in ["4MiB", "40KiB"] {
+        let out = d.join(format!("out-{size}"));
+        let graph = d.join(format!("g-{size}.yaml"));
+        std::fs::write(
+            &graph,
+            format!(
+                r#"graph: slices
+nodes:
+  - id: ingest
+    kind: ingest
+    args: ["--synth", "3"]
+    outputs: {{ obs: {{ schema: observations, max_bytes: {size} }} }}
+  - id: world
+    kind: world
+    inputs: {{ obs: ingest/obs }}
+    outputs: {{ world: {{ schema: world_observations, max_bytes: {size} }} }}
+  - id: slam
+    kind: baseline
+    args: ["--fill", "hold"]
+    inputs: {{ world: world/world }}
+    outputs: {{ motion: {{ schema: motion, max_bytes: {size} }} }}
+  - id: parquet
+    kind: parquet
+    args: ["--out", "{out}/dataset"]
+    inputs: {{ world: world/world, slam_projection: slam/motion }}
+"#,
+                out = out.display()
+            ),
+        )
+        .unwrap();
+        let run = Command::new(env!("CARGO_BIN_EXE_stablehand"))
+            .args([
+                "run",
+                graph.to_str().unwrap(),
+                "--run-id",
+                "same",
+                "--state",
+            ])
+            .arg(d.join(format!("state-{size}")))
+            .output()
+            .unwrap();
+        let log = String::from_utf8_lossy(&run.stderr);
+        assert!(run.status.success(), "{size}: {log}");
+        // 3 clips of 150 frames (≈ 1 KB a frame): whole clips on 4 MiB — 3 data messages, 3
+        // ends of clip and the end of the stream — and slices on 40 KiB.
+        let messages: usize = log
+            .lines()
+            .find_map(|l| l.split("clip(s) in ").nth(1))
+            .and_then(|m| m.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap();
+        assert_eq!(messages > 7, size == "40KiB", "{size}: {messages} messages");
+        datasets.push(dataset_files(&out));
+    }
+    assert_eq!(datasets[0].len(), 3);
+    assert!(
+        datasets[0] == datasets[1],
+        "the sliced run's dataset differs"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
 /// Issue 31: Project Aria MPS folders through `graph/aria.yaml` — one written by Python in the
 /// real formats, one missing its trajectory: the good one becomes a row per frame and hand for
 /// both methods (its tracking dropout included, as gaps), the broken one is reported by the file
