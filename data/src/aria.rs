@@ -74,8 +74,12 @@ struct Csv {
 
 impl Csv {
     fn read(path: &Path) -> Result<Self, DataError> {
-        let text = crate::read_text(path)?;
-        let file = path.display().to_string();
+        Self::parse(&crate::read_text(path)?, &path.display().to_string())
+    }
+
+    /// The text of a CSV file (`file`: what errors name).
+    fn parse(text: &str, file: &str) -> Result<Self, DataError> {
+        let file = file.to_string();
         let mut lines = text
             .lines()
             .enumerate()
@@ -164,7 +168,15 @@ impl Trajectory {
     /// `closed_loop_trajectory.csv` (or `open_loop_trajectory.csv`, whose pose is
     /// `T_odometry_device`).
     pub fn read(path: &Path) -> Result<Self, DataError> {
-        let csv = Csv::read(path)?;
+        Self::from_csv(Csv::read(path)?)
+    }
+
+    /// The text of a trajectory file (`file`: what errors name).
+    pub fn parse(text: &str, file: &str) -> Result<Self, DataError> {
+        Self::from_csv(Csv::parse(text, file)?)
+    }
+
+    fn from_csv(csv: Csv) -> Result<Self, DataError> {
         let frame = if csv.has("tx_world_device") {
             "world"
         } else {
@@ -271,8 +283,16 @@ pub fn read_online_calibration(
     path: &Path,
     label: &str,
 ) -> Result<Vec<CameraCalibration>, DataError> {
-    let text = crate::read_text(path)?;
-    let file = path.display().to_string();
+    parse_online_calibration(&crate::read_text(path)?, &path.display().to_string(), label)
+}
+
+/// The text of an `online_calibration.jsonl` (`file`: what errors name).
+pub fn parse_online_calibration(
+    text: &str,
+    file: &str,
+    label: &str,
+) -> Result<Vec<CameraCalibration>, DataError> {
+    let file = file.to_string();
     let mut out = Vec::new();
     for (i, line) in text
         .lines()
@@ -411,7 +431,15 @@ const ARIA_PALM: usize = 20;
 
 /// `hand_tracking_results.csv`: every frame, with each hand whose confidence is positive.
 pub fn read_hand_tracking(path: &Path) -> Result<Vec<HandFrame>, DataError> {
-    let csv = Csv::read(path)?;
+    hand_tracking(Csv::read(path)?)
+}
+
+/// The text of a `hand_tracking_results.csv` (`file`: what errors name).
+pub fn parse_hand_tracking(text: &str, file: &str) -> Result<Vec<HandFrame>, DataError> {
+    hand_tracking(Csv::parse(text, file)?)
+}
+
+fn hand_tracking(csv: Csv) -> Result<Vec<HandFrame>, DataError> {
     let t = csv.col("tracking_timestamp_us")?;
     let mut sides = Vec::new();
     for side in ["left", "right"] {

@@ -70,6 +70,57 @@ pub const ALL: &[Target] = &[
         },
     },
     Target {
+        name: "aria-csv",
+        seeds: aria_csv_seeds,
+        dictionary: &[
+            b"tracking_timestamp_us",
+            b"left_tracking_confidence",
+            b"tx_left_landmark_0_device",
+            b"tx_world_device",
+            b"qw_world_device",
+            b"-1",
+            b"1e308",
+            b"nan",
+            b",,",
+            b"\n",
+        ],
+        text: true,
+        // The same bytes as a hand-tracking file and as a trajectory (each its own columns).
+        run: |b| {
+            std::str::from_utf8(b).is_ok_and(|t| {
+                let hands = stablehand_data::aria::parse_hand_tracking(t, "fuzz.csv").is_ok();
+                let traj = stablehand_data::aria::Trajectory::parse(t, "fuzz.csv")
+                    .is_ok_and(|tr| tr.at(0).is_some());
+                hands || traj
+            })
+        },
+    },
+    Target {
+        name: "aria-calibration",
+        seeds: aria_calibration_seeds,
+        dictionary: &[
+            b"\"CameraCalibrations\"",
+            b"\"camera-rgb\"",
+            b"\"T_Device_Camera\"",
+            b"\"UnitQuaternion\"",
+            b"\"Translation\"",
+            b"\"Projection\"",
+            b"\"Params\"",
+            b"\"ImageSizes\"",
+            b"\"tracking_timestamp_us\"",
+            b"True",
+            b"'",
+            b"1e308",
+        ],
+        text: true,
+        run: |b| {
+            std::str::from_utf8(b).is_ok_and(|t| {
+                stablehand_data::aria::parse_online_calibration(t, "fuzz.jsonl", "camera-rgb")
+                    .is_ok_and(|c| c.iter().all(|c| c.pinhole().fx.is_finite()))
+            })
+        },
+    },
+    Target {
         name: "graph-yaml",
         seeds: graph_seeds,
         dictionary: &[
@@ -283,6 +334,50 @@ const PICKLE_OPCODES: &[&[u8]] = &[
     b"cscipy.sparse._csc\ncsc_matrix\n",
     b".",
 ];
+
+/// A hand-tracking file (the 155-column layout's first columns, as the documentation orders
+/// them) and a trajectory file, two rows each, written out by hand.
+fn aria_csv_seeds() -> Vec<Vec<u8>> {
+    let mut head = vec!["tracking_timestamp_us".to_string()];
+    let mut rows = [vec!["1000".to_string()], vec!["34333".to_string()]];
+    for side in ["left", "right"] {
+        head.push(format!("{side}_tracking_confidence"));
+        rows[0].push("0.9".into());
+        rows[1].push("-1".into());
+        for i in 0..21 {
+            for a in ["x", "y", "z"] {
+                head.push(format!("t{a}_{side}_landmark_{i}_device"));
+                for (k, r) in rows.iter_mut().enumerate() {
+                    r.push(format!("{:.3}", 0.01 * i as f64 + 0.2 * k as f64));
+                }
+            }
+        }
+    }
+    let hands = std::iter::once(head.join(","))
+        .chain(rows.iter().map(|r| r.join(",")))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let traj = "graph_uid,tracking_timestamp_us,utc_timestamp_ns,tx_world_device,ty_world_device,\
+        tz_world_device,qx_world_device,qy_world_device,qz_world_device,qw_world_device,\
+        gravity_x_world,gravity_y_world,gravity_z_world,quality_score\n\
+        a1,0,-1,0.1,0.2,1.5,0,0,0.3826834,0.9238795,0,0,-9.81,0.5\n\
+        a1,1000,-1,0.11,0.2,1.5,0,0,0.3826834,0.9238795,0,0,-9.81,0.5\n";
+    vec![hands.into_bytes(), traj.as_bytes().to_vec()]
+}
+
+/// Two `online_calibration.jsonl` records, the current layout and the pre-2023 one (the
+/// calibrations a Python-repr string), written out by hand from the documentation.
+fn aria_calibration_seeds() -> Vec<Vec<u8>> {
+    let cam = r#"{"Calibrated":true,"Projection":{"Params":[609.1,714.5,705.4,0.4,-0.4,0.04,1.3,-1.7,0.6,0,0,0,0,0,0],"Name":"FisheyeRadTanThinPrism"},"T_Device_Camera":{"Translation":[-0.0044,-0.0132,-0.0039],"UnitQuaternion":[0.94116,[0.33357,0.03399,0.04234]]},"SerialNumber":"0","Label":"camera-rgb"}"#;
+    let now = format!(
+        r#"{{"utc_timestamp_ns":-1,"tracking_timestamp_us":149302610,"ImuCalibrations":[],"ImageSizes":[[1408,1408]],"CameraCalibrations":[{cam}]}}"#
+    );
+    let legacy = format!(
+        r#"{{"tracking_timestamp_us":"149302610","CameraCalibrations":"[{}]"}}"#,
+        cam.replace('"', "'").replace("true", "True")
+    );
+    vec![format!("{now}\n{now}\n").into_bytes(), legacy.into_bytes()]
+}
 
 fn graph_seeds() -> Vec<Vec<u8>> {
     [
