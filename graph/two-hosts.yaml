@@ -8,6 +8,8 @@
 # To require Zenoh authentication on the link, add (secrets stay in files, one user per host):
 #   auth: { user: capture, password_file: /etc/stablehand/zenoh.pw, dictionary_file: /etc/stablehand/zenoh-users }
 # and, to keep the graph's keys to its own users when the dictionary lists more, `users: [capture, gpu]`.
+# For TLS on the link, write the endpoints as "tls/…" and add (certificates naming both addresses):
+#   tls: { ca: /etc/stablehand/ca.pem, certificate: /etc/stablehand/node.pem, key: /etc/stablehand/node.key, mutual: true }
 graph: two-hosts
 hosts:
   capture: { zenoh: "tcp/${CAPTURE:-127.0.0.1}:${CAPTURE_PORT:-7447}" }

@@ -55,6 +55,9 @@ pub fn open_session(peer: &ZenohPeer) -> Result<zenoh::Session, ZenohError> {
             .insert_json5(k, &v)
             .map_err(|e| err("session", format!("config {k}={v}: {e}")))?;
     }
+    if let Some(t) = &peer.tls {
+        tls_config(&mut config, t)?;
+    }
     if let Some(a) = &peer.auth {
         let password = std::fs::read_to_string(&a.password_file).map_err(|e| {
             err(
@@ -104,6 +107,38 @@ pub fn open_session(peer: &ZenohPeer) -> Result<zenoh::Session, ZenohError> {
     zenoh::open(config)
         .wait()
         .map_err(|e| err("session", format!("cannot open ({peer:?}): {e}")))
+}
+
+/// Zenoh's TLS transport for every link: this node's certificate and key on the listening and
+/// on the dialling side, the graph's CA as the only root, names verified on connect, links
+/// closed when a certificate expires, and with `mutual` a certificate demanded of every peer.
+fn tls_config(config: &mut zenoh::Config, t: &crate::spec::ZenohTls) -> Result<(), ZenohError> {
+    for (field, path) in [
+        ("ca", &t.ca),
+        ("certificate", &t.certificate),
+        ("key", &t.key),
+    ] {
+        if !std::path::Path::new(path).is_file() {
+            return Err(err("session", format!("tls: {field} {path} is not a file")));
+        }
+    }
+    let text = |v: &str| serde_json::to_string(v).expect("strings serialise");
+    let settings = [
+        ("root_ca_certificate", text(&t.ca)),
+        ("listen_certificate", text(&t.certificate)),
+        ("listen_private_key", text(&t.key)),
+        ("connect_certificate", text(&t.certificate)),
+        ("connect_private_key", text(&t.key)),
+        ("enable_mtls", t.mutual.to_string()),
+        ("verify_name_on_connect", "true".into()),
+        ("close_link_on_expiration", "true".into()),
+    ];
+    for (k, v) in settings {
+        config
+            .insert_json5(&format!("transport/link/tls/{k}"), &v)
+            .map_err(|e| err("session", format!("tls: {k}: {e}")))?;
+    }
+    Ok(())
 }
 
 /// The dictionary's users (`user:password` lines) that are not the graph's.
@@ -493,6 +528,7 @@ mod tests {
                 dictionary_file: d.join("users").display().to_string(),
                 users: vec!["a".into(), "b".into()],
             }),
+            tls: None,
             key_space: "sh/g/**".into(),
         };
         let a = open_session(&peer("a", true)).unwrap();

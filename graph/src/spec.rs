@@ -59,6 +59,7 @@ struct RawGraph {
     #[serde(default)]
     record: Option<RawRecord>,
     auth: Option<ZenohAuth>,
+    tls: Option<ZenohTls>,
 }
 
 /// Zenoh user/password authentication of every cross-host link of a graph: each node's
@@ -77,6 +78,22 @@ pub struct ZenohAuth {
     pub dictionary_file: String,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub users: Vec<String>,
+}
+
+/// TLS on every cross-host link of a graph (Zenoh's TLS transport: every host's endpoint is
+/// `tls/ADDRESS:PORT`). Each node presents `certificate` (PEM, with its `key`) and trusts only
+/// peers whose certificate `ca` signed; the certificate must name the address a peer dials
+/// (an IP or DNS subject alternative name). With `mutual: true` a listener also demands a
+/// certificate from every peer that dials it, so a peer without one signed by `ca` gets no
+/// link. Combines with `auth:`. The files stay outside the graph file.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohTls {
+    pub ca: String,
+    pub certificate: String,
+    pub key: String,
+    #[serde(default)]
+    pub mutual: bool,
 }
 
 /// A host (`{zenoh: ENDPOINT}`) or a replica set (`{replicas: [HOST, …]}`).
@@ -347,6 +364,8 @@ pub struct Graph {
     pub record: Option<(String, Vec<String>)>,
     /// Authentication of the cross-host (Zenoh) links.
     pub auth: Option<ZenohAuth>,
+    /// TLS on the cross-host links.
+    pub tls: Option<ZenohTls>,
     pub replica_sets: Vec<ReplicaSet>,
 }
 
@@ -440,6 +459,7 @@ pub fn load(
     if let Some(a) = &raw.auth {
         check_auth(a, &at)?;
     }
+    check_tls(raw.tls.as_ref(), &hosts, &at)?;
     check_transport_names(&edges, &at)?;
     let graph = Graph {
         name: raw.graph,
@@ -448,6 +468,7 @@ pub fn load(
         edges,
         record,
         auth: raw.auth,
+        tls: raw.tls,
         replica_sets,
     };
     if let Some(limit) = shm_limit {
@@ -1100,6 +1121,44 @@ fn check_auth(a: &ZenohAuth, at: &Where) -> Result<(), GraphError> {
     ] {
         if path.is_empty() {
             return Err(at.fail(None, format!("auth: `{field}` must name a file")));
+        }
+    }
+    Ok(())
+}
+
+/// `tls:` and the hosts' endpoints agree: with `tls:` every endpoint is `tls/…` and names its
+/// three files; without it none is (a `tls/` endpoint would have no certificate to present).
+fn check_tls(
+    tls: Option<&ZenohTls>,
+    hosts: &BTreeMap<String, Option<String>>,
+    at: &Where,
+) -> Result<(), GraphError> {
+    let endpoints = hosts.iter().filter_map(|(h, e)| e.as_ref().map(|e| (h, e)));
+    match tls {
+        Some(t) => {
+            for (field, path) in [
+                ("ca", &t.ca),
+                ("certificate", &t.certificate),
+                ("key", &t.key),
+            ] {
+                if path.is_empty() {
+                    return Err(at.fail(None, format!("tls: `{field}` must name a file")));
+                }
+            }
+            if let Some((h, e)) = endpoints.into_iter().find(|(_, e)| !e.starts_with("tls/")) {
+                return Err(at.fail(
+                    None,
+                    format!("tls: host '{h}' has endpoint {e}: with `tls:` every endpoint is `tls/ADDRESS:PORT`"),
+                ));
+            }
+        }
+        None => {
+            if let Some((h, e)) = endpoints.into_iter().find(|(_, e)| e.starts_with("tls/")) {
+                return Err(at.fail(
+                    None,
+                    format!("host '{h}' has a TLS endpoint {e} but the graph has no `tls:` (ca, certificate, key)"),
+                ));
+            }
         }
     }
     Ok(())

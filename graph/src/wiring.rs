@@ -37,6 +37,9 @@ pub struct ZenohPeer {
     /// User/password authentication of every link (`auth:` in the graph file).
     #[serde(default)]
     pub auth: Option<crate::spec::ZenohAuth>,
+    /// TLS on every link (`tls:` in the graph file).
+    #[serde(default)]
+    pub tls: Option<crate::spec::ZenohTls>,
     /// The key space that access control keeps to `auth.users`, `sh/<graph>/**`; empty for a
     /// session outside any graph (a tap, a benchmark).
     #[serde(default)]
@@ -352,6 +355,7 @@ impl Wiring {
             listen,
             connect,
             auth: graph.auth.clone(),
+            tls: graph.tls.clone(),
             key_space: format!("sh/{}/**", graph.name),
         });
         Some(Wiring {

@@ -434,6 +434,28 @@ fn each_mistake_gives_one_clear_error() {
             ),
             vec!["auth", "\"a\"", "users", "lock"],
         ),
+        (
+            format!("{GOOD}tls: {{ ca: ca.pem, certificate: node.pem, key: node.key }}\n"),
+            vec!["tls", "gpu", "tcp/10.0.0.3:7447", "tls/ADDRESS:PORT"],
+        ),
+        (
+            GOOD.replace("tcp/10.0.0.3", "tls/10.0.0.3"),
+            vec!["gpu", "TLS endpoint", "no `tls:`"],
+        ),
+        (
+            format!(
+                "{}tls: {{ ca: ca.pem, certificate: \"\", key: node.key }}\n",
+                GOOD.replace("tcp/10.0.0.3", "tls/10.0.0.3")
+            ),
+            vec!["tls", "certificate", "must name a file"],
+        ),
+        (
+            GOOD.replace(
+                "    exec: /bin/true\n",
+                "    exec: /bin/true\n    memory: 1000\n",
+            ),
+            vec!["node 'world'", "memory", "below 1 MiB"],
+        ),
     ];
     assert!(cases.len() >= 10);
     assert_each_fails_naming(cases);

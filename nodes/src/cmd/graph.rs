@@ -52,6 +52,14 @@ pub struct Tap {
     pub password_file: Option<String>,
     #[arg(long, requires = "user")]
     pub dictionary_file: Option<String>,
+    /// For a graph with `tls:` (a `tls/…` endpoint): the CA that signed the graph's
+    /// certificates, and this tap's certificate and key (PEM).
+    #[arg(long, requires_all = ["tls_certificate", "tls_key"])]
+    pub tls_ca: Option<String>,
+    #[arg(long, requires = "tls_ca")]
+    pub tls_certificate: Option<String>,
+    #[arg(long, requires = "tls_ca")]
+    pub tls_key: Option<String>,
 }
 
 fn tap(t: Tap) -> Result<ExitCode> {
@@ -66,10 +74,19 @@ fn tap(t: Tap) -> Result<ExitCode> {
         dictionary_file: t.dictionary_file.unwrap_or_default(),
         users: vec![],
     });
+    let tls = t.tls_ca.map(|ca| stablehand_graph::spec::ZenohTls {
+        ca,
+        certificate: t.tls_certificate.unwrap_or_default(),
+        key: t.tls_key.unwrap_or_default(),
+        // Present the certificate (Zenoh sends a dialler's only with mTLS on): a graph with
+        // `mutual: true` demands it, one without never asks.
+        mutual: true,
+    });
     let session = open_session(&ZenohPeer {
         listen: vec![],
         connect: vec![t.connect.clone()],
         auth,
+        tls,
         ..Default::default()
     })?;
     let seen = tap(

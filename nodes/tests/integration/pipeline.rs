@@ -1265,6 +1265,99 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// Issue 36: the two-host graph over mutual TLS across network namespaces (certificates made by
+/// `tests/python/make_certs.py` for the two hosts' addresses): the run completes with the
+/// network's quality computed on the gpu host; a peer presenting another CA's certificate, an
+/// expired one or none gets no link and reads nothing; a peer with the graph's certificate
+/// reads the world stream.
+#[test]
+fn the_two_host_graph_runs_over_mutual_tls_and_strangers_read_nothing() {
+    let link = Link::between_new_namespaces(&format!("tl{}", std::process::id())).unwrap();
+    let d = scratch("tls");
+    let certs = d.join("certs");
+    let made = Command::new("python3")
+        .arg(format!("{ROOT}/tests/python/make_certs.py"))
+        .arg(&certs)
+        .args([&link.ends[0].addr, &link.ends[1].addr])
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{made:?}");
+    let file = |f: &str| certs.join(f).display().to_string();
+    let graph = d.join("two-hosts-tls.yaml");
+    let text = std::fs::read_to_string(Path::new(ROOT).join("graph/two-hosts.yaml"))
+        .unwrap()
+        .replace("\"tcp/", "\"tls/")
+        + &format!(
+            "tls: {{ ca: \"{}\", certificate: \"{}\", key: \"{}\", mutual: true }}\n",
+            file("ca.pem"),
+            file("node.pem"),
+            file("node.key")
+        );
+    std::fs::write(&graph, text).unwrap();
+    let capture_ep = format!("tls/{}:7447", link.ends[0].addr);
+    let launcher = |host: &str, end: usize| {
+        link.command(end, env!("CARGO_BIN_EXE_stablehand"))
+            .current_dir(ROOT)
+            .args(["run", graph.to_str().unwrap(), "--host", host, "--state"])
+            .arg(d.join(format!("state-{host}")))
+            .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
+            .args(["--set", &format!("GPU={}", link.ends[1].addr)])
+            .args(["--set", &format!("OUT={}", d.join("out").display())])
+            .args(["--set", "CLIPS=8"])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let brief: &[&str] = &["--seconds", "6"];
+    let first: &[&str] = &["--seconds", "60", "--stop-after", "1"];
+    let tap = |cert: Option<(&str, &str)>, look: &[&str]| {
+        let mut c = link.command(1, env!("CARGO_BIN_EXE_stablehand"));
+        c.args(["graph", "tap", "--connect", &capture_ep, "--key", "sh/**"]);
+        c.args(look);
+        if let Some((ca, who)) = cert {
+            c.args(["--tls-ca", &file(&format!("{ca}.pem"))]);
+            c.args(["--tls-certificate", &file(&format!("{who}.pem"))]);
+            c.args(["--tls-key", &file(&format!("{who}.key"))]);
+        }
+        c.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let taps = [
+        tap(Some(("other-ca", "stranger")), brief),
+        tap(Some(("ca", "expired")), brief),
+        // No certificate of its own: it trusts the CA, but mutual TLS demands one.
+        tap(None, brief),
+        tap(Some(("ca", "node")), first),
+    ];
+    let (capture, gpu) = (launcher("capture", 0), launcher("gpu", 1));
+    let seen: Vec<serde_json::Value> = taps
+        .into_iter()
+        .map(|t| {
+            let o = t.wait_with_output().unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            serde_json::from_slice(&o.stdout).unwrap()
+        })
+        .collect();
+    both_succeed(capture, gpu);
+    assert_quality_is_the_networks(&d.join("out/dataset/slam_projection"), 8);
+    for (s, who) in seen[..3].iter().zip([
+        "another CA's certificate",
+        "an expired certificate",
+        "no certificate",
+    ]) {
+        assert_eq!(s["peers"], 0, "{who} got a link: {s}");
+        assert_eq!(s["received"], 0, "{who} read the graph's keys: {s}");
+    }
+    assert!(
+        seen[3]["received"].as_u64().unwrap() > 0,
+        "a peer with the graph's certificate saw nothing: {}",
+        seen[3]
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
 /// The Python SDK checks rows against the schema the launcher hands it (the Rust contract) and
 /// refuses a bad one naming the output, the field and the row; a good one round-trips.
 #[test]
