@@ -18,6 +18,8 @@ enum Fill {
     Interp,
 }
 
+/// A method without the networks (`world` in, `motion` out): SLAM projection with gaps held or
+/// interpolated, or with `--output-stage true` the no-learning pipeline.
 #[derive(clap::Parser)]
 pub struct Args {
     /// How gaps (undetected frames) are filled: `hold` by default; the output stage

@@ -21,6 +21,8 @@ use stablehand_schemas::rows::WorldObservation;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// Chooses the deployment bandwidth σ of a trained pair on clips with ground truth (the
+/// paper's bandwidth sweep, selected on W-MPJPE) and writes it to the weights' calibration.
 #[derive(clap::Parser)]
 pub struct Args {
     /// Trained weights (`qn/`, `dit/`); `calibration.json` is written here.

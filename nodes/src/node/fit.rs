@@ -12,6 +12,8 @@ use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::{LandmarkRow, Rows};
 use std::process::ExitCode;
 
+/// Fits the open hand skeleton to an upstream estimator's 21 landmarks per hand (`landmarks`
+/// in) and publishes camera-frame observations (`obs` out), the scores as confidence.
 #[derive(clap::Parser)]
 pub struct Args {}
 

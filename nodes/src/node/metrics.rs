@@ -20,6 +20,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// The metrics sink: scores every method input against the ground truth under three protocols
+/// (without ground truth, reports what the run produced) and writes metrics.json, report.md and
+/// the figures.
 #[derive(clap::Parser)]
 pub struct Args {
     /// Where `metrics.json` and `report.md` go.

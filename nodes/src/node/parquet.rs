@@ -19,6 +19,8 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// The motion-dataset writer: one Parquet file per clip and method, written atomically, a clip
+/// recorded as done only once every method's file is durable.
 #[derive(clap::Parser)]
 pub struct Args {
     /// Dataset directory (`<out>/<method>/<clip>.parquet`).

@@ -19,6 +19,8 @@ use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// The quality network: the predicted error ê and quality q̂ ∈ [0, 1]⁴ per frame (wrist and
+/// fingers of each hand) from the world observations (`world`, `obs` in; `q` out).
 #[derive(clap::Parser)]
 pub struct Args {
     /// Trained weights (`qn/`, `dit/` as `stablehand train` writes them; default: the embedded

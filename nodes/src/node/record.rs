@@ -16,6 +16,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+/// The MCAP recorder: every input topic's Arrow messages into one recording (added by a graph's
+/// `record:` section).
 #[derive(clap::Parser)]
 pub struct Args {
     /// The recording to write (replaced atomically at the end).

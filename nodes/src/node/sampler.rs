@@ -61,6 +61,8 @@ impl Method {
     }
 }
 
+/// The quality-aware flow-matching sampler: the denoiser solved per clip from the quality-aware
+/// start, then the output stage (`world`, `q` in; `motion` out).
 #[derive(clap::Parser)]
 pub struct Args {
     /// Trained weights (`qn/`, `dit/` as `stablehand train` writes them; default: the embedded

@@ -10,6 +10,8 @@ use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::WorldObservation;
 use std::process::ExitCode;
 
+/// The training node: fits the quality network, then the denoiser, from the world stream it
+/// reads (ground truth included); checkpoints and resumes like `stablehand train`.
 #[derive(clap::Parser)]
 pub struct Args {
     #[command(flatten)]

@@ -13,6 +13,8 @@ use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::Observation;
 use std::process::ExitCode;
 
+/// Puts camera-frame observations into the world with their camera track (`obs` in, `world`
+/// out), each clip first made gravity-aligned with `--gravity`.
 #[derive(clap::Parser)]
 pub struct Args {
     /// World gravity direction `x,y,z` (HOT3D `0,-1,0`, ARCTIC `0,0,-1`): canonicalise each clip.

@@ -1242,6 +1242,14 @@ fn every_node_kind_prints_its_own_help() {
             "{kind}: {text}"
         );
         assert!(text.contains(flag), "{kind} --help lacks {flag}: {text}");
+        // It opens with what the node does, its own words (not a flattened options group's).
+        let about = text.lines().next().unwrap_or_default();
+        assert!(
+            !about.starts_with("Usage")
+                && !about.contains("output stage's flags")
+                && !about.starts_with("Everything about a training run"),
+            "{kind}: {about}"
+        );
     }
     // clap's own `help` reaches the node kinds too.
     let help = stablehand(&["help", "node", "ingest"]);

@@ -26,6 +26,9 @@ use stablehand_schemas::rows::Observation;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// The source node: reads the clips of one source (clip files, synthetic clips, release caches,
+/// landmarks JSON, BVH mocap, raw ARCTIC, HOT3D-Clips, Project Aria MPS folders or an MCAP
+/// recording) and publishes their camera-frame observations on `obs`, one clip at a time.
 #[derive(clap::Parser)]
 #[command(group = clap::ArgGroup::new("source").required(true))]
 pub struct Args {
