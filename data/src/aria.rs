@@ -425,9 +425,15 @@ pub const OPENPOSE_FROM_ARIA: [Option<usize>; NUM_KEYPOINTS] = [
     Some(4),
 ];
 
-/// Aria's wrist and palm-centre landmarks.
+/// Aria's wrist, thumb intermediate (its first thumb joint past the wrist) and palm-centre
+/// landmarks.
 const ARIA_WRIST: usize = 5;
+const ARIA_THUMB_INTERMEDIATE: usize = 6;
 const ARIA_PALM: usize = 20;
+
+/// The longest tracking dropout filled with empty frames (10 minutes); a longer one is an error
+/// (a recording to split, or a broken timestamp).
+const MAX_GAP_US: i64 = 600_000_000;
 
 /// `hand_tracking_results.csv`: every frame, with each hand whose confidence is positive.
 pub fn read_hand_tracking(path: &Path) -> Result<Vec<HandFrame>, DataError> {
@@ -755,12 +761,19 @@ pub fn read_mps_landmarks(dir: &Path) -> Result<Landmarks, DataError> {
         (cmc - w).dot(&(mcp - w)) / (mcp - w).norm_squared()
     };
     let cmc = [cmc_at(Side::Left), cmc_at(Side::Right)];
-    let mut camera = Vec::new();
     let mut out = Vec::new();
     let mut times = Vec::new();
     for (k, (t, hands)) in frames.iter().enumerate() {
         // A step longer than 1.5 periods: frames with no hand at the missing times.
         if k > 0 {
+            if t - frames[k - 1].0 > MAX_GAP_US {
+                return Err(bad(format!(
+                    "no frame for {:.0} s after {} µs (more than {} s): split the recording",
+                    (t - frames[k - 1].0) as f64 / 1e6,
+                    frames[k - 1].0,
+                    MAX_GAP_US / 1_000_000
+                )));
+            }
             let gap = ((t - frames[k - 1].0) as f64 / period as f64).round() as i64;
             for g in 1..gap {
                 times.push(frames[k - 1].0 + g * period);
@@ -780,7 +793,10 @@ pub fn read_mps_landmarks(dir: &Path) -> Result<Landmarks, DataError> {
             for (i, a) in OPENPOSE_FROM_ARIA.iter().enumerate() {
                 let p = match a {
                     Some(a) => cam[*a],
-                    None => cam[ARIA_WRIST] + cmc[h] * (cam[6] - cam[ARIA_WRIST]),
+                    None => {
+                        let (w, mcp) = (cam[ARIA_WRIST], cam[ARIA_THUMB_INTERMEDIATE]);
+                        w + cmc[h] * (mcp - w)
+                    }
                 };
                 keypoints[i] = [p.x, p.y, p.z];
             }
@@ -796,9 +812,10 @@ pub fn read_mps_landmarks(dir: &Path) -> Result<Landmarks, DataError> {
             extra: Default::default(),
         });
     }
-    for t in &times {
-        camera.push(track.feature_at(*t)?);
-    }
+    let camera = times
+        .iter()
+        .map(|&t| track.feature_at(t))
+        .collect::<Result<Vec<_>, _>>()?;
     Ok(Landmarks {
         fps,
         camera: Some(camera),

@@ -135,3 +135,23 @@ fn a_malformed_value_names_the_file_line_and_column() {
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn a_dropout_of_hours_is_an_error_not_millions_of_empty_frames() {
+    let (dir, _) = fixture("gap", &[]);
+    let path = dir.join("hand_tracking/hand_tracking_results.csv");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let last = lines.len() - 1;
+    let mut cells: Vec<String> = lines[last].split(',').map(String::from).collect();
+    let t: i64 = cells[0].parse().unwrap();
+    cells[0] = (t + 3_600_000_000).to_string();
+    lines[last] = cells.join(",");
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    let err = read_mps(&dir).unwrap_err().to_string();
+    assert!(
+        err.contains("split the recording") && err.contains("3600 s"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
