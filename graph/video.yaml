@@ -5,8 +5,8 @@
 # dataset, the report (no ground truth: what the run produced, per method) and a Rerun recording
 # per clip (nodes/python/rerun_sink.py: the video, the 2D landmarks, both hands' 3D joints per
 # method, the camera, the quality). VIDEO is a video file or a directory of them (one clip each).
-# A camera track is read from `<video stem>.camera.json` beside a video; without one the camera is
-# the world (the log says which). For a Project Aria recording with MPS output, write it with
+# A camera track is read from `<video stem>.camera.json` beside a video (or CAMERA=FILE for a single
+# video); without one the camera is the world (the log says which). For a Project Aria recording with MPS output, write it with
 #   stablehand aria camera-track MPS_DIR --timestamps FRAME_TIMES --out clip.camera.json
 # and run with --set GRAVITY=0,0,-1 (Aria's world is z-up). MediaPipe needs an environment of its own (it pins numpy < 2):
 #   python3 -m venv ~/.venvs/stablehand-video
@@ -21,7 +21,7 @@ nodes:
   - id: estimator
     exec: "${PYTHON:-python3}"
     args: ["${NODES:-${GRAPH_DIR:-graph}/../nodes/python}/video_hands.py", "${VIDEO}", "--fov-deg", "${FOV_DEG:-100}",
-           "--landmarks-out", "${OUT:-out/video}/landmarks"]
+           "--landmarks-out", "${OUT:-out/video}/landmarks", "--camera", "${CAMERA:-}"]
     env: { PYTHONPATH: "${SDK:-${GRAPH_DIR:-graph}/python}" }
     host: py
     outputs:

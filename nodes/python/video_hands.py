@@ -126,7 +126,9 @@ def clip_rows(path, hands_model, args, node):
         raise ValueError(f"{path}: cannot be opened as a video")
     fps = video.get(cv2.CAP_PROP_FPS) or 30.0
     cams, doc = None, None
-    track = path.with_suffix(".camera.json")
+    track = pathlib.Path(args.camera) if args.camera else path.with_suffix(".camera.json")
+    if args.camera and not track.is_file():
+        raise ValueError(f"--camera {track}: no such file")
     if track.exists():
         doc = json.loads(track.read_text())
         cams = doc["camera"]
@@ -189,10 +191,14 @@ def main():
     p.add_argument("--fov-deg", type=float, default=100.0, help="horizontal field of view without --intrinsics")
     p.add_argument("--intrinsics", help='JSON {"fx", "fy", "cx", "cy"} in pixels')
     p.add_argument("--mirrored", action="store_true", help="the video is mirrored (a selfie camera)")
+    p.add_argument("--camera", default="", help="the camera file of a single video (default: <video stem>.camera.json beside it)")
     p.add_argument("--complexity", type=int, default=1, choices=(0, 1), help="MediaPipe model complexity")
     p.add_argument("--landmarks-out", help="also write each clip's landmarks JSON (and 2D points) here")
     args = p.parse_args()
     paths = videos(args.video)
+    if args.camera and len(paths) > 1:
+        sys.exit(f"video_hands: --camera {args.camera} is one video's camera file; {args.video} holds {len(paths)} "
+                 "videos (put each one's beside it as <video stem>.camera.json)")
     if not paths:
         sys.exit(f"video_hands: {args.video}: no video files ({', '.join(sorted(SUFFIXES))})")
     hands = mediapipe_hands()
