@@ -3,6 +3,7 @@
 mod checkpoint;
 mod clips;
 mod cmd;
+mod corpus;
 mod eval;
 mod graph_file;
 mod motion_report;

@@ -23,41 +23,13 @@ pub enum What {
 }
 
 #[derive(clap::Args)]
+#[command(group = clap::ArgGroup::new("source").required(true))]
 pub struct Status {
     /// The dataset directory (`<method>/<clip>.parquet`), e.g. OUT/dataset.
     pub dir: PathBuf,
-    /// The corpus: clip files (`*.npz`) in this directory.
-    #[arg(long, group = "source")]
-    pub clips: Option<PathBuf>,
-    /// The corpus: a release cache directory (its `clips_gt/*.npz`).
-    #[arg(long, group = "source")]
-    pub release: Option<PathBuf>,
-    /// The corpus: this many synthetic clips (with `--seed`).
-    #[arg(long, group = "source")]
-    pub synth: Option<usize>,
-    /// The corpus: landmarks JSON files (`*.json` in this directory, or one file).
-    #[arg(long, group = "source")]
-    pub landmarks: Option<PathBuf>,
-    /// The corpus: BVH mocap takes (one subdirectory each).
-    #[arg(long, group = "source")]
-    pub bvh: Option<PathBuf>,
-    /// The corpus: raw ARCTIC sequences (every `*.mano.npy` under this directory).
-    #[arg(long, group = "source")]
-    pub arctic: Option<PathBuf>,
-    /// The corpus: HOT3D-Clips tars (`*.tar` in this directory).
-    #[arg(long, group = "source")]
-    pub hot3d: Option<PathBuf>,
-    /// The corpus: Project Aria MPS recording folders (this one, or each one in it).
-    #[arg(long, group = "source")]
-    pub aria: Option<PathBuf>,
-    /// The corpus: the clips of a recorded run (`record:` in a graph file).
-    #[arg(long, group = "source")]
-    pub mcap: Option<PathBuf>,
-    /// The recorded topic whose clips `--mcap` counts.
-    #[arg(long, default_value = "ingest/obs", requires = "mcap")]
-    pub topic: String,
-    #[arg(long, default_value_t = 7)]
-    pub seed: u64,
+    /// The corpus (one source, as `ingest` takes it).
+    #[command(flatten)]
+    pub corpus: crate::corpus::Corpus,
     /// Only this shard's clips (as `run --shard K/N` takes them).
     #[arg(long, value_name = "K/N")]
     pub shard: Option<String>,
@@ -107,33 +79,33 @@ fn corpus(a: &Status) -> Result<Vec<(String, String)>> {
             .map(|p| stem(p))
             .collect())
     };
-    Ok(if let Some(dir) = &a.clips {
+    Ok(if let Some(dir) = &a.corpus.clips {
         same(stems(dir)?)
-    } else if let Some(dir) = &a.release {
+    } else if let Some(dir) = &a.corpus.release {
         same(stems(&dir.join("clips_gt"))?)
-    } else if let Some(n) = a.synth {
+    } else if let Some(n) = a.corpus.synth {
         same(
             (0..n)
-                .map(|i| stablehand_synth::clip_id(a.seed, i))
+                .map(|i| stablehand_synth::clip_id(a.corpus.seed, i))
                 .collect(),
         )
-    } else if let Some(p) = &a.landmarks {
+    } else if let Some(p) = &a.corpus.landmarks {
         if p.is_dir() {
             same(names(p, &|q| q.extension().is_some_and(|x| x == "json"))?)
         } else {
             anyhow::ensure!(p.is_file(), "{}: no such file or directory", p.display());
             same(vec![stem(p)])
         }
-    } else if let Some(dir) = &a.bvh {
+    } else if let Some(dir) = &a.corpus.bvh {
         same(names(dir, &|q| q.is_dir())?)
-    } else if let Some(dir) = &a.arctic {
+    } else if let Some(dir) = &a.corpus.arctic {
         stablehand_data::arctic::sequences(dir)?
             .iter()
             .filter_map(|p| Some((stem(p), stablehand_data::arctic::clip_id(p)?)))
             .collect()
-    } else if let Some(dir) = &a.hot3d {
+    } else if let Some(dir) = &a.corpus.hot3d {
         same(names(dir, &|q| q.extension().is_some_and(|x| x == "tar"))?)
-    } else if let Some(dir) = &a.aria {
+    } else if let Some(dir) = &a.corpus.aria {
         same(
             stablehand_data::aria::recordings(dir)?
                 .iter()
@@ -145,33 +117,14 @@ fn corpus(a: &Status) -> Result<Vec<(String, String)>> {
                 })
                 .collect(),
         )
-    } else if let Some(file) = &a.mcap {
-        same(recorded_clips(file, &a.topic)?)
+    } else if let Some(file) = &a.corpus.mcap {
+        same(recorded_clips(file, &a.corpus.topic)?)
     } else {
         anyhow::bail!(
             "dataset status: give the corpus with --clips, --release, --synth, --landmarks, \
              --bvh, --arctic, --hot3d, --aria or --mcap"
         );
     })
-}
-
-/// The corpus as given on the command line, e.g. `--hot3d DIR`.
-fn source(a: &Status) -> String {
-    let paths = [
-        ("--clips", &a.clips),
-        ("--release", &a.release),
-        ("--landmarks", &a.landmarks),
-        ("--bvh", &a.bvh),
-        ("--arctic", &a.arctic),
-        ("--hot3d", &a.hot3d),
-        ("--aria", &a.aria),
-        ("--mcap", &a.mcap),
-    ];
-    match (a.synth, paths.iter().find(|(_, p)| p.is_some())) {
-        (Some(n), _) => format!("--synth {n}"),
-        (None, Some((flag, Some(p)))) => format!("{flag} {}", p.display()),
-        _ => "the corpus".into(),
-    }
 }
 
 /// The clip ids recorded on `topic` of the recording `file`, in recorded order.
@@ -211,7 +164,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     anyhow::ensure!(
         !all.is_empty(),
         "dataset status: {} holds no clips",
-        source(&a)
+        a.corpus.describe()
     );
     let keys: Vec<String> = all
         .into_iter()

@@ -1335,7 +1335,7 @@ fn an_empty_or_missing_source_is_one_clear_outcome() {
         ),
         (
             "\"--synth\", \"0\"".to_string(),
-            "the source holds no clips".to_string(),
+            "--synth 0 holds no clips".to_string(),
         ),
     ] {
         let out = run(&source, &[]);

@@ -32,16 +32,8 @@ use std::process::ExitCode;
 #[derive(clap::Parser)]
 #[command(group = clap::ArgGroup::new("source").required(true))]
 pub struct Args {
-    /// A directory of clip files (`*.npz`, as written by `stablehand synth`).
-    #[arg(long, group = "source")]
-    clips: Option<PathBuf>,
-    /// Generate this many synthetic clips.
-    #[arg(long, group = "source")]
-    synth: Option<usize>,
-    /// A release data directory: `<DIR>/clips_gt/<clip>.npz` (GT and camera), proposals from
-    /// `<DIR>/wilor/<clip>.npz` (or `--wilor`) where present.
-    #[arg(long, group = "source")]
-    release: Option<PathBuf>,
+    #[command(flatten)]
+    corpus: crate::corpus::Corpus,
     /// The WiLoR proposal cache directory of `--release` (default `<DIR>/wilor`).
     #[arg(long, requires = "release")]
     wilor: Option<PathBuf>,
@@ -65,16 +57,6 @@ pub struct Args {
     /// `depth_signal_dir`; the release quality network's depth cues).
     #[arg(long, requires = "release")]
     depth: Option<PathBuf>,
-    /// Hand landmarks from any upstream estimator: `*.json` files (or one file), 21
-    /// camera-frame 3D keypoints per detected hand with handedness and score
-    /// (`stablehand_data::landmarks` documents the layout), fitted with the open skeleton.
-    #[arg(long, group = "source")]
-    landmarks: Option<PathBuf>,
-    /// Two-hand optical mocap: one take per subdirectory, `leftHand.bvh[.gz]` +
-    /// `rightHand.bvh[.gz]` (the ManipNet layout), fitted per frame with the open skeleton (the
-    /// fit's residual is reported per take). Ground truth only: no hand is detected.
-    #[arg(long, group = "source")]
-    bvh: Option<PathBuf>,
     /// Metres per BVH unit (ManipNet: decimetres, 0.1).
     #[arg(long, default_value_t = 1.0, requires = "bvh")]
     bvh_scale: f64,
@@ -84,31 +66,11 @@ pub struct Args {
     /// Frame rate to resample `--bvh` takes to.
     #[arg(long, default_value_t = 30.0, requires = "bvh")]
     bvh_fps: f64,
-    /// Raw ARCTIC sequences: `*.mano.npy` (with `*.egocam.dist.npy` beside each) under DIR.
-    #[arg(long, group = "source")]
-    arctic: Option<PathBuf>,
-    /// HOT3D-Clips shards: the `*.tar` files in DIR.
-    #[arg(long, group = "source")]
-    hot3d: Option<PathBuf>,
     /// A MANO model directory (`MANO_LEFT.pkl`, `MANO_RIGHT.pkl`) for `--arctic` / `--hot3d`:
     /// wrists at J0(β) + transl, HOT3D's PCA articulation decoded. Without it wrists are MANO's
     /// transl and HOT3D fingers stay at rest.
     #[arg(long)]
     mano: Option<PathBuf>,
-    /// Project Aria MPS output: one recording's folder (`hand_tracking/`, `slam/`), or a
-    /// directory of such folders, one clip each (`stablehand_data::aria` says what is read). Its
-    /// world is z-up: run the world node with `--gravity 0,0,-1`.
-    #[arg(long, group = "source")]
-    aria: Option<PathBuf>,
-    /// Replay the observations of an MCAP recording (`record:` in a graph file).
-    #[arg(long, group = "source")]
-    mcap: Option<PathBuf>,
-    /// The recorded topic to replay from `--mcap`.
-    #[arg(long, default_value = "ingest/obs", requires = "mcap")]
-    topic: String,
-    /// Seed of the synthetic corpus.
-    #[arg(long, default_value_t = 7)]
-    seed: u64,
     /// Difficulty preset of `--synth`: easy, medium, hard, or real (a family of real-like
     /// estimators, randomised per clip: a training corpus toward real data; the embedded
     /// default was not trained on it).
@@ -186,26 +148,10 @@ pub trait Source {
     fn remaining(&self) -> usize;
 }
 
-/// The source's path argument, if it has one, with its flag.
-fn source_path(a: &Args) -> Option<(&'static str, &std::path::Path)> {
-    [
-        ("--clips", &a.clips),
-        ("--release", &a.release),
-        ("--landmarks", &a.landmarks),
-        ("--bvh", &a.bvh),
-        ("--arctic", &a.arctic),
-        ("--hot3d", &a.hot3d),
-        ("--aria", &a.aria),
-        ("--mcap", &a.mcap),
-    ]
-    .into_iter()
-    .find_map(|(flag, p)| p.as_deref().map(|p| (flag, p)))
-}
-
 /// The source of `a`, taking `shard`'s clips.
 fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
     // Every source kind treats a missing path alike: one error naming it, before any clip.
-    if let Some((flag, p)) = source_path(a)
+    if let Some((flag, p)) = a.corpus.path()
         && !p.exists()
     {
         anyhow::bail!("ingest: {flag} {}: no such file or directory", p.display());
@@ -216,15 +162,15 @@ fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
             return Ok(None);
         };
         // ARCTIC and HOT3D both use flat_hand_mean=False; HOT3D patches the left shapedirs.
-        let patch_left = a.hot3d.is_some();
+        let patch_left = a.corpus.hot3d.is_some();
         let hands = stablehand_data::mano_file::read_mano_hands(dir, false, patch_left)?;
         Ok(Some(std::rc::Rc::new(hands)))
     };
-    Ok(if let Some(dir) = &a.clips {
+    Ok(if let Some(dir) = &a.corpus.clips {
         Box::new(files::ClipDir::open(dir, shard)?)
-    } else if let Some(n) = a.synth {
-        Box::new(files::Synthetic::new(n, a.seed, a.difficulty, shard))
-    } else if let Some(dir) = &a.release {
+    } else if let Some(n) = a.corpus.synth {
+        Box::new(files::Synthetic::new(n, a.corpus.seed, a.difficulty, shard))
+    } else if let Some(dir) = &a.corpus.release {
         Box::new(files::Release::open(
             dir,
             files::ReleaseCaches {
@@ -237,22 +183,22 @@ fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
             },
             shard,
         )?)
-    } else if let Some(path) = &a.landmarks {
+    } else if let Some(path) = &a.corpus.landmarks {
         Box::new(files::Landmarks::open(path, shard)?)
-    } else if let Some(dir) = &a.bvh {
+    } else if let Some(dir) = &a.corpus.bvh {
         let frame = stablehand_data::bvh::Frame {
             scale: a.bvh_scale,
             flip_z: a.bvh_left_handed,
         };
         Box::new(files::Mocap::open(dir, frame, a.bvh_fps, shard)?)
-    } else if let Some(dir) = &a.arctic {
+    } else if let Some(dir) = &a.corpus.arctic {
         Box::new(datasets::arctic(dir, mano()?, shard)?)
-    } else if let Some(dir) = &a.hot3d {
+    } else if let Some(dir) = &a.corpus.hot3d {
         Box::new(datasets::hot3d(dir, mano()?, shard)?)
-    } else if let Some(dir) = &a.aria {
+    } else if let Some(dir) = &a.corpus.aria {
         Box::new(datasets::aria(dir, shard)?)
-    } else if let Some(file) = &a.mcap {
-        Box::new(replay::Replay::open(file, &a.topic, shard)?)
+    } else if let Some(file) = &a.corpus.mcap {
+        Box::new(replay::Replay::open(file, &a.corpus.topic, shard)?)
     } else {
         anyhow::bail!(
             "ingest: give one of --clips, --synth, --release, --landmarks, --bvh, --arctic, --hot3d, --aria, --mcap"
@@ -272,10 +218,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         // An empty shard of a corpus is a fine outcome (a 64-way job over 20 clips); a source
         // with no clips at all is a mistake, said at once, the same for every kind.
         if shard.is_all() || open(&a, Shard::ALL)?.remaining() == 0 {
-            let what = source_path(&a).map_or("the source".to_string(), |(flag, p)| {
-                format!("{flag} {}", p.display())
-            });
-            anyhow::bail!("ingest: {what} holds no clips");
+            anyhow::bail!("ingest: {} holds no clips", a.corpus.describe());
         }
         eprintln!(
             "{}: shard {shard} holds none of this corpus's clips: nothing to do",
