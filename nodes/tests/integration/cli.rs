@@ -312,7 +312,9 @@ fn demo_writes_metrics_and_report() {
             .unwrap()
             .contains("<polyline")
     );
-    // A PNG beside each figure, at twice the SVG's size, for viewers that show no SVG.
+    // A PNG beside each figure, at twice the SVG's size, for viewers that show no SVG (on a
+    // machine with no font at all the PNGs are left out, and the run says so).
+    let no_font = String::from_utf8_lossy(&out.stderr).contains("no font installed");
     for fig in [
         "bars",
         "stratified",
@@ -320,6 +322,13 @@ fn demo_writes_metrics_and_report() {
         "quality-wrist",
         "quality-fingers",
     ] {
+        if no_font {
+            assert!(
+                !d.join(format!("{fig}.png")).exists(),
+                "{fig}.png without a font"
+            );
+            continue;
+        }
         let png = std::fs::read(d.join(format!("{fig}.png"))).unwrap();
         assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "{fig}.png");
         let be = |i: usize| u32::from_be_bytes(png[i..i + 4].try_into().unwrap());
