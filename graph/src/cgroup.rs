@@ -65,6 +65,7 @@ enum Counter {
 /// One node's memory cgroup (or the fallback counter) and its OOM-kill count at its start.
 #[derive(Debug)]
 pub struct MemoryWatch {
+    node: String,
     counter: Counter,
     at_start: u64,
     pub limit: Option<u64>,
@@ -73,8 +74,8 @@ pub struct MemoryWatch {
 }
 
 impl MemoryWatch {
-    /// The cgroup of node `node` of the launcher with pid `pid`, made (limited to `limit`) if
-    /// the launcher may; otherwise the fallback counter.
+    /// Node `node`'s cgroup under the launcher's (named with the launcher's pid), made and
+    /// limited to `limit` if the launcher may; otherwise the fallback counter.
     pub fn new(node: &str, limit: Option<u64>) -> Self {
         let mut why = "no memory cgroup of the launcher's".to_string();
         if let Some((parent, version)) = own_memory_cgroup() {
@@ -82,6 +83,7 @@ impl MemoryWatch {
             match make(&dir, version, limit) {
                 Ok(()) => {
                     return Self {
+                        node: node.to_string(),
                         at_start: oom_kills(&dir, version).unwrap_or(0),
                         counter: Counter::Own(dir, version),
                         limit,
@@ -93,6 +95,7 @@ impl MemoryWatch {
                     let _ = std::fs::remove_dir(&dir);
                     let at_start = oom_kills(&parent, version).unwrap_or(0);
                     return Self {
+                        node: node.to_string(),
                         counter: Counter::Launcher(parent, version),
                         at_start,
                         limit,
@@ -102,6 +105,7 @@ impl MemoryWatch {
             }
         }
         Self {
+            node: node.to_string(),
             at_start: machine_oom_kills().unwrap_or(0),
             counter: Counter::Machine,
             limit,
@@ -109,10 +113,24 @@ impl MemoryWatch {
         }
     }
 
-    /// Put the process `pid` (a node just started) into the node's cgroup.
+    /// Put the process `pid` (a node just started) into the node's cgroup. Where the kernel
+    /// refuses the move, the launcher's cgroup counts instead (said once, with the limit lost).
     pub fn enter(&mut self, pid: u32) {
-        if let Counter::Own(dir, _) = &self.counter {
-            let _ = std::fs::write(dir.join("cgroup.procs"), pid.to_string());
+        if let Counter::Own(dir, version) = &self.counter
+            && let Err(e) = std::fs::write(dir.join("cgroup.procs"), pid.to_string())
+        {
+            let why = format!("cannot move node into {}: {e}", dir.display());
+            if let Some(limit) = self.limit {
+                eprintln!(
+                    "[launcher] node '{}': its memory limit ({} MiB) is not applied: {why}",
+                    self.node,
+                    limit >> 20
+                );
+            }
+            let _ = std::fs::remove_dir(dir);
+            let parent = dir.parent().map(Path::to_path_buf).unwrap_or_default();
+            self.counter = Counter::Launcher(parent, *version);
+            self.fallback = Some(why);
         }
         self.at_start = self.count();
     }
