@@ -73,3 +73,36 @@ pub fn world_clip_of_file(c: &ClipFile) -> Result<WorldClip, String> {
     w.features.confidence = Some(c.confidence.iter().map(|v| v.map(|x| x as f32)).collect());
     Ok(w)
 }
+
+/// The clips recorded on `topic` of the MCAP recording `file` (`record:` in a graph file), in
+/// recorded order, each with its observation rows; a clip id seen again continues its clip.
+pub fn recorded_clips(
+    file: &Path,
+    topic: &str,
+) -> anyhow::Result<Vec<(String, Vec<stablehand_schemas::rows::Observation>)>> {
+    use anyhow::Context;
+    use stablehand_schemas::rows::{Observation, Rows};
+    let rec = stablehand_data::recording::read(file)?;
+    let Some(batches) = rec.batches.get(topic) else {
+        let have: Vec<_> = rec.batches.keys().cloned().collect();
+        anyhow::bail!(
+            "{}: no Arrow channel '{topic}' (recorded: {})",
+            file.display(),
+            have.join(", ")
+        );
+    };
+    let mut clips: Vec<(String, Vec<Observation>)> = Vec::new();
+    let mut index = std::collections::HashMap::new();
+    for (i, b) in batches.iter().enumerate() {
+        let rows = Observation::from_batch(b)
+            .with_context(|| format!("{}: '{topic}' message {i}", file.display()))?;
+        for r in rows {
+            let i = *index.entry(r.clip_id.clone()).or_insert_with(|| {
+                clips.push((r.clip_id.clone(), Vec::new()));
+                clips.len() - 1
+            });
+            clips[i].1.push(r);
+        }
+    }
+    Ok(clips)
+}

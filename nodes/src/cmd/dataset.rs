@@ -118,38 +118,18 @@ fn corpus(a: &Status) -> Result<Vec<(String, String)>> {
                 .collect(),
         )
     } else if let Some(file) = &a.corpus.mcap {
-        same(recorded_clips(file, &a.corpus.topic)?)
+        same(
+            crate::clips::recorded_clips(file, &a.corpus.topic)?
+                .into_iter()
+                .map(|(id, _)| id)
+                .collect(),
+        )
     } else {
         anyhow::bail!(
             "dataset status: give the corpus with --clips, --release, --synth, --landmarks, \
              --bvh, --arctic, --hot3d, --aria or --mcap"
         );
     })
-}
-
-/// The clip ids recorded on `topic` of the recording `file`, in recorded order.
-fn recorded_clips(file: &Path, topic: &str) -> Result<Vec<String>> {
-    use stablehand_schemas::rows::{Observation, Rows};
-    let rec = stablehand_data::recording::read(file)?;
-    let batches = rec.batches.get(topic).ok_or_else(|| {
-        let have: Vec<_> = rec.batches.keys().cloned().collect();
-        anyhow::anyhow!(
-            "{}: no Arrow channel '{topic}' (recorded: {})",
-            file.display(),
-            have.join(", ")
-        )
-    })?;
-    let (mut ids, mut seen) = (Vec::new(), std::collections::HashSet::new());
-    for (i, b) in batches.iter().enumerate() {
-        let rows = Observation::from_batch(b)
-            .map_err(|e| anyhow::anyhow!("{}: '{topic}' message {i}: {e}", file.display()))?;
-        for r in rows {
-            if seen.insert(r.clip_id.clone()) {
-                ids.push(r.clip_id);
-            }
-        }
-    }
-    Ok(ids)
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
