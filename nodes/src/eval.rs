@@ -648,6 +648,7 @@ mod tests {
             gt: gt.clone(),
             gt_valid,
             features: Default::default(),
+            first_frame: 0,
         };
         // Every joint off by 3 mm along x: every frame's error is 3 mm.
         let pred: Prediction = gt
@@ -706,6 +707,7 @@ mod tests {
             gt,
             gt_valid,
             features: Default::default(),
+            first_frame: 0,
         };
         let [seen, gaps] = wrist_error_by_ray(&clip, &pred);
         assert_eq!((seen.frames, gaps.frames), (6 + 9, 4));

@@ -190,6 +190,7 @@ mod tests {
             gt: vec![[at(0.0), at(0.0)]; t],
             gt_valid: vec![[false, false]; t],
             features: Default::default(),
+            first_frame: 0,
         };
         let m = Motion::new(&clip, &pred, 30.0);
         assert_eq!(

@@ -41,6 +41,12 @@ pub struct Opts {
     /// estimator's confidence among them; `stablehand_nets::evidence`).
     #[arg(long, value_parser = ["paper", "evidence"], default_value = "paper")]
     pub qn_inputs: String,
+    /// Share of the quality network's training windows cut from clips perturbed by the
+    /// paper's augmentation 𝒜 (supplement E: 1, every window); the rest show the source's own
+    /// estimator errors. 𝒜's depth scaling and noise make errors no estimator of the family
+    /// makes, which a network reading the evidence learns to spot instead of the estimator's.
+    #[arg(long, default_value_t = 1.0, value_parser = share)]
+    pub qn_augment: f64,
     #[arg(long, default_value_t = 2000)]
     pub qn_steps: usize,
     #[arg(long, default_value_t = 20000)]
@@ -72,6 +78,14 @@ pub struct Opts {
 }
 
 /// The step to start a stage from: a resumed checkpoint's, or 0.
+/// A share in [0, 1] (`--qn-augment`).
+fn share(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}` is not a share between 0 and 1")),
+    }
+}
+
 fn resume(a: &Opts, dir: &std::path::Path, vm: &VarMap, opt: &mut AdamW) -> Result<usize> {
     if a.resume && dir.join("train_state.json").exists() {
         let state = checkpoint::load(dir, vm, opt)?;
@@ -164,13 +178,16 @@ impl Stage<'_> {
     }
 }
 
-/// The shares of training windows shown without the estimator's confidence, and with one drawn
-/// from the training family's confidence law (`WorldClip::rescored`).
-const NO_CONFIDENCE: f64 = 0.3;
-const RESCORED: f64 = 0.4;
+/// The shares of training windows shown without the estimator's confidence, with a flat one
+/// (the same wherever a hand is seen: it says nothing), and with one drawn from the training
+/// family's confidence law (`WorldClip::rescored`); the rest keep the source's own.
+const NO_CONFIDENCE: f64 = 0.2;
+const FLAT: f64 = 0.15;
+const RESCORED: f64 = 0.5;
 
 /// `n` random training windows of `window` frames (shorter clips padded and masked), each cut
-/// from a clip augmented by 𝒜, with that clip's translation base over the window. With
+/// from a clip augmented by 𝒜 (a share `augment` of them), with that clip's translation base
+/// over the window. With
 /// `confidences` (a quality network that reads them), each window's confidence is also drawn
 /// from the estimator family; otherwise nothing is drawn for it, so training a network that
 /// does not read one is what it was before.
@@ -182,11 +199,16 @@ fn pick(
     sigma: &Sigma,
     base: &BaseConfig,
     confidences: bool,
+    augment: f64,
 ) -> Vec<(WorldClip, Vec<[Vec3; 2]>)> {
     (0..n)
         .map(|_| {
             let c = &clips[(rng.uniform() * clips.len() as f64) as usize % clips.len()];
-            let mut c = c.augmented(rng, sigma, &OpenSkeleton);
+            let mut c = if augment >= 1.0 || rng.uniform() < augment {
+                c.augmented(rng, sigma, &OpenSkeleton)
+            } else {
+                c.clone()
+            };
             // Estimators of every kind: some give no confidence, some one that follows their
             // error at a random strength (after 𝒜, which changed the error), the rest the
             // source's own.
@@ -194,7 +216,9 @@ fn pick(
                 let u = rng.uniform();
                 if u < NO_CONFIDENCE {
                     c.features.confidence = None;
-                } else if u < NO_CONFIDENCE + RESCORED {
+                } else if u < NO_CONFIDENCE + FLAT {
+                    c = c.flat_confidence(rng.range(0.3, 1.0) as f32);
+                } else if u < NO_CONFIDENCE + FLAT + RESCORED {
                     c = c.rescored(rng, sigma, &OpenSkeleton);
                 }
             }
@@ -275,6 +299,7 @@ pub fn fit(
             &sigma_train,
             &base,
             reads_confidence,
+            a.qn_augment,
         );
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let loss = quality_loss(&qn, &quality_batch(qcfg.inputs, &refs, &model, &dev)?)?;
@@ -350,6 +375,7 @@ pub fn fit(
             &sigma_train,
             &base,
             false,
+            1.0,
         );
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let q: Vec<Vec<[f64; 4]>> = predicted_errors(&qn, &refs, &dev)?

@@ -288,7 +288,7 @@ mod tests {
         assert_eq!(b.obs.dims(), &[2, 6, 108]);
         assert_eq!(b.context.dims(), &[2, 6, 9]);
         let e = quality_batch(QnInputs::Evidence, &[&c, &c], &OpenSkeleton, &Device::Cpu).unwrap();
-        assert_eq!(e.context.dims(), &[2, 6, 24]);
+        assert_eq!(e.context.dims(), &[2, 6, 32]);
         assert_eq!(b.target_log1p.dims(), &[2, 6, 4]);
         assert_eq!(b.valid.to_vec3::<f32>().unwrap()[0][2], vec![1.0, 0.0]);
         let norm = Normalization {

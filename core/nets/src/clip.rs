@@ -26,6 +26,10 @@ pub struct WorldClip {
     pub gt: Vec<[HandState; 2]>,
     pub gt_valid: Vec<[bool; 2]>,
     pub features: Features,
+    /// Frames from the source clip's first frame to this one's (0 for a whole clip; a
+    /// [`WorldClip::window`] adds its start). A per-clip camera track is anchored at the
+    /// source's first frame, so its drift, and the world-frame error it carries, grow with it.
+    pub first_frame: usize,
 }
 
 /// Learned per-frame features from upstream models, when the source has them (the paper's
@@ -102,6 +106,7 @@ impl WorldClip {
             gt: gt.to_vec(),
             gt_valid: gt_valid.to_vec(),
             features: Features::default(),
+            first_frame: 0,
         }
     }
 
@@ -143,6 +148,7 @@ impl WorldClip {
             gt: self.gt[start..end].to_vec(),
             gt_valid: self.gt_valid[start..end].to_vec(),
             features: self.features.window(start..end),
+            first_frame: self.first_frame + start,
         }
     }
 
@@ -213,27 +219,27 @@ impl WorldClip {
     }
 
     /// The clip as a random estimator of the training family would score it: a confidence per
-    /// detected hand-frame that falls with this clip's own true error at a random strength
-    /// (none to strong), around a random level, with random noise; so a network learns to
-    /// read a confidence as far as it tells the error, and no further. c = clamp(b − s·tanh(r /
-    /// k) + n·N(0, 1), 0.05, 1), r = e_W/σ_W + e_F/σ_F; b ~ U(0.7, 1), s ~ U(0, 0.8), k ~ U(0.5,
-    /// 3), n ~ U(0.01, 0.2), drawn per clip.
+    /// detected hand-frame that falls with this clip's own true error, at a random strength
+    /// and scale, so a network learns to read a confidence as far as it tells the error, and
+    /// no further. c = clamp(b + s·exp(−r/k)·m + n·N(0, 1), 0.01, 1) with r = a·e_W/σ_W +
+    /// (1 − a)·e_F/σ_F (how much of it is about the wrist), m ~ U(u, 1) per frame; a, k ~
+    /// U(0.3, 3), u ~ U(0.3, 1), b ~ U(0, 0.5), s ~ U(0.2, 1 − b), n ~ U(0, 0.1) per clip.
     pub fn rescored(&self, rng: &mut Rng, sigma: &Sigma, model: &dyn HandModel) -> Self {
-        let (level, strength, scale, noise) = (
-            rng.range(0.7, 1.0),
-            rng.range(0.0, 0.8),
-            rng.range(0.5, 3.0),
-            rng.range(0.01, 0.2),
-        );
+        let a = rng.uniform();
+        let k = rng.range(0.3, 3.0);
+        let u = rng.range(0.3, 1.0);
+        let b = rng.range(0.0, 0.5);
+        let s = rng.range(0.2, 1.0 - b);
+        let n = rng.range(0.0, 0.1);
         let confidence = self
             .errors(model)
             .iter()
             .map(|e| {
                 std::array::from_fn(|h| match (e[2 * h], e[2 * h + 1]) {
                     (Some(w), Some(f)) => {
-                        let r = w / sigma.wrist_mm + f / sigma.fingers_mm;
-                        let c = level - strength * (r / scale).tanh() + noise * rng.normal();
-                        c.clamp(0.05, 1.0) as f32
+                        let r = a * w / sigma.wrist_mm + (1.0 - a) * f / sigma.fingers_mm;
+                        let c = b + s * (-r / k).exp() * rng.range(u, 1.0) + n * rng.normal();
+                        c.clamp(0.01, 1.0) as f32
                     }
                     _ => 0.0,
                 })
@@ -241,6 +247,19 @@ impl WorldClip {
             .collect();
         let mut out = self.clone();
         out.features.confidence = Some(confidence);
+        out
+    }
+
+    /// A copy whose estimator gives the same confidence `level` wherever it sees a hand (a
+    /// confidence that says nothing), 0 elsewhere.
+    pub fn flat_confidence(&self, level: f32) -> Self {
+        let mut out = self.clone();
+        out.features.confidence = Some(
+            self.detected
+                .iter()
+                .map(|d| d.map(|seen| if seen { level } else { 0.0 }))
+                .collect(),
+        );
         out
     }
 

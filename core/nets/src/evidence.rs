@@ -3,7 +3,7 @@
 //! frame (wrist position and rotation relative to the camera, θ), and beside it per frame
 //! [`EVIDENCE_DIM`] cues: the estimator's confidence where it gives one, inconsistency against
 //! the neighbouring frames and the clip (jumps, depth and articulation against their medians),
-//! the camera's own motion, the nearness of a gap, and where the hand sits in the view. Every
+//! the camera's turning, the time since the camera track's anchor, the nearness of a gap, and where the hand sits in the view. Every
 //! cue is a camera-frame coordinate, a distance or an angle, so a rigid change of the world
 //! (any rotation, any offset) leaves them unchanged (the paper feeds the world-frame ȳ and g,
 //! which tie the network to the frame it was trained in).
@@ -14,10 +14,16 @@ use stablehand_geometry::rotation::geodesic_angle;
 use stablehand_geometry::state::{HAND_DIM, HandState, STATE_DIM};
 
 /// Cues per hand and frame (see [`hand_evidence`]).
-pub const EVIDENCE_DIM: usize = 12;
+pub const EVIDENCE_DIM: usize = 16;
 
 /// Frames to the nearest gap at which the "near a gap" cue saturates.
 const GAP_REACH: f64 = 30.0;
+
+/// Frames from the camera track's anchor that make the "drift" cue 1 (5 s at 30 fps).
+const ANCHOR_REACH: f64 = 150.0;
+
+/// Half-width, in frames, of the running median the local depth cue is taken against.
+const LOCAL: usize = 15;
 
 fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
@@ -39,11 +45,16 @@ fn norm(v: impl Iterator<Item = f64>) -> f64 {
 /// One hand of a clip: the camera-frame observation per frame (zeros where undetected) and the
 /// cues (the unbounded ones squashed, [`SCALES`]), per frame:
 /// 0 confidence (0 without one), 1 whether the clip has confidences, 2–3 the wrist's jump from
-/// the previous and to the next detected frame (m per frame), 4 depth minus the clip's median
-/// depth (m), 5 ‖θ − median θ‖ and 6 ‖θ − θ of the previous detected frame‖ (rad), 7 the camera's
-/// speed (m per frame) and 8 its rotation since the last frame (rad), 9 frames to the nearest
+/// the previous and to the next detected frame relative to the head (m per frame), 4 depth minus
+/// the clip's median depth (m), 5 ‖θ − median θ‖ and 6 ‖θ − θ of the previous detected frame‖
+/// (rad), 7 frames since this detection run began (÷ 30, at most 1: an estimator that has just
+/// found a hand again settles at a new depth), 8 the camera's rotation since the last frame
+/// (rad), 9 frames to the nearest
 /// frame without the hand (÷ 30, at most 1), 10 the wrist's distance from the camera (m), 11 its
-/// angle off the optical axis (tan).
+/// angle off the optical axis (tan), 12 √(frames since the camera track's anchor ÷ 150) (a
+/// drifting track's error grows as a random walk's, with √t: [`WorldClip::first_frame`]),
+/// 13 ‖θ‖ (rad: an under-articulating estimator errs in proportion to it), 14 depth minus its
+/// median over ±15 frames (m), 15 confidence minus the clip's median confidence (0 without).
 pub fn hand_evidence(
     clip: &WorldClip,
     h: usize,
@@ -59,28 +70,44 @@ pub fn hand_evidence(
         .collect();
     let theta = |f: usize| clip.obs[f][h].theta();
     let depth_med = median(cam.iter().flatten().map(|s| s.wrist().z).collect());
+    let depth_near = |f: usize| {
+        let r = f.saturating_sub(LOCAL)..(f + LOCAL + 1).min(t);
+        median(cam[r].iter().flatten().map(|s| s.wrist().z).collect())
+    };
     let theta_med: Vec<f64> = (0..45)
         .map(|k| median((0..t).filter(|&f| det[f]).map(|f| theta(f)[k]).collect()).unwrap_or(0.0))
         .collect();
     let prev_detected = |f: usize| (0..f).rev().find(|&g| det[g]);
     let next_detected = |f: usize| (f + 1..t).find(|&g| det[g]);
+    // Relative to the head (the camera centre), so that a walking wearer's stride is no jump.
+    let from_head = |f: usize| clip.obs[f][h].wrist() - clip.camera[f].centre;
     let jump = |a: usize, b: usize| {
-        let (pa, pb) = (clip.obs[a][h].wrist(), clip.obs[b][h].wrist());
-        ((pa - pb).norm() / (a.abs_diff(b) as f64)).min(1.0)
+        ((from_head(a) - from_head(b)).norm() / (a.abs_diff(b) as f64)).min(1.0)
     };
     let gaps: Vec<usize> = (0..t).filter(|&f| !det[f]).collect();
     let conf = clip.features.confidence.as_ref();
+    let conf_med = conf.and_then(|v| {
+        median(
+            (0..t)
+                .filter(|&f| det[f])
+                .filter_map(|f| v.get(f))
+                .map(|c| f64::from(c[h]))
+                .collect(),
+        )
+    });
     let mut obs = vec![[0.0; HAND_DIM]; t];
     let mut cues = vec![[0.0; EVIDENCE_DIM]; t];
     for f in 0..t {
         let c = &mut cues[f];
         c[1] = f64::from(u8::from(conf.is_some()));
+        c[12] = ((clip.first_frame + f) as f64 / ANCHOR_REACH).sqrt();
         if f > 0 {
             let (a, b) = (&clip.camera[f - 1], &clip.camera[f]);
-            c[7] = (b.centre - a.centre).norm().min(1.0);
             c[8] = geodesic_angle(&a.rotation, &b.rotation);
         }
         let Some(s) = cam[f] else { continue };
+        let run_start = (0..f).rev().find(|&g| !det[g]).map_or(0, |g| g + 1);
+        c[7] = ((f - run_start) as f64 / GAP_REACH).min(1.0);
         obs[f] = s.0;
         c[0] = conf.and_then(|v| v.get(f)).map_or(0.0, |v| f64::from(v[h]));
         c[2] = prev_detected(f).map_or(0.0, |g| jump(f, g));
@@ -98,6 +125,9 @@ pub fn hand_evidence(
         } else {
             0.0
         };
+        c[13] = norm(th.iter().copied());
+        c[14] = depth_near(f).map_or(0.0, |m| p.z - m);
+        c[15] = conf_med.map_or(0.0, |m| c[0] - m);
     }
     // Every unbounded cue squashed by tanh at a scale typical of it, so an estimator or a
     // camera unlike the training family's (a jittery SLAM track, a real estimator's jumps)
@@ -110,17 +140,19 @@ pub fn hand_evidence(
     (obs, cues)
 }
 
-/// The cues squashed by [`hand_evidence`], with their scales: jumps and camera speed (m per
-/// frame), depth offset (m), articulation (rad), camera turn (rad), angle off axis (tan).
-const SCALES: [(usize, f64); 8] = [
+/// The cues squashed by [`hand_evidence`], with their scales: jumps (m per frame), depth offsets (m), articulation (rad), camera turn (rad), angle off axis (tan), time
+/// since the anchor (√ of 150 frames).
+const SCALES: [(usize, f64); 10] = [
     (2, 0.05),
     (3, 0.05),
     (4, 0.1),
     (5, 0.5),
     (6, 0.5),
-    (7, 0.05),
     (8, 0.05),
     (11, 1.0),
+    (12, 2.0),
+    (13, 3.0),
+    (14, 0.05),
 ];
 
 /// The quality network's inputs for a batch of equal-length clips: camera-frame observations
@@ -195,6 +227,37 @@ mod tests {
         assert!(a[0].iter().any(|e| e.iter().any(|&v| v > 0.0)));
     }
 
+    /// The evidence network's wrist encoder reads no finger angles: negating every θ of a clip
+    /// (which leaves every cue as it was, norms and differences alike) leaves the predicted
+    /// wrist errors unchanged to the bit and moves the fingers'.
+    #[test]
+    fn the_wrist_prediction_reads_no_finger_angles() {
+        let clip = wandering_clip();
+        let mut mirrored = clip.clone();
+        for hands in &mut mirrored.obs {
+            for hand in hands {
+                hand.0[9..].iter_mut().for_each(|v| *v = -*v);
+            }
+        }
+        let vm = candle_nn::VarMap::new();
+        let dev = Device::Cpu;
+        let cfg = crate::QualityNetConfig {
+            inputs: crate::quality_net::QnInputs::Evidence,
+            ..crate::QualityNetConfig::small()
+        };
+        let qn =
+            crate::QualityNet::new(&cfg, crate::seeded::seeded_var_builder(&vm, 5, &dev)).unwrap();
+        let a = crate::batch::predicted_errors(&qn, &[&clip], &dev).unwrap();
+        let b = crate::batch::predicted_errors(&qn, &[&mirrored], &dev).unwrap();
+        let (mut wrists, mut fingers) = (0.0f64, 0.0f64);
+        for (x, y) in a[0].iter().zip(&b[0]) {
+            wrists = wrists.max((x[0] - y[0]).abs()).max((x[2] - y[2]).abs());
+            fingers = fingers.max((x[1] - y[1]).abs()).max((x[3] - y[3]).abs());
+        }
+        assert_eq!(wrists, 0.0, "the wrist errors moved with θ");
+        assert!(fingers > 1e-6, "the finger errors did not read θ");
+    }
+
     /// The shared test clip with a moving, turning camera, wandering wrists and changing
     /// fingers, and a confidence per frame (so that every cue is non-zero somewhere).
     fn wandering_clip() -> WorldClip {
@@ -214,6 +277,62 @@ mod tests {
                 .collect(),
         );
         clip
+    }
+
+    /// Time since the camera track's anchor, the age of the detection run and the jump against
+    /// the head, in closed form: a window keeps its place in the source clip (the anchor cue),
+    /// a detection run's age restarts after a miss, a wearer who walks 3 cm a frame carrying a
+    /// hand makes no jump, and a hand moving 1 cm a frame against the head makes that jump.
+    #[test]
+    fn the_anchor_the_run_and_the_jump_against_the_head_in_closed_form() {
+        let mut clip = crate::clip::tests::clip();
+        for f in 0..clip.frames() {
+            let stride = Vec3::new(0.03 * f as f64, 0.0, 0.0);
+            clip.camera[f].centre += stride;
+            for h in 0..2 {
+                let w = clip.obs[f][h].wrist() + stride;
+                clip.obs[f][h].0[stablehand_geometry::state::P].copy_from_slice(w.as_slice());
+            }
+        }
+        let squash = |x: f64, k: usize| (x / SCALES.iter().find(|s| s.0 == k).unwrap().1).tanh();
+        let (_, right) = hand_evidence(&clip, 1);
+        for f in [1, 4, 5] {
+            assert!(right[f][2].abs() < 1e-9, "the stride made a jump at {f}");
+        }
+        let age: Vec<f64> = right.iter().map(|c| c[7] * GAP_REACH).collect();
+        for (f, want) in [(0, 0.0), (1, 1.0), (3, 0.0), (4, 1.0), (5, 2.0)] {
+            assert!((age[f] - want).abs() < 1e-9, "run age {} at {f}", age[f]);
+        }
+        let (_, left) = hand_evidence(&clip, 0);
+        assert!((left[1][2] - squash(0.01, 2)).abs() < 1e-9);
+        let window = clip.window(2, 3);
+        assert_eq!(window.first_frame, 2);
+        let (_, w) = hand_evidence(&window, 0);
+        for f in 0..3 {
+            let want = squash(((2 + f) as f64 / ANCHOR_REACH).sqrt(), 12);
+            assert!((w[f][12] - want).abs() < 1e-12, "anchor cue at {f}");
+        }
+    }
+
+    /// A flat confidence reads as a level with nothing relative to it; a varying one as its
+    /// offset from the clip's median.
+    #[test]
+    fn the_confidence_is_read_against_the_clips_median() {
+        let clip = wandering_clip();
+        let flat = clip.flat_confidence(0.9);
+        let (_, cues) = hand_evidence(&flat, 0);
+        assert!(
+            cues.iter()
+                .all(|c| (c[0] - 0.9).abs() < 1e-6 && c[15].abs() < 1e-6)
+        );
+        let (_, cues) = hand_evidence(&clip, 0);
+        // 0.5 + 0.05 f over frames 0–5: the median is 0.625.
+        for (f, c) in cues.iter().enumerate() {
+            assert!(
+                (c[15] - (0.05 * f as f64 - 0.125)).abs() < 1e-6,
+                "frame {f}"
+            );
+        }
     }
 
     /// A rigid change of the world (a rotation about any axis, metres of offset) moves the

@@ -327,6 +327,7 @@ mod tests {
             gt: truth.clone(),
             gt_valid: vec![[true, true]; t],
             features: Default::default(),
+            first_frame: 0,
         }
     }
 

@@ -253,6 +253,7 @@ pub fn world_clip_of_world_rows(
                 )
             }),
         )?,
+        first_frame: 0,
     })
 }
 

@@ -1222,6 +1222,30 @@ fn a_wrong_weights_path_fails_before_any_clip_and_none_runs_the_baselines() {
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// `--qn-augment` is a share: a value outside [0, 1] is one clap error naming the flag, before
+/// anything is read or written.
+#[test]
+fn the_augmented_share_must_be_a_share() {
+    let d = scratch("augment-share");
+    let out = stablehand(&[
+        "train",
+        "--clips",
+        d.to_str().unwrap(),
+        "--out",
+        d.join("w").to_str().unwrap(),
+        "--qn-augment",
+        "1.5",
+    ]);
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{said}");
+    assert!(
+        said.contains("--qn-augment") && said.contains("between 0 and 1"),
+        "{said}"
+    );
+    assert!(!d.join("w").exists());
+    std::fs::remove_dir_all(d).ok();
+}
+
 /// `stablehand node KIND --help` prints that kind's own flags and exits 0, for every kind; a
 /// missing argument is one clap error (exit 2), not `error: error:` (issue 33).
 #[test]

@@ -53,6 +53,7 @@ fn clip() -> WorldClip {
         gt,
         gt_valid: vec![[true, true]; 20],
         features: Default::default(),
+        first_frame: 0,
     }
 }
 
