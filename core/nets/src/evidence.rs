@@ -227,37 +227,6 @@ mod tests {
         assert!(a[0].iter().any(|e| e.iter().any(|&v| v > 0.0)));
     }
 
-    /// The evidence network's wrist encoder reads no finger angles: negating every θ of a clip
-    /// (which leaves every cue as it was, norms and differences alike) leaves the predicted
-    /// wrist errors unchanged to the bit and moves the fingers'.
-    #[test]
-    fn the_wrist_prediction_reads_no_finger_angles() {
-        let clip = wandering_clip();
-        let mut mirrored = clip.clone();
-        for hands in &mut mirrored.obs {
-            for hand in hands {
-                hand.0[9..].iter_mut().for_each(|v| *v = -*v);
-            }
-        }
-        let vm = candle_nn::VarMap::new();
-        let dev = Device::Cpu;
-        let cfg = crate::QualityNetConfig {
-            inputs: crate::quality_net::QnInputs::Evidence,
-            ..crate::QualityNetConfig::small()
-        };
-        let qn =
-            crate::QualityNet::new(&cfg, crate::seeded::seeded_var_builder(&vm, 5, &dev)).unwrap();
-        let a = crate::batch::predicted_errors(&qn, &[&clip], &dev).unwrap();
-        let b = crate::batch::predicted_errors(&qn, &[&mirrored], &dev).unwrap();
-        let (mut wrists, mut fingers) = (0.0f64, 0.0f64);
-        for (x, y) in a[0].iter().zip(&b[0]) {
-            wrists = wrists.max((x[0] - y[0]).abs()).max((x[2] - y[2]).abs());
-            fingers = fingers.max((x[1] - y[1]).abs()).max((x[3] - y[3]).abs());
-        }
-        assert_eq!(wrists, 0.0, "the wrist errors moved with θ");
-        assert!(fingers > 1e-6, "the finger errors did not read θ");
-    }
-
     /// The shared test clip with a moving, turning camera, wandering wrists and changing
     /// fingers, and a confidence per frame (so that every cue is non-zero somewhere).
     fn wandering_clip() -> WorldClip {

@@ -155,100 +155,14 @@ impl EncoderLayer {
     }
 }
 
-/// One temporal encoder: input and camera projections, the [geo] token, the layers and the
-/// per-frame head.
-struct Encoder {
+pub struct QualityNet {
+    cfg: QualityNetConfig,
     input_proj: Mlp,
     camera_proj: Mlp,
     geo_token: Tensor,
     layers: Vec<EncoderLayer>,
     head: Mlp,
 }
-
-impl Encoder {
-    fn new(cfg: &QualityNetConfig, width: usize, outputs: usize, vb: VarBuilder) -> Result<Self> {
-        let d = cfg.hidden;
-        let layers = (0..cfg.layers)
-            .map(|i| {
-                EncoderLayer::new(
-                    cfg,
-                    cfg.camera_cross_layers.contains(&i),
-                    vb.pp(format!("encoder.layers.{i}")),
-                )
-            })
-            .collect::<Result<_>>()?;
-        let mlp = |i, o, name| Mlp::new(i, d, o, false, InitKind::Xavier, vb.pp(name));
-        Ok(Self {
-            input_proj: mlp(width, d, "input_proj")?,
-            camera_proj: mlp(cfg.inputs.context(), d, "camera_proj")?,
-            geo_token: vb.get_with_hints(
-                (1, 1, d),
-                "geo_token",
-                candle_nn::Init::Randn {
-                    mean: 0.0,
-                    stdev: 0.02,
-                },
-            )?,
-            layers,
-            head: Mlp::new(
-                d,
-                cfg.head_hidden,
-                outputs,
-                false,
-                InitKind::Xavier,
-                vb.pp("q_head"),
-            )?,
-        })
-    }
-
-    /// Per-frame outputs [2B,T,outputs] from the hands' inputs x [2B,T,width] and camera
-    /// tokens [2B,T,context] (left hands in 0..B, right in B..2B).
-    fn forward(
-        &self,
-        cfg: &QualityNetConfig,
-        x: &Tensor,
-        context: &Tensor,
-        train: bool,
-    ) -> Result<Tensor> {
-        let (b2, t, _) = x.dims3()?;
-        let (b, d) = (b2 / 2, cfg.hidden);
-        let x = self.input_proj.forward_t(x, train)?;
-        let cam = self.camera_proj.forward_t(&context.contiguous()?, train)?;
-        let geo = self.geo_token.broadcast_as((b2, 1, d))?;
-        let h = Tensor::cat(&[&geo, &x], 1)?;
-        // [geo] sits at position 0, frames at 1..=T; camera tokens share their frame's position.
-        let pos: Vec<f32> = (0..=t).map(|i| i as f32).collect();
-        let head_dim = d / cfg.heads;
-        let rope = Rope::new(&pos, head_dim, cfg.rope_base, x.device())?;
-        let cam_rope = Rope::new(&pos[1..], head_dim, cfg.rope_base, x.device())?;
-        let encode = |mut h: Tensor, cam: Tensor| -> Result<Tensor> {
-            for layer in &self.layers {
-                h = layer.forward(&h, &cam, &rope, &cam_rope, train)?;
-            }
-            Ok(h)
-        };
-        let h = if fused::applies(&h, train) {
-            fused::both_halves(|i| encode(h.narrow(0, i * b, b)?, cam.narrow(0, i * b, b)?))?
-        } else {
-            encode(h, cam)?
-        };
-        // The [geo] token's clip-level summary is broadcast back onto every frame.
-        let frames = h.narrow(1, 1, t)?.broadcast_add(&h.narrow(1, 0, 1)?)?;
-        self.head.forward_t(&frames, train)
-    }
-}
-
-/// The paper's network is one encoder for both components. The evidence network has one per
-/// component: the wrist's reads the wrist's position and rotation but no finger angles (an
-/// articulation unlike the training motion's is no evidence about the wrist, and with them the
-/// wrist's predictions followed the motion, not the error), the fingers' reads everything.
-pub struct QualityNet {
-    cfg: QualityNetConfig,
-    encoders: Vec<Encoder>,
-}
-
-/// Observation channels per hand the evidence network's wrist encoder reads (p, r).
-const WRIST_CHANNELS: usize = 9;
 
 /// Quality-network inputs (`batch::qn_inputs`): `obs` [B,T,108] (ȳ, or the camera-frame
 /// observations), `detected` δ [B,T,2] (0/1), `context` g [B,T,9] or the cues [B,T,2·16]
@@ -261,19 +175,51 @@ pub struct QualityInput<'a> {
 
 impl QualityNet {
     pub fn new(cfg: &QualityNetConfig, vb: VarBuilder) -> Result<Self> {
-        let encoders = match cfg.inputs {
-            QnInputs::Paper => vec![Encoder::new(cfg, cfg.inputs.width(), 2, vb)?],
-            QnInputs::Evidence => {
-                let cues = 1 + cfg.inputs.context();
-                vec![
-                    Encoder::new(cfg, WRIST_CHANNELS + cues, 1, vb.pp("wrist"))?,
-                    Encoder::new(cfg, HAND_DIM + cues, 1, vb.pp("fingers"))?,
-                ]
-            }
-        };
+        let d = cfg.hidden;
+        let layers = (0..cfg.layers)
+            .map(|i| {
+                EncoderLayer::new(
+                    cfg,
+                    cfg.camera_cross_layers.contains(&i),
+                    vb.pp(format!("encoder.layers.{i}")),
+                )
+            })
+            .collect::<Result<_>>()?;
         Ok(Self {
+            input_proj: Mlp::new(
+                cfg.inputs.width(),
+                d,
+                d,
+                false,
+                InitKind::Xavier,
+                vb.pp("input_proj"),
+            )?,
+            camera_proj: Mlp::new(
+                cfg.inputs.context(),
+                d,
+                d,
+                false,
+                InitKind::Xavier,
+                vb.pp("camera_proj"),
+            )?,
+            geo_token: vb.get_with_hints(
+                (1, 1, d),
+                "geo_token",
+                candle_nn::Init::Randn {
+                    mean: 0.0,
+                    stdev: 0.02,
+                },
+            )?,
+            layers,
+            head: Mlp::new(
+                d,
+                cfg.head_hidden,
+                2,
+                false,
+                InitKind::Xavier,
+                vb.pp("q_head"),
+            )?,
             cfg: cfg.clone(),
-            encoders,
         })
     }
 
@@ -283,7 +229,7 @@ impl QualityNet {
 
     /// o = log(1 + ê) for [e^L_W, e^L_F, e^R_W, e^R_F] (mm), shape [B,T,4].
     pub fn forward(&self, input: &QualityInput, train: bool) -> Result<Tensor> {
-        let (b, _, c) = input.obs.dims3()?;
+        let (b, t, c) = input.obs.dims3()?;
         if c != STATE_DIM {
             candle_core::bail!(
                 "obs must be [B, T, {STATE_DIM}], got {:?}",
@@ -298,37 +244,50 @@ impl QualityNet {
                 input.context.shape()
             );
         }
+        let d = self.cfg.hidden;
         // g is shared by both hands; the cues are each hand's own.
         let context = |h: usize| match inputs {
             QnInputs::Paper => Ok(input.context.clone()),
             QnInputs::Evidence => input.context.narrow(2, h * k, k),
         };
         // Both hands as batch entries 0..B (left) and B..2B (right): shared weights.
-        let hands = |channels: usize| -> Result<Tensor> {
-            let hand = |h: usize| {
-                Tensor::cat(
-                    &[
-                        input.obs.narrow(2, h * HAND_DIM, channels)?,
-                        input.detected.narrow(2, h, 1)?,
-                        context(h)?,
-                    ],
-                    2,
-                )
-            };
-            Tensor::cat(&[hand(0)?, hand(1)?], 0)
-        };
-        let cam = Tensor::cat(&[context(0)?, context(1)?], 0)?;
-        let o = match self.encoders.as_slice() {
-            [one] => one.forward(&self.cfg, &hands(HAND_DIM)?, &cam, train)?,
-            [wrist, fingers] => Tensor::cat(
+        let per_hand = |h: usize| -> Result<Tensor> {
+            Tensor::cat(
                 &[
-                    wrist.forward(&self.cfg, &hands(WRIST_CHANNELS)?, &cam, train)?,
-                    fingers.forward(&self.cfg, &hands(HAND_DIM)?, &cam, train)?,
+                    input.obs.narrow(2, h * HAND_DIM, HAND_DIM)?,
+                    input.detected.narrow(2, h, 1)?,
+                    context(h)?,
                 ],
                 2,
-            )?,
-            _ => unreachable!("one encoder, or one per component"),
-        }; // [2B, T, 2]
+            )
+        };
+        let x = Tensor::cat(&[per_hand(0)?, per_hand(1)?], 0)?;
+        let x = self.input_proj.forward_t(&x, train)?;
+        let cam = self.camera_proj.forward_t(
+            &Tensor::cat(&[context(0)?, context(1)?], 0)?.contiguous()?,
+            train,
+        )?;
+        let geo = self.geo_token.broadcast_as((2 * b, 1, d))?;
+        let h = Tensor::cat(&[&geo, &x], 1)?;
+        // [geo] sits at position 0, frames at 1..=T; camera tokens share their frame's position.
+        let pos: Vec<f32> = (0..=t).map(|i| i as f32).collect();
+        let head_dim = d / self.cfg.heads;
+        let rope = Rope::new(&pos, head_dim, self.cfg.rope_base, x.device())?;
+        let cam_rope = Rope::new(&pos[1..], head_dim, self.cfg.rope_base, x.device())?;
+        let encode = |mut h: Tensor, cam: Tensor| -> Result<Tensor> {
+            for layer in &self.layers {
+                h = layer.forward(&h, &cam, &rope, &cam_rope, train)?;
+            }
+            Ok(h)
+        };
+        let h = if fused::applies(&h, train) {
+            fused::both_halves(|i| encode(h.narrow(0, i * b, b)?, cam.narrow(0, i * b, b)?))?
+        } else {
+            encode(h, cam)?
+        };
+        // The [geo] token's clip-level summary is broadcast back onto every frame.
+        let frames = h.narrow(1, 1, t)?.broadcast_add(&h.narrow(1, 0, 1)?)?;
+        let o = self.head.forward_t(&frames, train)?; // [2B, T, 2]
         Tensor::cat(&[o.narrow(0, 0, b)?, o.narrow(0, b, b)?], 2)
     }
 }
