@@ -185,26 +185,33 @@ const NO_CONFIDENCE: f64 = 0.2;
 const FLAT: f64 = 0.15;
 const RESCORED: f64 = 0.5;
 
+/// How a stage's training windows are drawn.
+#[derive(Clone, Copy)]
+struct Draws {
+    /// The share of windows cut from clips perturbed by 𝒜 (1: all, the paper's).
+    augment: f64,
+    /// Whether each window's confidence is drawn from the estimator family (for a quality
+    /// network that reads it); otherwise nothing is drawn for it, so training a network that
+    /// does not read one is what it was before.
+    confidences: bool,
+}
+
 /// `n` random training windows of `window` frames (shorter clips padded and masked), each cut
-/// from a clip augmented by 𝒜 (a share `augment` of them), with that clip's translation base
-/// over the window. With
-/// `confidences` (a quality network that reads them), each window's confidence is also drawn
-/// from the estimator family; otherwise nothing is drawn for it, so training a network that
-/// does not read one is what it was before.
+/// from a clip (augmented by 𝒜 as `draws` says), with that clip's translation base over the
+/// window.
 fn pick(
     rng: &mut Rng,
     clips: &[WorldClip],
-    n: usize,
-    window: usize,
+    (n, window): (usize, usize),
     sigma: &Sigma,
     base: &BaseConfig,
-    confidences: bool,
-    augment: f64,
+    draws: Draws,
 ) -> Vec<(WorldClip, Vec<[Vec3; 2]>)> {
     (0..n)
         .map(|_| {
             let c = &clips[(rng.uniform() * clips.len() as f64) as usize % clips.len()];
-            let mut c = if augment >= 1.0 || rng.uniform() < augment {
+            // At 1 no draw is spent on the choice, so the paper's stream is what it was.
+            let mut c = if draws.augment >= 1.0 || rng.uniform() < draws.augment {
                 c.augmented(rng, sigma, &OpenSkeleton)
             } else {
                 c.clone()
@@ -212,7 +219,7 @@ fn pick(
             // Estimators of every kind: some give no confidence, some one that follows their
             // error at a random strength (after 𝒜, which changed the error), the rest the
             // source's own.
-            if confidences {
+            if draws.confidences {
                 let u = rng.uniform();
                 if u < NO_CONFIDENCE {
                     c.features.confidence = None;
@@ -294,12 +301,13 @@ pub fn fit(
         let batch = pick(
             &mut rng,
             &clips,
-            a.batch,
-            window,
+            (a.batch, window),
             &sigma_train,
             &base,
-            reads_confidence,
-            a.qn_augment,
+            Draws {
+                augment: a.qn_augment,
+                confidences: reads_confidence,
+            },
         );
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let loss = quality_loss(&qn, &quality_batch(qcfg.inputs, &refs, &model, &dev)?)?;
@@ -370,12 +378,13 @@ pub fn fit(
         let batch = pick(
             &mut rng,
             &clips,
-            a.batch,
-            window,
+            (a.batch, window),
             &sigma_train,
             &base,
-            false,
-            1.0,
+            Draws {
+                augment: 1.0,
+                confidences: false,
+            },
         );
         let refs: Vec<&WorldClip> = batch.iter().map(|(c, _)| c).collect();
         let q: Vec<Vec<[f64; 4]>> = predicted_errors(&qn, &refs, &dev)?

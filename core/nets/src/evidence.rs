@@ -277,9 +277,10 @@ mod tests {
         let window = clip.window(2, 3);
         assert_eq!(window.first_frame, 2);
         let (_, w) = hand_evidence(&window, 0);
-        for f in 0..3 {
+        assert_eq!(w.len(), 3);
+        for (f, cue) in w.iter().enumerate() {
             let want = squash(((2 + f) as f64 / ANCHOR_REACH).sqrt(), 12);
-            assert!((w[f][12] - want).abs() < 1e-12, "anchor cue at {f}");
+            assert!((cue[12] - want).abs() < 1e-12, "anchor cue at {f}");
         }
     }
 
