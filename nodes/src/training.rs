@@ -33,14 +33,12 @@ pub struct Opts {
     /// Output directory: `qn/` and `dit/` checkpoints.
     #[arg(long)]
     pub out: PathBuf,
-    /// Network sizes: small or paper.
-    #[arg(long, default_value = "small")]
-    pub preset: String,
-    /// What the quality network reads: `paper` (world-frame ȳ and the camera feature g) or
-    /// `evidence` (camera-frame observations and per-hand cues the same in any world, the
-    /// estimator's confidence among them; `stablehand_nets::evidence`).
-    #[arg(long, value_parser = ["paper", "evidence"], default_value = "paper")]
-    pub qn_inputs: String,
+    /// Network sizes.
+    #[arg(long, value_enum, default_value_t = Preset::Small)]
+    pub preset: Preset,
+    /// What the quality network reads.
+    #[arg(long, value_enum, default_value_t = Inputs::Paper)]
+    pub qn_inputs: Inputs,
     /// Share of the quality network's training windows cut from clips perturbed by the
     /// paper's augmentation 𝒜 (supplement E: 1, every window); the rest show the source's own
     /// estimator errors. 𝒜's depth scaling and noise make errors no estimator of the family
@@ -103,12 +101,51 @@ fn optim(a: &Opts, steps: usize) -> OptimConfig {
     }
 }
 
-/// The network sizes of a preset: `paper` (supplement A) or `small` (the embedded default).
-pub fn presets(name: &str) -> Result<(DenoiserConfig, QualityNetConfig)> {
-    match name {
-        "paper" => Ok((DenoiserConfig::paper(), QualityNetConfig::paper())),
-        "small" => Ok((DenoiserConfig::small(), QualityNetConfig::small())),
-        other => bail!("--preset: unknown preset '{other}' (expected paper or small)"),
+/// Network sizes (`--preset`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// The paper's sizes (supplement A).
+    Paper,
+    /// The embedded default's: CPU-trainable.
+    Small,
+}
+
+impl Preset {
+    /// The denoiser's and the quality network's configurations.
+    pub fn configs(self) -> (DenoiserConfig, QualityNetConfig) {
+        match self {
+            Self::Paper => (DenoiserConfig::paper(), QualityNetConfig::paper()),
+            Self::Small => (DenoiserConfig::small(), QualityNetConfig::small()),
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Paper => "paper",
+            Self::Small => "small",
+        })
+    }
+}
+
+/// What the quality network reads (`--qn-inputs`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Inputs {
+    /// The paper's: world-frame ȳ and the camera feature g.
+    Paper,
+    /// Camera-frame observations and per-hand cues the same in any world, the estimator's
+    /// confidence among them (`stablehand_nets::evidence`).
+    Evidence,
+}
+
+impl From<Inputs> for QnInputs {
+    fn from(i: Inputs) -> Self {
+        match i {
+            Inputs::Paper => Self::Paper,
+            Inputs::Evidence => Self::Evidence,
+        }
     }
 }
 
@@ -248,10 +285,8 @@ pub fn fit(
     source: &str,
     failures: Vec<String>,
 ) -> Result<ExitCode> {
-    let (dcfg, mut qcfg) = presets(&a.preset)?;
-    if a.qn_inputs == "evidence" {
-        qcfg.inputs = QnInputs::Evidence;
-    }
+    let (dcfg, mut qcfg) = a.preset.configs();
+    qcfg.inputs = a.qn_inputs.into();
     let reads_confidence = qcfg.inputs == QnInputs::Evidence;
     clips.retain(|c| c.frames() > 0);
     if clips.is_empty() {

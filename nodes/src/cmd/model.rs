@@ -1,6 +1,6 @@
 //! `stablehand model`: facts about the networks.
 
-use crate::training::presets;
+use crate::training::Preset;
 use anyhow::Result;
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
@@ -18,9 +18,8 @@ pub struct Args {
 pub enum What {
     /// Parameter counts and configuration of a preset, counted from the built VarMaps.
     Info {
-        /// paper or small.
-        #[arg(long, default_value = "paper")]
-        preset: String,
+        #[arg(long, value_enum, default_value_t = Preset::Paper)]
+        preset: Preset,
         #[arg(long)]
         json: bool,
     },
@@ -28,7 +27,7 @@ pub enum What {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let What::Info { preset, json } = a.what;
-    let (dcfg, qcfg) = presets(&preset)?;
+    let (dcfg, qcfg) = preset.configs();
     let count = |build: &dyn Fn(VarBuilder) -> candle_core::Result<()>| -> Result<usize> {
         let vm = VarMap::new();
         build(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))?;
