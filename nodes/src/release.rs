@@ -260,9 +260,28 @@ pub struct ReleaseModel {
     pub device: Device,
 }
 
-/// σ by benchmark name (`hot3d`, `arctic`, the release's fixed values) or as `W,F` in mm
-/// (`auto` in [`load_model`]: the checkpoint's benchmark).
-pub fn parse_sigma(s: &str) -> Result<[f32; 4]> {
+/// σ of the released QN (`quality --sigma`): the checkpoint's benchmark (`auto`), or fixed
+/// per channel [W, F, W, F] in mm (`hot3d`, `arctic`: the release's values; or `W,F`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum ReleaseSigma {
+    #[default]
+    Auto,
+    Fixed([f32; 4]),
+}
+
+impl std::str::FromStr for ReleaseSigma {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            other => parse_sigma(other).map(Self::Fixed),
+        }
+    }
+}
+
+/// σ by benchmark name (`hot3d`, `arctic`, the release's fixed values) or as `W,F` in mm.
+fn parse_sigma(s: &str) -> Result<[f32; 4]> {
     let (w, f) = match s {
         "hot3d" => (
             Sigma::HOT3D_RELEASE.wrist_mm,
@@ -277,12 +296,10 @@ pub fn parse_sigma(s: &str) -> Result<[f32; 4]> {
                 .split(',')
                 .map(|x| x.trim().parse::<f64>())
                 .collect::<std::result::Result<_, _>>()
-                .map_err(|_| {
-                    anyhow::anyhow!("--sigma {other}: expected hot3d, arctic or W,F in mm")
-                })?;
+                .map_err(|_| anyhow::anyhow!("expected auto, hot3d, arctic or W,F in mm"))?;
             match v[..] {
                 [w, f] if w > 0.0 && f > 0.0 => (w, f),
-                _ => bail!("--sigma {other}: expected two positive values W,F in mm"),
+                _ => bail!("expected two positive values W,F in mm, got {other}"),
             }
         }
     };
@@ -290,13 +307,13 @@ pub fn parse_sigma(s: &str) -> Result<[f32; 4]> {
 }
 
 /// `dir` is the DiT checkpoint directory (`save/dit_hot3d/`). With `with_qn`, the QN is
-/// `qn` or the release layout's sibling `../qn/model.pt`, and σ is `sigma` or the benchmark of
-/// `gravity_canonical`.
+/// `qn` or the release layout's sibling `../qn/model.pt`, and σ is `sigma`'s, or (`Auto`) the
+/// benchmark of `gravity_canonical`'s.
 pub fn load_model(
     dir: &Path,
     with_qn: bool,
     qn: Option<&Path>,
-    sigma: Option<&str>,
+    sigma: ReleaseSigma,
     steps: usize,
     device: &Device,
 ) -> Result<ReleaseModel> {
@@ -309,17 +326,14 @@ pub fn load_model(
         );
     };
     let args = &dit.args;
-    let sigma = match (
-        sigma.filter(|s| *s != "auto"),
-        args.string("gravity_canonical")?.as_deref(),
-    ) {
-        (Some(s), _) => parse_sigma(s)?,
-        (None, Some(b @ ("hot3d" | "arctic"))) => parse_sigma(b)?,
-        (None, other) if with_qn => bail!(
+    let sigma = match (sigma, args.string("gravity_canonical")?.as_deref()) {
+        (ReleaseSigma::Fixed(s), _) => s,
+        (ReleaseSigma::Auto, Some(b @ ("hot3d" | "arctic"))) => parse_sigma(b)?,
+        (ReleaseSigma::Auto, other) if with_qn => bail!(
             "{}: gravity_canonical is {other:?}, so σ is unknown: pass --sigma hot3d|arctic|W,F",
             dit.file.display()
         ),
-        (None, _) => [1.0; 4],
+        (ReleaseSigma::Auto, _) => [1.0; 4],
     };
     let smooth_win = args
         .number("trans_base_smooth_win")?

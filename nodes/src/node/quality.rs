@@ -37,8 +37,8 @@ pub struct Args {
     release_qn: Option<PathBuf>,
     /// σ of the released QN: hot3d, arctic, W,F in mm, or auto (the checkpoint's benchmark,
     /// from `gravity_canonical`; the default).
-    #[arg(long, requires = "release")]
-    sigma: Option<String>,
+    #[arg(long, requires = "release", default_value = "auto")]
+    sigma: crate::release::ReleaseSigma,
 }
 
 /// The release path: the released QN on the observation stream's camera-frame proposals.
@@ -51,7 +51,7 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
         dir,
         true,
         a.release_qn.as_deref(),
-        a.sigma.as_deref(),
+        a.sigma,
         0,
         &candle_core::Device::Cpu,
     )?;

@@ -177,7 +177,14 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
     let mut obs = ctx.input("obs")?;
     let mut q_in = ctx.input("q")?;
     let mut out = ctx.output("motion")?;
-    let model = crate::release::load_model(dir, false, None, None, a.steps, &Device::Cpu)?;
+    let model = crate::release::load_model(
+        dir,
+        false,
+        None,
+        crate::release::ReleaseSigma::Auto,
+        a.steps,
+        &Device::Cpu,
+    )?;
     let release = model.release();
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
