@@ -222,8 +222,8 @@ impl WorldClip {
     /// detected hand-frame that falls with this clip's own true error, at a random strength
     /// and scale, so a network learns to read a confidence as far as it tells the error, and
     /// no further. c = clamp(b + s·exp(−r/k)·m + n·N(0, 1), 0.01, 1) with r = a·e_W/σ_W +
-    /// (1 − a)·e_F/σ_F (how much of it is about the wrist), m ~ U(u, 1) per frame; a, k ~
-    /// U(0.3, 3), u ~ U(0.3, 1), b ~ U(0, 0.5), s ~ U(0.2, 1 − b), n ~ U(0, 0.1) per clip.
+    /// (1 − a)·e_F/σ_F (how much of it is about the wrist), m ~ U(u, 1) per frame; a ~ U(0, 1),
+    /// k ~ U(0.3, 3), u ~ U(0.3, 1), b ~ U(0, 0.5), s ~ U(0.2, 1 − b), n ~ U(0, 0.1) per clip.
     pub fn rescored(&self, rng: &mut Rng, sigma: &Sigma, model: &dyn HandModel) -> Self {
         let a = rng.uniform();
         let k = rng.range(0.3, 3.0);

@@ -3,10 +3,11 @@
 //! frame (wrist position and rotation relative to the camera, θ), and beside it per frame
 //! [`EVIDENCE_DIM`] cues: the estimator's confidence where it gives one, inconsistency against
 //! the neighbouring frames and the clip (jumps, depth and articulation against their medians),
-//! the camera's turning, the time since the camera track's anchor, the nearness of a gap, and where the hand sits in the view. Every
-//! cue is a camera-frame coordinate, a distance or an angle, so a rigid change of the world
-//! (any rotation, any offset) leaves them unchanged (the paper feeds the world-frame ȳ and g,
-//! which tie the network to the frame it was trained in).
+//! the camera's turning, the time since the camera track's anchor, the nearness of a gap, and
+//! where the hand sits in the view. Every cue is a camera-frame coordinate, a distance, an angle
+//! or a time, so a rigid change of the world (any rotation, any offset) leaves them unchanged
+//! (the paper feeds the world-frame ȳ and g, which tie the network to the frame it was trained
+//! in).
 
 use crate::clip::WorldClip;
 use candle_core::{Device, Result, Tensor};
@@ -49,9 +50,8 @@ fn norm(v: impl Iterator<Item = f64>) -> f64 {
 /// the clip's median depth (m), 5 ‖θ − median θ‖ and 6 ‖θ − θ of the previous detected frame‖
 /// (rad), 7 frames since this detection run began (÷ 30, at most 1: an estimator that has just
 /// found a hand again settles at a new depth), 8 the camera's rotation since the last frame
-/// (rad), 9 frames to the nearest
-/// frame without the hand (÷ 30, at most 1), 10 the wrist's distance from the camera (m), 11 its
-/// angle off the optical axis (tan), 12 √(frames since the camera track's anchor ÷ 150) (a
+/// (rad), 9 frames to the nearest frame without the hand (÷ 30, at most 1), 10 the wrist's
+/// distance from the camera (m), 11 its angle off the optical axis (tan), 12 √(frames since the camera track's anchor ÷ 150) (a
 /// drifting track's error grows as a random walk's, with √t: [`WorldClip::first_frame`]),
 /// 13 ‖θ‖ (rad: an under-articulating estimator errs in proportion to it), 14 depth minus its
 /// median over ±15 frames (m), 15 confidence minus the clip's median confidence (0 without).
@@ -140,8 +140,9 @@ pub fn hand_evidence(
     (obs, cues)
 }
 
-/// The cues squashed by [`hand_evidence`], with their scales: jumps (m per frame), depth offsets (m), articulation (rad), camera turn (rad), angle off axis (tan), time
-/// since the anchor (√ of 150 frames).
+/// The cues squashed by [`hand_evidence`], with their scales: jumps (m per frame), depth
+/// offsets (m), articulation (rad), camera turn (rad), angle off axis (tan), time since the
+/// anchor (√ of 150 frames).
 const SCALES: [(usize, f64); 10] = [
     (2, 0.05),
     (3, 0.05),
