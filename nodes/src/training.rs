@@ -75,7 +75,6 @@ pub struct Opts {
     pub checkpoint_every: usize,
 }
 
-/// The step to start a stage from: a resumed checkpoint's, or 0.
 /// A share in [0, 1] (`--qn-augment`).
 fn share(s: &str) -> std::result::Result<f64, String> {
     match s.parse::<f64>() {
@@ -84,6 +83,7 @@ fn share(s: &str) -> std::result::Result<f64, String> {
     }
 }
 
+/// The step to start a stage from: a resumed checkpoint's, or 0.
 fn resume(a: &Opts, dir: &std::path::Path, vm: &VarMap, opt: &mut AdamW) -> Result<usize> {
     if a.resume && dir.join("train_state.json").exists() {
         let state = checkpoint::load(dir, vm, opt)?;
