@@ -21,7 +21,7 @@ pub mod tar;
 pub mod torch_pt;
 
 pub use clip_file::ClipFile;
-pub use npz::{Npz, remove_stale_temps, temp_path, write_atomic};
+pub use npz::{Npz, create_locked, remove_stale_temps, temp_path, write_atomic};
 
 use std::path::Path;
 

@@ -157,11 +157,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
     let tmp = temp_path(path);
     let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        // Held until the file is renamed and closed: what tells `remove_stale_temps` that this
-        // writer still runs, whatever its pid has become. Best effort: on a file system without
-        // locks the write goes on, and the sweep, unable to lock either, keeps the file.
-        let _ = f.lock();
+        // Locked until the file is renamed and closed: what tells `remove_stale_temps` that
+        // this writer still runs, whatever its pid has become.
+        let mut f = create_locked(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)?;
@@ -172,6 +170,29 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
         let _ = std::fs::remove_file(&tmp);
         DataError::io(path, e)
     })
+}
+
+/// Create (truncate) the staging file `tmp` and lock it, so that another process's
+/// [`remove_stale_temps`] leaves it alone. A sweep can remove the file between its creation and
+/// the lock (it is unlocked then); so once locked, the file must still be the one at `tmp`, or
+/// it is created again. Best effort on a file system without locks: the write goes on, and the
+/// sweep, unable to lock either, keeps the file.
+pub fn create_locked(tmp: &Path) -> std::io::Result<std::fs::File> {
+    use std::os::unix::fs::MetadataExt;
+    let same = |f: &std::fs::File| -> std::io::Result<bool> {
+        let (a, b) = (f.metadata()?, std::fs::metadata(tmp));
+        Ok(b.is_ok_and(|b| (a.dev(), a.ino()) == (b.dev(), b.ino())))
+    };
+    for _ in 0..8 {
+        let f = std::fs::File::create(tmp)?;
+        if f.lock().is_err() || same(&f)? {
+            return Ok(f);
+        }
+    }
+    Err(std::io::Error::other(format!(
+        "{}: removed while being created, again and again",
+        tmp.display()
+    )))
 }
 
 /// Where an atomic write of `path` stages its bytes: `.{name}.tmp-{pid}` beside it.
@@ -204,8 +225,17 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
             continue;
         };
         let p = e.path();
-        let unlocked = || std::fs::File::open(&p).is_ok_and(|f| f.try_lock().is_ok());
-        if Path::new(&format!("/proc/{pid}")).exists() && !(p.is_file() && unlocked()) {
+        // The lock is held through the removal, so a writer that is just locking its fresh
+        // file gets it only once it is gone, and makes another (`create_locked`).
+        let held = p
+            .is_file()
+            .then(|| {
+                std::fs::File::open(&p)
+                    .ok()
+                    .filter(|f| f.try_lock().is_ok())
+            })
+            .flatten();
+        if Path::new(&format!("/proc/{pid}")).exists() && held.is_none() {
             continue;
         }
         let gone = if p.is_dir() {
@@ -213,6 +243,7 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
         } else {
             std::fs::remove_file(&p)
         };
+        drop(held);
         removed += usize::from(gone.is_ok());
     }
     removed
@@ -263,6 +294,31 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// A sweep running beside a live writer never takes its staged file: thousands of atomic
+    /// writes with another thread sweeping the directory all the while all land.
+    #[test]
+    fn a_sweep_beside_a_live_writer_loses_no_write() {
+        let dir = std::env::temp_dir().join(format!("sweep-race-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let sweeper = {
+            let (dir, stop) = (dir.clone(), stop.clone());
+            std::thread::spawn(move || {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    remove_stale_temps(&dir);
+                }
+            })
+        };
+        let failed = (0..3000)
+            .filter(|i| write_atomic(&dir.join("m.json"), format!("{i}").as_bytes()).is_err())
+            .count();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        sweeper.join().unwrap();
+        assert_eq!(failed, 0, "writes lost to the sweep");
+        assert_eq!(std::fs::read_to_string(dir.join("m.json")).unwrap(), "2999");
         std::fs::remove_dir_all(dir).unwrap();
     }
 

@@ -38,10 +38,8 @@ impl Recorder {
             crate::remove_stale_temps(dir);
         }
         let tmp = crate::temp_path(path);
-        let file = std::fs::File::create(&tmp).map_err(|e| DataError::io(&tmp, e))?;
-        // Held while recording: this writer runs (`remove_stale_temps`; best effort, as in
-        // `write_atomic`).
-        let _ = file.lock();
+        // Locked while recording: this writer runs (`remove_stale_temps`).
+        let file = crate::create_locked(&tmp).map_err(|e| DataError::io(&tmp, e))?;
         let writer = mcap::WriteOptions::new()
             .profile("stablehand")
             .library(concat!("stablehand ", env!("CARGO_PKG_VERSION")))
