@@ -69,9 +69,7 @@ impl Difficulty {
 
     /// A family of real-like estimators: `medium`'s failure modes plus per-run depth re-locks,
     /// finger under-articulation, loosely informative confidence, and every knob randomised per
-    /// clip, down to how fast each hand's errors change (the depth error's AR(1) coefficient, a
-    /// position error that wanders); not the model the real-motion development set is built
-    /// with.
+    /// clip (not the model the real-motion development set is built with).
     pub fn real() -> Self {
         Self {
             run_depth_sd: 0.04,

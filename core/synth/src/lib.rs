@@ -74,7 +74,6 @@ pub fn generate_clip(cfg: &SynthConfig, index: usize) -> Clip {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use stablehand_geometry::Vec3;
 
     #[test]
     fn clips_are_deterministic_and_distinct() {
@@ -121,51 +120,6 @@ mod tests {
         assert!(
             walked > 1.0,
             "the hard preset walks (the longest walk was {walked:.2} m)"
-        );
-    }
-
-    /// The real-like family's wrist errors also wander within a detection run (each hand's
-    /// depth error changes at its own pace and a position error drifts), where medium's hold
-    /// nearly still: the error's spread about its run mean is wider.
-    #[test]
-    fn the_real_like_family_errors_wander_within_a_run() {
-        let spread = |difficulty: config::Difficulty| {
-            let cfg = SynthConfig {
-                seed: 12,
-                difficulty,
-                ..SynthConfig::default()
-            };
-            let (mut sum, mut count) = (0.0, 0usize);
-            for i in 0..6 {
-                let c = generate_clip(&cfg, i);
-                let o = &c.observations;
-                for h in 0..2 {
-                    let mut run: Vec<Vec3> = Vec::new();
-                    for t in 0..=c.frames() {
-                        let seen = t < c.frames() && o.detected[t][h] && !o.flipped[t];
-                        if seen {
-                            let truth = c.cam_gt[t].hand_to_camera(&c.gt[t][h]).unwrap();
-                            run.push(o.obs_cam[t][h].wrist() - truth.wrist());
-                        } else if run.len() > 10 {
-                            let mean = run.iter().sum::<Vec3>() / run.len() as f64;
-                            sum += run.iter().map(|e| (e - mean).norm()).sum::<f64>();
-                            count += run.len();
-                            run.clear();
-                        } else {
-                            run.clear();
-                        }
-                    }
-                }
-            }
-            sum / count as f64
-        };
-        let (medium, real) = (
-            spread(config::Difficulty::medium()),
-            spread(config::Difficulty::real()),
-        );
-        assert!(
-            real > 1.2 * medium,
-            "error spread in a run: real {real} m, medium {medium} m"
         );
     }
 

@@ -136,20 +136,7 @@ pub fn observe(
         let lock = spans(rng, n, fps, d.lock_in_rate, (0.5, 2.0));
         let drop = spans(rng, n, fps, d.dropout_rate, (0.07, 0.6));
         let depth_bias = d.depth_scale_sd * rng.normal();
-        // A family of estimators also differs in how fast its errors change (drawn only when
-        // randomised, so the other presets' streams are unchanged): per hand, the depth
-        // error's AR(1) coefficient, and an AR(1) position error of up to 12 mm.
-        let (depth_rho, wander) = if d.randomise {
-            let rho = rng.range(0.8, 0.98);
-            let (sd, r) = (rng.range(0.0, 0.012), rng.range(0.7, 0.95));
-            (
-                rho,
-                Some(std::array::from_fn::<_, 3, _>(|_| ar1(rng, n, sd, r))),
-            )
-        } else {
-            (0.97, None)
-        };
-        let depth = ar1(rng, n, d.depth_scale_sd * 0.5, depth_rho);
+        let depth = ar1(rng, n, d.depth_scale_sd * 0.5, 0.97);
         let jit: [Vec<f64>; 3] = std::array::from_fn(|_| ar1(rng, n, d.wrist_rot_jitter, 0.9));
         let finger_bias: Vec<f64> = (0..45)
             .map(|_| 0.5 * d.finger_noise * rng.normal())
@@ -208,10 +195,7 @@ pub fn observe(
             let boost = if occluded { 3.0 } else { 1.0 };
             // Depth-scale error scales the whole camera-frame position along its viewing ray.
             let scale = (1.0 + depth_bias + run_bias + depth[t]).clamp(0.6, 1.5);
-            let mut wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
-            if let Some(w) = &wander {
-                wrist += Vec3::new(w[0][t], w[1][t], w[2][t]);
-            }
+            let wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
             let xi = Vec3::new(jit[0][t], jit[1][t], jit[2][t]) * boost
                 + Vec3::from_fn(|_, _| 0.3 * d.wrist_rot_jitter * rng.normal());
             let rotation = Rotation3::new(xi).into_inner() * true_rot;
