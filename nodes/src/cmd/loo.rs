@@ -21,7 +21,11 @@ pub const TRAIN_GRAPH: &str = include_str!("../../../graph/train-release.yaml");
 pub const DEV_GRAPH: &str = include_str!("../../../graph/realdev.yaml");
 
 /// The methods a fold compares, in the table's order.
-const METHODS: [&str; 3] = ["stablehand", "no_learning", "trust_all"];
+const METHODS: [&str; 3] = [
+    crate::eval::GAIN.0,
+    crate::node::NO_LEARNING,
+    crate::node::TRUST_ALL,
+];
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -37,6 +37,10 @@ pub struct Args {
 /// The method name of the no-learning pipeline.
 pub const NO_LEARNING: &str = "no_learning";
 
+/// The method name of SLAM projection with gaps held; every SLAM-projection variant's name
+/// (`slam_projection_interp`, the ablations' `--method`) starts with it.
+pub const SLAM_PROJECTION: &str = "slam_projection";
+
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut input = ctx.input("world")?;
@@ -48,7 +52,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             bail!("--output-stage interpolates across gaps: drop --fill hold")
         }
         (_, true) => (GapFill::Interpolate, NO_LEARNING),
-        (None | Some(Fill::Hold), false) => (GapFill::Hold, "slam_projection"),
+        (None | Some(Fill::Hold), false) => (GapFill::Hold, SLAM_PROJECTION),
         (Some(Fill::Interp), false) => (GapFill::Interpolate, "slam_projection_interp"),
     };
     let method = a.method.unwrap_or_else(|| default.to_string());

@@ -52,6 +52,33 @@ struct Scored {
     q_sums: Option<crate::motion_report::QualitySums>,
 }
 
+/// Where a method's rows go in the report, first to last: the method, the no-learning pipeline
+/// it has to beat, the sampler trusting every observation, the paper's baselines, the ablations
+/// (the sampler's other methods), the rest.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Row {
+    Method,
+    NoLearning,
+    TrustAll,
+    Baseline,
+    Ablation,
+    Other,
+}
+
+impl Row {
+    fn of(name: &str) -> Self {
+        use super::sampler::{Method, TRUST_ALL};
+        match Method::named(name) {
+            Some(Method::Stablehand) => Self::Method,
+            Some(_) => Self::Ablation,
+            None if name == super::baseline::NO_LEARNING => Self::NoLearning,
+            None if name == TRUST_ALL => Self::TrustAll,
+            None if name.starts_with(super::baseline::SLAM_PROJECTION) => Self::Baseline,
+            None => Self::Other,
+        }
+    }
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut ctx = NodeContext::from_env()?;
     let mut world = ctx.input("world")?;
@@ -62,15 +89,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     // The method, then the no-learning pipeline it has to beat and the sampler trusting every
     // observation, then the paper's baselines, then the ablations (the sampler's other methods).
     let mut names = ctx.input_names();
-    let rank = |n: &str| match n {
-        "stablehand" => 0,
-        super::baseline::NO_LEARNING => 1,
-        "trust_all" => 2,
-        _ if n.starts_with("slam") => 3,
-        _ if super::sampler::Method::named(n).is_some() => 4,
-        _ => 5,
-    };
-    names.sort_by_key(|n| (rank(n), n.clone()));
+    names.sort_by_key(|n| (Row::of(n), n.clone()));
     let mut methods = names
         .iter()
         .map(|n| Ok((n.clone(), ctx.input(n)?, MethodScores::default())))
@@ -409,4 +428,40 @@ fn write_figures(
     let fig = plot::paths("Left wrist, first clip, top-down (x, y)", paths);
     plot::write_figure(out, "trajectory", &fig)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Row;
+
+    /// The report's rows: the method first, then the pipeline it has to beat, the sampler
+    /// trusting every observation, the SLAM-projection baselines, the sampler's ablations, and
+    /// whatever else a graph names, each group in name order.
+    #[test]
+    fn the_report_puts_the_method_and_its_yardsticks_first() {
+        let mut names = [
+            "zeta",
+            "oracle_q",
+            "slam_projection_interp",
+            "trust_all",
+            "binary_q",
+            "no_learning",
+            "slam_projection",
+            "stablehand",
+        ];
+        names.sort_by_key(|n| (Row::of(n), *n));
+        assert_eq!(
+            names,
+            [
+                "stablehand",
+                "no_learning",
+                "trust_all",
+                "slam_projection",
+                "slam_projection_interp",
+                "binary_q",
+                "oracle_q",
+                "zeta"
+            ]
+        );
+    }
 }

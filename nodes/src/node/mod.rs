@@ -19,6 +19,9 @@ mod sampler;
 mod train;
 mod world;
 
+pub use baseline::NO_LEARNING;
+pub use sampler::TRUST_ALL;
+
 use anyhow::Result;
 use stablehand_graph::launch::EXIT_PARTIAL;
 use std::process::ExitCode;

@@ -39,6 +39,11 @@ pub enum Method {
     OracleQ,
 }
 
+/// The name graphs give the sampler that trusts every detected observation (`--method
+/// median_q --median-q 1,1,1,1 --output-stage true --name trust_all`): what the learned quality
+/// has to add to.
+pub const TRUST_ALL: &str = "trust_all";
+
 impl Method {
     pub fn name(self) -> &'static str {
         match self {
