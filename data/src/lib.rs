@@ -21,7 +21,9 @@ pub mod tar;
 pub mod torch_pt;
 
 pub use clip_file::ClipFile;
-pub use npz::{Npz, create_locked, remove_stale_temps, temp_path, write_atomic};
+pub use npz::{
+    Npz, create_locked, remove_stale_temps, remove_stale_temps_of, temp_path, write_atomic,
+};
 
 use std::path::Path;
 

@@ -178,14 +178,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
 /// it is created again. Best effort on a file system without locks: the write goes on, and the
 /// sweep, unable to lock either, keeps the file.
 pub fn create_locked(tmp: &Path) -> std::io::Result<std::fs::File> {
-    use std::os::unix::fs::MetadataExt;
-    let same = |f: &std::fs::File| -> std::io::Result<bool> {
-        let (a, b) = (f.metadata()?, std::fs::metadata(tmp));
-        Ok(b.is_ok_and(|b| (a.dev(), a.ino()) == (b.dev(), b.ino())))
-    };
     for _ in 0..8 {
         let f = std::fs::File::create(tmp)?;
-        if f.lock().is_err() || same(&f)? {
+        if f.lock().is_err() || is_at(&f, tmp) {
             return Ok(f);
         }
     }
@@ -193,6 +188,15 @@ pub fn create_locked(tmp: &Path) -> std::io::Result<std::fs::File> {
         "{}: removed while being created, again and again",
         tmp.display()
     )))
+}
+
+/// Whether the open file `f` is the one `path` names now (not removed, not replaced).
+fn is_at(f: &std::fs::File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (f.metadata(), std::fs::metadata(path)) {
+        (Ok(a), Ok(b)) => (a.dev(), a.ino()) == (b.dev(), b.ino()),
+        _ => false,
+    }
 }
 
 /// Where an atomic write of `path` stages its bytes: `.{name}.tmp-{pid}` beside it.
@@ -205,11 +209,19 @@ pub fn temp_path(path: &Path) -> std::path::PathBuf {
 }
 
 /// Remove what atomic writes of processes that no longer run left in `dir` (a writer killed
-/// between staging and rename); returns how many. Another live writer's files are left alone:
-/// a file whose pid is alive is kept while it is locked (every writer locks its staged file,
-/// `write_atomic`, `Recorder`), since the pid may be a later process's (pid namespaces reuse
-/// small pids within moments); a staged directory is kept while its pid is alive.
+/// between staging and rename); returns how many. Every writer locks its staged file
+/// (`create_locked`) and the kernel drops the lock when the writer ends, so a staged file this
+/// sweep can lock is stale and one it cannot is another writer's, live, whatever the pid in its
+/// name says: the pid is the writer's in its own pid namespace (a node in a sandbox is pid 2
+/// there) and may be reused within moments. Only where the file system has no locks, and for
+/// staged directories, does the pid decide: kept while a process of that pid runs.
 pub fn remove_stale_temps(dir: &Path) -> usize {
+    remove_stale_temps_of(dir, |_| true)
+}
+
+/// [`remove_stale_temps`] for the staged files of the outputs `owns` names (by the output's
+/// file name): a writer sharing its directory with another's sweeps only its own.
+pub fn remove_stale_temps_of(dir: &Path, owns: impl Fn(&str) -> bool) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
     };
@@ -217,33 +229,36 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         let Some(pid) = name
-            .starts_with('.')
-            .then(|| name.rsplit_once(".tmp-"))
-            .flatten()
+            .strip_prefix('.')
+            .and_then(|n| n.rsplit_once(".tmp-"))
+            .filter(|(output, _)| owns(output))
             .and_then(|(_, p)| p.parse::<u32>().ok())
         else {
             continue;
         };
         let p = e.path();
-        // The lock is held through the removal, so a writer that is just locking its fresh
-        // file gets it only once it is gone, and makes another (`create_locked`).
-        let held = p
-            .is_file()
-            .then(|| {
-                std::fs::File::open(&p)
-                    .ok()
-                    .filter(|f| f.try_lock().is_ok())
-            })
-            .flatten();
-        if Path::new(&format!("/proc/{pid}")).exists() && held.is_none() {
-            continue;
-        }
+        let alive = || Path::new(&format!("/proc/{pid}")).exists();
         let gone = if p.is_dir() {
+            if alive() {
+                continue;
+            }
             std::fs::remove_dir_all(&p)
         } else {
-            std::fs::remove_file(&p)
+            let Ok(f) = std::fs::File::open(&p) else {
+                continue;
+            };
+            match f.try_lock() {
+                // Held through the removal, so a writer that is just locking its fresh file
+                // gets it only once it is gone, and makes another (`create_locked`). The file
+                // locked must still be the one the name gives: a writer that has just renamed
+                // it away may already have staged its next one under the same name.
+                Ok(()) if is_at(&f, &p) => std::fs::remove_file(&p),
+                Ok(()) => continue,
+                Err(std::fs::TryLockError::WouldBlock) => continue,
+                Err(std::fs::TryLockError::Error(_)) if alive() => continue,
+                Err(std::fs::TryLockError::Error(_)) => std::fs::remove_file(&p),
+            }
         };
-        drop(held);
         removed += usize::from(gone.is_ok());
     }
     removed
@@ -336,12 +351,17 @@ mod tests {
         let writing = std::fs::File::open(&live).unwrap();
         writing.lock().unwrap();
         std::fs::write(&reused, b"x").unwrap();
+        // A live writer in another pid namespace: its pid means nothing here, its lock does.
+        let sandboxed = dir.join(".e.mcap.tmp-999999997");
+        std::fs::write(&sandboxed, b"x").unwrap();
+        let recording = std::fs::File::open(&sandboxed).unwrap();
+        recording.lock().unwrap();
         std::fs::create_dir_all(dir.join(".ckpt.tmp-999999998")).unwrap();
         std::fs::write(dir.join("c.parquet"), b"x").unwrap();
         assert_eq!(super::remove_stale_temps(&dir), 3);
         assert!(!dead.exists() && !reused.exists());
-        assert!(live.exists() && dir.join("c.parquet").exists());
-        drop(writing);
+        assert!(live.exists() && sandboxed.exists() && dir.join("c.parquet").exists());
+        drop((writing, recording));
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -204,7 +204,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         }
     }
-    stablehand_data::remove_stale_temps(&out);
+    // Its own staged files only: a recording beside the report is the record node's (which
+    // sweeps its own when it starts), and sweeping it here lost a live one under load.
+    stablehand_data::remove_stale_temps_of(&out, |name| !name.ends_with(".mcap"));
     // Data without ground truth (your own video or landmarks): what the run produced, not
     // empty metric tables.
     if clips > 0 && methods.iter().all(|(_, _, s)| s.motion.with_gt == 0) {
