@@ -212,8 +212,8 @@ pub fn temp_path(path: &Path) -> std::path::PathBuf {
 /// between staging and rename); returns how many. Every writer locks its staged file
 /// (`create_locked`) and the kernel drops the lock when the writer ends, so a staged file this
 /// sweep can lock is stale and one it cannot is another writer's, live, whatever the pid in its
-/// name says: the pid is the writer's in its own pid namespace (a node in a sandbox is pid 2
-/// there) and may be reused within moments. Only where the file system has no locks, and for
+/// name says: the pid is the writer's in its own pid namespace (a container's) and may be
+/// reused within moments. Only where the file system has no locks, and for
 /// staged directories, does the pid decide: kept while a process of that pid runs.
 pub fn remove_stale_temps(dir: &Path) -> usize {
     remove_stale_temps_of(dir, |_| true)

@@ -86,8 +86,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         optional_input(&mut ctx, "q")?,
         optional_input(&mut ctx, "obs")?,
     );
-    // The method, then the no-learning pipeline it has to beat and the sampler trusting every
-    // observation, then the paper's baselines, then the ablations (the sampler's other methods).
     let mut names = ctx.input_names();
     names.sort_by_key(|n| (Row::of(n), n.clone()));
     let mut methods = names
