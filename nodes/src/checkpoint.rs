@@ -6,10 +6,17 @@
 use anyhow::{Context, Result};
 use candle_core::Device;
 use candle_nn::VarMap;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 use stablehand_nets::train::{AdamW, TrainState, load_params, param_tensors};
 use std::path::Path;
 
-pub fn save(dir: &Path, params: &VarMap, opt: &AdamW, state: &TrainState) -> Result<()> {
+pub fn save<C: Serialize>(
+    dir: &Path,
+    params: &VarMap,
+    opt: &AdamW,
+    state: &TrainState<C>,
+) -> Result<()> {
     let parent = dir
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -37,8 +44,9 @@ pub fn save(dir: &Path, params: &VarMap, opt: &AdamW, state: &TrainState) -> Res
     Ok(())
 }
 
-/// Read only `train_state.json` (to learn the configuration before building the model).
-pub fn read_state(dir: &Path) -> Result<TrainState> {
+/// Read only `train_state.json` (to learn the configuration before building the model); an
+/// unreadable one is an error naming the file and the field.
+pub fn read_state<C: DeserializeOwned>(dir: &Path) -> Result<TrainState<C>> {
     let state_path = dir.join("train_state.json");
     let text = std::fs::read_to_string(&state_path)
         .with_context(|| format!("reading {}", state_path.display()))?;
@@ -56,7 +64,11 @@ pub fn load_weights(dir: &Path, params: &VarMap) -> Result<()> {
 }
 
 /// Load into an already-built model and optimiser; returns the JSON state.
-pub fn load(dir: &Path, params: &VarMap, opt: &mut AdamW) -> Result<TrainState> {
+pub fn load<C: DeserializeOwned>(
+    dir: &Path,
+    params: &VarMap,
+    opt: &mut AdamW,
+) -> Result<TrainState<C>> {
     let state = read_state(dir)?;
     load_weights(dir, params)?;
     let optim = dir.join("optim.safetensors");
@@ -118,7 +130,7 @@ mod tests {
         let state = TrainState {
             step: opt.step,
             seed: 42,
-            config: serde_json::json!({"net": "qn"}),
+            config: QualityNetConfig::small(),
             optim: opt.cfg.clone(),
             normalization: None,
             sigma: None,
@@ -143,7 +155,48 @@ mod tests {
     #[test]
     fn missing_files_are_named() {
         let (vm, _qn, mut opt) = net();
-        let err = load(Path::new("/nonexistent/ckpt"), &vm, &mut opt).unwrap_err();
+        let err =
+            load::<QualityNetConfig>(Path::new("/nonexistent/ckpt"), &vm, &mut opt).unwrap_err();
         assert!(format!("{err:#}").contains("train_state.json"));
+    }
+
+    /// The embedded denoiser's `train_state.json` reads as its typed configuration; one from
+    /// before the translation base reads with none; one without its window, or with a field
+    /// no version wrote, is an error that names the field.
+    #[test]
+    fn a_denoiser_state_reads_by_its_fields() {
+        use stablehand_nets::train::DenoiserCheckpoint;
+        let embedded = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/weights/small/dit");
+        let state: TrainState<DenoiserCheckpoint> = read_state(&embedded).unwrap();
+        assert!(state.config.window > 0 && state.config.translation_base.is_some());
+        let doc: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(embedded.join("train_state.json")).unwrap(),
+        )
+        .unwrap();
+        let dir = std::env::temp_dir().join(format!("sh-ckpt-old-{}", std::process::id()));
+        let read = |edit: &dyn Fn(&mut serde_json::Value)| {
+            let mut d = doc.clone();
+            edit(&mut d);
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(dir.join("train_state.json"), d.to_string()).unwrap();
+            read_state::<DenoiserCheckpoint>(&dir).map_err(|e| format!("{e:#}"))
+        };
+        let old = read(&|d| {
+            d["config"]
+                .as_object_mut()
+                .unwrap()
+                .remove("translation_base");
+        })
+        .unwrap();
+        assert_eq!(old.config.translation_base, None);
+        assert_eq!(old.config.window, state.config.window);
+        let err = read(&|d| {
+            d["config"].as_object_mut().unwrap().remove("window");
+        })
+        .unwrap_err();
+        assert!(err.contains("missing field `window`"), "{err}");
+        let err = read(&|d| d["config"]["windows"] = 64.into()).unwrap_err();
+        assert!(err.contains("unknown field `windows`"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -71,6 +71,9 @@ pub fn world_clip_of_file(c: &ClipFile) -> Result<WorldClip, String> {
         &c.gt_valid,
     );
     w.features.confidence = Some(c.confidence.iter().map(|v| v.map(|x| x as f32)).collect());
+    if c.cam_gt.len() == c.cam_est.len() {
+        w.true_camera = Some(cams(&c.cam_gt, "cam_gt")?);
+    }
     Ok(w)
 }
 

@@ -649,6 +649,7 @@ mod tests {
             gt_valid,
             features: Default::default(),
             first_frame: 0,
+            true_camera: None,
         };
         // Every joint off by 3 mm along x: every frame's error is 3 mm.
         let pred: Prediction = gt
@@ -708,6 +709,7 @@ mod tests {
             gt_valid,
             features: Default::default(),
             first_frame: 0,
+            true_camera: None,
         };
         let [seen, gaps] = wrist_error_by_ray(&clip, &pred);
         assert_eq!((seen.frames, gaps.frames), (6 + 9, 4));

@@ -191,6 +191,7 @@ mod tests {
             gt_valid: vec![[false, false]; t],
             features: Default::default(),
             first_frame: 0,
+            true_camera: None,
         };
         let m = Motion::new(&clip, &pred, 30.0);
         assert_eq!(

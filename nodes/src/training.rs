@@ -17,7 +17,7 @@ use stablehand_nets::normalization::Normalization;
 use stablehand_nets::quality_net::QnInputs;
 use stablehand_nets::seeded::seeded_var_builder;
 use stablehand_nets::train::{
-    AdamW, DenoiserBatch, OptimConfig, TrainState, denoiser_loss, quality_loss,
+    AdamW, DenoiserBatch, DenoiserCheckpoint, OptimConfig, TrainState, denoiser_loss, quality_loss,
 };
 use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
 use stablehand_quality::{Sigma, predicted_quality};
@@ -83,10 +83,29 @@ fn share(s: &str) -> std::result::Result<f64, String> {
     }
 }
 
-/// The step to start a stage from: a resumed checkpoint's, or 0.
-fn resume(a: &Opts, dir: &std::path::Path, vm: &VarMap, opt: &mut AdamW) -> Result<usize> {
+/// The step to start a stage from: a resumed checkpoint's, or 0. A checkpoint of another
+/// configuration than `config` (other network sizes, window or base) is an error.
+fn resume<C>(
+    a: &Opts,
+    dir: &std::path::Path,
+    vm: &VarMap,
+    opt: &mut AdamW,
+    config: &C,
+) -> Result<usize>
+where
+    C: serde::de::DeserializeOwned + PartialEq + std::fmt::Debug,
+{
     if a.resume && dir.join("train_state.json").exists() {
-        let state = checkpoint::load(dir, vm, opt)?;
+        let found: TrainState<C> = checkpoint::read_state(dir)?;
+        if found.config != *config {
+            bail!(
+                "{}: the checkpoint was trained with {:?}, this run asks for {config:?}; resume \
+                 with the flags it was started with, or train into a new --out",
+                dir.display(),
+                found.config
+            );
+        }
+        let state: TrainState<C> = checkpoint::load(dir, vm, opt)?;
         eprintln!("resuming {} at step {}", dir.display(), state.step);
         return Ok(state.step);
     }
@@ -163,13 +182,13 @@ impl Stage<'_> {
     /// stage's final checkpoint, with what it computes after the last step). `budget` is
     /// what `--stop-after` leaves for both stages; when it runs out, write a checkpoint and
     /// return `None`; else the stage's seconds.
-    fn run(
+    fn run<C: serde::Serialize>(
         &self,
         a: &Opts,
         vm: &VarMap,
         opt: &mut AdamW,
         budget: &mut usize,
-        state: &dyn Fn(&AdamW) -> TrainState,
+        state: &dyn Fn(&AdamW) -> TrainState<C>,
         mut loss: impl FnMut(usize) -> Result<(Tensor, String)>,
     ) -> Result<Option<f64>> {
         let pb = bar(self.steps, self.name);
@@ -315,11 +334,11 @@ pub fn fit(
     let qn = QualityNet::new(&qcfg, seeded_var_builder(&vq, a.seed, &dev))?;
     let mut opt = AdamW::new(&vq, optim(a, a.qn_steps))?;
     let qdir = a.out.join("qn");
-    let first = resume(a, &qdir, &vq, &mut opt)?;
+    let first = resume(a, &qdir, &vq, &mut opt, &qcfg)?;
     let qn_state = |opt: &AdamW, sigma| TrainState {
         step: opt.step,
         seed: a.seed,
-        config: serde_json::to_value(&qcfg).unwrap_or_default(),
+        config: qcfg.clone(),
         optim: opt.cfg.clone(),
         normalization: None,
         sigma,
@@ -393,11 +412,16 @@ pub fn fit(
     let dit = Denoiser::new(&dcfg, seeded_var_builder(&vd, a.seed ^ 0xD17, &dev))?;
     let mut opt = AdamW::new(&vd, optim(a, a.dit_steps))?;
     let ddir = a.out.join("dit");
-    let first = resume(a, &ddir, &vd, &mut opt)?;
+    let trained = DenoiserCheckpoint {
+        denoiser: dcfg.clone(),
+        window,
+        translation_base: Some(base),
+    };
+    let first = resume(a, &ddir, &vd, &mut opt, &trained)?;
     let dit_state = |opt: &AdamW| TrainState {
         step: opt.step,
         seed: a.seed,
-        config: serde_json::json!({"denoiser": dcfg, "window": window, "translation_base": base}),
+        config: trained.clone(),
         optim: opt.cfg.clone(),
         normalization: Some(norm.clone()),
         sigma: Some(sigma_hat),

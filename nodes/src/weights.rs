@@ -8,7 +8,8 @@ use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_nets::infer::Pipeline;
 use stablehand_nets::layers::frozen;
 use stablehand_nets::normalization::Normalization;
-use stablehand_nets::{Denoiser, DenoiserConfig, QualityNet, QualityNetConfig};
+use stablehand_nets::train::{DenoiserCheckpoint, TrainState};
+use stablehand_nets::{Denoiser, QualityNet, QualityNetConfig};
 use stablehand_quality::Sigma;
 use std::path::Path;
 
@@ -46,23 +47,14 @@ impl Trained {
 
 pub fn load(dir: &Path) -> Result<Trained> {
     let dev = Device::Cpu;
-    let qs = read_state(&dir.join("qn"))?;
-    let ds = read_state(&dir.join("dit"))?;
-    let qcfg: QualityNetConfig =
-        serde_json::from_value(qs.config.clone()).context("qn/train_state.json: config")?;
-    let dcfg: DenoiserConfig = serde_json::from_value(ds.config["denoiser"].clone())
-        .context("dit/train_state.json: config.denoiser")?;
-    let window = ds.config["window"]
-        .as_u64()
-        .context("dit/train_state.json: config.window (the training window in frames) is missing")?
-        as usize;
-    let base = match ds.config.get("translation_base") {
-        Some(v) => Some(
-            serde_json::from_value(v.clone())
-                .context("dit/train_state.json: config.translation_base")?,
-        ),
-        None => None,
-    };
+    let qs: TrainState<QualityNetConfig> = read_state(&dir.join("qn"))?;
+    let ds: TrainState<DenoiserCheckpoint> = read_state(&dir.join("dit"))?;
+    let (qcfg, dcfg, window, base) = (
+        qs.config,
+        ds.config.denoiser,
+        ds.config.window,
+        ds.config.translation_base,
+    );
     // The checkpoints are checked and loaded into the networks' variables (every name and
     // shape), then the networks are built on frozen copies: inference-only, so the gemm reads
     // their weights in place (`layers::frozen`).

@@ -30,6 +30,9 @@ pub struct WorldClip {
     /// [`WorldClip::window`] adds its start). A per-clip camera track is anchored at the
     /// source's first frame, so its drift, and the world-frame error it carries, grow with it.
     pub first_frame: usize,
+    /// The true camera track, where the source has one (synthetic and annotated clips): the
+    /// estimator's own error is measured with it, apart from the tracker's drift.
+    pub true_camera: Option<Vec<CameraPose>>,
 }
 
 /// Learned per-frame features from upstream models, when the source has them (the paper's
@@ -107,6 +110,7 @@ impl WorldClip {
             gt_valid: gt_valid.to_vec(),
             features: Features::default(),
             first_frame: 0,
+            true_camera: None,
         }
     }
 
@@ -149,12 +153,35 @@ impl WorldClip {
             gt_valid: self.gt_valid[start..end].to_vec(),
             features: self.features.window(start..end),
             first_frame: self.first_frame + start,
+            true_camera: self.true_camera.as_ref().map(|c| c[start..end].to_vec()),
         }
     }
 
     /// GT errors e = [e^L_W, e^L_F, e^R_W, e^R_F] (mm) of the observations; `None` where the
     /// hand is undetected or unannotated.
     pub fn errors(&self, model: &dyn HandModel) -> Vec<[Option<f64>; 4]> {
+        self.errors_of(model, |_, _, o| Some(*o))
+    }
+
+    /// The estimator's own errors: those of [`WorldClip::errors`] with each observation lifted
+    /// by the true camera instead of the estimated one, so the tracker's drift is not in them
+    /// (what an estimator's confidence can know of). The world-frame errors where the clip has
+    /// no true camera track.
+    pub fn estimator_errors(&self, model: &dyn HandModel) -> Vec<[Option<f64>; 4]> {
+        let Some(truth) = &self.true_camera else {
+            return self.errors(model);
+        };
+        self.errors_of(model, |t, _, o| {
+            let seen = self.camera[t].hand_to_camera(o).ok()?;
+            truth[t].hand_to_world(&seen).ok()
+        })
+    }
+
+    fn errors_of(
+        &self,
+        model: &dyn HandModel,
+        lift: impl Fn(usize, usize, &HandState) -> Option<HandState>,
+    ) -> Vec<[Option<f64>; 4]> {
         (0..self.frames())
             .map(|t| {
                 let mut e = [None; 4];
@@ -162,8 +189,8 @@ impl WorldClip {
                     let h = side.index();
                     if self.detected[t][h]
                         && self.gt_valid[t][h]
-                        && let Some([w, f]) =
-                            hand_errors(model, side, &[], &self.obs[t][h], &self.gt[t][h])
+                        && let Some(o) = lift(t, h, &self.obs[t][h])
+                        && let Some([w, f]) = hand_errors(model, side, &[], &o, &self.gt[t][h])
                     {
                         e[2 * h] = Some(w);
                         e[2 * h + 1] = Some(f);
@@ -189,6 +216,11 @@ impl WorldClip {
         out.gt.extend(std::iter::repeat_n(gt, extra));
         out.gt_valid.extend(std::iter::repeat_n([false; 2], extra));
         out.features.pad(extra);
+        if let Some(c) = &mut out.true_camera
+            && let Some(&last) = c.last()
+        {
+            c.extend(std::iter::repeat_n(last, extra));
+        }
         out
     }
 
@@ -219,7 +251,8 @@ impl WorldClip {
     }
 
     /// The clip as a random estimator of the training family would score it: a confidence per
-    /// detected hand-frame that falls with this clip's own true error, at a random strength
+    /// detected hand-frame that falls with the estimator's own error (lifted by the true camera
+    /// where the clip has one: an estimator knows nothing of the tracker's drift), at a random strength
     /// and scale, so a network learns to read a confidence as far as it tells the error, and
     /// no further. c = clamp(b + s·exp(−r/k)·m + n·N(0, 1), 0.01, 1) with r = a·e_W/σ_W +
     /// (1 − a)·e_F/σ_F (how much of it is about the wrist), m ~ U(u, 1) per frame; a ~ U(0, 1),
@@ -232,7 +265,7 @@ impl WorldClip {
         let s = rng.range(0.2, 1.0 - b);
         let n = rng.range(0.0, 0.1);
         let confidence = self
-            .errors(model)
+            .estimator_errors(model)
             .iter()
             .map(|e| {
                 std::array::from_fn(|h| match (e[2 * h], e[2 * h + 1]) {
@@ -391,6 +424,42 @@ pub(crate) mod tests {
         assert!(e[0][0].unwrap() < 1e-6 && e[0][1].unwrap() < 1e-6);
         assert_eq!(e[2][2], None, "undetected hand has no error");
         assert!(c.obs[2][1].0.iter().all(|&v| v == 0.0));
+    }
+
+    /// An exact estimator seen through a tracker that drifted 4 cm: the world-frame error is the
+    /// drift's, the estimator's own error is none — through windows and padding alike.
+    #[test]
+    fn the_estimators_own_error_leaves_the_trackers_drift_out() {
+        let exact = clip();
+        let drift = Vec3::new(0.04, 0.0, 0.0);
+        let drifted: Vec<CameraPose> = exact
+            .camera
+            .iter()
+            .map(|c| CameraPose {
+                centre: c.centre + drift,
+                ..*c
+            })
+            .collect();
+        let obs_cam: Vec<[HandState; 2]> = exact
+            .gt
+            .iter()
+            .map(|p| p.map(|h| exact.camera[0].hand_to_camera(&h).unwrap()))
+            .collect();
+        let mut c = WorldClip::from_camera_frame(
+            "c",
+            &obs_cam,
+            &exact.detected,
+            &drifted,
+            &exact.gt,
+            &exact.gt_valid,
+        );
+        assert_eq!(c.estimator_errors(&OpenSkeleton), c.errors(&OpenSkeleton));
+        c.true_camera = Some(exact.camera.clone());
+        let c = c.window(1, 5).padded(7);
+        let (world, own) = (c.errors(&OpenSkeleton), c.estimator_errors(&OpenSkeleton));
+        assert!((world[0][0].unwrap() - 40.0).abs() < 1e-6, "{:?}", world[0]);
+        assert!(own[0][0].unwrap() < 1e-6 && own[0][1].unwrap() < 1e-6);
+        assert_eq!((own[1][2], own[6][0]), (None, None), "undetected, padded");
     }
 
     #[test]

@@ -328,6 +328,7 @@ mod tests {
             gt_valid: vec![[true, true]; t],
             features: Default::default(),
             first_frame: 0,
+            true_camera: None,
         }
     }
 

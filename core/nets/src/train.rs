@@ -202,18 +202,35 @@ pub fn count_params(params: &VarMap) -> usize {
     named_vars(params).iter().map(|(_, v)| v.elem_count()).sum()
 }
 
-/// The JSON side of a checkpoint.
+/// The JSON side of a checkpoint; `C` is its network's configuration ([`QualityNetConfig`]
+/// for the quality network, [`DenoiserCheckpoint`] for the denoiser).
+///
+/// [`QualityNetConfig`]: crate::QualityNetConfig
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct TrainState {
+pub struct TrainState<C> {
     pub step: usize,
     pub seed: u64,
-    pub config: serde_json::Value,
+    pub config: C,
     pub optim: OptimConfig,
     /// Per-channel normalisation of the state (mean, std), when the model uses one.
     pub normalization: Option<Normalization>,
     /// σ (mm) the denoiser was trained with, when known.
     pub sigma: Option<stablehand_quality::Sigma>,
+}
+
+/// What a denoiser checkpoint records of how it was trained, besides its weights.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DenoiserCheckpoint {
+    /// The network's sizes.
+    pub denoiser: crate::DenoiserConfig,
+    /// The training window in frames: inference runs overlapping windows of it and blends them.
+    pub window: usize,
+    /// The residual translation base the wrists were trained relative to (official-release.md
+    /// §7); absent in checkpoints from before it, which were trained on world positions.
+    #[serde(default)]
+    pub translation_base: Option<stablehand_geometry::translation_base::BaseConfig>,
 }
 
 /// max |x| over a tensor (diagnostics and tests).

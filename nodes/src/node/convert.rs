@@ -254,6 +254,7 @@ pub fn world_clip_of_world_rows(
             }),
         )?,
         first_frame: 0,
+        true_camera: None,
     })
 }
 

@@ -54,6 +54,7 @@ fn clip() -> WorldClip {
         gt_valid: vec![[true, true]; 20],
         features: Default::default(),
         first_frame: 0,
+        true_camera: None,
     }
 }
 
