@@ -5,6 +5,9 @@
 # any graph whose world node canonicalises alike (graph/realdev.yaml does). The training node
 # checkpoints as it goes: the same command resumes a stopped run.
 #   stablehand run graph/train-release.yaml --set DATA=DIR --set OUT=out/weights-own
+# A quality network that reads the evidence (camera-frame observation, cues, the estimator's
+# confidence; docs/results.md, "The quality network on real motion") trains with
+#   --set QN_INPUTS=evidence --set QN_AUGMENT=0 --set QN_STEPS=2000
 graph: train-release
 nodes:
   - id: ingest
@@ -24,7 +27,8 @@ nodes:
     args: ["--out", "${OUT:-out/weights}", "--preset", "${PRESET:-small}",
            "--qn-steps", "${QN_STEPS:-400}", "--dit-steps", "${DIT_STEPS:-2500}",
            "--batch", "${BATCH:-8}", "--window", "${WINDOW:-64}", "--lr", "${LR:-1e-3}",
-           "--warmup", "${WARMUP:-100}", "--checkpoint-every", "250"]
+           "--warmup", "${WARMUP:-100}", "--qn-inputs", "${QN_INPUTS:-paper}",
+           "--qn-augment", "${QN_AUGMENT:-1}", "--checkpoint-every", "250"]
     inputs:
       world: { from: world/world, queue: 4 }
       obs: { from: ingest/obs, queue: 4 }

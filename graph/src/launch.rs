@@ -5,10 +5,11 @@
 //! killed with SIGKILL. (The death signal reaches the node's own process; a node that forks
 //! helpers of its own must make them follow it, e.g. with `exec` or its own death signal.)
 
+use crate::kinds::Role;
 use crate::ledger::{HEARTBEAT_EVERY, RunMeta, RunState, STATE_ENV};
 use crate::progress::Progress;
 use crate::shm::remove_stale_resources;
-use crate::spec::{self, Graph, Node, Program, Restart};
+use crate::spec::{Graph, Node, Program, Restart};
 use crate::wiring::{WIRING_ENV, Wiring};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -277,9 +278,9 @@ fn ledger_sinks(graph: &Graph, nodes: &[&Node]) -> Option<Vec<String>> {
         .iter()
         .filter(|n| n.outputs.is_empty() && !n.inputs.is_empty())
     {
-        match &n.program {
-            Program::BuiltIn(k) if spec::keeps_ledger(k) => sinks.push(n.id.clone()),
-            Program::BuiltIn(k) if k == spec::RECORDER => {}
+        match n.program.role() {
+            Some(Role::LedgerSink) => sinks.push(n.id.clone()),
+            Some(Role::Recorder) => {}
             _ => return None,
         }
     }

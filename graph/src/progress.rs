@@ -43,7 +43,7 @@ impl Progress {
         let finishers: Vec<Finisher> = nodes
             .iter()
             .filter_map(|n| match &n.program {
-                Program::BuiltIn(k) if crate::spec::keeps_ledger(k) => {
+                p if p.role() == Some(crate::kinds::Role::LedgerSink) => {
                     Some(Finisher::Ledger(n.id.clone()))
                 }
                 Program::BuiltIn(_) if !n.outputs.is_empty() => {

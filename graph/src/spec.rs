@@ -285,15 +285,15 @@ pub enum Program {
     Exec(String),
 }
 
-/// The built-in kinds that record each finished clip in a ledger in the run's state (the sinks
-/// whose ledgers say which clips are complete: `launch`, `progress`).
-pub const LEDGER_KINDS: &[&str] = &["parquet", "metrics"];
-/// The built-in recorder's kind: a sink that keeps no ledger and records what it is sent.
-pub const RECORDER: &str = "record";
-
-/// Whether built-in `kind` keeps a ledger ([`LEDGER_KINDS`]).
-pub fn keeps_ledger(kind: &str) -> bool {
-    LEDGER_KINDS.contains(&kind)
+impl Program {
+    /// The role of a built-in kind ([`crate::kinds`]); `None` for an `exec` node or a kind
+    /// that is not built in.
+    pub fn role(&self) -> Option<crate::kinds::Role> {
+        match self {
+            Self::BuiltIn(k) => crate::kinds::role(k),
+            Self::Exec(_) => None,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -623,7 +623,7 @@ fn desugar_record(
     }
     raw.nodes.push(RawNode {
         id: RECORD_NODE.into(),
-        kind: Some(RECORDER.into()),
+        kind: Some(crate::kinds::RECORDER.into()),
         exec: None,
         args: vec!["--out".into(), r.path.clone()],
         env: BTreeMap::new(),

@@ -76,7 +76,7 @@ pub struct Opts {
 }
 
 /// A share in [0, 1] (`--qn-augment`).
-fn share(s: &str) -> std::result::Result<f64, String> {
+pub fn share(s: &str) -> std::result::Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
         _ => Err(format!("`{s}` is not a share between 0 and 1")),

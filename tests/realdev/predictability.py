@@ -1,23 +1,21 @@
-"""How far the true error can be ranked from what an estimator's output shows: a ceiling for a
-quality network on one observation model (docs/results.md, "How much of the error the
-observations tell").
+"""How far the true wrist error can be ranked from what an estimator's output shows: a reference
+for a quality network on one observation model (docs/results.md, "The quality network on real
+motion").
 
 usage: predictability.py FIT.mcap TEST.mcap
 
-Both recordings are runs of `graph/realdev-quality.yaml` (topics `ingest/obs`, `world/world`) on two seeds of the same development noise model. The true errors are the quality
-signal's wrist error e_W = ‖ȳ_p − p‖ + 85 mm · geodesic angle, and for the fingers the
-joint-angle error ‖θ̄ − θ‖ (rad; a proxy for their millimetre error, which needs the hand model's
-forward kinematics). Per detected hand-frame it builds
-the cues a quality network could read — the confidence, √(frames since the camera track's
-anchor / 150), the depth along the ray and its deviation from the clip's median and from a
-±15-frame median, the frame-to-frame jump of the camera-frame wrist, ‖θ‖ and its step, the
-detection run's age and length, the distance to the nearest gap, the off-axis angle — and fits a
-quadratic ridge regression of log(1 + e) on them on FIT, per component (wrist, fingers; both
-hands pooled). It prints Spearman's ρ of the fit's prediction with the true error on TEST, per
-cue set. The fit has seen the noise model it is tested on (another seed of it), which no quality
-network trained on the project's own estimator family has: a network that reaches these values
-reads all the evidence these cues carry; one far below them leaves evidence unread. Values near
-the network's say the observations carry no more.
+Both recordings are runs of `graph/realdev-quality.yaml` (topics `ingest/obs`, `world/world`)
+on two seeds of the same development noise model. The true error is the quality signal's wrist
+error e_W = ‖ȳ_p − p‖ + 85 mm · geodesic angle (the fingers' needs the hand model's forward
+kinematics, which this script does not have). Per detected hand-frame it builds the cues a
+quality network could read — the confidence, √(frames since the camera track's anchor / 150),
+the depth along the ray and its deviation from the clip's median and from a ±15-frame median,
+the frame-to-frame jump of the camera-frame wrist, ‖θ‖ and its step, the detection run's age and
+length, the distance to the nearest gap, the off-axis angle — and fits a quadratic ridge
+regression of log(1 + e_W) on them on FIT (both hands pooled). It prints Spearman's ρ of the
+fit's prediction with the true error on TEST, per cue set. The fit has seen the noise model it
+is tested on (another seed of it), which no quality network trained on the project's own
+estimator family has: a network far below these values leaves evidence unread.
 """
 
 import sys
@@ -32,13 +30,12 @@ RIDGE = 1e-2
 SETS = {
     "confidence": ["conf"],
     "confidence, time since anchor": ["conf", "anchor"],
-    "fingers: ‖θ‖, θ step": ["theta", "theta_step"],
     "all cues": None,
 }
 
 
 def cues(path):
-    """Per detected hand-frame: {cue: value} with the true wrist and finger errors (mm)."""
+    """Per detected hand-frame: {cue: value} with the true wrist error e_W (mm)."""
     rec = read(path)
     w, o = rec["world/world"], rec["ingest/obs"]
     orow = {k: i for i, k in enumerate(zip(o["clip_id"], o["frame"]))}
@@ -56,7 +53,7 @@ def cues(path):
                 continue
             pose = np.array([o[f"{side}_pose_cam"][i][:54] for i in oi], float)
             conf = np.array([o[f"{side}_confidence"][i] for i in oi], float)
-            err = np.array([true_errors(w, wrow[(c, f)], h) for f in fs])
+            err = np.array([wrist_error(w, wrow[(c, f)], h) for f in fs])
             depth = np.linalg.norm(pose[:, :3], axis=1)
             seen = np.flatnonzero(det)
             gaps = np.flatnonzero(~det)
@@ -73,15 +70,14 @@ def cues(path):
                     end += 1
                 run_len[t] = end - run_start[t] + 1
             for k, t in enumerate(seen):
-                if not (np.isfinite(err[t]).all()):
+                if not np.isfinite(err[t]):
                     continue
                 prev = seen[k - 1] if k > 0 else None
                 lo, hi = max(0, t - 15), min(len(fs), t + 16)
                 near = depth[lo:hi][det[lo:hi]]
                 rows.append(
                     dict(
-                        e_wrist=err[t, 0],
-                        e_fingers=err[t, 1],
+                        e_wrist=err[t],
                         conf=conf[t],
                         anchor=np.sqrt(t / 150.0),
                         depth=depth[t],
@@ -99,15 +95,15 @@ def cues(path):
     return rows
 
 
-def true_errors(world, i, h):
-    """(e_W in mm, ‖θ̄ − θ‖ in rad) of hand `h` at row `i` of the world stream."""
+def wrist_error(world, i, h):
+    """e_W (mm) of hand `h` at row `i` of the world stream; NaN where it has no GT."""
     y = np.asarray(world["y_bar"][i][54 * h : 54 * h + 54], float)
     g = np.asarray(world["gt_state"][i][54 * h : 54 * h + 54], float)
     if not np.any(y) or not np.any(g):
-        return (np.nan, np.nan)
+        return np.nan
     ry, rg = rot_from_state(y[3:9]), rot_from_state(g[3:9])
     angle = np.arccos(np.clip((np.trace(ry.T @ rg) - 1) / 2, -1, 1))
-    return (1000 * np.linalg.norm(y[:3] - g[:3]) + 85 * angle, np.linalg.norm(y[9:] - g[9:]))
+    return 1000 * np.linalg.norm(y[:3] - g[:3]) + 85 * angle
 
 
 def design(rows, names, stats=None):
@@ -121,12 +117,12 @@ def design(rows, names, stats=None):
     return np.stack(cols, 1), stats
 
 
-def ceiling(fit, test, names, target):
+def ceiling(fit, test, names):
     a, stats = design(fit, names)
-    y = np.log1p([r[target] for r in fit])
+    y = np.log1p([r["e_wrist"] for r in fit])
     coef = np.linalg.solve(a.T @ a + RIDGE * len(a) * np.eye(a.shape[1]), a.T @ y)
     b, _ = design(test, names, stats)
-    truth = [r[target] for r in test]
+    truth = [r["e_wrist"] for r in test]
     pred = b @ coef
     return spearmanr(pred, truth)[0] if np.std(pred) > 0 else float("nan")
 
@@ -142,8 +138,7 @@ def main():
         if all(np.std([r[n] for r in fit]) == 0 for n in names):
             print(f"{label:34} (constant: nothing to read)")
             continue
-        wrist, fingers = (ceiling(fit, test, names, t) for t in ("e_wrist", "e_fingers"))
-        print(f"{label:34} wrist ρ {wrist:+.2f}   fingers ρ {fingers:+.2f}")
+        print(f"{label:34} wrist ρ {ceiling(fit, test, names):+.2f}")
 
 
 if __name__ == "__main__":

@@ -51,6 +51,13 @@ pub struct Args {
     /// Quality-network training steps.
     #[arg(long, default_value_t = 400)]
     pub qn_steps: usize,
+    /// What the quality network reads (as `train --qn-inputs`).
+    #[arg(long, value_enum, default_value_t = crate::training::Inputs::Paper)]
+    pub qn_inputs: crate::training::Inputs,
+    /// Share of the quality network's windows perturbed by the paper's 𝒜 (as `train
+    /// --qn-augment`).
+    #[arg(long, default_value_t = 1.0, value_parser = crate::training::share)]
+    pub qn_augment: f64,
     /// A Python with numpy and scipy (the builder).
     #[arg(long, default_value = "python3")]
     pub python: String,
@@ -187,6 +194,12 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
             format!("OUT={}", weights.display()),
             format!("QN_STEPS={}", a.qn_steps),
             format!("DIT_STEPS={}", a.dit_steps),
+            format!(
+                "QN_INPUTS={}",
+                clap::ValueEnum::to_possible_value(&a.qn_inputs)
+                    .map_or_else(String::new, |v| v.get_name().to_string())
+            ),
+            format!("QN_AUGMENT={}", a.qn_augment),
         ];
         run_graph(
             TRAIN_GRAPH,

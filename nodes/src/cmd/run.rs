@@ -1,6 +1,7 @@
 //! `stablehand run GRAPH.yaml`: start every node of a graph and supervise it to the end.
 
 use anyhow::Result;
+use stablehand_graph::kinds::{self, Role};
 use stablehand_graph::launch;
 use stablehand_graph::shard::{SHARD_ENV, Shard};
 use std::path::PathBuf;
@@ -36,18 +37,6 @@ pub struct Args {
     pub fresh: bool,
 }
 
-/// FNV-1a, 64 bits: a hash that stays the same across builds and machines.
-fn fnv1a(parts: &[&[u8]]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for p in parts {
-        for b in p.iter().chain(&[0xff]) {
-            h ^= u64::from(*b);
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    }
-    h
-}
-
 /// The default state directory of a command: one per graph file content, `--set`, shard and host.
 fn default_state(a: &Args, graph: &str, shard: &Shard) -> Result<PathBuf> {
     let text = std::fs::read(&a.graph)?;
@@ -55,7 +44,15 @@ fn default_state(a: &Args, graph: &str, shard: &Shard) -> Result<PathBuf> {
     let host = a.host.clone().unwrap_or_default();
     let mut parts: Vec<&[u8]> = vec![&text, shard.as_bytes(), host.as_bytes()];
     parts.extend(a.set.iter().map(|s| s.as_bytes()));
-    Ok(PathBuf::from(".stablehand/runs").join(format!("{graph}-{:016x}", fnv1a(&parts))))
+    // Each part ends in 0xff (a byte no UTF-8 text holds), so no two lists hash alike by
+    // running into each other; FNV-1a stays the same across builds and machines.
+    let bytes: Vec<u8> = parts
+        .iter()
+        .flat_map(|p| p.iter().chain(&[0xff]))
+        .copied()
+        .collect();
+    let hash = stablehand_graph::shard::fnv1a(&bytes);
+    Ok(PathBuf::from(".stablehand/runs").join(format!("{graph}-{hash:016x}")))
 }
 
 /// The shard of this run: `--shard`, else the scheduler's array index, else the whole corpus.
@@ -150,11 +147,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Node kinds whose CPU time is model compute (the networks and the solve); everything else
-/// built in — ingest, world frame, metrics, writers, recorder — is pipeline overhead, baselines
-/// (other methods) are shown apart, and `exec` nodes are the user's own.
-const MODEL_KINDS: &[&str] = &["quality", "sampler", "train", "calibrate"];
-
 /// The run summary's resource lines: each node's CPU seconds and peak memory, and the pipeline
 /// overhead as a fraction of model compute (transport time inside the model nodes counts as model time, so this is a
 /// lower bound on the whole graph's cost of being a graph).
@@ -165,9 +157,12 @@ pub fn usage_summary(cpu: &[launch::NodeUsage]) -> String {
             .map(|c| c.cpu.as_secs_f64())
             .sum()
     };
-    let is_model =
-        |c: &launch::NodeUsage| c.kind.as_deref().is_some_and(|k| MODEL_KINDS.contains(&k));
-    let is_method = |c: &launch::NodeUsage| c.kind.as_deref() == Some("baseline");
+    // Model compute is the networks and the solve; everything else built in — ingest, world
+    // frame, metrics, writers, recorder — is pipeline overhead, other methods (baselines) are
+    // shown apart, and `exec` nodes are the user's own.
+    let role = |c: &launch::NodeUsage| c.kind.as_deref().and_then(kinds::role);
+    let is_model = |c: &launch::NodeUsage| role(c) == Some(Role::Model);
+    let is_method = |c: &launch::NodeUsage| role(c) == Some(Role::Method);
     let model = secs(&is_model);
     let overhead = secs(&|c| c.kind.is_some() && !is_model(c) && !is_method(c));
     let mut out = String::from("[launcher] CPU time and peak memory per node:");

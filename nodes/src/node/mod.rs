@@ -129,3 +129,17 @@ impl Skipped {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// The runtime's table of roles (`stablehand_graph::kinds`) and this table of programs list
+    /// the same kinds, in the same order.
+    #[test]
+    fn the_runtime_knows_every_built_in_kind() {
+        let roles: Vec<&str> = stablehand_graph::kinds::BUILT_IN
+            .iter()
+            .map(|(k, _)| *k)
+            .collect();
+        assert_eq!(roles, super::KINDS);
+    }
+}
