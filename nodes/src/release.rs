@@ -306,17 +306,51 @@ fn parse_sigma(s: &str) -> Result<[f32; 4]> {
     Ok([w as f32, f as f32, w as f32, f as f32])
 }
 
-/// `dir` is the DiT checkpoint directory (`save/dit_hot3d/`). With `with_qn`, the QN is
-/// `qn` or the release layout's sibling `../qn/model.pt`, and σ is `sigma`'s, or (`Auto`) the
-/// benchmark of `gravity_canonical`'s.
-pub fn load_model(
-    dir: &Path,
-    with_qn: bool,
-    qn: Option<&Path>,
-    sigma: ReleaseSigma,
-    steps: usize,
-    device: &Device,
-) -> Result<ReleaseModel> {
+/// Where a released model's quality network comes from.
+#[derive(Clone, Copy, Debug)]
+pub enum QnSource<'a> {
+    /// None (a sampler, which is given q).
+    Without,
+    /// The release layout's sibling of the DiT: `save/qn/model.pt` beside `save/dit_hot3d/`.
+    Beside,
+    /// This `model.pt`.
+    At(&'a Path),
+}
+
+/// What [`load_model`] loads beside the released DiT, and how it runs.
+#[derive(Clone, Copy, Debug)]
+pub struct LoadOptions<'a> {
+    pub qn: QnSource<'a>,
+    /// σ of the quality network: fixed, or (`Auto`) the benchmark of `gravity_canonical`'s.
+    pub sigma: ReleaseSigma,
+    /// ODE steps of the solve (0 where nothing is solved).
+    pub steps: usize,
+}
+
+impl<'a> LoadOptions<'a> {
+    /// The quality node's: the QN at `qn` (else beside the DiT) with σ `sigma`, no solve.
+    pub fn quality(qn: Option<&'a Path>, sigma: ReleaseSigma) -> Self {
+        Self {
+            qn: qn.map_or(QnSource::Beside, QnSource::At),
+            sigma,
+            steps: 0,
+        }
+    }
+
+    /// The sampler node's: no QN, a solve of `steps` ODE steps.
+    pub fn sampler(steps: usize) -> Self {
+        Self {
+            qn: QnSource::Without,
+            sigma: ReleaseSigma::Auto,
+            steps,
+        }
+    }
+}
+
+/// `dir` is the DiT checkpoint directory (`save/dit_hot3d/`); `opts` say which quality network
+/// comes with it, its σ and the solve's steps.
+pub fn load_model(dir: &Path, opts: &LoadOptions, device: &Device) -> Result<ReleaseModel> {
+    let with_qn = !matches!(opts.qn, QnSource::Without);
     let dit = load_dit(dir, None, device)?;
     dit.args.check_pipeline()?;
     let Some((mean, std)) = dit.norm.clone() else {
@@ -326,7 +360,7 @@ pub fn load_model(
         );
     };
     let args = &dit.args;
-    let sigma = match (sigma, args.string("gravity_canonical")?.as_deref()) {
+    let sigma = match (opts.sigma, args.string("gravity_canonical")?.as_deref()) {
         (ReleaseSigma::Fixed(s), _) => s,
         (ReleaseSigma::Auto, Some(b @ ("hot3d" | "arctic"))) => parse_sigma(b)?,
         (ReleaseSigma::Auto, other) if with_qn => bail!(
@@ -351,28 +385,28 @@ pub fn load_model(
         mean,
         std,
         sigma,
-        steps,
+        steps: opts.steps,
     };
-    let qn = if with_qn {
-        let path = match qn {
-            Some(p) => p.to_path_buf(),
-            None => {
-                let save = dit
-                    .file
-                    .parent()
-                    .and_then(Path::parent)
-                    .unwrap_or(Path::new("."));
-                save.join("qn").join("model.pt")
-            }
-        };
-        Some(load_qn(&path, None, device).with_context(|| {
+    let path = match opts.qn {
+        QnSource::Without => None,
+        QnSource::At(p) => Some(p.to_path_buf()),
+        QnSource::Beside => {
+            let save = dit
+                .file
+                .parent()
+                .and_then(Path::parent)
+                .unwrap_or(Path::new("."));
+            Some(save.join("qn").join("model.pt"))
+        }
+    };
+    let qn = match path {
+        Some(path) => Some(load_qn(&path, None, device).with_context(|| {
             format!(
                 "the quality network for {} (--release-qn names another)",
                 dir.display()
             )
-        })?)
-    } else {
-        None
+        })?),
+        None => None,
     };
     Ok(ReleaseModel {
         dit,

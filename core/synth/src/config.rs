@@ -41,6 +41,12 @@ pub struct Difficulty {
     /// estimators rather than one.
     #[serde(default)]
     pub randomise: bool,
+    /// The share of clips seen by a second kind of estimator, whose wrist errors live per
+    /// detection run (a fresh depth bias, AR(1) errors in depth, across the ray and in
+    /// orientation restarted at each re-detection, all its parameters drawn per clip) and whose
+    /// confidence follows its own position error (`observe::RunEstimator`).
+    #[serde(default)]
+    pub per_run_share: f64,
 }
 
 fn one() -> f64 {
@@ -65,6 +71,7 @@ impl Difficulty {
         finger_scale_min: 1.0,
         confidence_noise: 0.0,
         randomise: false,
+        per_run_share: 0.0,
     };
 
     /// A family of real-like estimators: `medium`'s failure modes plus per-run depth re-locks,
@@ -77,6 +84,15 @@ impl Difficulty {
             confidence_noise: 0.3,
             randomise: true,
             ..Self::medium()
+        }
+    }
+
+    /// `real` with half its clips seen by the per-run kind of estimator: two kinds of
+    /// estimator in one family.
+    pub fn family() -> Self {
+        Self {
+            per_run_share: 0.5,
+            ..Self::real()
         }
     }
 
@@ -137,6 +153,7 @@ impl Difficulty {
             "medium" => Some(Self::medium()),
             "hard" => Some(Self::hard()),
             "real" => Some(Self::real()),
+            "family" => Some(Self::family()),
             _ => None,
         }
     }

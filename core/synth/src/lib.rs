@@ -123,6 +123,45 @@ mod tests {
         );
     }
 
+    /// The per-run kind of estimator scores its own error: over its clips, the hand-frames
+    /// whose camera-frame wrist error is above the median have the lower mean confidence.
+    #[test]
+    fn the_per_run_estimator_is_less_confident_where_it_errs_more() {
+        let cfg = SynthConfig {
+            seed: 21,
+            difficulty: config::Difficulty {
+                per_run_share: 1.0,
+                ..config::Difficulty::family()
+            },
+            ..SynthConfig::default()
+        };
+        let mut seen = Vec::new();
+        for i in 0..4 {
+            let c = generate_clip(&cfg, i);
+            let o = &c.observations;
+            for t in 0..c.frames() {
+                for h in 0..2 {
+                    if o.detected[t][h] && !o.flipped[t] {
+                        let truth = c.cam_gt[t].hand_to_camera(&c.gt[t][h]).unwrap();
+                        let error = (o.obs_cam[t][h].wrist() - truth.wrist()).norm();
+                        seen.push((error, o.confidence[t][h]));
+                    }
+                }
+            }
+        }
+        assert!(seen.len() > 500, "{} hand-frames", seen.len());
+        seen.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mean = |v: &[(f64, f64)]| v.iter().map(|p| p.1).sum::<f64>() / v.len() as f64;
+        let (low, high) = seen.split_at(seen.len() / 2);
+        assert!(
+            mean(high) < mean(low) - 0.05,
+            "confidence {:.3} above the median error, {:.3} below",
+            mean(high),
+            mean(low)
+        );
+        assert!(high.last().unwrap().0 > 0.01, "errors are there");
+    }
+
     /// The real-like family under-articulates fingers, which the medium preset does not.
     #[test]
     fn the_real_like_family_under_articulates_fingers() {

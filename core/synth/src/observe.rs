@@ -47,6 +47,73 @@ pub struct Observations {
     pub cam_est: Vec<CameraPose>,
 }
 
+/// A second kind of estimator in the `family` preset, whose wrist errors live per detection
+/// run rather than per clip: each re-detection draws a fresh depth bias and restarts AR(1)
+/// errors in depth, across the viewing ray and in orientation, and its confidence follows its
+/// own camera-frame position error. Every parameter is drawn per clip.
+#[derive(Clone, Copy, Debug)]
+struct RunEstimator {
+    bias_sd: f64,
+    depth: (f64, f64),
+    lateral: (f64, f64),
+    white: f64,
+    rotation: (f64, f64),
+    /// Confidence c = floor + (0.95 − floor)·exp(−e/scale)·U(0.6, 1), e in mm.
+    floor: f64,
+    scale_mm: f64,
+}
+
+/// One hand's state of a [`RunEstimator`] within its current detection run.
+#[derive(Clone, Copy, Debug, Default)]
+struct RunState {
+    bias: f64,
+    depth: f64,
+    lateral: Vec3,
+    rotation: Vec3,
+}
+
+impl RunEstimator {
+    fn draw(rng: &mut Rng) -> Self {
+        Self {
+            bias_sd: rng.range(0.01, 0.06),
+            depth: (rng.range(0.01, 0.05), rng.range(0.85, 0.97)),
+            lateral: (rng.range(0.003, 0.012), rng.range(0.7, 0.95)),
+            white: rng.range(0.001, 0.004),
+            rotation: (rng.range(3f64, 12.0).to_radians(), rng.range(0.75, 0.95)),
+            floor: rng.range(0.2, 0.5),
+            scale_mm: rng.range(20.0, 80.0),
+        }
+    }
+
+    /// The state at a run's first frame: a fresh bias, each AR(1) at its stationary law.
+    fn start(&self, rng: &mut Rng) -> RunState {
+        let v = |rng: &mut Rng, sd: f64| Vec3::from_fn(|_, _| sd * rng.normal());
+        RunState {
+            bias: self.bias_sd * rng.normal(),
+            depth: self.depth.0 * rng.normal(),
+            lateral: v(rng, self.lateral.0),
+            rotation: v(rng, self.rotation.0),
+        }
+    }
+
+    /// The next frame's state within the run.
+    fn step(&self, rng: &mut Rng, s: &RunState) -> RunState {
+        let ar =
+            |x: f64, (sd, rho): (f64, f64), z: f64| rho * x + sd * (1.0 - rho * rho).sqrt() * z;
+        RunState {
+            bias: s.bias,
+            depth: ar(s.depth, self.depth, rng.normal()),
+            lateral: s.lateral.map(|x| ar(x, self.lateral, rng.normal())),
+            rotation: s.rotation.map(|x| ar(x, self.rotation, rng.normal())),
+        }
+    }
+
+    fn confidence(&self, rng: &mut Rng, error_m: f64) -> f64 {
+        self.floor
+            + (0.95 - self.floor) * (-1e3 * error_m / self.scale_mm).exp() * rng.range(0.6, 1.0)
+    }
+}
+
 /// Random spans [start, end) in frames: `rate` expected spans, durations in seconds.
 fn spans(rng: &mut Rng, frames: usize, fps: f64, rate: f64, dur: (f64, f64)) -> Vec<bool> {
     let mut mask = vec![false; frames];
@@ -124,6 +191,10 @@ pub fn observe(
     } else {
         d
     };
+    // The family's second kind of estimator (drawn for only when it has a share, so the other
+    // presets' streams are unchanged).
+    let per_run =
+        (d.per_run_share > 0.0 && rng.chance(d.per_run_share)).then(|| RunEstimator::draw(rng));
     let mut obs_cam = vec![[HandState([0.0; HAND_DIM]); 2]; n];
     let mut detected = vec![[false; 2]; n];
     let mut confidence = vec![[0.0; 2]; n];
@@ -145,6 +216,7 @@ pub fn observe(
         // Per detection run (drawn only when the knobs are on, so the other presets' streams
         // are unchanged): a depth re-lock bias and a finger under-articulation factor.
         let (mut run_bias, mut finger_scale, mut in_run) = (0.0, 1.0, false);
+        let mut run = RunState::default();
         for t in 0..n {
             let (in_view, near_edge) = visible(&cam[t], &gt[t][h], side);
             // Hand over hand: when both wrists project close together, the far hand's fingers
@@ -177,6 +249,13 @@ pub fn observe(
                 continue;
             }
             detected[t][h] = true;
+            if let Some(e) = &per_run {
+                run = if in_run {
+                    e.step(rng, &run)
+                } else {
+                    e.start(rng)
+                };
+            }
             if !in_run {
                 in_run = true;
                 if d.run_depth_sd > 0.0 {
@@ -194,10 +273,22 @@ pub fn observe(
             };
             let boost = if occluded { 3.0 } else { 1.0 };
             // Depth-scale error scales the whole camera-frame position along its viewing ray.
-            let scale = (1.0 + depth_bias + run_bias + depth[t]).clamp(0.6, 1.5);
-            let wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
-            let xi = Vec3::new(jit[0][t], jit[1][t], jit[2][t]) * boost
-                + Vec3::from_fn(|_, _| 0.3 * d.wrist_rot_jitter * rng.normal());
+            let (wrist, xi) = match &per_run {
+                None => {
+                    let scale = (1.0 + depth_bias + run_bias + depth[t]).clamp(0.6, 1.5);
+                    let wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
+                    let xi = Vec3::new(jit[0][t], jit[1][t], jit[2][t]) * boost
+                        + Vec3::from_fn(|_, _| 0.3 * d.wrist_rot_jitter * rng.normal());
+                    (wrist, xi)
+                }
+                Some(e) => {
+                    let ray = truth.wrist().normalize();
+                    let across = run.lateral - ray * run.lateral.dot(&ray);
+                    let scale = (1.0 + run.bias + run.depth).clamp(0.6, 1.5);
+                    let white = Vec3::from_fn(|_, _| e.white * rng.normal());
+                    (truth.wrist() * scale + across + white, run.rotation)
+                }
+            };
             let rotation = Rotation3::new(xi).into_inner() * true_rot;
             let mut theta = truth.theta();
             for (i, th) in theta.iter_mut().enumerate() {
@@ -209,10 +300,10 @@ pub fn observe(
             obs_cam[t][h] = HandState::new(&wrist, &rotation, &theta);
             let c = 0.92 - if occluded { 0.35 } else { 0.0 } - if near_edge { 0.15 } else { 0.0 }
                 + 0.04 * rng.normal();
-            let c = if d.confidence_noise > 0.0 {
-                c - d.confidence_noise * rng.range(0.0, 1.0)
-            } else {
-                c
+            let c = match &per_run {
+                Some(e) => e.confidence(rng, (wrist - truth.wrist()).norm()),
+                None if d.confidence_noise > 0.0 => c - d.confidence_noise * rng.range(0.0, 1.0),
+                None => c,
             };
             confidence[t][h] = c.clamp(0.05, 1.0);
         }

@@ -29,8 +29,10 @@ pub struct Args {
     /// Frames per second.
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,
-    /// Difficulty preset: easy, medium, hard, or real (a family of real-like estimators: per-run
-    /// depth re-locks, finger under-articulation, loose confidence, knobs randomised per clip).
+    /// Difficulty preset: easy, medium, hard, real (a family of real-like estimators: per-run
+    /// depth re-locks, finger under-articulation, loose confidence, knobs randomised per clip),
+    /// or family (real, with a second kind of estimator on half the clips: wrist errors per
+    /// detection run, a confidence that follows its own error).
     #[arg(long, default_value = "medium", value_parser = parse_difficulty)]
     pub difficulty: Difficulty,
     /// Print the statistics as JSON instead of a table.
@@ -40,8 +42,9 @@ pub struct Args {
 
 /// A `--difficulty` preset by name.
 pub fn parse_difficulty(name: &str) -> Result<Difficulty, String> {
-    Difficulty::preset(name)
-        .ok_or_else(|| format!("unknown preset '{name}' (expected easy, medium, hard or real)"))
+    Difficulty::preset(name).ok_or_else(|| {
+        format!("unknown preset '{name}' (expected easy, medium, hard, real or family)")
+    })
 }
 
 pub fn config(a: &Args) -> Result<SynthConfig> {

@@ -47,14 +47,8 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
     let mut world = ctx.input("world")?;
     let mut obs = ctx.input("obs")?;
     let mut out = ctx.output("q")?;
-    let model = crate::release::load_model(
-        dir,
-        true,
-        a.release_qn.as_deref(),
-        a.sigma,
-        0,
-        &candle_core::Device::Cpu,
-    )?;
+    let opts = crate::release::LoadOptions::quality(a.release_qn.as_deref(), a.sigma);
+    let model = crate::release::load_model(dir, &opts, &candle_core::Device::Cpu)?;
     let release = model.release();
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {

@@ -182,14 +182,8 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
     let mut obs = ctx.input("obs")?;
     let mut q_in = ctx.input("q")?;
     let mut out = ctx.output("motion")?;
-    let model = crate::release::load_model(
-        dir,
-        false,
-        None,
-        crate::release::ReleaseSigma::Auto,
-        a.steps,
-        &Device::Cpu,
-    )?;
+    let opts = crate::release::LoadOptions::sampler(a.steps);
+    let model = crate::release::load_model(dir, &opts, &Device::Cpu)?;
     let release = model.release();
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {

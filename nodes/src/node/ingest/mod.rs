@@ -71,9 +71,10 @@ pub struct Args {
     /// transl and HOT3D fingers stay at rest.
     #[arg(long)]
     mano: Option<PathBuf>,
-    /// Difficulty preset of `--synth`: easy, medium, hard, or real (a family of real-like
+    /// Difficulty preset of `--synth`: easy, medium, hard, real (a family of real-like
     /// estimators, randomised per clip: a training corpus toward real data; the embedded
-    /// default was not trained on it).
+    /// default was not trained on it), or family (real, with a second, per-run kind of
+    /// estimator on half the clips).
     #[arg(long, default_value = "medium", requires = "synth",
           value_parser = crate::cmd::synth::parse_difficulty)]
     difficulty: stablehand_synth::Difficulty,
