@@ -148,8 +148,8 @@ enum RawInput {
 /// allowed), not "did not match any variant".
 impl<'de> Deserialize<'de> for RawInput {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        match serde_yaml::Value::deserialize(d)? {
-            serde_yaml::Value::String(s) => Ok(Self::Short(s)),
+        match yaml_serde::Value::deserialize(d)? {
+            yaml_serde::Value::String(s) => Ok(Self::Short(s)),
             other => RawInputLong::deserialize(other)
                 .map(Self::Long)
                 .map_err(serde::de::Error::custom),
@@ -526,22 +526,27 @@ impl Where<'_> {
 /// graph's structure first, so a misplaced or misspelt key names its line (in a file with merge
 /// keys it names none).
 fn parse(at: &Where, vars: &HashMap<String, String>) -> Result<RawGraph, GraphError> {
-    let yaml_error = |e: serde_yaml::Error| GraphError::Invalid {
+    let yaml_error = |e: yaml_serde::Error| GraphError::Invalid {
         file: at.file.into(),
         line: e.location().map(|l| l.line()),
         node: None,
-        why: e
-            .to_string()
-            .split(" at line")
-            .next()
-            .unwrap_or_default()
-            .to_string(),
+        why: {
+            let why = e.to_string();
+            let why = why.split(" at line").next().unwrap_or_default();
+            // A plain number, bool or ~ where text belongs (an argument, an env value): YAML
+            // has already read it as that type, so say how to keep it text.
+            if why.ends_with("expected a string") {
+                format!("{why} (quote it: args: [\"--steps\", \"20\"])")
+            } else {
+                why.to_string()
+            }
+        },
     };
-    let mut tree: serde_yaml::Value = serde_yaml::from_str(at.text).map_err(yaml_error)?;
+    let mut tree: yaml_serde::Value = yaml_serde::from_str(at.text).map_err(yaml_error)?;
     if at.text.contains("<<:") {
         tree.apply_merge().map_err(yaml_error)?;
     } else {
-        serde_yaml::from_str::<RawGraph>(at.text).map_err(yaml_error)?;
+        yaml_serde::from_str::<RawGraph>(at.text).map_err(yaml_error)?;
     }
     let used = vars::names(&tree);
     vars::unused(vars, &used).map_err(|why| at.fail(None, why))?;
@@ -551,7 +556,7 @@ fn parse(at: &Where, vars: &HashMap<String, String>) -> Result<RawGraph, GraphEr
         node: None,
         why: e.why,
     })?;
-    serde_yaml::from_value(tree).map_err(yaml_error)
+    yaml_serde::from_value(tree).map_err(yaml_error)
 }
 
 /// A node with `each: [a, b, …]` becomes one node per item, with `{each}` in its id, args, env
@@ -1228,6 +1233,28 @@ fn schema_names() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Plain scalars reach a node as the text written, whatever YAML 1.1 would have made of
+    /// them (`yes`, `on`, `NO`, `y`, `off` are not booleans to a node's arguments); one that YAML
+    /// reads as a number, or `~`, is an error that says to quote it.
+    #[test]
+    fn plain_scalars_are_the_text_written() {
+        let args = |list: &str| {
+            let text =
+                format!("graph: g\nnodes:\n  - id: a\n    kind: ingest\n    args: [{list}]\n");
+            load(&text, "g.yaml", &HashMap::new(), None)
+                .map(|g| g.nodes[0].args.clone())
+                .map_err(|e| e.to_string())
+        };
+        assert_eq!(
+            args("yes, on, NO, y, off, 017, 1_000, v1.0").unwrap(),
+            ["yes", "on", "NO", "y", "off", "017", "1_000", "v1.0"]
+        );
+        for v in ["20", "0o17", "1e3", ".5", "~"] {
+            let err = args(v).unwrap_err();
+            assert!(err.contains("expected a string (quote it"), "{v}: {err}");
+        }
+    }
 
     /// `--set` values are data: quotes, commas and newlines in one add no argument and no node
     /// (issue 28), and a name the file does not use is an error naming the ones it does.

@@ -7,8 +7,8 @@
 //! array or a web form must not be able to run a command). Variables therefore go in string
 //! values only (`args`, `env`, paths, endpoints), not in keys or numbers.
 
-use serde_yaml::Value;
 use std::collections::{BTreeSet, HashMap};
+use yaml_serde::Value;
 
 /// Why a substitution failed, and the variable it is about (to find its line).
 #[derive(Debug, PartialEq)]
@@ -204,7 +204,7 @@ mod tests {
     #[test]
     fn a_value_is_one_scalar_whatever_it_holds() {
         let mut tree: Value =
-            serde_yaml::from_str("args: [\"--out\", \"${OUT}/x\"]\nn: 3\n").unwrap();
+            yaml_serde::from_str("args: [\"--out\", \"${OUT}/x\"]\nn: 3\n").unwrap();
         let evil = "o\", \"--chunk\", \"7\"]\n  - id: evil\n    exec: /bin/sh\n#";
         substitute(&mut tree, &vars(&[("OUT", evil)])).unwrap();
         let args = tree["args"].as_sequence().unwrap();
@@ -216,7 +216,7 @@ mod tests {
     #[test]
     fn names_are_found_in_values_and_defaults_and_unused_ones_are_refused() {
         let tree: Value =
-            serde_yaml::from_str("a: [\"${X:-${Y}}\", \"${Z}\"]\nb: {c: \"p/${W:-w}\"}\n").unwrap();
+            yaml_serde::from_str("a: [\"${X:-${Y}}\", \"${Z}\"]\nb: {c: \"p/${W:-w}\"}\n").unwrap();
         let used = names(&tree);
         assert_eq!(
             used.iter().map(String::as_str).collect::<Vec<_>>(),

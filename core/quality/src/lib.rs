@@ -186,6 +186,12 @@ pub fn predicted_quality(errors_mm: &[f64; 4], detected: &[bool; 2], sigma: &Sig
     sigma.quality(&e)
 }
 
+/// The binary quality of the paper's "binary q" ablation, and of a graph without a quality
+/// network: 1 on both channels of a detected hand, 0 on an undetected one.
+pub fn binary_quality(detected: &[bool; 2]) -> [f64; 4] {
+    std::array::from_fn(|c| f64::from(u8::from(detected[c / 2])))
+}
+
 /// Broadcast q (4 per frame) onto q̃ (108 per frame): q^h_W onto the (p, r) slots and q^h_F onto
 /// the θ slots of each hand (paper Sec. 3.3, "Per-channel forward process").
 pub fn broadcast(q: &[f64; 4]) -> [f64; STATE_DIM] {
@@ -217,6 +223,12 @@ mod tests {
     use stablehand_geometry::OpenSkeleton;
     use stablehand_geometry::rotation::axis_angle_to_matrix;
     use stablehand_geometry::state::HAND_DIM;
+
+    #[test]
+    fn binary_quality_is_the_detection_flags_per_channel() {
+        assert_eq!(binary_quality(&[true, false]), [1.0, 1.0, 0.0, 0.0]);
+        assert_eq!(binary_quality(&[false, true]), [0.0, 0.0, 1.0, 1.0]);
+    }
 
     #[test]
     fn wrist_error_closed_form() {

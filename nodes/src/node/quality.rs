@@ -118,7 +118,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 vec![[0.0; 4]; w.frames()],
                 w.detected
                     .iter()
-                    .map(|d| [d[0], d[0], d[1], d[1]].map(|x| f64::from(u8::from(x))))
+                    .map(stablehand_quality::binary_quality)
                     .collect(),
             ),
         };

@@ -21,7 +21,7 @@ use stablehand_geometry::state::STATE_DIM;
 use stablehand_graph::node::NodeContext;
 use stablehand_nets::clip::WorldClip;
 use stablehand_nets::infer::Pipeline;
-use stablehand_quality::{hand_errors, predicted_quality};
+use stablehand_quality::{binary_quality, hand_errors, predicted_quality};
 use stablehand_schemas::rows::{Observation, QualityRow, WorldObservation};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -135,11 +135,7 @@ fn method_quality(
                 [l, l, r, r]
             })
             .collect(),
-        Method::BinaryQ => w
-            .detected
-            .iter()
-            .map(|d| [d[0], d[0], d[1], d[1]].map(|x| f64::from(u8::from(x))))
-            .collect(),
+        Method::BinaryQ => w.detected.iter().map(binary_quality).collect(),
         Method::MedianQ => {
             let m: [f64; 4] = match fixed_median {
                 Some(m) => std::array::from_fn(|c| m[c]),

@@ -119,7 +119,7 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
         String::from_utf8_lossy(&check.stdout),
         String::from_utf8_lossy(&check.stderr)
     );
-    let job: serde_json::Value = serde_yaml::from_str(&manifest).unwrap();
+    let job: serde_json::Value = yaml_serde::from_str(&manifest).unwrap();
     assert_eq!(job["spec"]["completionMode"], "Indexed");
     let command: Vec<String> = job["spec"]["template"]["spec"]["containers"][0]["command"]
         .as_array()
