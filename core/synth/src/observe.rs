@@ -168,146 +168,17 @@ pub fn observe(
     d: &Difficulty,
 ) -> Observations {
     let n = gt.len();
-    let dt = 1.0 / fps;
-    // A family of estimators: every knob of this clip scaled by U(0.5, 1.5).
-    let randomised;
-    let d = if d.randomise {
-        let mut k = || rng.range(0.5, 1.5);
-        randomised = Difficulty {
-            depth_scale_sd: d.depth_scale_sd * k(),
-            wrist_rot_jitter: d.wrist_rot_jitter * k(),
-            finger_noise: d.finger_noise * k(),
-            lock_in_rate: d.lock_in_rate * k(),
-            flip_rate: d.flip_rate * k(),
-            dropout_rate: d.dropout_rate * k(),
-            occlusion_rate: d.occlusion_rate * k(),
-            camera_drift: d.camera_drift * k(),
-            camera_rot_drift: d.camera_rot_drift * k(),
-            run_depth_sd: d.run_depth_sd * k(),
-            confidence_noise: (d.confidence_noise * k()).min(1.0),
-            ..*d
-        };
-        &randomised
-    } else {
-        d
-    };
+    let d = &if d.randomise { randomised(rng, d) } else { *d };
     // The family's second kind of estimator (drawn for only when it has a share, so the other
     // presets' streams are unchanged).
     let per_run =
         (d.per_run_share > 0.0 && rng.chance(d.per_run_share)).then(|| RunEstimator::draw(rng));
-    let mut obs_cam = vec![[HandState([0.0; HAND_DIM]); 2]; n];
-    let mut detected = vec![[false; 2]; n];
-    let mut confidence = vec![[0.0; 2]; n];
-    let mut events = vec![[Events::default(); 2]; n];
-
-    for side in Side::BOTH {
-        let h = side.index();
-        let occl = spans(rng, n, fps, d.occlusion_rate, (0.3, 1.5));
-        let occl_drops = rng.chance(0.3);
-        let lock = spans(rng, n, fps, d.lock_in_rate, (0.5, 2.0));
-        let drop = spans(rng, n, fps, d.dropout_rate, (0.07, 0.6));
-        let depth_bias = d.depth_scale_sd * rng.normal();
-        let depth = ar1(rng, n, d.depth_scale_sd * 0.5, 0.97);
-        let jit: [Vec<f64>; 3] = std::array::from_fn(|_| ar1(rng, n, d.wrist_rot_jitter, 0.9));
-        let finger_bias: Vec<f64> = (0..45)
-            .map(|_| 0.5 * d.finger_noise * rng.normal())
-            .collect();
-        let mut locked_theta: Option<[f64; 45]> = None;
-        // Per detection run (drawn only when the knobs are on, so the other presets' streams
-        // are unchanged): a depth re-lock bias and a finger under-articulation factor.
-        let (mut run_bias, mut finger_scale, mut in_run) = (0.0, 1.0, false);
-        let mut run = RunState::default();
-        for t in 0..n {
-            let (in_view, near_edge) = visible(&cam[t], &gt[t][h], side);
-            // Hand over hand: when both wrists project close together, the far hand's fingers
-            // are hidden behind the near one.
-            let other = &gt[t][1 - h];
-            let (pc, po) = (
-                cam[t].world_to_camera(&gt[t][h].wrist()),
-                cam[t].world_to_camera(&other.wrist()),
-            );
-            let overlap = match (INTRINSICS.project(&pc), INTRINSICS.project(&po)) {
-                (Some(a), Some(b)) => {
-                    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt() < 45.0 && pc.z > po.z
-                }
-                _ => false,
-            };
-            let occluded = in_view && (occl[t] || overlap);
-            let dropped = drop[t] || (occl[t] && occl_drops);
-            let is_locked = lock[t];
-            events[t][h] = Events {
-                in_view,
-                occluded,
-                locked: is_locked,
-                dropped,
-            };
-            if !is_locked {
-                locked_theta = None;
-            }
-            if !in_view || dropped {
-                in_run = false;
-                continue;
-            }
-            detected[t][h] = true;
-            if let Some(e) = &per_run {
-                run = if in_run {
-                    e.step(rng, &run)
-                } else {
-                    e.start(rng)
-                };
-            }
-            if !in_run {
-                in_run = true;
-                if d.run_depth_sd > 0.0 {
-                    run_bias = d.run_depth_sd * rng.normal();
-                }
-                if d.finger_scale_min < 1.0 {
-                    finger_scale = rng.range(d.finger_scale_min, 1.0);
-                }
-            }
-            let Ok(truth) = cam[t].hand_to_camera(&gt[t][h]) else {
-                continue;
-            };
-            let Ok(true_rot) = truth.rotation() else {
-                continue;
-            };
-            let boost = if occluded { 3.0 } else { 1.0 };
-            // Depth-scale error scales the whole camera-frame position along its viewing ray.
-            let (wrist, xi) = match &per_run {
-                None => {
-                    let scale = (1.0 + depth_bias + run_bias + depth[t]).clamp(0.6, 1.5);
-                    let wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
-                    let xi = Vec3::new(jit[0][t], jit[1][t], jit[2][t]) * boost
-                        + Vec3::from_fn(|_, _| 0.3 * d.wrist_rot_jitter * rng.normal());
-                    (wrist, xi)
-                }
-                Some(e) => {
-                    let ray = truth.wrist().normalize();
-                    let across = run.lateral - ray * run.lateral.dot(&ray);
-                    let scale = (1.0 + run.bias + run.depth).clamp(0.6, 1.5);
-                    let white = Vec3::from_fn(|_, _| e.white * rng.normal());
-                    (truth.wrist() * scale + across + white, run.rotation)
-                }
-            };
-            let rotation = Rotation3::new(xi).into_inner() * true_rot;
-            let mut theta = truth.theta();
-            for (i, th) in theta.iter_mut().enumerate() {
-                *th = *th * finger_scale + finger_bias[i] + boost * d.finger_noise * rng.normal();
-            }
-            if is_locked {
-                theta = *locked_theta.get_or_insert(theta);
-            }
-            obs_cam[t][h] = HandState::new(&wrist, &rotation, &theta);
-            let c = 0.92 - if occluded { 0.35 } else { 0.0 } - if near_edge { 0.15 } else { 0.0 }
-                + 0.04 * rng.normal();
-            let c = match &per_run {
-                Some(e) => e.confidence(rng, (wrist - truth.wrist()).norm()),
-                None if d.confidence_noise > 0.0 => c - d.confidence_noise * rng.range(0.0, 1.0),
-                None => c,
-            };
-            confidence[t][h] = c.clamp(0.05, 1.0);
-        }
-    }
+    let tracks = Side::BOTH.map(|side| observe_hand(rng, gt, cam, fps, d, per_run.as_ref(), side));
+    let [l, r] = &tracks;
+    let mut obs_cam = pairs(&l.obs, &r.obs);
+    let mut detected = pairs(&l.detected, &r.detected);
+    let mut confidence = pairs(&l.confidence, &r.confidence);
+    let events = pairs(&l.events, &r.events);
 
     // Handedness flips: the estimator swaps the two labels for a few frames.
     let mut flipped = vec![false; n];
@@ -334,8 +205,168 @@ pub fn observe(
         confidence,
         events,
         flipped,
-        cam_est: track_camera(rng, cam, dt, d),
+        cam_est: track_camera(rng, cam, 1.0 / fps, d),
     }
+}
+
+/// Per frame, the left hand's value and the right's.
+fn pairs<T: Copy>(left: &[T], right: &[T]) -> Vec<[T; 2]> {
+    left.iter().zip(right).map(|(a, b)| [*a, *b]).collect()
+}
+
+/// A family of estimators: every knob of this clip scaled by U(0.5, 1.5).
+fn randomised(rng: &mut Rng, d: &Difficulty) -> Difficulty {
+    let mut k = || rng.range(0.5, 1.5);
+    Difficulty {
+        depth_scale_sd: d.depth_scale_sd * k(),
+        wrist_rot_jitter: d.wrist_rot_jitter * k(),
+        finger_noise: d.finger_noise * k(),
+        lock_in_rate: d.lock_in_rate * k(),
+        flip_rate: d.flip_rate * k(),
+        dropout_rate: d.dropout_rate * k(),
+        occlusion_rate: d.occlusion_rate * k(),
+        camera_drift: d.camera_drift * k(),
+        camera_rot_drift: d.camera_rot_drift * k(),
+        run_depth_sd: d.run_depth_sd * k(),
+        confidence_noise: (d.confidence_noise * k()).min(1.0),
+        ..*d
+    }
+}
+
+/// One hand's observations over a clip, before the handedness flips.
+struct HandTrack {
+    obs: Vec<HandState>,
+    detected: Vec<bool>,
+    confidence: Vec<f64>,
+    events: Vec<Events>,
+}
+
+/// Hand over hand: when both wrists project close together, the far hand's fingers are hidden
+/// behind the near one.
+fn behind_the_other(cam: &CameraPose, hands: &[HandState; 2], h: usize) -> bool {
+    let (pc, po) = (
+        cam.world_to_camera(&hands[h].wrist()),
+        cam.world_to_camera(&hands[1 - h].wrist()),
+    );
+    match (INTRINSICS.project(&pc), INTRINSICS.project(&po)) {
+        (Some(a), Some(b)) => {
+            ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt() < 45.0 && pc.z > po.z
+        }
+        _ => false,
+    }
+}
+
+/// The estimator on one hand: misses, occlusions and lock-ins as events, then per detected
+/// frame the wrist error of its kind (per clip and run, or per run only), the fingers' errors
+/// and its confidence.
+fn observe_hand(
+    rng: &mut Rng,
+    gt: &[[HandState; 2]],
+    cam: &[CameraPose],
+    fps: f64,
+    d: &Difficulty,
+    per_run: Option<&RunEstimator>,
+    side: Side,
+) -> HandTrack {
+    let (n, h) = (gt.len(), side.index());
+    let mut track = HandTrack {
+        obs: vec![HandState([0.0; HAND_DIM]); n],
+        detected: vec![false; n],
+        confidence: vec![0.0; n],
+        events: vec![Events::default(); n],
+    };
+    let occl = spans(rng, n, fps, d.occlusion_rate, (0.3, 1.5));
+    let occl_drops = rng.chance(0.3);
+    let lock = spans(rng, n, fps, d.lock_in_rate, (0.5, 2.0));
+    let drop = spans(rng, n, fps, d.dropout_rate, (0.07, 0.6));
+    let depth_bias = d.depth_scale_sd * rng.normal();
+    let depth = ar1(rng, n, d.depth_scale_sd * 0.5, 0.97);
+    let jit: [Vec<f64>; 3] = std::array::from_fn(|_| ar1(rng, n, d.wrist_rot_jitter, 0.9));
+    let finger_bias: Vec<f64> = (0..45)
+        .map(|_| 0.5 * d.finger_noise * rng.normal())
+        .collect();
+    let mut locked_theta: Option<[f64; 45]> = None;
+    // Per detection run (drawn only when the knobs are on, so the other presets' streams
+    // are unchanged): a depth re-lock bias and a finger under-articulation factor.
+    let (mut run_bias, mut finger_scale, mut in_run) = (0.0, 1.0, false);
+    let mut run = RunState::default();
+    for t in 0..n {
+        let (in_view, near_edge) = visible(&cam[t], &gt[t][h], side);
+        let occluded = in_view && (occl[t] || behind_the_other(&cam[t], &gt[t], h));
+        let dropped = drop[t] || (occl[t] && occl_drops);
+        track.events[t] = Events {
+            in_view,
+            occluded,
+            locked: lock[t],
+            dropped,
+        };
+        if !lock[t] {
+            locked_theta = None;
+        }
+        if !in_view || dropped {
+            in_run = false;
+            continue;
+        }
+        track.detected[t] = true;
+        if let Some(e) = per_run {
+            run = if in_run {
+                e.step(rng, &run)
+            } else {
+                e.start(rng)
+            };
+        }
+        if !in_run {
+            in_run = true;
+            if d.run_depth_sd > 0.0 {
+                run_bias = d.run_depth_sd * rng.normal();
+            }
+            if d.finger_scale_min < 1.0 {
+                finger_scale = rng.range(d.finger_scale_min, 1.0);
+            }
+        }
+        let Ok(truth) = cam[t].hand_to_camera(&gt[t][h]) else {
+            continue;
+        };
+        let Ok(true_rot) = truth.rotation() else {
+            continue;
+        };
+        let boost = if occluded { 3.0 } else { 1.0 };
+        // Depth-scale error scales the whole camera-frame position along its viewing ray.
+        let (wrist, xi) = match per_run {
+            None => {
+                let scale = (1.0 + depth_bias + run_bias + depth[t]).clamp(0.6, 1.5);
+                let wrist = truth.wrist() * scale + Vec3::from_fn(|_, _| 0.002 * rng.normal());
+                let xi = Vec3::new(jit[0][t], jit[1][t], jit[2][t]) * boost
+                    + Vec3::from_fn(|_, _| 0.3 * d.wrist_rot_jitter * rng.normal());
+                (wrist, xi)
+            }
+            Some(e) => {
+                let ray = truth.wrist().normalize();
+                let across = run.lateral - ray * run.lateral.dot(&ray);
+                let scale = (1.0 + run.bias + run.depth).clamp(0.6, 1.5);
+                let white = Vec3::from_fn(|_, _| e.white * rng.normal());
+                (truth.wrist() * scale + across + white, run.rotation)
+            }
+        };
+        let rotation = Rotation3::new(xi).into_inner() * true_rot;
+        let mut theta = truth.theta();
+        for (i, th) in theta.iter_mut().enumerate() {
+            *th = *th * finger_scale + finger_bias[i] + boost * d.finger_noise * rng.normal();
+        }
+        if lock[t] {
+            theta = *locked_theta.get_or_insert(theta);
+        }
+        track.obs[t] = HandState::new(&wrist, &rotation, &theta);
+        let c = 0.92 - if occluded { 0.35 } else { 0.0 } - if near_edge { 0.15 } else { 0.0 }
+            + 0.04 * rng.normal();
+        let c = match per_run {
+            Some(e) => e.confidence(rng, (wrist - truth.wrist()).norm()),
+            None if d.confidence_noise > 0.0 => c - d.confidence_noise * rng.range(0.0, 1.0),
+            None => c,
+        };
+        track.confidence[t] = c.clamp(0.05, 1.0);
+    }
+    track
 }
 
 /// A drifting camera tracker: random-walk translation and rotation drift from an exact frame 0,
