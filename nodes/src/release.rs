@@ -399,15 +399,16 @@ pub fn load_model(dir: &Path, opts: &LoadOptions, device: &Device) -> Result<Rel
             Some(save.join("qn").join("model.pt"))
         }
     };
-    let qn = match path {
-        Some(path) => Some(load_qn(&path, None, device).with_context(|| {
-            format!(
-                "the quality network for {} (--release-qn names another)",
-                dir.display()
-            )
-        })?),
-        None => None,
-    };
+    let qn = path
+        .map(|path| {
+            load_qn(&path, None, device).with_context(|| {
+                format!(
+                    "the quality network for {} (--release-qn names another)",
+                    dir.display()
+                )
+            })
+        })
+        .transpose()?;
     Ok(ReleaseModel {
         dit,
         qn,

@@ -160,7 +160,7 @@ impl WorldClip {
     /// GT errors e = [e^L_W, e^L_F, e^R_W, e^R_F] (mm) of the observations; `None` where the
     /// hand is undetected or unannotated.
     pub fn errors(&self, model: &dyn HandModel) -> Vec<[Option<f64>; 4]> {
-        self.errors_of(model, |_, _, o| Some(*o))
+        self.errors_of(model, |_, o| Some(*o))
     }
 
     /// The estimator's own errors: those of [`WorldClip::errors`] with each observation lifted
@@ -171,7 +171,7 @@ impl WorldClip {
         let Some(truth) = &self.true_camera else {
             return self.errors(model);
         };
-        self.errors_of(model, |t, _, o| {
+        self.errors_of(model, |t, o| {
             let seen = self.camera[t].hand_to_camera(o).ok()?;
             truth[t].hand_to_world(&seen).ok()
         })
@@ -180,7 +180,7 @@ impl WorldClip {
     fn errors_of(
         &self,
         model: &dyn HandModel,
-        lift: impl Fn(usize, usize, &HandState) -> Option<HandState>,
+        lift: impl Fn(usize, &HandState) -> Option<HandState>,
     ) -> Vec<[Option<f64>; 4]> {
         (0..self.frames())
             .map(|t| {
@@ -189,7 +189,7 @@ impl WorldClip {
                     let h = side.index();
                     if self.detected[t][h]
                         && self.gt_valid[t][h]
-                        && let Some(o) = lift(t, h, &self.obs[t][h])
+                        && let Some(o) = lift(t, &self.obs[t][h])
                         && let Some([w, f]) = hand_errors(model, side, &[], &o, &self.gt[t][h])
                     {
                         e[2 * h] = Some(w);
@@ -252,8 +252,8 @@ impl WorldClip {
 
     /// The clip as a random estimator of the training family would score it: a confidence per
     /// detected hand-frame that falls with the estimator's own error (lifted by the true camera
-    /// where the clip has one: an estimator knows nothing of the tracker's drift), at a random strength
-    /// and scale, so a network learns to read a confidence as far as it tells the error, and
+    /// where the clip has one: an estimator knows nothing of the tracker's drift), at a random
+    /// strength and scale, so a network learns to read a confidence as far as it tells the error, and
     /// no further. c = clamp(b + s·exp(−r/k)·m + n·N(0, 1), 0.01, 1) with r = a·e_W/σ_W +
     /// (1 − a)·e_F/σ_F (how much of it is about the wrist), m ~ U(u, 1) per frame; a ~ U(0, 1),
     /// k ~ U(0.3, 3), u ~ U(0.3, 1), b ~ U(0, 0.5), s ~ U(0.2, 1 − b), n ~ U(0, 0.1) per clip.

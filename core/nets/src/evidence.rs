@@ -51,8 +51,9 @@ fn norm(v: impl Iterator<Item = f64>) -> f64 {
 /// (rad), 7 frames since this detection run began (÷ 30, at most 1: an estimator that has just
 /// found a hand again settles at a new depth), 8 the camera's rotation since the last frame
 /// (rad), 9 frames to the nearest frame without the hand (÷ 30, at most 1), 10 the wrist's
-/// distance from the camera (m), 11 its angle off the optical axis (tan), 12 √(frames since the camera track's anchor ÷ 150) (a
-/// drifting track's error grows as a random walk's, with √t: [`WorldClip::first_frame`]),
+/// distance from the camera (m), 11 its angle off the optical axis (tan), 12 √(frames since
+/// the camera track's anchor ÷ 150) (a drifting track's error grows as a random walk's, with
+/// √t: [`WorldClip::first_frame`]),
 /// 13 ‖θ‖ (rad: an under-articulating estimator errs in proportion to it), 14 depth minus its
 /// median over ±15 frames (m), 15 confidence minus the clip's median confidence (0 without).
 pub fn hand_evidence(
