@@ -17,6 +17,7 @@ pub mod official;
 pub mod parquet_out;
 pub mod pickle;
 pub mod recording;
+pub mod store;
 pub mod tar;
 pub mod torch_pt;
 
@@ -40,6 +41,9 @@ pub enum DataError {
         key: String,
         why: String,
     },
+    /// An object store's answer (the object's URL; never a credential).
+    #[error("{location}: {why}")]
+    Store { location: String, why: String },
     #[error("{file}: {source}")]
     Io {
         file: String,
@@ -65,15 +69,17 @@ pub fn set_max_file_bytes(bytes: u64) {
     MAX_FILE_BYTES.store(bytes, std::sync::atomic::Ordering::Relaxed);
 }
 
+/// The bound of [`set_max_file_bytes`] (input objects are held to it too).
+pub fn max_file_bytes() -> u64 {
+    MAX_FILE_BYTES.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// The bytes of an input file, bounded: only a regular file (a link is followed) is read — a
 /// FIFO, device or socket is refused before it is opened, so an endless or blocking one can
 /// neither fill memory nor hang the reader — and one larger than the bound is refused, the
 /// read itself stopping at the bound should the file grow meanwhile.
 pub fn read_file(path: &Path) -> Result<Vec<u8>, DataError> {
-    read_bounded(
-        path,
-        MAX_FILE_BYTES.load(std::sync::atomic::Ordering::Relaxed),
-    )
+    read_bounded(path, max_file_bytes())
 }
 
 fn read_bounded(path: &Path, max: u64) -> Result<Vec<u8>, DataError> {

@@ -187,8 +187,22 @@ pub fn read_release_clip(
     wilor: Option<&Path>,
     camera: Option<&Path>,
 ) -> Result<ClipFile, DataError> {
-    let z = Npz::read(gt)?;
-    let t = frames(&z)?;
+    let read = |p: Option<&Path>| p.map(Npz::read).transpose();
+    decode_release_clip(
+        &Npz::read(gt)?,
+        read(wilor)?.as_ref(),
+        read(camera)?.as_ref(),
+    )
+}
+
+/// [`read_release_clip`] of archives already read (from a directory or an object store); the
+/// clip id is the GT archive's file stem.
+pub fn decode_release_clip(
+    z: &Npz,
+    wilor: Option<&Npz>,
+    camera: Option<&Npz>,
+) -> Result<ClipFile, DataError> {
+    let t = frames(z)?;
     let (left, lv) = hand_gt(&z, "left", t)?;
     let (right, rv) = hand_gt(&z, "right", t)?;
     let cr = rows(&z, "cam_rot_6d", t, 6)?;
@@ -205,15 +219,14 @@ pub fn read_release_clip(
         cams.push(pose);
     }
     let estimated = match (camera, cams.first()) {
-        (Some(p), Some(gt0)) => estimated_cameras(&Npz::read(p)?, t, gt0)?,
+        (Some(cam), Some(gt0)) => estimated_cameras(cam, t, gt0)?,
         // No frames: nothing to anchor, nothing to estimate.
         _ => cams.clone(),
     };
     let k = z.numbers("image_intrinsics", &[4])?;
     let (obs, detected, confidence) = match wilor {
-        Some(p) => {
-            let w = Npz::read(p)?;
-            let (l, r) = (proposals(&w, "L", t)?, proposals(&w, "R", t)?);
+        Some(w) => {
+            let (l, r) = (proposals(w, "L", t)?, proposals(w, "R", t)?);
             (
                 (0..t)
                     .map(|f| join_hands(&l.states[f], &r.states[f]))
@@ -248,7 +261,7 @@ pub fn read_release_clip(
             }))
         }
     };
-    let clip_id = gt
+    let clip_id = Path::new(&z.file)
         .file_stem()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
@@ -288,10 +301,29 @@ pub fn read_release_features(
     visual: Option<&Path>,
     depth: Option<&Path>,
 ) -> Result<(), DataError> {
+    let read = |p: Option<&Path>| p.map(Npz::read).transpose();
+    let scene = match scene {
+        Some((p, key)) => Some((Npz::read(p)?, key)),
+        None => None,
+    };
+    decode_release_features(
+        c,
+        scene.as_ref().map(|(z, key)| (z, *key)),
+        read(visual)?.as_ref(),
+        read(depth)?.as_ref(),
+    )
+}
+
+/// [`read_release_features`] of archives already read.
+pub fn decode_release_features(
+    c: &mut ClipFile,
+    scene: Option<(&Npz, &str)>,
+    visual: Option<&Npz>,
+    depth: Option<&Npz>,
+) -> Result<(), DataError> {
     let t = c.frames();
-    if let Some(path) = depth {
+    if let Some(z) = depth {
         // `depth_signal` [≥T, 2, 3], finite; frames past the clip are ignored.
-        let z = Npz::read(path)?;
         let v = z.numbers("depth_signal", &[usize::MAX, 2, 3])?;
         let n = v.len() / 6;
         if n < t {
@@ -311,8 +343,7 @@ pub fn read_release_features(
                 .collect(),
         );
     }
-    if let Some((path, key)) = scene {
-        let z = Npz::read(path)?;
+    if let Some((z, key)) = scene {
         let (v, w) = z.features(key, &[usize::MAX, usize::MAX])?;
         let n = v.len() / w;
         if n > t {
@@ -322,8 +353,7 @@ pub fn read_release_features(
         rows.resize(t, vec![0.0; w]);
         c.scene = Some(rows);
     }
-    if let Some(path) = visual {
-        let z = Npz::read(path)?;
+    if let Some(z) = visual {
         let (l, wl) = z.features("L_visual", &[t, usize::MAX])?;
         let (r, wr) = z.features("R_visual", &[t, usize::MAX])?;
         if wl != wr {

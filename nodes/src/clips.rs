@@ -1,6 +1,7 @@
 //! Reading a directory of clip files, reporting and skipping malformed ones.
 
 use stablehand_data::ClipFile;
+use stablehand_data::store::Store;
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::state::{HandState, split_hands};
@@ -22,6 +23,20 @@ pub fn npz_paths(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         .collect();
     paths.sort();
     Ok(paths)
+}
+
+/// The clip files (`*.npz`) of a directory or object-store prefix, by file name, sorted.
+pub fn npz_names(store: &Store) -> anyhow::Result<Vec<String>> {
+    // A prefix that does not exist lists as empty; a directory that does not is an error.
+    if let Some(d) = store.local_dir() {
+        anyhow::ensure!(d.is_dir(), "{}: no such directory", d.display());
+    }
+    Ok(store
+        .list(None)?
+        .into_iter()
+        .filter(|e| !e.dir && e.name.ends_with(".npz"))
+        .map(|e| e.name)
+        .collect())
 }
 
 pub fn read_dir(dir: &Path) -> anyhow::Result<Loaded> {

@@ -5,9 +5,11 @@
 //! as `stablehand synth` and the release caches name them (the Parquet files are named by id).
 
 use anyhow::Result;
-use stablehand_data::parquet_out::clip_path;
+use stablehand_data::parquet_out::{clip_file_name, empty_file_bytes, stored_clip_rows};
+use stablehand_data::store::Store;
 use stablehand_graph::shard::Shard;
-use std::path::{Path, PathBuf};
+use std::collections::HashMap;
+use std::path::Path;
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
@@ -25,8 +27,10 @@ pub enum What {
 #[derive(clap::Args)]
 #[command(group = clap::ArgGroup::new("source").required(true))]
 pub struct Status {
-    /// The dataset directory (`<method>/<clip>.parquet`), e.g. OUT/dataset.
-    pub dir: PathBuf,
+    /// The dataset directory or object-store prefix (`<method>/<clip>.parquet`), e.g.
+    /// OUT/dataset or s3://bucket/relabel/dataset.
+    #[arg(value_name = "DIR|URL")]
+    pub dir: String,
     /// The corpus (one source, as `ingest` takes it).
     #[command(flatten)]
     pub corpus: crate::corpus::Corpus,
@@ -73,16 +77,16 @@ fn names(dir: &Path, keep: &dyn Fn(&Path) -> bool) -> Result<Vec<String>> {
 /// `ingest` shards by: the clip id, but for ARCTIC the file's stem (`<seq>.mano`).
 fn corpus(a: &Status) -> Result<Vec<(String, String)>> {
     let same = |ids: Vec<String>| ids.into_iter().map(|k| (k.clone(), k)).collect();
-    let stems = |dir: &Path| -> Result<Vec<String>> {
-        Ok(crate::clips::npz_paths(dir)?
+    let stems = |store: Store| -> Result<Vec<String>> {
+        Ok(crate::clips::npz_names(&store)?
             .iter()
-            .map(|p| stem(p))
+            .map(|n| n.strip_suffix(".npz").unwrap_or(n).to_string())
             .collect())
     };
     Ok(if let Some(dir) = &a.corpus.clips {
-        same(stems(dir)?)
+        same(stems(Store::open_path(dir)?)?)
     } else if let Some(dir) = &a.corpus.release {
-        same(stems(&dir.join("clips_gt"))?)
+        same(stems(Store::open_path(dir)?.child("clips_gt"))?)
     } else if let Some(n) = a.corpus.synth {
         same(
             (0..n)
@@ -154,38 +158,43 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if keys.is_empty() {
         eprintln!("shard {shard} holds none of this corpus's clips: nothing to do");
     }
+    let store = Store::open(&a.dir)?;
     let methods: Vec<String> = match &a.method {
         Some(m) => vec![m.clone()],
-        None => {
-            let mut m: Vec<String> = std::fs::read_dir(&a.dir)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", a.dir.display()))?
-                .filter_map(|e| e.ok())
-                .filter(|e| e.path().is_dir())
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .collect();
-            m.sort();
-            m
-        }
+        None => store
+            .list(None)?
+            .into_iter()
+            .filter(|e| e.dir)
+            .map(|e| e.name)
+            .collect(),
     };
     anyhow::ensure!(
         !methods.is_empty(),
         "{}: no method directories (is this a dataset directory, e.g. OUT/dataset?)",
-        a.dir.display()
+        store.location()
     );
+    let small = 2 * empty_file_bytes();
     let mut complete = true;
     let mut report = serde_json::Map::new();
     for m in &methods {
-        let dir = a.dir.join(m);
-        let (done, missing): (Vec<&String>, Vec<&String>) =
-            keys.iter().partition(|k| clip_path(&dir, k).exists());
+        // One listing per method (one request per 1,000 clips in an object store).
+        let dir = store.child(m);
+        let files: HashMap<String, u64> = dir
+            .list(None)?
+            .into_iter()
+            .filter(|e| !e.dir)
+            .map(|e| (e.name, e.size))
+            .collect();
+        let (done, missing): (Vec<&String>, Vec<&String>) = keys
+            .iter()
+            .partition(|k| files.contains_key(&clip_file_name(k)));
         complete &= missing.is_empty();
         // Done with no rows: the method's stated outcome (e.g. a sampler run with `--weights
-        // none`), counted as done and said apart.
+        // none`), counted as done and said apart. Only small files can be that.
         let empty = done
             .iter()
-            .filter(|k| {
-                stablehand_data::parquet_out::clip_rows(&clip_path(&dir, k)).is_ok_and(|n| n == 0)
-            })
+            .map(|k| clip_file_name(k))
+            .filter(|f| files[f] <= small && stored_clip_rows(&dir, f).is_ok_and(|n| n == 0))
             .count();
         if !a.json {
             let first: Vec<&str> = missing.iter().take(8).map(|s| s.as_str()).collect();

@@ -13,6 +13,7 @@ use super::convert::{
 use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
 use crate::quality_eval::ClipSamples;
 use anyhow::{Context, Result, bail};
+use stablehand_data::store::{Staging, Store};
 use stablehand_graph::node::NodeContext;
 use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::{MotionRow, QualityRow, WorldObservation};
@@ -25,8 +26,9 @@ use std::process::ExitCode;
 /// the figures.
 #[derive(clap::Parser)]
 pub struct Args {
-    /// Where `metrics.json` and `report.md` go.
-    #[arg(long, default_value = "out/demo")]
+    /// Where `metrics.json` and `report.md` go: a directory, or an object-store prefix
+    /// (`s3://bucket/relabel`: written locally, put there at the end).
+    #[arg(long, value_name = "DIR|URL", default_value = "out/demo")]
     out: PathBuf,
     /// Frame rate of the clips (for AccEr).
     #[arg(long, default_value_t = 30.0)]
@@ -99,10 +101,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut done: Vec<(String, Scored)> = ledger.as_ref().map(|l| l.entries()).unwrap_or_default();
     let kept = done.len();
     // A shard of a sharded run writes its own metrics beside the others'.
-    let out = Shard::from_env()
+    let target = Shard::from_env()
         .map_err(|e| anyhow::anyhow!("metrics: {e}"))?
         .dir(&a.out);
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // Written here, put into an object store at the end (`--out s3://…`).
+    let staging = Staging::new(Store::open_path(&target)?)
+        .with_context(|| format!("creating {}", target.display()))?;
+    staging.fetch(STATUS_FILE)?;
+    let out = staging.dir().to_path_buf();
     let status = out.join(STATUS_FILE);
     restore_status(&status, &done)?;
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
@@ -233,11 +239,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
             &paths,
         );
         crate::plot::write_figure(&out, "trajectory", &fig)?;
+        staging.publish()?;
         println!("{table}");
         eprintln!(
             "{}: no ground truth: wrote what the run produced to {}/metrics.json and report.md",
             ctx.id(),
-            out.display()
+            staging.location()
         );
         return Ok(skipped.exit(ctx.id()));
     }
@@ -267,11 +274,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
     write_figures(&out, &results, &paths)?;
+    staging.publish()?;
     println!("{table}");
     eprintln!(
         "{}: wrote {}/metrics.json and report.md",
         ctx.id(),
-        out.display()
+        staging.location()
     );
     Ok(skipped.exit(ctx.id()))
 }

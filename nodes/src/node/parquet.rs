@@ -1,4 +1,5 @@
-//! `parquet`: the motion dataset — one Parquet file per clip × method directory, one row per
+//! `parquet`: the motion dataset — one Parquet file per clip × method directory (or object, in an
+//! object store: `--out s3://…`), one row per
 //! frame × hand (world-space state, 16 joints, quality, method and run ids), each file written
 //! atomically and synced; a clip already on disk is skipped, so a re-run adds no duplicates. A
 //! clip goes to the node's ledger (`stablehand_graph::ledger`) only once every method's file of
@@ -12,20 +13,21 @@
 use super::Skipped;
 use anyhow::Result;
 use stablehand_data::parquet_out::{Written, write_clip};
+use stablehand_data::store::Store;
 use stablehand_geometry::state::HAND_DIM;
 use stablehand_graph::node::NodeContext;
 use stablehand_schemas::rows::{HandFrame, MotionRow, QualityRow, WorldObservation};
 use std::collections::HashMap;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// The motion-dataset writer: one Parquet file per clip and method, written atomically, a clip
 /// recorded as done only once every method's file is durable.
 #[derive(clap::Parser)]
 pub struct Args {
-    /// Dataset directory (`<out>/<method>/<clip>.parquet`).
-    #[arg(long, default_value = "out/demo/dataset")]
-    out: PathBuf,
+    /// Dataset directory, or object-store prefix such as `s3://bucket/relabel/dataset`
+    /// (`<out>/<method>/<clip>.parquet`; credentials from the environment, as `AWS_*`).
+    #[arg(long, value_name = "DIR|URL", default_value = "out/demo/dataset")]
+    out: String,
 }
 
 /// x_src = R·x + t of a [`WorldObservation::to_source`].
@@ -118,6 +120,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut skipped = Skipped::default();
     let (mut new, mut kept) = (0, 0);
     let ledger = stablehand_graph::ledger::Ledger::from_env();
+    let out = Store::open(&a.out)?;
+    out.check()?;
     let mut cleaned = std::collections::HashSet::new();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
         let detected: HashMap<u32, [bool; 2]> =
@@ -143,14 +147,17 @@ pub fn run(a: Args) -> Result<ExitCode> {
             // A method with no rows for the clip (a sampler run with `--weights none`) gets an
             // empty file: a stated outcome, which resume and `dataset status` count as done.
             let method = rows.first().map_or(name.as_str(), |r| r.method.as_str());
-            let dir = a.out.join(method);
+            let dir = out.child(method);
             let frames = hand_frames(&run_id, &rows, &q, &detected, to_source.as_ref());
             let written = retry(|| {
-                if !cleaned.contains(method) {
-                    std::fs::create_dir_all(&dir)
-                        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
-                    // What a killed writer of an earlier start left half-written.
-                    stablehand_data::remove_stale_temps(&dir);
+                if let Some(d) = dir.local_dir()
+                    && !cleaned.contains(method)
+                {
+                    std::fs::create_dir_all(d)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", d.display()))?;
+                    // What a killed writer of an earlier start left half-written (an object
+                    // store never shows a half-written object).
+                    stablehand_data::remove_stale_temps(d);
                     cleaned.insert(method.to_string());
                 }
                 Ok(write_clip(&dir, &clip, &frames)?)
@@ -178,7 +185,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     eprintln!(
         "{}: {new} clip file(s) written, {kept} already present, under {}",
         ctx.id(),
-        a.out.display()
+        out.location()
     );
     Ok(skipped.exit(ctx.id()))
 }

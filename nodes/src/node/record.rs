@@ -6,13 +6,14 @@
 
 use anyhow::{Context, Result};
 use stablehand_data::recording::Recorder;
+use stablehand_data::store::{Staging, Store};
 use stablehand_geometry::rotation::{Rot6Convention, matrix_from_6d, matrix_to_quaternion_wxyz};
 use stablehand_geometry::state::{HAND_DIM, P, R};
 use stablehand_graph::node::{Message, NodeContext};
 use stablehand_graph::shard::Shard;
 use stablehand_schemas::Stream;
 use stablehand_schemas::rows::{MotionRow, Rows};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -20,8 +21,9 @@ use std::time::Duration;
 /// `record:` section).
 #[derive(clap::Parser)]
 pub struct Args {
-    /// The recording to write (replaced atomically at the end).
-    #[arg(long, default_value = "out/demo/run.mcap")]
+    /// The recording to write (replaced atomically at the end), a file or an object
+    /// (`s3://bucket/relabel/run.mcap`: recorded locally, uploaded at the end).
+    #[arg(long, value_name = "FILE|URL", default_value = "out/demo/run.mcap")]
     out: PathBuf,
 }
 
@@ -91,7 +93,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
         inputs.push((topic, ctx.input(&name)?));
     }
     let shard = Shard::from_env().map_err(|e| anyhow::anyhow!("record: {e}"))?;
-    let mut rec = Recorder::create(&shard.file(&a.out))?;
+    let target = shard.file(&a.out);
+    let name = target
+        .file_name()
+        .ok_or_else(|| anyhow::anyhow!("record: --out {}: not a file name", a.out.display()))?
+        .to_string_lossy()
+        .into_owned();
+    let parent = target.parent().filter(|p| !p.as_os_str().is_empty());
+    let staging = Staging::new(Store::open_path(parent.unwrap_or(Path::new(".")))?)?;
+    let mut rec = Recorder::create(&staging.dir().join(&name))?;
     let wait = Duration::from_millis(2);
     while inputs.iter().any(|(_, r)| !r.is_ended()) {
         for (topic, input) in inputs.iter_mut().filter(|(_, r)| !r.is_ended()) {
@@ -134,7 +144,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     }
     let n = rec.messages;
-    let path = rec.finish()?;
-    eprintln!("{id}: recorded {n} message(s) to {}", path.display());
+    rec.finish()?;
+    staging.publish()?;
+    eprintln!("{id}: recorded {n} message(s) to {}", target.display());
     Ok(ExitCode::SUCCESS)
 }

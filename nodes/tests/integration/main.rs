@@ -4,6 +4,7 @@
 mod cli;
 mod faults;
 mod fleet;
+mod objects;
 mod pipeline;
 mod release;
 mod schedulers;

@@ -3,6 +3,7 @@
 
 use serde_json::Value;
 use stablehand_data::parquet_out::{Written, read_clip, write_clip};
+use stablehand_data::store::Store;
 use stablehand_schemas::rows::HandFrame;
 use stablehand_tests::{python, scratch};
 
@@ -32,7 +33,7 @@ fn dataset_round_trips_through_pyarrow_and_reruns_skip_written_clips() {
     let dir = scratch("parquet");
     for clip in ["clip-000001", "clip-000002"] {
         assert!(matches!(
-            write_clip(&dir, clip, &rows(clip, 10)).unwrap(),
+            write_clip(&Store::Local(dir.clone()), clip, &rows(clip, 10)).unwrap(),
             Written::New(_)
         ));
     }
@@ -53,7 +54,12 @@ fn dataset_round_trips_through_pyarrow_and_reruns_skip_written_clips() {
     assert_eq!(summary["theta_width"], 45);
     // A re-run with different rows for an existing clip writes nothing: no duplicates.
     assert!(matches!(
-        write_clip(&dir, "clip-000001", &rows("clip-000001", 3)).unwrap(),
+        write_clip(
+            &Store::Local(dir.clone()),
+            "clip-000001",
+            &rows("clip-000001", 3)
+        )
+        .unwrap(),
         Written::Skipped(_)
     ));
     let again: Value =

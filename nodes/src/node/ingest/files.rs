@@ -3,7 +3,8 @@
 
 use super::{Clip, Source};
 use crate::node::convert::observations;
-use stablehand_data::{ClipFile, official};
+use stablehand_data::store::Store;
+use stablehand_data::{ClipFile, Npz, official};
 use stablehand_graph::shard::Shard;
 use stablehand_synth::{Difficulty, SynthConfig};
 use std::path::{Path, PathBuf};
@@ -12,17 +13,28 @@ fn clip(c: &ClipFile) -> Clip {
     Ok((c.clip_id.clone(), observations(c)))
 }
 
-/// `--clips DIR`: every `*.npz` clip file, by name.
+/// `--clips DIR|URL`: every `*.npz` clip file of a directory or object-store prefix, by name.
 pub struct ClipDir {
-    paths: std::vec::IntoIter<PathBuf>,
+    store: Store,
+    names: std::vec::IntoIter<String>,
 }
 
 impl ClipDir {
     pub fn open(dir: &Path, shard: Shard) -> anyhow::Result<Self> {
+        let store = Store::open_path(dir)?;
         Ok(Self {
-            paths: by_stem(crate::clips::npz_paths(dir)?, shard).into_iter(),
+            names: of_shard(crate::clips::npz_names(&store)?, shard).into_iter(),
+            store,
         })
     }
+}
+
+/// The clip files of `shard`, keyed by their stem (a clip's file name without `.npz`).
+fn of_shard(names: Vec<String>, shard: Shard) -> Vec<String> {
+    names
+        .into_iter()
+        .filter(|n| shard.keeps(n.strip_suffix(".npz").unwrap_or(n)))
+        .collect()
 }
 
 /// The directories of `shard`, keyed by their name.
@@ -42,13 +54,14 @@ pub fn by_stem(paths: Vec<PathBuf>, shard: Shard) -> Vec<PathBuf> {
 
 impl Source for ClipDir {
     fn remaining(&self) -> usize {
-        self.paths.len()
+        self.names.len()
     }
 
     fn next_clip(&mut self) -> Option<Clip> {
-        let p = self.paths.next()?;
+        let name = self.names.next()?;
         Some(
-            ClipFile::read(&p)
+            Npz::read_stored(&self.store, &name)
+                .and_then(|z| ClipFile::from_npz(&z))
                 .map_err(|e| e.to_string())
                 .and_then(|c| clip(&c)),
         )
@@ -69,54 +82,75 @@ pub struct ReleaseCaches {
     pub depth: Option<PathBuf>,
 }
 
-/// `--release DIR`: `clips_gt/*.npz` with the caches of [`ReleaseCaches`].
+/// `--release DIR|URL`: `clips_gt/*.npz` with the caches of [`ReleaseCaches`], each a directory
+/// or an object-store prefix.
 pub struct Release {
-    paths: std::vec::IntoIter<PathBuf>,
-    wilor: PathBuf,
-    caches: ReleaseCaches,
+    gt: Store,
+    names: std::vec::IntoIter<String>,
+    wilor: Store,
+    /// `--wilor` was given: every clip must have proposals.
+    wilor_required: bool,
+    camera: Option<Store>,
+    scene: Option<Store>,
+    scene_key: String,
+    visual: Option<Store>,
+    depth: Option<Store>,
 }
 
 impl Release {
     pub fn open(dir: &Path, caches: ReleaseCaches, shard: Shard) -> anyhow::Result<Self> {
+        let root = Store::open_path(dir)?;
+        let gt = root.child("clips_gt");
+        let cache = |p: &Option<PathBuf>| p.as_deref().map(Store::open_path).transpose();
         Ok(Self {
-            paths: by_stem(crate::clips::npz_paths(&dir.join("clips_gt"))?, shard).into_iter(),
-            wilor: caches.wilor.clone().unwrap_or_else(|| dir.join("wilor")),
-            caches,
+            names: of_shard(crate::clips::npz_names(&gt)?, shard).into_iter(),
+            gt,
+            wilor: cache(&caches.wilor)?.unwrap_or_else(|| root.child("wilor")),
+            wilor_required: caches.wilor.is_some(),
+            camera: cache(&caches.camera)?,
+            scene: cache(&caches.scene)?,
+            scene_key: caches.scene_key,
+            visual: cache(&caches.visual)?,
+            depth: cache(&caches.depth)?,
         })
     }
 
-    fn read(&self, gt: &Path) -> Result<ClipFile, String> {
-        let name = gt.file_name().unwrap_or_default();
+    fn read(&self, name: &str) -> Result<ClipFile, String> {
+        let gt = Npz::read_stored(&self.gt, name).map_err(|e| e.to_string())?;
         // A cache given on the command line must hold every clip.
-        let required = |dir: &Option<PathBuf>, flag: &str| -> Result<Option<PathBuf>, String> {
-            match dir.as_ref().map(|d| d.join(name)) {
-                Some(p) if !p.exists() => Err(format!(
+        let required = |cache: &Option<Store>, flag: &str| -> Result<Option<Npz>, String> {
+            let Some(c) = cache else { return Ok(None) };
+            match c.exists(name).map_err(|e| e.to_string())? {
+                true => Npz::read_stored(c, name)
+                    .map(Some)
+                    .map_err(|e| e.to_string()),
+                false => Err(format!(
                     "{}: no {flag} cache file {}",
-                    gt.display(),
-                    p.display()
+                    self.gt.describe(name),
+                    c.describe(name)
                 )),
-                p => Ok(p),
             }
         };
-        let camera = required(&self.caches.camera, "--camera")?;
-        let scene = required(&self.caches.scene, "--scene")?;
-        let visual = required(&self.caches.visual, "--visual")?;
-        let depth = required(&self.caches.depth, "--depth")?;
+        let camera = required(&self.camera, "--camera")?;
+        let scene = required(&self.scene, "--scene")?;
+        let visual = required(&self.visual, "--visual")?;
+        let depth = required(&self.depth, "--depth")?;
         // WiLoR proposals: required per clip when `--wilor` was given, optional in the default
         // `<DIR>/wilor` (a clip without them has no detections).
-        let proposals = match &self.caches.wilor {
-            Some(_) => required(&self.caches.wilor, "--wilor")?,
-            None => Some(self.wilor.join(name)).filter(|w| w.exists()),
+        let proposals = match self.wilor_required {
+            true => required(&Some(self.wilor.clone()), "--wilor")?,
+            false => match self.wilor.exists(name).map_err(|e| e.to_string())? {
+                true => Some(Npz::read_stored(&self.wilor, name).map_err(|e| e.to_string())?),
+                false => None,
+            },
         };
-        let mut c = official::read_release_clip(gt, proposals.as_deref(), camera.as_deref())
+        let mut c = official::decode_release_clip(&gt, proposals.as_ref(), camera.as_ref())
             .map_err(|e| e.to_string())?;
-        official::read_release_features(
+        official::decode_release_features(
             &mut c,
-            scene
-                .as_deref()
-                .map(|p| (p, self.caches.scene_key.as_str())),
-            visual.as_deref(),
-            depth.as_deref(),
+            scene.as_ref().map(|z| (z, self.scene_key.as_str())),
+            visual.as_ref(),
+            depth.as_ref(),
         )
         .map_err(|e| e.to_string())?;
         Ok(c)
@@ -125,12 +159,12 @@ impl Release {
 
 impl Source for Release {
     fn remaining(&self) -> usize {
-        self.paths.len()
+        self.names.len()
     }
 
     fn next_clip(&mut self) -> Option<Clip> {
-        let p = self.paths.next()?;
-        Some(self.read(&p).and_then(|c| clip(&c)))
+        let name = self.names.next()?;
+        Some(self.read(&name).and_then(|c| clip(&c)))
     }
 }
 

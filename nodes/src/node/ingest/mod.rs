@@ -152,10 +152,18 @@ pub trait Source {
 /// The source of `a`, taking `shard`'s clips.
 fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
     // Every source kind treats a missing path alike: one error naming it, before any clip.
-    if let Some((flag, p)) = a.corpus.path()
-        && !p.exists()
-    {
-        anyhow::bail!("ingest: {flag} {}: no such file or directory", p.display());
+    if let Some((flag, p)) = a.corpus.path() {
+        let url = stablehand_data::store::is_url(&p.to_string_lossy());
+        if url && !["--clips", "--release"].contains(&flag) {
+            anyhow::bail!(
+                "ingest: {flag} {}: reads local files only (--clips and --release read from \
+                 object stores)",
+                p.display()
+            );
+        }
+        if !url && !p.exists() {
+            anyhow::bail!("ingest: {flag} {}: no such file or directory", p.display());
+        }
     }
     let mano = || -> Result<Option<std::rc::Rc<_>>> {
         let Some(dir) = &a.mano else {

@@ -1,0 +1,577 @@
+//! Where a corpus is read from and outputs are written to: a local directory, or a prefix of an
+//! object store — `s3://bucket/prefix` (AWS S3 and S3-compatible stores), `gs://bucket/prefix`,
+//! `az://container/prefix` (and the other Azure forms the `object_store` crate parses).
+//!
+//! The operations are the ones the dataset's guarantees rest on:
+//! - [`Store::put`] makes a file or an object appear whole or not at all: a file is written to a
+//!   temporary name and renamed (`write_atomic`); an object is one PUT, or for a large one a
+//!   multipart upload that is aborted when any part fails, so no half-written object is ever
+//!   visible and none is left billed;
+//! - [`Store::exists`] is what a rerun skips a written clip by;
+//! - [`Store::list`] names the children of a prefix (objects and "directories").
+//!
+//! Credentials come from the environment, as each store's SDK reads them: `AWS_ACCESS_KEY_ID`,
+//! `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`, `AWS_REGION`, `AWS_ENDPOINT` (an S3-compatible
+//! server), `AWS_ALLOW_HTTP`; `GOOGLE_SERVICE_ACCOUNT`; `AZURE_STORAGE_ACCOUNT_NAME`,
+//! `AZURE_STORAGE_ACCOUNT_KEY`… They never appear in a message: errors name the object's URL and
+//! what the store answered.
+//!
+//! Requests are retried by the client ([`RETRY_TIMEOUT`] at most), so a store's brief outage is
+//! ridden out and a dead one is reported, not waited on for ever.
+
+use crate::DataError;
+use object_store::path::Path as ObjectPath;
+use object_store::{ObjectStore, ObjectStoreExt, PutPayload};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// How long a request is retried before its error is reported (a store that is down).
+pub const RETRY_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Objects up to this size go up in one PUT; larger ones (recordings) in parts of this size.
+const PART_BYTES: usize = 16 << 20;
+
+/// A local directory or an object-store prefix.
+#[derive(Clone, Debug)]
+pub enum Store {
+    Local(PathBuf),
+    Objects(Objects),
+}
+
+/// A prefix of one object store, with the runtime its requests run on.
+#[derive(Clone)]
+pub struct Objects {
+    /// The prefix as the user gave it, without a trailing '/': what messages name.
+    url: String,
+    store: Arc<dyn ObjectStore>,
+    prefix: ObjectPath,
+    rt: Arc<tokio::runtime::Runtime>,
+}
+
+impl std::fmt::Debug for Objects {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.url)
+    }
+}
+
+/// One child of a listed prefix: its name, whether it holds further entries, and its size in
+/// bytes (0 for a directory).
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Entry {
+    pub name: String,
+    pub dir: bool,
+    pub size: u64,
+}
+
+/// Whether `location` names an object store (a URL with a scheme other than `file`), not a
+/// local path.
+pub fn is_url(location: &str) -> bool {
+    match location.split_once("://") {
+        Some((scheme, _)) => {
+            scheme != "file"
+                && !scheme.is_empty()
+                && scheme
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "+-.".contains(c))
+        }
+        None => false,
+    }
+}
+
+impl Store {
+    /// The store at `location`: an object-store URL (credentials from the environment), else
+    /// a local directory (`file://` stripped).
+    pub fn open(location: &str) -> Result<Self, DataError> {
+        if !is_url(location) {
+            let path = location.strip_prefix("file://").unwrap_or(location);
+            return Ok(Store::Local(PathBuf::from(path)));
+        }
+        Objects::open(location).map(Store::Objects)
+    }
+
+    /// [`Store::open`] of a path given on a command line.
+    pub fn open_path(location: &Path) -> Result<Self, DataError> {
+        Self::open(&location.to_string_lossy())
+    }
+
+    /// The store under the child `name` (a directory, or a longer prefix).
+    pub fn child(&self, name: &str) -> Store {
+        match self {
+            Store::Local(d) => Store::Local(d.join(name)),
+            Store::Objects(o) => Store::Objects(Objects {
+                url: format!("{}/{name}", o.url),
+                prefix: o.key(name),
+                ..o.clone()
+            }),
+        }
+    }
+
+    /// Where `name` is, as messages name it.
+    pub fn describe(&self, name: &str) -> String {
+        match self {
+            Store::Local(d) => d.join(name).display().to_string(),
+            Store::Objects(o) => format!("{}/{name}", o.url),
+        }
+    }
+
+    /// The store itself, as messages name it.
+    pub fn location(&self) -> String {
+        match self {
+            Store::Local(d) => d.display().to_string(),
+            Store::Objects(o) => o.url.clone(),
+        }
+    }
+
+    /// The local directory, for a store that is one.
+    pub fn local_dir(&self) -> Option<&Path> {
+        match self {
+            Store::Local(d) => Some(d),
+            Store::Objects(_) => None,
+        }
+    }
+
+    /// That the store answers, with these credentials, and its bucket exists: one listing of
+    /// the prefix, so that a writer fails before it computes anything (an object store would
+    /// otherwise say so only at the first put, and a server that makes buckets on demand not
+    /// at all). A local directory is created.
+    pub fn check(&self) -> Result<(), DataError> {
+        match self {
+            Store::Local(d) => std::fs::create_dir_all(d).map_err(|e| DataError::io(d, e)),
+            Store::Objects(o) => {
+                o.rt.block_on(o.store.list_with_delimiter(Some(&o.prefix)))
+                    .map(|_| ())
+                    .map_err(|e| o.error("", e))
+            }
+        }
+    }
+
+    /// Whether `name` exists (a file, or an object).
+    pub fn exists(&self, name: &str) -> Result<bool, DataError> {
+        match self {
+            Store::Local(d) => Ok(d.join(name).exists()),
+            Store::Objects(o) => match o.rt.block_on(o.store.head(&o.key(name))) {
+                Ok(_) => Ok(true),
+                Err(object_store::Error::NotFound { .. }) => Ok(false),
+                Err(e) => Err(o.error(name, e)),
+            },
+        }
+    }
+
+    /// The bytes of `name`, bounded as every input file is (`read_file`).
+    pub fn get(&self, name: &str) -> Result<Vec<u8>, DataError> {
+        match self {
+            Store::Local(d) => crate::read_file(&d.join(name)),
+            Store::Objects(o) => {
+                let max = crate::max_file_bytes();
+                let key = o.key(name);
+                o.rt.block_on(async {
+                    let meta = o.store.head(&key).await.map_err(|e| o.error(name, e))?;
+                    if meta.size > max {
+                        return Err(DataError::Format {
+                            file: self.describe(name),
+                            why: format!(
+                                "{} bytes, more than the {max}-byte limit on one input file \
+                                 (--max-file-mb)",
+                                meta.size
+                            ),
+                        });
+                    }
+                    let got = o.store.get(&key).await.map_err(|e| o.error(name, e))?;
+                    let bytes = got.bytes().await.map_err(|e| o.error(name, e))?;
+                    Ok(bytes.to_vec())
+                })
+            }
+        }
+    }
+
+    /// Write `name` whole or not at all: atomically renamed into place (and synced) on disk,
+    /// one PUT (or a multipart upload, aborted on failure) in an object store.
+    pub fn put(&self, name: &str, bytes: &[u8]) -> Result<(), DataError> {
+        match self {
+            Store::Local(d) => crate::write_atomic(&d.join(name), bytes),
+            Store::Objects(o) => o.rt.block_on(o.upload(name, bytes.chunks(PART_BYTES))),
+        }
+    }
+
+    /// Copy the local file `from` to `name` (whole or not at all), in parts for a large one.
+    pub fn put_file(&self, name: &str, from: &Path) -> Result<(), DataError> {
+        match self {
+            Store::Local(d) => {
+                let to = d.join(name);
+                if to == from {
+                    return Ok(());
+                }
+                crate::write_atomic(
+                    &to,
+                    &std::fs::read(from).map_err(|e| DataError::io(from, e))?,
+                )
+            }
+            Store::Objects(o) => {
+                use std::io::Read;
+                let mut f = std::fs::File::open(from).map_err(|e| DataError::io(from, e))?;
+                let mut parts = Vec::new();
+                loop {
+                    let mut part = Vec::with_capacity(PART_BYTES);
+                    let n = (&mut f)
+                        .take(PART_BYTES as u64)
+                        .read_to_end(&mut part)
+                        .map_err(|e| DataError::io(from, e))?;
+                    if n == 0 && !parts.is_empty() {
+                        break;
+                    }
+                    parts.push(part);
+                    if n < PART_BYTES {
+                        break;
+                    }
+                }
+                o.rt.block_on(o.upload(name, parts.iter().map(Vec::as_slice)))
+            }
+        }
+    }
+
+    /// The children of the store (or of its child `under`), sorted by name: files and
+    /// directories on disk; objects and common prefixes in an object store. A directory or
+    /// prefix that does not exist has none.
+    pub fn list(&self, under: Option<&str>) -> Result<Vec<Entry>, DataError> {
+        let mut out: Vec<Entry> = match self {
+            Store::Local(d) => {
+                let dir = under.map_or(d.clone(), |u| d.join(u));
+                let entries = match std::fs::read_dir(&dir) {
+                    Ok(e) => e,
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
+                    Err(e) => return Err(DataError::io(&dir, e)),
+                };
+                entries
+                    .filter_map(|e| e.ok())
+                    .map(|e| {
+                        let meta = std::fs::metadata(e.path()).ok();
+                        Entry {
+                            name: e.file_name().to_string_lossy().into_owned(),
+                            dir: meta.as_ref().is_some_and(|m| m.is_dir()),
+                            size: meta.filter(|m| m.is_file()).map_or(0, |m| m.len()),
+                        }
+                    })
+                    .collect()
+            }
+            Store::Objects(o) => {
+                let prefix = under.map_or(o.prefix.clone(), |u| o.key(u));
+                let listed =
+                    o.rt.block_on(o.store.list_with_delimiter(Some(&prefix)))
+                        .map_err(|e| o.error(under.unwrap_or(""), e))?;
+                let name = |p: &ObjectPath| p.filename().unwrap_or_default().to_string();
+                listed
+                    .common_prefixes
+                    .iter()
+                    .map(|p| Entry {
+                        name: name(p),
+                        dir: true,
+                        size: 0,
+                    })
+                    .chain(listed.objects.iter().map(|m| Entry {
+                        name: name(&m.location),
+                        dir: false,
+                        size: m.size,
+                    }))
+                    .collect()
+            }
+        };
+        out.sort();
+        Ok(out)
+    }
+}
+
+/// Files a node writes locally and then puts into a store (reports, figures, a recording): in
+/// the store's own directory when it is local (nothing to copy), else in a fresh temporary
+/// directory, whose files [`Staging::publish`] uploads, each whole, and which is removed when
+/// the staging is dropped.
+pub struct Staging {
+    store: Store,
+    dir: PathBuf,
+    temporary: bool,
+}
+
+impl Staging {
+    /// A staging for `store`, which is checked ([`Store::check`]) first.
+    pub fn new(store: Store) -> Result<Self, DataError> {
+        store.check()?;
+        if let Some(d) = store.local_dir() {
+            let dir = d.to_path_buf();
+            return Ok(Staging {
+                store,
+                dir,
+                temporary: false,
+            });
+        }
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("stablehand-stage-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
+        Ok(Staging {
+            store,
+            dir,
+            temporary: true,
+        })
+    }
+
+    /// The local directory to write into.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Bring the store's `name` into the staging directory, if it is there (a file a run goes
+    /// on from, such as a status log); whether it was.
+    pub fn fetch(&self, name: &str) -> Result<bool, DataError> {
+        if !self.temporary || !self.store.exists(name)? {
+            return Ok(self.dir.join(name).exists());
+        }
+        let bytes = self.store.get(name)?;
+        crate::write_atomic(&self.dir.join(name), &bytes)?;
+        Ok(true)
+    }
+
+    /// Put every file of the staging directory into the store (staged temporaries of
+    /// `write_atomic` left out); nothing to do for a local store.
+    pub fn publish(&self) -> Result<(), DataError> {
+        if !self.temporary {
+            return Ok(());
+        }
+        let mut names: Vec<String> = std::fs::read_dir(&self.dir)
+            .map_err(|e| DataError::io(&self.dir, e))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().is_file())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.starts_with('.'))
+            .collect();
+        names.sort();
+        for n in names {
+            self.store.put_file(&n, &self.dir.join(&n))?;
+        }
+        Ok(())
+    }
+
+    /// Where the store is, as messages name it.
+    pub fn location(&self) -> String {
+        self.store.location()
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if self.temporary {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+impl Objects {
+    fn open(url: &str) -> Result<Self, DataError> {
+        let url = url.trim_end_matches('/').to_string();
+        let fail = |why: String| DataError::Format {
+            file: url.clone(),
+            why,
+        };
+        let parsed = reqwest::Url::parse(&url).map_err(|e| fail(format!("not a URL: {e}")))?;
+        let (scheme, _) = object_store::ObjectStoreScheme::parse(&parsed)
+            .map_err(|e| fail(format!("not an object store this build knows: {e}")))?;
+        // The TLS of every HTTPS request: rustls on ring, installed once per process (a
+        // provider already installed is kept). rustls flags ring for lacking post-quantum key
+        // exchange; aws-lc, which has it, would compile C with cmake on every fresh build.
+        #[allow(deprecated)]
+        let _ = rustls::crypto::ring::default_provider().install_default();
+        let retry = object_store::RetryConfig {
+            retry_timeout: RETRY_TIMEOUT,
+            max_retries: 16,
+            backoff: object_store::BackoffConfig {
+                init_backoff: Duration::from_millis(200),
+                max_backoff: Duration::from_secs(5),
+                base: 2.0,
+            },
+        };
+        let store: Arc<dyn ObjectStore> = match scheme {
+            object_store::ObjectStoreScheme::AmazonS3 => Arc::new(
+                object_store::aws::AmazonS3Builder::from_env()
+                    .with_url(url.as_str())
+                    .with_retry(retry)
+                    .build()
+                    .map_err(|e| fail(e.to_string()))?,
+            ),
+            object_store::ObjectStoreScheme::GoogleCloudStorage => Arc::new(
+                object_store::gcp::GoogleCloudStorageBuilder::from_env()
+                    .with_url(url.as_str())
+                    .with_retry(retry)
+                    .build()
+                    .map_err(|e| fail(e.to_string()))?,
+            ),
+            object_store::ObjectStoreScheme::MicrosoftAzure => Arc::new(
+                object_store::azure::MicrosoftAzureBuilder::from_env()
+                    .with_url(url.as_str())
+                    .with_retry(retry)
+                    .build()
+                    .map_err(|e| fail(e.to_string()))?,
+            ),
+            other => {
+                return Err(fail(format!(
+                    "{other:?} is not an object store for corpora and outputs (s3://, gs://, \
+                     az:// are)"
+                )));
+            }
+        };
+        let (_, prefix) = object_store::parse_url(&parsed).map_err(|e| fail(e.to_string()))?;
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| fail(format!("starting its client: {e}")))?;
+        Ok(Objects {
+            url,
+            store,
+            prefix,
+            rt: Arc::new(rt),
+        })
+    }
+
+    /// The object key of the child `name` ('/'-separated parts).
+    fn key(&self, name: &str) -> ObjectPath {
+        name.split('/')
+            .filter(|p| !p.is_empty())
+            .fold(self.prefix.clone(), |k, p| k.clone().join(p))
+    }
+
+    /// A store's error for the object `name`, naming its URL.
+    fn error(&self, name: &str, e: object_store::Error) -> DataError {
+        let location = match name {
+            "" => self.url.clone(),
+            n => format!("{}/{n}", self.url),
+        };
+        let text = e.to_string();
+        let why = if text.contains("NoSuchBucket") {
+            let bucket = self
+                .url
+                .splitn(4, '/')
+                .take(3)
+                .collect::<Vec<_>>()
+                .join("/");
+            format!("no such bucket: {bucket} ({text})")
+        } else if [
+            "AccessDenied",
+            "InvalidAccessKeyId",
+            "SignatureDoesNotMatch",
+            "403 Forbidden",
+        ]
+        .iter()
+        .any(|k| text.contains(k))
+        {
+            format!(
+                "refused: the store does not accept the credentials in the environment \
+                 (AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY, GOOGLE_SERVICE_ACCOUNT, \
+                 AZURE_STORAGE_*) ({text})"
+            )
+        } else if let object_store::Error::NotFound { .. } = e {
+            "no such object".to_string()
+        } else {
+            text
+        };
+        DataError::Store { location, why }
+    }
+
+    /// Upload `parts` as the object `name`: one PUT for a single part, else a multipart upload
+    /// that is completed only when every part is up and aborted otherwise.
+    async fn upload<'a>(
+        &self,
+        name: &str,
+        mut parts: impl ExactSizeIterator<Item = &'a [u8]>,
+    ) -> Result<(), DataError> {
+        let key = self.key(name);
+        if parts.len() <= 1 {
+            let body = parts.next().unwrap_or_default();
+            let payload = PutPayload::from(bytes::Bytes::copy_from_slice(body));
+            return self
+                .store
+                .put(&key, payload)
+                .await
+                .map(|_| ())
+                .map_err(|e| self.error(name, e));
+        }
+        let mut upload = self
+            .store
+            .put_multipart(&key)
+            .await
+            .map_err(|e| self.error(name, e))?;
+        let mut sent = Ok(());
+        for part in parts {
+            let payload = PutPayload::from(bytes::Bytes::copy_from_slice(part));
+            if let Err(e) = upload.put_part(payload).await {
+                sent = Err(e);
+                break;
+            }
+        }
+        let done = match sent {
+            Ok(()) => upload.complete().await.map(|_| ()),
+            Err(e) => Err(e),
+        };
+        if let Err(e) = done {
+            // Nothing of it is visible; the parts already up are dropped, not left billed.
+            let _ = upload.abort().await;
+            return Err(self.error(name, e));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_and_paths_are_told_apart() {
+        assert!(is_url("s3://bucket/prefix"));
+        assert!(is_url("gs://b"));
+        assert!(is_url("az://container/p"));
+        assert!(!is_url("out/demo"));
+        assert!(!is_url("/abs/path"));
+        assert!(!is_url("file:///tmp/x"));
+        assert!(!is_url("weird dir://x"));
+        assert!(
+            matches!(Store::open("file:///tmp/x").unwrap(), Store::Local(p) if p == Path::new("/tmp/x"))
+        );
+    }
+
+    #[test]
+    fn a_local_store_puts_whole_files_and_lists_its_children() {
+        let dir = std::env::temp_dir().join(format!("sh-store-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let s = Store::open(&dir.to_string_lossy()).unwrap();
+        assert!(
+            s.list(None).unwrap().is_empty(),
+            "a missing directory has no children"
+        );
+        s.child("m").put("a.parquet", b"x").unwrap();
+        s.put("top.json", b"{}").unwrap();
+        assert!(s.child("m").exists("a.parquet").unwrap());
+        assert!(!s.child("m").exists("b.parquet").unwrap());
+        assert_eq!(s.child("m").get("a.parquet").unwrap(), b"x");
+        let names: Vec<_> = s.list(None).unwrap();
+        assert_eq!(
+            names,
+            vec![
+                Entry {
+                    name: "m".into(),
+                    dir: true,
+                    size: 0
+                },
+                Entry {
+                    name: "top.json".into(),
+                    dir: false,
+                    size: 2
+                }
+            ]
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_unknown_scheme_is_refused_with_its_url() {
+        let e = Store::open("ftp://host/x").unwrap_err().to_string();
+        assert!(e.starts_with("ftp://host/x: "), "{e}");
+    }
+}

@@ -1,0 +1,342 @@
+//! Object storage, against a real S3-compatible server that the tests start: `s3s-fs` (from
+//! crates.io), serving a directory over HTTP with SigV4 authentication, in this test process;
+//! `stablehand` reaches it over TCP as it would reach AWS S3 (`AWS_ENDPOINT`). A graph writes its
+//! dataset, report and recording as objects and a rerun skips what is there; `dataset status`
+//! works on a prefix; a store that goes away mid-run is ridden out with every clip written once;
+//! a missing bucket and wrong credentials fail with the object's URL and never the secret.
+
+use crate::pipeline::scratch;
+use stablehand_data::parquet_out::read_stored_clip;
+use stablehand_data::store::Store;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+pub(crate) const KEY: &str = "stablehand-test";
+/// The secret: no message may carry it.
+pub(crate) const SECRET: &str = "s3cret-that-must-never-be-logged";
+
+/// An S3-compatible server on 127.0.0.1 over the directory `root` (one subdirectory per
+/// bucket), until killed or dropped.
+pub(crate) struct S3Server {
+    pub port: u16,
+    root: PathBuf,
+    rt: Option<tokio::runtime::Runtime>,
+}
+
+impl S3Server {
+    /// A server with these buckets (empty).
+    pub fn start(root: &Path, buckets: &[&str]) -> Self {
+        for b in buckets {
+            std::fs::create_dir_all(root.join(b)).unwrap();
+        }
+        Self::on_port(root, 0)
+    }
+
+    fn on_port(root: &Path, port: u16) -> Self {
+        use hyper_util::rt::{TokioExecutor, TokioIo};
+        use hyper_util::server::conn::auto::Builder;
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .unwrap();
+        let listener = rt
+            .block_on(tokio::net::TcpListener::bind(("127.0.0.1", port)))
+            .unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let mut service =
+            s3s::service::S3ServiceBuilder::new(s3s_fs::FileSystem::new(root).unwrap());
+        service.set_auth(s3s::auth::SimpleAuth::from_single(KEY, SECRET));
+        let service = service.build();
+        rt.spawn(async move {
+            let http = Builder::new(TokioExecutor::new());
+            loop {
+                let Ok((socket, _)) = listener.accept().await else {
+                    continue;
+                };
+                let conn = http
+                    .serve_connection(TokioIo::new(socket), service.clone())
+                    .into_owned();
+                tokio::spawn(async move {
+                    let _ = conn.await;
+                });
+            }
+        });
+        S3Server {
+            port,
+            root: root.to_path_buf(),
+            rt: Some(rt),
+        }
+    }
+
+    /// Stop at once: the listener closes, connections in flight are cut.
+    pub fn kill(&mut self) {
+        if let Some(rt) = self.rt.take() {
+            rt.shutdown_background();
+        }
+    }
+
+    /// Start again on the same port, over the same directory.
+    pub fn restart(&mut self) {
+        self.kill();
+        *self = Self::on_port(&self.root.clone(), self.port);
+    }
+
+    /// `cmd` with the credentials and endpoint of this server, as a pod would have them.
+    pub fn env<'a>(&self, cmd: &'a mut Command) -> &'a mut Command {
+        self.env_with_secret(cmd, SECRET)
+    }
+
+    pub fn env_with_secret<'a>(&self, cmd: &'a mut Command, secret: &str) -> &'a mut Command {
+        cmd.env("AWS_ACCESS_KEY_ID", KEY)
+            .env("AWS_SECRET_ACCESS_KEY", secret)
+            .env("AWS_ENDPOINT", format!("http://127.0.0.1:{}", self.port))
+            .env("AWS_ALLOW_HTTP", "true")
+            .env("AWS_REGION", "us-east-1")
+    }
+
+    /// A client of this server for `url`, in this process.
+    pub fn store(&self, url: &str) -> Store {
+        // SAFETY: the variables are read by the builder below; the tests that use this client
+        // all set the same values, and no test reads them concurrently otherwise.
+        unsafe {
+            std::env::set_var("AWS_ACCESS_KEY_ID", KEY);
+            std::env::set_var("AWS_SECRET_ACCESS_KEY", SECRET);
+            std::env::set_var("AWS_ENDPOINT", format!("http://127.0.0.1:{}", self.port));
+            std::env::set_var("AWS_ALLOW_HTTP", "true");
+            std::env::set_var("AWS_REGION", "us-east-1");
+        }
+        Store::open(url).unwrap()
+    }
+}
+
+impl Drop for S3Server {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+fn stablehand(server: &S3Server) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_stablehand"));
+    c.current_dir(ROOT);
+    server.env(&mut c);
+    c
+}
+
+fn infer(server: &S3Server, state: &Path, out: &str, clips: usize) -> Command {
+    let mut c = stablehand(server);
+    c.args(["run", "graph/infer.yaml", "--state"])
+        .arg(state)
+        .args(["--set", &format!("CLIPS={clips}")])
+        .args(["--set", "STEPS=2"])
+        .args(["--set", &format!("OUT={out}")]);
+    c
+}
+
+fn log(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// The names under `url`.
+fn names(server: &S3Server, url: &str) -> Vec<String> {
+    server
+        .store(url)
+        .list(None)
+        .unwrap()
+        .into_iter()
+        .map(|e| e.name)
+        .collect()
+}
+
+#[test]
+fn a_run_writes_its_dataset_report_and_recording_as_objects_and_a_rerun_skips_them() {
+    let d = scratch("objects");
+    let server = S3Server::start(&d.join("s3"), &["relabel"]);
+    let out = "s3://relabel/run";
+    let run = infer(&server, &d.join("state"), out, 2).output().unwrap();
+    let text = log(&run);
+    assert!(run.status.success(), "{text}");
+    assert!(!text.contains(SECRET), "the secret was logged:\n{text}");
+
+    // Exactly the outputs, each whole: the dataset per method and clip, the report, the
+    // recording — no staged or partial object beside them.
+    let top = names(&server, out);
+    for want in [
+        "dataset",
+        "metrics.json",
+        "report.md",
+        "run.mcap",
+        "clips.jsonl",
+    ] {
+        assert!(top.contains(&want.to_string()), "{want} missing: {top:?}");
+    }
+    assert!(top.iter().all(|n| !n.starts_with('.')), "{top:?}");
+    let methods = names(&server, &format!("{out}/dataset"));
+    assert_eq!(methods, ["slam_projection", "stablehand"]);
+    let clips: Vec<String> = (0..2)
+        .map(|i| stablehand_synth::clip_id(7, i) + ".parquet")
+        .collect();
+    for m in &methods {
+        let prefix = format!("{out}/dataset/{m}");
+        assert_eq!(names(&server, &prefix), clips, "{m}");
+        let store = server.store(&prefix);
+        for c in &clips {
+            let rows = read_stored_clip(&store, c).unwrap();
+            assert!(!rows.is_empty() && rows.len() % 2 == 0, "{m}/{c}");
+            assert!(
+                rows.iter()
+                    .all(|r| r.method == *m && r.clip_id == c[..c.len() - 8])
+            );
+        }
+    }
+    let store = server.store(out);
+    let metrics: serde_json::Value =
+        serde_json::from_slice(&store.get("metrics.json").unwrap()).unwrap();
+    assert!(
+        metrics["methods"].is_object() || metrics["methods"].is_array(),
+        "{metrics}"
+    );
+    let mcap = store.get("run.mcap").unwrap();
+    let rec = stablehand_data::recording::read_bytes(&mcap, Path::new("run.mcap")).unwrap();
+    assert!(
+        rec.batches.contains_key("sampler/motion"),
+        "{:?}",
+        rec.channels
+    );
+
+    // pyarrow reads the dataset straight from the store, as a lab's analysis would.
+    let py = format!(
+        "import pyarrow.fs as fs, pyarrow.parquet as pq\n\
+         s3 = fs.S3FileSystem(access_key='{KEY}', secret_key='{SECRET}', \
+         endpoint_override='http://127.0.0.1:{}', scheme='http', region='us-east-1')\n\
+         t = pq.read_table('relabel/run/dataset/stablehand/{}', filesystem=s3)\n\
+         print(t.num_rows, t.column('method')[0])\n",
+        server.port, clips[0]
+    );
+    let read = Command::new("python3").args(["-c", &py]).output().unwrap();
+    assert!(read.status.success(), "{}", log(&read));
+    let rows = read_stored_clip(
+        &server.store(&format!("{out}/dataset/stablehand")),
+        &clips[0],
+    )
+    .unwrap()
+    .len();
+    assert_eq!(
+        String::from_utf8_lossy(&read.stdout).trim(),
+        format!("{rows} stablehand")
+    );
+
+    // `dataset status` on the prefix: complete.
+    let status = stablehand(&server)
+        .args([
+            "dataset",
+            "status",
+            &format!("{out}/dataset"),
+            "--synth",
+            "2",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", log(&status));
+    let s: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
+    assert_eq!(s["methods"]["stablehand"]["done"], 2, "{s}");
+
+    // A fresh run of the same command finds every clip there and writes none again.
+    let again = infer(&server, &d.join("state"), out, 2)
+        .arg("--fresh")
+        .output()
+        .unwrap();
+    let text = log(&again);
+    assert!(again.status.success(), "{text}");
+    assert!(
+        text.contains("0 clip file(s) written, 4 already present"),
+        "{text}"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn a_store_that_goes_away_mid_run_is_ridden_out_and_every_clip_is_written_once() {
+    let d = scratch("objects-outage");
+    let mut server = S3Server::start(&d.join("s3"), &["relabel"]);
+    let out = "s3://relabel/outage";
+    let child = infer(&server, &d.join("state"), out, 4)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The first clip file on the server's disk: the writer is mid-run. Then the store is gone
+    // for 3 s (requests refused, those in flight cut).
+    let first = d.join("s3/relabel/outage/dataset/stablehand");
+    let t0 = std::time::Instant::now();
+    while std::fs::read_dir(&first).map_or(true, |mut e| e.next().is_none()) {
+        assert!(t0.elapsed().as_secs() < 240, "no clip written in 4 min");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    server.kill();
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    server.restart();
+    let run = child.wait_with_output().unwrap();
+    let text = log(&run);
+    assert!(run.status.success(), "{text}");
+    for m in ["stablehand", "slam_projection"] {
+        let prefix = format!("{out}/dataset/{m}");
+        let got = names(&server, &prefix);
+        let want: Vec<String> = (0..4)
+            .map(|i| stablehand_synth::clip_id(7, i) + ".parquet")
+            .collect();
+        assert_eq!(got, want, "{m}: every clip once\n{text}");
+        let store = server.store(&prefix);
+        for c in &want {
+            assert!(!read_stored_clip(&store, c).unwrap().is_empty(), "{m}/{c}");
+        }
+    }
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn a_missing_bucket_and_wrong_credentials_fail_naming_the_object_never_the_secret() {
+    let d = scratch("objects-errors");
+    let server = S3Server::start(&d.join("s3"), &["relabel"]);
+    // Wrong credentials: refused, the prefix named, the (wrong) secret nowhere.
+    let wrong = "not-the-secret-either";
+    let mut c = Command::new(env!("CARGO_BIN_EXE_stablehand"));
+    server.env_with_secret(&mut c, wrong);
+    let status = c
+        .args([
+            "dataset",
+            "status",
+            "s3://relabel/run/dataset",
+            "--synth",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    let text = log(&status);
+    assert!(!status.status.success(), "{text}");
+    assert!(
+        text.contains("s3://relabel/run/dataset") && text.contains("credentials"),
+        "{text}"
+    );
+    assert!(!text.contains(wrong) && !text.contains(SECRET), "{text}");
+
+    // A missing bucket: the writers say so before anything is computed, and the run fails.
+    let run = infer(&server, &d.join("state"), "s3://no-such-bucket/run", 1)
+        .output()
+        .unwrap();
+    let text = log(&run);
+    assert!(!run.status.success(), "{text}");
+    assert!(
+        text.contains("s3://no-such-bucket/run")
+            && text.contains(": no such bucket: s3://no-such-bucket "),
+        "{text}"
+    );
+    assert!(!text.contains(SECRET), "{text}");
+    std::fs::remove_dir_all(d).unwrap();
+}
