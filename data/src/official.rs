@@ -203,10 +203,10 @@ pub fn decode_release_clip(
     camera: Option<&Npz>,
 ) -> Result<ClipFile, DataError> {
     let t = frames(z)?;
-    let (left, lv) = hand_gt(&z, "left", t)?;
-    let (right, rv) = hand_gt(&z, "right", t)?;
-    let cr = rows(&z, "cam_rot_6d", t, 6)?;
-    let ct = rows(&z, "cam_trans", t, 3)?;
+    let (left, lv) = hand_gt(z, "left", t)?;
+    let (right, rv) = hand_gt(z, "right", t)?;
+    let cr = rows(z, "cam_rot_6d", t, 6)?;
+    let ct = rows(z, "cam_trans", t, 3)?;
     let mut cams = Vec::with_capacity(t);
     for f in 0..t {
         let v: [f64; 6] = std::array::from_fn(|i| cr[f * 6 + i]);

@@ -187,7 +187,7 @@ fn a_run_writes_its_dataset_report_and_recording_as_objects_and_a_rerun_skips_th
         let store = server.store(&prefix);
         for c in &clips {
             let rows = read_stored_clip(&store, c).unwrap();
-            assert!(!rows.is_empty() && rows.len() % 2 == 0, "{m}/{c}");
+            assert!(!rows.is_empty() && rows.len().is_multiple_of(2), "{m}/{c}");
             assert!(
                 rows.iter()
                     .all(|r| r.method == *m && r.clip_id == c[..c.len() - 8])
@@ -338,5 +338,75 @@ fn a_missing_bucket_and_wrong_credentials_fail_naming_the_object_never_the_secre
         "{text}"
     );
     assert!(!text.contains(SECRET), "{text}");
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn release_caches_read_from_an_object_store_give_the_dataset_that_the_same_caches_on_disk_give() {
+    let d = scratch("objects-release");
+    let local = d.join("release");
+    let script = Path::new(ROOT).join("tests/python/make_release_clip.py");
+    for i in 0..2 {
+        let args = [format!("clip-{i:06}"), "16".into(), (i + 3).to_string()];
+        let made = Command::new("python3")
+            .arg(&script)
+            .arg(&local)
+            .args(&args)
+            .args(["12", "8"])
+            .output()
+            .unwrap();
+        assert!(made.status.success(), "{}", log(&made));
+    }
+    let server = S3Server::start(&d.join("s3"), &["corpora"]);
+    let bucket = server.store("s3://corpora/release");
+    for sub in std::fs::read_dir(&local).unwrap() {
+        let sub = sub.unwrap().path();
+        for f in std::fs::read_dir(&sub).unwrap() {
+            let f = f.unwrap().path();
+            let name = format!(
+                "{}/{}",
+                sub.file_name().unwrap().to_string_lossy(),
+                f.file_name().unwrap().to_string_lossy()
+            );
+            bucket.put(&name, &std::fs::read(&f).unwrap()).unwrap();
+        }
+    }
+    let infer = std::fs::read_to_string(Path::new(ROOT).join("graph/infer.yaml")).unwrap();
+    let synth = r#"args: ["--synth", "${CLIPS:-24}", "--seed", "${SEED:-7}"]"#;
+    assert!(infer.contains(synth), "graph/infer.yaml's source changed");
+    let graph = d.join("relabel.yaml");
+    std::fs::write(
+        &graph,
+        infer.replace(synth, r#"args: ["--release", "${CORPUS}"]"#),
+    )
+    .unwrap();
+    let run = |corpus: &str, out: &Path| {
+        let o = stablehand(&server)
+            .arg("run")
+            .arg(&graph)
+            .args(["--set", &format!("CORPUS={corpus}"), "--set", "STEPS=2"])
+            .args(["--set", &format!("OUT={}", out.display())])
+            .args(["--state"])
+            .arg(out.join("state"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{corpus}:\n{}", log(&o));
+    };
+    run("s3://corpora/release", &d.join("from-s3"));
+    run(&local.display().to_string(), &d.join("from-disk"));
+    for m in ["stablehand", "slam_projection"] {
+        for i in 0..2 {
+            let file = format!("dataset/{m}/clip-{i:06}.parquet");
+            let read = |dir: &str| {
+                let mut rows =
+                    stablehand_data::parquet_out::read_clip(&d.join(dir).join(&file)).unwrap();
+                rows.iter_mut().for_each(|r| r.run_id.clear());
+                rows
+            };
+            let (a, b) = (read("from-s3"), read("from-disk"));
+            assert!(!a.is_empty(), "{file}");
+            assert_eq!(a, b, "{file}: the store's caches read as the disk's");
+        }
+    }
     std::fs::remove_dir_all(d).unwrap();
 }

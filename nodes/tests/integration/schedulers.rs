@@ -1,9 +1,11 @@
 //! The README's Slurm and Kubernetes examples, as written: the Kubernetes manifest validated
 //! against the Kubernetes OpenAPI schema (the `kubernetes-validate` package, strict), its
-//! container command run as an Indexed Job's pod would run it, and the Slurm script run as each
+//! container command run as an Indexed Job's pods would run it (its corpus and outputs in an
+//! S3-compatible server the test starts), and the Slurm script run as each
 //! task of a job array would (`SLURM_ARRAY_*` set): the array's tasks together write the whole
 //! corpus.
 
+use crate::objects::S3Server;
 use crate::pipeline::scratch;
 use std::path::Path;
 use std::process::Command;
@@ -127,22 +129,56 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
         .iter()
         .map(|v| v.as_str().unwrap().to_string())
         .collect();
-    let out = d.join("k8s");
-    let count = job["spec"]["completions"].as_u64().unwrap().to_string();
-    let args: Vec<String> = command[1..]
-        .iter()
-        .map(|a| {
-            a.replace("/data/corpus", &corpus.display().to_string())
-                .replace("/shared/relabel", &out.display().to_string())
-        })
-        .collect();
+    let env_from = &job["spec"]["template"]["spec"]["containers"][0]["envFrom"][0];
     assert!(
-        args.contains(&count),
+        env_from["secretRef"]["name"].is_string(),
+        "the credentials come from a Secret: {env_from}"
+    );
+    // Its command as written, buckets and all, against an S3-compatible server: the corpus put
+    // there through the S3 API, each pod's shard into the one output prefix.
+    let server = S3Server::start(&d.join("s3"), &["lab-corpora", "lab-relabel"]);
+    let (corpus_url, out_url) = ("s3://lab-corpora/egocentric", "s3://lab-relabel/run-1");
+    let bucket = server.store(corpus_url);
+    for e in std::fs::read_dir(&corpus).unwrap() {
+        let p = e.unwrap().path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        bucket.put(&name, &std::fs::read(&p).unwrap()).unwrap();
+    }
+    let count = job["spec"]["completions"].as_u64().unwrap();
+    assert!(
+        command.contains(&count.to_string()),
         "the command's shard count is the Job's completions"
     );
-    for index in 0..job["spec"]["completions"].as_u64().unwrap().min(2) {
-        let run = Command::new(&command[0])
-            .args(&args)
+    for url in [corpus_url, out_url] {
+        assert!(command.iter().any(|a| a.ends_with(url)), "{command:?}");
+    }
+    let dataset = format!("{out_url}/dataset");
+    let shard_clips = |k: u64| -> u64 {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_stablehand"));
+        let o = server
+            .env(&mut c)
+            .args([
+                "dataset", "status", &dataset, "--clips", corpus_url, "--json",
+            ])
+            .args(["--method", "stablehand", "--shard", &format!("{k}/{count}")])
+            .output()
+            .unwrap();
+        let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
+        s["methods"]["stablehand"]["total"].as_u64().unwrap_or(0)
+    };
+    // The pods whose shards hold clips, and one whose shard holds none.
+    let held: Vec<u64> = (0..count).filter(|&k| shard_clips(k) > 0).collect();
+    assert_eq!(
+        held.iter().map(|&k| shard_clips(k)).sum::<u64>(),
+        3,
+        "{held:?}"
+    );
+    let empty = (0..count).find(|k| !held.contains(k)).unwrap();
+    for &index in held.iter().chain([&empty]) {
+        let mut run = Command::new(&command[0]);
+        let run = server
+            .env(&mut run)
+            .args(&command[1..])
             .args(["--set", &format!("WEIGHTS={}", weights.display())])
             .current_dir(&d)
             .env("PATH", &path)
@@ -153,5 +189,18 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
         assert!(run.status.success(), "index {index}:\n{log}");
         assert!(log.contains(&format!("shard {index}/{count}")), "{log}");
     }
+    // Together the pods wrote the whole corpus into the one prefix.
+    let mut c = Command::new(env!("CARGO_BIN_EXE_stablehand"));
+    let status = server
+        .env(&mut c)
+        .args(["dataset", "status", &dataset, "--clips", corpus_url])
+        .output()
+        .unwrap();
+    assert!(
+        status.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&status.stdout),
+        String::from_utf8_lossy(&status.stderr)
+    );
     std::fs::remove_dir_all(d).unwrap();
 }
