@@ -20,7 +20,8 @@
 
 use crate::tar::read_tar;
 use crate::{ClipFile, DataError};
-use serde_json::Value;
+use serde::Deserialize;
+use serde::de::DeserializeOwned;
 use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::mano::{ManoHands, PoseSpace};
 use stablehand_geometry::rotation::{axis_angle_to_matrix, quaternion_wxyz_to_matrix};
@@ -35,17 +36,75 @@ pub const RGB_STREAM: &str = "214-1";
 const FPS: f64 = 30.0;
 const VISIBLE: f64 = 0.1;
 
-struct Frame {
-    cameras: Option<Value>,
-    hands: Option<Value>,
+/// `<f>.cameras.json`: the streams by id; only the RGB stream is read.
+#[derive(Deserialize)]
+struct Cameras {
+    #[serde(rename = "214-1")]
+    rgb: Option<Stream>,
 }
 
-fn floats(v: Option<&Value>, n: usize) -> Option<Vec<f64>> {
-    let a = v?.as_array()?;
-    (a.len() == n)
-        .then(|| a.iter().map(Value::as_f64).collect::<Option<Vec<f64>>>())
-        .flatten()
-        .filter(|x| x.iter().all(|v| v.is_finite()))
+#[derive(Deserialize)]
+struct Stream {
+    #[serde(rename = "T_world_from_camera")]
+    pose: Option<Pose>,
+    calibration: Option<Calibration>,
+}
+
+#[derive(Deserialize)]
+struct Pose {
+    translation_xyz: Option<Vec<f64>>,
+    quaternion_wxyz: Option<Vec<f64>>,
+}
+
+#[derive(Deserialize)]
+struct Calibration {
+    projection_params: Option<Vec<f64>>,
+    image_width: Option<f64>,
+    image_height: Option<f64>,
+}
+
+/// `<f>.hands.json`: either hand missing or null.
+#[derive(Deserialize)]
+struct Hands {
+    left: Option<Hand>,
+    right: Option<Hand>,
+}
+
+#[derive(Deserialize)]
+struct Hand {
+    /// Missing or null where MANO registration failed.
+    mano_pose: Option<ManoPose>,
+    visibilities_modeled: Option<Visibilities>,
+}
+
+#[derive(Deserialize)]
+struct ManoPose {
+    thetas: Option<Vec<f64>>,
+    wrist_xform: Option<Vec<f64>>,
+}
+
+#[derive(Deserialize)]
+struct Visibilities {
+    #[serde(rename = "214-1")]
+    rgb: Option<f64>,
+}
+
+/// `__hand_shapes.json__`.
+#[derive(Deserialize)]
+struct Shapes {
+    mano: Option<Vec<f64>>,
+}
+
+#[derive(Default)]
+struct Frame {
+    cameras: Option<Cameras>,
+    hands: Option<Hands>,
+}
+
+/// `v` when it has `n` values, all finite.
+fn finite(v: Option<&Vec<f64>>, n: usize) -> Option<&[f64]> {
+    v.filter(|a| a.len() == n && a.iter().all(|x| x.is_finite()))
+        .map(Vec::as_slice)
 }
 
 /// One clip tar; `model` decodes the MANO PCA articulation (see the module notes without one).
@@ -57,19 +116,26 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
         key,
         why,
     };
-    let json = |member: &str, data: &[u8]| -> Result<Value, DataError> {
-        serde_json::from_slice(data)
-            .map_err(|e| field(member.to_string(), format!("not JSON: {e}")))
-    };
+    fn json<T: DeserializeOwned>(member: &str, data: &[u8], file: &str) -> Result<T, DataError> {
+        serde_json::from_slice(data).map_err(|e| DataError::Field {
+            file: file.to_string(),
+            key: member.to_string(),
+            why: format!("not JSON of the HOT3D-Clips layout: {e}"),
+        })
+    }
     let mut frames: BTreeMap<u64, Frame> = BTreeMap::new();
     let mut betas = None;
     for (member, data) in read_tar(&bytes, &name)? {
         let base = member.rsplit('/').next().unwrap_or(&member);
         if base == "__hand_shapes.json__" {
-            let v = json(base, &data)?;
-            betas = Some(floats(v.get("mano"), 10).ok_or_else(|| {
-                field(format!("{base}: mano"), "expected 10 finite betas".into())
-            })?);
+            let v: Shapes = json(base, &data, &name)?;
+            betas = Some(
+                finite(v.mano.as_ref(), 10)
+                    .ok_or_else(|| {
+                        field(format!("{base}: mano"), "expected 10 finite betas".into())
+                    })?
+                    .to_vec(),
+            );
             continue;
         }
         let Some((stem, kind)) = base.split_once('.') else {
@@ -78,13 +144,10 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
         let Ok(f) = stem.parse::<u64>() else {
             continue;
         };
-        let slot = frames.entry(f).or_insert(Frame {
-            cameras: None,
-            hands: None,
-        });
+        let slot = frames.entry(f).or_default();
         match kind {
-            "cameras.json" => slot.cameras = Some(json(base, &data)?),
-            "hands.json" => slot.hands = Some(json(base, &data)?),
+            "cameras.json" => slot.cameras = Some(json(base, &data, &name)?),
+            "hands.json" => slot.hands = Some(json(base, &data, &name)?),
             _ => {}
         }
     }
@@ -109,12 +172,12 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
         let cam = frame
             .cameras
             .as_ref()
-            .and_then(|c| c.get(RGB_STREAM))
+            .and_then(|c| c.rgb.as_ref())
             .ok_or_else(|| field(cam_key.clone(), format!("no stream {RGB_STREAM}")))?;
-        let pose = cam.get("T_world_from_camera");
+        let pose = cam.pose.as_ref();
         let (tr, q) = (
-            floats(pose.and_then(|p| p.get("translation_xyz")), 3),
-            floats(pose.and_then(|p| p.get("quaternion_wxyz")), 4),
+            finite(pose.and_then(|p| p.translation_xyz.as_ref()), 3),
+            finite(pose.and_then(|p| p.quaternion_wxyz.as_ref()), 4),
         );
         let (Some(tr), Some(q)) = (tr, q) else {
             return Err(field(
@@ -129,44 +192,40 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
             centre: Vec3::new(tr[0], tr[1], tr[2]),
         });
         if intrinsics.is_none() {
-            let calib = cam.get("calibration");
+            let calib = cam.calibration.as_ref();
             let p = calib
-                .and_then(|c| c.get("projection_params"))
-                .and_then(Value::as_array)
-                .map(|a| a.iter().filter_map(Value::as_f64).collect::<Vec<_>>())
-                .filter(|p| p.len() >= 3)
+                .and_then(|c| c.projection_params.as_ref())
+                .filter(|p| p.len() >= 3 && p[..3].iter().all(|x| x.is_finite()))
                 .ok_or_else(|| {
                     field(
                         format!("{cam_key}: {RGB_STREAM}.calibration.projection_params"),
                         "expected [f, cx, cy, …]".into(),
                     )
                 })?;
-            let size = |k: &str| calib.and_then(|c| c.get(k)).and_then(Value::as_f64);
             intrinsics = Some(Intrinsics {
                 fx: p[0],
                 fy: p[0],
                 cx: p[1],
                 cy: p[2],
-                width: size("image_width").unwrap_or(2.0 * p[1]),
-                height: size("image_height").unwrap_or(2.0 * p[2]),
+                width: calib.and_then(|c| c.image_width).unwrap_or(2.0 * p[1]),
+                height: calib.and_then(|c| c.image_height).unwrap_or(2.0 * p[2]),
             });
         }
         let hands_key = format!("{f:06}.hands.json");
         let mut ok = [false; 2];
         let mut seen = [false; 2];
         for side in Side::BOTH {
-            let h = frame
-                .hands
-                .as_ref()
-                .and_then(|v| v.get(side.name()))
-                .filter(|v| !v.is_null());
-            let mano = h.and_then(|h| h.get("mano_pose")).filter(|v| !v.is_null());
+            let h = frame.hands.as_ref().and_then(|v| match side {
+                Side::Left => v.left.as_ref(),
+                Side::Right => v.right.as_ref(),
+            });
+            let mano = h.and_then(|h| h.mano_pose.as_ref());
             let key = format!("{hands_key}: {}.mano_pose", side.name());
             let state = match mano {
                 Some(m) => {
-                    let thetas = floats(m.get("thetas"), 15)
+                    let thetas = finite(m.thetas.as_ref(), 15)
                         .ok_or_else(|| field(key.clone(), "expected 15 finite thetas".into()))?;
-                    let xf = floats(m.get("wrist_xform"), 6).ok_or_else(|| {
+                    let xf = finite(m.wrist_xform.as_ref(), 6).ok_or_else(|| {
                         field(
                             key.clone(),
                             "expected wrist_xform [6] (axis-angle, translation)".into(),
@@ -176,7 +235,7 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
                     let (theta, j0) = match model {
                         Some(mm) => (
                             mm.side(side)
-                                .full_theta(&thetas, PoseSpace::Pca(15))
+                                .full_theta(thetas, PoseSpace::Pca(15))
                                 .map_err(|e| field(key.clone(), e.to_string()))?,
                             mm.side(side).j0(&betas),
                         ),
@@ -188,9 +247,8 @@ pub fn read_hot3d_clip(tar: &Path, model: Option<&ManoHands>) -> Result<ClipFile
                 None => HandState::new(&Vec3::zeros(), &Mat3::identity(), &[0.0; 45]),
             };
             seen[side.index()] = h
-                .and_then(|h| h.get("visibilities_modeled"))
-                .and_then(|v| v.get(RGB_STREAM))
-                .and_then(Value::as_f64)
+                .and_then(|h| h.visibilities_modeled.as_ref())
+                .and_then(|v| v.rgb)
                 .is_some_and(|v| v > VISIBLE);
             states[side.index()].push(state);
         }

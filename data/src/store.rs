@@ -194,6 +194,22 @@ impl Store {
         }
     }
 
+    /// Remove `name` (gone already is fine).
+    pub fn delete(&self, name: &str) -> Result<(), DataError> {
+        match self {
+            Store::Local(d) => match std::fs::remove_file(d.join(name)) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    Err(DataError::io(&d.join(name), e))
+                }
+                _ => Ok(()),
+            },
+            Store::Objects(o) => match o.rt.block_on(o.store.delete(&o.key(name))) {
+                Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+                Err(e) => Err(o.error(name, e)),
+            },
+        }
+    }
+
     /// Copy the local file `from` to `name` (whole or not at all), in parts for a large one.
     pub fn put_file(&self, name: &str, from: &Path) -> Result<(), DataError> {
         match self {

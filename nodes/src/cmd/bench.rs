@@ -36,6 +36,9 @@ pub enum What {
     /// The fleet graph across network namespaces with 1, 2, 3 sampler replicas beside the same
     /// nodes on one host: clips/s, CPU per clip, bytes on the wire, the Zenoh hop's cost.
     Fleet(crate::cmd::bench_fleet::Args),
+    /// Writing the dataset to an object store against the local file system: per-clip time of
+    /// the Parquet writer's clip files, alternating, in the same run.
+    Store(crate::cmd::bench_store::Args),
     /// The peer process of `bench transport`'s Zenoh leg (started by the benchmark).
     #[command(hide = true)]
     ZenohPeer(crate::cmd::bench_transport::PeerArgs),
@@ -52,6 +55,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         What::Model(m) => crate::cmd::bench_model::run(m),
         What::Transport(t) => crate::cmd::bench_transport::run(t),
         What::Fleet(f) => crate::cmd::bench_fleet::run(f),
+        What::Store(s) => crate::cmd::bench_store::run(s),
         What::ZenohPeer(p) => crate::cmd::bench_transport::peer(p),
     }
 }

@@ -14,6 +14,7 @@ pub mod aria;
 pub mod bench;
 pub mod bench_fleet;
 pub mod bench_model;
+pub mod bench_store;
 pub mod bench_transport;
 pub mod dataset;
 pub mod demo;
