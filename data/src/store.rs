@@ -224,24 +224,24 @@ impl Store {
                 )
             }
             Store::Objects(o) => {
-                use std::io::Read;
                 let mut f = std::fs::File::open(from).map_err(|e| DataError::io(from, e))?;
-                let mut parts = Vec::new();
-                loop {
+                let len = f.metadata().map_err(|e| DataError::io(from, e))?.len();
+                if len <= PART_BYTES as u64 {
+                    let bytes = std::fs::read(from).map_err(|e| DataError::io(from, e))?;
+                    return o
+                        .rt
+                        .block_on(o.upload(name, std::iter::once(bytes.as_slice())));
+                }
+                // Part by part as it is read: one part in memory, however large the file.
+                o.rt.block_on(o.upload_parts(name, || {
+                    use std::io::Read;
                     let mut part = Vec::with_capacity(PART_BYTES);
-                    let n = (&mut f)
+                    (&mut f)
                         .take(PART_BYTES as u64)
                         .read_to_end(&mut part)
                         .map_err(|e| DataError::io(from, e))?;
-                    if n == 0 && !parts.is_empty() {
-                        break;
-                    }
-                    parts.push(part);
-                    if n < PART_BYTES {
-                        break;
-                    }
-                }
-                o.rt.block_on(o.upload(name, parts.iter().map(Vec::as_slice)))
+                    Ok((!part.is_empty()).then_some(part))
+                }))
             }
         }
     }
@@ -491,46 +491,54 @@ impl Objects {
     }
 
     /// Upload `parts` as the object `name`: one PUT for a single part, else a multipart upload
-    /// that is completed only when every part is up and aborted otherwise.
+    /// ([`Objects::upload_parts`]).
     async fn upload<'a>(
         &self,
         name: &str,
         mut parts: impl ExactSizeIterator<Item = &'a [u8]>,
     ) -> Result<(), DataError> {
-        let key = self.key(name);
-        if parts.len() <= 1 {
-            let body = parts.next().unwrap_or_default();
-            let payload = PutPayload::from(bytes::Bytes::copy_from_slice(body));
+        if parts.len() > 1 {
             return self
-                .store
-                .put(&key, payload)
-                .await
-                .map(|_| ())
-                .map_err(|e| self.error(name, e));
+                .upload_parts(name, || Ok(parts.next().map(<[u8]>::to_vec)))
+                .await;
         }
+        let body = parts.next().unwrap_or_default();
+        let payload = PutPayload::from(bytes::Bytes::copy_from_slice(body));
+        self.store
+            .put(&self.key(name), payload)
+            .await
+            .map(|_| ())
+            .map_err(|e| self.error(name, e))
+    }
+
+    /// A multipart upload of the parts `next` yields (until `None`), completed only when every
+    /// part is up and aborted otherwise, so that nothing of it is visible and no part is left
+    /// stored.
+    async fn upload_parts(
+        &self,
+        name: &str,
+        mut next: impl FnMut() -> Result<Option<Vec<u8>>, DataError>,
+    ) -> Result<(), DataError> {
         let mut upload = self
             .store
-            .put_multipart(&key)
+            .put_multipart(&self.key(name))
             .await
             .map_err(|e| self.error(name, e))?;
-        let mut sent = Ok(());
-        for part in parts {
-            let payload = PutPayload::from(bytes::Bytes::copy_from_slice(part));
-            if let Err(e) = upload.put_part(payload).await {
-                sent = Err(e);
-                break;
+        let sent: Result<(), DataError> = async {
+            while let Some(part) = next()? {
+                upload
+                    .put_part(PutPayload::from(bytes::Bytes::from(part)))
+                    .await
+                    .map_err(|e| self.error(name, e))?;
             }
+            upload.complete().await.map_err(|e| self.error(name, e))?;
+            Ok(())
         }
-        let done = match sent {
-            Ok(()) => upload.complete().await.map(|_| ()),
-            Err(e) => Err(e),
-        };
-        if let Err(e) = done {
-            // Nothing of it is visible; the parts already up are dropped, not left billed.
+        .await;
+        if sent.is_err() {
             let _ = upload.abort().await;
-            return Err(self.error(name, e));
         }
-        Ok(())
+        sent
     }
 }
 

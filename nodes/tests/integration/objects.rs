@@ -410,3 +410,21 @@ fn release_caches_read_from_an_object_store_give_the_dataset_that_the_same_cache
     }
     std::fs::remove_dir_all(d).unwrap();
 }
+
+#[test]
+fn a_file_larger_than_a_part_goes_up_in_parts_and_comes_back_whole() {
+    let d = scratch("objects-multipart");
+    let server = S3Server::start(&d.join("s3"), &["rec"]);
+    // 40 MiB: three parts of a multipart upload (16, 16, 8 MiB), bytes that differ per part.
+    let bytes: Vec<u8> = (0..40u32 << 20).map(|i| (i ^ (i >> 13)) as u8).collect();
+    let file = d.join("big.mcap");
+    std::fs::write(&file, &bytes).unwrap();
+    let store = server.store("s3://rec/run");
+    store.put_file("run.mcap", &file).unwrap();
+    assert_eq!(names(&server, "s3://rec/run"), ["run.mcap"]);
+    assert!(
+        store.get("run.mcap").unwrap() == bytes,
+        "the object is the file"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
