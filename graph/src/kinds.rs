@@ -40,7 +40,42 @@ pub const RECORDER: &str = "record";
 
 /// The role of built-in `kind`; `None` for a kind that is not built in.
 pub fn role(kind: &str) -> Option<Role> {
-    BUILT_IN.iter().find(|(k, _)| *k == kind).map(|(_, r)| *r)
+    Kind::parse(kind).map(Kind::role)
+}
+
+/// A built-in node kind: one of [`BUILT_IN`], so that its role is known wherever it is used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Kind(usize);
+
+impl Kind {
+    /// The built-in kind named `name`.
+    pub fn parse(name: &str) -> Option<Kind> {
+        BUILT_IN.iter().position(|(k, _)| *k == name).map(Kind)
+    }
+
+    /// The kind's name, as `stablehand node NAME` takes it.
+    pub fn name(self) -> &'static str {
+        BUILT_IN[self.0].0
+    }
+
+    pub fn role(self) -> Role {
+        BUILT_IN[self.0].1
+    }
+
+    /// Every built-in kind's name, for messages.
+    pub fn names() -> String {
+        BUILT_IN
+            .iter()
+            .map(|(k, _)| *k)
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+impl std::fmt::Display for Kind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 #[cfg(test)]
@@ -55,5 +90,9 @@ mod tests {
         assert_eq!(role(RECORDER), Some(Role::Recorder));
         assert_eq!(role("parquet"), Some(Role::LedgerSink));
         assert_eq!(role("exec"), None);
+        for (k, r) in BUILT_IN {
+            let kind = Kind::parse(k).unwrap();
+            assert_eq!((kind.name(), kind.role()), (*k, *r));
+        }
     }
 }

@@ -181,7 +181,7 @@ fn spawn(
     let (program, mut args) = match &node.program {
         Program::BuiltIn(kind) => (
             self_exe.display().to_string(),
-            vec!["node".to_string(), kind.clone()],
+            vec!["node".to_string(), kind.name().to_string()],
         ),
         Program::Exec(path) => (path.clone(), vec![]),
     };
@@ -526,7 +526,7 @@ fn supervise(
             .map(|r| NodeUsage {
                 node: r.node.id.clone(),
                 kind: match &r.node.program {
-                    Program::BuiltIn(k) => Some(k.clone()),
+                    Program::BuiltIn(k) => Some(k.name().to_string()),
                     Program::Exec(_) => None,
                 },
                 cpu: r.cpu,

@@ -56,7 +56,7 @@ pub fn parse_graph(
     let graph = load(text, name, &vars, shm_limit)?;
     for node in &graph.nodes {
         if let Program::BuiltIn(kind) = &node.program {
-            crate::node::validate(kind, &node.args).map_err(|e| {
+            crate::node::validate(kind.name(), &node.args).map_err(|e| {
                 let why = e.to_string();
                 let first = why
                     .lines()
@@ -78,7 +78,7 @@ pub fn preflight(graph: &Graph, name: &str, host: Option<&str>) -> Result<()> {
             continue;
         }
         if let Program::BuiltIn(kind) = &node.program {
-            crate::node::preflight(kind, &node.args)
+            crate::node::preflight(kind.name(), &node.args)
                 .map_err(|e| anyhow::anyhow!("{name}: node '{}' (kind {kind}): {e}", node.id))?;
         }
     }

@@ -284,7 +284,7 @@ pub struct Input {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Program {
     /// `stablehand node <kind>`.
-    BuiltIn(String),
+    BuiltIn(crate::kinds::Kind),
     Exec(String),
 }
 
@@ -293,7 +293,7 @@ impl Program {
     /// that is not built in.
     pub fn role(&self) -> Option<crate::kinds::Role> {
         match self {
-            Self::BuiltIn(k) => crate::kinds::role(k),
+            Self::BuiltIn(k) => Some(k.role()),
             Self::Exec(_) => None,
         }
     }
@@ -671,7 +671,12 @@ fn resolve_node(
         return Err(fail("ids must be non-empty and contain no '/'".into()));
     }
     let program = match (&n.kind, &n.exec) {
-        (Some(k), None) => Program::BuiltIn(k.clone()),
+        (Some(k), None) => Program::BuiltIn(crate::kinds::Kind::parse(k).ok_or_else(|| {
+            fail(format!(
+                "unknown built-in node kind '{k}' (built-in: {})",
+                crate::kinds::Kind::names()
+            ))
+        })?),
         (None, Some(e)) => Program::Exec(e.clone()),
         _ => {
             return Err(fail(
@@ -1014,7 +1019,10 @@ mod tests {
         ] {
             let g = load(text, "g.yaml", &vars(evil), None).unwrap();
             assert_eq!(g.nodes.len(), 1, "{evil:?}");
-            assert_eq!(g.nodes[0].program, Program::BuiltIn("ingest".into()));
+            assert_eq!(
+                g.nodes[0].program,
+                Program::BuiltIn(crate::kinds::Kind::parse("ingest").unwrap())
+            );
             assert_eq!(g.nodes[0].args, ["--out", evil]);
         }
         let typo = HashMap::from([("OTU".to_string(), "x".to_string())]);

@@ -253,10 +253,12 @@ fn each_makes_one_node_per_item() {
                 .any(|e| e.from_node == m && e.to_node == "metrics")
         );
     }
-    let samplers = g
-        .nodes
-        .iter()
-        .filter(|n| n.program == stablehand_graph::spec::Program::BuiltIn("sampler".into()));
+    let samplers = g.nodes.iter().filter(|n| {
+        n.program
+            == stablehand_graph::spec::Program::BuiltIn(
+                stablehand_graph::kinds::Kind::parse("sampler").unwrap(),
+            )
+    });
     assert_eq!(samplers.count(), methods.len());
     let bad = text.replace("id: \"{each}\"", "id: samplers");
     let GraphError::Invalid { line, why, .. } = load(&bad, "eval.yaml", &vars(), None).unwrap_err();
@@ -405,6 +407,15 @@ fn each_mistake_gives_one_clear_error() {
         (
             GOOD.replace("kind: ingest", "kind: ${SOURCE}"),
             vec!["bad.yaml:6", "SOURCE", "--set"],
+        ),
+        (
+            GOOD.replace("kind: quality", "kind: qualty"),
+            vec![
+                "bad.yaml:",
+                "node 'quality'",
+                "unknown built-in node kind 'qualty'",
+                "sampler",
+            ],
         ),
         (
             GOOD.replace("queue: 3", "queue: 0"),
