@@ -41,26 +41,23 @@ pub struct Args {
     sigma: crate::release::ReleaseSigma,
 }
 
-/// The release path: the released QN on the observation stream's camera-frame proposals.
-fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
-    let mut ctx = NodeContext::from_env()?;
+/// ê (mm) and q̂ per frame of one clip, or why the clip is skipped.
+type Scored = Result<(Vec<[f32; 4]>, Vec<[f32; 4]>), String>;
+
+/// The node's loop, the same for both paths: each clip of `world`, with its `obs` rows where
+/// that input is wired, scored by `score` and sent as quality rows; a clip `score` cannot score
+/// is reported and skipped, an `Err` of `score` ends the node.
+fn serve(
+    mut ctx: NodeContext,
+    mut score: impl FnMut(&str, &[WorldObservation], Option<&[Observation]>) -> Result<Scored>,
+) -> Result<ExitCode> {
     let mut world = ctx.input("world")?;
-    let mut obs = ctx.input("obs")?;
+    let mut obs = optional_input(&mut ctx, "obs")?;
     let mut out = ctx.output("q")?;
-    let opts = crate::release::LoadOptions::quality(a.release_qn.as_deref(), a.sigma);
-    let model = crate::release::load_model(dir, &opts, &candle_core::Device::Cpu)?;
-    let release = model.release();
     let mut skipped = Skipped::default();
     while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
-        let obs_rows = obs
-            .take_clip_rows::<Observation>(&clip)?
-            .unwrap_or_default();
-        let result = release_clip(&clip, &obs_rows, &rows).and_then(|c| {
-            release
-                .quality(&c)
-                .map_err(|e| format!("clip '{clip}': {e}"))
-        });
-        let (errors, quality) = match result {
+        let obs_rows = take_observations(&mut obs, &clip)?;
+        let (errors, quality) = match score(&clip, &rows, obs_rows.as_deref())? {
             Ok(r) => r,
             Err(e) => {
                 skipped.report(ctx.id(), e);
@@ -91,27 +88,34 @@ pub fn preflight(a: &Args) -> Result<()> {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let ctx = NodeContext::from_env()?;
     if let Some(dir) = &a.release {
-        return run_release(&a, dir);
+        // The released QN on the observation stream's camera-frame proposals.
+        anyhow::ensure!(
+            ctx.input_names().iter().any(|n| n == "obs"),
+            "{}: --release reads the `obs` input (the camera-frame proposals)",
+            ctx.id()
+        );
+        let opts = crate::release::LoadOptions::quality(a.release_qn.as_deref(), a.sigma);
+        let model = crate::release::load_model(dir, &opts, &candle_core::Device::Cpu)?;
+        let release = model.release();
+        return serve(ctx, |clip, rows, obs| {
+            Ok(
+                release_clip(clip, obs.unwrap_or_default(), rows).and_then(|c| {
+                    release
+                        .quality(&c)
+                        .map_err(|e| format!("clip '{clip}': {e}"))
+                }),
+            )
+        });
     }
-    let mut ctx = NodeContext::from_env()?;
-    let mut input = ctx.input("world")?;
-    let mut obs = optional_input(&mut ctx, "obs")?;
-    let mut out = ctx.output("q")?;
     let trained = a.weights.open(ctx.id())?;
-    let mut skipped = Skipped::default();
-    while let Some((clip, rows)) = input.next_clip_rows::<WorldObservation>()? {
-        let obs_rows = take_observations(&mut obs, &clip)?;
-        let w = match world_clip_of_world_rows(&clip, &rows) {
-            Ok(mut w) => {
-                add_confidence(&mut w, obs_rows.as_deref());
-                w
-            }
-            Err(e) => {
-                skipped.report(ctx.id(), e);
-                continue;
-            }
+    serve(ctx, |clip, rows, obs| {
+        let mut w = match world_clip_of_world_rows(clip, rows) {
+            Ok(w) => w,
+            Err(e) => return Ok(Err(e)),
         };
+        add_confidence(&mut w, obs);
         let (errors, quality) = match &trained {
             Some(t) => t.pipeline(0, 1.0).quality(&w)?,
             None => (
@@ -122,17 +126,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                     .collect(),
             ),
         };
-        let rows: Vec<QualityRow> = (0..w.frames())
-            .map(|t| QualityRow {
-                clip_id: clip.clone(),
-                frame: t as u32,
-                error_mm: errors[t].map(|x| x as f32),
-                quality: quality[t].map(|x| x as f32),
-            })
-            .collect();
-        out.send_rows(&rows)?;
-        out.end_clip(&clip)?;
-    }
-    out.end()?;
-    Ok(skipped.exit(ctx.id()))
+        let f32s = |v: Vec<[f64; 4]>| v.into_iter().map(|x| x.map(|y| y as f32)).collect();
+        Ok(Ok((f32s(errors), f32s(quality))))
+    })
 }

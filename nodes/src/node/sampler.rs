@@ -162,8 +162,63 @@ fn method_quality(
     }
 }
 
+/// One clip's motion from a sampler path: the predicted states, nothing (no weights: the clip
+/// ends empty for this method), or why the clip is skipped.
+enum Solved {
+    Motion(Vec<[Option<HandState>; 2]>),
+    Empty,
+    Skip(String),
+}
+
+/// A clip's quality rows as q per frame, when there is one for every frame.
+fn full_quality(
+    clip: &str,
+    q: Option<&[QualityRow]>,
+    frames: usize,
+) -> Result<Vec<[f32; 4]>, String> {
+    match q.filter(|q| q.len() == frames) {
+        Some(q) => Ok(q.iter().map(|r| r.quality).collect()),
+        None => Err(format!("clip '{clip}': no quality for every frame")),
+    }
+}
+
+/// The node's loop, the same for both paths: each clip of `world` with its quality rows (and
+/// its `obs` rows where that input is wired) solved by `solve` and sent as `name`'s motion; a
+/// clip `solve` cannot take is reported and skipped, an `Err` of `solve` ends the node.
+fn serve(
+    mut ctx: NodeContext,
+    name: &str,
+    mut solve: impl FnMut(
+        &str,
+        &[WorldObservation],
+        Option<&[QualityRow]>,
+        Option<&[Observation]>,
+    ) -> Result<Solved>,
+) -> Result<ExitCode> {
+    let mut world = ctx.input("world")?;
+    let mut q_in = ctx.input("q")?;
+    let mut obs = super::convert::optional_input(&mut ctx, "obs")?;
+    let mut out = ctx.output("motion")?;
+    let mut skipped = Skipped::default();
+    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
+        let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
+        let obs_rows = super::convert::take_observations(&mut obs, &clip)?;
+        match solve(&clip, &rows, q_rows.as_deref(), obs_rows.as_deref())? {
+            Solved::Motion(pred) => out.send_rows(&motion_rows(&clip, name, &pred))?,
+            Solved::Empty => {}
+            Solved::Skip(e) => {
+                skipped.report(ctx.id(), e);
+                continue;
+            }
+        }
+        out.end_clip(&clip)?;
+    }
+    out.end()?;
+    Ok(skipped.exit(ctx.id()))
+}
+
 /// The release path: one whole-clip pass of the released DiT per clip (`release::clip`).
-fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
+fn run_release(a: &Args, dir: &std::path::Path, ctx: NodeContext) -> Result<ExitCode> {
     if a.method != Method::Stablehand {
         bail!(
             "--release runs the released method only; --method {} needs project weights",
@@ -173,25 +228,18 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
     if a.steps == 0 {
         bail!("--steps must be at least 1");
     }
-    let mut ctx = NodeContext::from_env()?;
-    let mut world = ctx.input("world")?;
-    let mut obs = ctx.input("obs")?;
-    let mut q_in = ctx.input("q")?;
-    let mut out = ctx.output("motion")?;
+    anyhow::ensure!(
+        ctx.input_names().iter().any(|n| n == "obs"),
+        "{}: --release reads the `obs` input (the camera-frame proposals)",
+        ctx.id()
+    );
     let opts = crate::release::LoadOptions::sampler(a.steps);
     let model = crate::release::load_model(dir, &opts, &Device::Cpu)?;
     let release = model.release();
-    let mut skipped = Skipped::default();
-    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
-        let obs_rows = obs
-            .take_clip_rows::<Observation>(&clip)?
-            .unwrap_or_default();
-        let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
-        let result = release_clip(&clip, &obs_rows, &rows).and_then(|c| {
-            let q: Vec<[f32; 4]> = match q_rows.as_ref().filter(|q| q.len() == rows.len()) {
-                Some(q) => q.iter().map(|r| r.quality).collect(),
-                None => return Err(format!("clip '{clip}': no quality for every frame")),
-            };
+    let name = a.name.as_deref().unwrap_or(a.method.name());
+    serve(ctx, name, |clip, rows, q, obs| {
+        let result = release_clip(clip, obs.unwrap_or_default(), rows).and_then(|c| {
+            let q = full_quality(clip, q, rows.len())?;
             // torch.manual_seed(seed) before every clip, as the release does.
             let mut rng = stablehand_rng::Rng::new(a.seed);
             let noise: Vec<f32> = (0..STATE_DIM * rows.len())
@@ -201,22 +249,11 @@ fn run_release(a: &Args, dir: &std::path::Path) -> Result<ExitCode> {
                 .run(&c, Some(&q), &noise)
                 .map_err(|e| format!("clip '{clip}': {e}"))
         });
-        match result {
-            Ok(o) => {
-                let pred: Vec<[Option<HandState>; 2]> =
-                    o.states.into_iter().map(|s| s.map(Some)).collect();
-                out.send_rows(&motion_rows(
-                    &clip,
-                    a.name.as_deref().unwrap_or(a.method.name()),
-                    &pred,
-                ))?;
-                out.end_clip(&clip)?;
-            }
-            Err(e) => skipped.report(ctx.id(), e),
-        }
-    }
-    out.end()?;
-    Ok(skipped.exit(ctx.id()))
+        Ok(match result {
+            Ok(o) => Solved::Motion(o.states.into_iter().map(|s| s.map(Some)).collect()),
+            Err(e) => Solved::Skip(e),
+        })
+    })
 }
 
 /// Before the graph starts: the weights are there (the release path checks its own).
@@ -228,8 +265,9 @@ pub fn preflight(a: &Args) -> Result<()> {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let ctx = NodeContext::from_env()?;
     if let Some(dir) = &a.release {
-        return run_release(&a, dir);
+        return run_release(&a, dir, ctx);
     }
     a.stage.check()?;
     if a.median_q.as_ref().is_some_and(|m| m.len() != 4) {
@@ -243,38 +281,24 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }),
         Some(v) => bail!("--oracle-sigma takes two bandwidths > 0, WRIST_MM,FINGERS_MM; got {v:?}"),
     };
-    let mut ctx = NodeContext::from_env()?;
-    let mut world = ctx.input("world")?;
-    let mut q_in = ctx.input("q")?;
-    let mut out = ctx.output("motion")?;
     let trained = a.weights.open(ctx.id())?;
     let name = a
         .name
         .clone()
         .unwrap_or_else(|| a.method.name().to_string());
-    let mut skipped = Skipped::default();
-    while let Some((clip, rows)) = world.next_clip_rows::<WorldObservation>()? {
-        let q_rows = q_in.take_clip_rows::<QualityRow>(&clip)?;
-        let w = match world_clip_of_world_rows(&clip, &rows) {
+    serve(ctx, &name, |clip, rows, q_rows, _| {
+        let w = match world_clip_of_world_rows(clip, rows) {
             Ok(w) => w,
-            Err(e) => {
-                skipped.report(ctx.id(), e);
-                continue;
-            }
+            Err(e) => return Ok(Solved::Skip(e)),
         };
         let Some(t) = &trained else {
             // Nothing to solve with; the clip ends empty for this method.
-            out.end_clip(&clip)?;
-            continue;
+            return Ok(Solved::Empty);
         };
-        let Some(q_rows) = q_rows.filter(|q| q.len() == w.frames()) else {
-            skipped.report(
-                ctx.id(),
-                format!("clip '{clip}': no quality for every frame"),
-            );
-            continue;
+        let q_hat: Vec<[f64; 4]> = match full_quality(clip, q_rows, w.frames()) {
+            Ok(q) => q.iter().map(|q| q.map(f64::from)).collect(),
+            Err(e) => return Ok(Solved::Skip(e)),
         };
-        let q_hat: Vec<[f64; 4]> = q_rows.iter().map(|r| r.quality.map(f64::from)).collect();
         let sigma = oracle_sigma.unwrap_or(t.sigma);
         let q = method_quality(a.method, &w, &q_hat, &sigma, a.median_q.as_deref());
         // The ablations keep the paper's sampler unless asked: their own q on every frame
@@ -284,7 +308,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             .output_stage
             .unwrap_or(a.method == Method::Stablehand);
         let p = Pipeline {
-            stage: a.stage.stage(on, &rows),
+            stage: a.stage.stage(on, rows),
             sigma,
             ..t.pipeline(a.steps, a.temperature)
         };
@@ -292,10 +316,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
             .seed
             .wrapping_add(stablehand_graph::shard::fnv1a(clip.as_bytes()));
         let states = p.solve(&w, &q, seed)?;
-        let pred = crate::eval::from_states(&states);
-        out.send_rows(&motion_rows(&clip, &name, &pred))?;
-        out.end_clip(&clip)?;
-    }
-    out.end()?;
-    Ok(skipped.exit(ctx.id()))
+        Ok(Solved::Motion(crate::eval::from_states(&states)))
+    })
 }
