@@ -145,6 +145,22 @@ struct Running<'a> {
     memory: crate::cgroup::MemoryWatch,
 }
 
+impl<'a> Running<'a> {
+    fn new(node: &'a Node) -> Self {
+        Running {
+            node,
+            child: None,
+            restarts: 0,
+            stalled: 0,
+            done: false,
+            partial: false,
+            cpu: Duration::ZERO,
+            peak_rss: 0,
+            memory: crate::cgroup::MemoryWatch::new(&node.id, node.memory),
+        }
+    }
+}
+
 fn describe(status: ExitStatus) -> String {
     match (status.code(), status.signal()) {
         (Some(c), _) => format!("exit status {c}"),
@@ -384,20 +400,7 @@ fn supervise(
     let ids: Vec<&str> = mine.iter().map(|n| n.id.as_str()).collect();
     let mut progress = Progress::new(graph, &mine, opts.host.as_deref().unwrap_or("local"));
     let sinks = ledger_sinks(graph, &mine);
-    let mut running: Vec<Running> = mine
-        .iter()
-        .map(|node| Running {
-            node,
-            child: None,
-            restarts: 0,
-            stalled: 0,
-            done: false,
-            partial: false,
-            cpu: Duration::ZERO,
-            peak_rss: 0,
-            memory: crate::cgroup::MemoryWatch::new(&node.id, node.memory),
-        })
-        .collect();
+    let mut running: Vec<Running> = mine.iter().map(|node| Running::new(node)).collect();
     for r in &running {
         if let (Some(limit), Some(why)) = (r.memory.limit, &r.memory.fallback) {
             eprintln!(
@@ -459,57 +462,74 @@ fn supervise(
             running.iter_mut().for_each(|r| r.stalled = 0);
             meta.blamed.clear();
         }
-        let r = &mut running[i];
-        // Killed by SIGKILL while its memory cgroup counted an OOM kill: out of memory, not
-        // preempted.
-        let oom = (status.signal() == Some(libc::SIGKILL))
-            .then(|| r.memory.oom_evidence())
-            .flatten();
-        let why = match &oom {
-            Some(evidence) => format!("was killed by the kernel's OOM killer ({evidence})"),
-            None => describe(status),
-        };
-        let fail = |r: &Running| LaunchError::NodeFailed {
-            node: r.node.id.clone(),
-            status: why.clone(),
-            restarts: r.restarts,
-        };
-        // A built-in node that exits with an error before it took a single clip failed to set
-        // up (bad weights, bad arguments): starting it again cannot help; nor can it for any
-        // node out of memory before its first clip. Killed otherwise (a signal), it was
-        // preempted: that is worth a restart.
-        let setup_error = (matches!(r.node.program, Program::BuiltIn(_))
-            && status.code().is_some()
-            || oom.is_some())
-            && !state.took_a_clip(&r.node.id);
-        if r.node.restart == Restart::Never || setup_error {
-            return Err(fail(r));
-        }
-        if let Some(clip) = state.current(&r.node.id) {
-            let n = meta.blamed.entry(clip.clone()).or_default();
-            *n += 1;
-            if *n as usize >= MAX_RESTARTS {
-                eprintln!(
-                    "[launcher] clip '{clip}': node '{}' failed on it {n} times: skipped as poison",
-                    r.node.id
-                );
-                meta.poison.insert(clip, r.node.id.clone());
-            }
-        }
-        r.stalled += 1;
-        if r.stalled > MAX_RESTARTS {
-            return Err(fail(r));
-        }
-        r.restarts += 1;
-        eprintln!(
-            "[launcher] node '{}' {why}; starting the graph again ({} restart(s) of it, {} in a row)",
-            r.node.id, r.restarts, r.stalled
-        );
+        after_failure(&mut running[i], status, state, &mut meta)?;
         for r in running.iter_mut() {
             r.done = false;
             r.partial = false;
         }
     }
+    finish(&running, &mut meta)
+}
+
+/// The failure policy: what node `r`'s failed exit means for the run. `Err` ends it (a node
+/// that must not restart, one that failed to set up, one failing again and again); `Ok` starts
+/// the graph again, the restart counted and the clip the node was on blamed — poison once it
+/// has failed its node [`MAX_RESTARTS`] times.
+fn after_failure(
+    r: &mut Running,
+    status: ExitStatus,
+    state: &RunState,
+    meta: &mut RunMeta,
+) -> Result<(), LaunchError> {
+    // Killed by SIGKILL while its memory cgroup counted an OOM kill: out of memory, not
+    // preempted.
+    let oom = (status.signal() == Some(libc::SIGKILL))
+        .then(|| r.memory.oom_evidence())
+        .flatten();
+    let why = match &oom {
+        Some(evidence) => format!("was killed by the kernel's OOM killer ({evidence})"),
+        None => describe(status),
+    };
+    let fail = |r: &Running| LaunchError::NodeFailed {
+        node: r.node.id.clone(),
+        status: why.clone(),
+        restarts: r.restarts,
+    };
+    // A built-in node that exits with an error before it took a single clip failed to set
+    // up (bad weights, bad arguments): starting it again cannot help; nor can it for any
+    // node out of memory before its first clip. Killed otherwise (a signal), it was
+    // preempted: that is worth a restart.
+    let setup_error = (matches!(r.node.program, Program::BuiltIn(_)) && status.code().is_some()
+        || oom.is_some())
+        && !state.took_a_clip(&r.node.id);
+    if r.node.restart == Restart::Never || setup_error {
+        return Err(fail(r));
+    }
+    if let Some(clip) = state.current(&r.node.id) {
+        let n = meta.blamed.entry(clip.clone()).or_default();
+        *n += 1;
+        if *n as usize >= MAX_RESTARTS {
+            eprintln!(
+                "[launcher] clip '{clip}': node '{}' failed on it {n} times: skipped as poison",
+                r.node.id
+            );
+            meta.poison.insert(clip, r.node.id.clone());
+        }
+    }
+    r.stalled += 1;
+    if r.stalled > MAX_RESTARTS {
+        return Err(fail(r));
+    }
+    r.restarts += 1;
+    eprintln!(
+        "[launcher] node '{}' {why}; starting the graph again ({} restart(s) of it, {} in a row)",
+        r.node.id, r.restarts, r.stalled
+    );
+    Ok(())
+}
+
+/// The run's end: its report, unless clips were poisoned or a node finished partially.
+fn finish(running: &[Running], meta: &mut RunMeta) -> Result<RunReport, LaunchError> {
     let partial: Vec<String> = running
         .iter()
         .filter(|r| r.partial)
