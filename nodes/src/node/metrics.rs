@@ -14,7 +14,7 @@ use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
 use crate::quality_eval::ClipSamples;
 use anyhow::{Context, Result, bail};
 use stablehand_data::store::{Staging, Store};
-use stablehand_graph::node::NodeContext;
+use stablehand_graph::node::{NodeContext, Receiver};
 use stablehand_graph::shard::Shard;
 use stablehand_schemas::rows::{MotionRow, QualityRow, WorldObservation};
 use std::collections::BTreeMap;
@@ -123,58 +123,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 continue;
             }
         };
-        let first = done.is_empty();
-        let (quality, q_sums) = match &mut q_in {
-            Some(i) => {
-                let q = i.take_clip_rows::<QualityRow>(&clip)?.unwrap_or_default();
-                (Some(ClipSamples::new(&w, &q)), Some(quality_sums(&w, &q)))
-            }
-            None => (None, None),
-        };
-        // The first clip's left-wrist paths (top-down x, y) for the trajectory figure, the
-        // ground truth's where the clip has it.
-        let gt_path: Vec<[f64; 2]> =
-            w.gt.iter()
-                .zip(&w.gt_valid)
-                .filter(|(_, v)| v[0])
-                .map(|(g, _)| [g[0].0[0], g[0].0[1]])
-                .collect();
-        let mut scored = Scored {
-            quality,
-            q_sums,
-            methods: BTreeMap::new(),
-            paths: first.then(|| {
-                (!gt_path.is_empty())
-                    .then(|| ("GT".to_string(), gt_path))
-                    .into_iter()
-                    .collect()
-            }),
-        };
-        for (name, input, _) in &mut methods {
-            let rows = input
-                .take_clip_rows::<MotionRow>(&clip)?
-                .unwrap_or_default();
-            // One name per method in metrics, the report and the Parquet dataset (which files
-            // a method under its rows' name): the input must be named after it.
-            if let Some(r) = rows.iter().find(|r| r.method != *name) {
-                bail!(
-                    "input '{name}' carries the motion of method '{}' (clip {clip}): name the \
-                     input after the method, as the Parquet dataset files it",
-                    r.method
-                );
-            }
-            let pred = prediction(&rows, w.frames());
-            if let Some(paths) = &mut scored.paths {
-                let p = pred
-                    .iter()
-                    .flat_map(|p| p[0].map(|h| [h.0[0], h.0[1]]))
-                    .collect();
-                paths.push((name.clone(), p));
-            }
-            scored
-                .methods
-                .insert(name.clone(), ClipScores::new(&w, &pred, a.fps));
-        }
+        let scored = score_clip(
+            &clip,
+            &w,
+            q_in.as_mut(),
+            &mut methods,
+            done.is_empty(),
+            a.fps,
+        )?;
         if done.iter().any(|(c, _)| *c == clip) {
             continue; // a clip sent again: scored once
         }
@@ -213,75 +169,155 @@ pub fn run(a: Args) -> Result<ExitCode> {
     stablehand_data::remove_stale_temps_of(&out, |name| !name.ends_with(".mcap"));
     // Data without ground truth (your own video or landmarks): what the run produced, not
     // empty metric tables.
-    if clips > 0 && methods.iter().all(|(_, _, s)| s.motion.with_gt == 0) {
+    let no_gt = clips > 0 && methods.iter().all(|(_, _, s)| s.motion.with_gt == 0);
+    let table = if no_gt {
         let produced: Vec<(String, crate::motion_report::Motion)> = methods
             .iter()
             .map(|(n, _, s)| (n.clone(), s.motion))
             .collect();
-        let mut sums: Option<crate::motion_report::QualitySums> = None;
-        for q in done.iter().filter_map(|(_, s)| s.q_sums.as_ref()) {
-            let acc = sums.get_or_insert([(0.0, 0); 4]);
-            for (a, b) in acc.iter_mut().zip(q) {
-                a.0 += b.0;
-                a.1 += b.1;
-            }
+        write_produced(&out, &a.note, &produced, &done, &paths)?
+    } else {
+        let results: Vec<_> = methods
+            .iter()
+            .map(|(n, _, s)| MethodResult::new(n, s))
+            .collect();
+        write_scored(&out, &a.note, &results, quality.as_deref(), &paths, clips)?
+    };
+    staging.publish()?;
+    println!("{table}");
+    let what = match no_gt {
+        true => "no ground truth: wrote what the run produced to",
+        false => "wrote",
+    };
+    eprintln!(
+        "{}: {what} {}/metrics.json and report.md",
+        ctx.id(),
+        staging.location()
+    );
+    Ok(skipped.exit(ctx.id()))
+}
+
+/// The report of data without ground truth (your own video or landmarks): what the run
+/// produced, not empty metric tables. Returns the Markdown table.
+fn write_produced(
+    out: &std::path::Path,
+    note: &str,
+    produced: &[(String, crate::motion_report::Motion)],
+    done: &[(String, Scored)],
+    paths: &[(String, Vec<[f64; 2]>)],
+) -> Result<String> {
+    let mut sums: Option<crate::motion_report::QualitySums> = None;
+    for q in done.iter().filter_map(|(_, s)| s.q_sums.as_ref()) {
+        let acc = sums.get_or_insert([(0.0, 0); 4]);
+        for (a, b) in acc.iter_mut().zip(q) {
+            a.0 += b.0;
+            a.1 += b.1;
         }
-        let doc = crate::motion_report::json(&a.note, &produced, sums.as_ref());
-        stablehand_data::write_atomic(
-            &out.join("metrics.json"),
-            serde_json::to_string_pretty(&doc)?.as_bytes(),
-        )?;
-        let title = format!("stablehand — {clips} clip(s)");
-        let table = crate::motion_report::markdown(&title, &a.note, &produced, sums.as_ref());
-        stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
-        let fig = crate::plot::paths(
-            "Left wrist, first clip, top-down (the world's x, y)",
-            &paths,
-        );
-        crate::plot::write_figure(&out, "trajectory", &fig)?;
-        staging.publish()?;
-        println!("{table}");
-        eprintln!(
-            "{}: no ground truth: wrote what the run produced to {}/metrics.json and report.md",
-            ctx.id(),
-            staging.location()
-        );
-        return Ok(skipped.exit(ctx.id()));
     }
-    let results: Vec<_> = methods
-        .iter()
-        .map(|(n, _, s)| MethodResult::new(n, s))
-        .collect();
-    let mut doc = metrics_json(&results, &a.note);
-    if let Some(q) = &quality {
+    let doc = crate::motion_report::json(note, produced, sums.as_ref());
+    stablehand_data::write_atomic(
+        &out.join("metrics.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
+    let title = format!("stablehand — {} clip(s)", done.len());
+    let table = crate::motion_report::markdown(&title, note, produced, sums.as_ref());
+    stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
+    let fig = crate::plot::paths("Left wrist, first clip, top-down (the world's x, y)", paths);
+    crate::plot::write_figure(out, "trajectory", &fig)?;
+    Ok(table)
+}
+
+/// The report of an evaluation with ground truth: `metrics.json`, `report.md` (with the
+/// quality network's section where there is one) and the figures. Returns the Markdown table.
+fn write_scored(
+    out: &std::path::Path,
+    note: &str,
+    results: &[MethodResult],
+    quality: Option<&[crate::quality_eval::Channel]>,
+    paths: &[(String, Vec<[f64; 2]>)],
+    clips: usize,
+) -> Result<String> {
+    let mut doc = metrics_json(results, note);
+    if let Some(q) = quality {
         doc["quality_network"] = serde_json::json!({ "channels": q });
     }
     stablehand_data::write_atomic(
         &out.join("metrics.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
     )?;
-    let mut table = report(
-        &format!("stablehand — {} clip(s)", clips),
-        &a.note,
-        &results,
-    );
-    if let Some(q) = &quality {
+    let mut table = report(&format!("stablehand — {clips} clip(s)"), note, results);
+    if let Some(q) = quality {
         table.push('\n');
         table.push_str(&crate::quality_eval::markdown(q));
         for (name, svg) in crate::quality_eval::figures(q) {
-            crate::plot::write_figure(&out, name, &svg)?;
+            crate::plot::write_figure(out, name, &svg)?;
         }
     }
     stablehand_data::write_atomic(&out.join("report.md"), table.as_bytes())?;
-    write_figures(&out, &results, &paths)?;
-    staging.publish()?;
-    println!("{table}");
-    eprintln!(
-        "{}: wrote {}/metrics.json and report.md",
-        ctx.id(),
-        staging.location()
-    );
-    Ok(skipped.exit(ctx.id()))
+    write_figures(out, results, paths)?;
+    Ok(table)
+}
+
+/// One clip's scores of every method (each method input's rows for it taken), its quality
+/// samples (with a `q` input), and for the `first` clip the left-wrist paths of the figure.
+fn score_clip(
+    clip: &str,
+    w: &stablehand_nets::clip::WorldClip,
+    q_in: Option<&mut Receiver>,
+    methods: &mut [(String, Receiver, MethodScores)],
+    first: bool,
+    fps: f64,
+) -> Result<Scored> {
+    let (quality, q_sums) = match q_in {
+        Some(i) => {
+            let q = i.take_clip_rows::<QualityRow>(clip)?.unwrap_or_default();
+            (Some(ClipSamples::new(w, &q)), Some(quality_sums(w, &q)))
+        }
+        None => (None, None),
+    };
+    // The first clip's left-wrist paths (top-down x, y) for the trajectory figure, the
+    // ground truth's where the clip has it.
+    let gt_path: Vec<[f64; 2]> =
+        w.gt.iter()
+            .zip(&w.gt_valid)
+            .filter(|(_, v)| v[0])
+            .map(|(g, _)| [g[0].0[0], g[0].0[1]])
+            .collect();
+    let mut scored = Scored {
+        quality,
+        q_sums,
+        methods: BTreeMap::new(),
+        paths: first.then(|| {
+            (!gt_path.is_empty())
+                .then(|| ("GT".to_string(), gt_path))
+                .into_iter()
+                .collect()
+        }),
+    };
+    for (name, input, _) in methods.iter_mut() {
+        let rows = input.take_clip_rows::<MotionRow>(clip)?.unwrap_or_default();
+        // One name per method in metrics, the report and the Parquet dataset (which files
+        // a method under its rows' name): the input must be named after it.
+        if let Some(r) = rows.iter().find(|r| r.method != *name) {
+            bail!(
+                "input '{name}' carries the motion of method '{}' (clip {clip}): name the \
+                 input after the method, as the Parquet dataset files it",
+                r.method
+            );
+        }
+        let pred = prediction(&rows, w.frames());
+        if let Some(paths) = &mut scored.paths {
+            let p = pred
+                .iter()
+                .flat_map(|p| p[0].map(|h| [h.0[0], h.0[1]]))
+                .collect();
+            paths.push((name.clone(), p));
+        }
+        scored
+            .methods
+            .insert(name.clone(), ClipScores::new(w, &pred, fps));
+    }
+    Ok(scored)
 }
 
 /// q̂ per channel summed over the frames where its hand is observed.
