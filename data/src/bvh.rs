@@ -5,6 +5,9 @@
 //! Zrotation` → R_y·R_x·R_z), angles in degrees. Positions are in the file's units and frame;
 //! [`Bvh::positions`] converts (a scale, and an optional z flip for left-handed sources such as
 //! Unity's).
+//!
+//! Our own: BVH is a small text format, and the crates for it parse the hierarchy without the
+//! forward kinematics and unit handling the mocap source needs.
 
 use crate::{ClipFile, DataError};
 use stablehand_geometry::fit::{Fit, fit_open_skeleton};

@@ -1,5 +1,10 @@
 //! Reading tar archives (POSIX ustar and GNU long names): the HOT3D-Clips shards are tars of
 //! small per-frame files.
+//!
+//! Our own rather than the `tar` crate's: a shard is read from memory (already bounded by
+//! `read_file`) and only its regular files' names and bytes are wanted — no file system, no
+//! metadata, no links — in 40 lines whose errors name the entry's byte offset (a truncated
+//! shard says where it ends), which the crate's I/O errors do not.
 
 use crate::DataError;
 
