@@ -6,8 +6,8 @@
 //! [`Bvh::positions`] converts (a scale, and an optional z flip for left-handed sources such as
 //! Unity's).
 //!
-//! Our own: BVH is a small text format, and the crates for it parse the hierarchy without the
-//! forward kinematics and unit handling the mocap source needs.
+//! Our own: BVH is a small text format; one file holds its parser together with the forward
+//! kinematics and the unit and handedness handling the mocap source needs.
 
 use crate::{ClipFile, DataError};
 use stablehand_geometry::fit::{Fit, fit_open_skeleton};

@@ -1,9 +1,9 @@
 //! NumPy `.npy` arrays (format versions 1–3): numeric, bool and fixed-width string dtypes,
 //! either byte order, C or Fortran order (Fortran input is returned in C order).
 //!
-//! Our own: the crates for `.npy` (`ndarray-npy`, `npyz`) bring an array library of their own
-//! and none of them reads the string and object dtypes of the release caches, nor names the
-//! file and key in every error; the format is a header and raw bytes.
+//! Our own: the format is a header and raw bytes; the crates for it bring an array library of
+//! their own, object arrays (ARCTIC's pickled dicts) need `crate::pickle` whatever reads the
+//! header, and every error here names the file and the key.
 
 use crate::DataError;
 use crate::array::{Array, Dtype};

@@ -1,8 +1,8 @@
 //! PyTorch `torch.save` checkpoints (`.pt`/`.pth`: a zip holding `<archive>/data.pkl` and one
 //! member `<archive>/data/<key>` per tensor storage), read without executing anything.
-//! Our own, where candle's `pickle` reader exists: the released checkpoints hold optimiser
-//! state, non-tensor values and strided views, which it skips or refuses, and a user's
-//! checkpoint error must name the key.
+//! Our own beside candle's `pickle` module, which reads tensors only: the released checkpoints'
+//! non-tensor entries (arguments, step counts) are kept with their class name, and every error
+//! names the checkpoint and the key.
 //!
 //! The pickle is decoded by [`crate::pickle`]; tensors are recognised from
 //! `torch._utils._rebuild_tensor_v2(storage, offset, size, stride, …)` (and
