@@ -12,6 +12,7 @@ mod plot;
 mod progress;
 mod quality_eval;
 mod release;
+mod report;
 mod training;
 mod weights;
 

@@ -10,8 +10,9 @@ use super::Skipped;
 use super::convert::{
     add_confidence, optional_input, prediction, take_observations, world_clip_of_world_rows,
 };
-use crate::eval::{ClipScores, MethodResult, MethodScores, metrics_json, report};
+use crate::eval::{ClipScores, MethodResult, MethodScores};
 use crate::quality_eval::ClipSamples;
+use crate::report::{metrics_json, report};
 use anyhow::{Context, Result, bail};
 use stablehand_data::store::{Staging, Store};
 use stablehand_graph::node::{NodeContext, Receiver};
