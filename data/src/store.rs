@@ -90,9 +90,13 @@ impl Store {
         Objects::open(location).map(Store::Objects)
     }
 
-    /// [`Store::open`] of a path given on a command line.
+    /// [`Store::open`] of a path given on a command line (one that is not UTF-8 is a local
+    /// path, kept as it is).
     pub fn open_path(location: &Path) -> Result<Self, DataError> {
-        Self::open(&location.to_string_lossy())
+        match location.to_str() {
+            Some(s) => Self::open(s),
+            None => Ok(Store::Local(location.to_path_buf())),
+        }
     }
 
     /// The store under the child `name` (a directory, or a longer prefix).
@@ -404,28 +408,23 @@ impl Objects {
                 base: 2.0,
             },
         };
+        // Each store's builder: its credentials from the environment, then the URL and retries.
+        macro_rules! build {
+            ($builder:ty) => {
+                Arc::new(
+                    <$builder>::from_env()
+                        .with_url(url.as_str())
+                        .with_retry(retry)
+                        .build()
+                        .map_err(|e| fail(e.to_string()))?,
+                )
+            };
+        }
+        use object_store::ObjectStoreScheme as Scheme;
         let store: Arc<dyn ObjectStore> = match scheme {
-            object_store::ObjectStoreScheme::AmazonS3 => Arc::new(
-                object_store::aws::AmazonS3Builder::from_env()
-                    .with_url(url.as_str())
-                    .with_retry(retry)
-                    .build()
-                    .map_err(|e| fail(e.to_string()))?,
-            ),
-            object_store::ObjectStoreScheme::GoogleCloudStorage => Arc::new(
-                object_store::gcp::GoogleCloudStorageBuilder::from_env()
-                    .with_url(url.as_str())
-                    .with_retry(retry)
-                    .build()
-                    .map_err(|e| fail(e.to_string()))?,
-            ),
-            object_store::ObjectStoreScheme::MicrosoftAzure => Arc::new(
-                object_store::azure::MicrosoftAzureBuilder::from_env()
-                    .with_url(url.as_str())
-                    .with_retry(retry)
-                    .build()
-                    .map_err(|e| fail(e.to_string()))?,
-            ),
+            Scheme::AmazonS3 => build!(object_store::aws::AmazonS3Builder),
+            Scheme::GoogleCloudStorage => build!(object_store::gcp::GoogleCloudStorageBuilder),
+            Scheme::MicrosoftAzure => build!(object_store::azure::MicrosoftAzureBuilder),
             other => {
                 return Err(fail(format!(
                     "{other:?} is not an object store for corpora and outputs (s3://, gs://, \

@@ -6,15 +6,16 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct Corpus {
-    /// A directory of clip files (`*.npz`, as written by `stablehand synth`).
-    #[arg(long, group = "source")]
+    /// A directory of clip files (`*.npz`, as written by `stablehand synth`), or an
+    /// object-store prefix of them (`s3://bucket/corpus`; credentials from the environment).
+    #[arg(long, group = "source", value_name = "DIR|URL")]
     pub clips: Option<PathBuf>,
     /// This many clips of the synthetic corpus (with `--seed`).
     #[arg(long, group = "source")]
     pub synth: Option<usize>,
-    /// A release data directory: `<DIR>/clips_gt/<clip>.npz` (GT and camera), proposals from
-    /// `<DIR>/wilor/<clip>.npz` (or `--wilor`) where present.
-    #[arg(long, group = "source")]
+    /// A release data directory or object-store prefix: `<DIR>/clips_gt/<clip>.npz` (GT and
+    /// camera), proposals from `<DIR>/wilor/<clip>.npz` (or `--wilor`) where present.
+    #[arg(long, group = "source", value_name = "DIR|URL")]
     pub release: Option<PathBuf>,
     /// Hand landmarks from any upstream estimator: `*.json` files (or one file), 21
     /// camera-frame 3D keypoints per detected hand with handedness and score
