@@ -483,6 +483,18 @@ mod tests {
     /// trusting every observation, the SLAM-projection baselines, the sampler's ablations, and
     /// whatever else a graph names, each group in name order.
     #[test]
+    fn the_gain_is_stated_for_the_sampler_method_against_the_baseline_node_method() {
+        // `eval::GAIN` names them as strings (the scoring is below the node table): the same.
+        assert_eq!(
+            crate::eval::GAIN,
+            (
+                super::super::sampler::Method::Stablehand.name(),
+                super::super::baseline::NO_LEARNING
+            )
+        );
+    }
+
+    #[test]
     fn the_report_puts_the_method_and_its_yardsticks_first() {
         let mut names = [
             "zeta",
