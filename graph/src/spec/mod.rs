@@ -442,9 +442,26 @@ pub fn load(
         }
     }
     let replicas = replica_sets::expand_replicas(&mut raw, &sets);
+    // A launcher can start its host's nodes again where no other host depends on their
+    // generation: in a one-host graph, and on a host whose nodes are all replicas of a set (a
+    // replica that goes away has its unfinished clips dealt to the others, and comes back as a
+    // late member would).
+    let host_of = |n: &RawNode| n.host.clone().unwrap_or_else(|| LOCAL_HOST.to_string());
+    let one_host = raw
+        .nodes
+        .iter()
+        .all(|m| host_of(m) == host_of(&raw.nodes[0]));
+    let restartable = |host: &str| {
+        one_host
+            || raw
+                .nodes
+                .iter()
+                .filter(|m| host_of(m) == host)
+                .all(|m| replicas.contains_key(&m.id))
+    };
     let mut nodes = Vec::new();
     for n in &raw.nodes {
-        let mut node = resolve_node(n, &raw.nodes, &hosts, &at)?;
+        let mut node = resolve_node(n, &hosts, restartable(&host_of(n)), &at)?;
         node.replica = replicas.get(&n.id).cloned();
         nodes.push(node);
     }
@@ -661,8 +678,8 @@ fn desugar_record(
 /// One node of the file: its program, host, outputs, inputs and restart policy, validated.
 fn resolve_node(
     n: &RawNode,
-    all: &[RawNode],
     hosts: &BTreeMap<String, Option<String>>,
+    restartable: bool,
     at: &Where,
 ) -> Result<Node, GraphError> {
     let id = n.id.as_str();
@@ -740,22 +757,20 @@ fn resolve_node(
             timeout_ms,
         });
     }
-    // A restart starts every node of the graph again, which one launcher can only do for the
-    // nodes of its own host.
-    let one_host = all
-        .iter()
-        .all(|m| m.host.as_deref().unwrap_or(LOCAL_HOST) == host);
+    // A restart starts every node of the launcher's host again, which only a host that no
+    // other depends on the generation of may do.
     let restart = match n.restart {
-        Some(r) if r != Restart::Never && !one_host => {
+        Some(r) if r != Restart::Never && !restartable => {
             return Err(fail(
-                "`restart` is supported in one-host graphs only: a restart starts the graph's \
-                 nodes again, and the launchers of other hosts are not told (remove `restart`; a \
-                 failed node stops the graph with its name)"
+                "`restart` is supported in one-host graphs and on hosts whose nodes are all \
+                 replicas of a set: a restart starts the host's nodes again, and the launchers \
+                 of other hosts are not told (remove `restart`; a failed node stops the graph \
+                 with its name)"
                     .into(),
             ));
         }
         Some(r) => r,
-        None if one_host && matches!(program, Program::BuiltIn(_)) => Restart::OnFailure,
+        None if restartable && matches!(program, Program::BuiltIn(_)) => Restart::OnFailure,
         None => Restart::Never,
     };
     let memory = match n.memory {

@@ -2,7 +2,7 @@
 //! shared memory off so every byte crosses a link: capture (ingest, world, baseline, writers)
 //! and a replica set of two sampler hosts. Its output equals the single-host run's clip for
 //! clip; a replica that starts late takes clips; `kill -9` of a sampler replica mid-run still
-//! gives every clip exactly once, and the replica's host, started again, rejoins.
+//! gives every clip exactly once: its host's launcher starts its nodes again, and they rejoin.
 
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
@@ -198,8 +198,8 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
 
     // 2. kill -9 of gpu1's sampler once the first clip is written, gpu2's sampler paused
     // (SIGSTOP: alive but making no progress, so what comes next is gpu1's): gpu1's launcher
-    // fails naming its node; started again (a preempted host coming back), gpu1 rejoins and
-    // takes the clips it had held and the rest; gpu2 resumes; every clip comes out once.
+    // starts its host's nodes again, as on one host; gpu1 rejoins and takes the clips it had
+    // held and the rest; gpu2 resumes; every clip comes out once.
     let out = d.join("killed");
     let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
     let written = out.join("dataset/stablehand");
@@ -223,29 +223,21 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
     };
     signal("sampler@gpu2", libc::SIGSTOP);
     signal("sampler@gpu1", libc::SIGKILL);
-    let [capture, gpu1, gpu2] = <[Child; 3]>::try_from(children).unwrap();
-    let gpu1 = gpu1.wait_with_output().unwrap();
     // gpu2 may still finish the one clip its sampler had sent before it stopped.
     let before = count();
-    let again = launcher(&lan, 1, &out);
-    wait_for((before + 2).min(CLIPS), "after gpu1 came back");
+    wait_for((before + 2).min(CLIPS), "after gpu1 restarted");
     signal("sampler@gpu2", libc::SIGCONT);
-    let logs: Vec<Output> = [capture, again, gpu2]
+    let logs: Vec<Output> = children
         .into_iter()
         .map(|c| c.wait_with_output().unwrap())
         .collect();
-    assert!(
-        logs[1].status.success(),
-        "gpu1, started again:\n{}",
-        log(&logs[1])
-    );
-    let logs = [logs[0].clone(), gpu1, logs[2].clone()];
     let (capture, gpu1, gpu2) = (log(&logs[0]), log(&logs[1]), log(&logs[2]));
     assert!(logs[0].status.success(), "capture:\n{capture}");
+    assert!(logs[1].status.success(), "gpu1:\n{gpu1}");
     assert!(logs[2].status.success(), "gpu2:\n{gpu2}");
     assert!(
-        !logs[1].status.success() && gpu1.contains("sampler@gpu1"),
-        "gpu1 must fail naming its killed node:\n{gpu1}"
+        gpu1.contains("node 'sampler@gpu1'") && gpu1.contains("starting the graph again"),
+        "gpu1's launcher must restart its killed node:\n{gpu1}"
     );
     let dealt: Vec<&str> = capture
         .lines()
