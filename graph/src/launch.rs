@@ -471,6 +471,10 @@ fn supervise(
     finish(&running, &mut meta)
 }
 
+/// The exit status of a node that ended to be started again (`EX_TEMPFAIL`): a replica whose
+/// dealer went away mid-stream. Never a setup error, whether or not it had taken a clip.
+pub const EXIT_RETRY: i32 = 75;
+
 /// The failure policy: what node `r`'s failed exit means for the run. `Err` ends it (a node
 /// that must not restart, one that failed to set up, one failing again and again); `Ok` starts
 /// the graph again, the restart counted and the clip the node was on blamed — poison once it
@@ -499,7 +503,8 @@ fn after_failure(
     // up (bad weights, bad arguments): starting it again cannot help; nor can it for any
     // node out of memory before its first clip. Killed otherwise (a signal), it was
     // preempted: that is worth a restart.
-    let setup_error = (matches!(r.node.program, Program::BuiltIn(_)) && status.code().is_some()
+    let setup_error = (matches!(r.node.program, Program::BuiltIn(_))
+        && status.code().is_some_and(|c| c != EXIT_RETRY)
         || oom.is_some())
         && !state.took_a_clip(&r.node.id);
     if r.node.restart == Restart::Never || setup_error {

@@ -27,4 +27,12 @@ pub enum NodeError {
         from: String,
         ms: u64,
     },
+    /// A replica's dealer went away before the end of its stream (its host stopped): the
+    /// replica ends with this error, so that its launcher starts it again to rejoin the dealer
+    /// that the producer's host starts when it comes back.
+    #[error(
+        "input '{input}' from {from}: its dealer went away before the end of the stream; \
+         waiting for it to come back (this host's launcher starts the replica again)"
+    )]
+    DealerGone { input: String, from: String },
 }

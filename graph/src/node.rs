@@ -559,14 +559,15 @@ impl Receiver {
     fn fill(&mut self) -> Result<(), NodeError> {
         let start = Instant::now();
         while !self.poll(Duration::from_millis(200))? {
+            // The dealer ends its stream (and waits for the replicas' acknowledgements) before
+            // it goes: gone without that, its host stopped mid-run.
             if let Some(d) = &mut self.dealer
                 && d.gone()?
             {
-                eprintln!(
-                    "input '{}' from {}: its dealer is gone, no more clips",
-                    self.name, self.from
-                );
-                return self.release();
+                return Err(NodeError::DealerGone {
+                    input: self.name.clone(),
+                    from: self.from.clone(),
+                });
             }
             if let Some(ms) = self.timeout_ms
                 && start.elapsed() >= Duration::from_millis(ms)

@@ -121,7 +121,17 @@ fn main() -> ExitCode {
         Err(e) => {
             // One line for the user: the whole context chain, outermost first.
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            // A replica whose dealer went away ends to be started again, whatever it had done.
+            let retry = e.chain().any(|c| {
+                matches!(
+                    c.downcast_ref(),
+                    Some(stablehand_graph::link::NodeError::DealerGone { .. })
+                )
+            });
+            match retry {
+                true => ExitCode::from(stablehand_graph::launch::EXIT_RETRY as u8),
+                false => ExitCode::FAILURE,
+            }
         }
     }
 }

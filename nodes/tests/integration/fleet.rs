@@ -2,7 +2,9 @@
 //! shared memory off so every byte crosses a link: capture (ingest, world, baseline, writers)
 //! and a replica set of two sampler hosts. Its output equals the single-host run's clip for
 //! clip; a replica that starts late takes clips; `kill -9` of a sampler replica mid-run still
-//! gives every clip exactly once: its host's launcher starts its nodes again, and they rejoin.
+//! gives every clip exactly once: its host's launcher starts its nodes again, and they rejoin;
+//! `kill -9` of the capture host's launcher, and the same command again, resumes the fleet run
+//! with every clip once.
 
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
@@ -255,6 +257,40 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
         .iter()
         .filter(|l| l.contains("replica 0 (gpu1) is taking clips"));
     assert_eq!(joined.count(), 2, "gpu1 did not rejoin:\n{capture}");
+    assert_same_dataset(&out, &reference);
+    assert_status_rows_once(&out);
+
+    // 3. kill -9 of the capture host's launcher (its nodes die with it) once two clips are
+    // written, and the same command run again: it resumes from its ledgers; the replicas, their
+    // dealer gone mid-stream, are started again by their launchers and rejoin the new dealer;
+    // every clip comes out once.
+    let out = d.join("capture-killed");
+    let mut children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
+    let written = out.join("dataset/stablehand");
+    let count = || std::fs::read_dir(&written).map_or(0, |r| r.count());
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while count() < 2 {
+        assert!(Instant::now() < deadline, "no 2 clips in 300 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    children[0].kill().unwrap();
+    let killed = children.remove(0).wait_with_output().unwrap();
+    assert!(count() < CLIPS, "the run was over before the kill");
+    let again = launcher(&lan, 0, &out);
+    let logs: Vec<Output> = std::iter::once(again)
+        .chain(children)
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
+    for (o, host) in logs.iter().zip(HOSTS) {
+        assert!(o.status.success(), "{host}:\n{}", log(o));
+    }
+    let (capture, gpu1) = (log(&logs[0]), log(&logs[1]));
+    assert!(capture.contains("resuming run"), "{capture}");
+    assert!(
+        gpu1.contains("dealer went away") && gpu1.contains("starting the graph again"),
+        "gpu1's replicas must be started again:\n{gpu1}\nkilled capture:\n{}",
+        log(&killed)
+    );
     assert_same_dataset(&out, &reference);
     assert_status_rows_once(&out);
     std::fs::remove_dir_all(d).unwrap();
