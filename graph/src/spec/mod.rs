@@ -442,23 +442,20 @@ pub fn load(
         }
     }
     let replicas = replica_sets::expand_replicas(&mut raw, &sets);
-    // A launcher can start its host's nodes again where no other host depends on their
-    // generation: in a one-host graph, and on a host whose nodes are all replicas of a set (a
-    // replica that goes away has its unfinished clips dealt to the others, and comes back as a
-    // late member would).
+    // A launcher can start its host's nodes again where every other host copes with a new
+    // generation of them: in a one-host graph; on a host whose nodes are all replicas of a set
+    // (a replica that goes away has its unfinished clips dealt to the others, and comes back as
+    // a late member would); and on the one host beside such hosts (its dealer gone, the
+    // replicas start again and rejoin the new one, which its ledgers resume).
     let host_of = |n: &RawNode| n.host.clone().unwrap_or_else(|| LOCAL_HOST.to_string());
-    let one_host = raw
-        .nodes
-        .iter()
-        .all(|m| host_of(m) == host_of(&raw.nodes[0]));
-    let restartable = |host: &str| {
-        one_host
-            || raw
-                .nodes
-                .iter()
-                .filter(|m| host_of(m) == host)
-                .all(|m| replicas.contains_key(&m.id))
+    let all_replicas = |on: &dyn Fn(&RawNode) -> bool| {
+        raw.nodes
+            .iter()
+            .filter(|m| on(m))
+            .all(|m| replicas.contains_key(&m.id))
     };
+    let restartable =
+        |host: &str| all_replicas(&|m| host_of(m) == host) || all_replicas(&|m| host_of(m) != host);
     let mut nodes = Vec::new();
     for n in &raw.nodes {
         let mut node = resolve_node(n, &hosts, restartable(&host_of(n)), &at)?;

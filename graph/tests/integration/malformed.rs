@@ -152,15 +152,16 @@ fn the_fleet_graph_deals_its_source_to_each_replica_and_merges_what_comes_back()
     );
     assert_eq!(set.source, ("world".to_string(), "world".to_string()));
     assert_eq!(set.outgoing.len(), 3); // parquet.q, metrics.stablehand, parquet.stablehand
-    // The capture host's nodes do not restart (the workers depend on their generation); the
-    // replicas do, each host its own (a replica that goes away has its clips dealt to the
-    // others and comes back as a late member).
+    // Every host restarts its own nodes: the replicas (one that goes away has its clips dealt
+    // to the others and comes back as a late member), and the capture host, whose only peers
+    // are replicas (its dealer gone, they start again and rejoin the new one).
     for n in &g.nodes {
-        let want = match n.replica.is_some() {
-            true => stablehand_graph::spec::Restart::OnFailure,
-            false => stablehand_graph::spec::Restart::Never,
-        };
-        assert_eq!(n.restart, want, "{}", n.id);
+        assert_eq!(
+            n.restart,
+            stablehand_graph::spec::Restart::OnFailure,
+            "{}",
+            n.id
+        );
     }
 
     let world = Wiring::for_node(&g, "world", "r").unwrap();

@@ -3,8 +3,8 @@
 //! and a replica set of two sampler hosts. Its output equals the single-host run's clip for
 //! clip; a replica that starts late takes clips; `kill -9` of a sampler replica mid-run still
 //! gives every clip exactly once: its host's launcher starts its nodes again, and they rejoin;
-//! `kill -9` of the capture host's launcher, and the same command again, resumes the fleet run
-//! with every clip once.
+//! `kill -9` of a node on the capture host, and of the capture host's launcher (the same command
+//! run again), each resume the fleet run with every clip once.
 
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
@@ -117,14 +117,19 @@ fn assert_same_dataset(a: &Path, b: &Path) {
     assert_eq!(sa["w_mpjpe_mm"], sb["w_mpjpe_mm"], "{sa} vs {sb}");
 }
 
-/// The process of node `id` (found by the id the launcher put in its environment).
+/// The process of the fleet graph's node `id` (found by the graph and id the launcher put in
+/// its environment).
 fn pid_of(id: &str) -> Option<i32> {
-    let want = format!("STABLEHAND_NODE_ID={id}");
+    let want = [
+        format!("STABLEHAND_NODE_ID={id}"),
+        "STABLEHAND_GRAPH=fleet".into(),
+    ];
     std::fs::read_dir("/proc").ok()?.find_map(|e| {
         let pid: i32 = e.ok()?.file_name().to_str()?.parse().ok()?;
         let env = std::fs::read(format!("/proc/{pid}/environ")).ok()?;
-        env.split(|&b| b == 0)
-            .any(|v| v == want.as_bytes())
+        let vars: Vec<&[u8]> = env.split(|&b| b == 0).collect();
+        want.iter()
+            .all(|w| vars.contains(&w.as_bytes()))
             .then_some(pid)
     })
 }
@@ -141,7 +146,7 @@ fn shares(capture: &str) -> Vec<usize> {
 }
 
 #[test]
-fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replica() {
+fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_every_host() {
     // Needs root and iproute2 (CI has both); fails loudly rather than passing silently.
     let lan = Lan::new(&format!("f{}", std::process::id() % 100_000), 3).unwrap();
     let d = scratch("fleet");
@@ -290,6 +295,37 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_a_dead_replic
         gpu1.contains("dealer went away") && gpu1.contains("starting the graph again"),
         "gpu1's replicas must be started again:\n{gpu1}\nkilled capture:\n{}",
         log(&killed)
+    );
+    assert_same_dataset(&out, &reference);
+    assert_status_rows_once(&out);
+
+    // 4. kill -9 of a node on the capture host (`world`, the dealer) once two clips are written:
+    // the capture launcher starts its nodes again, as on one host, resuming from its ledgers;
+    // the replicas start again and rejoin; every clip comes out once.
+    let out = d.join("world-killed");
+    let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
+    let written = out.join("dataset/stablehand");
+    let count = || std::fs::read_dir(&written).map_or(0, |r| r.count());
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while count() < 2 {
+        assert!(Instant::now() < deadline, "no 2 clips in 300 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let pid = pid_of("world").expect("world is running");
+    // SAFETY: plain syscall on a test-owned process.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    assert!(count() < CLIPS, "the run was over before the kill");
+    let logs: Vec<Output> = children
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
+    for (o, host) in logs.iter().zip(HOSTS) {
+        assert!(o.status.success(), "{host}:\n{}", log(o));
+    }
+    let capture = log(&logs[0]);
+    assert!(
+        capture.contains("node 'world'") && capture.contains("starting the graph again"),
+        "{capture}"
     );
     assert_same_dataset(&out, &reference);
     assert_status_rows_once(&out);
