@@ -87,7 +87,17 @@ impl Store {
             let path = location.strip_prefix("file://").unwrap_or(location);
             return Ok(Store::Local(PathBuf::from(path)));
         }
-        Objects::open(location).map(Store::Objects)
+        Objects::open(location, &[]).map(Store::Objects)
+    }
+
+    /// [`Store::open`] with configuration beside the environment's, as the store's SDK names
+    /// its keys (`aws_access_key_id`, `aws_endpoint`, `google_service_account`, …): a client
+    /// set up by a program rather than by its environment.
+    pub fn open_with(location: &str, options: &[(&str, &str)]) -> Result<Self, DataError> {
+        match is_url(location) {
+            true => Objects::open(location, options).map(Store::Objects),
+            false => Self::open(location),
+        }
     }
 
     /// [`Store::open`] of a path given on a command line (one that is not UTF-8 is a local
@@ -385,7 +395,7 @@ impl Drop for Staging {
 }
 
 impl Objects {
-    fn open(url: &str) -> Result<Self, DataError> {
+    fn open(url: &str, options: &[(&str, &str)]) -> Result<Self, DataError> {
         let url = url.trim_end_matches('/').to_string();
         let fail = |why: String| DataError::Format {
             file: url.clone(),
@@ -410,15 +420,18 @@ impl Objects {
         };
         // Each store's builder: its credentials from the environment, then the URL and retries.
         macro_rules! build {
-            ($builder:ty) => {
-                Arc::new(
-                    <$builder>::from_env()
-                        .with_url(url.as_str())
-                        .with_retry(retry)
-                        .build()
-                        .map_err(|e| fail(e.to_string()))?,
-                )
-            };
+            ($builder:ty) => {{
+                let mut b = <$builder>::from_env()
+                    .with_url(url.as_str())
+                    .with_retry(retry);
+                for (key, value) in options {
+                    let key = key
+                        .parse()
+                        .map_err(|e| fail(format!("option '{key}': {e}")))?;
+                    b = b.with_config(key, *value);
+                }
+                Arc::new(b.build().map_err(|e| fail(e.to_string()))?)
+            }};
         }
         use object_store::ObjectStoreScheme as Scheme;
         let store: Arc<dyn ObjectStore> = match scheme {

@@ -96,18 +96,18 @@ impl S3Server {
             .env("AWS_REGION", "us-east-1")
     }
 
-    /// A client of this server for `url`, in this process.
+    /// A client of this server for `url`, in this process (configured directly: the tests'
+    /// threads share one environment).
     pub fn store(&self, url: &str) -> Store {
-        // SAFETY: the variables are read by the builder below; the tests that use this client
-        // all set the same values, and no test reads them concurrently otherwise.
-        unsafe {
-            std::env::set_var("AWS_ACCESS_KEY_ID", KEY);
-            std::env::set_var("AWS_SECRET_ACCESS_KEY", SECRET);
-            std::env::set_var("AWS_ENDPOINT", format!("http://127.0.0.1:{}", self.port));
-            std::env::set_var("AWS_ALLOW_HTTP", "true");
-            std::env::set_var("AWS_REGION", "us-east-1");
-        }
-        Store::open(url).unwrap()
+        let endpoint = format!("http://127.0.0.1:{}", self.port);
+        let options = [
+            ("aws_access_key_id", KEY),
+            ("aws_secret_access_key", SECRET),
+            ("aws_endpoint", endpoint.as_str()),
+            ("aws_allow_http", "true"),
+            ("aws_region", "us-east-1"),
+        ];
+        Store::open_with(url, &options).unwrap()
     }
 }
 
