@@ -117,6 +117,24 @@ fn assert_same_dataset(a: &Path, b: &Path) {
     assert_eq!(sa["w_mpjpe_mm"], sb["w_mpjpe_mm"], "{sa} vs {sb}");
 }
 
+/// The clips of the method's dataset written so far under `out`.
+fn written(out: &Path) -> usize {
+    std::fs::read_dir(out.join("dataset/stablehand")).map_or(0, |r| r.count())
+}
+
+/// Wait (300 s at most) until `n` clips are written under `out`.
+fn wait_for_clips(out: &Path, n: usize, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while written(out) < n {
+        assert!(
+            Instant::now() < deadline,
+            "{what}: {} clip(s) written in 300 s",
+            written(out)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// The process of the fleet graph's node `id` (found by the graph and id the launcher put in
 /// its environment).
 fn pid_of(id: &str) -> Option<i32> {
@@ -209,19 +227,8 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     // held and the rest; gpu2 resumes; every clip comes out once.
     let out = d.join("killed");
     let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
-    let written = out.join("dataset/stablehand");
-    let count = || std::fs::read_dir(&written).map_or(0, |r| r.count());
-    let wait_for = |n: usize, what: &str| {
-        let deadline = Instant::now() + Duration::from_secs(300);
-        while count() < n {
-            assert!(
-                Instant::now() < deadline,
-                "{what}: {} clip(s) written in 300 s",
-                count()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    };
+    let count = || written(&out);
+    let wait_for = |n: usize, what: &str| wait_for_clips(&out, n, what);
     wait_for(1, "before the kill");
     let signal = |node: &str, sig| {
         let pid = pid_of(node).unwrap_or_else(|| panic!("{node} is running"));
@@ -271,13 +278,8 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     // every clip comes out once.
     let out = d.join("capture-killed");
     let mut children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
-    let written = out.join("dataset/stablehand");
-    let count = || std::fs::read_dir(&written).map_or(0, |r| r.count());
-    let deadline = Instant::now() + Duration::from_secs(300);
-    while count() < 2 {
-        assert!(Instant::now() < deadline, "no 2 clips in 300 s");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let count = || written(&out);
+    wait_for_clips(&out, 2, "before the kill");
     children[0].kill().unwrap();
     let killed = children.remove(0).wait_with_output().unwrap();
     assert!(count() < CLIPS, "the run was over before the kill");
@@ -304,13 +306,8 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     // the replicas start again and rejoin; every clip comes out once.
     let out = d.join("world-killed");
     let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
-    let written = out.join("dataset/stablehand");
-    let count = || std::fs::read_dir(&written).map_or(0, |r| r.count());
-    let deadline = Instant::now() + Duration::from_secs(300);
-    while count() < 2 {
-        assert!(Instant::now() < deadline, "no 2 clips in 300 s");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let count = || written(&out);
+    wait_for_clips(&out, 2, "before the kill");
     let pid = pid_of("world").expect("world is running");
     // SAFETY: plain syscall on a test-owned process.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
