@@ -124,11 +124,6 @@ impl Npz {
         Self::from_bytes(&bytes, &path.display().to_string())
     }
 
-    /// The archive `name` of a directory or object-store prefix.
-    pub fn read_stored(store: &crate::store::Store, name: &str) -> Result<Self, DataError> {
-        Self::from_bytes(&store.get(name)?, &store.describe(name))
-    }
-
     /// Serialise as a deflate-compressed archive (what `np.savez_compressed` writes).
     pub fn to_bytes(&self) -> Result<Vec<u8>, DataError> {
         let mut zip = zip::ZipWriter::new(Cursor::new(Vec::new()));

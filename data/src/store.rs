@@ -199,6 +199,11 @@ impl Store {
         }
     }
 
+    /// The `.npz` archive `name` ([`Store::get`], then parsed; errors name its location).
+    pub fn npz(&self, name: &str) -> Result<crate::Npz, DataError> {
+        crate::Npz::from_bytes(&self.get(name)?, &self.describe(name))
+    }
+
     /// Write `name` whole or not at all: atomically renamed into place (and synced) on disk,
     /// one PUT (or a multipart upload, aborted on failure) in an object store.
     pub fn put(&self, name: &str, bytes: &[u8]) -> Result<(), DataError> {

@@ -60,7 +60,8 @@ impl Source for ClipDir {
     fn next_clip(&mut self) -> Option<Clip> {
         let name = self.names.next()?;
         Some(
-            Npz::read_stored(&self.store, &name)
+            self.store
+                .npz(&name)
                 .and_then(|z| ClipFile::from_npz(&z))
                 .map_err(|e| e.to_string())
                 .and_then(|c| clip(&c)),
@@ -116,14 +117,12 @@ impl Release {
     }
 
     fn read(&self, name: &str) -> Result<ClipFile, String> {
-        let gt = Npz::read_stored(&self.gt, name).map_err(|e| e.to_string())?;
+        let gt = self.gt.npz(name).map_err(|e| e.to_string())?;
         // A cache given on the command line must hold every clip.
         let required = |cache: &Option<Store>, flag: &str| -> Result<Option<Npz>, String> {
             let Some(c) = cache else { return Ok(None) };
             match c.exists(name).map_err(|e| e.to_string())? {
-                true => Npz::read_stored(c, name)
-                    .map(Some)
-                    .map_err(|e| e.to_string()),
+                true => c.npz(name).map(Some).map_err(|e| e.to_string()),
                 false => Err(format!(
                     "{}: no {flag} cache file {}",
                     self.gt.describe(name),
@@ -140,7 +139,7 @@ impl Release {
         let proposals = match self.wilor_required {
             true => required(&Some(self.wilor.clone()), "--wilor")?,
             false => match self.wilor.exists(name).map_err(|e| e.to_string())? {
-                true => Some(Npz::read_stored(&self.wilor, name).map_err(|e| e.to_string())?),
+                true => Some(self.wilor.npz(name).map_err(|e| e.to_string())?),
                 false => None,
             },
         };
