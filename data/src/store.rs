@@ -180,18 +180,18 @@ impl Store {
                 let max = crate::max_file_bytes();
                 let key = o.key(name);
                 o.rt.block_on(async {
-                    let meta = o.store.head(&key).await.map_err(|e| o.error(name, e))?;
-                    if meta.size > max {
+                    // One request: the size comes with the response, before its body is read.
+                    let got = o.store.get(&key).await.map_err(|e| o.error(name, e))?;
+                    if got.meta.size > max {
                         return Err(DataError::Format {
                             file: self.describe(name),
                             why: format!(
                                 "{} bytes, more than the {max}-byte limit on one input file \
                                  (--max-file-mb)",
-                                meta.size
+                                got.meta.size
                             ),
                         });
                     }
-                    let got = o.store.get(&key).await.map_err(|e| o.error(name, e))?;
                     let bytes = got.bytes().await.map_err(|e| o.error(name, e))?;
                     Ok(bytes.to_vec())
                 })

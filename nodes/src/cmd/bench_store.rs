@@ -71,7 +71,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
     remote.check()?;
     let remote = remote.child(&tag);
     let (mut t_local, mut t_remote) = (Vec::new(), Vec::new());
-    let mut bytes = 0;
     for i in 0..a.clips {
         let clip = format!("clip-{i:06}");
         let r = rows(&clip, a.frames);
@@ -82,12 +81,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
             anyhow::ensure!(matches!(w, Written::New(_)), "{clip}: already there");
         }
-        bytes = local
-            .list(None)?
-            .iter()
-            .find(|e| e.name == clip_file_name(&clip))
-            .map_or(0, |e| e.size);
     }
+    let bytes = local.list(None)?.first().map_or(0, |e| e.size);
     for i in 0..a.clips {
         remote.delete(&clip_file_name(&format!("clip-{i:06}")))?;
     }
