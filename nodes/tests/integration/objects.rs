@@ -6,10 +6,15 @@
 //! a missing bucket and wrong credentials fail with the object's URL and never the secret.
 
 use crate::pipeline::scratch;
+use s3s::access::S3Access;
+use s3s::dto::{AbortMultipartUploadInput, UploadPartInput};
+use s3s::{S3Request, S3Result};
 use stablehand_data::parquet_out::read_stored_clip;
 use stablehand_data::store::Store;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 pub(crate) const KEY: &str = "stablehand-test";
@@ -22,18 +27,58 @@ pub(crate) struct S3Server {
     pub port: u16,
     root: PathBuf,
     rt: Option<tokio::runtime::Runtime>,
+    /// When set, the server refuses the second part of every multipart upload and counts the
+    /// aborts it is sent ([`RefuseSecondPart`]).
+    refusing: Option<Arc<AtomicUsize>>,
+}
+
+/// A store that refuses a part: the second part of every multipart upload is denied (403, which
+/// a client does not retry), and every AbortMultipartUpload request is counted.
+struct RefuseSecondPart(Arc<AtomicUsize>);
+
+#[async_trait::async_trait]
+impl S3Access for RefuseSecondPart {
+    async fn upload_part(&self, req: &mut S3Request<UploadPartInput>) -> S3Result<()> {
+        if req.input.part_number == 2 {
+            Err(s3s::s3_error!(AccessDenied, "the test refuses part 2"))
+        } else {
+            Ok(())
+        }
+    }
+
+    async fn abort_multipart_upload(
+        &self,
+        _req: &mut S3Request<AbortMultipartUploadInput>,
+    ) -> S3Result<()> {
+        self.0.fetch_add(1, Ordering::SeqCst);
+        Ok(())
+    }
 }
 
 impl S3Server {
     /// A server with these buckets (empty).
     pub fn start(root: &Path, buckets: &[&str]) -> Self {
+        Self::with_buckets(root, buckets, None)
+    }
+
+    /// A server that refuses the second part of every multipart upload; the counter is the
+    /// number of aborts it has been sent.
+    pub fn refusing_second_parts(root: &Path, buckets: &[&str]) -> (Self, Arc<AtomicUsize>) {
+        let aborts = Arc::new(AtomicUsize::new(0));
+        (
+            Self::with_buckets(root, buckets, Some(aborts.clone())),
+            aborts,
+        )
+    }
+
+    fn with_buckets(root: &Path, buckets: &[&str], refusing: Option<Arc<AtomicUsize>>) -> Self {
         for b in buckets {
             std::fs::create_dir_all(root.join(b)).unwrap();
         }
-        Self::on_port(root, 0)
+        Self::on_port(root, 0, refusing)
     }
 
-    fn on_port(root: &Path, port: u16) -> Self {
+    fn on_port(root: &Path, port: u16, refusing: Option<Arc<AtomicUsize>>) -> Self {
         use hyper_util::rt::{TokioExecutor, TokioIo};
         use hyper_util::server::conn::auto::Builder;
         let rt = tokio::runtime::Builder::new_multi_thread()
@@ -48,6 +93,9 @@ impl S3Server {
         let mut service =
             s3s::service::S3ServiceBuilder::new(s3s_fs::FileSystem::new(root).unwrap());
         service.set_auth(s3s::auth::SimpleAuth::from_single(KEY, SECRET));
+        if let Some(aborts) = &refusing {
+            service.set_access(RefuseSecondPart(aborts.clone()));
+        }
         let service = service.build();
         rt.spawn(async move {
             let http = Builder::new(TokioExecutor::new());
@@ -67,6 +115,7 @@ impl S3Server {
             port,
             root: root.to_path_buf(),
             rt: Some(rt),
+            refusing,
         }
     }
 
@@ -80,7 +129,7 @@ impl S3Server {
     /// Start again on the same port, over the same directory.
     pub fn restart(&mut self) {
         self.kill();
-        *self = Self::on_port(&self.root.clone(), self.port);
+        *self = Self::on_port(&self.root.clone(), self.port, self.refusing.clone());
     }
 
     /// `cmd` with the credentials and endpoint of this server, as a pod would have them.
@@ -426,5 +475,43 @@ fn a_file_larger_than_a_part_goes_up_in_parts_and_comes_back_whole() {
         store.get("run.mcap").unwrap() == bytes,
         "the object is the file"
     );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+#[test]
+fn a_multipart_upload_whose_part_is_refused_is_aborted_and_leaves_nothing_stored() {
+    let d = scratch("objects-multipart-abort");
+    let root = d.join("s3");
+    let (server, aborts) = S3Server::refusing_second_parts(&root, &["rec"]);
+    // 33 MiB: parts of 16, 16 and 1 MiB; the server refuses the second.
+    let file = d.join("big.mcap");
+    std::fs::write(&file, vec![7u8; 33 << 20]).unwrap();
+    let store = server.store("s3://rec/run");
+    let err = store.put_file("run.mcap", &file).unwrap_err().to_string();
+    assert!(
+        err.contains("s3://rec/run/run.mcap"),
+        "the error names the object: {err}"
+    );
+    assert!(!err.contains(SECRET), "{err}");
+    assert_eq!(
+        aborts.load(Ordering::SeqCst),
+        1,
+        "the upload was aborted once"
+    );
+    assert!(
+        names(&server, "s3://rec/run").is_empty(),
+        "no object is visible"
+    );
+    // s3s-fs keeps an upload's parts and metadata as `.upload_id-…` files beside the buckets:
+    // after the abort none is left.
+    let left: Vec<String> = std::fs::read_dir(&root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(".upload_id-"))
+        .collect();
+    assert!(left.is_empty(), "parts left stored: {left:?}");
+    // The same store takes a single-PUT object: only the refused upload failed.
+    store.put("small.json", b"{}").unwrap();
+    assert_eq!(names(&server, "s3://rec/run"), ["small.json"]);
     std::fs::remove_dir_all(d).unwrap();
 }
