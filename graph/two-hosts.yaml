@@ -5,6 +5,8 @@
 #   capture$ stablehand run graph/two-hosts.yaml --host capture --set CAPTURE=10.0.0.2 --set GPU=10.0.0.3
 #   gpu$     stablehand run graph/two-hosts.yaml --host gpu     --set CAPTURE=10.0.0.2 --set GPU=10.0.0.3
 # (the n-th node of a host that publishes across hosts listens on the host's port + n).
+# A node that fails starts both hosts' nodes again (every clip once); run a killed launcher
+# again with the same command to resume.
 # To require Zenoh authentication on the link, add (secrets stay in files, one user per host):
 #   auth: { user: capture, password_file: /etc/stablehand/zenoh.pw, dictionary_file: /etc/stablehand/zenoh-users }
 # and, to keep the graph's keys to its own users when the dictionary lists more, `users: [capture, gpu]`.

@@ -5,6 +5,7 @@
 //! killed with SIGKILL. (The death signal reaches the node's own process; a node that forks
 //! helpers of its own must make them follow it, e.g. with `exec` or its own death signal.)
 
+use crate::coordinate::{Coordinator, Phase, Standing};
 use crate::kinds::Role;
 use crate::ledger::{HEARTBEAT_EVERY, RunMeta, RunState, STATE_ENV};
 use crate::progress::Progress;
@@ -70,6 +71,10 @@ pub enum LaunchError {
     Poison(Vec<String>),
     #[error("run state {}: {}", .0.display(), .1)]
     State(PathBuf, std::io::Error),
+    #[error("host '{0}' ended the run (see its launcher's log); this host's nodes are stopped")]
+    PeerFailed(String),
+    #[error("cannot reach the other hosts' launchers: {0}")]
+    Coordinate(String),
 }
 
 /// What happened to each node, in graph order.
@@ -324,6 +329,9 @@ enum Outcome {
     Interrupted(usize),
     /// A node failed (index into the running nodes, its status).
     Failed(usize, ExitStatus),
+    /// Another host started this fleet generation (`coordinate`): this host's nodes were stopped
+    /// to start again in it.
+    Peer(u32),
     Error(LaunchError),
 }
 
@@ -361,7 +369,10 @@ pub fn run_with(graph: &Graph, opts: &RunOptions) -> Result<RunReport, LaunchErr
     // done that a resume would keep.
     let finished = !matches!(
         result,
-        Err(LaunchError::NodeFailed { .. } | LaunchError::Interrupted(_) | LaunchError::State(..))
+        Err(LaunchError::NodeFailed { .. }
+            | LaunchError::Interrupted(_)
+            | LaunchError::State(..)
+            | LaunchError::PeerFailed(_))
     );
     if finished || temporary || !state.holds_progress() {
         let _ = state.remove();
@@ -422,7 +433,25 @@ fn supervise(
         .chain(meta.poison.keys().cloned())
         .collect()
     };
-    loop {
+    // In a coordinated multi-host graph a resume is a new fleet generation: the other hosts'
+    // nodes, stranded mid-stream, start again in it.
+    if meta.generation > 0 && graph.coordinated() {
+        meta.fleet += 1;
+    }
+    let coordinator = match opts.host.as_deref() {
+        Some(h) => Coordinator::open(graph, h, meta.fleet)
+            .map_err(|e| LaunchError::Coordinate(e.to_string()))?,
+        None => None,
+    };
+    let coord = coordinator.as_ref();
+    let result = (|| loop {
+        if let Some(c) = coord {
+            meta.fleet = meta.fleet.max(c.latest());
+            c.say(Standing {
+                fleet: meta.fleet,
+                phase: Phase::Running,
+            });
+        }
         let skip = complete(&meta);
         if meta.generation > 0 && !skip.is_empty() {
             eprintln!(
@@ -440,17 +469,38 @@ fn supervise(
         };
         meta.generation += 1;
         state.save(&meta).map_err(state_err)?;
+        let keyed = graph.in_fleet_generation(meta.fleet);
         let outcome = generation(
-            graph,
+            &keyed,
             &mut running,
             self_exe,
             &meta.run_id,
             &transport,
             state,
             progress.as_mut(),
+            coord.map(|c| (c, meta.fleet)),
         );
+        let peer = |f: u32| {
+            eprintln!(
+                "[launcher] another host started fleet generation {f}: starting this host's \
+                 nodes again in it"
+            );
+            f
+        };
         let (i, status) = match outcome {
-            Outcome::Finished => break,
+            Outcome::Finished => match coord.map(|c| settle(c, meta.fleet)).transpose()? {
+                Some(Some(f)) => {
+                    meta.fleet = peer(f);
+                    reset(&mut running);
+                    continue;
+                }
+                _ => break finish(&running, &mut meta),
+            },
+            Outcome::Peer(f) => {
+                meta.fleet = peer(f);
+                reset(&mut running);
+                continue;
+            }
             Outcome::Interrupted(n) => return Err(LaunchError::Interrupted(n)),
             Outcome::Error(e) => return Err(e),
             Outcome::Failed(i, status) => (i, status),
@@ -463,12 +513,60 @@ fn supervise(
             meta.blamed.clear();
         }
         after_failure(&mut running[i], status, state, &mut meta)?;
-        for r in running.iter_mut() {
-            r.done = false;
-            r.partial = false;
+        if let Some(c) = coord {
+            meta.fleet = meta.fleet.max(c.latest()) + 1;
         }
+        reset(&mut running);
+    })();
+    if let (Err(_), Some(c)) = (&result, coord) {
+        c.say(Standing {
+            fleet: meta.fleet,
+            phase: Phase::Failed,
+        });
     }
-    finish(&running, &mut meta)
+    result
+}
+
+/// Every node of this host to be started again.
+fn reset(running: &mut [Running]) {
+    for r in running {
+        r.done = false;
+        r.partial = false;
+    }
+}
+
+/// After this host's nodes have finished fleet generation `fleet`: wait until every other host
+/// has finished it too. `Some(f)`: a host started generation `f` meanwhile, which needs this
+/// host's nodes again; `None`: the run is over everywhere.
+fn settle(c: &Coordinator, fleet: u32) -> Result<Option<u32>, LaunchError> {
+    c.say(Standing {
+        fleet,
+        phase: Phase::Finished,
+    });
+    let mut told = Instant::now();
+    loop {
+        if STOP.load(Ordering::SeqCst) {
+            return Err(LaunchError::Interrupted(0));
+        }
+        if let Some(h) = c.failed() {
+            return Err(LaunchError::PeerFailed(h));
+        }
+        if c.latest() > fleet {
+            return Ok(Some(c.latest()));
+        }
+        let waiting = c.unfinished(fleet);
+        if waiting.is_empty() {
+            return Ok(None);
+        }
+        if told.elapsed() >= Duration::from_secs(10) {
+            eprintln!(
+                "[launcher] this host's nodes have finished; waiting for host(s) {} to finish",
+                waiting.join(", ")
+            );
+            told = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// The exit status of a node that ended to be started again (`EX_TEMPFAIL`): a replica whose
@@ -575,6 +673,7 @@ fn finish(running: &[Running], meta: &mut RunMeta) -> Result<RunReport, LaunchEr
 
 /// Start every node and supervise them until all have finished, one failed, or the launcher
 /// was told to stop.
+#[allow(clippy::too_many_arguments)]
 fn generation(
     graph: &Graph,
     running: &mut [Running],
@@ -583,6 +682,7 @@ fn generation(
     transport: &str,
     state: &RunState,
     mut progress: Option<&mut Progress>,
+    coordinated: Option<(&Coordinator, u32)>,
 ) -> Outcome {
     let limit = liveness();
     // Heartbeats are read once a second (they are touched once a second), not every poll.
@@ -614,6 +714,17 @@ fn generation(
     loop {
         if STOP.load(Ordering::SeqCst) {
             return Outcome::Interrupted(stop_all(running));
+        }
+        if let Some((c, fleet)) = coordinated {
+            if let Some(h) = c.failed() {
+                stop_all(running);
+                return Outcome::Error(LaunchError::PeerFailed(h));
+            }
+            if c.latest() > fleet {
+                stop_all(running);
+                remove_stale_resources();
+                return Outcome::Peer(c.latest());
+            }
         }
         let check_beats = limit.is_some() && last_beat_check.elapsed() >= HEARTBEAT_EVERY;
         if check_beats {

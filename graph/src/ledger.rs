@@ -233,6 +233,10 @@ pub struct RunMeta {
     pub blamed: BTreeMap<String, u32>,
     /// Clips skipped as poison, with the node that kept dying on them.
     pub poison: BTreeMap<String, String>,
+    /// The fleet generation of the last start in a coordinated multi-host graph
+    /// (`coordinate`; 0 elsewhere).
+    #[serde(default)]
+    pub fleet: u32,
 }
 
 /// The launcher's side of the state directory, held by one launcher at a time.

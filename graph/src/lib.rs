@@ -4,6 +4,7 @@
 //! that runs it; and the node SDK over iceoryx2 (same host) and Zenoh (across hosts).
 
 pub mod cgroup;
+pub mod coordinate;
 pub mod kinds;
 pub mod launch;
 pub mod ledger;

@@ -123,14 +123,13 @@ pub struct InputWire {
     pub merge: Option<String>,
 }
 
-/// The listen endpoint of `node` when it publishes across hosts.
-fn listen_endpoint(graph: &Graph, node: &str) -> Option<String> {
-    let n = graph.nodes.iter().find(|n| n.id == node)?;
-    let base = graph.hosts.get(&n.host)?.as_ref()?;
-    let publishers: Vec<&str> = graph
+/// The nodes of `host` that publish across hosts, in graph order: the n-th listens on the
+/// host's port + n.
+fn cross_host_publishers<'a>(graph: &'a Graph, host: &str) -> Vec<&'a str> {
+    graph
         .nodes
         .iter()
-        .filter(|m| m.host == n.host)
+        .filter(|m| m.host == host)
         .filter(|m| {
             graph
                 .edges
@@ -138,11 +137,30 @@ fn listen_endpoint(graph: &Graph, node: &str) -> Option<String> {
                 .any(|e| e.from_node == m.id && matches!(e.transport, Transport::Zenoh { .. }))
         })
         .map(|m| m.id.as_str())
-        .collect();
-    let index = publishers.iter().position(|m| *m == node)?;
+        .collect()
+}
+
+/// The host's endpoint with its port moved on by `by`.
+fn endpoint_at(graph: &Graph, host: &str, by: usize) -> Option<String> {
+    let base = graph.hosts.get(host)?.as_ref()?;
     let (head, port) = base.rsplit_once(':')?;
     let port: u32 = port.parse().ok()?;
-    Some(format!("{head}:{}", port + index as u32))
+    Some(format!("{head}:{}", port + by as u32))
+}
+
+/// The listen endpoint of `node` when it publishes across hosts.
+fn listen_endpoint(graph: &Graph, node: &str) -> Option<String> {
+    let n = graph.nodes.iter().find(|n| n.id == node)?;
+    let index = cross_host_publishers(graph, &n.host)
+        .iter()
+        .position(|m| *m == node)?;
+    endpoint_at(graph, &n.host, index)
+}
+
+/// The listen endpoint of `host`'s launcher in a coordinated graph: the port after its
+/// publishing nodes' ports.
+pub fn launcher_endpoint(graph: &Graph, host: &str) -> Option<String> {
+    endpoint_at(graph, host, cross_host_publishers(graph, host).len())
 }
 
 fn edges_of<'a>(graph: &'a Graph, node: &'a str, output: &'a str) -> Vec<&'a Edge> {

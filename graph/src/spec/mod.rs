@@ -189,8 +189,9 @@ pub const RECORD_NODE: &str = "record";
 
 /// What a supervisor does when a node exits with an error. A restart starts the graph's nodes
 /// again (a new generation) with the clips every sink has finished left out, so each clip
-/// comes out once (`ledger`). Default: `on-failure` for built-in nodes of a one-host graph,
-/// `never` otherwise.
+/// comes out once (`ledger`). Default: `on-failure` for built-in nodes where a host may start
+/// again (a one-host graph, a coordinated multi-host one, replica hosts and the host beside
+/// them), `never` otherwise.
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "kebab-case")]
 pub enum Restart {
@@ -376,6 +377,39 @@ pub struct Graph {
 pub const LOCAL_HOST: &str = "local";
 
 impl Graph {
+    /// Whether the launchers of this graph's hosts start again together after a failure
+    /// (`coordinate`): more than one host, every host with nodes on Zenoh, no replica sets
+    /// (whose hosts restart on their own).
+    pub fn coordinated(&self) -> bool {
+        let mut used = self.nodes.iter().map(|n| &n.host).collect::<Vec<_>>();
+        used.sort();
+        used.dedup();
+        used.len() > 1
+            && self.replica_sets.is_empty()
+            && used
+                .iter()
+                .all(|h| self.hosts.get(*h).is_some_and(Option::is_some))
+    }
+
+    /// This graph with its Zenoh keys in the key space of fleet generation `fleet`
+    /// (`sh/{graph}/f{fleet}/…`; generation 0 keeps the plain keys), so that the nodes of one
+    /// coordinated start never hear those of another.
+    pub fn in_fleet_generation(&self, fleet: u32) -> Graph {
+        let mut g = self.clone();
+        if fleet == 0 {
+            return g;
+        }
+        let prefix = format!("sh/{}/", self.name);
+        for e in &mut g.edges {
+            if let Transport::Zenoh { key } = &mut e.transport
+                && let Some(rest) = key.strip_prefix(&prefix)
+            {
+                *key = format!("{prefix}f{fleet}/{rest}");
+            }
+        }
+        g
+    }
+
     /// Shared memory each host needs for the iceoryx2 services of its outputs, bytes.
     pub fn shm_budget(&self) -> BTreeMap<String, u64> {
         let mut out: BTreeMap<String, u64> = BTreeMap::new();
@@ -454,8 +488,19 @@ pub fn load(
             .filter(|m| on(m))
             .all(|m| replicas.contains_key(&m.id))
     };
-    let restartable =
-        |host: &str| all_replicas(&|m| host_of(m) == host) || all_replicas(&|m| host_of(m) != host);
+    // And on every host of a multi-host graph without replica sets whose hosts all have Zenoh
+    // endpoints: their launchers start again together, each generation on keys of its own
+    // (`coordinate`).
+    let coordinated = sets.is_empty()
+        && raw
+            .nodes
+            .iter()
+            .all(|n| hosts.get(&host_of(n)).is_some_and(Option::is_some));
+    let restartable = |host: &str| {
+        coordinated
+            || all_replicas(&|m| host_of(m) == host)
+            || all_replicas(&|m| host_of(m) != host)
+    };
     let mut nodes = Vec::new();
     for n in &raw.nodes {
         let mut node = resolve_node(n, &hosts, restartable(&host_of(n)), &at)?;
@@ -755,14 +800,15 @@ fn resolve_node(
         });
     }
     // A restart starts every node of the launcher's host again, which only a host that no
-    // other depends on the generation of may do.
+    // other depends on the generation of, or whose launchers start again together, may do.
     let restart = match n.restart {
         Some(r) if r != Restart::Never && !restartable => {
             return Err(fail(
-                "`restart` is supported in one-host graphs and on hosts whose nodes are all \
-                 replicas of a set: a restart starts the host's nodes again, and the launchers \
-                 of other hosts are not told (remove `restart`; a failed node stops the graph \
-                 with its name)"
+                "`restart` is supported in one-host graphs, in multi-host graphs whose hosts all \
+                 have Zenoh endpoints and no replica sets, and on hosts whose nodes are all \
+                 replicas of a set: a restart starts the host's nodes again, and here the \
+                 launchers of other hosts are not told (remove `restart`; a failed node stops \
+                 the graph with its name)"
                     .into(),
             ));
         }

@@ -116,6 +116,57 @@ fn the_two_host_graph_splits_its_edges_and_endpoints() {
     assert_eq!(pz.connect, ["tcp/10.77.0.2:7457", "tcp/10.77.0.2:7458"]);
 }
 
+/// The two-host graph has Zenoh endpoints on both hosts and no replica set: its launchers start
+/// again together (built-in nodes restart on failure), each fleet generation on Zenoh keys of
+/// its own, with the launchers listening after their hosts' publishing nodes. A graph with a
+/// host that has no endpoint does not restart across hosts.
+#[test]
+fn the_two_host_graph_restarts_together_on_keys_of_each_fleet_generation() {
+    use stablehand_graph::spec::Restart;
+    use stablehand_graph::wiring::{Wiring, launcher_endpoint};
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/two-hosts.yaml")).unwrap();
+    let v = HashMap::from([
+        ("CAPTURE".to_string(), "10.77.0.1".to_string()),
+        ("GPU".to_string(), "10.77.0.2".to_string()),
+    ]);
+    let g = load(&text, "two-hosts.yaml", &v, None).unwrap();
+    assert!(g.coordinated());
+    assert!(g.nodes.iter().all(|n| n.restart == Restart::OnFailure));
+    // capture publishes across hosts from world alone (7447), gpu from quality and sampler.
+    assert_eq!(
+        launcher_endpoint(&g, "capture").as_deref(),
+        Some("tcp/10.77.0.1:7448")
+    );
+    assert_eq!(
+        launcher_endpoint(&g, "gpu").as_deref(),
+        Some("tcp/10.77.0.2:7459")
+    );
+    assert_eq!(g.in_fleet_generation(0), g);
+    let third = g.in_fleet_generation(3);
+    for (e, f) in g.edges.iter().zip(&third.edges) {
+        match (&e.transport, &f.transport) {
+            (Transport::Zenoh { key: a }, Transport::Zenoh { key: b }) => {
+                assert_eq!(*b, a.replacen("sh/two-hosts/", "sh/two-hosts/f3/", 1))
+            }
+            (a, b) => assert_eq!(a, b, "shared memory keeps its names"),
+        }
+    }
+    // The nodes' wiring follows: the sampler of generation 3 reads world on generation 3's key.
+    let sampler = Wiring::for_node(&third, "sampler", "r").unwrap();
+    let world = sampler.inputs.iter().find(|i| i.name == "world").unwrap();
+    let stablehand_graph::wiring::Link::Zenoh(z) = &world.link else {
+        panic!("{world:?}")
+    };
+    assert_eq!(z.key, "sh/two-hosts/f3/world/world");
+    // A host without an endpoint (`local`) leaves the graph uncoordinated.
+    assert!(
+        !load(GOOD, "good.yaml", &vars(), None)
+            .unwrap()
+            .coordinated()
+    );
+}
+
 /// The fleet graph: the set's nodes run once per member host; world/world is dealt out on one
 /// key per replica, the replicas' outputs come back on the node's key, merged, and every
 /// consumer of them reports clips to the dealer.

@@ -4,11 +4,14 @@
 //! clip; a replica that starts late takes clips; `kill -9` of a sampler replica mid-run still
 //! gives every clip exactly once: its host's launcher starts its nodes again, and they rejoin;
 //! `kill -9` of a node on the capture host, and of the capture host's launcher (the same command
-//! run again), each resume the fleet run with every clip once.
+//! run again), each resume the fleet run with every clip once. The two-host graph
+//! (`graph/two-hosts.yaml`: plain cross-host edges, no replica set) over two namespaces: a node
+//! killed on either host, and the capture launcher killed and run again, start both hosts' nodes
+//! again together, with every clip once.
 
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
-use stablehand_graph::netns::Lan;
+use stablehand_graph::netns::{Lan, Link};
 use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -135,12 +138,12 @@ fn wait_for_clips(out: &Path, n: usize, what: &str) {
     }
 }
 
-/// The process of the fleet graph's node `id` (found by the graph and id the launcher put in
-/// its environment).
-fn pid_of(id: &str) -> Option<i32> {
+/// The process of node `id` of `graph` (found by the graph and id the launcher put in its
+/// environment).
+fn pid_of(graph: &str, id: &str) -> Option<i32> {
     let want = [
         format!("STABLEHAND_NODE_ID={id}"),
-        "STABLEHAND_GRAPH=fleet".into(),
+        format!("STABLEHAND_GRAPH={graph}"),
     ];
     std::fs::read_dir("/proc").ok()?.find_map(|e| {
         let pid: i32 = e.ok()?.file_name().to_str()?.parse().ok()?;
@@ -231,7 +234,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     let wait_for = |n: usize, what: &str| wait_for_clips(&out, n, what);
     wait_for(1, "before the kill");
     let signal = |node: &str, sig| {
-        let pid = pid_of(node).unwrap_or_else(|| panic!("{node} is running"));
+        let pid = pid_of("fleet", node).unwrap_or_else(|| panic!("{node} is running"));
         // SAFETY: plain syscall on a test-owned process.
         assert_eq!(unsafe { libc::kill(pid, sig) }, 0);
     };
@@ -308,7 +311,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
     let count = || written(&out);
     wait_for_clips(&out, 2, "before the kill");
-    let pid = pid_of("world").expect("world is running");
+    let pid = pid_of("fleet", "world").expect("world is running");
     // SAFETY: plain syscall on a test-owned process.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
     assert!(count() < CLIPS, "the run was over before the kill");
@@ -323,6 +326,110 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     assert!(
         capture.contains("node 'world'") && capture.contains("starting the graph again"),
         "{capture}"
+    );
+    assert_same_dataset(&out, &reference);
+    assert_status_rows_once(&out);
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// Kill the process of node `id` of the two-host graph.
+fn kill_node(id: &str) {
+    let pid = pid_of("two-hosts", id).unwrap_or_else(|| panic!("{id} is running"));
+    // SAFETY: plain syscall on a test-owned process.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+}
+
+#[test]
+fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_capture_launcher() {
+    // Needs root and iproute2 (CI has both); fails loudly rather than passing silently.
+    let link = Link::between_new_namespaces(&format!("t{}", std::process::id() % 100_000)).unwrap();
+    let d = scratch("two-hosts-restart");
+    let launcher = |end: usize, out: &Path| -> Child {
+        link.command(end, env!("CARGO_BIN_EXE_stablehand"))
+            .current_dir(ROOT)
+            .args([
+                "run",
+                "graph/two-hosts.yaml",
+                "--host",
+                ["capture", "gpu"][end],
+            ])
+            .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
+            .args(["--set", &format!("GPU={}", link.ends[1].addr)])
+            .args(settings(out))
+            .stderr(Stdio::piped())
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let both = |out: &Path| [launcher(0, out), launcher(1, out)];
+    let ends = |children: Vec<Child>| -> Vec<String> {
+        let logs: Vec<Output> = children
+            .into_iter()
+            .map(|c| c.wait_with_output().unwrap())
+            .collect();
+        for (o, host) in logs.iter().zip(["capture", "gpu"]) {
+            assert!(o.status.success(), "{host}:\n{}", log(o));
+        }
+        logs.iter().map(log).collect()
+    };
+    let restarted_together = |logs: &[String], failed_on: usize, node: &str| {
+        assert!(
+            logs[failed_on].contains(&format!("node '{node}'"))
+                && logs[failed_on].contains("starting the graph again"),
+            "the launcher of the killed node must start its nodes again:\n{}",
+            logs[failed_on]
+        );
+        assert!(
+            logs[1 - failed_on].contains("started fleet generation 1"),
+            "the other host must start its nodes again in the new generation:\n{}",
+            logs[1 - failed_on]
+        );
+    };
+
+    // A clean run: the reference.
+    let reference = d.join("clean");
+    ends(both(&reference).into());
+    assert_status_rows_once(&reference);
+
+    // 1. kill -9 of the sampler (gpu host) once a clip is written.
+    let out = d.join("sampler-killed");
+    let children = both(&out);
+    wait_for_clips(&out, 1, "before the sampler's kill");
+    kill_node("sampler");
+    assert!(written(&out) < CLIPS, "the run was over before the kill");
+    let logs = ends(children.into());
+    restarted_together(&logs, 1, "sampler");
+    assert_same_dataset(&out, &reference);
+    assert_status_rows_once(&out);
+
+    // 2. kill -9 of `world` (capture host, the gpu host's source) once two clips are written.
+    let out = d.join("world-killed");
+    let children = both(&out);
+    wait_for_clips(&out, 2, "before world's kill");
+    kill_node("world");
+    assert!(written(&out) < CLIPS, "the run was over before the kill");
+    let logs = ends(children.into());
+    restarted_together(&logs, 0, "world");
+    assert!(logs[0].contains("left out of this start"), "{}", logs[0]);
+    assert_same_dataset(&out, &reference);
+    assert_status_rows_once(&out);
+
+    // 3. kill -9 of the capture host's launcher (its nodes die with it) once two clips are
+    // written, and the same command run again: it resumes from its ledgers in a new fleet
+    // generation, which the gpu host's launcher follows.
+    let out = d.join("capture-killed");
+    let [mut capture, gpu] = both(&out);
+    wait_for_clips(&out, 2, "before the launcher's kill");
+    capture.kill().unwrap();
+    let killed = capture.wait_with_output().unwrap();
+    assert!(written(&out) < CLIPS, "the run was over before the kill");
+    let logs = ends(vec![launcher(0, &out), gpu]);
+    assert!(logs[0].contains("resuming run"), "{}", logs[0]);
+    assert!(
+        logs[1].contains("started fleet generation 1"),
+        "gpu:\n{}\nkilled capture:\n{}",
+        logs[1],
+        log(&killed)
     );
     assert_same_dataset(&out, &reference);
     assert_status_rows_once(&out);
