@@ -2,7 +2,9 @@
 //! (issue: the learned prior on real motion). Fold K trains both networks on the six other takes
 //! (`graph/train-release.yaml`) and scores take K on the development set's own noise seeds
 //! (`graph/realdev.yaml`), beside the no-learning pipeline and the sampler trusting every
-//! observation. Each step keeps its output and is skipped when it is there, and training resumes
+//! observation. Between the two, the pair's wrist bandwidth σ_W is calibrated on a fresh noise
+//! draw of the six training takes (`graph/calibrate-release.yaml`), as a lab calibrates on held-out
+//! clips of its own; the held-out take never enters it. Each step keeps its output and is skipped when it is there, and training resumes
 //! from its checkpoints, so a stopped fold goes on where it stopped; `realdev loo-summary` tables
 //! every fold done so far. Weights trained here derive from CC BY-NC material: they stay under
 //! `--out` (never commit, embed or ship them).
@@ -19,6 +21,7 @@ use std::process::ExitCode;
 
 pub const TRAIN_GRAPH: &str = include_str!("../../../graph/train-release.yaml");
 pub const DEV_GRAPH: &str = include_str!("../../../graph/realdev.yaml");
+pub const CALIBRATE_GRAPH: &str = include_str!("../../../graph/calibrate-release.yaml");
 
 /// The methods a fold compares, in the table's order.
 const METHODS: [&str; 3] = [
@@ -31,8 +34,12 @@ const METHODS: [&str; 3] = [
 pub struct Args {
     /// The held-out take, 0–6 in name order (cube_med2, cyl_med3, mug1, mug3, teapot2, teapot3,
     /// wineglass3).
-    #[arg(long)]
-    pub fold: usize,
+    #[arg(long, required_unless_present = "all")]
+    pub fold: Option<usize>,
+    /// Train on all seven takes instead (no take held out, nothing scored), into
+    /// `OUT/all-takes/weights`: weights for other real sets, for evaluation only.
+    #[arg(long, conflicts_with = "fold")]
+    pub all: bool,
     /// The shared real-motion material (`manipnet/`, `aria_trajectory/`).
     #[arg(long, default_value = "../shared/realdata")]
     pub realdata: PathBuf,
@@ -58,6 +65,11 @@ pub struct Args {
     /// --qn-augment`).
     #[arg(long, default_value_t = 1.0, value_parser = crate::training::share)]
     pub qn_augment: f64,
+    /// Calibrate the trained pair's wrist bandwidth σ_W before scoring
+    /// (`graph/calibrate-release.yaml`, on a fresh noise draw of the six training takes:
+    /// never the held-out one); `false` deploys with the paper's σ̂ alone.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub calibrate: bool,
     /// A Python with numpy and scipy (the builder).
     #[arg(long, default_value = "python3")]
     pub python: String,
@@ -149,21 +161,32 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
     let mocap = a.out.join("mocap");
     fit_manipnet(&a.realdata, &mocap)?;
     let all = takes(&mocap, 150)?;
-    let Some((take, range)) = all.get(a.fold).cloned() else {
-        bail!(
-            "--fold {}: there are {} takes (0–{})",
-            a.fold,
-            all.len(),
-            all.len().saturating_sub(1)
-        );
+    let held_out = match a.fold {
+        Some(k) => Some(all.get(k).cloned().ok_or_else(|| {
+            anyhow::anyhow!(
+                "--fold {k}: there are {} takes (0–{})",
+                all.len(),
+                all.len().saturating_sub(1)
+            )
+        })?),
+        None => None,
     };
-    let base = a.out.join(format!("fold-{}-{take}", a.fold));
-    eprintln!(
-        "loo: fold {} holds out {take} (development clips {range:?}) → {}",
-        a.fold,
-        base.display()
-    );
-    // The six other takes, observed with training seeds 1000 + j.
+    let (base, take) = match (&held_out, a.fold) {
+        (Some((take, range)), Some(k)) => {
+            let base = a.out.join(format!("fold-{k}-{take}"));
+            eprintln!(
+                "loo: fold {k} holds out {take} (development clips {range:?}) → {}",
+                base.display()
+            );
+            (base, take.clone())
+        }
+        _ => {
+            let base = a.out.join("all-takes");
+            eprintln!("loo: training on all {} takes → {}", all.len(), base.display());
+            (base, String::new())
+        }
+    };
+    // The training takes (all but the held-out one), observed with training seeds 1000 + j.
     let train_mocap = base.join("mocap");
     std::fs::create_dir_all(&train_mocap)?;
     for (name, _) in all.iter().filter(|(n, _)| *n != take) {
@@ -210,6 +233,36 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
         std::fs::write(base.join("trained"), b"")?;
     }
     // The held-out take on every development seed, through the development graph.
+    if a.calibrate && !weights.join("calibration.json").exists() {
+        // The next noise seed after the training sets': the same six takes, other draws.
+        let calib = base.join("calib");
+        built(a, &train_mocap, &calib, 1000 + a.train_seeds)?;
+        eprintln!("loo: calibrating σ_W on {}", calib.display());
+        let set = [
+            format!("DEV={}", calib.display()),
+            format!("WEIGHTS={}", weights.display()),
+        ];
+        run_graph(
+            CALIBRATE_GRAPH,
+            "graph/calibrate-release.yaml",
+            &set,
+            &base.join("calib-state"),
+        )?;
+        // Scores of the uncalibrated pair (a fold run before this step) are kept beside.
+        let (eval, kept) = (base.join("eval"), base.join("eval-uncalibrated"));
+        if eval.exists() && !kept.exists() {
+            std::fs::rename(&eval, &kept)?;
+        }
+    }
+    let Some((_, range)) = held_out.clone() else {
+        eprintln!(
+            "loo: weights in {} ({:.0} s; trained on CC BY-NC material: for evaluation only, never \
+             commit or ship them)",
+            weights.display(),
+            started.elapsed().as_secs_f64()
+        );
+        return Ok(ExitCode::SUCCESS);
+    };
     for s in 0..a.dev_seeds {
         let dev = a.out.join(format!("dev/s{s}"));
         built(a, &mocap, &dev, s)?;
@@ -233,8 +286,7 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
     }
     println!("{}", table(&[base])?);
     eprintln!(
-        "loo: fold {} done in {:.0} s",
-        a.fold,
+        "loo: fold {take} done in {:.0} s",
         started.elapsed().as_secs_f64()
     );
     Ok(ExitCode::SUCCESS)

@@ -1021,6 +1021,56 @@ what_if.main()
 "#
     );
     python_check(check, &recording, &eval.join("metrics.json"));
+    // graph/calibrate-release.yaml on the same set, into a copy of the embedded weights (their
+    // networks, not their calibration): a sweep of two scales, and the choice is the smallest
+    // σ_W within the tolerance of the lowest W-MPJPE.
+    let weights = dir.join("weights");
+    for part in ["qn", "dit"] {
+        let to = weights.join(part);
+        std::fs::create_dir_all(&to).unwrap();
+        let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/weights/small").join(part);
+        for e in std::fs::read_dir(&from).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+    let out = stablehand(&[
+        "run",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../graph/calibrate-release.yaml"),
+        "--set",
+        &format!("DEV={}", dev.display()),
+        "--set",
+        &format!("WEIGHTS={}", weights.display()),
+        "--set",
+        "SCALES=1,16",
+        "--set",
+        "STEPS=2",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let c: Value = serde_json::from_str(
+        &std::fs::read_to_string(weights.join("calibration.json")).unwrap(),
+    )
+    .unwrap();
+    let sweep: Vec<(f64, f64)> = c["sweep"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["wrist_scale"].as_f64().unwrap(),
+                p["w_mpjpe_mm"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(sweep.iter().map(|p| p.0).collect::<Vec<_>>(), [1.0, 16.0]);
+    let lowest = sweep.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+    let chosen = sweep.iter().find(|p| p.1 <= 1.01 * lowest).unwrap().0;
+    assert_eq!(c["wrist_scale"].as_f64(), Some(chosen), "{c}");
+    assert_eq!(c["clips"].as_array().map(Vec::len), Some(3), "{c}");
 }
 
 /// `stablehand schema --json` describes every stream's Arrow schema, column for column, and an
