@@ -182,7 +182,11 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
         }
         _ => {
             let base = a.out.join("all-takes");
-            eprintln!("loo: training on all {} takes → {}", all.len(), base.display());
+            eprintln!(
+                "loo: training on all {} takes → {}",
+                all.len(),
+                base.display()
+            );
             (base, String::new())
         }
     };

@@ -1028,7 +1028,9 @@ what_if.main()
     for part in ["qn", "dit"] {
         let to = weights.join(part);
         std::fs::create_dir_all(&to).unwrap();
-        let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/weights/small").join(part);
+        let from = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../data/weights/small")
+            .join(part);
         for e in std::fs::read_dir(&from).unwrap() {
             let e = e.unwrap();
             std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
@@ -1036,7 +1038,10 @@ what_if.main()
     }
     let out = stablehand(&[
         "run",
-        concat!(env!("CARGO_MANIFEST_DIR"), "/../graph/calibrate-release.yaml"),
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../graph/calibrate-release.yaml"
+        ),
         "--set",
         &format!("DEV={}", dev.display()),
         "--set",
@@ -1051,10 +1056,9 @@ what_if.main()
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let c: Value = serde_json::from_str(
-        &std::fs::read_to_string(weights.join("calibration.json")).unwrap(),
-    )
-    .unwrap();
+    let c: Value =
+        serde_json::from_str(&std::fs::read_to_string(weights.join("calibration.json")).unwrap())
+            .unwrap();
     let sweep: Vec<(f64, f64)> = c["sweep"]
         .as_array()
         .unwrap()
@@ -1443,4 +1447,19 @@ fn an_empty_or_missing_source_is_one_clear_outcome() {
     assert!(out.status.success(), "{err}");
     assert!(err.contains("holds none of this corpus's clips"), "{err}");
     std::fs::remove_dir_all(d).unwrap();
+}
+
+/// `realdev loo` scores one held-out take (`--fold K`) or trains on all seven (`--all`): neither,
+/// or both, is refused before anything is read or built.
+#[test]
+fn realdev_loo_takes_a_fold_or_all_but_not_both() {
+    let none = stablehand(&["realdev", "loo", "--realdata", "/nonexistent"]);
+    let err = String::from_utf8_lossy(&none.stderr);
+    assert!(!none.status.success() && err.contains("--fold"), "{err}");
+    let both = stablehand(&["realdev", "loo", "--fold", "1", "--all"]);
+    let err = String::from_utf8_lossy(&both.stderr);
+    assert!(
+        !both.status.success() && err.contains("cannot be used with"),
+        "{err}"
+    );
 }
