@@ -76,18 +76,23 @@ fn the_default_graph_file_is_valid() {
     assert_eq!(g.nodes[0].args[1], "3");
 }
 
-/// The two-host graph: edges between hosts are Zenoh, inside a host iceoryx2; each node that
-/// publishes across hosts listens on its own port, and consumers dial exactly those.
-#[test]
-fn the_two_host_graph_splits_its_edges_and_endpoints() {
-    use stablehand_graph::wiring::{Link, Wiring};
+/// `graph/two-hosts.yaml` with capture at 10.77.0.1 and gpu at 10.77.0.2.
+fn two_hosts() -> stablehand_graph::Graph {
     let text =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/two-hosts.yaml")).unwrap();
     let v = HashMap::from([
         ("CAPTURE".to_string(), "10.77.0.1".to_string()),
         ("GPU".to_string(), "10.77.0.2".to_string()),
     ]);
-    let g = load(&text, "two-hosts.yaml", &v, None).unwrap();
+    load(&text, "two-hosts.yaml", &v, None).unwrap()
+}
+
+/// The two-host graph: edges between hosts are Zenoh, inside a host iceoryx2; each node that
+/// publishes across hosts listens on its own port, and consumers dial exactly those.
+#[test]
+fn the_two_host_graph_splits_its_edges_and_endpoints() {
+    use stablehand_graph::wiring::{Link, Wiring};
+    let g = two_hosts();
     for e in &g.edges {
         let host = |id: &str| g.nodes.iter().find(|n| n.id == id).unwrap().host.clone();
         let remote = host(&e.from_node) != host(&e.to_node);
@@ -124,13 +129,7 @@ fn the_two_host_graph_splits_its_edges_and_endpoints() {
 fn the_two_host_graph_restarts_together_on_keys_of_each_fleet_generation() {
     use stablehand_graph::spec::Restart;
     use stablehand_graph::wiring::{Wiring, launcher_endpoint};
-    let text =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/two-hosts.yaml")).unwrap();
-    let v = HashMap::from([
-        ("CAPTURE".to_string(), "10.77.0.1".to_string()),
-        ("GPU".to_string(), "10.77.0.2".to_string()),
-    ]);
-    let g = load(&text, "two-hosts.yaml", &v, None).unwrap();
+    let g = two_hosts();
     assert!(g.coordinated());
     assert!(g.nodes.iter().all(|n| n.restart == Restart::OnFailure));
     // capture publishes across hosts from world alone (7447), gpu from quality and sampler.

@@ -391,28 +391,22 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
     ends(both(&reference).into());
     assert_status_rows_once(&reference);
 
-    // 1. kill -9 of the sampler (gpu host) once a clip is written.
-    let out = d.join("sampler-killed");
-    let children = both(&out);
-    wait_for_clips(&out, 1, "before the sampler's kill");
-    kill_node("sampler");
-    assert!(written(&out) < CLIPS, "the run was over before the kill");
-    let logs = ends(children.into());
-    restarted_together(&logs, 1, "sampler");
-    assert_same_dataset(&out, &reference);
-    assert_status_rows_once(&out);
-
-    // 2. kill -9 of `world` (capture host, the gpu host's source) once two clips are written.
-    let out = d.join("world-killed");
-    let children = both(&out);
-    wait_for_clips(&out, 2, "before world's kill");
-    kill_node("world");
-    assert!(written(&out) < CLIPS, "the run was over before the kill");
-    let logs = ends(children.into());
-    restarted_together(&logs, 0, "world");
-    assert!(logs[0].contains("left out of this start"), "{}", logs[0]);
-    assert_same_dataset(&out, &reference);
-    assert_status_rows_once(&out);
+    // 1. kill -9 of the sampler (gpu host) once a clip is written; 2. of `world` (capture host,
+    // the gpu host's source) once two are.
+    for (node, host, before) in [("sampler", 1, 1), ("world", 0, 2)] {
+        let out = d.join(format!("{node}-killed"));
+        let children = both(&out);
+        wait_for_clips(&out, before, &format!("before {node}'s kill"));
+        kill_node(node);
+        assert!(written(&out) < CLIPS, "the run was over before the kill");
+        let logs = ends(children.into());
+        restarted_together(&logs, host, node);
+        if node == "world" {
+            assert!(logs[0].contains("left out of this start"), "{}", logs[0]);
+        }
+        assert_same_dataset(&out, &reference);
+        assert_status_rows_once(&out);
+    }
 
     // 3. kill -9 of the capture host's launcher (its nodes die with it) once two clips are
     // written, and the same command run again: it resumes from its ledgers in a new fleet
