@@ -138,10 +138,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
         e => e.into(),
     })?;
     let restarts: usize = report.restarts.iter().map(|(_, n)| n).sum();
+    let on = a
+        .host
+        .as_deref()
+        .map(|h| format!(" on host '{h}'"))
+        .unwrap_or_default();
     eprintln!(
-        "[launcher] graph '{}' finished: {} node(s), {restarts} restart(s)",
+        "[launcher] graph '{}' finished{on}: {} node(s), {restarts} restart(s)",
         graph.name,
-        graph.nodes.len()
+        report.usage.len()
     );
     eprint!("{}", usage_summary(&report.usage));
     Ok(ExitCode::SUCCESS)
@@ -164,7 +169,8 @@ pub fn usage_summary(cpu: &[launch::NodeUsage]) -> String {
     let is_model = |c: &launch::NodeUsage| role(c) == Some(Role::Model);
     let is_method = |c: &launch::NodeUsage| role(c) == Some(Role::Method);
     let model = secs(&is_model);
-    let overhead = secs(&|c| c.kind.is_some() && !is_model(c) && !is_method(c));
+    let is_pipeline = |c: &launch::NodeUsage| c.kind.is_some() && !is_model(c) && !is_method(c);
+    let overhead = secs(&is_pipeline);
     let mut out = String::from("[launcher] CPU time and peak memory per node:");
     for c in cpu {
         out += &format!(
@@ -176,7 +182,8 @@ pub fn usage_summary(cpu: &[launch::NodeUsage]) -> String {
     }
     out.pop();
     out.push('\n');
-    if model > 0.0 {
+    // (A host with the networks alone, as a fleet's worker, has no pipeline overhead to show.)
+    if model > 0.0 && cpu.iter().any(is_pipeline) {
         out += &format!(
             "[launcher] pipeline overhead (ingest, world, metrics, writers): {overhead:.2}s = {:.2}% of model compute ({model:.2}s)\n",
             100.0 * overhead / model

@@ -6,8 +6,8 @@
 //! `kill -9` of a node on the capture host, and of the capture host's launcher (the same command
 //! run again), each resume the fleet run with every clip once. The two-host graph
 //! (`graph/two-hosts.yaml`: plain cross-host edges, no replica set) over two namespaces: a node
-//! killed on either host, and the capture launcher killed and run again, start both hosts' nodes
-//! again together, with every clip once.
+//! killed on either host (the sampler, the Parquet writer), and the capture launcher killed and
+//! run again, start both hosts' nodes again together, with every clip once.
 
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
@@ -139,14 +139,20 @@ fn wait_for_clips(out: &Path, n: usize, what: &str) {
 }
 
 /// The process of node `id` of `graph` (found by the graph and id the launcher put in its
-/// environment).
-fn pid_of(graph: &str, id: &str) -> Option<i32> {
-    let want = [
+/// environment), of the run `run` when given (other tests run the same graph at the same time).
+fn pid_of(graph: &str, id: &str, run: Option<&str>) -> Option<i32> {
+    let mut want = vec![
         format!("STABLEHAND_NODE_ID={id}"),
         format!("STABLEHAND_GRAPH={graph}"),
     ];
+    want.extend(run.map(|r| format!("STABLEHAND_RUN_ID={r}")));
     std::fs::read_dir("/proc").ok()?.find_map(|e| {
         let pid: i32 = e.ok()?.file_name().to_str()?.parse().ok()?;
+        // A node that has exited and not yet been reaped is no longer running.
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        if stat.rsplit(") ").next()?.starts_with('Z') {
+            return None;
+        }
         let env = std::fs::read(format!("/proc/{pid}/environ")).ok()?;
         let vars: Vec<&[u8]> = env.split(|&b| b == 0).collect();
         want.iter()
@@ -234,7 +240,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     let wait_for = |n: usize, what: &str| wait_for_clips(&out, n, what);
     wait_for(1, "before the kill");
     let signal = |node: &str, sig| {
-        let pid = pid_of("fleet", node).unwrap_or_else(|| panic!("{node} is running"));
+        let pid = pid_of("fleet", node, None).unwrap_or_else(|| panic!("{node} is running"));
         // SAFETY: plain syscall on a test-owned process.
         assert_eq!(unsafe { libc::kill(pid, sig) }, 0);
     };
@@ -311,7 +317,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
     let count = || written(&out);
     wait_for_clips(&out, 2, "before the kill");
-    let pid = pid_of("fleet", "world").expect("world is running");
+    let pid = pid_of("fleet", "world", None).expect("world is running");
     // SAFETY: plain syscall on a test-owned process.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
     assert!(count() < CLIPS, "the run was over before the kill");
@@ -332,9 +338,9 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     std::fs::remove_dir_all(d).unwrap();
 }
 
-/// Kill the process of node `id` of the two-host graph.
-fn kill_node(id: &str) {
-    let pid = pid_of("two-hosts", id).unwrap_or_else(|| panic!("{id} is running"));
+/// Kill the process of node `id` of the two-host graph's run `run`.
+fn kill_node(id: &str, run: &str) {
+    let pid = pid_of("two-hosts", id, Some(run)).unwrap_or_else(|| panic!("{id} is running"));
     // SAFETY: plain syscall on a test-owned process.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
 }
@@ -344,6 +350,12 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
     // Needs root and iproute2 (CI has both); fails loudly rather than passing silently.
     let link = Link::between_new_namespaces(&format!("t{}", std::process::id() % 100_000)).unwrap();
     let d = scratch("two-hosts-restart");
+    // Each scenario's run id, which its nodes are found by (the pipeline tests run the same
+    // graph at the same time).
+    let run_id = |out: &Path| {
+        let scenario = out.file_name().unwrap().to_string_lossy().into_owned();
+        format!("t{}-{scenario}", std::process::id())
+    };
     let launcher = |end: usize, out: &Path| -> Child {
         link.command(end, env!("CARGO_BIN_EXE_stablehand"))
             .current_dir(ROOT)
@@ -353,6 +365,7 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
                 "--host",
                 ["capture", "gpu"][end],
             ])
+            .args(["--run-id", &run_id(out)])
             .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
             .args(["--set", &format!("GPU={}", link.ends[1].addr)])
             .args(settings(out))
@@ -388,20 +401,28 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
 
     // A clean run: the reference.
     let reference = d.join("clean");
-    ends(both(&reference).into());
+    let logs = ends(both(&reference).into());
     assert_status_rows_once(&reference);
+    // Each launcher sums up its own host: the gpu host runs two nodes and no pipeline node.
+    assert!(
+        logs[1].contains("graph 'two-hosts' finished on host 'gpu': 2 node(s)")
+            && !logs[1].contains("pipeline overhead"),
+        "{}",
+        logs[1]
+    );
 
-    // 1. kill -9 of the sampler (gpu host) once a clip is written; 2. of `world` (capture host,
-    // the gpu host's source) once two are.
-    for (node, host, before) in [("sampler", 1, 1), ("world", 0, 2)] {
+    // 1. kill -9 of the sampler (gpu host) once a clip is written; 2. of the Parquet writer
+    // (capture host) once two are. (Both run to the end of the stream; `world` and `slam` may
+    // have finished theirs before two clips are written.)
+    for (node, host, before) in [("sampler", 1, 1), ("parquet", 0, 2)] {
         let out = d.join(format!("{node}-killed"));
         let children = both(&out);
         wait_for_clips(&out, before, &format!("before {node}'s kill"));
-        kill_node(node);
+        kill_node(node, &run_id(&out));
         assert!(written(&out) < CLIPS, "the run was over before the kill");
         let logs = ends(children.into());
         restarted_together(&logs, host, node);
-        if node == "world" {
+        if node == "parquet" {
             assert!(logs[0].contains("left out of this start"), "{}", logs[0]);
         }
         assert_same_dataset(&out, &reference);
