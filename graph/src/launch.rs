@@ -341,7 +341,8 @@ enum Outcome {
 /// once — and, after [`MAX_RESTARTS`] failures blamed on one clip, that clip (poison: reported at
 /// the end). A node may fail [`MAX_RESTARTS`] times in a row without any clip finishing in
 /// between before the run gives up. Shared memory left by dead nodes is removed first and
-/// after every node exit.
+/// after every node exit. In a coordinated multi-host graph (`coordinate`) every host's launcher
+/// starts again when any one does, in a new fleet generation, and ends when all have finished.
 pub fn run_with(graph: &Graph, opts: &RunOptions) -> Result<RunReport, LaunchError> {
     STOP.store(false, Ordering::SeqCst);
     // SAFETY: the handler only stores to an atomic.
