@@ -68,13 +68,11 @@ impl Coordinator {
         if !graph.coordinated() {
             return Ok(None);
         }
-        let mut hosts: Vec<&str> = graph.nodes.iter().map(|n| n.host.as_str()).collect();
-        hosts.sort();
-        hosts.dedup();
-        let others: Vec<String> = hosts
-            .iter()
-            .filter(|h| **h != host)
-            .map(|h| h.to_string())
+        let others: Vec<String> = graph
+            .hosts_in_use()
+            .into_iter()
+            .filter(|h| *h != host)
+            .map(str::to_string)
             .collect();
         let peer = ZenohPeer {
             listen: launcher_endpoint(graph, host).into_iter().collect(),

@@ -38,7 +38,7 @@ mod replica_sets;
 use crate::vars;
 use serde::Deserialize;
 use stablehand_schemas::Stream;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum GraphError {
@@ -376,19 +376,35 @@ pub struct Graph {
 /// The host nodes run on when they name none.
 pub const LOCAL_HOST: &str = "local";
 
+/// Whether the launchers of a graph whose nodes run on the hosts `used` start again together
+/// (`coordinate`): more than one host, each with a Zenoh endpoint, and no replica sets (whose
+/// hosts restart on their own).
+fn coordinates(
+    used: &BTreeSet<&str>,
+    hosts: &BTreeMap<String, Option<String>>,
+    replica_sets: bool,
+) -> bool {
+    used.len() > 1
+        && !replica_sets
+        && used
+            .iter()
+            .all(|h| hosts.get(*h).is_some_and(Option::is_some))
+}
+
 impl Graph {
+    /// The hosts that run at least one node.
+    pub fn hosts_in_use(&self) -> BTreeSet<&str> {
+        self.nodes.iter().map(|n| n.host.as_str()).collect()
+    }
+
     /// Whether the launchers of this graph's hosts start again together after a failure
-    /// (`coordinate`): more than one host, every host with nodes on Zenoh, no replica sets
-    /// (whose hosts restart on their own).
+    /// (`coordinate`; the rule is [`coordinates`]).
     pub fn coordinated(&self) -> bool {
-        let mut used = self.nodes.iter().map(|n| &n.host).collect::<Vec<_>>();
-        used.sort();
-        used.dedup();
-        used.len() > 1
-            && self.replica_sets.is_empty()
-            && used
-                .iter()
-                .all(|h| self.hosts.get(*h).is_some_and(Option::is_some))
+        coordinates(
+            &self.hosts_in_use(),
+            &self.hosts,
+            !self.replica_sets.is_empty(),
+        )
     }
 
     /// This graph with its Zenoh keys in the key space of fleet generation `fleet`
@@ -491,11 +507,12 @@ pub fn load(
     // And on every host of a multi-host graph without replica sets whose hosts all have Zenoh
     // endpoints: their launchers start again together, each generation on keys of its own
     // (`coordinate`).
-    let coordinated = sets.is_empty()
-        && raw
-            .nodes
-            .iter()
-            .all(|n| hosts.get(&host_of(n)).is_some_and(Option::is_some));
+    let used: BTreeSet<String> = raw.nodes.iter().map(host_of).collect();
+    let coordinated = coordinates(
+        &used.iter().map(String::as_str).collect(),
+        &hosts,
+        !sets.is_empty(),
+    );
     let restartable = |host: &str| {
         coordinated
             || all_replicas(&|m| host_of(m) == host)

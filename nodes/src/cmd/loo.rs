@@ -3,10 +3,11 @@
 //! (`graph/train-release.yaml`) and scores take K on the development set's own noise seeds
 //! (`graph/realdev.yaml`), beside the no-learning pipeline and the sampler trusting every
 //! observation. Between the two, the pair's wrist bandwidth σ_W is calibrated on a fresh noise
-//! draw of the six training takes (`graph/calibrate-release.yaml`), as a lab calibrates on held-out
-//! clips of its own; the held-out take never enters it. Each step keeps its output and is skipped when it is there, and training resumes
-//! from its checkpoints, so a stopped fold goes on where it stopped; `realdev loo-summary` tables
-//! every fold done so far. Weights trained here derive from CC BY-NC material: they stay under
+//! draw of the six training takes (`graph/calibrate-release.yaml`), as a lab calibrates on
+//! held-out clips of its own; the held-out take never enters it. `--all` trains on all seven
+//! takes and scores nothing. Each step keeps its output and is skipped when it is there, and
+//! training resumes from its checkpoints, so a stopped fold goes on where it stopped;
+//! `realdev loo-summary` tables every fold done so far. Weights trained here derive from CC BY-NC material: they stay under
 //! `--out` (never commit, embed or ship them).
 //!
 //! What the folds share: the one real head trajectory (about 11 s, so every clip's head window
@@ -161,33 +162,37 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
     let mocap = a.out.join("mocap");
     fit_manipnet(&a.realdata, &mocap)?;
     let all = takes(&mocap, 150)?;
+    // The held-out take: its index, name and development clips (`None` with `--all`).
     let held_out = match a.fold {
-        Some(k) => Some(all.get(k).cloned().ok_or_else(|| {
-            anyhow::anyhow!(
-                "--fold {k}: there are {} takes (0–{})",
-                all.len(),
-                all.len().saturating_sub(1)
-            )
-        })?),
+        Some(k) => {
+            let (take, range) = all.get(k).cloned().ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--fold {k}: there are {} takes (0–{})",
+                    all.len(),
+                    all.len().saturating_sub(1)
+                )
+            })?;
+            Some((k, take, range))
+        }
         None => None,
     };
-    let (base, take) = match (&held_out, a.fold) {
-        (Some((take, range)), Some(k)) => {
+    let (base, take) = match &held_out {
+        Some((k, take, range)) => {
             let base = a.out.join(format!("fold-{k}-{take}"));
             eprintln!(
                 "loo: fold {k} holds out {take} (development clips {range:?}) → {}",
                 base.display()
             );
-            (base, take.clone())
+            (base, take.as_str())
         }
-        _ => {
+        None => {
             let base = a.out.join("all-takes");
             eprintln!(
                 "loo: training on all {} takes → {}",
                 all.len(),
                 base.display()
             );
-            (base, String::new())
+            (base, "")
         }
     };
     // The training takes (all but the held-out one), observed with training seeds 1000 + j.
@@ -236,7 +241,6 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
         )?;
         std::fs::write(base.join("trained"), b"")?;
     }
-    // The held-out take on every development seed, through the development graph.
     if a.calibrate && !weights.join("calibration.json").exists() {
         // The next noise seed after the training sets': the same six takes, other draws.
         let calib = base.join("calib");
@@ -258,7 +262,7 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
             std::fs::rename(&eval, &kept)?;
         }
     }
-    let Some((_, range)) = held_out.clone() else {
+    let Some((_, _, range)) = &held_out else {
         eprintln!(
             "loo: weights in {} ({:.0} s; trained on CC BY-NC material: for evaluation only, never \
              commit or ship them)",
@@ -267,6 +271,7 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     };
+    // The held-out take on every development seed, through the development graph.
     for s in 0..a.dev_seeds {
         let dev = a.out.join(format!("dev/s{s}"));
         built(a, &mocap, &dev, s)?;
