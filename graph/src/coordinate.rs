@@ -15,7 +15,10 @@
 //!   sinks' host leaves their finished clips out of each start, as on one host;
 //! - a launcher whose nodes have finished waits until every host has finished the same
 //!   generation (a later failure elsewhere would need its nodes again), and a launcher whose
-//!   run fails for good says so, which ends the run on every host with its name.
+//!   run fails for good says so, which ends the run on every host with its name;
+//! - a host that has said nothing for [`SILENCE`] (`STABLEHAND_PEER_SILENCE_S`; its launcher
+//!   killed and not run again, the link down) ends the run on the others, their state kept for
+//!   a resume, rather than leaving them waiting for ever.
 
 use crate::remote::{ZenohError, open_session};
 use crate::spec::Graph;
@@ -24,11 +27,25 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 /// How often a launcher says where it stands.
 const EVERY: Duration = Duration::from_millis(200);
+
+/// How long another host's launcher may say nothing before this one takes it for gone; the
+/// environment variable `STABLEHAND_PEER_SILENCE_S` sets it (seconds, 0: never).
+pub const SILENCE: Duration = Duration::from_secs(120);
+
+/// [`SILENCE`], or what `STABLEHAND_PEER_SILENCE_S` says (`None`: wait for ever).
+pub fn silence() -> Option<Duration> {
+    let s = std::env::var("STABLEHAND_PEER_SILENCE_S").ok();
+    match s.and_then(|v| v.parse::<f64>().ok()) {
+        Some(v) if v <= 0.0 => None,
+        Some(v) => Some(Duration::from_secs_f64(v)),
+        None => Some(SILENCE),
+    }
+}
 
 /// Where a host's nodes are in their fleet generation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -46,11 +63,14 @@ pub struct Standing {
     pub phase: Phase,
 }
 
+/// What the others said last, and when.
+type Heard = BTreeMap<String, (Standing, Instant)>;
+
 /// One host's launcher in a coordinated graph: what it says, and what it has heard the others
-/// say (the latest from each).
+/// say (the latest from each, and when).
 pub struct Coordinator {
     mine: Arc<Mutex<Standing>>,
-    heard: Arc<Mutex<BTreeMap<String, Standing>>>,
+    heard: Arc<Mutex<Heard>>,
     others: Vec<String>,
     stop: Arc<AtomicBool>,
     speaker: Option<std::thread::JoinHandle<()>>,
@@ -85,7 +105,7 @@ impl Coordinator {
             key_space: format!("sh/{}/**", graph.name),
         };
         let session = open_session(&peer)?;
-        let heard: Arc<Mutex<BTreeMap<String, Standing>>> = Arc::default();
+        let heard: Arc<Mutex<Heard>> = Arc::default();
         let prefix = format!("sh/{}/launcher/", graph.name);
         let (sink, me, all) = (heard.clone(), host.to_string(), format!("{prefix}*"));
         session
@@ -96,7 +116,7 @@ impl Coordinator {
                 if let (false, Ok(said)) = (from == me, said) {
                     sink.lock()
                         .unwrap_or_else(|p| p.into_inner())
-                        .insert(from.to_string(), said);
+                        .insert(from.to_string(), (said, Instant::now()));
                 }
             })
             .background()
@@ -138,7 +158,23 @@ impl Coordinator {
     }
 
     fn heard(&self) -> BTreeMap<String, Standing> {
-        self.heard.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        let heard = self.heard.lock().unwrap_or_else(|p| p.into_inner());
+        heard.iter().map(|(h, (s, _))| (h.clone(), *s)).collect()
+    }
+
+    /// Another host that has said nothing for longer than `limit`, with how long: one heard
+    /// before, or (with `unheard_since`) one never heard since then.
+    pub fn silent(
+        &self,
+        limit: Duration,
+        unheard_since: Option<Instant>,
+    ) -> Option<(String, Duration)> {
+        let heard = self.heard.lock().unwrap_or_else(|p| p.into_inner());
+        self.others.iter().find_map(|h| {
+            let since = heard.get(h).map(|(_, at)| *at).or(unheard_since)?;
+            let quiet = since.elapsed();
+            (quiet > limit).then(|| (h.clone(), quiet))
+        })
     }
 
     /// The latest fleet generation any other host has said it runs (0 before any has spoken).

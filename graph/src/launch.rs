@@ -75,6 +75,12 @@ pub enum LaunchError {
     PeerFailed(String),
     #[error("cannot reach the other hosts' launchers: {0}")]
     Coordinate(String),
+    #[error(
+        "host '{host}' has said nothing for {secs:.0} s (its launcher stopped, or the link to it \
+         is down): this host's nodes are stopped and its state is kept; run the same command \
+         again on every host to resume (STABLEHAND_PEER_SILENCE_S sets how long to wait)"
+    )]
+    PeerSilent { host: String, secs: f64 },
 }
 
 /// What happened to each node, in graph order.
@@ -373,7 +379,8 @@ pub fn run_with(graph: &Graph, opts: &RunOptions) -> Result<RunReport, LaunchErr
         Err(LaunchError::NodeFailed { .. }
             | LaunchError::Interrupted(_)
             | LaunchError::State(..)
-            | LaunchError::PeerFailed(_))
+            | LaunchError::PeerFailed(_)
+            | LaunchError::PeerSilent { .. })
     );
     if finished || temporary || !state.holds_progress() {
         let _ = state.remove();
@@ -544,13 +551,17 @@ fn settle(c: &Coordinator, fleet: u32) -> Result<Option<u32>, LaunchError> {
         fleet,
         phase: Phase::Finished,
     });
-    let mut told = Instant::now();
+    let (since, limit) = (Instant::now(), crate::coordinate::silence());
+    let mut told = since;
     loop {
         if STOP.load(Ordering::SeqCst) {
             return Err(LaunchError::Interrupted(0));
         }
         if let Some(h) = c.failed() {
             return Err(LaunchError::PeerFailed(h));
+        }
+        if let Some(e) = limit.and_then(|l| c.silent(l, Some(since))).map(silent) {
+            return Err(e);
         }
         if c.latest() > fleet {
             return Ok(Some(c.latest()));
@@ -567,6 +578,14 @@ fn settle(c: &Coordinator, fleet: u32) -> Result<Option<u32>, LaunchError> {
             told = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The error for a host that has said nothing for `quiet`.
+fn silent((host, quiet): (String, Duration)) -> LaunchError {
+    LaunchError::PeerSilent {
+        host,
+        secs: quiet.as_secs_f64(),
     }
 }
 
@@ -685,7 +704,7 @@ fn generation(
     mut progress: Option<&mut Progress>,
     coordinated: Option<(&Coordinator, u32)>,
 ) -> Outcome {
-    let limit = liveness();
+    let (limit, silence) = (liveness(), crate::coordinate::silence());
     // Heartbeats are read once a second (they are touched once a second), not every poll.
     let mut last_beat_check = std::time::Instant::now();
     for i in 0..running.len() {
@@ -720,6 +739,10 @@ fn generation(
             if let Some(h) = c.failed() {
                 stop_all(running);
                 return Outcome::Error(LaunchError::PeerFailed(h));
+            }
+            if let Some(e) = silence.and_then(|l| c.silent(l, None)).map(silent) {
+                stop_all(running);
+                return Outcome::Error(e);
             }
             if c.latest() > fleet {
                 stop_all(running);

@@ -1,5 +1,6 @@
 //! The `stablehand` binary as a user runs it: outputs, determinism, and one-line errors.
 
+use crate::bounded::Bounded;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -7,7 +8,7 @@ use std::process::{Command, Output};
 fn stablehand(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args(args)
-        .output()
+        .finish()
         .expect("run stablehand")
 }
 
@@ -388,7 +389,7 @@ fn dataset_status_reads_the_raw_dataset_sources() {
         ))
         .arg(&d)
         .arg("5")
-        .output()
+        .finish()
         .unwrap();
     assert!(fixture.status.success(), "{fixture:?}");
     let ids: Value = serde_json::from_slice(&fixture.stdout).unwrap();
@@ -452,7 +453,7 @@ fn aria_camera_track_matches_the_frames_by_device_time() {
             "/../tests/python/make_aria_mps.py"
         ))
         .arg(&mps)
-        .output()
+        .finish()
         .unwrap();
     assert!(fixture.status.success(), "{fixture:?}");
     let want: Value = serde_json::from_slice(&fixture.stdout).unwrap();
@@ -724,7 +725,7 @@ fn ctrl_c_stops_the_graph_without_orphans() {
         assert!(alive(pid));
         // SAFETY: signalling our own child.
         unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
-        let out = launcher.wait_with_output().unwrap();
+        let out = launcher.finish().unwrap();
         assert!(!out.status.success(), "an interrupted run exits non-zero");
         let err = String::from_utf8_lossy(&out.stderr);
         let said = match progress {
@@ -861,7 +862,7 @@ fn python_check(script: &str, full: &Path, other: &Path) {
         .args(["-c", script])
         .arg(full)
         .arg(other)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         out.status.success(),

@@ -7,6 +7,7 @@
 //!
 //! `STABLEHAND_FAULT_KILLS` sets the number of node kills (default 20).
 
+use crate::bounded::Bounded;
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -159,7 +160,7 @@ fn every_clip_comes_out_exactly_once_through_node_and_launcher_kills() {
     let run = format!("faults-{}", std::process::id());
     // The uninterrupted reference, with the same run id (the dataset carries it).
     let reference = infer(MATRIX_CLIPS, &d.join("ref"), &d.join("ref-state"), &run)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         reference.status.success(),
@@ -293,7 +294,7 @@ fn a_poison_clip_is_reported_and_skipped_and_the_rest_finishes() {
     let run = format!("poison-{}", std::process::id());
     let out = infer(CLIPS, &d.join("out"), &d.join("state"), &run)
         .env("STABLEHAND_FAILPOINT", "sampler:synth-7-00003")
-        .output()
+        .finish()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
@@ -372,7 +373,7 @@ fn a_full_disk_loses_no_clip_once_space_is_freed() {
     };
     mount(&["-t", "tmpfs", "-o", "size=2m", "tmpfs"]);
     let run = format!("full-disk-{}", std::process::id());
-    let first = infer(CLIPS, &out, &state, &run).output().unwrap();
+    let first = infer(CLIPS, &out, &state, &run).finish().unwrap();
     let log = String::from_utf8_lossy(&first.stderr).into_owned();
     let freed = Command::new("mount")
         .args(["-o", "remount,size=256m"])
@@ -385,7 +386,7 @@ fn a_full_disk_loses_no_clip_once_space_is_freed() {
     );
     assert!(log.contains("not recorded as done"), "{log}");
     assert!(freed.success());
-    let second = infer(CLIPS, &out, &state, &run).output().unwrap();
+    let second = infer(CLIPS, &out, &state, &run).finish().unwrap();
     let log2 = String::from_utf8_lossy(&second.stderr).into_owned();
     let checked = std::panic::catch_unwind(|| {
         assert!(second.status.success(), "{log}\n{log2}\nthe rerun failed");
@@ -429,7 +430,7 @@ fn a_transient_write_failure_then_a_killed_launcher_loses_no_clip() {
     while !pids(&run, None).is_empty() && Instant::now() < until {
         std::thread::sleep(Duration::from_millis(20));
     }
-    let again = infer(CLIPS, &out, &state, &run).output().unwrap();
+    let again = infer(CLIPS, &out, &state, &run).finish().unwrap();
     assert!(
         again.status.success(),
         "{log}\n{}\nthe rerun failed",
@@ -458,7 +459,7 @@ fn a_second_launcher_on_a_live_state_is_refused_and_a_killed_ones_lock_is_not_st
     for extra in [None, Some("--fresh")] {
         let mut cmd = infer(CLIPS, &out, &state, &run);
         cmd.args(extra);
-        let second = cmd.output().unwrap();
+        let second = cmd.finish().unwrap();
         let err = String::from_utf8_lossy(&second.stderr);
         assert!(!second.status.success(), "{extra:?}: {err}");
         assert!(
@@ -473,7 +474,7 @@ fn a_second_launcher_on_a_live_state_is_refused_and_a_killed_ones_lock_is_not_st
     while !pids(&run, None).is_empty() && Instant::now() < until {
         std::thread::sleep(Duration::from_millis(20));
     }
-    let again = infer(CLIPS, &out, &state, &run).output().unwrap();
+    let again = infer(CLIPS, &out, &state, &run).finish().unwrap();
     let err = String::from_utf8_lossy(&again.stderr);
     assert!(again.status.success() && err.contains("resuming"), "{err}");
     assert_complete_dataset(&out.join("dataset"), CLIPS);
@@ -529,7 +530,7 @@ fn a_node_out_of_memory_is_told_apart_from_preemption() {
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args(["run", g.to_str().unwrap(), "--state"])
         .arg(d.join("state"))
-        .output()
+        .finish()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     if err.contains("is not applied") {

@@ -9,11 +9,12 @@
 //! killed on either host (the sampler, the Parquet writer), and the capture launcher killed and
 //! run again, start both hosts' nodes again together, with every clip once.
 
+use crate::bounded::{Bounded, Started, finish_all};
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
 use stablehand_graph::netns::{Lan, Link};
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
@@ -33,7 +34,7 @@ fn settings(out: &Path) -> Vec<String> {
 }
 
 /// The launcher of `host` in its namespace.
-fn launcher(lan: &Lan, host: usize, out: &Path) -> Child {
+fn launcher(lan: &Lan, host: usize, out: &Path) -> Started {
     let addr = |i: usize| lan.hosts[i].addr.clone();
     lan.hosts[host]
         .command(env!("CARGO_BIN_EXE_stablehand"))
@@ -48,6 +49,7 @@ fn launcher(lan: &Lan, host: usize, out: &Path) -> Child {
         .stdout(Stdio::null())
         .spawn()
         .unwrap()
+        .into()
 }
 
 /// The metrics sink's per-clip status rows: every clip exactly once.
@@ -73,7 +75,7 @@ fn single_host(out: &Path) {
         .current_dir(ROOT)
         .args(["run", "graph/infer.yaml"])
         .args(settings(out))
-        .output()
+        .finish()
         .unwrap();
     assert!(
         run.status.success(),
@@ -186,10 +188,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     let (capture, gpu1) = (launcher(&lan, 0, &out), launcher(&lan, 1, &out));
     std::thread::sleep(Duration::from_secs(1));
     let gpu2 = launcher(&lan, 2, &out);
-    let logs: Vec<Output> = [capture, gpu1, gpu2]
-        .into_iter()
-        .map(|c| c.wait_with_output().unwrap())
-        .collect();
+    let logs = finish_all([capture, gpu1, gpu2]);
     for (o, host) in logs.iter().zip(HOSTS) {
         assert!(o.status.success(), "{host}:\n{}", log(o));
     }
@@ -235,7 +234,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     // starts its host's nodes again, as on one host; gpu1 rejoins and takes the clips it had
     // held and the rest; gpu2 resumes; every clip comes out once.
     let out = d.join("killed");
-    let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
+    let children: Vec<Started> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
     let count = || written(&out);
     let wait_for = |n: usize, what: &str| wait_for_clips(&out, n, what);
     wait_for(1, "before the kill");
@@ -250,10 +249,7 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     let before = count();
     wait_for((before + 2).min(CLIPS), "after gpu1 restarted");
     signal("sampler@gpu2", libc::SIGCONT);
-    let logs: Vec<Output> = children
-        .into_iter()
-        .map(|c| c.wait_with_output().unwrap())
-        .collect();
+    let logs = finish_all(children);
     let (capture, gpu1, gpu2) = (log(&logs[0]), log(&logs[1]), log(&logs[2]));
     assert!(logs[0].status.success(), "capture:\n{capture}");
     assert!(logs[1].status.success(), "gpu1:\n{gpu1}");
@@ -286,17 +282,14 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     // dealer gone mid-stream, are started again by their launchers and rejoin the new dealer;
     // every clip comes out once.
     let out = d.join("capture-killed");
-    let mut children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
+    let mut children: Vec<Started> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
     let count = || written(&out);
     wait_for_clips(&out, 2, "before the kill");
-    children[0].kill().unwrap();
-    let killed = children.remove(0).wait_with_output().unwrap();
+    children[0].kill();
+    let killed = children.remove(0).finish();
     assert!(count() < CLIPS, "the run was over before the kill");
     let again = launcher(&lan, 0, &out);
-    let logs: Vec<Output> = std::iter::once(again)
-        .chain(children)
-        .map(|c| c.wait_with_output().unwrap())
-        .collect();
+    let logs = finish_all(std::iter::once(again).chain(children));
     for (o, host) in logs.iter().zip(HOSTS) {
         assert!(o.status.success(), "{host}:\n{}", log(o));
     }
@@ -314,17 +307,14 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     // the capture launcher starts its nodes again, as on one host, resuming from its ledgers;
     // the replicas start again and rejoin; every clip comes out once.
     let out = d.join("world-killed");
-    let children: Vec<Child> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
+    let children: Vec<Started> = (0..3).map(|h| launcher(&lan, h, &out)).collect();
     let count = || written(&out);
     wait_for_clips(&out, 2, "before the kill");
     let pid = pid_of("fleet", "world", None).expect("world is running");
     // SAFETY: plain syscall on a test-owned process.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
     assert!(count() < CLIPS, "the run was over before the kill");
-    let logs: Vec<Output> = children
-        .into_iter()
-        .map(|c| c.wait_with_output().unwrap())
-        .collect();
+    let logs = finish_all(children);
     for (o, host) in logs.iter().zip(HOSTS) {
         assert!(o.status.success(), "{host}:\n{}", log(o));
     }
@@ -356,7 +346,7 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
         let scenario = out.file_name().unwrap().to_string_lossy().into_owned();
         format!("t{}-{scenario}", std::process::id())
     };
-    let launcher = |end: usize, out: &Path| -> Child {
+    let launcher = |end: usize, out: &Path| -> Started {
         link.command(end, env!("CARGO_BIN_EXE_stablehand"))
             .current_dir(ROOT)
             .args([
@@ -373,13 +363,11 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
             .stdout(Stdio::null())
             .spawn()
             .unwrap()
+            .into()
     };
     let both = |out: &Path| [launcher(0, out), launcher(1, out)];
-    let ends = |children: Vec<Child>| -> Vec<String> {
-        let logs: Vec<Output> = children
-            .into_iter()
-            .map(|c| c.wait_with_output().unwrap())
-            .collect();
+    let ends = |children: Vec<Started>| -> Vec<String> {
+        let logs = finish_all(children);
         for (o, host) in logs.iter().zip(["capture", "gpu"]) {
             assert!(o.status.success(), "{host}:\n{}", log(o));
         }
@@ -435,8 +423,8 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
     let out = d.join("capture-killed");
     let [mut capture, gpu] = both(&out);
     wait_for_clips(&out, 2, "before the launcher's kill");
-    capture.kill().unwrap();
-    let killed = capture.wait_with_output().unwrap();
+    capture.kill();
+    let killed = capture.finish();
     assert!(written(&out) < CLIPS, "the run was over before the kill");
     let logs = ends(vec![launcher(0, &out), gpu]);
     assert!(logs[0].contains("resuming run"), "{}", logs[0]);
@@ -448,5 +436,56 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
     );
     assert_same_dataset(&out, &reference);
     assert_status_rows_once(&out);
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// A host of the two-host graph whose launcher is killed and not run again: the other host's
+/// launcher, having heard nothing from it for `STABLEHAND_PEER_SILENCE_S`, stops its nodes and
+/// ends naming the silent host, its state kept for a resume, instead of waiting for ever.
+#[test]
+fn a_host_whose_launcher_goes_silent_ends_the_run_on_the_other_with_its_name() {
+    let link = Link::between_new_namespaces(&format!("q{}", std::process::id() % 100_000)).unwrap();
+    let d = scratch("two-hosts-silent");
+    let out = d.join("out");
+    let launcher = |end: usize| -> Started {
+        link.command(end, env!("CARGO_BIN_EXE_stablehand"))
+            .current_dir(ROOT)
+            .args([
+                "run",
+                "graph/two-hosts.yaml",
+                "--host",
+                ["capture", "gpu"][end],
+            ])
+            .args(["--run-id", &format!("q{}", std::process::id())])
+            .args(["--state"])
+            .arg(d.join(format!("state-{end}")))
+            .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
+            .args(["--set", &format!("GPU={}", link.ends[1].addr)])
+            .args(settings(&out))
+            .env("STABLEHAND_PEER_SILENCE_S", "3")
+            .stderr(Stdio::piped())
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap()
+            .into()
+    };
+    let (capture, mut gpu) = (launcher(0), launcher(1));
+    wait_for_clips(&out, 1, "before the gpu launcher's kill");
+    gpu.kill();
+    let killed = gpu.finish();
+    let started = Instant::now();
+    let capture = capture.finish();
+    let text = log(&capture);
+    assert!(written(&out) < CLIPS, "the run was over before the kill");
+    assert!(!capture.status.success(), "{text}");
+    assert!(
+        text.contains("host 'gpu' has said nothing for")
+            && text.contains("run the same command again on every host"),
+        "capture:\n{text}\nkilled gpu:\n{}",
+        log(&killed)
+    );
+    // It ended soon after the silence, not at some other limit of its own.
+    assert!(started.elapsed() < Duration::from_secs(60), "{text}");
+    assert!(d.join("state-0").join("run.json").exists(), "{text}");
     std::fs::remove_dir_all(d).unwrap();
 }

@@ -5,6 +5,7 @@
 //! works on a prefix; a store that goes away mid-run is ridden out with every clip written once;
 //! a missing bucket and wrong credentials fail with the object's URL and never the secret.
 
+use crate::bounded::Bounded;
 use crate::pipeline::scratch;
 use s3s::access::S3Access;
 use s3s::dto::{AbortMultipartUploadInput, UploadPartInput};
@@ -207,7 +208,7 @@ fn a_run_writes_its_dataset_report_and_recording_as_objects_and_a_rerun_skips_th
     let d = scratch("objects");
     let server = S3Server::start(&d.join("s3"), &["relabel"]);
     let out = "s3://relabel/run";
-    let run = infer(&server, &d.join("state"), out, 2).output().unwrap();
+    let run = infer(&server, &d.join("state"), out, 2).finish().unwrap();
     let text = log(&run);
     assert!(run.status.success(), "{text}");
     assert!(!text.contains(SECRET), "the secret was logged:\n{text}");
@@ -267,7 +268,7 @@ fn a_run_writes_its_dataset_report_and_recording_as_objects_and_a_rerun_skips_th
          print(t.num_rows, t.column('method')[0])\n",
         server.port, clips[0]
     );
-    let read = Command::new("python3").args(["-c", &py]).output().unwrap();
+    let read = Command::new("python3").args(["-c", &py]).finish().unwrap();
     assert!(read.status.success(), "{}", log(&read));
     let rows = read_stored_clip(
         &server.store(&format!("{out}/dataset/stablehand")),
@@ -290,7 +291,7 @@ fn a_run_writes_its_dataset_report_and_recording_as_objects_and_a_rerun_skips_th
             "2",
             "--json",
         ])
-        .output()
+        .finish()
         .unwrap();
     assert!(status.status.success(), "{}", log(&status));
     let s: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
@@ -299,7 +300,7 @@ fn a_run_writes_its_dataset_report_and_recording_as_objects_and_a_rerun_skips_th
     // A fresh run of the same command finds every clip there and writes none again.
     let again = infer(&server, &d.join("state"), out, 2)
         .arg("--fresh")
-        .output()
+        .finish()
         .unwrap();
     let text = log(&again);
     assert!(again.status.success(), "{text}");
@@ -331,7 +332,7 @@ fn a_store_that_goes_away_mid_run_is_ridden_out_and_every_clip_is_written_once()
     server.kill();
     std::thread::sleep(std::time::Duration::from_secs(3));
     server.restart();
-    let run = child.wait_with_output().unwrap();
+    let run = child.finish().unwrap();
     let text = log(&run);
     assert!(run.status.success(), "{text}");
     for m in ["stablehand", "slam_projection"] {
@@ -365,7 +366,7 @@ fn a_missing_bucket_and_wrong_credentials_fail_naming_the_object_never_the_secre
             "--synth",
             "2",
         ])
-        .output()
+        .finish()
         .unwrap();
     let text = log(&status);
     assert!(!status.status.success(), "{text}");
@@ -377,7 +378,7 @@ fn a_missing_bucket_and_wrong_credentials_fail_naming_the_object_never_the_secre
 
     // A missing bucket: the writers say so before anything is computed, and the run fails.
     let run = infer(&server, &d.join("state"), "s3://no-such-bucket/run", 1)
-        .output()
+        .finish()
         .unwrap();
     let text = log(&run);
     assert!(!run.status.success(), "{text}");
@@ -402,7 +403,7 @@ fn release_caches_read_from_an_object_store_give_the_dataset_that_the_same_cache
             .arg(&local)
             .args(&args)
             .args(["12", "8"])
-            .output()
+            .finish()
             .unwrap();
         assert!(made.status.success(), "{}", log(&made));
     }
@@ -437,7 +438,7 @@ fn release_caches_read_from_an_object_store_give_the_dataset_that_the_same_cache
             .args(["--set", &format!("OUT={}", out.display())])
             .args(["--state"])
             .arg(out.join("state"))
-            .output()
+            .finish()
             .unwrap();
         assert!(o.status.success(), "{corpus}:\n{}", log(&o));
     };

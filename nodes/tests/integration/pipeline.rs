@@ -2,6 +2,7 @@
 //! replacing the quality network, and the two-host graph split across two Linux network
 //! namespaces joined by a veth pair, Zenoh shared memory off, bytes counted on the link.
 
+use crate::bounded::{Bounded, Started, finish_all};
 use stablehand_data::parquet_out::read_clip;
 use stablehand_graph::netns::Link;
 use stablehand_schemas::rows::HandFrame;
@@ -95,7 +96,7 @@ nodes:
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .arg("run")
         .arg(&graph)
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{log}");
@@ -152,7 +153,7 @@ nodes:
         .arg("run")
         .arg(&graph)
         .args(run_args)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         run.status.success(),
@@ -189,7 +190,7 @@ fn shards_run_together_give_exactly_the_unsharded_dataset() {
             .arg(sharded.join("dataset"))
             .args(["--synth", "7", "--seed", "31", "--json"])
             .args(args);
-        let out = cmd.output().unwrap();
+        let out = cmd.finish().unwrap();
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         (
             out.status.success(),
@@ -253,7 +254,7 @@ fn shards_run_together_give_exactly_the_unsharded_dataset() {
             "--shard",
             "3/3",
         ])
-        .output()
+        .finish()
         .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("3/3"));
@@ -297,7 +298,7 @@ fn a_python_node_replaces_the_quality_network() {
         .args(["--set", &format!("MAIN_PORT={main}")])
         .args(["--set", &format!("PY_PORT={py}")])
         .args(["--set", "CLIPS=3"])
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{log}");
@@ -326,7 +327,7 @@ fn the_pip_installed_sdk_runs_the_python_node() {
         .args(["-m", "pip", "install", "--quiet", "--no-deps", "--target"])
         .arg(&site)
         .arg(&src)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         pip.status.success(),
@@ -343,7 +344,7 @@ fn the_pip_installed_sdk_runs_the_python_node() {
         .args(["--set", &format!("MAIN_PORT={main}")])
         .args(["--set", &format!("PY_PORT={py}")])
         .args(["--set", "CLIPS=2"])
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{log}");
@@ -352,11 +353,8 @@ fn the_pip_installed_sdk_runs_the_python_node() {
 }
 
 /// Wait for the two hosts' launchers; both must succeed (their logs otherwise).
-fn both_succeed(capture: std::process::Child, gpu: std::process::Child) {
-    let (c, g) = (
-        capture.wait_with_output().unwrap(),
-        gpu.wait_with_output().unwrap(),
-    );
+fn both_succeed(capture: Started, gpu: Started) {
+    let [c, g]: [std::process::Output; 2] = finish_all([capture, gpu]).try_into().unwrap();
     let (cl, gl) = (
         String::from_utf8_lossy(&c.stderr),
         String::from_utf8_lossy(&g.stderr),
@@ -383,6 +381,7 @@ fn the_two_host_graph_runs_across_network_namespaces() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap()
+            .into()
     };
     let before = [link.rx_bytes(0), link.rx_bytes(1)];
     let (capture, gpu) = (launcher("capture", 0), launcher("gpu", 1));
@@ -428,7 +427,7 @@ fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
     let out = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args(["synth", "--clips", "3", "--seed", "5", "--out"])
         .arg(&clips)
-        .output()
+        .finish()
         .unwrap();
     assert!(out.status.success());
     let good: Vec<PathBuf> = {
@@ -530,7 +529,7 @@ fn malformed_clips_are_reported_and_skipped_and_the_rest_goes_on() {
         .args(["--set", &format!("CLIPS={}", clips.display())])
         .args(["--set", &format!("OUT={}", d.join("out").display())])
         .args(["--set", "WEIGHTS=none"])
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{log}");
@@ -594,7 +593,7 @@ fn the_train_graph_writes_weights_the_infer_graph_runs() {
             "DIT_STEPS=4",
         ])
         .args(["--set", "BATCH=2", "--set", "WINDOW=16"])
-        .output()
+        .finish()
         .unwrap();
     assert!(
         out.status.success(),
@@ -612,7 +611,7 @@ fn the_train_graph_writes_weights_the_infer_graph_runs() {
             .arg(out)
             .arg("--weights")
             .arg(&w)
-            .output()
+            .finish()
             .unwrap();
         assert!(
             run.status.success(),
@@ -651,7 +650,7 @@ fn the_train_graph_writes_weights_the_infer_graph_runs() {
             "STEPS=2",
         ])
         .args(["--set", "SEED=8", "--set", "TOLERANCE=0"])
-        .output()
+        .finish()
         .unwrap();
     assert!(
         out.status.success(),
@@ -716,7 +715,7 @@ fn a_recorded_run_reads_in_python_and_replays_to_the_same_scores() {
         .args(["demo", "--clips", "3", "--out"])
         .arg(&demo)
         .args(["--weights", "none"])
-        .output()
+        .finish()
         .unwrap();
     assert!(
         out.status.success(),
@@ -730,7 +729,7 @@ fn a_recorded_run_reads_in_python_and_replays_to_the_same_scores() {
             "/../tests/python/read_recording.py"
         ))
         .arg(&rec)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         out.status.success(),
@@ -872,7 +871,7 @@ fn outputs_move_with_the_input_world_under_any_axis_change_yaw_and_offset() {
             "synth", "--clips", "2", "--seed", "23", "--frames", "90", "--out",
         ])
         .arg(&src)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         out.status.success(),
@@ -941,7 +940,7 @@ nodes:
         let r = Command::new(env!("CARGO_BIN_EXE_stablehand"))
             .arg("run")
             .arg(&graph)
-            .output()
+            .finish()
             .unwrap();
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     };
@@ -993,7 +992,7 @@ fn landmarks_take(d: &Path) -> (PathBuf, WantJoints) {
             "synth", "--clips", "1", "--seed", "41", "--frames", "60", "--out",
         ])
         .arg(&clips)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         out.status.success(),
@@ -1113,7 +1112,7 @@ fn a_python_estimator_node_feeds_the_whole_graph() {
         .args(["--set", &format!("OUT={}", d.join("out").display())])
         .args(["--set", &format!("MAIN_PORT={main}")])
         .args(["--set", &format!("PY_PORT={py}"), "--set", "STEPS=4"])
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "a bad take must fail the run: {log}");
@@ -1186,6 +1185,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap()
+            .into()
     };
     // How long each tap looks: a peer without a link looks for 6 s (no link at all is the
     // evidence); one that links looks until the graph's host has gone, so it watched the whole
@@ -1214,6 +1214,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap()
+            .into()
     };
     // The taps first (they keep dialling until the host listens), then the graph: 8 clips
     // through lossless queues of 4 keep the world stream flowing while the sampler works, so
@@ -1230,8 +1231,8 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
     let (capture, gpu) = (launcher("capture", 0, &pc), launcher("gpu", 1, &pg));
     let seen: Vec<serde_json::Value> = taps
         .into_iter()
-        .map(|t| {
-            let o = t.wait_with_output().unwrap();
+        .map(|t: Started| {
+            let o = t.finish();
             assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
             serde_json::from_slice(&o.stdout).unwrap()
         })
@@ -1279,7 +1280,7 @@ fn the_two_host_graph_runs_over_mutual_tls_and_strangers_read_nothing() {
         .arg(format!("{ROOT}/tests/python/make_certs.py"))
         .arg(&certs)
         .args([&link.ends[0].addr, &link.ends[1].addr])
-        .output()
+        .finish()
         .unwrap();
     assert!(made.status.success(), "{made:?}");
     let file = |f: &str| certs.join(f).display().to_string();
@@ -1307,6 +1308,7 @@ fn the_two_host_graph_runs_over_mutual_tls_and_strangers_read_nothing() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap()
+            .into()
     };
     let brief: &[&str] = &["--seconds", "6"];
     let first: &[&str] = &["--seconds", "60", "--stop-after", "1"];
@@ -1323,6 +1325,7 @@ fn the_two_host_graph_runs_over_mutual_tls_and_strangers_read_nothing() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap()
+            .into()
     };
     let taps = [
         tap(Some(("other-ca", "stranger")), brief),
@@ -1334,8 +1337,8 @@ fn the_two_host_graph_runs_over_mutual_tls_and_strangers_read_nothing() {
     let (capture, gpu) = (launcher("capture", 0), launcher("gpu", 1));
     let seen: Vec<serde_json::Value> = taps
         .into_iter()
-        .map(|t| {
-            let o = t.wait_with_output().unwrap();
+        .map(|t: Started| {
+            let o = t.finish();
             assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
             serde_json::from_slice(&o.stdout).unwrap()
         })
@@ -1401,7 +1404,7 @@ print(json.dumps(msgs))
     let o = Command::new("python3")
         .env("PYTHONPATH", Path::new(ROOT).join("graph/python"))
         .args(["-c", script, hex, &checks])
-        .output()
+        .finish()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let msgs: Vec<Option<String>> = serde_json::from_slice(&o.stdout).unwrap();
@@ -1442,7 +1445,7 @@ fn own_landmarks_without_ground_truth_get_a_report_of_what_the_run_produced() {
         .args(["--set", &format!("LANDMARKS={}", lm.display())])
         .args(["--set", &format!("OUT={}", out.display())])
         .args(["--set", "STEPS=2"])
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "{log}");
@@ -1468,7 +1471,7 @@ fn own_landmarks_without_ground_truth_get_a_report_of_what_the_run_produced() {
         .arg(out.join("dataset"))
         .arg("--landmarks")
         .arg(&lm)
-        .output()
+        .finish()
         .unwrap();
     let said = String::from_utf8_lossy(&status.stdout);
     assert!(
@@ -1525,7 +1528,7 @@ nodes:
                 "--state",
             ])
             .arg(d.join(format!("state-{size}")))
-            .output()
+            .finish()
             .unwrap();
         let log = String::from_utf8_lossy(&run.stderr);
         assert!(run.status.success(), "{size}: {log}");
@@ -1559,7 +1562,7 @@ fn aria_mps_folders_run_through_their_graph_and_a_missing_file_is_named() {
     let fixture = Command::new("python3")
         .arg(format!("{ROOT}/tests/python/make_aria_mps.py"))
         .arg(corpus.join("rec-good"))
-        .output()
+        .finish()
         .unwrap();
     assert!(fixture.status.success(), "{fixture:?}");
     let broken = corpus.join("rec-broken");
@@ -1579,7 +1582,7 @@ fn aria_mps_folders_run_through_their_graph_and_a_missing_file_is_named() {
         .args(["--set", &format!("ARIA={}", corpus.display())])
         .args(["--set", &format!("OUT={}", out.display())])
         .args(["--set", "STEPS=2"])
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&run.stderr);
     assert!(
@@ -1606,7 +1609,7 @@ fn aria_mps_folders_run_through_their_graph_and_a_missing_file_is_named() {
         .arg(out.join("dataset"))
         .arg("--aria")
         .arg(&corpus)
-        .output()
+        .finish()
         .unwrap();
     let said = String::from_utf8_lossy(&status.stdout);
     assert!(said.contains("1 / 2 done, 1 missing: rec-broken"), "{said}");
@@ -1651,7 +1654,7 @@ fn a_second_user_can_run_a_graph_after_root() {
             .args(["--set", "CLIPS=2", "--set", "WEIGHTS=none"])
             .args(["--set", &format!("OUT={}", out.display())])
             .env("HOME", &d)
-            .output()
+            .finish()
             .unwrap();
         let log = String::from_utf8_lossy(&run.stderr);
         assert!(run.status.success(), "{user}: {log}");

@@ -3,6 +3,7 @@
 //! the errors a porter meets. More dump directories of the same layout can be checked with
 //! `STABLEHAND_RELEASE_FIXTURES=dir1:dir2 cargo test --test integration release`.
 
+use crate::bounded::Bounded;
 use stablehand_data::Npz;
 use stablehand_data::array::{Array, Dtype};
 use std::path::{Path, PathBuf};
@@ -11,7 +12,7 @@ use std::process::{Command, Output};
 fn stablehand(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args(args)
-        .output()
+        .finish()
         .expect("run stablehand")
 }
 
@@ -256,7 +257,7 @@ fn release_caches(name: &str, clips: usize, frames: usize) -> PathBuf {
                 "12",
                 "8",
             ])
-            .output()
+            .finish()
             .expect("python3");
         ok(&out);
     }
@@ -274,7 +275,7 @@ fn run_release_graph(data: &Path, out: &Path) -> Output {
         .args(["--set", &set("CAMERA", &data.join("camera"))])
         .args(["--set", &set("CKPT", &ckpt)])
         .args(["--set", &set("OUT", out)])
-        .output()
+        .finish()
         .expect("run stablehand")
 }
 
@@ -287,7 +288,7 @@ fn graph_release_runs_a_release_checkpoint_from_the_caches_to_parquet_and_metric
     let out = Command::new("python3")
         .args(["-c", "import numpy as np, sys; z = dict(np.load(sys.argv[1])); z.pop('left_betas'); z.pop('right_betas'); np.savez(sys.argv[1], **z)"])
         .arg(&broken)
-        .output()
+        .finish()
         .unwrap();
     ok(&out);
     let dir = data.join("out");
@@ -324,7 +325,7 @@ print(rows)
     let out = Command::new("python3")
         .args(["-c", check])
         .arg(dir.join("dataset"))
-        .output()
+        .finish()
         .unwrap();
     ok(&out);
     let rows: usize = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();

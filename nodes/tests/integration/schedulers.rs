@@ -5,6 +5,7 @@
 //! task of a job array would (`SLURM_ARRAY_*` set): the array's tasks together write the whole
 //! corpus.
 
+use crate::bounded::Bounded;
 use crate::objects::S3Server;
 use crate::pipeline::scratch;
 use std::path::Path;
@@ -40,7 +41,7 @@ fn status(out: &Path, corpus: &Path) -> bool {
         .arg(out.join("dataset"))
         .arg("--clips")
         .arg(corpus)
-        .output()
+        .finish()
         .unwrap()
         .status
         .success()
@@ -53,7 +54,7 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
     let synth = Command::new(env!("CARGO_BIN_EXE_stablehand"))
         .args(["synth", "--clips", "3", "--seed", "5", "--out"])
         .arg(&corpus)
-        .output()
+        .finish()
         .unwrap();
     assert!(
         synth.status.success(),
@@ -91,7 +92,7 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
             .env("SLURM_ARRAY_TASK_ID", task.to_string())
             .env("SLURM_ARRAY_TASK_MIN", "0")
             .env("SLURM_ARRAY_TASK_COUNT", "2")
-            .output()
+            .finish()
             .unwrap();
         let log = String::from_utf8_lossy(&run.stderr);
         assert!(run.status.success(), "task {task}:\n{log}");
@@ -113,7 +114,7 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
     let check = Command::new("kubernetes-validate")
         .args(["--strict", "--quiet"])
         .arg(&file)
-        .output()
+        .finish()
         .expect("kubernetes-validate (tests/requirements.txt)");
     assert!(
         check.status.success(),
@@ -161,7 +162,7 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
                 "dataset", "status", &dataset, "--clips", corpus_url, "--json",
             ])
             .args(["--method", "stablehand", "--shard", &format!("{k}/{count}")])
-            .output()
+            .finish()
             .unwrap();
         let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
         s["methods"]["stablehand"]["total"].as_u64().unwrap_or(0)
@@ -183,7 +184,7 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
             .current_dir(&d)
             .env("PATH", &path)
             .env("JOB_COMPLETION_INDEX", index.to_string())
-            .output()
+            .finish()
             .unwrap();
         let log = String::from_utf8_lossy(&run.stderr);
         assert!(run.status.success(), "index {index}:\n{log}");
@@ -194,7 +195,7 @@ fn the_readmes_slurm_array_and_kubernetes_indexed_job_run_as_written() {
     let status = server
         .env(&mut c)
         .args(["dataset", "status", &dataset, "--clips", corpus_url])
-        .output()
+        .finish()
         .unwrap();
     assert!(
         status.status.success(),

@@ -5,6 +5,7 @@
 //! it lives in an environment of its own (`nodes/python/requirements-video.txt`), made here once
 //! under `~/.cache/stablehand` when it is missing.
 
+use crate::bounded::Bounded;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -85,7 +86,7 @@ fn real_video_goes_through_a_real_estimator_to_the_dataset_and_bad_videos_are_sk
         .args(["--set", &format!("VIDEO={}", videos.display())])
         .args(["--set", &format!("PYTHON={}", python.display())])
         .args(["--set", &format!("OUT={}", out.display())])
-        .output()
+        .finish()
         .unwrap();
     let log = String::from_utf8_lossy(&run.stderr);
     // The two bad videos: one clear report each, and the run fails naming the node at the end.
@@ -123,7 +124,7 @@ fn real_video_goes_through_a_real_estimator_to_the_dataset_and_bad_videos_are_sk
         .arg(format!("{ROOT}/tests/video/check.py"))
         .arg(&out)
         .args(clips.map(|c| videos.join(format!("{c}.mp4"))))
-        .output()
+        .finish()
         .unwrap();
     let report = String::from_utf8_lossy(&check.stdout);
     assert!(
