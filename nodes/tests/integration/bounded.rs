@@ -19,6 +19,17 @@ pub trait Bounded {
     fn finish(self) -> std::io::Result<Output>;
 }
 
+/// `spawn`, its output read from the start.
+pub trait Start {
+    fn start(self) -> Started;
+}
+
+impl Start for &mut Command {
+    fn start(self) -> Started {
+        self.spawn().expect("the process starts").into()
+    }
+}
+
 impl Bounded for &mut Command {
     /// `Command::output`: stdin closed, stdout and stderr captured.
     fn finish(self) -> std::io::Result<Output> {

@@ -9,7 +9,7 @@
 //! killed on either host (the sampler, the Parquet writer), and the capture launcher killed and
 //! run again, start both hosts' nodes again together, with every clip once.
 
-use crate::bounded::{Bounded, Started, finish_all};
+use crate::bounded::{Bounded, Start, Started, finish_all};
 use crate::pipeline::scratch;
 use stablehand_data::parquet_out::read_clip;
 use stablehand_graph::netns::{Lan, Link};
@@ -47,9 +47,7 @@ fn launcher(lan: &Lan, host: usize, out: &Path) -> Started {
         .env("STABLEHAND_PROGRESS_S", "0.3")
         .stderr(Stdio::piped())
         .stdout(Stdio::null())
-        .spawn()
-        .unwrap()
-        .into()
+        .start()
 }
 
 /// The metrics sink's per-clip status rows: every clip exactly once.
@@ -328,6 +326,26 @@ fn the_fleet_graph_equals_one_host_takes_late_workers_and_survives_kills_on_ever
     std::fs::remove_dir_all(d).unwrap();
 }
 
+/// The launcher of the two-host graph's host `end` (0 capture, 1 gpu) in its namespace, on run
+/// `run` writing under `out`, its log captured.
+fn two_hosts(link: &Link, end: usize, run: &str, out: &Path) -> Command {
+    let mut c = link.command(end, env!("CARGO_BIN_EXE_stablehand"));
+    c.current_dir(ROOT)
+        .args([
+            "run",
+            "graph/two-hosts.yaml",
+            "--host",
+            ["capture", "gpu"][end],
+        ])
+        .args(["--run-id", run])
+        .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
+        .args(["--set", &format!("GPU={}", link.ends[1].addr)])
+        .args(settings(out))
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null());
+    c
+}
+
 /// Kill the process of node `id` of the two-host graph's run `run`.
 fn kill_node(id: &str, run: &str) {
     let pid = pid_of("two-hosts", id, Some(run)).unwrap_or_else(|| panic!("{id} is running"));
@@ -346,25 +364,7 @@ fn the_two_host_graph_starts_both_hosts_again_after_a_kill_on_either_and_of_the_
         let scenario = out.file_name().unwrap().to_string_lossy().into_owned();
         format!("t{}-{scenario}", std::process::id())
     };
-    let launcher = |end: usize, out: &Path| -> Started {
-        link.command(end, env!("CARGO_BIN_EXE_stablehand"))
-            .current_dir(ROOT)
-            .args([
-                "run",
-                "graph/two-hosts.yaml",
-                "--host",
-                ["capture", "gpu"][end],
-            ])
-            .args(["--run-id", &run_id(out)])
-            .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
-            .args(["--set", &format!("GPU={}", link.ends[1].addr)])
-            .args(settings(out))
-            .stderr(Stdio::piped())
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap()
-            .into()
-    };
+    let launcher = |end: usize, out: &Path| two_hosts(&link, end, &run_id(out), out).start();
     let both = |out: &Path| [launcher(0, out), launcher(1, out)];
     let ends = |children: Vec<Started>| -> Vec<String> {
         let logs = finish_all(children);
@@ -447,27 +447,12 @@ fn a_host_whose_launcher_goes_silent_ends_the_run_on_the_other_with_its_name() {
     let link = Link::between_new_namespaces(&format!("q{}", std::process::id() % 100_000)).unwrap();
     let d = scratch("two-hosts-silent");
     let out = d.join("out");
-    let launcher = |end: usize| -> Started {
-        link.command(end, env!("CARGO_BIN_EXE_stablehand"))
-            .current_dir(ROOT)
-            .args([
-                "run",
-                "graph/two-hosts.yaml",
-                "--host",
-                ["capture", "gpu"][end],
-            ])
-            .args(["--run-id", &format!("q{}", std::process::id())])
-            .args(["--state"])
+    let launcher = |end: usize| {
+        two_hosts(&link, end, &format!("q{}", std::process::id()), &out)
+            .arg("--state")
             .arg(d.join(format!("state-{end}")))
-            .args(["--set", &format!("CAPTURE={}", link.ends[0].addr)])
-            .args(["--set", &format!("GPU={}", link.ends[1].addr)])
-            .args(settings(&out))
             .env("STABLEHAND_PEER_SILENCE_S", "3")
-            .stderr(Stdio::piped())
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap()
-            .into()
+            .start()
     };
     let (capture, mut gpu) = (launcher(0), launcher(1));
     wait_for_clips(&out, 1, "before the gpu launcher's kill");

@@ -2,7 +2,7 @@
 //! replacing the quality network, and the two-host graph split across two Linux network
 //! namespaces joined by a veth pair, Zenoh shared memory off, bytes counted on the link.
 
-use crate::bounded::{Bounded, Started, finish_all};
+use crate::bounded::{Bounded, Start, Started, finish_all};
 use stablehand_data::parquet_out::read_clip;
 use stablehand_graph::netns::Link;
 use stablehand_schemas::rows::HandFrame;
@@ -379,9 +379,7 @@ fn the_two_host_graph_runs_across_network_namespaces() {
             .args(["--set", &format!("OUT={}", d.display())])
             .args(["--set", "CLIPS=3"])
             .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
-            .into()
+            .start()
     };
     let before = [link.rx_bytes(0), link.rx_bytes(1)];
     let (capture, gpu) = (launcher("capture", 0), launcher("gpu", 1));
@@ -1183,9 +1181,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
             .args(["--set", &format!("ZPASS={pw}"), "--set"])
             .arg(format!("ZUSERS={users}"))
             .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
-            .into()
+            .start()
     };
     // How long each tap looks: a peer without a link looks for 6 s (no link at all is the
     // evidence); one that links looks until the graph's host has gone, so it watched the whole
@@ -1212,9 +1208,7 @@ fn an_authenticated_graph_admits_only_peers_with_credentials() {
         }
         c.stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
-            .into()
+            .start()
     };
     // The taps first (they keep dialling until the host listens), then the graph: 8 clips
     // through lossless queues of 4 keep the world stream flowing while the sampler works, so
@@ -1306,9 +1300,7 @@ fn the_two_host_graph_runs_over_mutual_tls_and_strangers_read_nothing() {
             .args(["--set", &format!("OUT={}", d.join("out").display())])
             .args(["--set", "CLIPS=8"])
             .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
-            .into()
+            .start()
     };
     let brief: &[&str] = &["--seconds", "6"];
     let first: &[&str] = &["--seconds", "60", "--stop-after", "1"];
@@ -1323,9 +1315,7 @@ fn the_two_host_graph_runs_over_mutual_tls_and_strangers_read_nothing() {
         }
         c.stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
-            .into()
+            .start()
     };
     let taps = [
         tap(Some(("other-ca", "stranger")), brief),
