@@ -3,7 +3,8 @@
 //! sweep (supplement, "Sensitivity to the RBF bandwidth σ": select σ on W-MPJPE, report AccEr
 //! beside it). The sweep starts from the σ̂ = p80(ê)/ln 10 recorded with the weights (eq.
 //! deploy_sigma) and scales its wrist bandwidth by each of `--scales` (the fingers keep σ̂_F);
-//! every clip is solved at each bandwidth and scored under the `paper` protocol. The best goes to
+//! every clip is solved at each bandwidth and scored under `--protocol` (`paper` by default; the
+//! protocol the calibrated pair will be judged by, e.g. `release` for release caches). The best goes to
 //! `calibration.json` beside the weights, written atomically; the quality and sampler nodes use
 //! it in place of σ̂ from then on. Calibrate on clips that are not the evaluation set. The solve
 //! is the sampler's default (start noise temperature 0).
@@ -41,14 +42,18 @@ pub struct Args {
     /// Frame rate of the clips (for AccEr).
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
+    /// The metrics protocol W-MPJPE is selected under (paper, release, hawor): the one the
+    /// calibrated pair will be judged by.
+    #[arg(long, default_value = "paper")]
+    protocol: Protocol,
 }
 
-/// Solve every clip with q̂ under `sigma` (ê given per clip) and score under `paper`.
+/// Solve every clip with q̂ under `sigma` (ê given per clip) and score under `protocol`.
 fn sweep_point(
     p: &stablehand_nets::infer::Pipeline,
     clips: &[(WorldClip, Vec<[f64; 4]>)],
     sigma: &Sigma,
-    fps: f64,
+    (protocol, fps): (Protocol, f64),
     progress: &indicatif::ProgressBar,
 ) -> Result<stablehand_metrics::Summary> {
     let mut scored = Vec::with_capacity(clips.len());
@@ -59,10 +64,10 @@ fn sweep_point(
             .map(|(e, d)| predicted_quality(e, d, sigma))
             .collect();
         let pred = from_states(&p.solve(w, &q, 0)?);
-        scored.push(score(w, &pred, Protocol::Paper, fps));
+        scored.push(score(w, &pred, protocol, fps));
         progress.inc(1);
     }
-    Ok(aggregate(Protocol::Paper, &scored, &[0, 1]))
+    Ok(aggregate(protocol, &scored, &[0, 1]))
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -106,7 +111,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             ..sigma_hat
         };
         progress.set_message(format!("σ_W = {:.1} mm", sigma.wrist_mm));
-        let s = sweep_point(&p, &clips, &sigma, a.fps, &progress)?;
+        let s = sweep_point(&p, &clips, &sigma, (a.protocol, a.fps), &progress)?;
         sweep.push(SweepPoint {
             wrist_scale: k,
             sigma_wrist_mm: sigma.wrist_mm,
@@ -129,6 +134,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         );
     };
     let fmt = |v: Option<f64>| v.map_or("—".into(), |v| format!("{v:.1}"));
+    println!("`{}` protocol:", a.protocol.name());
     println!("| σ_W / σ̂_W | σ_W (mm) | PA | W | WA | AccEr |");
     println!("|---:|---:|---:|---:|---:|---:|");
     for s in &sweep {
@@ -155,7 +161,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         sigma_hat,
         wrist_scale: best.wrist_scale,
         selected_by: format!(
-            "w_mpjpe_mm (paper protocol): the smallest σ_W within {} % of the lowest",
+            "w_mpjpe_mm ({} protocol): the smallest σ_W within {} % of the lowest",
+            a.protocol.name(),
             100.0 * a.tolerance
         ),
         clips: clips.iter().map(|(w, _)| w.id.clone()).collect(),

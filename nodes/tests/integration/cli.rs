@@ -1076,6 +1076,13 @@ what_if.main()
     let chosen = sweep.iter().find(|p| p.1 <= 1.01 * lowest).unwrap().0;
     assert_eq!(c["wrist_scale"].as_f64(), Some(chosen), "{c}");
     assert_eq!(c["clips"].as_array().map(Vec::len), Some(3), "{c}");
+    // Chosen on the protocol release-layout evaluations are judged by.
+    assert!(
+        c["selected_by"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("w_mpjpe_mm (release protocol)")),
+        "{c}"
+    );
 }
 
 /// `stablehand schema --json` describes every stream's Arrow schema, column for column, and an
