@@ -39,12 +39,7 @@ pub const SILENCE: Duration = Duration::from_secs(120);
 
 /// [`SILENCE`], or what `STABLEHAND_PEER_SILENCE_S` says (`None`: wait for ever).
 pub fn silence() -> Option<Duration> {
-    let s = std::env::var("STABLEHAND_PEER_SILENCE_S").ok();
-    match s.and_then(|v| v.parse::<f64>().ok()) {
-        Some(v) if v <= 0.0 => None,
-        Some(v) => Some(Duration::from_secs_f64(v)),
-        None => Some(SILENCE),
-    }
+    crate::launch::seconds_from_env("STABLEHAND_PEER_SILENCE_S", SILENCE)
 }
 
 /// Where a host's nodes are in their fleet generation.

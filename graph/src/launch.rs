@@ -32,11 +32,16 @@ pub const EXIT_PARTIAL: u8 = 3;
 pub const LIVENESS: Duration = Duration::from_secs(60);
 
 fn liveness() -> Option<Duration> {
-    let s = std::env::var("STABLEHAND_LIVENESS_S").ok();
-    match s.and_then(|v| v.parse::<f64>().ok()) {
+    seconds_from_env("STABLEHAND_LIVENESS_S", LIVENESS)
+}
+
+/// A time limit the environment variable `var` may set (seconds; 0 or less: none), `default`
+/// where it is unset or not a number.
+pub(crate) fn seconds_from_env(var: &str, default: Duration) -> Option<Duration> {
+    match std::env::var(var).ok().and_then(|v| v.parse::<f64>().ok()) {
         Some(v) if v <= 0.0 => None,
         Some(v) => Some(Duration::from_secs_f64(v)),
-        None => Some(LIVENESS),
+        None => Some(default),
     }
 }
 
