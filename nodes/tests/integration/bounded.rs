@@ -54,7 +54,8 @@ pub fn finish_all(started: impl IntoIterator<Item = Started>) -> Vec<Output> {
     started.iter_mut().map(|s| s.finish_by(deadline)).collect()
 }
 
-/// A started process whose output is being read.
+/// A started process whose output is being read; killed if dropped while it runs (a test that
+/// fails midway leaves no launcher holding the test run's output open).
 pub struct Started {
     child: Child,
     stdout: Option<JoinHandle<Vec<u8>>>,
@@ -157,6 +158,15 @@ impl Started {
                     LIMIT.as_secs(),
                 );
             }
+        }
+    }
+}
+
+impl Drop for Started {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
         }
     }
 }
