@@ -147,14 +147,14 @@ impl Started {
                     text(stdout, &mut self.stdout),
                     text(stderr, &mut self.stderr),
                 );
+                let what = match status {
+                    Some(_) => "exited, but its output was still held open",
+                    None => "was still running",
+                };
                 panic!(
-                    "process {} {} within {} s and was killed; its stderr:\n{err}\nits stdout:\n{out}",
+                    "process {} {what} after {} s and was killed; its stderr:\n{err}\nits \
+                     stdout:\n{out}",
                     self.child.id(),
-                    if status.is_some() {
-                        "exited but its output stayed open"
-                    } else {
-                        "did not exit"
-                    },
                     LIMIT.as_secs(),
                 );
             }
