@@ -607,8 +607,8 @@ impl CustomOp2 for AttentionOp {
         let blocks = n.div_ceil(320).max(1);
         let qb = n.div_ceil(blocks);
         (0..b * self.heads * blocks).into_par_iter().for_each_init(
-            || vec![0f32; qb * m],
-            |scores, task| {
+            || (vec![0f32; qb * m], vec![0f32; qb]),
+            |(scores, inv_sums), task| {
                 let (bh, blk) = (task / blocks, task % blocks);
                 let (bi, h) = (bh / self.heads, bh % self.heads);
                 let r0 = blk * qb;
@@ -630,21 +630,29 @@ impl CustomOp2 for AttentionOp {
                     (k0.as_ptr(), 1, kv_row),
                     Parallelism::None,
                 );
-                for row in scores[..rows * m].chunks_mut(m) {
-                    simd::softmax_scaled(row, scale);
+                for (row, inv) in scores[..rows * m].chunks_mut(m).zip(inv_sums.iter_mut()) {
+                    *inv = 1.0 / simd::softmax_unnormalised(row, scale);
                 }
-                // out[b, r0.., h·dh..] = p · v_h, written in place with the token row stride.
+                // out[b, r0.., h·dh..] = p · v_h, written in place with the token row stride,
+                // then each row divided by its softmax sum.
                 let o = dst;
+                // SAFETY: tasks write disjoint (rows, head) blocks of `out`.
+                let head_out = unsafe { o.0.add((bi * n + r0) * d + h * dh) };
                 matmul(
                     (rows, dh, m),
-                    // SAFETY: tasks write disjoint (rows, head) blocks of `out`.
-                    unsafe { o.0.add((bi * n + r0) * d + h * dh) },
+                    head_out,
                     d,
                     false,
                     (scores.as_ptr(), m, 1),
                     (v0.as_ptr(), kv_row, 1),
                     Parallelism::None,
                 );
+                for (i, &inv) in inv_sums[..rows].iter().enumerate() {
+                    // SAFETY: row i of this task's block: dh floats inside `out`, written by
+                    // no other task.
+                    let row = unsafe { std::slice::from_raw_parts_mut(head_out.add(i * d), dh) };
+                    row.iter_mut().for_each(|v| *v *= inv);
+                }
             },
         );
         Ok((CpuStorage::F32(out), Shape::from((b, n, d))))

@@ -13,15 +13,15 @@ const LANES: usize = 16;
 /// Defines `pub fn $name(..)` that runs `$body` compiled for the widest x86-64 vector unit the
 /// CPU reports (and as written elsewhere).
 macro_rules! multiversion {
-    ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+    ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
-        pub fn $name($($arg: $ty),*) {
+        pub fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx2,fma")]
-                unsafe fn v4($($arg: $ty),*) $body
+                unsafe fn v4($($arg: $ty),*) $(-> $ret)? $body
                 #[target_feature(enable = "avx2,fma")]
-                unsafe fn v3($($arg: $ty),*) $body
+                unsafe fn v3($($arg: $ty),*) $(-> $ret)? $body
                 if std::is_x86_feature_detected!("avx512f")
                     && std::is_x86_feature_detected!("avx512bw")
                     && std::is_x86_feature_detected!("avx512dq")
@@ -130,16 +130,26 @@ fn mean_inv_std(x: &[f32], eps: f32) -> (f32, f32) {
 }
 
 multiversion! {
-    /// In place: row ← softmax(scale · row).
-    pub fn softmax_scaled(row: &mut [f32], scale: f32) {
+    /// In place: row ← exp(scale · (row − max row)), returning their sum — the softmax of
+    /// `scale · row` before its normalisation, which the attention applies to each P·V output
+    /// row (d_h wide) instead of to the scores (N wide). One pass for the maximum, one for the
+    /// exponentials and their sum.
+    pub fn softmax_unnormalised(row: &mut [f32], scale: f32) -> f32 {
         let m = max(row);
-        for v in row.iter_mut() {
+        let mut acc = [0f32; LANES];
+        let mut chunks = row.chunks_exact_mut(LANES);
+        for c in &mut chunks {
+            for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
+                *v = exp((*v - m) * scale);
+                *a += *v;
+            }
+        }
+        let mut tail = 0f32;
+        for v in chunks.into_remainder() {
             *v = exp((*v - m) * scale);
+            tail += *v;
         }
-        let inv = 1.0 / sum(row);
-        for v in row.iter_mut() {
-            *v *= inv;
-        }
+        sum(&acc) + tail
     }
 }
 
@@ -271,11 +281,12 @@ mod tests {
             .map(|i| ((i * 7919) % 101) as f32 / 13.0 - 3.0)
             .collect();
         let mut s = x.clone();
-        softmax_scaled(&mut s, 0.7);
+        let got_z = softmax_unnormalised(&mut s, 0.7) as f64;
         let m = x.iter().cloned().fold(f32::MIN, f32::max) as f64;
         let z: f64 = x.iter().map(|&v| ((v as f64 - m) * 0.7).exp()).sum();
+        assert!((got_z - z).abs() < 1e-5 * z, "sum {got_z} against {z}");
         for (got, &v) in s.iter().zip(&x) {
-            assert!((*got as f64 - ((v as f64 - m) * 0.7).exp() / z).abs() < 1e-6);
+            assert!((*got as f64 - ((v as f64 - m) * 0.7).exp()).abs() < 1e-6);
         }
         let (sh, sc): (Vec<f32>, Vec<f32>) = x.iter().map(|v| (v * 0.3, v * -0.2)).unzip();
         let mut y = vec![0f32; x.len()];
