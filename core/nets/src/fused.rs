@@ -635,8 +635,9 @@ impl CustomOp2 for AttentionOp {
                 }
                 // out[b, r0.., h·dh..] = p · v_h, written in place with the token row stride,
                 // then each row divided by its softmax sum.
-                let o = dst;
-                // SAFETY: tasks write disjoint (rows, head) blocks of `out`.
+                let o = dst; // the whole `Out` (Sync), not its raw pointer field, is captured
+                // SAFETY: the offset of row r0, head h lies inside `out`; tasks write disjoint
+                // (rows, head) blocks of it.
                 let head_out = unsafe { o.0.add((bi * n + r0) * d + h * dh) };
                 matmul(
                     (rows, dh, m),
