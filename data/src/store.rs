@@ -176,26 +176,13 @@ impl Store {
     pub fn get(&self, name: &str) -> Result<Vec<u8>, DataError> {
         match self {
             Store::Local(d) => crate::read_file(&d.join(name)),
-            Store::Objects(o) => {
-                let max = crate::max_file_bytes();
-                let key = o.key(name);
-                o.rt.block_on(async {
-                    // One request: the size comes with the response, before its body is read.
-                    let got = o.store.get(&key).await.map_err(|e| o.error(name, e))?;
-                    if got.meta.size > max {
-                        return Err(DataError::Format {
-                            file: self.describe(name),
-                            why: format!(
-                                "{} bytes, more than the {max}-byte limit on one input file \
-                                 (--max-file-mb)",
-                                got.meta.size
-                            ),
-                        });
-                    }
-                    let bytes = got.bytes().await.map_err(|e| o.error(name, e))?;
-                    Ok(bytes.to_vec())
-                })
-            }
+            Store::Objects(o) => match o.fetch(name)? {
+                Some((bytes, _)) => Ok(bytes),
+                None => Err(DataError::Store {
+                    location: self.describe(name),
+                    why: "no such object".into(),
+                }),
+            },
         }
     }
 
@@ -313,6 +300,84 @@ impl Store {
         };
         out.sort();
         Ok(out)
+    }
+}
+
+/// The version an object was read or written at: what [`Store::replace`] is conditional on.
+#[derive(Clone, Debug)]
+pub struct Version(object_store::UpdateVersion);
+
+impl Version {
+    fn of(e_tag: Option<String>, version: Option<String>) -> Self {
+        Version(object_store::UpdateVersion { e_tag, version })
+    }
+}
+
+/// Conditional writes and whole-prefix listing: what a run's state kept in an object store
+/// rests on (`nodes/src/state_home.rs`). Object stores only: a local directory is claimed with
+/// `flock` instead (`stablehand_graph::ledger::RunState`).
+impl Store {
+    fn objects(&self, name: &str) -> Result<&Objects, DataError> {
+        match self {
+            Store::Objects(o) => Ok(o),
+            Store::Local(d) => Err(DataError::Format {
+                file: d.join(name).display().to_string(),
+                why: "conditional writes are kept in object stores (a local directory is \
+                      claimed with a file lock)"
+                    .into(),
+            }),
+        }
+    }
+
+    /// Create `name` only where nothing is: one conditional PUT (`If-None-Match: *`), so of two
+    /// writers racing, one creates it and the other is told it exists (`None`).
+    pub fn create(&self, name: &str, bytes: &[u8]) -> Result<Option<Version>, DataError> {
+        let o = self.objects(name)?;
+        let opts = object_store::PutOptions::from(object_store::PutMode::Create);
+        o.put_with(name, bytes, opts)
+    }
+
+    /// Replace `name` only while it is still at `version` (`None`: another writer has changed
+    /// or removed it since).
+    pub fn replace(
+        &self,
+        name: &str,
+        bytes: &[u8],
+        version: &Version,
+    ) -> Result<Option<Version>, DataError> {
+        let o = self.objects(name)?;
+        let mode = object_store::PutMode::Update(version.0.clone());
+        o.put_with(name, bytes, object_store::PutOptions::from(mode))
+    }
+
+    /// The bytes of `name` and the version they were read at (`None`: there is no such
+    /// object), bounded as [`Store::get`] is.
+    pub fn get_versioned(&self, name: &str) -> Result<Option<(Vec<u8>, Version)>, DataError> {
+        self.objects(name)?.fetch(name)
+    }
+
+    /// Every object under the store (or under its child `under`), at any depth: names relative
+    /// to the store, sorted.
+    pub fn list_all(&self, under: Option<&str>) -> Result<Vec<String>, DataError> {
+        use futures_util::TryStreamExt;
+        let o = self.objects(under.unwrap_or(""))?;
+        let prefix = under.map_or(o.prefix.clone(), |u| o.key(u));
+        let found: Vec<_> =
+            o.rt.block_on(o.store.list(Some(&prefix)).try_collect())
+                .map_err(|e| o.error(under.unwrap_or(""), e))?;
+        let mut names: Vec<String> = found
+            .iter()
+            .filter_map(|m| {
+                let rest = m.location.prefix_match(&o.prefix)?;
+                Some(
+                    rest.map(|p| p.as_ref().to_string())
+                        .collect::<Vec<_>>()
+                        .join("/"),
+                )
+            })
+            .collect();
+        names.sort();
+        Ok(names)
     }
 }
 
@@ -505,6 +570,55 @@ impl Objects {
             text
         };
         DataError::Store { location, why }
+    }
+
+    /// One GET of `name`: its bytes and version (`None`: no such object), bounded as every
+    /// input file is (`read_file`) by the size the response gives before its body is read.
+    fn fetch(&self, name: &str) -> Result<Option<(Vec<u8>, Version)>, DataError> {
+        let max = crate::max_file_bytes();
+        self.rt.block_on(async {
+            let got = match self.store.get(&self.key(name)).await {
+                Ok(g) => g,
+                Err(object_store::Error::NotFound { .. }) => return Ok(None),
+                Err(e) => return Err(self.error(name, e)),
+            };
+            if got.meta.size > max {
+                return Err(DataError::Format {
+                    file: format!("{}/{name}", self.url),
+                    why: format!(
+                        "{} bytes, more than the {max}-byte limit on one input file \
+                         (--max-file-mb)",
+                        got.meta.size
+                    ),
+                });
+            }
+            let version = Version::of(got.meta.e_tag.clone(), got.meta.version.clone());
+            let bytes = got.bytes().await.map_err(|e| self.error(name, e))?;
+            Ok(Some((bytes.to_vec(), version)))
+        })
+    }
+
+    /// One PUT of `bytes` as `name` under `opts`: the new version, or `None` where its
+    /// condition did not hold.
+    fn put_with(
+        &self,
+        name: &str,
+        bytes: &[u8],
+        opts: object_store::PutOptions,
+    ) -> Result<Option<Version>, DataError> {
+        let payload = PutPayload::from(bytes::Bytes::copy_from_slice(bytes));
+        match self
+            .rt
+            .block_on(self.store.put_opts(&self.key(name), payload, opts))
+        {
+            Ok(r) => Ok(Some(Version::of(r.e_tag, r.version))),
+            Err(
+                object_store::Error::AlreadyExists { .. }
+                | object_store::Error::Precondition { .. }
+                | object_store::Error::NotFound { .. },
+            ) => Ok(None),
+            Err(e) => Err(self.error(name, e)),
+        }
     }
 
     /// Upload `parts` as the object `name`: one PUT for a single part, else a multipart upload

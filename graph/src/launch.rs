@@ -54,6 +54,12 @@ extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
 }
 
+/// Stop the run in progress as SIGINT or SIGTERM would, its state kept: for a caller that
+/// finds the run must not go on here (another launcher has taken it over).
+pub fn stop() {
+    STOP.store(true, Ordering::SeqCst);
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
     #[error("node '{node}': cannot start {program}: {source}")]

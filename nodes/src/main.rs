@@ -13,6 +13,7 @@ mod progress;
 mod quality_eval;
 mod release;
 mod report;
+mod state_home;
 mod training;
 mod weights;
 

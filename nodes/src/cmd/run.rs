@@ -1,6 +1,7 @@
 //! `stablehand run GRAPH.yaml`: start every node of a graph and supervise it to the end.
 
-use anyhow::Result;
+use crate::state_home::{self, Home};
+use anyhow::{Context, Result};
 use stablehand_graph::kinds::{self, Role};
 use stablehand_graph::launch;
 use stablehand_graph::shard::{SHARD_ENV, Shard};
@@ -27,14 +28,32 @@ pub struct Args {
     /// only the index, `JOB_COMPLETION_INDEX`). Also `STABLEHAND_SHARD_COUNT`.
     #[arg(long, value_name = "N")]
     pub shard_count: Option<u64>,
-    /// The run's state directory: which clips every sink has finished, so that the same command
-    /// after a crash or `kill -9` of the launcher resumes where it stopped. Removed when the run
-    /// finishes. Default: `.stablehand/runs/<graph>-<hash of the graph file, --set, shard, host>`.
-    #[arg(long, value_name = "DIR")]
+    /// The run's state: which clips every sink has finished, so that the same command after a
+    /// crash or `kill -9` of the launcher resumes where it stopped. Removed when the run
+    /// finishes. A directory, default `.stablehand/runs/<graph>-<hash of the graph file, --set,
+    /// shard, host>`; or an object-store prefix (`s3://…`), where it is kept (and leased to one
+    /// launcher) so that the command resumes on any machine — the default when the graph's
+    /// sinks write to an object store: `OUT/.stablehand/runs/<graph>-<hash>`.
+    #[arg(long, value_name = "DIR|URL")]
     pub state: Option<PathBuf>,
     /// Start afresh: discard the state an interrupted run of this command left.
     #[arg(long)]
     pub fresh: bool,
+}
+
+/// The `--out` of every ledger sink of `host` (every host's, without one): where the run's
+/// per-clip outputs go.
+fn ledger_outputs(graph: &stablehand_graph::Graph, host: Option<&str>) -> Vec<String> {
+    graph
+        .nodes
+        .iter()
+        .filter(|n| host.is_none_or(|h| n.host == h))
+        .filter(|n| n.program.role() == Some(Role::LedgerSink))
+        .filter_map(|n| {
+            let at = n.args.iter().position(|x| x == "--out")?;
+            n.args.get(at + 1).cloned()
+        })
+        .collect()
 }
 
 /// The default state directory of a command: one per graph file content, `--set`, shard and host.
@@ -100,11 +119,40 @@ pub fn run(a: Args) -> Result<ExitCode> {
         // inherit the variable.
         unsafe { std::env::set_var(SHARD_ENV, shard.to_string()) };
     }
+    // The run's state: a local directory, with a home in an object store where `--state` is a
+    // URL or, by default, where the ledger sinks write to one (`state_home`).
+    let given_url = a
+        .state
+        .as_ref()
+        .and_then(|d| d.to_str())
+        .filter(|d| stablehand_data::store::is_url(d))
+        .map(str::to_string);
     let state = match &a.state {
-        Some(d) => d.clone(),
-        None => default_state(&a, &graph.name, &shard)?,
+        Some(d) if given_url.is_none() => d.clone(),
+        _ => default_state(&a, &graph.name, &shard)?,
     };
-    if a.fresh && state.exists() {
+    let home_url = match (&given_url, &a.state) {
+        (Some(u), _) => Some(u.clone()),
+        (None, Some(_)) => None,
+        (None, None) => state.file_name().and_then(|name| {
+            state_home::default_home(
+                &ledger_outputs(&graph, a.host.as_deref()),
+                &name.to_string_lossy(),
+            )
+        }),
+    };
+    let mut home = match &home_url {
+        Some(u) => Some(
+            Home::claim(stablehand_data::store::Store::open(u)?, &state, a.fresh)
+                .with_context(|| format!("the run's state in {u}"))?,
+        ),
+        None => None,
+    };
+    if let Some(h) = &mut home {
+        eprintln!("[launcher] run state kept in {}", h.location());
+        h.start();
+    }
+    if home.is_none() && a.fresh && state.exists() {
         // Never discard the state of a run that is still going.
         drop(
             stablehand_graph::ledger::RunState::open(&state)
@@ -113,23 +161,35 @@ pub fn run(a: Args) -> Result<ExitCode> {
         std::fs::remove_dir_all(&state)?;
         eprintln!("[launcher] --fresh: discarded {}", state.display());
     }
-    let report = launch::run_with(
+    let ran = launch::run_with(
         &graph,
         &launch::RunOptions {
             run_id,
             host: a.host.clone(),
             state: Some(state.clone()),
         },
-    )
-    .map_err(|e| match e {
+    );
+    let (kept_in, lost) = match home {
+        Some(h) => {
+            let (location, lost) = (h.location(), h.lost());
+            if let Err(e) = h.end() {
+                eprintln!("[launcher] run state in {location}: {e:#}");
+            }
+            (location, lost)
+        }
+        None => (state.display().to_string(), false),
+    };
+    let report = ran.map_err(|e| match e {
+        launch::LaunchError::Interrupted(_) if lost => {
+            anyhow::anyhow!("{e}\nanother launcher has taken this run over and goes on with it")
+        }
         // The state is kept for exactly this, when anything was done: say so.
         launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. }
             if state.exists() =>
         {
             anyhow::anyhow!(
-                "{e}\nthe run's state is kept in {}: the same command resumes where it stopped \
-                 (--fresh starts over)",
-                state.display()
+                "{e}\nthe run's state is kept in {kept_in}: the same command resumes where it \
+                 stopped (--fresh starts over)"
             )
         }
         launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. } => {

@@ -101,6 +101,16 @@ impl From<Child> for Started {
 
 impl Started {
     /// SIGKILL.
+    /// The process's pid.
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Whether it has not exited yet.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
     pub fn kill(&mut self) {
         let _ = self.child.kill();
     }

@@ -5,7 +5,7 @@
 //! works on a prefix; a store that goes away mid-run is ridden out with every clip written once;
 //! a missing bucket and wrong credentials fail with the object's URL and never the secret.
 
-use crate::bounded::Bounded;
+use crate::bounded::{Bounded, Start};
 use crate::pipeline::scratch;
 use s3s::access::S3Access;
 use s3s::dto::{AbortMultipartUploadInput, UploadPartInput};
@@ -514,5 +514,233 @@ fn a_multipart_upload_whose_part_is_refused_is_aborted_and_leaves_nothing_stored
     // The same store takes a single-PUT object: only the refused upload failed.
     store.put("small.json", b"{}").unwrap();
     assert_eq!(names(&server, "s3://rec/run"), ["small.json"]);
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// A launcher of `graph/infer.yaml` writing to `out` as a pod would run it: from its own working
+/// directory `pod` (so its local state is its own), with the run's state in the store by default
+/// and a lease of 4 s.
+fn pod(server: &S3Server, pod: &Path, out: &str, clips: usize) -> Command {
+    std::fs::create_dir_all(pod).unwrap();
+    let mut c = stablehand(server);
+    c.current_dir(pod)
+        .env("STABLEHAND_LEASE_S", "4")
+        .args(["run", &format!("{ROOT}/graph/infer.yaml")])
+        .args(["--set", &format!("CLIPS={clips}")])
+        .args(["--set", "STEPS=2"])
+        .args(["--set", &format!("WEIGHTS={ROOT}/data/weights/small")])
+        .args(["--set", &format!("OUT={out}")]);
+    c
+}
+
+/// Names under `out`'s run-state prefix (`.stablehand/runs`), at any depth.
+fn run_state(server: &S3Server, out: &str) -> Vec<String> {
+    server
+        .store(&format!("{out}/.stablehand/runs"))
+        .list_all(None)
+        .unwrap()
+}
+
+/// Issue 36: the run's state goes to the object store beside its outputs, leased to one
+/// launcher. A launcher killed with `kill -9` mid-run holds its lease until it is stale: a
+/// launcher on another machine is refused (naming the first one's pid) while it is fresh, then
+/// takes the run over and resumes it — the finished clips are not sent again — to exactly one
+/// object per clip and method, metrics of every clip, and no run state left.
+#[test]
+fn a_pod_killed_mid_run_is_resumed_from_the_store_by_another_once_its_lease_is_stale() {
+    let d = scratch("objects-lease");
+    let server = S3Server::start(&d.join("s3"), &["relabel"]);
+    let (out, clips) = ("s3://relabel/lease", 6);
+    let mut first = pod(&server, &d.join("pod-a"), out, clips)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .start();
+    // Both ledger sinks' first finished clip is in the store: the run is mid-way.
+    let t0 = std::time::Instant::now();
+    let segments = |sink: &str| {
+        run_state(&server, out)
+            .iter()
+            .filter(|n| n.contains(&format!("/ledgers/{sink}/")))
+            .count()
+    };
+    while segments("parquet") == 0 || segments("metrics") == 0 {
+        assert!(first.running(), "{}", log(&first.finish()));
+        assert!(
+            t0.elapsed().as_secs() < 300,
+            "no ledger in the store in 5 min"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let pid = first.id();
+    // SAFETY: plain syscall on the launcher this test started.
+    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
+    let killed = log(&first.finish());
+    assert!(
+        killed.contains("run state kept in s3://relabel/lease/.stablehand/runs/infer-"),
+        "{killed}"
+    );
+
+    let refused = pod(&server, &d.join("pod-b"), out, clips).finish().unwrap();
+    let text = log(&refused);
+    assert!(!refused.status.success(), "{text}");
+    assert!(
+        text.contains("another launcher holds this run") && text.contains(&format!("pid {pid} ")),
+        "{text}"
+    );
+    assert!(!text.contains(SECRET), "the secret was logged:\n{text}");
+
+    std::thread::sleep(std::time::Duration::from_secs(5));
+    let resumed = pod(&server, &d.join("pod-b"), out, clips).finish().unwrap();
+    let text = log(&resumed);
+    assert!(resumed.status.success(), "{text}");
+    assert!(
+        text.contains(&format!("taking the run over from pid {pid} ")),
+        "{text}"
+    );
+    assert!(text.contains("finished already: not sent again"), "{text}");
+    for m in ["stablehand", "slam_projection"] {
+        let want: Vec<String> = (0..clips)
+            .map(|i| stablehand_synth::clip_id(7, i) + ".parquet")
+            .collect();
+        assert_eq!(
+            names(&server, &format!("{out}/dataset/{m}")),
+            want,
+            "{m}\n{text}"
+        );
+    }
+    let store = server.store(out);
+    let metrics: serde_json::Value =
+        serde_json::from_slice(&store.get("metrics.json").unwrap()).unwrap();
+    assert_eq!(
+        metrics["methods"]["slam_projection"]["clips"], clips,
+        "{metrics}"
+    );
+    let status = String::from_utf8(store.get("clips.jsonl").unwrap()).unwrap();
+    assert_eq!(
+        status.lines().count(),
+        clips,
+        "one status row per clip:\n{status}"
+    );
+    assert_eq!(
+        run_state(&server, out),
+        Vec::<String>::new(),
+        "a finished run leaves no state"
+    );
+    std::fs::remove_dir_all(d).unwrap();
+}
+
+/// The launcher `pid` and its nodes (its children).
+fn process_tree(pid: u32) -> Vec<i32> {
+    let children = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
+        .filter(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|s| {
+                // pid (comm) state ppid …: the fields after the command's closing parenthesis.
+                s.rsplit_once(')')
+                    .and_then(|(_, rest)| rest.split_whitespace().nth(1)?.parse::<u32>().ok())
+                    == Some(pid)
+            })
+        });
+    std::iter::once(pid as i32).chain(children).collect()
+}
+
+/// Issue 36: a launcher whose machine stops (every process of the run paused, as a suspended VM
+/// or a partitioned host is) past its lease loses the run to a launcher on another machine;
+/// when it wakes, it finds its lease taken, says by whom, stops its nodes and keeps its hands
+/// off the run state, and the new launcher finishes the run to exactly one object per clip.
+#[test]
+fn a_paused_pod_whose_lease_was_taken_over_stops_when_it_wakes_and_the_run_completes_once() {
+    let d = scratch("objects-lost-lease");
+    let server = S3Server::start(&d.join("s3"), &["relabel"]);
+    let (out, clips) = ("s3://relabel/paused", 16);
+    let mut first = pod(&server, &d.join("pod-a"), out, clips)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .start();
+    let t0 = std::time::Instant::now();
+    while !run_state(&server, out)
+        .iter()
+        .any(|n| n.contains("/ledgers/parquet/"))
+    {
+        assert!(first.running(), "{}", log(&first.finish()));
+        assert!(
+            t0.elapsed().as_secs() < 300,
+            "no ledger in the store in 5 min"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let paused = process_tree(first.id());
+    let written = names(&server, &format!("{out}/dataset/stablehand")).len();
+    assert!(
+        written < clips / 2,
+        "paused mid-run: {written} of {clips} clips written"
+    );
+    assert!(paused.len() > 3, "the launcher and its nodes: {paused:?}");
+    for p in &paused {
+        // SAFETY: plain syscalls on processes of the run this test started.
+        unsafe { libc::kill(*p, libc::SIGSTOP) };
+    }
+    std::thread::sleep(std::time::Duration::from_secs(5));
+    let mut second = pod(&server, &d.join("pod-b"), out, clips)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .start();
+    let lease = run_state(&server, out)
+        .into_iter()
+        .find(|n| n.ends_with("launcher.lease"))
+        .map(|n| format!("{out}/.stablehand/runs/{n}"));
+    let mine = format!("pid {} ", second.id());
+    let holder = |lease: &Option<String>| {
+        lease.as_ref().and_then(|l| {
+            let (store, name) = l.rsplit_once('/').unwrap();
+            server.store(store).get(name).ok()
+        })
+    };
+    let t0 = std::time::Instant::now();
+    while !holder(&lease).is_some_and(|b| String::from_utf8_lossy(&b).contains(&mine)) {
+        assert!(second.running(), "{}", log(&second.finish()));
+        assert!(
+            t0.elapsed().as_secs() < 60,
+            "the second launcher took no lease"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    for p in &paused {
+        // SAFETY: as above.
+        unsafe { libc::kill(*p, libc::SIGCONT) };
+    }
+    let woke = first.finish();
+    let text = log(&woke);
+    assert!(!woke.status.success(), "{text}");
+    assert!(
+        text.contains(&format!("this run was taken over by {mine}"))
+            && text.contains("another launcher has taken this run over"),
+        "{text}"
+    );
+    let done = second.finish();
+    let text = log(&done);
+    assert!(done.status.success(), "{text}");
+    for m in ["stablehand", "slam_projection"] {
+        let want: Vec<String> = (0..clips)
+            .map(|i| stablehand_synth::clip_id(7, i) + ".parquet")
+            .collect();
+        assert_eq!(
+            names(&server, &format!("{out}/dataset/{m}")),
+            want,
+            "{m}\n{text}"
+        );
+    }
+    let metrics: serde_json::Value =
+        serde_json::from_slice(&server.store(out).get("metrics.json").unwrap()).unwrap();
+    assert_eq!(
+        metrics["methods"]["slam_projection"]["clips"], clips,
+        "{metrics}"
+    );
+    assert_eq!(
+        run_state(&server, out),
+        Vec::<String>::new(),
+        "a finished run leaves no state"
+    );
     std::fs::remove_dir_all(d).unwrap();
 }
