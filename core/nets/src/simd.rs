@@ -1,8 +1,9 @@
 //! Row kernels of the fused inference path, written so the compiler vectorises them, and
 //! compiled three times — AVX-512, AVX2 + FMA, and the baseline — with the widest the CPU has
 //! chosen at run time. `exp` and `erf` are polynomial forms (no libm calls in the loops):
-//! - exp: 2^k · e^r with k = round(x·log₂e), |r| ≤ ln2/2 and a degree-6 Taylor polynomial
-//!   (relative error ≤ 2e-7 on the softmax's range x ≤ 0, clamped below at −87);
+//! - exp: 2^k · e^r with k = round(x·log₂e), |r| ≤ ln2/2 and a degree-5 polynomial fitted for
+//!   relative error on that interval (≤ 8e-8 in exact arithmetic, < 3e-7 as f32; clamped below
+//!   at −87), evaluated with fused multiply-adds where the CPU has them;
 //! - erf: Abramowitz & Stegun 7.1.26 (|error| ≤ 1.5e-7 in exact arithmetic, ≤ 1e-6 as f32).
 //!
 //! Sums and maxima run over 16 independent lanes, which lets them vectorise (a single f32
@@ -11,7 +12,9 @@
 const LANES: usize = 16;
 
 /// Defines `pub fn $name(..)` that runs `$body` compiled for the widest x86-64 vector unit the
-/// CPU reports (and as written elsewhere).
+/// CPU reports (and as written elsewhere). Inside `$body`, `FMA` says whether that version may
+/// fuse multiply-adds (`madd`): a fused one is one instruction there, and a call to a software
+/// routine on an x86-64 CPU without FMA.
 macro_rules! multiversion {
     ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
@@ -19,9 +22,17 @@ macro_rules! multiversion {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx2,fma")]
-                unsafe fn v4($($arg: $ty),*) $(-> $ret)? $body
+                unsafe fn v4($($arg: $ty),*) $(-> $ret)? {
+                    #[allow(dead_code)]
+                    const FMA: bool = true;
+                    $body
+                }
                 #[target_feature(enable = "avx2,fma")]
-                unsafe fn v3($($arg: $ty),*) $(-> $ret)? $body
+                unsafe fn v3($($arg: $ty),*) $(-> $ret)? {
+                    #[allow(dead_code)]
+                    const FMA: bool = true;
+                    $body
+                }
                 if std::is_x86_feature_detected!("avx512f")
                     && std::is_x86_feature_detected!("avx512bw")
                     && std::is_x86_feature_detected!("avx512dq")
@@ -35,13 +46,21 @@ macro_rules! multiversion {
                     return unsafe { v3($($arg),*) };
                 }
             }
+            #[allow(dead_code)]
+            const FMA: bool = cfg!(not(target_arch = "x86_64"));
             $body
         }
     };
 }
 
+/// a·b + c, fused (one rounding) when `F`.
 #[inline(always)]
-fn exp(x: f32) -> f32 {
+fn madd<const F: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if F { a.mul_add(b, c) } else { a * b + c }
+}
+
+#[inline(always)]
+fn exp<const F: bool>(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
@@ -49,20 +68,26 @@ fn exp(x: f32) -> f32 {
     // 2^k is built with integer ops alone (a float→int cast would not vectorise: Rust's `as`
     // saturates).
     const ROUND: f32 = 12_582_912.0;
+    // e^r on |r| ≤ ln2/2: least squares in relative error on Chebyshev nodes.
+    const C: [f32; 6] = [
+        1.000_000_1,
+        0.999_999_6,
+        0.499_989,
+        0.166_676_63,
+        0.041_915_05,
+        0.008_291_72,
+    ];
     let x = x.clamp(-87.0, 88.0);
-    let y = x * LOG2E + ROUND;
+    let y = madd::<F>(x, LOG2E, ROUND);
     let k = y - ROUND;
-    let r = x - k * LN2_HI - k * LN2_LO;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let r = madd::<F>(k, -LN2_LO, madd::<F>(k, -LN2_HI, x));
+    let p = C[..5].iter().rev().fold(C[5], |p, &c| madd::<F>(p, r, c));
     let two_k = y.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(127) << 23;
     f32::from_bits(two_k) * p
 }
 
 #[inline(always)]
-fn erf(x: f32) -> f32 {
+fn erf<const F: bool>(x: f32) -> f32 {
     const P: f32 = 0.327_591_1;
     const A: [f32; 5] = [
         0.254_829_6,
@@ -72,9 +97,9 @@ fn erf(x: f32) -> f32 {
         1.061_405_4,
     ];
     let a = x.abs();
-    let t = 1.0 / (1.0 + P * a);
-    let poly = t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4]))));
-    (1.0 - poly * exp(-a * a)).copysign(x)
+    let t = 1.0 / madd::<F>(P, a, 1.0);
+    let poly = t * A[..4].iter().rev().fold(A[4], |p, &c| madd::<F>(p, t, c));
+    (1.0 - poly * exp::<F>(-a * a)).copysign(x)
 }
 
 #[inline(always)]
@@ -92,18 +117,21 @@ fn sum(x: &[f32]) -> f32 {
 
 #[inline(always)]
 fn max(x: &[f32]) -> f32 {
-    let mut acc = [f32::NEG_INFINITY; LANES];
-    let chunks = x.chunks_exact(LANES);
+    // Four vectors of accumulators, so that the comparisons do not wait on each other; a
+    // plain comparison (no NaN rule) is one instruction.
+    let bigger = |a: f32, v: f32| if v > a { v } else { a };
+    let mut acc = [f32::NEG_INFINITY; 4 * LANES];
+    let chunks = x.chunks_exact(4 * LANES);
     let tail = chunks
         .remainder()
         .iter()
-        .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        .fold(f32::NEG_INFINITY, |m, &v| bigger(m, v));
     for c in chunks {
         for (a, &v) in acc.iter_mut().zip(c) {
-            *a = a.max(v);
+            *a = bigger(*a, v);
         }
     }
-    acc.iter().fold(tail, |m, &v| m.max(v))
+    acc.iter().fold(tail, |m, &v| bigger(m, v))
 }
 
 /// The mean of `x` and 1/√(variance + eps) (biased variance, as LayerNorm).
@@ -140,16 +168,20 @@ multiversion! {
         let mut chunks = row.chunks_exact_mut(LANES);
         for c in &mut chunks {
             for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
-                *v = exp((*v - m) * scale);
+                *v = exp::<FMA>((*v - m) * scale);
                 *a += *v;
             }
         }
-        let mut tail = 0f32;
-        for v in chunks.into_remainder() {
-            *v = exp((*v - m) * scale);
-            tail += *v;
+        // The last partial chunk through the same vector code, padded (600-wide rows end in
+        // 8 of 16: one element at a time they would cost a third of the row).
+        let rest = chunks.into_remainder();
+        let mut pad = [m; LANES];
+        pad[..rest.len()].copy_from_slice(rest);
+        for v in &mut pad {
+            *v = exp::<FMA>((*v - m) * scale);
         }
-        sum(&acc) + tail
+        rest.copy_from_slice(&pad[..rest.len()]);
+        sum(&acc) + rest.iter().sum::<f32>()
     }
 }
 
@@ -195,7 +227,7 @@ multiversion! {
     /// o = a ⊙ GELU(b), GELU(b) = b·(1 + erf(b/√2))/2.
     pub fn geglu(o: &mut [f32], a: &[f32], b: &[f32]) {
         for ((o, a), &b) in o.iter_mut().zip(a).zip(b) {
-            *o = a * (0.5 * b * (1.0 + erf(b * std::f32::consts::FRAC_1_SQRT_2)));
+            *o = a * (0.5 * b * (1.0 + erf::<FMA>(b * std::f32::consts::FRAC_1_SQRT_2)));
         }
     }
 }
@@ -204,7 +236,7 @@ multiversion! {
     /// o = SiLU(a) ⊙ b = a/(1 + e^(−a)) ⊙ b (SwiGLU).
     pub fn swiglu(o: &mut [f32], a: &[f32], b: &[f32]) {
         for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
-            *o = a / (1.0 + exp(-a)) * b;
+            *o = a / (1.0 + exp::<FMA>(-a)) * b;
         }
     }
 }
@@ -213,7 +245,7 @@ multiversion! {
     /// o = GELU(x) (exact, erf form).
     pub fn gelu(o: &mut [f32], x: &[f32]) {
         for (o, &x) in o.iter_mut().zip(x) {
-            *o = 0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2));
+            *o = 0.5 * x * (1.0 + erf::<FMA>(x * std::f32::consts::FRAC_1_SQRT_2));
         }
     }
 }
@@ -239,17 +271,29 @@ mod tests {
 
     #[test]
     fn exp_and_erf_match_f64_references() {
-        let mut worst_exp = 0f64;
-        let mut worst_erf = 0f64;
-        for i in 0..=20_000 {
-            let x = -80.0 + i as f32 * 0.0045; // −80 … 10
+        // Fused and unfused multiply-adds (the two kinds of version) alike.
+        let mut worst_exp = [0f64; 2];
+        let mut worst_erf = [0f64; 2];
+        for i in 0..=200_000 {
+            let x = -80.0 + i as f32 * 0.00045; // −80 … 10
             let want = (x as f64).exp();
-            worst_exp = worst_exp.max(((exp(x) as f64) - want).abs() / want);
-            let z = -6.0 + i as f32 * 0.0006;
-            worst_erf = worst_erf.max((erf(z) as f64 - reference_erf(z as f64)).abs());
+            for (w, got) in worst_exp.iter_mut().zip([exp::<true>(x), exp::<false>(x)]) {
+                *w = w.max((got as f64 - want).abs() / want);
+            }
+            let z = -6.0 + i as f32 * 0.00006;
+            let want = reference_erf(z as f64);
+            for (w, got) in worst_erf.iter_mut().zip([erf::<true>(z), erf::<false>(z)]) {
+                *w = w.max((got as f64 - want).abs());
+            }
         }
-        assert!(worst_exp < 1e-6, "exp relative error {worst_exp}");
-        assert!(worst_erf < 1e-6, "erf absolute error {worst_erf}");
+        assert!(
+            worst_exp.iter().all(|w| *w < 3e-7),
+            "exp relative error {worst_exp:?}"
+        );
+        assert!(
+            worst_erf.iter().all(|w| *w < 1e-6),
+            "erf absolute error {worst_erf:?}"
+        );
     }
 
     /// erf by its series / continued fraction in f64 (independent of the code under test).
