@@ -6,6 +6,7 @@
 pub mod arctic;
 pub mod aria;
 pub mod array;
+mod aws_profile;
 pub mod bvh;
 pub mod clip_file;
 pub mod hot3d;

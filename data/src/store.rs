@@ -13,7 +13,9 @@
 //! Credentials come from the environment, as each store's SDK reads them: `AWS_ACCESS_KEY_ID`,
 //! `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`, `AWS_REGION`, `AWS_ENDPOINT` (an S3-compatible
 //! server), `AWS_ALLOW_HTTP`; `GOOGLE_SERVICE_ACCOUNT`; `AZURE_STORAGE_ACCOUNT_NAME`,
-//! `AZURE_STORAGE_ACCOUNT_KEY`… They never appear in a message: errors name the object's URL and
+//! `AZURE_STORAGE_ACCOUNT_KEY`…, and for S3 from the AWS command line's profile
+//! (`~/.aws/credentials` and `~/.aws/config`, `AWS_PROFILE`: `aws_profile`) where the
+//! environment names none. They never appear in a message: errors name the object's URL and
 //! what the store answered.
 //!
 //! Requests are retried by the client ([`RETRY_TIMEOUT`] at most), so a store's brief outage is
@@ -489,12 +491,22 @@ impl Objects {
             },
         };
         // Each store's builder: its credentials from the environment, then the URL and retries.
+        // For S3, the AWS command line's shared files fill in what the environment leaves
+        // out (`aws_profile`); the caller's options come last and win.
+        let profile = match scheme {
+            object_store::ObjectStoreScheme::AmazonS3 => {
+                crate::aws_profile::options(|k| std::env::var(k).ok())
+            }
+            _ => Vec::new(),
+        };
+        let profile = profile.iter().map(|(k, v)| (*k, v.as_str()));
+        let options: Vec<(&str, &str)> = profile.chain(options.iter().copied()).collect();
         macro_rules! build {
             ($builder:ty) => {{
                 let mut b = <$builder>::from_env()
                     .with_url(url.as_str())
                     .with_retry(retry);
-                for (key, value) in options {
+                for (key, value) in &options {
                     let key = key
                         .parse()
                         .map_err(|e| fail(format!("option '{key}': {e}")))?;
@@ -560,9 +572,9 @@ impl Objects {
         .any(|k| text.contains(k))
         {
             format!(
-                "refused: the store does not accept the credentials in the environment \
-                 (AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY, GOOGLE_SERVICE_ACCOUNT, \
-                 AZURE_STORAGE_*) ({text})"
+                "refused: the store does not accept the credentials it was given \
+                 (AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY or the AWS profile, \
+                 GOOGLE_SERVICE_ACCOUNT, AZURE_STORAGE_*) ({text})"
             )
         } else if let object_store::Error::NotFound { .. } = e {
             "no such object".to_string()

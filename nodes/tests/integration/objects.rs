@@ -744,3 +744,68 @@ fn a_paused_pod_whose_lease_was_taken_over_stops_when_it_wakes_and_the_run_compl
     );
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// Credentials, region and endpoint from the AWS command line's profile (`aws configure`, a
+/// named profile in `~/.aws/credentials` and `~/.aws/config`), none in the environment: the run
+/// writes its dataset, and the secret is never logged. A profile with the wrong secret is
+/// refused naming the prefix.
+#[test]
+fn a_run_takes_its_credentials_from_the_aws_profile_when_the_environment_names_none() {
+    let d = scratch("objects-profile");
+    let server = S3Server::start(&d.join("s3"), &["relabel"]);
+    let home = d.join("home");
+    std::fs::create_dir_all(home.join(".aws")).unwrap();
+    let profile = |secret: &str| {
+        std::fs::write(
+            home.join(".aws/credentials"),
+            format!(
+                "[default]\naws_access_key_id = nobody\naws_secret_access_key = nothing\n\n\
+                 [lab]\naws_access_key_id = {KEY}\naws_secret_access_key = {secret}\n"
+            ),
+        )
+        .unwrap();
+        std::fs::write(
+            home.join(".aws/config"),
+            format!(
+                "[profile lab]\nregion = us-east-1\nendpoint_url = http://127.0.0.1:{}\n",
+                server.port
+            ),
+        )
+        .unwrap();
+    };
+    let run = || {
+        let mut c = infer(&server, &d.join("state"), "s3://relabel/profile", 1);
+        for var in [
+            "AWS_ACCESS_KEY_ID",
+            "AWS_SECRET_ACCESS_KEY",
+            "AWS_ENDPOINT",
+            "AWS_REGION",
+        ] {
+            c.env_remove(var);
+        }
+        c.env("HOME", &home)
+            .env("AWS_PROFILE", "lab")
+            .finish()
+            .unwrap()
+    };
+    profile(SECRET);
+    let ok = run();
+    let text = log(&ok);
+    assert!(ok.status.success(), "{text}");
+    assert!(!text.contains(SECRET), "the secret was logged:\n{text}");
+    assert_eq!(
+        names(&server, "s3://relabel/profile/dataset/stablehand"),
+        [stablehand_synth::clip_id(7, 0) + ".parquet"]
+    );
+    let wrong = "not-the-lab-secret";
+    profile(wrong);
+    let refused = run();
+    let text = log(&refused);
+    assert!(!refused.status.success(), "{text}");
+    assert!(
+        text.contains("s3://relabel/profile") && text.contains("credentials"),
+        "{text}"
+    );
+    assert!(!text.contains(wrong), "{text}");
+    std::fs::remove_dir_all(d).unwrap();
+}
