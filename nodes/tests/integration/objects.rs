@@ -5,7 +5,7 @@
 //! works on a prefix; a store that goes away mid-run is ridden out with every clip written once;
 //! a missing bucket and wrong credentials fail with the object's URL and never the secret.
 
-use crate::bounded::{Bounded, Start};
+use crate::bounded::{Bounded, Start, Started};
 use crate::pipeline::scratch;
 use s3s::access::S3Access;
 use s3s::dto::{AbortMultipartUploadInput, UploadPartInput};
@@ -517,10 +517,10 @@ fn a_multipart_upload_whose_part_is_refused_is_aborted_and_leaves_nothing_stored
     std::fs::remove_dir_all(d).unwrap();
 }
 
-/// A launcher of `graph/infer.yaml` writing to `out` as a pod would run it: from its own working
-/// directory `pod` (so its local state is its own), with the run's state in the store by default
-/// and a lease of 4 s.
-fn pod(server: &S3Server, pod: &Path, out: &str, clips: usize) -> Command {
+/// A launcher of `graph/infer.yaml` writing to `out` as a pod would run it, started: from its
+/// own working directory `pod` (so its local state is its own), with the run's state in the
+/// store by default and a lease of 4 s.
+fn start_pod(server: &S3Server, pod: &Path, out: &str, clips: usize) -> Started {
     std::fs::create_dir_all(pod).unwrap();
     let mut c = stablehand(server);
     c.current_dir(pod)
@@ -529,8 +529,10 @@ fn pod(server: &S3Server, pod: &Path, out: &str, clips: usize) -> Command {
         .args(["--set", &format!("CLIPS={clips}")])
         .args(["--set", "STEPS=2"])
         .args(["--set", &format!("WEIGHTS={ROOT}/data/weights/small")])
-        .args(["--set", &format!("OUT={out}")]);
-    c
+        .args(["--set", &format!("OUT={out}")])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .start()
 }
 
 /// Names under `out`'s run-state prefix (`.stablehand/runs`), at any depth.
@@ -541,71 +543,43 @@ fn run_state(server: &S3Server, out: &str) -> Vec<String> {
         .unwrap()
 }
 
-/// Issue 36: the run's state goes to the object store beside its outputs, leased to one
-/// launcher. A launcher killed with `kill -9` mid-run holds its lease until it is stale: a
-/// launcher on another machine is refused (naming the first one's pid) while it is fresh, then
-/// takes the run over and resumes it — the finished clips are not sent again — to exactly one
-/// object per clip and method, metrics of every clip, and no run state left.
-#[test]
-fn a_pod_killed_mid_run_is_resumed_from_the_store_by_another_once_its_lease_is_stale() {
-    let d = scratch("objects-lease");
-    let server = S3Server::start(&d.join("s3"), &["relabel"]);
-    let (out, clips) = ("s3://relabel/lease", 6);
-    let mut first = pod(&server, &d.join("pod-a"), out, clips)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .start();
-    // Both ledger sinks' first finished clip is in the store: the run is mid-way.
+/// Wait until the ledger of every sink in `sinks` has a segment in the store (each has finished
+/// a clip), `launcher` still running; then hand it back.
+fn wait_for_ledgers(
+    server: &S3Server,
+    out: &str,
+    mut launcher: Started,
+    sinks: &[&str],
+) -> Started {
     let t0 = std::time::Instant::now();
-    let segments = |sink: &str| {
-        run_state(&server, out)
+    while !sinks.iter().all(|sink| {
+        run_state(server, out)
             .iter()
-            .filter(|n| n.contains(&format!("/ledgers/{sink}/")))
-            .count()
-    };
-    while segments("parquet") == 0 || segments("metrics") == 0 {
-        assert!(first.running(), "{}", log(&first.finish()));
+            .any(|n| n.contains(&format!("/ledgers/{sink}/")))
+    }) {
+        if !launcher.running() {
+            panic!("the launcher ended first:\n{}", log(&launcher.finish()));
+        }
         assert!(
             t0.elapsed().as_secs() < 300,
             "no ledger in the store in 5 min"
         );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    let pid = first.id();
-    // SAFETY: plain syscall on the launcher this test started.
-    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
-    let killed = log(&first.finish());
-    assert!(
-        killed.contains("run state kept in s3://relabel/lease/.stablehand/runs/infer-"),
-        "{killed}"
-    );
+    launcher
+}
 
-    let refused = pod(&server, &d.join("pod-b"), out, clips).finish().unwrap();
-    let text = log(&refused);
-    assert!(!refused.status.success(), "{text}");
-    assert!(
-        text.contains("another launcher holds this run") && text.contains(&format!("pid {pid} ")),
-        "{text}"
-    );
-    assert!(!text.contains(SECRET), "the secret was logged:\n{text}");
-
-    std::thread::sleep(std::time::Duration::from_secs(5));
-    let resumed = pod(&server, &d.join("pod-b"), out, clips).finish().unwrap();
-    let text = log(&resumed);
-    assert!(resumed.status.success(), "{text}");
-    assert!(
-        text.contains(&format!("taking the run over from pid {pid} ")),
-        "{text}"
-    );
-    assert!(text.contains("finished already: not sent again"), "{text}");
+/// The run to `out` came out complete, once: one object per clip and method, the metrics and a
+/// status row of every clip, and no run state left.
+fn assert_complete_once(server: &S3Server, out: &str, clips: usize, log: &str) {
     for m in ["stablehand", "slam_projection"] {
         let want: Vec<String> = (0..clips)
             .map(|i| stablehand_synth::clip_id(7, i) + ".parquet")
             .collect();
         assert_eq!(
-            names(&server, &format!("{out}/dataset/{m}")),
+            names(server, &format!("{out}/dataset/{m}")),
             want,
-            "{m}\n{text}"
+            "{m}\n{log}"
         );
     }
     let store = server.store(out);
@@ -622,10 +596,53 @@ fn a_pod_killed_mid_run_is_resumed_from_the_store_by_another_once_its_lease_is_s
         "one status row per clip:\n{status}"
     );
     assert_eq!(
-        run_state(&server, out),
+        run_state(server, out),
         Vec::<String>::new(),
         "a finished run leaves no state"
     );
+}
+
+/// Issue 36: the run's state goes to the object store beside its outputs, leased to one
+/// launcher. A launcher killed with `kill -9` mid-run holds its lease until it is stale: a
+/// launcher on another machine is refused (naming the first one's pid) while it is fresh, then
+/// takes the run over and resumes it — the finished clips are not sent again — to exactly one
+/// object per clip and method, metrics of every clip, and no run state left.
+#[test]
+fn a_pod_killed_mid_run_is_resumed_from_the_store_by_another_once_its_lease_is_stale() {
+    let d = scratch("objects-lease");
+    let server = S3Server::start(&d.join("s3"), &["relabel"]);
+    let (out, clips) = ("s3://relabel/lease", 6);
+    let pod_a = start_pod(&server, &d.join("pod-a"), out, clips);
+    // Both ledger sinks' first finished clip is in the store: the run is mid-way.
+    let first = wait_for_ledgers(&server, out, pod_a, &["parquet", "metrics"]);
+    let pid = first.id();
+    // SAFETY: plain syscall on the launcher this test started.
+    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
+    let killed = log(&first.finish());
+    assert!(
+        killed.contains("run state kept in s3://relabel/lease/.stablehand/runs/infer-"),
+        "{killed}"
+    );
+
+    let refused = start_pod(&server, &d.join("pod-b"), out, clips).finish();
+    let text = log(&refused);
+    assert!(!refused.status.success(), "{text}");
+    assert!(
+        text.contains("another launcher holds this run") && text.contains(&format!("pid {pid} ")),
+        "{text}"
+    );
+    assert!(!text.contains(SECRET), "the secret was logged:\n{text}");
+
+    std::thread::sleep(std::time::Duration::from_secs(5));
+    let resumed = start_pod(&server, &d.join("pod-b"), out, clips).finish();
+    let text = log(&resumed);
+    assert!(resumed.status.success(), "{text}");
+    assert!(
+        text.contains(&format!("taking the run over from pid {pid} ")),
+        "{text}"
+    );
+    assert!(text.contains("finished already: not sent again"), "{text}");
+    assert_complete_once(&server, out, clips, &text);
     std::fs::remove_dir_all(d).unwrap();
 }
 
@@ -654,22 +671,8 @@ fn a_paused_pod_whose_lease_was_taken_over_stops_when_it_wakes_and_the_run_compl
     let d = scratch("objects-lost-lease");
     let server = S3Server::start(&d.join("s3"), &["relabel"]);
     let (out, clips) = ("s3://relabel/paused", 16);
-    let mut first = pod(&server, &d.join("pod-a"), out, clips)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .start();
-    let t0 = std::time::Instant::now();
-    while !run_state(&server, out)
-        .iter()
-        .any(|n| n.contains("/ledgers/parquet/"))
-    {
-        assert!(first.running(), "{}", log(&first.finish()));
-        assert!(
-            t0.elapsed().as_secs() < 300,
-            "no ledger in the store in 5 min"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    let pod_a = start_pod(&server, &d.join("pod-a"), out, clips);
+    let first = wait_for_ledgers(&server, out, pod_a, &["parquet"]);
     let paused = process_tree(first.id());
     let written = names(&server, &format!("{out}/dataset/stablehand")).len();
     assert!(
@@ -682,23 +685,19 @@ fn a_paused_pod_whose_lease_was_taken_over_stops_when_it_wakes_and_the_run_compl
         unsafe { libc::kill(*p, libc::SIGSTOP) };
     }
     std::thread::sleep(std::time::Duration::from_secs(5));
-    let mut second = pod(&server, &d.join("pod-b"), out, clips)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .start();
+    let mut second = start_pod(&server, &d.join("pod-b"), out, clips);
+    // The second launcher holds the lease: it has taken the run over.
     let lease = run_state(&server, out)
         .into_iter()
         .find(|n| n.ends_with("launcher.lease"))
-        .map(|n| format!("{out}/.stablehand/runs/{n}"));
+        .expect("the first launcher's lease is in the store");
+    let lease_store = server.store(&format!("{out}/.stablehand/runs"));
     let mine = format!("pid {} ", second.id());
-    let holder = |lease: &Option<String>| {
-        lease.as_ref().and_then(|l| {
-            let (store, name) = l.rsplit_once('/').unwrap();
-            server.store(store).get(name).ok()
-        })
-    };
     let t0 = std::time::Instant::now();
-    while !holder(&lease).is_some_and(|b| String::from_utf8_lossy(&b).contains(&mine)) {
+    while !lease_store
+        .get(&lease)
+        .is_ok_and(|b| String::from_utf8_lossy(&b).contains(&mine))
+    {
         assert!(second.running(), "{}", log(&second.finish()));
         assert!(
             t0.elapsed().as_secs() < 60,
@@ -721,27 +720,7 @@ fn a_paused_pod_whose_lease_was_taken_over_stops_when_it_wakes_and_the_run_compl
     let done = second.finish();
     let text = log(&done);
     assert!(done.status.success(), "{text}");
-    for m in ["stablehand", "slam_projection"] {
-        let want: Vec<String> = (0..clips)
-            .map(|i| stablehand_synth::clip_id(7, i) + ".parquet")
-            .collect();
-        assert_eq!(
-            names(&server, &format!("{out}/dataset/{m}")),
-            want,
-            "{m}\n{text}"
-        );
-    }
-    let metrics: serde_json::Value =
-        serde_json::from_slice(&server.store(out).get("metrics.json").unwrap()).unwrap();
-    assert_eq!(
-        metrics["methods"]["slam_projection"]["clips"], clips,
-        "{metrics}"
-    );
-    assert_eq!(
-        run_state(&server, out),
-        Vec::<String>::new(),
-        "a finished run leaves no state"
-    );
+    assert_complete_once(&server, out, clips, &text);
     std::fs::remove_dir_all(d).unwrap();
 }
 
