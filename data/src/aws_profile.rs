@@ -4,8 +4,9 @@
 //! - Profile: `AWS_PROFILE`, else `default`.
 //! - Credentials: `AWS_SHARED_CREDENTIALS_FILE`, else `~/.aws/credentials`, section `[profile]`:
 //!   `aws_access_key_id`, `aws_secret_access_key`, `aws_session_token`. Taken only where the
-//!   environment has no `AWS_ACCESS_KEY_ID` (a key from one place and a secret from another would
-//!   be neither).
+//!   environment names no credential at all (`AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`,
+//!   `AWS_SESSION_TOKEN`, `AWS_TOKEN`) and the profile has both a key and a secret: a key from
+//!   one place and a secret or token from another would be neither.
 //! - Config: `AWS_CONFIG_FILE`, else `~/.aws/config`, section `[profile NAME]` (`[default]` for
 //!   the default profile): `region` where neither `AWS_REGION` nor `AWS_DEFAULT_REGION` is set,
 //!   `endpoint_url` (an S3-compatible store) where neither `AWS_ENDPOINT` nor `AWS_ENDPOINT_URL` is.
@@ -30,19 +31,25 @@ pub(crate) fn options(env: impl Fn(&str) -> Option<String>) -> Vec<(&'static str
             .unwrap_or_default()
     };
     let mut out = Vec::new();
-    if !set("AWS_ACCESS_KEY_ID") {
-        let creds = section(
-            &file("AWS_SHARED_CREDENTIALS_FILE", "credentials"),
-            &profile,
-        );
-        for (key, to) in [
-            ("aws_access_key_id", "aws_access_key_id"),
-            ("aws_secret_access_key", "aws_secret_access_key"),
-            ("aws_session_token", "aws_session_token"),
-        ] {
-            if let Some(v) = lookup(&creds, key) {
-                out.push((to, v));
-            }
+    let env_names_one = [
+        "AWS_ACCESS_KEY_ID",
+        "AWS_SECRET_ACCESS_KEY",
+        "AWS_SESSION_TOKEN",
+        "AWS_TOKEN",
+    ]
+    .iter()
+    .any(|k| set(k));
+    let creds = section(
+        &file("AWS_SHARED_CREDENTIALS_FILE", "credentials"),
+        &profile,
+    );
+    let key = lookup(&creds, "aws_access_key_id");
+    let secret = lookup(&creds, "aws_secret_access_key");
+    if !env_names_one && let (Some(key), Some(secret)) = (key, secret) {
+        out.push(("aws_access_key_id", key));
+        out.push(("aws_secret_access_key", secret));
+        if let Some(token) = lookup(&creds, "aws_session_token") {
+            out.push(("aws_session_token", token));
         }
     }
     // The config file names other profiles `[profile NAME]`, the default one `[default]`.
@@ -159,6 +166,22 @@ mod tests {
             &h,
         );
         assert!(got.is_empty(), "{:?}", got.keys());
+        // A secret or token in the environment: the profile's key is not paired with it.
+        for var in ["AWS_SECRET_ACCESS_KEY", "AWS_SESSION_TOKEN"] {
+            let got = run(&[(var, "from-env")], &h);
+            assert!(!got.contains_key("aws_access_key_id"), "{var}");
+            assert_eq!(
+                got["aws_region"], "eu-west-1",
+                "{var}: the region still comes"
+            );
+        }
+        // A profile with a key and no secret gives no credentials.
+        std::fs::write(
+            h.join(".aws/credentials"),
+            "[default]\naws_access_key_id = AK\n",
+        )
+        .unwrap();
+        assert!(!run(&[], &h).contains_key("aws_access_key_id"));
         // No files at all: nothing, and no error.
         let empty = h.join("nowhere");
         assert!(run(&[], &empty).is_empty());

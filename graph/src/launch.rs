@@ -385,18 +385,20 @@ pub fn run_with(graph: &Graph, opts: &RunOptions) -> Result<RunReport, LaunchErr
     // A finished run's state has served its purpose (the same command again is a new run); a
     // failed or interrupted one keeps it for a resume, unless it was temporary or nothing was
     // done that a resume would keep.
-    let finished = !matches!(
-        result,
-        Err(LaunchError::NodeFailed { .. }
-            | LaunchError::Interrupted(_)
-            | LaunchError::State(..)
-            | LaunchError::PeerFailed(_)
-            | LaunchError::PeerSilent { .. })
-    );
-    if finished || temporary || !state.holds_progress() {
+    if finished(&result) || temporary || !state.holds_progress() {
         let _ = state.remove();
     }
     result
+}
+
+/// Whether a run that ended so has finished (its state has served its purpose: the same command
+/// again is a new run). A failure, a stop, a node that could not start or hosts that could not
+/// reach each other leave a run a resume goes on with.
+pub fn finished(result: &Result<RunReport, LaunchError>) -> bool {
+    matches!(
+        result,
+        Ok(_) | Err(LaunchError::Partial(_) | LaunchError::Poison(_))
+    )
 }
 
 fn supervise(

@@ -5,21 +5,27 @@
 //!
 //! The launcher works on a local state directory as always (`stablehand_graph::ledger`); the home
 //! is its durable copy:
-//! - **The lease** (`launcher.lease`: holder and last renewal) is created with a conditional PUT
-//!   and renewed every [`Home::renew_every`] by a PUT conditional on the version this launcher
-//!   last wrote. While it is fresh another launcher is refused, with the holder's pid and host.
-//!   A lease not renewed for the lease time (`STABLEHAND_LEASE_S`, [`LEASE`] by default) is
-//!   stale — its launcher was killed, or its machine lost — and is taken over, conditionally, so
-//!   of two launchers that try, one wins. A launcher that finds its lease taken stops its run.
+//! - **The lease** (`launcher.lease`: holder, its lease time, last renewal) is created with a
+//!   conditional PUT and renewed every [`Home::renew_every`] by a PUT conditional on the version
+//!   this launcher last wrote. While it is fresh another launcher is refused, with the holder's
+//!   pid and host. A lease not renewed for its holder's lease time (`STABLEHAND_LEASE_S`,
+//!   [`LEASE`] by default), or held by a process of this host that is gone, is stale — its
+//!   launcher was killed, or its machine lost — and is taken over, conditionally, so of two
+//!   launchers that try, one wins. A launcher that finds its lease taken stops its run, puts
+//!   nothing more and leaves the lease to its new holder; one that stops unfinished lets go of
+//!   it by a last conditional write (not a delete, which could remove a new holder's). A renewal whose
+//!   answer was lost is recognised by the holder's own nonce in the lease, not taken for a loss.
 //! - **The ledgers**: each ledger file's complete lines go up as segments,
-//!   `ledgers/<node>/<byte offset>.jsonl`, at every renewal and at the end. A new launcher joins
-//!   them into its local ledgers before the graph starts, so its sources skip what is finished.
-//!   A clip finished in the seconds before a kill may be computed again: its outputs already in
-//!   the store are kept (exactly-once output rests on them, not on this copy).
+//!   `ledgers/<node>/<byte offset>-<holder nonce>.jsonl`, at every renewal and at the end; a
+//!   round stops putting once half the lease has passed since its renewal. A new launcher joins
+//!   them into a local state directory of its own before the graph starts, so its sources skip
+//!   what is finished. A clip finished in the seconds before a kill may be computed again: its
+//!   outputs already in the store are kept (exactly-once output rests on them, not on this
+//!   copy); a line that arrives twice is read once.
 //! - **`run.json`** (run id, generation, blamed and poison clips) goes up whole when it changes.
 //!
-//! A run that finishes (or leaves nothing a resume would keep) removes its home; one that fails
-//! or is stopped keeps it and lets go of the lease.
+//! A run that finishes removes its home; one that fails or is stopped keeps it and lets go of
+//! the lease. Staleness compares the holder's clock with the taker's: hosts should keep NTP time.
 
 use anyhow::{Context, Result, bail};
 use stablehand_data::store::{Store, Version};
@@ -39,9 +45,30 @@ const RUN_JSON: &str = "run.json";
 /// What the lease object says.
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Holder {
-    holder: String,
-    /// Unix time of the last renewal, in seconds (the holder's clock).
+    pid: u32,
+    host: String,
+    /// This launcher's own mark: a renewal it finds in the store is its own.
+    nonce: String,
+    /// The holder's lease time, in seconds: how long the lease lasts unrenewed.
+    lease_s: f64,
+    /// Unix time of the last renewal, in seconds (the holder's clock; 0 once let go of).
     renewed: f64,
+}
+
+impl Holder {
+    fn name(&self) -> String {
+        format!("pid {} on host {}", self.pid, self.host)
+    }
+
+    /// Whether another launcher may take the lease over: unrenewed for its lease time, or held
+    /// by a process of this host that is gone.
+    fn stale(&self) -> bool {
+        let gone = self.host == hostname()
+            // SAFETY: signal 0 only asks whether the process exists.
+            && unsafe { libc::kill(self.pid as i32, 0) } != 0
+            && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+        gone || now() - self.renewed > self.lease_s
+    }
 }
 
 /// A run's home, claimed by this launcher.
@@ -54,6 +81,8 @@ struct Inner {
     store: Store,
     local: PathBuf,
     lease: Duration,
+    /// This launcher's mark in the lease and in its segments' names.
+    nonce: String,
     sync: Mutex<Synced>,
 }
 
@@ -61,6 +90,8 @@ struct Inner {
 struct Synced {
     /// The lease's version as this launcher last wrote it; `None` once it was lost.
     lease: Option<Version>,
+    /// When the lease was last renewed (this host's monotonic clock).
+    renewed: std::time::Instant,
     /// Bytes of each local ledger file (by file name) already in the store.
     ledgers: BTreeMap<String, u64>,
     run_json: Vec<u8>,
@@ -72,41 +103,58 @@ fn now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-fn me() -> String {
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
-    format!("pid {} on host {}", std::process::id(), host.trim())
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .unwrap_or_default()
+        .trim()
+        .to_string()
 }
 
-fn lease_body() -> Vec<u8> {
+/// This launcher's lease object, renewed now (`renewed: false`: let go of).
+fn lease_body(nonce: &str, lease: Duration, renewed: bool) -> Vec<u8> {
     serde_json::to_vec(&Holder {
-        holder: me(),
-        renewed: now(),
+        pid: std::process::id(),
+        host: hostname(),
+        nonce: nonce.to_string(),
+        lease_s: lease.as_secs_f64(),
+        renewed: if renewed { now() } else { 0.0 },
     })
     .unwrap_or_default()
 }
 
+/// The lease as it is in the store, parsed (`None`: there is none, or it is not one of ours).
+fn read_lease(store: &Store) -> Result<Option<(Holder, Version)>> {
+    Ok(store
+        .get_versioned(LEASE_OBJECT)?
+        .and_then(|(b, v)| Some((serde_json::from_slice(&b).ok()?, v))))
+}
+
 impl Home {
-    /// Claim the home at `store` for this launcher and copy what it holds into the local state
-    /// directory `local` (emptied first: the home is the truth). `fresh`: discard what it holds.
-    pub fn claim(store: Store, local: &Path, fresh: bool) -> Result<Home> {
+    /// Claim the home at `store` for this launcher and copy what it holds into a local state
+    /// directory of this launcher's own (`local_dir`: the home is the truth). `fresh`: discard
+    /// what it holds.
+    pub fn claim(store: Store, fresh: bool) -> Result<Home> {
         store.check()?;
-        let lease = lease_time();
-        let version = take_lease(&store, lease)?;
+        let lease = lease_time()?;
+        let started = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        let nonce = format!("{:x}-{started:x}", std::process::id());
+        let version = take_lease(&store, lease, &nonce)?;
+        let local = std::env::temp_dir().join(format!("stablehand-state-{nonce}"));
         let inner = Inner {
             store,
-            local: local.to_path_buf(),
+            local: local.clone(),
             lease,
+            nonce,
             sync: Mutex::new(Synced {
                 lease: Some(version),
+                renewed: std::time::Instant::now(),
                 ledgers: BTreeMap::new(),
                 run_json: Vec::new(),
             }),
         };
-        if local.exists() {
-            std::fs::remove_dir_all(local)
-                .with_context(|| format!("emptying the local state {}", local.display()))?;
-        }
-        std::fs::create_dir_all(local)
+        std::fs::create_dir_all(&local)
             .with_context(|| format!("creating the local state {}", local.display()))?;
         if fresh {
             inner.remove_all_but_the_lease()?;
@@ -125,8 +173,13 @@ impl Home {
         self.inner.store.location()
     }
 
-    /// How often the lease is renewed and the ledgers go up: a quarter of the lease, at most
-    /// every 5 s.
+    /// The local state directory the launcher works on.
+    pub fn local_dir(&self) -> &Path {
+        &self.inner.local
+    }
+
+    /// How often the lease is renewed and the ledgers go up: every quarter of the lease, and
+    /// at least every 5 s.
     pub fn renew_every(&self) -> Duration {
         (self.inner.lease / 4).min(Duration::from_secs(5))
     }
@@ -156,10 +209,11 @@ impl Home {
         self.inner.sync.lock().is_ok_and(|s| s.lease.is_none())
     }
 
-    /// The run has ended: put up what is left and keep the home (the local state is still
-    /// there: the run failed or was stopped, and the same command resumes it) or remove it (the
-    /// launcher removed the local state: the run finished). Then let go of the lease.
-    pub fn end(mut self) -> Result<()> {
+    /// The run has ended (`finished`: as `launch::finished` says): remove the home, or put up
+    /// what is left and keep it for the same command to resume; then let go of the lease and
+    /// remove the local state. Returns whether the run had been taken over by another launcher
+    /// (then nothing of the home is touched).
+    pub fn end(mut self, finished: bool) -> Result<bool> {
         if let Some((stop, thread)) = self.syncer.take() {
             stop.store(true, Ordering::SeqCst);
             let _ = thread.join();
@@ -167,58 +221,72 @@ impl Home {
         let inner = &self.inner;
         // The lease is renewed first: a launcher that lost it (paused past it, and its nodes
         // then finished) must not touch what is now another launcher's.
-        inner.push()?;
-        if self.lost() {
-            return Ok(());
+        let pushed = inner.push();
+        let lost = self.lost();
+        if !lost {
+            pushed?;
+            if finished {
+                // Renewed just now, so no other launcher can have taken it since.
+                inner.remove_all_but_the_lease()?;
+                inner.store.delete(LEASE_OBJECT)?;
+            } else {
+                inner.release()?;
+            }
         }
-        if !inner.local.exists() {
-            inner.remove_all_but_the_lease()?;
-        }
-        inner.store.delete(LEASE_OBJECT)?;
-        Ok(())
+        let _ = std::fs::remove_dir_all(&inner.local);
+        Ok(lost)
     }
 }
 
-/// The lease time: `STABLEHAND_LEASE_S`, else [`LEASE`].
-fn lease_time() -> Duration {
-    std::env::var("STABLEHAND_LEASE_S")
-        .ok()
-        .and_then(|v| v.parse::<f64>().ok())
-        .filter(|v| *v > 0.0)
-        .map_or(LEASE, Duration::from_secs_f64)
+/// The lease time: `STABLEHAND_LEASE_S` (2 s to a day), else [`LEASE`].
+fn lease_time() -> Result<Duration> {
+    let Ok(v) = std::env::var("STABLEHAND_LEASE_S") else {
+        return Ok(LEASE);
+    };
+    match v.trim().parse::<f64>() {
+        Ok(s) if (2.0..=86_400.0).contains(&s) => Ok(Duration::from_secs_f64(s)),
+        _ => bail!("STABLEHAND_LEASE_S='{v}': give seconds from 2 to 86400"),
+    }
 }
 
 /// Create the lease, or take over a stale one; a fresh one held by another launcher is an
 /// error naming it.
-fn take_lease(store: &Store, lease: Duration) -> Result<Version> {
+fn take_lease(store: &Store, lease: Duration, nonce: &str) -> Result<Version> {
     let at = store.describe(LEASE_OBJECT);
+    let body = || lease_body(nonce, lease, true);
     // A lease let go of between the create and the read is created again: a few rounds.
     for _ in 0..4 {
-        if let Some(v) = store.create(LEASE_OBJECT, &lease_body())? {
+        if let Some(v) = store.create(LEASE_OBJECT, &body())? {
             return Ok(v);
         }
-        let Some((bytes, version)) = store.get_versioned(LEASE_OBJECT)? else {
+        let Some((held, version)) = read_lease(store)? else {
+            if store.exists(LEASE_OBJECT)? {
+                bail!("{at}: not a lease this program wrote (remove it if no launcher runs)");
+            }
             continue;
         };
-        let held: Holder = serde_json::from_slice(&bytes)
-            .with_context(|| format!("{at}: not a lease this program wrote"))?;
+        if held.nonce == nonce {
+            return Ok(version); // our own create, whose answer was lost
+        }
         let age = now() - held.renewed;
-        if age < lease.as_secs_f64() {
+        if !held.stale() {
             bail!(
                 "another launcher holds this run ({}, renewed {age:.0} s ago; {at}): wait for \
                  it to end or stop it — a launcher that died lets go after {:.0} s unrenewed \
                  (STABLEHAND_LEASE_S)",
-                held.holder,
-                lease.as_secs_f64()
+                held.name(),
+                held.lease_s
             );
         }
-        if let Some(v) = store.replace(LEASE_OBJECT, &lease_body(), &version)? {
-            eprintln!(
-                "[launcher] taking the run over from {} (its lease was last renewed {age:.0} s \
-                 ago, more than {:.0} s)",
-                held.holder,
-                lease.as_secs_f64()
-            );
+        if let Some(v) = store.replace(LEASE_OBJECT, &body(), &version)? {
+            if held.renewed > 0.0 {
+                eprintln!(
+                    "[launcher] taking the run over from {} (its lease was last renewed {age:.0} \
+                     s ago; it lasts {:.0} s)",
+                    held.name(),
+                    held.lease_s
+                );
+            }
             return Ok(v);
         }
     }
@@ -250,8 +318,9 @@ impl Inner {
             if names.len() > 1 {
                 // Joined, then the parts removed: a kill in between leaves lines twice, which a
                 // ledger reads once.
-                self.store.put(&segment(node, 0), &text)?;
-                for n in names.iter().filter(|n| **n != segment(node, 0)) {
+                let whole = self.segment(node, 0);
+                self.store.put(&whole, &text)?;
+                for n in names.iter().filter(|n| **n != whole) {
                     self.store.delete(n)?;
                 }
             }
@@ -277,33 +346,17 @@ impl Inner {
         Ok(())
     }
 
-    /// Renew the lease, then put up the ledgers' new complete lines and a changed `run.json`.
+    /// Renew the lease, then put up the ledgers' new complete lines and a changed `run.json`
+    /// (until half the lease has passed since the renewal: what is left goes up next round).
     /// A lease another launcher has taken stops the run here.
     fn push(&self) -> Result<()> {
         let mut sync = self.sync.lock().expect("not poisoned");
-        let Some(version) = sync.lease.clone() else {
+        if !self.renew(&mut sync)? {
+            // Said at every round: the launcher clears its stop flag as a run starts.
+            stablehand_graph::launch::stop();
             return Ok(());
-        };
-        match self.store.replace(LEASE_OBJECT, &lease_body(), &version)? {
-            Some(v) => sync.lease = Some(v),
-            None => {
-                sync.lease = None;
-                let holder = self
-                    .store
-                    .get_versioned(LEASE_OBJECT)
-                    .ok()
-                    .flatten()
-                    .and_then(|(b, _)| serde_json::from_slice::<Holder>(&b).ok())
-                    .map_or("another launcher".to_string(), |h| h.holder);
-                eprintln!(
-                    "[launcher] this run was taken over by {holder} ({}): stopping here, it goes \
-                     on there",
-                    self.store.describe(LEASE_OBJECT)
-                );
-                stablehand_graph::launch::stop();
-                return Ok(());
-            }
         }
+        let in_time = |sync: &Synced| sync.renewed.elapsed() < self.lease / 2;
         let files = std::fs::read_dir(&self.local)
             .into_iter()
             .flatten()
@@ -321,16 +374,65 @@ impl Inner {
             let Some(end) = new.iter().rposition(|b| *b == b'\n') else {
                 continue;
             };
-            self.store.put(&segment(node, up), &new[..=end])?;
+            if !in_time(&sync) {
+                return Ok(());
+            }
+            self.store.put(&self.segment(node, up), &new[..=end])?;
             sync.ledgers.insert(file.clone(), up + end as u64 + 1);
         }
         if let Ok(meta) = std::fs::read(self.local.join(RUN_JSON))
             && meta != sync.run_json
+            && in_time(&sync)
         {
             self.store.put(RUN_JSON, &meta)?;
             sync.run_json = meta;
         }
         Ok(())
+    }
+
+    /// Renew the lease: `false` when another launcher holds it now (said once).
+    fn renew(&self, sync: &mut Synced) -> Result<bool> {
+        let Some(version) = sync.lease.clone() else {
+            return Ok(false);
+        };
+        let body = lease_body(&self.nonce, self.lease, true);
+        if let Some(v) = self.store.replace(LEASE_OBJECT, &body, &version)? {
+            (sync.lease, sync.renewed) = (Some(v), std::time::Instant::now());
+            return Ok(true);
+        }
+        let held = read_lease(&self.store)?;
+        if let Some((h, v)) = &held
+            && h.nonce == self.nonce
+        {
+            // Our own renewal, whose answer was lost on the way: still ours.
+            (sync.lease, sync.renewed) = (Some(v.clone()), std::time::Instant::now());
+            return Ok(true);
+        }
+        sync.lease = None;
+        eprintln!(
+            "[launcher] this run was taken over by {} ({}): stopping here, it goes on there",
+            held.map_or("another launcher".into(), |(h, _)| h.name()),
+            self.store.describe(LEASE_OBJECT)
+        );
+        Ok(false)
+    }
+
+    /// Let go of the lease: one last conditional write, marked as let go of, so that the next
+    /// launcher takes it at once — and a lease another launcher holds by now stays its own.
+    fn release(&self) -> Result<()> {
+        let sync = self.sync.lock().expect("not poisoned");
+        if let Some(version) = &sync.lease {
+            let body = lease_body(&self.nonce, self.lease, false);
+            self.store.replace(LEASE_OBJECT, &body, version)?;
+        }
+        Ok(())
+    }
+
+    /// The name of this launcher's segment of `node`'s ledger that starts at byte `offset` of
+    /// its local file (zero-padded, so names sort as offsets do; this launcher's mark after it,
+    /// so that a late segment of an earlier holder never replaces one of this one's).
+    fn segment(&self, node: &str, offset: u64) -> String {
+        format!("{LEDGERS}/{node}/{offset:020}-{}.jsonl", self.nonce)
     }
 
     /// Remove every object of the home but the lease.
@@ -342,12 +444,6 @@ impl Inner {
         }
         Ok(())
     }
-}
-
-/// The name of the segment of `node`'s ledger that starts at byte `offset` (zero-padded, so
-/// names sort as offsets do).
-fn segment(node: &str, offset: u64) -> String {
-    format!("{LEDGERS}/{node}/{offset:020}.jsonl")
 }
 
 /// The default home of a run whose ledger sinks write to an object store: beside their outputs
@@ -401,11 +497,5 @@ mod tests {
             default_home(&outs(&["out/demo", "out/demo/dataset"]), "g"),
             None
         );
-    }
-
-    #[test]
-    fn segments_sort_as_their_offsets() {
-        assert!(segment("m", 9) < segment("m", 10));
-        assert!(segment("m", 99_999) < segment("m", 1_000_000));
     }
 }

@@ -2,12 +2,13 @@
 //! compiled three times — AVX-512, AVX2 + FMA, and the baseline — with the widest the CPU has
 //! chosen at run time. `exp` and `erf` are polynomial forms (no libm calls in the loops):
 //! - exp: 2^k · e^r with k = round(x·log₂e), |r| ≤ ln2/2 and a degree-5 polynomial fitted for
-//!   relative error on that interval (≤ 8e-8 in exact arithmetic, < 3e-7 as f32; clamped below
+//!   relative error on that interval (1.1e-7 in exact arithmetic, < 3e-7 as f32; clamped below
 //!   at −87), evaluated with fused multiply-adds where the CPU has them;
 //! - erf: Abramowitz & Stegun 7.1.26 (|error| ≤ 1.5e-7 in exact arithmetic, ≤ 1e-6 as f32).
 //!
-//! Sums and maxima run over 16 independent lanes, which lets them vectorise (a single f32
-//! accumulator would force the exact sequential order).
+//! Sums run over 16 independent lanes and maxima over 64 (four vectors, so that the comparisons
+//! do not wait on each other), which lets them vectorise (a single f32 accumulator would force the
+//! exact sequential order).
 
 const LANES: usize = 16;
 
@@ -47,7 +48,7 @@ macro_rules! multiversion {
                 }
             }
             #[allow(dead_code)]
-            const FMA: bool = cfg!(not(target_arch = "x86_64"));
+            const FMA: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
             $body
         }
     };
@@ -68,14 +69,14 @@ fn exp<const F: bool>(x: f32) -> f32 {
     // 2^k is built with integer ops alone (a float→int cast would not vectorise: Rust's `as`
     // saturates).
     const ROUND: f32 = 12_582_912.0;
-    // e^r on |r| ≤ ln2/2: least squares in relative error on Chebyshev nodes.
+    // e^r on |r| ≤ ln2/2: least squares in relative error on Chebyshev nodes, e^0 = 1 kept.
     const C: [f32; 6] = [
-        1.000_000_1,
-        0.999_999_6,
-        0.499_989,
-        0.166_676_63,
-        0.041_915_05,
-        0.008_291_72,
+        1.0,
+        0.999_999_5,
+        0.499_991_42,
+        0.166_681_14,
+        0.041_898_753,
+        0.008_261_533,
     ];
     let x = x.clamp(-87.0, 88.0);
     let y = madd::<F>(x, LOG2E, ROUND);
@@ -121,13 +122,21 @@ fn max(x: &[f32]) -> f32 {
     // plain comparison (no NaN rule) is one instruction.
     let bigger = |a: f32, v: f32| if v > a { v } else { a };
     let mut acc = [f32::NEG_INFINITY; 4 * LANES];
-    let chunks = x.chunks_exact(4 * LANES);
-    let tail = chunks
+    let quads = x.chunks_exact(4 * LANES);
+    let rest = quads.remainder();
+    for c in quads {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a = bigger(*a, v);
+        }
+    }
+    // What is left, a vector at a time, then at most 15 one at a time.
+    let singles = rest.chunks_exact(LANES);
+    let tail = singles
         .remainder()
         .iter()
         .fold(f32::NEG_INFINITY, |m, &v| bigger(m, v));
-    for c in chunks {
-        for (a, &v) in acc.iter_mut().zip(c) {
+    for c in singles {
+        for (a, &v) in acc[..LANES].iter_mut().zip(c) {
             *a = bigger(*a, v);
         }
     }

@@ -127,14 +127,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .and_then(|d| d.to_str())
         .filter(|d| stablehand_data::store::is_url(d))
         .map(str::to_string);
-    let state = match &a.state {
+    let local = match &a.state {
         Some(d) if given_url.is_none() => d.clone(),
         _ => default_state(&a, &graph.name, &shard)?,
     };
     let home_url = match (&given_url, &a.state) {
         (Some(u), _) => Some(u.clone()),
         (None, Some(_)) => None,
-        (None, None) => state.file_name().and_then(|name| {
+        (None, None) => local.file_name().and_then(|name| {
             state_home::default_home(
                 &ledger_outputs(&graph, a.host.as_deref()),
                 &name.to_string_lossy(),
@@ -143,11 +143,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
     };
     let mut home = match &home_url {
         Some(u) => Some(
-            Home::claim(stablehand_data::store::Store::open(u)?, &state, a.fresh)
+            Home::claim(stablehand_data::store::Store::open(u)?, a.fresh)
                 .with_context(|| format!("the run's state in {u}"))?,
         ),
         None => None,
     };
+    // With a home, the launcher works on a local directory of its own, filled from it.
+    let state = home.as_ref().map_or(local, |h| h.local_dir().to_path_buf());
     if let Some(h) = &mut home {
         eprintln!("[launcher] run state kept in {}", h.location());
         h.start();
@@ -169,12 +171,17 @@ pub fn run(a: Args) -> Result<ExitCode> {
             state: Some(state.clone()),
         },
     );
+    let kept = state.exists();
     let (kept_in, lost) = match home {
         Some(h) => {
-            let (location, lost) = (h.location(), h.lost());
-            if let Err(e) = h.end() {
-                eprintln!("[launcher] run state in {location}: {e:#}");
-            }
+            let location = h.location();
+            let lost = h.end(launch::finished(&ran)).unwrap_or_else(|e| {
+                eprintln!(
+                    "[launcher] run state in {location} not brought up to date: {e:#} (the same \
+                     command resumes from what is there)"
+                );
+                false
+            });
             (location, lost)
         }
         None => (state.display().to_string(), false),
@@ -184,9 +191,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             anyhow::anyhow!("{e}\nanother launcher has taken this run over and goes on with it")
         }
         // The state is kept for exactly this, when anything was done: say so.
-        launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. }
-            if state.exists() =>
-        {
+        launch::LaunchError::Interrupted(_) | launch::LaunchError::NodeFailed { .. } if kept => {
             anyhow::anyhow!(
                 "{e}\nthe run's state is kept in {kept_in}: the same command resumes where it \
                  stopped (--fresh starts over)"

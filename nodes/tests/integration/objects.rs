@@ -603,10 +603,12 @@ fn assert_complete_once(server: &S3Server, out: &str, clips: usize, log: &str) {
 }
 
 /// Issue 36: the run's state goes to the object store beside its outputs, leased to one
-/// launcher. A launcher killed with `kill -9` mid-run holds its lease until it is stale: a
-/// launcher on another machine is refused (naming the first one's pid) while it is fresh, then
-/// takes the run over and resumes it — the finished clips are not sent again — to exactly one
-/// object per clip and method, metrics of every clip, and no run state left.
+/// launcher. While the first launcher runs, a second (another working directory: another pod)
+/// is refused, naming the first one's pid. Once the first is killed with `kill -9` its lease is
+/// stale at once (its process is gone from this host; from another host, after the lease
+/// time: the next test), and the second takes the run over and resumes it — the finished clips
+/// are not sent again — to exactly one object per clip and method, metrics of every clip, and
+/// no run state left.
 #[test]
 fn a_pod_killed_mid_run_is_resumed_from_the_store_by_another_once_its_lease_is_stale() {
     let d = scratch("objects-lease");
@@ -616,14 +618,6 @@ fn a_pod_killed_mid_run_is_resumed_from_the_store_by_another_once_its_lease_is_s
     // Both ledger sinks' first finished clip is in the store: the run is mid-way.
     let first = wait_for_ledgers(&server, out, pod_a, &["parquet", "metrics"]);
     let pid = first.id();
-    // SAFETY: plain syscall on the launcher this test started.
-    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
-    let killed = log(&first.finish());
-    assert!(
-        killed.contains("run state kept in s3://relabel/lease/.stablehand/runs/infer-"),
-        "{killed}"
-    );
-
     let refused = start_pod(&server, &d.join("pod-b"), out, clips).finish();
     let text = log(&refused);
     assert!(!refused.status.success(), "{text}");
@@ -633,7 +627,13 @@ fn a_pod_killed_mid_run_is_resumed_from_the_store_by_another_once_its_lease_is_s
     );
     assert!(!text.contains(SECRET), "the secret was logged:\n{text}");
 
-    std::thread::sleep(std::time::Duration::from_secs(5));
+    // SAFETY: plain syscall on the launcher this test started.
+    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
+    let killed = log(&first.finish());
+    assert!(
+        killed.contains("run state kept in s3://relabel/lease/.stablehand/runs/infer-"),
+        "{killed}"
+    );
     let resumed = start_pod(&server, &d.join("pod-b"), out, clips).finish();
     let text = log(&resumed);
     assert!(resumed.status.success(), "{text}");
@@ -692,12 +692,14 @@ fn a_paused_pod_whose_lease_was_taken_over_stops_when_it_wakes_and_the_run_compl
         .find(|n| n.ends_with("launcher.lease"))
         .expect("the first launcher's lease is in the store");
     let lease_store = server.store(&format!("{out}/.stablehand/runs"));
-    let mine = format!("pid {} ", second.id());
+    let (second_pid, mine) = (second.id(), format!("pid {} ", second.id()));
+    let held_by_second = || {
+        lease_store.get(&lease).is_ok_and(|b| {
+            serde_json::from_slice::<serde_json::Value>(&b).is_ok_and(|v| v["pid"] == second_pid)
+        })
+    };
     let t0 = std::time::Instant::now();
-    while !lease_store
-        .get(&lease)
-        .is_ok_and(|b| String::from_utf8_lossy(&b).contains(&mine))
-    {
+    while !held_by_second() {
         assert!(second.running(), "{}", log(&second.finish()));
         assert!(
             t0.elapsed().as_secs() < 60,
