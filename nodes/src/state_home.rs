@@ -47,6 +47,9 @@ const RUN_JSON: &str = "run.json";
 struct Holder {
     pid: u32,
     host: String,
+    /// The holder's boot and process namespace (`/proc`): a pid means the same process only
+    /// where both are this launcher's too (one host name may cover many pods or containers).
+    machine: String,
     /// This launcher's own mark: a renewal it finds in the store is its own.
     nonce: String,
     /// The holder's lease time, in seconds: how long the lease lasts unrenewed.
@@ -64,6 +67,8 @@ impl Holder {
     /// by a process of this host that is gone.
     fn stale(&self) -> bool {
         let gone = self.host == hostname()
+            && !self.machine.is_empty()
+            && self.machine == machine()
             // SAFETY: signal 0 only asks whether the process exists.
             && unsafe { libc::kill(self.pid as i32, 0) } != 0
             && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
@@ -110,11 +115,22 @@ fn hostname() -> String {
         .to_string()
 }
 
+/// This boot of this machine and this process namespace: where a pid names one process.
+fn machine() -> String {
+    let boot = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").unwrap_or_default();
+    let ns = std::fs::read_link("/proc/self/ns/pid").unwrap_or_default();
+    match boot.trim() {
+        "" => String::new(),
+        b => format!("{b} {}", ns.display()),
+    }
+}
+
 /// This launcher's lease object, renewed now (`renewed: false`: let go of).
 fn lease_body(nonce: &str, lease: Duration, renewed: bool) -> Vec<u8> {
     serde_json::to_vec(&Holder {
         pid: std::process::id(),
         host: hostname(),
+        machine: machine(),
         nonce: nonce.to_string(),
         lease_s: lease.as_secs_f64(),
         renewed: if renewed { now() } else { 0.0 },
@@ -154,13 +170,21 @@ impl Home {
                 run_json: Vec::new(),
             }),
         };
-        std::fs::create_dir_all(&local)
-            .with_context(|| format!("creating the local state {}", local.display()))?;
-        if fresh {
-            inner.remove_all_but_the_lease()?;
-            eprintln!("[launcher] --fresh: discarded {}", inner.store.location());
-        } else {
-            inner.pull()?;
+        let filled = std::fs::create_dir_all(&local)
+            .with_context(|| format!("creating the local state {}", local.display()))
+            .and_then(|()| match fresh {
+                true => {
+                    inner.remove_all_but_the_lease()?;
+                    eprintln!("[launcher] --fresh: discarded {}", inner.store.location());
+                    Ok(())
+                }
+                false => inner.pull(),
+            });
+        if let Err(e) = filled {
+            // Let go at once: another launcher need not wait out the lease.
+            let _ = inner.release();
+            let _ = std::fs::remove_dir_all(&local);
+            return Err(e);
         }
         Ok(Home {
             inner: Arc::new(inner),
@@ -219,22 +243,26 @@ impl Home {
             let _ = thread.join();
         }
         let inner = &self.inner;
-        // The lease is renewed first: a launcher that lost it (paused past it, and its nodes
-        // then finished) must not touch what is now another launcher's.
-        let pushed = inner.push();
-        let lost = self.lost();
-        if !lost {
-            pushed?;
-            if finished {
-                // Renewed just now, so no other launcher can have taken it since.
-                inner.remove_all_but_the_lease()?;
-                inner.store.delete(LEASE_OBJECT)?;
-            } else {
-                inner.release()?;
+        // The lease is renewed first (each round renews): a launcher that lost it (paused past
+        // it, and its nodes then finished) must not touch what is now another launcher's.
+        // Rounds until everything is up, each within half a lease of its renewal.
+        let mut pushed = Ok(false);
+        for _ in 0..16 {
+            pushed = inner.push();
+            if !matches!(pushed, Ok(false)) || self.lost() {
+                break;
             }
         }
+        let lost = self.lost();
+        let mut result = pushed.map(|_| ());
+        if !lost {
+            result = match (result, finished) {
+                (Ok(()), true) => inner.remove_all(),
+                (r, _) => r.and(inner.release()),
+            };
+        }
         let _ = std::fs::remove_dir_all(&inner.local);
-        Ok(lost)
+        result.map(|()| lost)
     }
 }
 
@@ -349,12 +377,12 @@ impl Inner {
     /// Renew the lease, then put up the ledgers' new complete lines and a changed `run.json`
     /// (until half the lease has passed since the renewal: what is left goes up next round).
     /// A lease another launcher has taken stops the run here.
-    fn push(&self) -> Result<()> {
+    fn push(&self) -> Result<bool> {
         let mut sync = self.sync.lock().expect("not poisoned");
         if !self.renew(&mut sync)? {
             // Said at every round: the launcher clears its stop flag as a run starts.
             stablehand_graph::launch::stop();
-            return Ok(());
+            return Ok(false);
         }
         let in_time = |sync: &Synced| sync.renewed.elapsed() < self.lease / 2;
         let files = std::fs::read_dir(&self.local)
@@ -375,29 +403,33 @@ impl Inner {
                 continue;
             };
             if !in_time(&sync) {
-                return Ok(());
+                return Ok(false);
             }
             self.store.put(&self.segment(node, up), &new[..=end])?;
             sync.ledgers.insert(file.clone(), up + end as u64 + 1);
         }
         if let Ok(meta) = std::fs::read(self.local.join(RUN_JSON))
             && meta != sync.run_json
-            && in_time(&sync)
         {
+            if !in_time(&sync) {
+                return Ok(false);
+            }
             self.store.put(RUN_JSON, &meta)?;
             sync.run_json = meta;
         }
-        Ok(())
+        Ok(true)
     }
 
-    /// Renew the lease: `false` when another launcher holds it now (said once).
+    /// Renew the lease: `false` when another launcher holds it now (said once). The renewal
+    /// counts from before its request (what the lease says, give or take the clocks).
     fn renew(&self, sync: &mut Synced) -> Result<bool> {
         let Some(version) = sync.lease.clone() else {
             return Ok(false);
         };
+        let asked = std::time::Instant::now();
         let body = lease_body(&self.nonce, self.lease, true);
         if let Some(v) = self.store.replace(LEASE_OBJECT, &body, &version)? {
-            (sync.lease, sync.renewed) = (Some(v), std::time::Instant::now());
+            (sync.lease, sync.renewed) = (Some(v), asked);
             return Ok(true);
         }
         let held = read_lease(&self.store)?;
@@ -405,7 +437,7 @@ impl Inner {
             && h.nonce == self.nonce
         {
             // Our own renewal, whose answer was lost on the way: still ours.
-            (sync.lease, sync.renewed) = (Some(v.clone()), std::time::Instant::now());
+            (sync.lease, sync.renewed) = (Some(v.clone()), asked);
             return Ok(true);
         }
         sync.lease = None;
@@ -435,12 +467,32 @@ impl Inner {
         format!("{LEDGERS}/{node}/{offset:020}-{}.jsonl", self.nonce)
     }
 
-    /// Remove every object of the home but the lease.
+    /// Remove every object of the home but the lease (`--fresh`, before anything runs).
     fn remove_all_but_the_lease(&self) -> Result<()> {
         for name in self.store.list_all(None)? {
             if name != LEASE_OBJECT {
                 self.store.delete(&name)?;
             }
+        }
+        Ok(())
+    }
+
+    /// Remove the home of a finished run, the lease last and straight after a renewal: a long
+    /// run's many segments may take longer to delete than the lease lasts, so it is renewed as
+    /// the removal goes, and a lease lost meanwhile is left to its new holder.
+    fn remove_all(&self) -> Result<()> {
+        let mut sync = self.sync.lock().expect("not poisoned");
+        let every = (self.lease / 4).min(Duration::from_secs(5));
+        for name in self.store.list_all(None)? {
+            if sync.renewed.elapsed() >= every && !self.renew(&mut sync)? {
+                return Ok(());
+            }
+            if name != LEASE_OBJECT {
+                self.store.delete(&name)?;
+            }
+        }
+        if self.renew(&mut sync)? {
+            self.store.delete(LEASE_OBJECT)?;
         }
         Ok(())
     }

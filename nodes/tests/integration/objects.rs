@@ -759,8 +759,15 @@ fn a_run_takes_its_credentials_from_the_aws_profile_when_the_environment_names_n
         for var in [
             "AWS_ACCESS_KEY_ID",
             "AWS_SECRET_ACCESS_KEY",
+            "AWS_SESSION_TOKEN",
+            "AWS_TOKEN",
             "AWS_ENDPOINT",
+            "AWS_ENDPOINT_URL",
             "AWS_REGION",
+            "AWS_DEFAULT_REGION",
+            "AWS_PROFILE",
+            "AWS_SHARED_CREDENTIALS_FILE",
+            "AWS_CONFIG_FILE",
         ] {
             c.env_remove(var);
         }
