@@ -9,14 +9,15 @@
 //!   conditional PUT and renewed every [`Home::renew_every`] by a PUT conditional on the version
 //!   this launcher last wrote. While it is fresh another launcher is refused, with the holder's
 //!   pid and host. A lease not renewed for its holder's lease time (`STABLEHAND_LEASE_S`,
-//!   [`LEASE`] by default), or held by a process of this host that is gone, is stale — its
-//!   launcher was killed, or its machine lost — and is taken over, conditionally, so of two
-//!   launchers that try, one wins. A launcher that finds its lease taken stops its run, puts
-//!   nothing more and leaves the lease to its new holder; one that stops unfinished lets go of
-//!   it by a last conditional write (not a delete, which could remove a new holder's). A renewal whose
-//!   answer was lost is recognised by the holder's own nonce in the lease, not taken for a loss.
+//!   [`LEASE`] by default), or held by a process that is gone (on this launcher's boot and
+//!   process namespace), is stale — its launcher was killed, or its machine lost — and is taken
+//!   over, conditionally, so of two launchers that try, one wins. A launcher that finds its
+//!   lease taken stops its run, puts nothing more and leaves the lease to its new holder; one
+//!   that stops unfinished lets go of it by a last conditional write (not a delete, which could
+//!   remove a new holder's). A renewal whose answer was lost is recognised by the holder's own
+//!   mark in the lease, not taken for a loss.
 //! - **The ledgers**: each ledger file's complete lines go up as segments,
-//!   `ledgers/<node>/<byte offset>-<holder nonce>.jsonl`, at every renewal and at the end; a
+//!   `ledgers/<node>/<byte offset>-<holder mark>.jsonl`, at every renewal and at the end; a
 //!   round stops putting once half the lease has passed since its renewal. A new launcher joins
 //!   them into a local state directory of its own before the graph starts, so its sources skip
 //!   what is finished. A clip finished in the seconds before a kill may be computed again: its
@@ -24,8 +25,9 @@
 //!   copy); a line that arrives twice is read once.
 //! - **`run.json`** (run id, generation, blamed and poison clips) goes up whole when it changes.
 //!
-//! A run that finishes removes its home; one that fails or is stopped keeps it and lets go of
-//! the lease. Staleness compares the holder's clock with the taker's: hosts should keep NTP time.
+//! A run that finishes removes its home (renewing as it goes, the lease last); one that fails or
+//! is stopped keeps it and lets go of the lease. Staleness compares the holder's clock with the
+//! taker's: hosts should keep NTP time.
 
 use anyhow::{Context, Result, bail};
 use stablehand_data::store::{Store, Version};
