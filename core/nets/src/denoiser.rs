@@ -15,6 +15,7 @@ use crate::layers::{
     Attention, FeedForward, InitKind, KeyValue, LayerNormNoAffine, Linear, Mlp, Rope, Stacked,
     gated_residual, linear, norm_modulate, timestep_embedding,
 };
+use crate::parts::Parts;
 use candle_core::{DType, Result, Tensor};
 use candle_nn::VarBuilder;
 use stablehand_geometry::state::{HAND_DIM, STATE_DIM, THETA};
@@ -113,6 +114,15 @@ pub struct Prepared {
     blocks: Vec<BlockCache>,
     self_rope: Rope,
     frames: usize,
+    /// The fused CPU path's split of the rows over the cores, with each part's RoPE table.
+    parts: Option<(Parts, Vec<Rope>)>,
+}
+
+impl Prepared {
+    /// How each forward's rows are split over the cores (`None`: the kernels' own threading).
+    pub fn parts(&self) -> Option<&Parts> {
+        self.parts.as_ref().map(|(p, _)| p)
+    }
 }
 
 /// The adaLN stages of a block. Each owns three consecutive chunks of width D of the modulation
@@ -140,6 +150,23 @@ impl Stage {
 pub struct BlockCache {
     cross: KeyValue,
     qkv: Option<Stacked>,
+}
+
+impl BlockCache {
+    /// The cache of sequences `start..start + len` of the batch (views).
+    fn batch_part(&self, start: usize, len: usize) -> Result<Self> {
+        let part = |t: &Tensor| t.narrow(0, start, len);
+        Ok(Self {
+            cross: match &self.cross {
+                KeyValue::Packed(kv) => KeyValue::Packed(part(kv)?),
+                KeyValue::Split { k, v } => KeyValue::Split {
+                    k: part(k)?,
+                    v: part(v)?,
+                },
+            },
+            qkv: self.qkv.clone(),
+        })
+    }
 }
 
 /// One DiT block: adaLN-modulated RoPE self-attention, cross-attention, GeGLU.
@@ -202,6 +229,55 @@ impl Block {
             self.cross.attend(h, &cache.cross, Some(rope), train)
         })?;
         stage(&x, Stage::FeedForward, &|h| self.ff.forward_t(h, train))
+    }
+
+    /// [`Self::forward`] on the fused CPU path with the rows split into `parts` (see
+    /// [`crate::parts`]): `xs`, `m_acts` and `ropes` hold each part's rows and positions. Token
+    /// parts meet once, for self-attention's keys and values; batch parts never.
+    pub fn forward_parts(
+        &self,
+        xs: &[Tensor],
+        m_acts: &[Tensor],
+        cache: &BlockCache,
+        ropes: &[Rope],
+        parts: &Parts,
+    ) -> Result<Vec<Tensor>> {
+        if parts.whole_sequences() {
+            return parts.run(|i| {
+                let (start, len) = parts.ranges[i];
+                let cache = cache.batch_part(start, len)?;
+                self.forward(&xs[i], &m_acts[i], &cache, &ropes[i], false)
+            });
+        }
+        let before = parts.run(|i| {
+            let mods = self.modulation.forward_t(&m_acts[i], false)?;
+            let h = norm_modulate(
+                &self.norm,
+                &xs[i],
+                &mods,
+                Stage::SelfAttention.shift(),
+                false,
+            )?;
+            let qkv = self
+                .attn
+                .packed_qkv(&h, Some(&ropes[i]), cache.qkv.as_ref())?;
+            Ok((mods, qkv))
+        })?;
+        let qkvs: Vec<Tensor> = before.iter().map(|(_, qkv)| qkv.clone()).collect();
+        let all = parts.join(&qkvs)?;
+        parts.run(|i| {
+            let (mods, qkv) = &before[i];
+            let stage = |x: &Tensor, s: Stage, f: &dyn Fn(&Tensor) -> Result<Tensor>| {
+                let h = norm_modulate(&self.norm, x, mods, s.shift(), false)?;
+                gated_residual(x, mods, s.gate(), &f(&h)?, false)
+            };
+            let y = self.attn.attend_packed(qkv, &all)?;
+            let x = gated_residual(&xs[i], mods, Stage::SelfAttention.gate(), &y, false)?;
+            let x = stage(&x, Stage::CrossAttention, &|h| {
+                self.cross.attend(h, &cache.cross, Some(&ropes[i]), false)
+            })?;
+            stage(&x, Stage::FeedForward, &|h| self.ff.forward_t(h, false))
+        })
     }
 }
 
@@ -372,12 +448,35 @@ impl Denoiser {
             quality.device(),
         )?;
         let gate = broadcast_quality(quality)?.affine(-1.0, 1.0)?;
+        let parts = match Parts::plan(b, 4 * t, rayon::current_num_threads()) {
+            Some(parts) if fused::applies(&quality_embedding, train) => {
+                let ropes = if parts.whole_sequences() {
+                    vec![self_rope.clone(); parts.ranges.len()]
+                } else {
+                    parts
+                        .ranges
+                        .iter()
+                        .map(|&(start, len)| {
+                            Rope::new(
+                                &pos[start..start + len],
+                                self.cfg.head_dim(),
+                                self.cfg.rope_base,
+                                quality.device(),
+                            )
+                        })
+                        .collect::<Result<_>>()?
+                };
+                Some((parts, ropes))
+            }
+            _ => None,
+        };
         Ok(Prepared {
             quality_embedding,
             gate,
             blocks,
             self_rope,
             frames: t,
+            parts,
         })
     }
 
@@ -422,8 +521,20 @@ impl Denoiser {
             .broadcast_add(&p.quality_embedding)?; // [B,4T,D]
         let m_act = candle_nn::ops::silu(&m)?;
         let mut h = tokens;
-        for (blk, cache) in self.blocks.iter().zip(&p.blocks) {
-            h = blk.forward(&h, &m_act, cache, &p.self_rope, train)?;
+        match &p.parts {
+            Some((parts, ropes)) => {
+                let mut hs = parts.views(&h)?;
+                let m_acts = parts.views(&m_act)?;
+                for (blk, cache) in self.blocks.iter().zip(&p.blocks) {
+                    hs = blk.forward_parts(&hs, &m_acts, cache, ropes, parts)?;
+                }
+                h = parts.join(&hs)?;
+            }
+            None => {
+                for (blk, cache) in self.blocks.iter().zip(&p.blocks) {
+                    h = blk.forward(&h, &m_act, cache, &p.self_rope, train)?;
+                }
+            }
         }
         let mods = self.final_modulation.forward_t(&m_act, train)?; // [B,4T,2D]: shift, scale
         let h = norm_modulate(&self.final_norm, &h, &mods, 0, train)?.reshape((b, t, 4, d))?;

@@ -78,10 +78,32 @@ unsafe impl Sync for Out {}
 /// than the work (the quality network's tensors are ~77 K floats, the DiT's ~300 K–3 M).
 const PARALLEL_MIN: usize = 1 << 16;
 
+thread_local! {
+    static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// `f()` with every kernel of this module on the calling thread: for callers that already run
+/// one task per core (the denoiser's row parts, [`crate::parts`]), where a kernel's own
+/// fork-join would only hand work between cores that are both busy.
+pub fn serial<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SERIAL.set(self.0);
+        }
+    }
+    let _restore = Restore(SERIAL.replace(true));
+    f()
+}
+
+fn in_serial() -> bool {
+    SERIAL.get()
+}
+
 /// `f(row index, output row)` for every row of `out` (rows of `width`), in parallel when the
 /// work is large enough.
 fn for_rows(out: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
-    if out.len() < PARALLEL_MIN {
+    if out.len() < PARALLEL_MIN || in_serial() {
         out.chunks_mut(width).enumerate().for_each(|(i, o)| f(i, o));
     } else {
         out.par_chunks_mut(width)
@@ -92,7 +114,7 @@ fn for_rows(out: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32]) + Sync 
 
 fn threads(rows: usize) -> Parallelism {
     let n = rayon::current_num_threads();
-    if n > 1 && rows >= 16 {
+    if n > 1 && rows >= 16 && !in_serial() {
         Parallelism::Rayon(n)
     } else {
         Parallelism::None
@@ -606,68 +628,80 @@ impl CustomOp2 for AttentionOp {
         // stay in L2 and both cores get work at batch 1.
         let blocks = n.div_ceil(320).max(1);
         let qb = n.div_ceil(blocks);
-        (0..b * self.heads * blocks).into_par_iter().for_each_init(
-            || (vec![0f32; qb * m], vec![0f32; qb]),
-            |(scores, inv_sums), task| {
-                let (bh, blk) = (task / blocks, task % blocks);
-                let (bi, h) = (bh / self.heads, bh % self.heads);
-                let r0 = blk * qb;
-                if r0 >= n {
-                    return;
-                }
-                let rows = qb.min(n - r0);
-                let q0 = &qs[(bi * n + r0) * q_row + self.q + h * dh..];
-                let k0 = &kvs[bi * m * kv_row + self.k + h * dh..];
-                let v0 = &kvs[bi * m * kv_row + self.v + h * dh..];
-                // scores[rows×m] = q_h · k_hᵀ: k_hᵀ(kk, j) = k[j, kk] (row stride 1, column
-                // stride the key row width).
-                matmul(
-                    (rows, m, dh),
-                    scores.as_mut_ptr(),
-                    m,
-                    false,
-                    (q0.as_ptr(), q_row, 1),
-                    (k0.as_ptr(), 1, kv_row),
-                    Parallelism::None,
-                );
-                for (row, inv) in scores[..rows * m].chunks_mut(m).zip(inv_sums.iter_mut()) {
-                    *inv = 1.0 / simd::softmax_unnormalised(row, scale);
-                }
-                // out[b, r0.., h·dh..] = p · v_h, written in place with the token row stride,
-                // then each row divided by its softmax sum.
-                let o = dst; // the whole `Out` (Sync), not its raw pointer field, is captured
-                // SAFETY: the offset of row r0, head h lies inside `out`; tasks write disjoint
-                // (rows, head) blocks of it.
-                let head_out = unsafe { o.0.add((bi * n + r0) * d + h * dh) };
-                matmul(
-                    (rows, dh, m),
-                    head_out,
-                    d,
-                    false,
-                    (scores.as_ptr(), m, 1),
-                    (v0.as_ptr(), kv_row, 1),
-                    Parallelism::None,
-                );
-                for (i, &inv) in inv_sums[..rows].iter().enumerate() {
-                    // SAFETY: row i of this task's block: dh floats inside `out`, written by
-                    // no other task.
-                    let row = unsafe { std::slice::from_raw_parts_mut(head_out.add(i * d), dh) };
-                    row.iter_mut().for_each(|v| *v *= inv);
-                }
-            },
-        );
+        let scratch = || (vec![0f32; qb * m], vec![0f32; qb]);
+        let task = |(scores, inv_sums): &mut (Vec<f32>, Vec<f32>), task: usize| {
+            let (bh, blk) = (task / blocks, task % blocks);
+            let (bi, h) = (bh / self.heads, bh % self.heads);
+            let r0 = blk * qb;
+            if r0 >= n {
+                return;
+            }
+            let rows = qb.min(n - r0);
+            let q0 = &qs[(bi * n + r0) * q_row + self.q + h * dh..];
+            let k0 = &kvs[bi * m * kv_row + self.k + h * dh..];
+            let v0 = &kvs[bi * m * kv_row + self.v + h * dh..];
+            // scores[rows×m] = q_h · k_hᵀ: k_hᵀ(kk, j) = k[j, kk] (row stride 1, column
+            // stride the key row width).
+            matmul(
+                (rows, m, dh),
+                scores.as_mut_ptr(),
+                m,
+                false,
+                (q0.as_ptr(), q_row, 1),
+                (k0.as_ptr(), 1, kv_row),
+                Parallelism::None,
+            );
+            for (row, inv) in scores[..rows * m].chunks_mut(m).zip(inv_sums.iter_mut()) {
+                *inv = 1.0 / simd::softmax_unnormalised(row, scale);
+            }
+            // out[b, r0.., h·dh..] = p · v_h, written in place with the token row stride,
+            // then each row divided by its softmax sum.
+            let o = dst; // the whole `Out` (Sync), not its raw pointer field, is captured
+            // SAFETY: the offset of row r0, head h lies inside `out`; tasks write disjoint
+            // (rows, head) blocks of it.
+            let head_out = unsafe { o.0.add((bi * n + r0) * d + h * dh) };
+            matmul(
+                (rows, dh, m),
+                head_out,
+                d,
+                false,
+                (scores.as_ptr(), m, 1),
+                (v0.as_ptr(), kv_row, 1),
+                Parallelism::None,
+            );
+            for (i, &inv) in inv_sums[..rows].iter().enumerate() {
+                // SAFETY: row i of this task's block: dh floats inside `out`, written by
+                // no other task.
+                let row = unsafe { std::slice::from_raw_parts_mut(head_out.add(i * d), dh) };
+                row.iter_mut().for_each(|v| *v *= inv);
+            }
+        };
+        let tasks = b * self.heads * blocks;
+        if in_serial() {
+            let mut s = scratch();
+            (0..tasks).for_each(|t| task(&mut s, t));
+        } else {
+            (0..tasks).into_par_iter().for_each_init(scratch, task);
+        }
         Ok((CpuStorage::F32(out), Shape::from((b, n, d))))
     }
 }
 
-/// Self-attention softmax(q kᵀ/√d_h) v per head over packed rows `qkv` [B, N, 3·H·d_h] =
-/// [q | k | v] (RoPE already applied) → [B, N, H·d_h], heads side by side as the output
-/// projection takes them. Nothing is split, transposed or copied.
-pub fn self_attention(qkv: &Tensor, heads: usize) -> Result<Tensor> {
-    let d = qkv.dim(2)? / 3;
-    let qkv = qkv.contiguous()?;
-    qkv.apply_op2_no_bwd(
-        &qkv,
+/// Self-attention softmax(q kᵀ/√d_h) v per head over packed rows [B, N, 3·H·d_h] =
+/// [q | k | v] (RoPE already applied): the queries of `rows` [B, n, 3·H·d_h] (all N rows, or
+/// a part of them) against the keys and values of `all` → [B, n, H·d_h], heads side by side as
+/// the output projection takes them. Nothing is split, transposed or copied.
+pub fn self_attention(rows: &Tensor, all: &Tensor, heads: usize) -> Result<Tensor> {
+    let d = all.dim(2)? / 3;
+    if rows.dim(2)? != 3 * d {
+        bail!(
+            "fused self-attention: query rows {:?} and key rows {:?} differ in width",
+            rows.dims(),
+            all.dims()
+        );
+    }
+    rows.contiguous()?.apply_op2_no_bwd(
+        &all.contiguous()?,
         &AttentionOp {
             heads,
             width: d,
@@ -831,7 +865,7 @@ mod tests {
             0.0,
             "v is copied unrotated"
         );
-        let got = self_attention(&roped, heads).unwrap();
+        let got = self_attention(&roped, &roped, heads).unwrap();
         assert!(max_diff(&got, &want) < 1e-5);
     }
 

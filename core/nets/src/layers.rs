@@ -527,17 +527,35 @@ impl Attention {
         if !fused::applies(x, train) {
             return self.forward(x, x, rope, rope, train);
         }
+        let packed = self.packed_qkv(x, rope, qkv)?;
+        self.attend_packed(&packed, &packed)
+    }
+
+    /// Fused path: the [q | k | v] rows [B, N, 3D] of `x` for self-attention, q and k rotated
+    /// by `rope` (the positions of `x`'s rows), in one gemm (`qkv`, or stacked here when `None`)
+    /// and one RoPE pass.
+    pub fn packed_qkv(
+        &self,
+        x: &Tensor,
+        rope: Option<&Rope>,
+        qkv: Option<&Stacked>,
+    ) -> Result<Tensor> {
         let qkv = match qkv {
             Some(s) => Cow::Borrowed(s),
             None => Self::stacked(&self.qkv, &[&self.to_q, &self.to_k, &self.to_v])?,
         };
-        let packed = qkv.forward(x)?; // [B,N,3D]
-        let packed = match rope {
-            Some(r) => fused::rope_rows(&packed, r.table(), 2 * self.heads)?,
-            None => packed,
-        };
+        let packed = qkv.forward(x)?;
+        match rope {
+            Some(r) => fused::rope_rows(&packed, r.table(), 2 * self.heads),
+            None => Ok(packed),
+        }
+    }
+
+    /// Fused path: the queries of `rows` against the keys and values of `all` (both from
+    /// [`Self::packed_qkv`]; `rows` may be a part of `all`'s tokens), projected out.
+    pub fn attend_packed(&self, rows: &Tensor, all: &Tensor) -> Result<Tensor> {
         self.to_out
-            .forward_t(&fused::self_attention(&packed, self.heads)?, false)
+            .forward_t(&fused::self_attention(rows, all, self.heads)?, false)
     }
 
     pub fn forward(

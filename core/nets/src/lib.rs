@@ -16,6 +16,7 @@ pub mod infer;
 pub mod layers;
 pub mod normalization;
 pub mod output_stage;
+pub mod parts;
 pub mod quality_net;
 pub mod release;
 pub mod seeded;

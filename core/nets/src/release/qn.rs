@@ -46,7 +46,7 @@ impl EncoderLayer {
             .in_proj
             .forward_t(&self.norm1.forward(x, false)?, false)?;
         let a = if fused::applies(&qkv, false) {
-            fused::self_attention(&qkv, self.heads)?
+            fused::self_attention(&qkv, &qkv, self.heads)?
         } else {
             let d = x.dim(D::Minus1)?;
             super::attention(

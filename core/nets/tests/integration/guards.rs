@@ -206,6 +206,44 @@ fn train_and_inference_paths_agree() {
 }
 
 #[test]
+fn the_inference_forward_split_over_cores_matches_the_training_path() {
+    // On 2 and 3 cores the fused path splits each forward's rows into one part per core:
+    // tokens at batch 1 (the parts meet at self-attention), whole sequences at batch 2 on 2
+    // cores, none at batch 2 on 3 (uneven) or on 1 core. Every split gives the same velocity.
+    let cfg = tiny_dit();
+    let (vm, _) = build(|vb| Denoiser::new(&cfg, vb));
+    randomize(&vm, 11);
+    let dit = Denoiser::new(&cfg, frozen(&vm, &DEV).unwrap()).unwrap();
+    for (batch, threads, axis) in [
+        (1, 1, None),
+        (1, 2, Some(1)),
+        (1, 3, Some(1)),
+        (2, 2, Some(0)),
+        (2, 3, None),
+    ] {
+        let b = dit_batch(12, batch, 48, &cfg);
+        let tau = Tensor::full(0.4f32, batch, &DEV).unwrap();
+        let expected = dit.forward(&b.x1, &tau, &b.quality, &b.cond, true).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let (got, parts) = pool.install(|| {
+            let p = dit.prepare(&b.quality, &b.cond, false).unwrap();
+            let v = dit.forward_prepared(&b.x1, &tau, &p, false).unwrap();
+            (v, p.parts().map(|p| (p.axis, p.ranges.len())))
+        });
+        assert_eq!(
+            parts,
+            axis.map(|a| (a, threads)),
+            "batch {batch}, {threads} cores"
+        );
+        let d = max_abs(&(&expected - got).unwrap());
+        assert!(d < 1e-5, "batch {batch}, {threads} cores: {d}");
+    }
+}
+
+#[test]
 fn frozen_channels_stay_at_the_observation_through_the_solve() {
     let cfg = tiny_dit();
     let (vm, dit) = build(|vb| Denoiser::new(&cfg, vb));
