@@ -232,36 +232,39 @@ impl Block {
     }
 
     /// [`Self::forward`] on the fused CPU path with the rows split into `parts` (see
-    /// [`crate::parts`]): `xs`, `m_acts` and `ropes` hold each part's rows and positions. Token
-    /// parts meet once, for self-attention's keys and values; batch parts never.
+    /// [`crate::parts`]): `xs` and `ropes` hold each part's rows and positions, `m_act` is
+    /// whole. Token parts meet once, for self-attention's keys and values; batch parts never.
+    /// With token parts the modulation, which reads `m_act` alone, runs before the split as one
+    /// gemm on all cores: each part would otherwise pack its 9·D × D weight itself.
     pub fn forward_parts(
         &self,
         xs: &[Tensor],
-        m_acts: &[Tensor],
+        m_act: &Tensor,
         cache: &BlockCache,
         ropes: &[Rope],
         parts: &Parts,
     ) -> Result<Vec<Tensor>> {
         if parts.whole_sequences() {
+            let m_acts = parts.views(m_act)?;
             return parts.run(|i| {
                 let (start, len) = parts.ranges[i];
                 let cache = cache.batch_part(start, len)?;
                 self.forward(&xs[i], &m_acts[i], &cache, &ropes[i], false)
             });
         }
+        let mods = parts.views(&self.modulation.forward_t(m_act, false)?)?;
         let before = parts.run(|i| {
-            let mods = self.modulation.forward_t(&m_acts[i], false)?;
             let h = norm_modulate(
                 &self.norm,
                 &xs[i],
-                &mods,
+                &mods[i],
                 Stage::SelfAttention.shift(),
                 false,
             )?;
             let qkv = self
                 .attn
                 .packed_qkv(&h, Some(&ropes[i]), cache.qkv.as_ref())?;
-            Ok((mods, qkv))
+            Ok((mods[i].clone(), qkv))
         })?;
         let qkvs: Vec<Tensor> = before.iter().map(|(_, qkv)| qkv.clone()).collect();
         let all = parts.join(&qkvs)?;
@@ -524,9 +527,8 @@ impl Denoiser {
         match &p.parts {
             Some((parts, ropes)) => {
                 let mut hs = parts.views(&h)?;
-                let m_acts = parts.views(&m_act)?;
                 for (blk, cache) in self.blocks.iter().zip(&p.blocks) {
-                    hs = blk.forward_parts(&hs, &m_acts, cache, ropes, parts)?;
+                    hs = blk.forward_parts(&hs, &m_act, cache, ropes, parts)?;
                 }
                 h = parts.join(&hs)?;
             }

@@ -15,6 +15,11 @@ use rayon::prelude::*;
 /// Below this many rows a part's gemms lose more than the split saves.
 const MIN_ROWS: usize = 64;
 
+/// Token parts of one sequence each pack every weight panel for themselves (the gemm's own
+/// threads pack a share each), a cost that grows with the number of parts while each part's
+/// work shrinks: below this many tokens a part, the kernels' own threading is left to it.
+const MIN_TOKENS: usize = 256;
+
 /// Which axis of [B, N, ·] the parts split, and each part's `(start, len)` along it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Parts {
@@ -25,15 +30,15 @@ pub struct Parts {
 
 impl Parts {
     /// The split for `batch` sequences of `tokens` rows over `threads` cores: along the batch
-    /// when it divides evenly, along the tokens at batch 1, else none (the kernels' own
-    /// threading stays); none when a part would have fewer than 64 rows or there is one core.
+    /// when it divides evenly (at least 64 rows a part), along the tokens at batch 1 (at least
+    /// 256 a part), else none, and none on one core: the kernels' own threading stays.
     pub fn plan(batch: usize, tokens: usize, threads: usize) -> Option<Self> {
-        if threads < 2 || batch * tokens < threads * MIN_ROWS {
+        if threads < 2 {
             return None;
         }
-        let (axis, len) = if batch.is_multiple_of(threads) {
+        let (axis, len) = if batch.is_multiple_of(threads) && batch * tokens >= threads * MIN_ROWS {
             (0, batch)
-        } else if batch == 1 {
+        } else if batch == 1 && tokens >= threads * MIN_TOKENS {
             (1, tokens)
         } else {
             return None;
@@ -84,9 +89,11 @@ mod tests {
 
     #[test]
     fn parts_cover_the_rows_once_in_order() {
-        let p = Parts::plan(1, 601, 3).unwrap();
+        let p = Parts::plan(1, 800, 3).unwrap();
         assert_eq!(p.axis, 1);
-        assert_eq!(p.ranges, vec![(0, 200), (200, 200), (400, 201)]);
+        assert_eq!(p.ranges, vec![(0, 266), (266, 267), (533, 267)]);
+        let p = Parts::plan(1, 600, 2).unwrap();
+        assert_eq!((p.axis, p.ranges), (1, vec![(0, 300), (300, 300)]));
         let p = Parts::plan(8, 600, 2).unwrap();
         assert_eq!((p.axis, p.ranges), (0, vec![(0, 4), (4, 4)]));
     }
@@ -94,7 +101,9 @@ mod tests {
     #[test]
     fn no_split_where_it_cannot_pay_or_would_be_uneven() {
         assert_eq!(Parts::plan(1, 600, 1), None);
-        assert_eq!(Parts::plan(1, 100, 2), None);
+        assert_eq!(Parts::plan(1, 500, 2), None);
+        assert_eq!(Parts::plan(1, 600, 4), None);
+        assert_eq!(Parts::plan(2, 40, 2), None);
         assert_eq!(Parts::plan(3, 600, 2), None);
     }
 }

@@ -208,8 +208,9 @@ fn train_and_inference_paths_agree() {
 #[test]
 fn the_inference_forward_split_over_cores_matches_the_training_path() {
     // On 2 and 3 cores the fused path splits each forward's rows into one part per core:
-    // tokens at batch 1 (the parts meet at self-attention), whole sequences at batch 2 on 2
-    // cores, none at batch 2 on 3 (uneven) or on 1 core. Every split gives the same velocity.
+    // tokens at batch 1 (the parts meet at self-attention; 800 tokens, so uneven on 3 cores),
+    // whole sequences at batch 2 on 2 cores, none at batch 2 on 3 (uneven) or on 1 core. Every
+    // split gives the same velocity.
     let cfg = tiny_dit();
     let (vm, _) = build(|vb| Denoiser::new(&cfg, vb));
     randomize(&vm, 11);
@@ -221,7 +222,7 @@ fn the_inference_forward_split_over_cores_matches_the_training_path() {
         (2, 2, Some(0)),
         (2, 3, None),
     ] {
-        let b = dit_batch(12, batch, 48, &cfg);
+        let b = dit_batch(12, batch, if batch == 1 { 200 } else { 48 }, &cfg);
         let tau = Tensor::full(0.4f32, batch, &DEV).unwrap();
         let expected = dit.forward(&b.x1, &tau, &b.quality, &b.cond, true).unwrap();
         let pool = rayon::ThreadPoolBuilder::new()
