@@ -17,7 +17,7 @@ const MIN_ROWS: usize = 64;
 
 /// Token parts of one sequence each pack every weight panel for themselves (the gemm's own
 /// threads pack a share each), a cost that grows with the number of parts while each part's
-/// work shrinks: below this many tokens a part, the kernels' own threading is left to it.
+/// work shrinks: on more than two cores a token part needs this many tokens.
 const MIN_TOKENS: usize = 256;
 
 /// Which axis of [B, N, ·] the parts split, and each part's `(start, len)` along it.
@@ -29,16 +29,23 @@ pub struct Parts {
 }
 
 impl Parts {
-    /// The split for `batch` sequences of `tokens` rows over `threads` cores: along the batch
-    /// when it divides evenly (at least 64 rows a part), along the tokens at batch 1 (at least
-    /// 256 a part), else none, and none on one core: the kernels' own threading stays.
+    /// The split for `batch` sequences of `tokens` rows over `threads` cores, each part at least
+    /// 64 rows: along the batch when it shares out within an eighth of even (9 sequences as 5
+    /// and 4 on two cores, not 5 as 3 and 2), else along the tokens at batch 1 (on more than
+    /// two cores at least 256 tokens a part), else none, and none on one core: the kernels'
+    /// own threading stays.
     pub fn plan(batch: usize, tokens: usize, threads: usize) -> Option<Self> {
         if threads < 2 {
             return None;
         }
-        let (axis, len) = if batch.is_multiple_of(threads) && batch * tokens >= threads * MIN_ROWS {
+        let even_enough = 8 * batch.div_ceil(threads) * threads <= 9 * batch;
+        let part_tokens = tokens / threads;
+        let (axis, len) = if even_enough && (batch / threads) * tokens >= MIN_ROWS {
             (0, batch)
-        } else if batch == 1 && tokens >= threads * MIN_TOKENS {
+        } else if batch == 1
+            && part_tokens >= MIN_ROWS
+            && (threads == 2 || part_tokens >= MIN_TOKENS)
+        {
             (1, tokens)
         } else {
             return None;
@@ -96,14 +103,20 @@ mod tests {
         assert_eq!((p.axis, p.ranges), (1, vec![(0, 300), (300, 300)]));
         let p = Parts::plan(8, 600, 2).unwrap();
         assert_eq!((p.axis, p.ranges), (0, vec![(0, 4), (4, 4)]));
+        let p = Parts::plan(9, 256, 2).unwrap();
+        assert_eq!((p.axis, p.ranges), (0, vec![(0, 4), (4, 5)]));
+        let p = Parts::plan(1, 256, 2).unwrap();
+        assert_eq!((p.axis, p.ranges), (1, vec![(0, 128), (128, 128)]));
     }
 
     #[test]
-    fn no_split_where_it_cannot_pay_or_would_be_uneven() {
+    fn no_split_where_it_cannot_pay_or_would_be_too_uneven() {
         assert_eq!(Parts::plan(1, 600, 1), None);
-        assert_eq!(Parts::plan(1, 500, 2), None);
+        assert_eq!(Parts::plan(1, 100, 2), None);
         assert_eq!(Parts::plan(1, 600, 4), None);
         assert_eq!(Parts::plan(2, 40, 2), None);
         assert_eq!(Parts::plan(3, 600, 2), None);
+        assert_eq!(Parts::plan(5, 600, 2), None);
+        assert_eq!(Parts::plan(3, 600, 4), None);
     }
 }

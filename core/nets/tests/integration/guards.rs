@@ -209,8 +209,8 @@ fn train_and_inference_paths_agree() {
 fn the_inference_forward_split_over_cores_matches_the_training_path() {
     // On 2 and 3 cores the fused path splits each forward's rows into one part per core:
     // tokens at batch 1 (the parts meet at self-attention; 800 tokens, so uneven on 3 cores),
-    // whole sequences at batch 2 on 2 cores, none at batch 2 on 3 (uneven) or on 1 core. Every
-    // split gives the same velocity.
+    // whole sequences at batch 2 and 9 (as 4 and 5) on 2 cores, none at batch 2 on 3 (too
+    // uneven) or on 1 core. Every split gives the same velocity.
     let cfg = tiny_dit();
     let (vm, _) = build(|vb| Denoiser::new(&cfg, vb));
     randomize(&vm, 11);
@@ -220,6 +220,7 @@ fn the_inference_forward_split_over_cores_matches_the_training_path() {
         (1, 2, Some(1)),
         (1, 3, Some(1)),
         (2, 2, Some(0)),
+        (9, 2, Some(0)),
         (2, 3, None),
     ] {
         let b = dit_batch(12, batch, if batch == 1 { 200 } else { 48 }, &cfg);
