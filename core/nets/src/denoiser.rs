@@ -510,19 +510,27 @@ impl Denoiser {
                 .forward_t(&x.narrow(2, h * HAND_DIM + WRIST, FINGERS)?, train)
         };
         let tokens = Tensor::stack(&[wrist(0)?, fingers(0)?, wrist(1)?, fingers(1)?], 2)?; // [B,T,4,D]
-        let tokens = tokens
-            .broadcast_add(&self.token_embed.to_dtype(self.compute_dtype)?)?
-            .reshape((b, 4 * t, d))?;
-
-        let m = self
+        let time = self
             .time_mlp
             .forward_t(
                 &timestep_embedding(tau, self.cfg.time_embed_dim)?.to_dtype(self.compute_dtype)?,
                 train,
             )?
-            .unsqueeze(1)?
-            .broadcast_add(&p.quality_embedding)?; // [B,4T,D]
-        let m_act = candle_nn::ops::silu(&m)?;
+            .unsqueeze(1)?; // [B,1,D]
+        // On the fused path one pass each, not candle's elementwise ops (which above 64 K
+        // elements hand the work to a pool of their own that then spins beside the gemm's).
+        let (tokens, m_act) = if fused::applies(&tokens, train) {
+            (
+                fused::add_cycle(&tokens.reshape((b, 4 * t, d))?, &self.token_embed)?,
+                fused::silu_of_sum(&p.quality_embedding, &time)?,
+            )
+        } else {
+            let tokens = tokens
+                .broadcast_add(&self.token_embed.to_dtype(self.compute_dtype)?)?
+                .reshape((b, 4 * t, d))?;
+            let m = time.broadcast_add(&p.quality_embedding)?; // [B,4T,D]
+            (tokens, candle_nn::ops::silu(&m)?)
+        };
         let mut h = tokens;
         match &p.parts {
             Some((parts, ropes)) => {

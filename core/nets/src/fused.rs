@@ -492,6 +492,76 @@ pub fn add(x: &Tensor, y: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op2_no_bwd(&y.contiguous()?, &AddOp)
 }
 
+/// Which row of `y` each row of `x` meets in [`RowAddOp`].
+#[derive(Clone, Copy)]
+enum Rows {
+    /// Each row of `y` serves a block of consecutive rows of `x` (one per sequence).
+    Blocks,
+    /// Row r of `x` takes row r mod k of `y`'s k rows (token types cycling).
+    Cycle,
+}
+
+struct RowAddOp {
+    rows: Rows,
+    silu: bool,
+}
+
+impl CustomOp2 for RowAddOp {
+    fn name(&self) -> &'static str {
+        "fused-row-add"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, y) = (f32s(s1, l1, "row add")?, f32s(s2, l2, "row add")?);
+        let d = width(l1, "row add")?;
+        let (x_rows, y_rows) = (x.len() / d, y.len() / d);
+        let block = repeat(x_rows, y_rows);
+        if width(l2, "row add")? != d || block == 0 {
+            bail!("fused row add: {:?} + rows of {:?}", l1.dims(), l2.dims());
+        }
+        let mut out = vec![0f32; x.len()];
+        for_rows(&mut out, d, |i, o| {
+            let j = match self.rows {
+                Rows::Blocks => i / block,
+                Rows::Cycle => i % y_rows,
+            };
+            let (x, y) = (&x[i * d..(i + 1) * d], &y[j * d..(j + 1) * d]);
+            if self.silu {
+                simd::silu_add(o, x, y);
+            } else {
+                simd::add(o, x, y);
+            }
+        });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// SiLU(x + y) for `x` [B, N, D] and `y` [B, 1, D] (one row per sequence) or [B, N, D]: the
+/// denoiser's activated modulation input, quality embedding plus time embedding.
+pub fn silu_of_sum(x: &Tensor, y: &Tensor) -> Result<Tensor> {
+    let op = RowAddOp {
+        rows: Rows::Blocks,
+        silu: true,
+    };
+    x.contiguous()?.apply_op2_no_bwd(&y.contiguous()?, &op)
+}
+
+/// Row r of `x` [.., D] plus row r mod k of `e` [k, D]: token-type embeddings added to tokens
+/// that cycle through the k types.
+pub fn add_cycle(x: &Tensor, e: &Tensor) -> Result<Tensor> {
+    let op = RowAddOp {
+        rows: Rows::Cycle,
+        silu: false,
+    };
+    x.contiguous()?.apply_op2_no_bwd(&e.contiguous()?, &op)
+}
+
 struct GeluOp;
 
 impl CustomOp1 for GeluOp {
@@ -798,6 +868,24 @@ mod tests {
         assert!(max_diff(&swiglu(&h).unwrap(), &want) < 1e-5);
         let x = (randn(&[7, 1001], 12) * 3.0).unwrap();
         assert!(max_diff(&gelu(&x).unwrap(), &x.gelu_erf().unwrap()) < 1e-5);
+    }
+
+    #[test]
+    fn row_adds_match_their_broadcast_forms() {
+        let (x, y) = (randn(&[3, 8, 16], 13), randn(&[3, 1, 16], 14));
+        let want = candle_nn::ops::silu(&x.broadcast_add(&y).unwrap()).unwrap();
+        assert!(max_diff(&silu_of_sum(&x, &y).unwrap(), &want) < 1e-5);
+        let e = randn(&[4, 16], 15);
+        let want = x
+            .reshape((3, 2, 4, 16))
+            .unwrap()
+            .broadcast_add(&e)
+            .unwrap()
+            .reshape((3, 8, 16))
+            .unwrap();
+        assert!(max_diff(&add_cycle(&x, &e).unwrap(), &want) < 1e-5);
+        assert!(silu_of_sum(&x, &randn(&[3, 1, 15], 16)).is_err());
+        assert!(silu_of_sum(&x, &randn(&[5, 1, 16], 16)).is_err());
     }
 
     /// softmax(RoPE(q) RoPE(k)ᵀ/√d) v through the head split, composed of candle ops.

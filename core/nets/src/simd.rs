@@ -251,6 +251,16 @@ multiversion! {
 }
 
 multiversion! {
+    /// o = SiLU(x + y) = s/(1 + e^(−s)), s = x + y.
+    pub fn silu_add(o: &mut [f32], x: &[f32], y: &[f32]) {
+        for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
+            let s = x + y;
+            *o = s / (1.0 + exp::<FMA>(-s));
+        }
+    }
+}
+
+multiversion! {
     /// o = GELU(x) (exact, erf form).
     pub fn gelu(o: &mut [f32], x: &[f32]) {
         for (o, &x) in o.iter_mut().zip(x) {
