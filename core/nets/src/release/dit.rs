@@ -310,23 +310,30 @@ impl HandDit {
         let temb = self
             .time_embed
             .forward_t(&sinusoid(timestep, TIME_DIM)?, false)?;
-        let mut c = p.cond.broadcast_add(&temb.unsqueeze(1)?)?; // [B,1,D]
-        if let Some(q) = &p.q_embed {
-            c = c.broadcast_add(q)?; // [B,T,D]
-        }
+        let fast = fused::applies(x, false);
+        let c = p.cond.broadcast_add(&temb.unsqueeze(1)?)?; // [B,1,D]
+        // SiLU(c + q_embed) [B,T,D]; on the fused path, as the blocks' table rows below, one
+        // pass rather than candle's elementwise ops (which above 64 K elements hand the work to
+        // a pool of their own that then spins beside the gemm's threads).
+        let c_act = match &p.q_embed {
+            Some(q) if fast => fused::silu_of_sum(q, &c)?,
+            Some(q) => candle_nn::ops::silu(&c.broadcast_add(q)?)?,
+            None => candle_nn::ops::silu(&c)?,
+        };
         // One modulation row per frame (or per clip without q_embed), shared by the frame's
         // four tokens: the fused kernels read it in place, the composed ops need it per token.
         let m = self
             .adaln_proj
-            .forward_t(&candle_nn::ops::silu(&c)?, false)?
+            .forward_t(&c_act, false)?
             .broadcast_as((b, t, n))?;
-        let fast = fused::applies(x, false);
+        let m_rows = if fast { Some(m.contiguous()?) } else { None };
         let mut h = self.tokens(x, eff_t)?;
         for (i, block) in self.blocks.iter().enumerate() {
-            let mods = m.broadcast_add(&block.table.reshape(n)?)?;
-            let mods = if fast {
-                mods.contiguous()?
+            let table = block.table.reshape((1, n))?;
+            let mods = if let Some(m) = &m_rows {
+                fused::add_cycle(m, &table)?
             } else {
+                let mods = m.broadcast_add(&table.reshape(n)?)?;
                 mods.unsqueeze(2)?
                     .broadcast_as((b, t, 4, n))?
                     .reshape((b, 4 * t, n))?
