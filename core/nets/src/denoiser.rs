@@ -253,7 +253,7 @@ impl Block {
             });
         }
         let mods = parts.views(&self.modulation.forward_t(m_act, false)?)?;
-        let before = parts.run(|i| {
+        let qkvs = parts.run(|i| {
             let h = norm_modulate(
                 &self.norm,
                 &xs[i],
@@ -261,15 +261,12 @@ impl Block {
                 Stage::SelfAttention.shift(),
                 false,
             )?;
-            let qkv = self
-                .attn
-                .packed_qkv(&h, Some(&ropes[i]), cache.qkv.as_ref())?;
-            Ok((mods[i].clone(), qkv))
+            self.attn
+                .packed_qkv(&h, Some(&ropes[i]), cache.qkv.as_ref())
         })?;
-        let qkvs: Vec<Tensor> = before.iter().map(|(_, qkv)| qkv.clone()).collect();
         let all = parts.join(&qkvs)?;
         parts.run(|i| {
-            let (mods, qkv) = &before[i];
+            let (mods, qkv) = (&mods[i], &qkvs[i]);
             let stage = |x: &Tensor, s: Stage, f: &dyn Fn(&Tensor) -> Result<Tensor>| {
                 let h = norm_modulate(&self.norm, x, mods, s.shift(), false)?;
                 gated_residual(x, mods, s.gate(), &f(&h)?, false)
@@ -492,9 +489,10 @@ impl Denoiser {
         train: bool,
     ) -> Result<Tensor> {
         let (b, t, c) = x.dims3()?;
-        if c != STATE_DIM || t != p.frames {
+        if c != STATE_DIM || t != p.frames || b != p.quality_embedding.dim(0)? {
             candle_core::bail!(
-                "x must be [B, {}, {STATE_DIM}], got {:?}",
+                "x must be [{}, {}, {STATE_DIM}] as prepared, got {:?}",
+                p.quality_embedding.dim(0)?,
                 p.frames,
                 x.shape()
             );
@@ -533,14 +531,14 @@ impl Denoiser {
         };
         let mut h = tokens;
         match &p.parts {
-            Some((parts, ropes)) => {
+            Some((parts, ropes)) if !train => {
                 let mut hs = parts.views(&h)?;
                 for (blk, cache) in self.blocks.iter().zip(&p.blocks) {
                     hs = blk.forward_parts(&hs, &m_act, cache, ropes, parts)?;
                 }
                 h = parts.join(&hs)?;
             }
-            None => {
+            _ => {
                 for (blk, cache) in self.blocks.iter().zip(&p.blocks) {
                     h = blk.forward(&h, &m_act, cache, &p.self_rope, train)?;
                 }

@@ -522,8 +522,20 @@ impl CustomOp2 for RowAddOp {
         let d = width(l1, "row add")?;
         let (x_rows, y_rows) = (x.len() / d, y.len() / d);
         let block = repeat(x_rows, y_rows);
-        if width(l2, "row add")? != d || block == 0 {
-            bail!("fused row add: {:?} + rows of {:?}", l1.dims(), l2.dims());
+        let (xd, yd) = (l1.dims(), l2.dims());
+        let fits = match self.rows {
+            // [.., N, D] + [.., 1 or N, D] with the same leading axes.
+            Rows::Blocks => {
+                let r = xd.len();
+                r >= 2
+                    && yd.len() == r
+                    && xd[..r - 2] == yd[..r - 2]
+                    && (yd[r - 2] == 1 || yd[r - 2] == xd[r - 2])
+            }
+            Rows::Cycle => yd.len() == 2,
+        };
+        if width(l2, "row add")? != d || block == 0 || !fits {
+            bail!("fused row add: {xd:?} + rows of {yd:?}");
         }
         let mut out = vec![0f32; x.len()];
         for_rows(&mut out, d, |i, o| {
@@ -678,6 +690,7 @@ impl CustomOp2 for AttentionOp {
         let d = self.width;
         if bk != b
             || d == 0
+            || m == 0
             || self.q + d > q_row
             || self.k.max(self.v) + d > kv_row
             || !d.is_multiple_of(self.heads)
@@ -886,6 +899,9 @@ mod tests {
         assert!(max_diff(&add_cycle(&x, &e).unwrap(), &want) < 1e-5);
         assert!(silu_of_sum(&x, &randn(&[3, 1, 15], 16)).is_err());
         assert!(silu_of_sum(&x, &randn(&[5, 1, 16], 16)).is_err());
+        // Rows that divide but belong to other sequences.
+        assert!(silu_of_sum(&x, &randn(&[6, 1, 16], 16)).is_err());
+        assert!(silu_of_sum(&x, &randn(&[1, 8, 16], 16)).is_err());
     }
 
     /// softmax(RoPE(q) RoPE(k)ᵀ/√d) v through the head split, composed of candle ops.

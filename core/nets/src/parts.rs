@@ -30,8 +30,8 @@ pub struct Parts {
 
 impl Parts {
     /// The split for `batch` sequences of `tokens` rows over `threads` cores, each part at least
-    /// 64 rows: along the batch when it shares out within an eighth of even (9 sequences as 5
-    /// and 4 on two cores, not 5 as 3 and 2), else along the tokens at batch 1 (on more than
+    /// 64 rows: along the batch when it shares out within an eighth of even (9 sequences as 4
+    /// and 5 on two cores, not 5 as 2 and 3), else along the tokens at batch 1 (on more than
     /// two cores at least 256 tokens a part), else none, and none on one core: the kernels'
     /// own threading stays.
     pub fn plan(batch: usize, tokens: usize, threads: usize) -> Option<Self> {

@@ -233,6 +233,8 @@ fn the_inference_forward_split_over_cores_matches_the_training_path() {
         let (got, parts) = pool.install(|| {
             let p = dit.prepare(&b.quality, &b.cond, false).unwrap();
             let v = dit.forward_prepared(&b.x1, &tau, &p, false).unwrap();
+            // Prepared for inference, a training forward is refused, split or not.
+            assert!(dit.forward_prepared(&b.x1, &tau, &p, true).is_err());
             (v, p.parts().map(|p| (p.axis, p.ranges.len())))
         });
         assert_eq!(
