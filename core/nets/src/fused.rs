@@ -460,38 +460,6 @@ pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Resul
     )
 }
 
-struct AddOp;
-
-impl CustomOp2 for AddOp {
-    fn name(&self) -> &'static str {
-        "fused-add"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (x, y) = (f32s(s1, l1, "add")?, f32s(s2, l2, "add")?);
-        if l1.dims() != l2.dims() {
-            bail!("fused add: {:?} + {:?}", l1.dims(), l2.dims());
-        }
-        let d = width(l1, "add")?;
-        let mut out = vec![0f32; x.len()];
-        for_rows(&mut out, d, |i, o| {
-            simd::add(o, &x[i * d..(i + 1) * d], &y[i * d..(i + 1) * d]);
-        });
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
-    }
-}
-
-/// x + y of one shape (a residual connection).
-pub fn add(x: &Tensor, y: &Tensor) -> Result<Tensor> {
-    x.contiguous()?.apply_op2_no_bwd(&y.contiguous()?, &AddOp)
-}
-
 /// Which row of `y` each row of `x` meets in [`RowAddOp`].
 #[derive(Clone, Copy)]
 enum Rows {
@@ -560,6 +528,18 @@ pub fn silu_of_sum(x: &Tensor, y: &Tensor) -> Result<Tensor> {
     let op = RowAddOp {
         rows: Rows::Blocks,
         silu: true,
+    };
+    x.contiguous()?.apply_op2_no_bwd(&y.contiguous()?, &op)
+}
+
+/// x + y of one shape (a residual connection).
+pub fn add(x: &Tensor, y: &Tensor) -> Result<Tensor> {
+    if x.dims() != y.dims() {
+        bail!("fused add: {:?} + {:?}", x.dims(), y.dims());
+    }
+    let op = RowAddOp {
+        rows: Rows::Blocks,
+        silu: false,
     };
     x.contiguous()?.apply_op2_no_bwd(&y.contiguous()?, &op)
 }
