@@ -15,6 +15,12 @@
 //! - [`self_attention`], [`cross_attention`]: softmax(q kᵀ/√d) v per head and block of queries,
 //!   reading q, k and v from packed token-major rows through strides and writing each head's
 //!   output in place, so neither the head split nor the merge back is ever copied.
+//! - [`add`], [`add_cycle`], [`silu_of_sum`]: rows plus the rows of a second tensor (of one
+//!   shape, cycling token-type embeddings, one row per sequence then SiLU), which candle's
+//!   elementwise ops would hand to a thread pool of their own.
+//!
+//! [`serial`] runs every kernel on the calling thread, for callers that already run one task
+//! per core ([`crate::parts`]).
 
 use crate::simd;
 use candle_core::{
