@@ -8,6 +8,8 @@
 # A quality network that reads the evidence (camera-frame observation, cues, the estimator's
 # confidence; docs/results.md, "The quality network on real motion") trains with
 #   --set QN_INPUTS=evidence --set QN_AUGMENT=0 --set QN_STEPS=2000
+# A denoiser trained from the sampler's own start (the observation where q̂ trusts it, not the
+# clean motion: `train --dit-start`) trains with --set DIT_START=observation
 graph: train-release
 nodes:
   - id: ingest
@@ -28,7 +30,9 @@ nodes:
            "--qn-steps", "${QN_STEPS:-400}", "--dit-steps", "${DIT_STEPS:-2500}",
            "--batch", "${BATCH:-8}", "--window", "${WINDOW:-64}", "--lr", "${LR:-1e-3}",
            "--warmup", "${WARMUP:-100}", "--qn-inputs", "${QN_INPUTS:-paper}",
-           "--qn-augment", "${QN_AUGMENT:-1}", "--checkpoint-every", "250"]
+           "--qn-augment", "${QN_AUGMENT:-1}", "--dit-start", "${DIT_START:-clean}",
+           "--dit-augment", "${DIT_AUGMENT:-1}",
+           "--checkpoint-every", "250"]
     inputs:
       world: { from: world/world, queue: 4 }
       obs: { from: ingest/obs, queue: 4 }

@@ -20,7 +20,9 @@ nodes:
     args: ["--out", "${OUT:-out/weights}", "--preset", "${PRESET:-small}",
            "--qn-steps", "${QN_STEPS:-400}", "--dit-steps", "${DIT_STEPS:-3000}",
            "--batch", "${BATCH:-8}", "--window", "${WINDOW:-64}", "--lr", "${LR:-1e-3}",
-           "--warmup", "${WARMUP:-100}", "--checkpoint-every", "250"]
+           "--warmup", "${WARMUP:-100}", "--dit-start", "${DIT_START:-clean}",
+           "--dit-augment", "${DIT_AUGMENT:-1}",
+           "--checkpoint-every", "250"]
     inputs:
       world: { from: world/world, queue: 4 }
       obs: { from: ingest/obs, queue: 4 }

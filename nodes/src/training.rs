@@ -13,6 +13,7 @@ use stablehand_geometry::translation_base::BaseConfig;
 use stablehand_geometry::{OpenSkeleton, Vec3};
 use stablehand_nets::batch::{denoiser_inputs, predicted_errors, quality_batch, quality_tensor};
 use stablehand_nets::clip::WorldClip;
+use stablehand_nets::flow::PathStart;
 use stablehand_nets::normalization::Normalization;
 use stablehand_nets::quality_net::QnInputs;
 use stablehand_nets::seeded::seeded_var_builder;
@@ -47,6 +48,14 @@ pub struct Opts {
     pub qn_augment: f64,
     #[arg(long, default_value_t = 2000)]
     pub qn_steps: usize,
+    /// Where the denoiser's training paths start.
+    #[arg(long, value_enum, default_value_t = Start::Clean)]
+    pub dit_start: Start,
+    /// Share of the denoiser's training windows cut from clips perturbed by 𝒜 (the paper: 1).
+    /// A denoiser started from the observation (`--dit-start observation`) learns to undo the
+    /// errors it is shown, 𝒜's among them, which no estimator of the family makes.
+    #[arg(long, default_value_t = 1.0, value_parser = share)]
+    pub dit_augment: f64,
     #[arg(long, default_value_t = 20000)]
     pub dit_steps: usize,
     #[arg(long, default_value_t = 16)]
@@ -164,6 +173,26 @@ impl From<Inputs> for QnInputs {
         match i {
             Inputs::Paper => Self::Paper,
             Inputs::Evidence => Self::Evidence,
+        }
+    }
+}
+
+/// Where the denoiser's training paths start (`--dit-start`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Start {
+    /// The paper's (eq. forward): the clean motion wherever the quality trusts the channel.
+    Clean,
+    /// The sampler's own start, the observation wherever the quality trusts it (eq. qs_init):
+    /// the network learns to carry the estimator's output to the clean motion, where the
+    /// paper's path never shows it an observation error.
+    Observation,
+}
+
+impl From<Start> for PathStart {
+    fn from(s: Start) -> Self {
+        match s {
+            Start::Clean => Self::Clean,
+            Start::Observation => Self::Observation,
         }
     }
 }
@@ -416,6 +445,7 @@ pub fn fit(
         denoiser: dcfg.clone(),
         window,
         translation_base: Some(base),
+        path_start: a.dit_start.into(),
     };
     let first = resume(a, &ddir, &vd, &mut opt, &trained)?;
     let dit_state = |opt: &AdamW| TrainState {
@@ -441,7 +471,7 @@ pub fn fit(
             &sigma_train,
             &base,
             Draws {
-                augment: 1.0,
+                augment: a.dit_augment,
                 confidences: false,
             },
         );
@@ -464,7 +494,7 @@ pub fn fit(
             quality: quality_tensor(&q, &dev)?,
             cond,
         };
-        let loss = denoiser_loss(&dit, &db, &mut rng)?;
+        let loss = denoiser_loss(&dit, &db, trained.path_start, &mut rng)?;
         let shown = format!(
             "loss {:.4} (fm {:.4})",
             loss.total.to_scalar::<f32>()?,

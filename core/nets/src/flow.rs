@@ -44,6 +44,40 @@ pub fn quality_adjusted_velocity(x1: &Tensor, eps: &Tensor, q_tilde: &Tensor) ->
     q_tilde.affine(-1.0, 1.0)? * (x1 - eps)?
 }
 
+/// Where a training path starts (`train --dit-start`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PathStart {
+    /// The paper's eq. forward: x₀ = q̃ ⊙ x₁ + (1 − q̃) ⊙ ε, the clean motion wherever the
+    /// channel is trusted. The sampler then starts at the observation (eq. qs_init), which is
+    /// that start only where the observation has no error.
+    #[default]
+    Clean,
+    /// The sampler's own start, x₀ = q̃ ⊙ ȳ + (1 − q̃) ⊙ ε ([`observation_path`]): the network
+    /// learns to carry the observation it is started from to the clean motion.
+    Observation,
+}
+
+/// The training path from the sampler's start (paper eq. qs_init) to the clean motion:
+/// x₀ = q̃ ⊙ ȳ + (1 − q̃) ⊙ ε, x_τ = τ·x₁ + (1 − τ)·x₀ and the velocity target u = x₁ − x₀.
+/// Returns (x_τ, u). Where ȳ = x₁ this is paper eq. forward exactly (x_τ = α ⊙ x₁ + (1 − α) ⊙ ε
+/// with α = 1 − (1 − τ)(1 − q̃), u = (1 − q̃) ⊙ (x₁ − ε)); where the observation has an error,
+/// eq. forward trains from a start the sampler never sees, and this path from the one it does.
+/// x₁ = x_τ + (1 − τ)·u still holds, so [`implied_clean`] and the auxiliary losses are unchanged.
+pub fn observation_path(
+    x1: &Tensor,
+    y_bar: &Tensor,
+    eps: &Tensor,
+    q_tilde: &Tensor,
+    tau: &Tensor,
+) -> Result<(Tensor, Tensor)> {
+    let x0 = quality_aware_init(y_bar, eps, q_tilde)?;
+    let t = tau_b(tau)?;
+    let x_tau = (x1.broadcast_mul(&t)? + x0.broadcast_mul(&t.affine(-1.0, 1.0)?)?)?;
+    let u = (x1 - x0)?;
+    Ok((x_tau, u))
+}
+
 /// x̃₁ = x_τ + (1 − τ) v: the clean trajectory implied by a velocity (paper Sec. 3.3, "Training
 /// objective"); exact for the true velocity since 1 − α = (1 − τ)(1 − q̃).
 pub fn implied_clean(x_tau: &Tensor, v: &Tensor, tau: &Tensor) -> Result<Tensor> {
@@ -80,17 +114,16 @@ pub struct FlowLoss {
     pub wrist: Tensor,
 }
 
-/// Training objective for one batch given the model's velocity `v` at (x_τ, τ).
+/// Training objective for one batch given the model's velocity `v` at (x_τ, τ) and the target
+/// `u` of the path x_τ lies on.
 pub fn flow_loss(
     v: &Tensor,
     x_tau: &Tensor,
     x1: &Tensor,
-    eps: &Tensor,
-    q_tilde: &Tensor,
+    u: &Tensor,
     tau: &Tensor,
 ) -> Result<FlowLoss> {
-    let u = quality_adjusted_velocity(x1, eps, q_tilde)?;
-    let fm = fm_loss(v, &u)?;
+    let fm = fm_loss(v, u)?;
     let x1_hat = implied_clean(x_tau, v, tau)?;
     let smooth = smooth_loss(&x1_hat)?;
     let wrist = wrist_loss(&x1_hat, x1)?;
@@ -223,9 +256,51 @@ mod tests {
             assert!((a - b).abs() < 1e-5);
         }
         // With the true velocity and x̃₁ = x₁ both auxiliary terms reduce to their closed forms.
-        let l = flow_loss(&u, &xt, &x1, &eps, &q, &tau).unwrap();
+        let l = flow_loss(&u, &xt, &x1, &u, &tau).unwrap();
         assert!(l.fm.to_scalar::<f32>().unwrap() < 1e-10);
         assert!(l.wrist.to_scalar::<f32>().unwrap() < 1e-9);
+    }
+
+    #[test]
+    fn the_observation_path_is_eq_forward_for_an_exact_observation() {
+        let (x1, eps, q) = (rand(S, 15), rand(S, 16), uniform(S, 17));
+        let tau = Tensor::new(&[0.2f32, 0.9], &Device::Cpu).unwrap();
+        let (xt, u) = observation_path(&x1, &x1, &eps, &q, &tau).unwrap();
+        let paper = interpolate(&x1, &eps, &per_channel_alpha(&tau, &q).unwrap()).unwrap();
+        let target = quality_adjusted_velocity(&x1, &eps, &q).unwrap();
+        for (a, b) in v(&xt).iter().zip(v(&paper)) {
+            assert!((a - b).abs() < 1e-5);
+        }
+        for (a, b) in v(&u).iter().zip(v(&target)) {
+            assert!((a - b).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn the_observation_path_starts_where_the_sampler_does_and_ends_at_x1() {
+        let (x1, y, eps, q) = (rand(S, 18), rand(S, 19), rand(S, 20), uniform(S, 21));
+        let x0 = v(&quality_aware_init(&y, &eps, &q).unwrap());
+        let zero = Tensor::zeros(2, DType::F32, &Device::Cpu).unwrap();
+        let (start, u) = observation_path(&x1, &y, &eps, &q, &zero).unwrap();
+        let (x1v, yv, ev, qv) = (v(&x1), v(&y), v(&eps), v(&q));
+        for i in 0..x0.len() {
+            // x₀ = q̃ȳ + (1 − q̃)ε by hand, and u = x₁ − x₀.
+            let by_hand = qv[i] * yv[i] + (1.0 - qv[i]) * ev[i];
+            assert!((x0[i] - by_hand).abs() < 1e-5);
+            assert!((v(&start)[i] - by_hand).abs() < 1e-5);
+            assert!((v(&u)[i] - (x1v[i] - by_hand)).abs() < 1e-5);
+        }
+        // Mid-path the true velocity implies x₁, and one Euler step from τ = 0 lands on it.
+        let tau = Tensor::new(&[0.35f32, 0.6], &Device::Cpu).unwrap();
+        let (xt, u) = observation_path(&x1, &y, &eps, &q, &tau).unwrap();
+        for (a, b) in v(&implied_clean(&xt, &u, &tau).unwrap()).iter().zip(&x1v) {
+            assert!((a - b).abs() < 1e-5);
+        }
+        let (_, u0) = observation_path(&x1, &y, &eps, &q, &zero).unwrap();
+        let end = euler_solve(&start, 1, |_, _| Ok(u0.clone())).unwrap();
+        for (a, b) in v(&end).iter().zip(&x1v) {
+            assert!((a - b).abs() < 1e-5);
+        }
     }
 
     #[test]

@@ -6,7 +6,10 @@
 //! 1000-step linear warm-up then cosine decay, ‖∇‖ ≤ 1.0, seed 42.
 
 use crate::denoiser::{Conditioning, Denoiser};
-use crate::flow::{FlowLoss, broadcast_quality, flow_loss, interpolate, per_channel_alpha};
+use crate::flow::{
+    FlowLoss, PathStart, broadcast_quality, flow_loss, interpolate, observation_path,
+    per_channel_alpha, quality_adjusted_velocity,
+};
 use crate::normalization::Normalization;
 use crate::quality_net::{QualityInput, QualityNet, qn_loss};
 use crate::seeded::{rand_uniform, randn};
@@ -231,6 +234,9 @@ pub struct DenoiserCheckpoint {
     /// §7); absent in checkpoints from before it, which were trained on world positions.
     #[serde(default)]
     pub translation_base: Option<stablehand_geometry::translation_base::BaseConfig>,
+    /// Where the training paths started; the paper's clean start in checkpoints from before it.
+    #[serde(default)]
+    pub path_start: PathStart,
 }
 
 /// max |x| over a tensor (diagnostics and tests).
@@ -246,17 +252,31 @@ pub struct DenoiserBatch {
     pub cond: Conditioning,
 }
 
-/// The flow-matching loss of one batch: τ ~ U(0,1), ε ~ N(0, I), x_τ on the per-channel path,
-/// v = v_θ(x_τ, τ; c), then L = L_FM + 0.1 L_smooth + 5 L_wrist.
-pub fn denoiser_loss(model: &Denoiser, batch: &DenoiserBatch, rng: &mut Rng) -> Result<FlowLoss> {
+/// The flow-matching loss of one batch: τ ~ U(0,1), ε ~ N(0, I), x_τ on the per-channel path
+/// from `start` (the paper's eq. forward, or from the sampler's start at the conditioning's
+/// observation), v = v_θ(x_τ, τ; c), then L = L_FM + 0.1 L_smooth + 5 L_wrist.
+pub fn denoiser_loss(
+    model: &Denoiser,
+    batch: &DenoiserBatch,
+    start: PathStart,
+    rng: &mut Rng,
+) -> Result<FlowLoss> {
     let (b, t, c) = batch.x1.dims3()?;
     let dev = batch.x1.device();
     let tau = rand_uniform(rng, &[b], dev)?;
     let eps = randn(rng, &[b, t, c], dev)?;
     let q_tilde = broadcast_quality(&batch.quality)?;
-    let x_tau = interpolate(&batch.x1, &eps, &per_channel_alpha(&tau, &q_tilde)?)?;
+    let (x_tau, u) = match start {
+        PathStart::Clean => (
+            interpolate(&batch.x1, &eps, &per_channel_alpha(&tau, &q_tilde)?)?,
+            quality_adjusted_velocity(&batch.x1, &eps, &q_tilde)?,
+        ),
+        PathStart::Observation => {
+            observation_path(&batch.x1, &batch.cond.obs, &eps, &q_tilde, &tau)?
+        }
+    };
     let v = model.forward(&x_tau, &tau, &batch.quality, &batch.cond, true)?;
-    flow_loss(&v, &x_tau, &batch.x1, &eps, &q_tilde, &tau)
+    flow_loss(&v, &x_tau, &batch.x1, &u, &tau)
 }
 
 /// A quality-network training batch: inputs, log(1+e) targets [B,T,4], valid pairs [B,T,2].

@@ -16,6 +16,7 @@ use candle_nn::{VarBuilder, VarMap};
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_nets::denoiser::Block;
 use stablehand_nets::flops;
+use stablehand_nets::flow::PathStart;
 use stablehand_nets::layers::{Rope, frozen};
 use stablehand_nets::seeded::{rand_uniform, randn};
 use stablehand_nets::train::{
@@ -551,7 +552,7 @@ fn train_rows(
     let mut opt = AdamW::new(vm, OptimConfig::paper(1000))?;
     eprintln!("  DiT training step at batch {tb}…");
     let s = time(1, || {
-        let loss = denoiser_loss(dit, &batch, &mut rng.clone())?;
+        let loss = denoiser_loss(dit, &batch, PathStart::Clean, &mut rng.clone())?;
         Ok(opt.step(vm, &loss.total.backward()?)?)
     })?;
     rows.push(Row {

@@ -66,6 +66,12 @@ pub struct Args {
     /// --qn-augment`).
     #[arg(long, default_value_t = 1.0, value_parser = crate::training::share)]
     pub qn_augment: f64,
+    /// Where the denoiser's training paths start (as `train --dit-start`).
+    #[arg(long, value_enum, default_value_t = crate::training::Start::Clean)]
+    pub dit_start: crate::training::Start,
+    /// Share of the denoiser's windows perturbed by 𝒜 (as `train --dit-augment`).
+    #[arg(long, default_value_t = 1.0, value_parser = crate::training::share)]
+    pub dit_augment: f64,
     /// Calibrate the trained pair's wrist bandwidth σ_W before scoring
     /// (`graph/calibrate-release.yaml`, on a fresh noise draw of the six training takes:
     /// never the held-out one); `false` deploys with the paper's σ̂ alone.
@@ -142,6 +148,12 @@ fn built(a: &Args, mocap: &Path, out: &Path, seed: u64) -> Result<()> {
 }
 
 /// Run a graph (text, `--set` values) with a state directory, so that a stopped run resumes.
+/// A value enum as its command line spells it (for a `--set`).
+fn value_name(v: &impl clap::ValueEnum) -> String {
+    v.to_possible_value()
+        .map_or_else(String::new, |v| v.get_name().to_string())
+}
+
 fn run_graph(text: &str, name: &str, set: &[String], state: &Path) -> Result<()> {
     let graph = crate::graph_file::parse_graph(text, name, set, None)?;
     crate::graph_file::preflight(&graph, name, None)?;
@@ -226,12 +238,10 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
             format!("OUT={}", weights.display()),
             format!("QN_STEPS={}", a.qn_steps),
             format!("DIT_STEPS={}", a.dit_steps),
-            format!(
-                "QN_INPUTS={}",
-                clap::ValueEnum::to_possible_value(&a.qn_inputs)
-                    .map_or_else(String::new, |v| v.get_name().to_string())
-            ),
+            format!("QN_INPUTS={}", value_name(&a.qn_inputs)),
             format!("QN_AUGMENT={}", a.qn_augment),
+            format!("DIT_START={}", value_name(&a.dit_start)),
+            format!("DIT_AUGMENT={}", a.dit_augment),
         ];
         run_graph(
             TRAIN_GRAPH,

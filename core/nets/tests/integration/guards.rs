@@ -5,6 +5,7 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use stablehand_nets::flow::PathStart;
 use stablehand_nets::layers::frozen;
 use stablehand_nets::seeded::{rand_uniform, randn};
 use stablehand_nets::train::{
@@ -135,7 +136,13 @@ fn every_parameter_gets_a_gradient() {
     let cfg = tiny_dit();
     let (vm, dit) = build(|vb| Denoiser::new(&cfg, vb));
     randomize(&vm, 3);
-    let loss = denoiser_loss(&dit, &dit_batch(2, 2, 6, &cfg), &mut Rng::new(5)).unwrap();
+    let loss = denoiser_loss(
+        &dit,
+        &dit_batch(2, 2, 6, &cfg),
+        PathStart::Clean,
+        &mut Rng::new(5),
+    )
+    .unwrap();
     let grads = loss.total.backward().unwrap();
     for (name, var) in vm.data().lock().unwrap().iter() {
         let g = grads
@@ -160,6 +167,31 @@ fn every_parameter_gets_a_gradient() {
             "QN parameter {name} has an all-zero gradient"
         );
     }
+}
+
+#[test]
+fn the_observation_start_is_the_papers_path_where_the_observation_is_exact() {
+    let cfg = tiny_dit();
+    let (vm, dit) = build(|vb| Denoiser::new(&cfg, vb));
+    randomize(&vm, 7);
+    let loss = |b: &DenoiserBatch, start| {
+        let l = denoiser_loss(&dit, b, start, &mut Rng::new(11)).unwrap();
+        l.total.to_scalar::<f32>().unwrap()
+    };
+    let mut b = dit_batch(8, 2, 6, &cfg);
+    b.cond.obs = b.x1.clone();
+    let (clean, observed) = (loss(&b, PathStart::Clean), loss(&b, PathStart::Observation));
+    assert!(
+        (clean - observed).abs() <= 1e-5 * clean.abs(),
+        "{clean} vs {observed}"
+    );
+    // An observation with an error: the path (and so the loss) is no longer the paper's.
+    b.cond.obs = (&b.x1 + 0.5).unwrap();
+    let (clean, observed) = (loss(&b, PathStart::Clean), loss(&b, PathStart::Observation));
+    assert!(
+        (clean - observed).abs() > 1e-2 * clean.abs(),
+        "{clean} vs {observed}"
+    );
 }
 
 #[test]
@@ -297,7 +329,7 @@ fn overfit_dit(steps: usize) -> (f32, f32) {
     let mut opt = AdamW::new(&vm, ocfg).unwrap();
     let (mut first, mut last) = (0.0, 0.0);
     for s in 0..steps {
-        let loss = denoiser_loss(&dit, &batch, &mut Rng::new(99)).unwrap();
+        let loss = denoiser_loss(&dit, &batch, PathStart::Clean, &mut Rng::new(99)).unwrap();
         let l = loss.total.to_scalar::<f32>().unwrap();
         if s == 0 {
             first = l;
@@ -353,7 +385,13 @@ fn run(
     let mut l = 0.0;
     for step in from..to {
         let batch = dit_batch(1000 + step as u64, 2, 6, cfg);
-        let loss = denoiser_loss(dit, &batch, &mut Rng::derive(42, step as u64)).unwrap();
+        let loss = denoiser_loss(
+            dit,
+            &batch,
+            PathStart::Clean,
+            &mut Rng::derive(42, step as u64),
+        )
+        .unwrap();
         l = loss.total.to_scalar::<f32>().unwrap();
         opt.step(vm, &loss.total.backward().unwrap()).unwrap();
     }
@@ -461,7 +499,7 @@ fn bf16_compute_tracks_f32() {
     let rel = max_abs(&(&bf16_out - &f32_out).unwrap()) / max_abs(&f32_out);
     assert!(rel < 0.05, "bf16 deviates by {rel} relative");
     // Training through the bf16 path reaches every parameter.
-    let loss = denoiser_loss(&dit, &b, &mut Rng::new(3)).unwrap();
+    let loss = denoiser_loss(&dit, &b, PathStart::Clean, &mut Rng::new(3)).unwrap();
     let grads = loss.total.backward().unwrap();
     assert!(vm.all_vars().iter().all(|v| grads.get(v).is_some()));
 }
