@@ -8,8 +8,8 @@
 # A quality network that reads the evidence (camera-frame observation, cues, the estimator's
 # confidence; docs/results.md, "The quality network on real motion") trains with
 #   --set QN_INPUTS=evidence --set QN_AUGMENT=0 --set QN_STEPS=2000
-# A denoiser trained from the sampler's own start (the observation where q̂ trusts it, not the
-# clean motion: `train --dit-start`) trains with --set DIT_START=observation
+# A denoiser trained from the sampler's own start on detected frames (the observation where q̂
+# trusts it, not the clean motion: `train --dit-start`) trains with --set DIT_START=observation
 graph: train-release
 nodes:
   - id: ingest

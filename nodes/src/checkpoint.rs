@@ -165,6 +165,7 @@ mod tests {
     /// no version wrote, is an error that names the field.
     #[test]
     fn a_denoiser_state_reads_by_its_fields() {
+        use stablehand_nets::flow::PathStart;
         use stablehand_nets::train::DenoiserCheckpoint;
         let embedded = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/weights/small/dit");
         let state: TrainState<DenoiserCheckpoint> = read_state(&embedded).unwrap();
@@ -190,6 +191,19 @@ mod tests {
         .unwrap();
         assert_eq!(old.config.translation_base, None);
         assert_eq!(old.config.window, state.config.window);
+        // Before the training start and 𝒜's share were recorded: the paper's, and a paper-trained
+        // state writes neither (so older builds read it).
+        assert_eq!(state.config.path_start, PathStart::Clean);
+        assert_eq!(state.config.augment, 1.0);
+        let written = serde_json::to_value(&state.config).unwrap();
+        assert!(written.get("path_start").is_none() && written.get("augment").is_none());
+        let new = read(&|d| {
+            d["config"]["path_start"] = "observation".into();
+            d["config"]["augment"] = 0.0.into();
+        })
+        .unwrap();
+        assert_eq!(new.config.path_start, PathStart::Observation);
+        assert_eq!(new.config.augment, 0.0);
         let err = read(&|d| {
             d["config"].as_object_mut().unwrap().remove("window");
         })

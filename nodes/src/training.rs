@@ -182,9 +182,9 @@ impl From<Inputs> for QnInputs {
 pub enum Start {
     /// The paper's (eq. forward): the clean motion wherever the quality trusts the channel.
     Clean,
-    /// The sampler's own start, the observation wherever the quality trusts it (eq. qs_init):
-    /// the network learns to carry the estimator's output to the clean motion, where the
-    /// paper's path never shows it an observation error.
+    /// The sampler's own start on detected frames, the observation wherever the quality trusts
+    /// it (eq. qs_init): the network learns to carry the estimator's output to the clean
+    /// motion, where the paper's path never shows it an observation error.
     Observation,
 }
 
@@ -446,6 +446,7 @@ pub fn fit(
         window,
         translation_base: Some(base),
         path_start: a.dit_start.into(),
+        augment: a.dit_augment,
     };
     let first = resume(a, &ddir, &vd, &mut opt, &trained)?;
     let dit_state = |opt: &AdamW| TrainState {
@@ -471,7 +472,7 @@ pub fn fit(
             &sigma_train,
             &base,
             Draws {
-                augment: a.dit_augment,
+                augment: trained.augment,
                 confidences: false,
             },
         );

@@ -54,8 +54,17 @@ pub enum PathStart {
     #[default]
     Clean,
     /// The sampler's own start, x₀ = q̃ ⊙ ȳ + (1 − q̃) ⊙ ε ([`observation_path`]): the network
-    /// learns to carry the observation it is started from to the clean motion.
+    /// learns to carry the observation it is started from to the clean motion. On detected
+    /// frames; in a detection gap both paths start from noise (q̂ = 0 there), where the
+    /// sampler's output stage starts from the gap's bridge at its decaying quality.
     Observation,
+}
+
+impl PathStart {
+    /// Whether this is the paper's start (which checkpoints leave unwritten).
+    pub fn is_clean(&self) -> bool {
+        *self == Self::Clean
+    }
 }
 
 /// The training path from the sampler's start (paper eq. qs_init) to the clean motion:
@@ -290,15 +299,15 @@ mod tests {
             assert!((v(&start)[i] - by_hand).abs() < 1e-5);
             assert!((v(&u)[i] - (x1v[i] - by_hand)).abs() < 1e-5);
         }
-        // Mid-path the true velocity implies x₁, and one Euler step from τ = 0 lands on it.
+        // Mid-path, x_τ lies on the line from x₀ to x₁ and the true velocity implies x₁.
         let tau = Tensor::new(&[0.35f32, 0.6], &Device::Cpu).unwrap();
         let (xt, u) = observation_path(&x1, &y, &eps, &q, &tau).unwrap();
-        for (a, b) in v(&implied_clean(&xt, &u, &tau).unwrap()).iter().zip(&x1v) {
-            assert!((a - b).abs() < 1e-5);
+        let xtv = v(&xt);
+        for i in 0..xtv.len() {
+            let t = if i < 5 * 108 { 0.35f32 } else { 0.6 };
+            assert!((xtv[i] - (t * x1v[i] + (1.0 - t) * x0[i])).abs() < 1e-5);
         }
-        let (_, u0) = observation_path(&x1, &y, &eps, &q, &zero).unwrap();
-        let end = euler_solve(&start, 1, |_, _| Ok(u0.clone())).unwrap();
-        for (a, b) in v(&end).iter().zip(&x1v) {
+        for (a, b) in v(&implied_clean(&xt, &u, &tau).unwrap()).iter().zip(&x1v) {
             assert!((a - b).abs() < 1e-5);
         }
     }

@@ -234,9 +234,21 @@ pub struct DenoiserCheckpoint {
     /// §7); absent in checkpoints from before it, which were trained on world positions.
     #[serde(default)]
     pub translation_base: Option<stablehand_geometry::translation_base::BaseConfig>,
-    /// Where the training paths started; the paper's clean start in checkpoints from before it.
-    #[serde(default)]
+    /// Where the training paths started; the paper's clean start in checkpoints from before it
+    /// (and not written for it, so that older builds read those checkpoints still).
+    #[serde(default, skip_serializing_if = "PathStart::is_clean")]
     pub path_start: PathStart,
+    /// The share of training windows under 𝒜; the paper's 1 where absent (and not written).
+    #[serde(default = "all_windows", skip_serializing_if = "is_all_windows")]
+    pub augment: f64,
+}
+
+fn all_windows() -> f64 {
+    1.0
+}
+
+fn is_all_windows(share: &f64) -> bool {
+    *share == 1.0
 }
 
 /// max |x| over a tensor (diagnostics and tests).

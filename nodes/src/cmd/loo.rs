@@ -147,13 +147,13 @@ fn built(a: &Args, mocap: &Path, out: &Path, seed: u64) -> Result<()> {
     Ok(())
 }
 
-/// Run a graph (text, `--set` values) with a state directory, so that a stopped run resumes.
 /// A value enum as its command line spells it (for a `--set`).
 fn value_name(v: &impl clap::ValueEnum) -> String {
     v.to_possible_value()
         .map_or_else(String::new, |v| v.get_name().to_string())
 }
 
+/// Run a graph (text, `--set` values) with a state directory, so that a stopped run resumes.
 fn run_graph(text: &str, name: &str, set: &[String], state: &Path) -> Result<()> {
     let graph = crate::graph_file::parse_graph(text, name, set, None)?;
     crate::graph_file::preflight(&graph, name, None)?;
