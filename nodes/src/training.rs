@@ -186,6 +186,8 @@ pub enum Start {
     /// it (eq. qs_init): the network learns to carry the estimator's output to the clean
     /// motion, where the paper's path never shows it an observation error.
     Observation,
+    /// The sampler's start on the finger channels, the paper's on the wrists.
+    Fingers,
 }
 
 impl From<Start> for PathStart {
@@ -193,6 +195,7 @@ impl From<Start> for PathStart {
         match s {
             Start::Clean => Self::Clean,
             Start::Observation => Self::Observation,
+            Start::Fingers => Self::Fingers,
         }
     }
 }

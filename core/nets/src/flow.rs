@@ -3,7 +3,7 @@
 //! Shapes: states and q̃ are [B, T, 108]; τ is [B].
 
 use candle_core::{D, Result, Tensor};
-use stablehand_geometry::state::{HAND_DIM, P, STATE_DIM};
+use stablehand_geometry::state::{HAND_DIM, P, STATE_DIM, is_wrist_channel};
 
 /// λ_smooth and λ_wrist of the total objective (paper eq. aux_losses).
 pub const LAMBDA_SMOOTH: f64 = 0.1;
@@ -58,6 +58,11 @@ pub enum PathStart {
     /// frames; in a detection gap both paths start from noise (q̂ = 0 there), where the
     /// sampler's output stage starts from the gap's bridge at its decaying quality.
     Observation,
+    /// The sampler's start on the finger channels and the paper's on the wrists: x₀ as
+    /// [`Observation`](Self::Observation) with ȳ's wrist channels replaced by x₁
+    /// ([`observed_fingers`]). The network learns to undo the estimator's finger errors, and to
+    /// regenerate the wrists as the paper trains it to.
+    Fingers,
 }
 
 impl PathStart {
@@ -85,6 +90,17 @@ pub fn observation_path(
     let x_tau = (x1.broadcast_mul(&t)? + x0.broadcast_mul(&t.affine(-1.0, 1.0)?)?)?;
     let u = (x1 - x0)?;
     Ok((x_tau, u))
+}
+
+/// The start's observation for [`PathStart::Fingers`]: ȳ on the finger channels, x₁ on the
+/// wrist channels (p, r of each hand), so that [`observation_path`] is paper eq. forward there.
+pub fn observed_fingers(y_bar: &Tensor, x1: &Tensor) -> Result<Tensor> {
+    let fingers: Vec<u8> = (0..STATE_DIM)
+        .map(|c| u8::from(!is_wrist_channel(c)))
+        .collect();
+    Tensor::from_vec(fingers, STATE_DIM, y_bar.device())?
+        .broadcast_as(y_bar.shape())?
+        .where_cond(y_bar, x1)
 }
 
 /// x̃₁ = x_τ + (1 − τ) v: the clean trajectory implied by a velocity (paper Sec. 3.3, "Training
@@ -282,6 +298,19 @@ mod tests {
         }
         for (a, b) in v(&u).iter().zip(v(&target)) {
             assert!((a - b).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn the_fingers_start_takes_the_observation_on_finger_channels_only() {
+        let (x1, y) = (rand(S, 22), rand(S, 23));
+        let mixed = v(&observed_fingers(&y, &x1).unwrap());
+        let (x1v, yv) = (v(&x1), v(&y));
+        for i in 0..mixed.len() {
+            // Channel c of a hand: 0..3 the wrist position, 3..9 its rotation, then the fingers.
+            let wrist = i % 54 < 9;
+            let want = if wrist { x1v[i] } else { yv[i] };
+            assert_eq!(mixed[i], want, "channel {}", i % 108);
         }
     }
 

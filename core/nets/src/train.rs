@@ -8,7 +8,7 @@
 use crate::denoiser::{Conditioning, Denoiser};
 use crate::flow::{
     FlowLoss, PathStart, broadcast_quality, flow_loss, interpolate, observation_path,
-    per_channel_alpha, quality_adjusted_velocity,
+    observed_fingers, per_channel_alpha, quality_adjusted_velocity,
 };
 use crate::normalization::Normalization;
 use crate::quality_net::{QualityInput, QualityNet, qn_loss};
@@ -285,6 +285,10 @@ pub fn denoiser_loss(
         ),
         PathStart::Observation => {
             observation_path(&batch.x1, &batch.cond.obs, &eps, &q_tilde, &tau)?
+        }
+        PathStart::Fingers => {
+            let y_bar = observed_fingers(&batch.cond.obs, &batch.x1)?;
+            observation_path(&batch.x1, &y_bar, &eps, &q_tilde, &tau)?
         }
     };
     let v = model.forward(&x_tau, &tau, &batch.quality, &batch.cond, true)?;

@@ -5,6 +5,7 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use stablehand_geometry::state::{STATE_DIM, is_wrist_channel};
 use stablehand_nets::flow::PathStart;
 use stablehand_nets::layers::frozen;
 use stablehand_nets::seeded::{rand_uniform, randn};
@@ -192,6 +193,46 @@ fn the_observation_start_is_the_papers_path_where_the_observation_is_exact() {
         (clean - observed).abs() > 1e-2 * clean.abs(),
         "{clean} vs {observed}"
     );
+}
+
+#[test]
+fn the_fingers_start_is_the_papers_path_on_wrists_and_the_samplers_on_fingers() {
+    let cfg = tiny_dit();
+    let (vm, dit) = build(|vb| Denoiser::new(&cfg, vb));
+    randomize(&vm, 8);
+    let loss = |b: &DenoiserBatch, start| {
+        let l = denoiser_loss(&dit, b, start, &mut Rng::new(12)).unwrap();
+        l.total.to_scalar::<f32>().unwrap()
+    };
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-5 * a.abs();
+    // An error of 0.5 on the wrist channels (p, r) only, or on the finger channels only.
+    let error_on = |wrist: bool| {
+        let m: Vec<f32> = (0..STATE_DIM)
+            .map(|c| {
+                if is_wrist_channel(c) == wrist {
+                    0.5
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Tensor::from_vec(m, STATE_DIM, &DEV).unwrap()
+    };
+    let mut b = dit_batch(8, 2, 6, &cfg);
+    b.cond.obs = b.x1.broadcast_add(&error_on(true)).unwrap();
+    let (clean, fingers) = (loss(&b, PathStart::Clean), loss(&b, PathStart::Fingers));
+    assert!(close(clean, fingers), "wrist error: {clean} vs {fingers}");
+    assert!(!close(loss(&b, PathStart::Observation), fingers));
+    b.cond.obs = b.x1.broadcast_add(&error_on(false)).unwrap();
+    let (observed, fingers) = (
+        loss(&b, PathStart::Observation),
+        loss(&b, PathStart::Fingers),
+    );
+    assert!(
+        close(observed, fingers),
+        "finger error: {observed} vs {fingers}"
+    );
+    assert!(!close(loss(&b, PathStart::Clean), fingers));
 }
 
 #[test]
