@@ -136,6 +136,27 @@ fn link_release(from: &Path, to: &Path, prefix: &str, keep: &dyn Fn(&str) -> boo
     Ok(())
 }
 
+/// A fold trained before is scored as it is: refuse one whose denoiser was trained from
+/// another start or 𝒜 share than this run asks for, rather than report it under these flags.
+fn trained_as_asked(a: &Args, weights: &Path) -> Result<()> {
+    use stablehand_nets::train::{DenoiserCheckpoint, TrainState};
+    let dit = weights.join("dit");
+    let found: TrainState<DenoiserCheckpoint> = crate::checkpoint::read_state(&dit)?;
+    let asked = stablehand_nets::flow::PathStart::from(a.dit_start);
+    let (start, augment) = (found.config.path_start, found.config.augment);
+    if start != asked || augment != a.dit_augment {
+        bail!(
+            "{}: trained with --dit-start {} --dit-augment {augment}, this run asks for \
+             --dit-start {} --dit-augment {}; pass those flags to score it, or use another --out",
+            dit.display(),
+            serde_json::to_value(start)?.as_str().unwrap_or("?"),
+            value_name(&a.dit_start),
+            a.dit_augment
+        );
+    }
+    Ok(())
+}
+
 /// A set of the builder, unless a finished one is there (its `done` marker, written after the
 /// builder returns).
 fn built(a: &Args, mocap: &Path, out: &Path, seed: u64) -> Result<()> {
@@ -226,6 +247,9 @@ pub fn fold(a: &Args) -> Result<ExitCode> {
         link_release(&set, &train, &format!("s{j}-"), &|_| true)?;
     }
     let weights = base.join("weights");
+    if base.join("trained").exists() {
+        trained_as_asked(a, &weights)?;
+    }
     if !weights.join("dit/model.safetensors").exists() || !base.join("trained").exists() {
         eprintln!(
             "loo: training on {} (QN {} steps, DiT {} steps)",
@@ -407,4 +431,47 @@ pub fn summary(out: &Path) -> Result<ExitCode> {
     }
     print!("{}", table(&folds)?);
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        loo: Args,
+    }
+
+    /// A fold's weights are scored only under the start and 𝒜 share they were trained with.
+    #[test]
+    fn a_fold_trained_from_another_start_is_refused_by_name() {
+        let embedded = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/weights/small/dit");
+        let mut doc: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(embedded.join("train_state.json")).unwrap(),
+        )
+        .unwrap();
+        let weights = std::env::temp_dir().join(format!("sh-loo-start-{}", std::process::id()));
+        std::fs::create_dir_all(weights.join("dit")).unwrap();
+        let check = |doc: &serde_json::Value, flags: &[&str]| {
+            std::fs::write(weights.join("dit/train_state.json"), doc.to_string()).unwrap();
+            let cli = Cli::try_parse_from([&["loo", "--fold", "0"], flags].concat()).unwrap();
+            trained_as_asked(&cli.loo, &weights).map_err(|e| format!("{e:#}"))
+        };
+        // The embedded denoiser: the paper's start, every window under 𝒜.
+        check(&doc, &["--dit-start", "clean"]).unwrap();
+        let err = check(&doc, &["--dit-start", "fingers"]).unwrap_err();
+        assert!(
+            err.contains("trained with --dit-start clean --dit-augment 1")
+                && err.contains("asks for --dit-start fingers --dit-augment 1"),
+            "{err}"
+        );
+        doc["config"]["path_start"] = "fingers".into();
+        doc["config"]["augment"] = 0.5.into();
+        check(&doc, &["--dit-start", "fingers", "--dit-augment", "0.5"]).unwrap();
+        let err = check(&doc, &["--dit-start", "fingers"]).unwrap_err();
+        assert!(err.contains("--dit-augment 0.5, this run"), "{err}");
+        std::fs::remove_dir_all(&weights).unwrap();
+    }
 }
