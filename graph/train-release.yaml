@@ -8,8 +8,10 @@
 # A quality network that reads the evidence (camera-frame observation, cues, the estimator's
 # confidence; docs/results.md, "The quality network on real motion") trains with
 #   --set QN_INPUTS=evidence --set QN_AUGMENT=0 --set QN_STEPS=2000
-# A denoiser trained from the sampler's own start on detected frames (the observation where q̂
-# trusts it, not the clean motion: `train --dit-start`) trains with --set DIT_START=observation
+# The denoiser trains from the sampler's own start on the finger channels (the observation where
+# q̂ trusts it, not the clean motion) and the paper's on the wrists: DIT_START=fingers, the
+# default here since it beat the paper's start on three leave-one-take-out folds
+# (docs/results.md); --set DIT_START=clean is the paper's path, observation the sampler's on all.
 graph: train-release
 nodes:
   - id: ingest
@@ -30,7 +32,7 @@ nodes:
            "--qn-steps", "${QN_STEPS:-400}", "--dit-steps", "${DIT_STEPS:-2500}",
            "--batch", "${BATCH:-8}", "--window", "${WINDOW:-64}", "--lr", "${LR:-1e-3}",
            "--warmup", "${WARMUP:-100}", "--qn-inputs", "${QN_INPUTS:-paper}",
-           "--qn-augment", "${QN_AUGMENT:-1}", "--dit-start", "${DIT_START:-clean}",
+           "--qn-augment", "${QN_AUGMENT:-1}", "--dit-start", "${DIT_START:-fingers}",
            "--dit-augment", "${DIT_AUGMENT:-1}",
            "--checkpoint-every", "250"]
     inputs:
