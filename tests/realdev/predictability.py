@@ -4,10 +4,13 @@ motion").
 
 usage: predictability.py FIT.mcap TEST.mcap
 
-Both recordings are runs of `graph/realdev-quality.yaml` (topics `ingest/obs`, `world/world`)
-on two seeds of the same development noise model. The true error is the quality signal's wrist
-error e_W = ‖ȳ_p − p‖ + 85 mm · geodesic angle (the fingers' needs the hand model's forward
-kinematics, which this script does not have). Per detected hand-frame it builds the cues a
+Both are recordings with topics `ingest/obs` and `world/world`: `tests/realdev/record.yaml` on
+a development set (two seeds of one noise model: how far the cues rank its errors at all), or
+FIT from `tests/realdev/record-synth.yaml` on a training family (how far a reader fitted there
+ranks the development set's errors: what a network trained on that family can learn from
+them). The true error is the quality signal's wrist error e_W = ‖ȳ_p − p‖ + 85 mm · geodesic
+angle (the fingers' needs the hand model's forward kinematics, which this script does not
+have). Per detected hand-frame it builds the cues a
 quality network could read — the confidence, √(frames since the camera track's anchor / 150),
 the depth along the ray and its deviation from the clip's median and from a ±15-frame median,
 the frame-to-frame jump of the camera-frame wrist, ‖θ‖ and its step, the detection run's age and
@@ -15,7 +18,8 @@ length, the distance to the nearest gap, the off-axis angle — and fits a quadr
 regression of log(1 + e_W) on them on FIT (both hands pooled). It prints Spearman's ρ of the
 fit's prediction with the true error on TEST, per cue set. The fit has seen the noise model it
 is tested on (another seed of it), which no quality network trained on the project's own
-estimator family has: a network far below these values leaves evidence unread.
+estimator family has: a network far below these values leaves evidence unread. Fitted on a
+family instead, it says what that family teaches about the set's errors.
 """
 
 import sys

@@ -47,10 +47,19 @@ pub struct Difficulty {
     /// confidence follows its own position error (`observe::RunEstimator`).
     #[serde(default)]
     pub per_run_share: f64,
+    /// The wearer's eye height, metres above the floor (the table is at 0.78 m): from U(lo, hi)
+    /// per clip. A standing wearer (1.45–1.65) sees the hands at about 0.7–0.95 m; a seated one
+    /// (down to 1.15) at 0.45–0.7 m, the reach of most egocentric rigs.
+    #[serde(default = "standing")]
+    pub eye_height: [f64; 2],
 }
 
 fn one() -> f64 {
     1.0
+}
+
+fn standing() -> [f64; 2] {
+    [1.45, 1.65]
 }
 
 impl Difficulty {
@@ -72,6 +81,7 @@ impl Difficulty {
         confidence_noise: 0.0,
         randomise: false,
         per_run_share: 0.0,
+        eye_height: [1.45, 1.65],
     };
 
     /// A family of real-like estimators: `medium`'s failure modes plus per-run depth re-locks,
@@ -83,6 +93,7 @@ impl Difficulty {
             finger_scale_min: 0.6,
             confidence_noise: 0.3,
             randomise: true,
+            eye_height: [1.15, 1.65],
             ..Self::medium()
         }
     }

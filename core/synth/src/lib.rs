@@ -56,7 +56,7 @@ pub fn generate_clip(cfg: &SynthConfig, index: usize) -> Clip {
     let mut rng = Rng::derive(cfg.seed, index as u64);
     let mut gt = motion::hand_motion(&mut rng, cfg.frames, cfg.fps);
     let d = &cfg.difficulty;
-    let wearer = motion::Wearer::draw(&mut rng, d.walk_speed);
+    let wearer = motion::Wearer::draw(&mut rng, d.walk_speed, d.eye_height);
     wearer.carry(&mut gt, cfg.fps);
     let cam_gt = motion::camera_motion(&mut rng, &wearer, &gt, cfg.fps, d.head_turn_rate);
     let observations = observe::observe(&mut rng, &gt, &cam_gt, cfg.fps, d);
@@ -123,6 +123,47 @@ mod tests {
         );
     }
 
+    /// The real-like family's wearers sit as well as stand: its eyes start anywhere in
+    /// [1.15, 1.65] m, so some clips see the hands from nearer than any standing wearer of
+    /// `medium` (eyes in [1.45, 1.65] m) does; `medium`'s clips are drawn as before.
+    #[test]
+    fn the_real_like_family_sees_the_hands_from_seated_and_standing_heights() {
+        let clips = |difficulty| {
+            let cfg = SynthConfig {
+                seed: 5,
+                difficulty,
+                ..SynthConfig::default()
+            };
+            (0..16).map(move |i| generate_clip(&cfg, i))
+        };
+        // The eye at t = 0 without the gait bob (≤ 1 cm), and the median eye-to-wrist distance.
+        let view = |c: Clip| {
+            let eye = c.cam_gt[0].centre.z;
+            let mut d: Vec<f64> = (c.gt.iter().zip(&c.cam_gt))
+                .flat_map(|(pair, cam)| pair.map(|s| (s.wrist() - cam.centre).norm()))
+                .collect();
+            d.sort_by(f64::total_cmp);
+            (eye, d[d.len() / 2])
+        };
+        let medium: Vec<_> = clips(config::Difficulty::medium()).map(view).collect();
+        let real: Vec<_> = clips(config::Difficulty::real()).map(view).collect();
+        for (eye, _) in &medium {
+            assert!((1.44..=1.66).contains(eye), "a medium eye at {eye:.2} m");
+        }
+        let seated = real.iter().filter(|(eye, _)| *eye < 1.44).count();
+        assert!(
+            seated >= 4,
+            "{seated} of 16 real-like clips have an eye below 1.44 m"
+        );
+        let nearest = |v: &[(f64, f64)]| v.iter().map(|x| x.1).fold(f64::INFINITY, f64::min);
+        assert!(
+            nearest(&real) + 0.1 < nearest(&medium),
+            "the nearest median hand distance: real-like {:.2} m, medium {:.2} m",
+            nearest(&real),
+            nearest(&medium)
+        );
+    }
+
     /// The per-run kind of estimator scores its own error: over its clips, the hand-frames
     /// whose camera-frame wrist error is above the median have the lower mean confidence.
     #[test]
@@ -185,8 +226,11 @@ mod tests {
                     for h in 0..2 {
                         if o.detected[t][h] && !o.flipped[t] {
                             let cam = c.cam_gt[t].hand_to_camera(&c.gt[t][h]).unwrap();
-                            obs += o.obs_cam[t][h].theta().iter().map(|x| x.abs()).sum::<f64>();
-                            gt += cam.theta().iter().map(|x| x.abs()).sum::<f64>();
+                            // The least-squares slope of observed on true angles: the
+                            // under-articulation factor, which zero-mean noise leaves alone.
+                            let (o, g) = (o.obs_cam[t][h].theta(), cam.theta());
+                            obs += o.iter().zip(g.iter()).map(|(o, g)| o * g).sum::<f64>();
+                            gt += g.iter().map(|g| g * g).sum::<f64>();
                         }
                     }
                 }
@@ -196,7 +240,7 @@ mod tests {
         let (rm, rr) = (ratio(&medium), ratio(&real));
         assert!(
             rr < rm - 0.05,
-            "finger amplitude obs/GT: real {rr} vs medium {rm}"
+            "finger slope obs/GT: real {rr} vs medium {rm}"
         );
         // That the other presets' random streams are unchanged is checked by
         // `the_evaluation_set_is_the_demo_corpus` (tests/): the committed corpus regenerates.

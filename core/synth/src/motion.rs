@@ -338,13 +338,13 @@ pub struct Wearer {
 }
 
 impl Wearer {
-    /// A standing point near the table's edge and a walk of up to `walk_speed` m/s in a random
-    /// heading.
-    pub fn draw(rng: &mut Rng, walk_speed: f64) -> Self {
+    /// A point near the table's edge, the eye at a height in `eye_height` (m), and a walk of up
+    /// to `walk_speed` m/s in a random heading.
+    pub fn draw(rng: &mut Rng, walk_speed: f64, eye_height: [f64; 2]) -> Self {
         let head0 = Vec3::new(
             rng.range(-0.12, 0.0),
             rng.range(-0.05, 0.05),
-            rng.range(1.45, 1.65),
+            rng.range(eye_height[0], eye_height[1]),
         );
         let heading = rng.range(0.0, std::f64::consts::TAU);
         let walk = Vec3::new(heading.cos(), heading.sin(), 0.0) * rng.range(0.0, walk_speed);
