@@ -30,7 +30,8 @@ pub struct Args {
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,
     /// Difficulty preset: easy, medium, hard, real (a family of real-like estimators: per-run
-    /// depth re-locks, finger under-articulation, loose confidence, knobs randomised per clip),
+    /// depth re-locks, finger under-articulation, loose confidence, knobs randomised per clip,
+    /// seated and standing wearers),
     /// or family (real, with a second kind of estimator on half the clips: wrist errors per
     /// detection run, a confidence that follows its own error).
     #[arg(long, default_value = "medium", value_parser = parse_difficulty)]
