@@ -58,7 +58,7 @@ fn one() -> f64 {
     1.0
 }
 
-fn standing() -> [f64; 2] {
+const fn standing() -> [f64; 2] {
     [1.45, 1.65]
 }
 
@@ -81,7 +81,7 @@ impl Difficulty {
         confidence_noise: 0.0,
         randomise: false,
         per_run_share: 0.0,
-        eye_height: [1.45, 1.65],
+        eye_height: standing(),
     };
 
     /// A family of real-like estimators: `medium`'s failure modes plus per-run depth re-locks,
