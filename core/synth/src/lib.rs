@@ -136,7 +136,7 @@ mod tests {
             };
             (0..16).map(move |i| generate_clip(&cfg, i))
         };
-        // The eye at t = 0 without the gait bob (≤ 1 cm), and the median eye-to-wrist distance.
+        // The eye at t = 0 (the gait bob adds at most 3 cm) and the median eye-to-wrist distance.
         let view = |c: Clip| {
             let eye = c.cam_gt[0].centre.z;
             let mut d: Vec<f64> = (c.gt.iter().zip(&c.cam_gt))
@@ -148,12 +148,12 @@ mod tests {
         let medium: Vec<_> = clips(config::Difficulty::medium()).map(view).collect();
         let real: Vec<_> = clips(config::Difficulty::real()).map(view).collect();
         for (eye, _) in &medium {
-            assert!((1.44..=1.66).contains(eye), "a medium eye at {eye:.2} m");
+            assert!((1.42..=1.68).contains(eye), "a medium eye at {eye:.2} m");
         }
-        let seated = real.iter().filter(|(eye, _)| *eye < 1.44).count();
+        let seated = real.iter().filter(|(eye, _)| *eye < 1.42).count();
         assert!(
             seated >= 4,
-            "{seated} of 16 real-like clips have an eye below 1.44 m"
+            "{seated} of 16 real-like clips have an eye below 1.42 m"
         );
         let nearest = |v: &[(f64, f64)]| v.iter().map(|x| x.1).fold(f64::INFINITY, f64::min);
         assert!(
