@@ -52,6 +52,11 @@ pub struct Difficulty {
     /// (down to 1.15) at 0.45–0.7 m, the reach of most egocentric rigs.
     #[serde(default = "standing")]
     pub eye_height: [f64; 2],
+    /// Each finger hinge's own slow wander, radians per term (`motion::hand_motion`; 0: the
+    /// fingers move only with the scripted grips). It draws from a stream of its own, so the
+    /// rest of every clip is the same at any value.
+    #[serde(default)]
+    pub finger_wander: f64,
 }
 
 fn one() -> f64 {
@@ -82,6 +87,7 @@ impl Difficulty {
         randomise: false,
         per_run_share: 0.0,
         eye_height: standing(),
+        finger_wander: 0.0,
     };
 
     /// A family of real-like estimators: `medium`'s failure modes plus per-run depth re-locks,

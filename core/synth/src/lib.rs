@@ -20,7 +20,10 @@ pub use stats::CorpusStats;
 use observe::{Events, INTRINSICS, Observations};
 use stablehand_geometry::camera::{CameraPose, Intrinsics};
 use stablehand_geometry::state::HandState;
-use stablehand_rng::Rng;
+use stablehand_rng::{Rng, splitmix64};
+
+/// Salt of the fingers' own wander stream (`Difficulty::finger_wander`), apart from the clip's.
+const WANDER_STREAM: u64 = 0x57A1_DE12_F1A6_E125;
 
 /// One synthetic clip. Per-frame arrays have one entry per frame; `[_; 2]` is (left, right).
 #[derive(Clone, Debug)]
@@ -54,8 +57,15 @@ pub fn clip_id(seed: u64, index: usize) -> String {
 /// Generate clip `index` of the corpus described by `cfg`.
 pub fn generate_clip(cfg: &SynthConfig, index: usize) -> Clip {
     let mut rng = Rng::derive(cfg.seed, index as u64);
-    let mut gt = motion::hand_motion(&mut rng, cfg.frames, cfg.fps);
+    let mut wander_rng = Rng::derive(splitmix64(cfg.seed ^ WANDER_STREAM), index as u64);
     let d = &cfg.difficulty;
+    let mut gt = motion::hand_motion(
+        &mut rng,
+        &mut wander_rng,
+        d.finger_wander,
+        cfg.frames,
+        cfg.fps,
+    );
     let wearer = motion::Wearer::draw(&mut rng, d.walk_speed, d.eye_height);
     wearer.carry(&mut gt, cfg.fps);
     let cam_gt = motion::camera_motion(&mut rng, &wearer, &gt, cfg.fps, d.head_turn_rate);
@@ -161,6 +171,47 @@ mod tests {
             "the nearest median hand distance: real-like {:.2} m, medium {:.2} m",
             nearest(&real),
             nearest(&medium)
+        );
+    }
+
+    /// The fingers' own wander changes the fingers and nothing else: wrists, camera and the
+    /// estimator's events are the same clip's, and the finger joints move faster (the scripted
+    /// grips alone give about 0.12 rad/s; real takes 0.27).
+    #[test]
+    fn finger_wander_moves_the_fingers_of_the_same_clip() {
+        let clips = |finger_wander| {
+            let cfg = SynthConfig {
+                seed: 9,
+                difficulty: config::Difficulty {
+                    finger_wander,
+                    ..config::Difficulty::medium()
+                },
+                ..SynthConfig::default()
+            };
+            (0..6).map(|i| generate_clip(&cfg, i)).collect::<Vec<_>>()
+        };
+        let (still, lively) = (clips(0.0), clips(0.1));
+        let speed = |c: &[Clip]| {
+            let tracks: Vec<_> = c
+                .iter()
+                .map(|c| (c.gt.clone(), c.gt_valid.clone()))
+                .collect();
+            motion_stats::MotionStats::compute(&tracks, 30.0).finger_speed_rad_s[0]
+        };
+        for (a, b) in still.iter().zip(&lively) {
+            assert_eq!(a.cam_gt, b.cam_gt);
+            assert_eq!(a.events(), b.events());
+            for (x, y) in a.gt.iter().zip(&b.gt) {
+                for h in 0..2 {
+                    assert_eq!(x[h].wrist(), y[h].wrist());
+                }
+            }
+            assert_ne!(a.gt, b.gt);
+        }
+        let (s, l) = (speed(&still), speed(&lively));
+        assert!(
+            l > 1.8 * s && l > 0.2,
+            "finger speed p50: {s:.3} → {l:.3} rad/s"
         );
     }
 

@@ -256,8 +256,18 @@ fn sample_script(keys: &[Key], t: f64) -> (Vec3, UnitQuaternion<f64>, f64, Grip)
     )
 }
 
-/// Ground-truth world states of both hands for `frames` frames at `fps`.
-pub fn hand_motion(rng: &mut Rng, frames: usize, fps: f64) -> Vec<[HandState; 2]> {
+/// Ground-truth world states of both hands for `frames` frames at `fps`. Each finger hinge also
+/// wanders on its own, a slow wobble (0.2–0.8 Hz) of up to three times `finger_wander` radians,
+/// drawn from `wander_rng`: the scripted grips move the fingers together, real hands also move
+/// them one by one. Every other draw comes from `rng`, so any `finger_wander` gives the same
+/// script, wearer, camera and estimator, and 0 gives the grips alone.
+pub fn hand_motion(
+    rng: &mut Rng,
+    wander_rng: &mut Rng,
+    finger_wander: f64,
+    frames: usize,
+    fps: f64,
+) -> Vec<[HandState; 2]> {
     let duration = frames as f64 / fps;
     let mut left = hand_script(rng, Side::Left, duration);
     let mut right = hand_script(rng, Side::Right, duration);
@@ -272,20 +282,23 @@ pub fn hand_motion(rng: &mut Rng, frames: usize, fps: f64) -> Vec<[HandState; 2]
             let tremor: [Wobble; 3] = std::array::from_fn(|_| Wobble::new(rng, 0.003, 1.5));
             let sway: [Wobble; 3] = std::array::from_fn(|_| Wobble::new(rng, 0.03, 0.8));
             let wiggle = Wobble::new(rng, 0.06, 1.0);
-            (keys, side, jitter, tremor, sway, wiggle)
+            let wander: [Wobble; 20] =
+                std::array::from_fn(|_| Wobble::new(wander_rng, finger_wander, 0.8));
+            (keys, side, jitter, tremor, sway, wiggle, wander)
         })
         .collect();
     (0..frames)
         .map(|f| {
             let t = f as f64 / fps;
             std::array::from_fn(|h| {
-                let (keys, side, jitter, tremor, sway, wiggle) = &per_hand[h];
+                let (keys, side, jitter, tremor, sway, wiggle, wander) = &per_hand[h];
                 let (wrist, rot, closure, grip) = sample_script(keys, t);
                 let wrist = wrist + Vec3::from_fn(|i, _| tremor[i].at(t));
                 let wobble = UnitQuaternion::from_scaled_axis(Vec3::from_fn(|i, _| sway[i].at(t)));
                 let rotation = (wobble * rot).to_rotation_matrix().into_inner();
                 let closure = (closure + wiggle.at(t)).clamp(0.0, 1.0);
-                let theta = theta_from_hinges(*side, &grip_angles(grip, closure, jitter));
+                let offsets = std::array::from_fn(|i| jitter[i] + wander[i].at(t));
+                let theta = theta_from_hinges(*side, &grip_angles(grip, closure, &offsets));
                 HandState::new(&wrist, &rotation, &theta)
             })
         })
@@ -455,8 +468,8 @@ mod tests {
 
     #[test]
     fn motion_is_smooth_and_above_the_table() {
-        let mut rng = Rng::new(11);
-        let m = hand_motion(&mut rng, 300, 30.0);
+        let (mut rng, mut wander) = (Rng::new(11), Rng::new(12));
+        let m = hand_motion(&mut rng, &mut wander, 0.1, 300, 30.0);
         for h in 0..2 {
             for w in m.windows(2) {
                 let v = (w[1][h].wrist() - w[0][h].wrist()).norm() * 30.0;

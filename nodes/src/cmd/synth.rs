@@ -36,6 +36,11 @@ pub struct Args {
     /// detection run, a confidence that follows its own error).
     #[arg(long, default_value = "medium", value_parser = parse_difficulty)]
     pub difficulty: Difficulty,
+    /// Each finger hinge's own slow wander, radians per term, over the preset's (0: the fingers
+    /// move only with the scripted grips). 0.1 brings the median finger-joint speed to that of
+    /// real takes (`realdev stats`). Only the fingers change: the rest of every clip is the same.
+    #[arg(long, value_parser = parse_finger_wander)]
+    pub finger_wander: Option<f64>,
     /// Print the statistics as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -48,8 +53,24 @@ pub fn parse_difficulty(name: &str) -> Result<Difficulty, String> {
     })
 }
 
+/// A `--finger-wander` amplitude: finite, 0–0.5 rad.
+pub fn parse_finger_wander(v: &str) -> Result<f64, String> {
+    match v.parse::<f64>() {
+        Ok(x) if (0.0..=0.5).contains(&x) => Ok(x),
+        _ => Err(format!("expected radians from 0 to 0.5, got '{v}'")),
+    }
+}
+
+/// `difficulty` with its finger wander set to `finger_wander` where one is given.
+pub fn with_finger_wander(difficulty: Difficulty, finger_wander: Option<f64>) -> Difficulty {
+    Difficulty {
+        finger_wander: finger_wander.unwrap_or(difficulty.finger_wander),
+        ..difficulty
+    }
+}
+
 pub fn config(a: &Args) -> Result<SynthConfig> {
-    let difficulty = a.difficulty;
+    let difficulty = with_finger_wander(a.difficulty, a.finger_wander);
     if a.frames < 3 {
         bail!(
             "--frames: need at least 3 frames per clip, got {}",

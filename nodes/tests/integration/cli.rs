@@ -67,6 +67,40 @@ fn synth_is_deterministic_and_reports_statistics() {
     ]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--difficulty"));
+    // The fingers' own wander is recorded in the corpus's config; an amplitude out of range is
+    // refused with the flag named.
+    let lively = scratch("synth-lively");
+    let ok = stablehand(&[
+        "synth",
+        "--clips",
+        "1",
+        "--frames",
+        "30",
+        "--finger-wander",
+        "0.1",
+        "--out",
+        lively.to_str().unwrap(),
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let corpus: Value =
+        serde_json::from_str(&std::fs::read_to_string(lively.join("corpus.json")).unwrap())
+            .unwrap();
+    assert_eq!(corpus["config"]["difficulty"]["finger_wander"], 0.1);
+    let bad = stablehand(&[
+        "synth",
+        "--clips",
+        "1",
+        "--finger-wander",
+        "2",
+        "--out",
+        lively.to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--finger-wander"));
     // The motion statistics of the two (identical) corpora: one column each, the same numbers;
     // a directory without clip files is an error that names it.
     let stats = stablehand(&["realdev", "stats", a.to_str().unwrap(), b.to_str().unwrap()]);

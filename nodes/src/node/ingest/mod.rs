@@ -78,6 +78,9 @@ pub struct Args {
     #[arg(long, default_value = "medium", requires = "synth",
           value_parser = crate::cmd::synth::parse_difficulty)]
     difficulty: stablehand_synth::Difficulty,
+    /// Each finger hinge's own slow wander in `--synth` clips, radians (`synth --help`).
+    #[arg(long, requires = "synth", value_parser = crate::cmd::synth::parse_finger_wander)]
+    finger_wander: Option<f64>,
     /// Frames per message (0: a whole clip per message).
     #[arg(long, default_value_t = 0)]
     chunk: usize,
@@ -178,7 +181,12 @@ fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
     Ok(if let Some(dir) = &a.corpus.clips {
         Box::new(files::ClipDir::open(dir, shard)?)
     } else if let Some(n) = a.corpus.synth {
-        Box::new(files::Synthetic::new(n, a.corpus.seed, a.difficulty, shard))
+        Box::new(files::Synthetic::new(
+            n,
+            a.corpus.seed,
+            crate::cmd::synth::with_finger_wander(a.difficulty, a.finger_wander),
+            shard,
+        ))
     } else if let Some(dir) = &a.corpus.release {
         Box::new(files::Release::open(
             dir,
