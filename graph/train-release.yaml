@@ -10,8 +10,8 @@
 #   --set QN_INPUTS=evidence --set QN_AUGMENT=0 --set QN_STEPS=2000
 # The denoiser trains from the sampler's own start on the finger channels (the observation where
 # q̂ trusts it, not the clean motion) and the paper's on the wrists: DIT_START=fingers, the
-# default here since it beat the paper's start on PA and W over four leave-one-take-out folds,
-# level on WA (docs/results.md); --set DIT_START=clean is the paper's path, observation the
+# default here since it beat the paper's start on PA over the seven leave-one-take-out folds,
+# level on W and WA (docs/results.md); --set DIT_START=clean is the paper's path, observation the
 # sampler's on all.
 graph: train-release
 nodes:

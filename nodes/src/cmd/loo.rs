@@ -67,9 +67,9 @@ pub struct Args {
     #[arg(long, default_value_t = 1.0, value_parser = crate::training::share)]
     pub qn_augment: f64,
     /// Where the denoiser's training paths start (as `train --dit-start`). The sampler's own
-    /// start on the fingers and the paper's on the wrists by default: over four folds it beat the
-    /// paper's start on the mean of PA and W and was level on WA (docs/results.md, "The
-    /// sampler's own start in training").
+    /// start on the fingers and the paper's on the wrists by default: over the seven folds it beat
+    /// the paper's start on the mean of PA (−2.7 %) and was level on W and WA (docs/results.md,
+    /// "The sampler's own start in training").
     #[arg(long, value_enum, default_value_t = crate::training::Start::Fingers)]
     pub dit_start: crate::training::Start,
     /// Share of the denoiser's windows perturbed by 𝒜 (as `train --dit-augment`).
