@@ -57,6 +57,11 @@ pub struct Difficulty {
     /// rest of every clip is the same at any value.
     #[serde(default)]
     pub finger_wander: f64,
+    /// Each digit's own slow closure, in units of a full grip per term (`motion::hand_motion`; 0:
+    /// the digits close only together, with the scripted grips). Drawn from the same stream as
+    /// `finger_wander`, after it, so either leaves the other's motion as it was.
+    #[serde(default)]
+    pub digit_wander: f64,
 }
 
 fn one() -> f64 {
@@ -88,6 +93,7 @@ impl Difficulty {
         per_run_share: 0.0,
         eye_height: standing(),
         finger_wander: 0.0,
+        digit_wander: 0.0,
     };
 
     /// A family of real-like estimators: `medium`'s failure modes plus per-run depth re-locks,

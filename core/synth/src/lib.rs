@@ -62,7 +62,10 @@ pub fn generate_clip(cfg: &SynthConfig, index: usize) -> Clip {
     let mut gt = motion::hand_motion(
         &mut rng,
         &mut wander_rng,
-        d.finger_wander,
+        motion::FingerWander {
+            hinge: d.finger_wander,
+            digit: d.digit_wander,
+        },
         cfg.frames,
         cfg.fps,
     );
@@ -175,43 +178,55 @@ mod tests {
     }
 
     /// The fingers' own wander changes the fingers and nothing else: wrists, camera and the
-    /// estimator's events are the same clip's, and the finger joints move faster (the scripted
-    /// grips alone give about 0.12 rad/s; real takes 0.27).
+    /// estimator's events are the same clip's. Each hinge's wander makes the finger joints move
+    /// faster (the scripted grips alone give about 0.12 rad/s; real takes 0.27); each digit's
+    /// own closure spreads the articulation over more synergies (real takes hold 0.70 of its
+    /// variance in two components, the grips alone about 0.9).
     #[test]
-    fn finger_wander_moves_the_fingers_of_the_same_clip() {
-        let clips = |finger_wander| {
+    fn finger_and_digit_wander_move_the_fingers_of_the_same_clip() {
+        let clips = |finger_wander, digit_wander| {
             let cfg = SynthConfig {
                 seed: 9,
                 difficulty: config::Difficulty {
                     finger_wander,
+                    digit_wander,
                     ..config::Difficulty::medium()
                 },
                 ..SynthConfig::default()
             };
             (0..6).map(|i| generate_clip(&cfg, i)).collect::<Vec<_>>()
         };
-        let (still, lively) = (clips(0.0), clips(0.1));
-        let speed = |c: &[Clip]| {
+        let (still, hinges, digits) = (clips(0.0, 0.0), clips(0.1, 0.0), clips(0.0, 0.35));
+        let stats = |c: &[Clip]| {
             let tracks: Vec<_> = c
                 .iter()
                 .map(|c| (c.gt.clone(), c.gt_valid.clone()))
                 .collect();
-            motion_stats::MotionStats::compute(&tracks, 30.0).finger_speed_rad_s[0]
+            motion_stats::MotionStats::compute(&tracks, 30.0)
         };
-        for (a, b) in still.iter().zip(&lively) {
-            assert_eq!(a.cam_gt, b.cam_gt);
-            assert_eq!(a.events(), b.events());
-            for (x, y) in a.gt.iter().zip(&b.gt) {
-                for h in 0..2 {
-                    assert_eq!(x[h].wrist(), y[h].wrist());
+        for lively in [&hinges, &digits] {
+            for (a, b) in still.iter().zip(lively) {
+                assert_eq!(a.cam_gt, b.cam_gt);
+                assert_eq!(a.events(), b.events());
+                for (x, y) in a.gt.iter().zip(&b.gt) {
+                    for h in 0..2 {
+                        assert_eq!(x[h].wrist(), y[h].wrist());
+                    }
                 }
+                assert_ne!(a.gt, b.gt);
             }
-            assert_ne!(a.gt, b.gt);
         }
-        let (s, l) = (speed(&still), speed(&lively));
+        let (s, h, d) = (stats(&still), stats(&hinges), stats(&digits));
+        let (s_speed, h_speed) = (s.finger_speed_rad_s[0], h.finger_speed_rad_s[0]);
         assert!(
-            l > 1.8 * s && l > 0.2,
-            "finger speed p50: {s:.3} → {l:.3} rad/s"
+            h_speed > 1.8 * s_speed && h_speed > 0.2,
+            "finger speed p50: {s_speed:.3} → {h_speed:.3} rad/s"
+        );
+        assert!(
+            d.synergy_pc2 < s.synergy_pc2 - 0.05,
+            "variance in PC1–2: {:.3} → {:.3}",
+            s.synergy_pc2,
+            d.synergy_pc2
         );
     }
 

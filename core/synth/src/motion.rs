@@ -6,7 +6,7 @@
 use nalgebra::{Rotation3, Unit, UnitQuaternion};
 use stablehand_geometry::camera::CameraPose;
 use stablehand_geometry::rotation::matrix_to_axis_angle;
-use stablehand_geometry::skeleton::{HINGES, Side};
+use stablehand_geometry::skeleton::{HINGES, Hinge, Side};
 use stablehand_geometry::state::HandState;
 use stablehand_geometry::{Mat3, Vec3};
 use stablehand_rng::Rng;
@@ -223,11 +223,16 @@ struct Wobble {
 
 impl Wobble {
     fn new(rng: &mut Rng, amplitude: f64, max_hz: f64) -> Self {
+        Self::between(rng, amplitude, 0.2, max_hz)
+    }
+
+    /// Terms of up to `amplitude` each at `min_hz`–`max_hz`.
+    fn between(rng: &mut Rng, amplitude: f64, min_hz: f64, max_hz: f64) -> Self {
         Self {
             terms: std::array::from_fn(|_| {
                 (
                     amplitude * rng.range(0.3, 1.0),
-                    rng.range(0.2, max_hz),
+                    rng.range(min_hz, max_hz),
                     rng.range(0.0, std::f64::consts::TAU),
                 )
             }),
@@ -256,15 +261,50 @@ fn sample_script(keys: &[Key], t: f64) -> (Vec3, UnitQuaternion<f64>, f64, Grip)
     )
 }
 
-/// Ground-truth world states of both hands for `frames` frames at `fps`. Each finger hinge also
-/// wanders on its own, a slow wobble (0.2–0.8 Hz) of up to three times `finger_wander` radians,
-/// drawn from `wander_rng`: the scripted grips move the fingers together, real hands also move
-/// them one by one. Every other draw comes from `rng`, so any `finger_wander` gives the same
-/// script, wearer, camera and estimator, and 0 gives the grips alone.
+/// The digit a hinge moves: 0 the thumb, 1–4 the index to the little finger (MyoHand names
+/// carry the digit number 2–5; the thumb's have none).
+fn digit(h: &Hinge) -> usize {
+    h.name
+        .chars()
+        .find(char::is_ascii_digit)
+        .map_or(0, |c| c as usize - '1' as usize)
+}
+
+/// Frequencies of a digit's own closure (Hz): slower than the hinges' wander, as a real hand
+/// shifts its grasp.
+const DIGIT_HZ: (f64, f64) = (0.05, 0.25);
+
+/// How far each hinge moves between the open hand and a full power grip (radians): one unit of a
+/// digit's closure.
+fn closure_span() -> [f64; 20] {
+    let (open, closed) = (
+        grip_angles(Grip::Power, 0.0, &[0.0; 20]),
+        grip_angles(Grip::Power, 1.0, &[0.0; 20]),
+    );
+    std::array::from_fn(|i| closed[i] - open[i])
+}
+
+/// How the fingers move beside the scripted grips, both drawn from a stream of their own.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FingerWander {
+    /// Each hinge's own slow wobble, radians per term.
+    pub hinge: f64,
+    /// Each digit's own slow closure, in units of the full grip per term: its joints flex
+    /// together, as one digit of a real hand does.
+    pub digit: f64,
+}
+
+/// Ground-truth world states of both hands for `frames` frames at `fps`. The scripted grips move
+/// the fingers together; real hands also move them one by one. So each digit closes and opens on
+/// its own, a slow wobble (0.2–0.8 Hz) of up to three times `wander.digit` of a full grip that
+/// flexes its joints together, and each hinge wanders on its own by up to three times
+/// `wander.hinge` radians. Both are drawn from `wander_rng` (the hinges' first), every other
+/// draw from `rng`: any wander gives the same script, wearer, camera and estimator, and none
+/// gives the grips alone.
 pub fn hand_motion(
     rng: &mut Rng,
     wander_rng: &mut Rng,
-    finger_wander: f64,
+    wander: FingerWander,
     frames: usize,
     fps: f64,
 ) -> Vec<[HandState; 2]> {
@@ -282,22 +322,33 @@ pub fn hand_motion(
             let tremor: [Wobble; 3] = std::array::from_fn(|_| Wobble::new(rng, 0.003, 1.5));
             let sway: [Wobble; 3] = std::array::from_fn(|_| Wobble::new(rng, 0.03, 0.8));
             let wiggle = Wobble::new(rng, 0.06, 1.0);
-            let wander: [Wobble; 20] =
-                std::array::from_fn(|_| Wobble::new(wander_rng, finger_wander, 0.8));
-            (keys, side, jitter, tremor, sway, wiggle, wander)
+            let hinges: [Wobble; 20] =
+                std::array::from_fn(|_| Wobble::new(wander_rng, wander.hinge, 0.8));
+            (keys, side, jitter, tremor, sway, wiggle, hinges)
         })
         .collect();
+    let digits: Vec<[Wobble; 5]> = (0..2)
+        .map(|_| {
+            std::array::from_fn(|_| {
+                Wobble::between(wander_rng, wander.digit, DIGIT_HZ.0, DIGIT_HZ.1)
+            })
+        })
+        .collect();
+    let span = closure_span();
     (0..frames)
         .map(|f| {
             let t = f as f64 / fps;
             std::array::from_fn(|h| {
-                let (keys, side, jitter, tremor, sway, wiggle, wander) = &per_hand[h];
+                let (keys, side, jitter, tremor, sway, wiggle, hinges) = &per_hand[h];
+                let digits = &digits[h];
                 let (wrist, rot, closure, grip) = sample_script(keys, t);
                 let wrist = wrist + Vec3::from_fn(|i, _| tremor[i].at(t));
                 let wobble = UnitQuaternion::from_scaled_axis(Vec3::from_fn(|i, _| sway[i].at(t)));
                 let rotation = (wobble * rot).to_rotation_matrix().into_inner();
                 let closure = (closure + wiggle.at(t)).clamp(0.0, 1.0);
-                let offsets = std::array::from_fn(|i| jitter[i] + wander[i].at(t));
+                let offsets = std::array::from_fn(|i| {
+                    jitter[i] + hinges[i].at(t) + digits[digit(&HINGES[i])].at(t) * span[i]
+                });
                 let theta = theta_from_hinges(*side, &grip_angles(grip, closure, &offsets));
                 HandState::new(&wrist, &rotation, &theta)
             })
@@ -469,7 +520,16 @@ mod tests {
     #[test]
     fn motion_is_smooth_and_above_the_table() {
         let (mut rng, mut wander) = (Rng::new(11), Rng::new(12));
-        let m = hand_motion(&mut rng, &mut wander, 0.1, 300, 30.0);
+        let m = hand_motion(
+            &mut rng,
+            &mut wander,
+            FingerWander {
+                hinge: 0.1,
+                digit: 0.1,
+            },
+            300,
+            30.0,
+        );
         for h in 0..2 {
             for w in m.windows(2) {
                 let v = (w[1][h].wrist() - w[0][h].wrist()).norm() * 30.0;

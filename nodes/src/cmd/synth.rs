@@ -39,8 +39,14 @@ pub struct Args {
     /// Each finger hinge's own slow wander, radians per term, over the preset's (0: the fingers
     /// move only with the scripted grips). 0.1 brings the median finger-joint speed to that of
     /// real takes (`realdev stats`). Only the fingers change: the rest of every clip is the same.
-    #[arg(long, value_parser = parse_finger_wander)]
+    #[arg(long, value_parser = parse_wander)]
     pub finger_wander: Option<f64>,
+    /// Each digit's own slow closure and opening, in units of a full grip per term, over the
+    /// preset's (0: the digits close only together). Its joints flex together, as a real
+    /// digit's do, so articulation spreads over more synergies (`realdev stats`). Only the
+    /// fingers change.
+    #[arg(long, value_parser = parse_wander)]
+    pub digit_wander: Option<f64>,
     /// Print the statistics as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -53,24 +59,25 @@ pub fn parse_difficulty(name: &str) -> Result<Difficulty, String> {
     })
 }
 
-/// A `--finger-wander` amplitude: finite, 0–0.5 rad.
-pub fn parse_finger_wander(v: &str) -> Result<f64, String> {
+/// A `--finger-wander` or `--digit-wander` amplitude: finite, 0–0.5.
+pub fn parse_wander(v: &str) -> Result<f64, String> {
     match v.parse::<f64>() {
         Ok(x) if (0.0..=0.5).contains(&x) => Ok(x),
-        _ => Err(format!("expected radians from 0 to 0.5, got '{v}'")),
+        _ => Err(format!("expected a number from 0 to 0.5, got '{v}'")),
     }
 }
 
-/// `difficulty` with its finger wander set to `finger_wander` where one is given.
-pub fn with_finger_wander(difficulty: Difficulty, finger_wander: Option<f64>) -> Difficulty {
+/// `difficulty` with its finger and digit wander set where one is given.
+pub fn with_wander(difficulty: Difficulty, finger: Option<f64>, digit: Option<f64>) -> Difficulty {
     Difficulty {
-        finger_wander: finger_wander.unwrap_or(difficulty.finger_wander),
+        finger_wander: finger.unwrap_or(difficulty.finger_wander),
+        digit_wander: digit.unwrap_or(difficulty.digit_wander),
         ..difficulty
     }
 }
 
 pub fn config(a: &Args) -> Result<SynthConfig> {
-    let difficulty = with_finger_wander(a.difficulty, a.finger_wander);
+    let difficulty = with_wander(a.difficulty, a.finger_wander, a.digit_wander);
     if a.frames < 3 {
         bail!(
             "--frames: need at least 3 frames per clip, got {}",

@@ -67,7 +67,7 @@ fn synth_is_deterministic_and_reports_statistics() {
     ]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--difficulty"));
-    // The fingers' own wander is recorded in the corpus's config; an amplitude out of range is
+    // The fingers' and digits' own wander is recorded in the corpus's config; an amplitude out of range is
     // refused with the flag named.
     let lively = scratch("synth-lively");
     let ok = stablehand(&[
@@ -78,6 +78,8 @@ fn synth_is_deterministic_and_reports_statistics() {
         "30",
         "--finger-wander",
         "0.1",
+        "--digit-wander",
+        "0.35",
         "--out",
         lively.to_str().unwrap(),
     ]);
@@ -90,6 +92,7 @@ fn synth_is_deterministic_and_reports_statistics() {
         serde_json::from_str(&std::fs::read_to_string(lively.join("corpus.json")).unwrap())
             .unwrap();
     assert_eq!(corpus["config"]["difficulty"]["finger_wander"], 0.1);
+    assert_eq!(corpus["config"]["difficulty"]["digit_wander"], 0.35);
     let bad = stablehand(&[
         "synth",
         "--clips",

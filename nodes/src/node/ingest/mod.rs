@@ -79,8 +79,11 @@ pub struct Args {
           value_parser = crate::cmd::synth::parse_difficulty)]
     difficulty: stablehand_synth::Difficulty,
     /// Each finger hinge's own slow wander in `--synth` clips, radians (`synth --help`).
-    #[arg(long, requires = "synth", value_parser = crate::cmd::synth::parse_finger_wander)]
+    #[arg(long, requires = "synth", value_parser = crate::cmd::synth::parse_wander)]
     finger_wander: Option<f64>,
+    /// Each digit's own slow closure in `--synth` clips, units of a full grip (`synth --help`).
+    #[arg(long, requires = "synth", value_parser = crate::cmd::synth::parse_wander)]
+    digit_wander: Option<f64>,
     /// Frames per message (0: a whole clip per message).
     #[arg(long, default_value_t = 0)]
     chunk: usize,
@@ -184,7 +187,7 @@ fn open(a: &Args, shard: Shard) -> Result<Box<dyn Source>> {
         Box::new(files::Synthetic::new(
             n,
             a.corpus.seed,
-            crate::cmd::synth::with_finger_wander(a.difficulty, a.finger_wander),
+            crate::cmd::synth::with_wander(a.difficulty, a.finger_wander, a.digit_wander),
             shard,
         ))
     } else if let Some(dir) = &a.corpus.release {
