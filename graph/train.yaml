@@ -3,12 +3,13 @@
 # and --resume. The CPU-sized defaults below are what produced the numbers in the README.
 #   stablehand run graph/train.yaml --set OUT=out/weights [--set CLIPS=96 --set DIT_STEPS=3000]
 # FINGER_WANDER (radians) and DIGIT_WANDER (of a full grip; `synth --help`) give the corpus's
-# fingers their own motion (0: grips only).
+# fingers their own motion (0: grips only); DIFFICULTY the corpus's preset (`synth --help`).
 graph: train
 nodes:
   - id: ingest
     kind: ingest
     args: ["--synth", "${CLIPS:-96}", "--seed", "${SEED:-100}",
+           "--difficulty", "${DIFFICULTY:-medium}",
            "--finger-wander", "${FINGER_WANDER:-0}", "--digit-wander", "${DIGIT_WANDER:-0}"]
     outputs:
       obs: { schema: observations, max_bytes: 4MiB }
