@@ -7,7 +7,10 @@ use stablehand_geometry::smooth;
 use stablehand_geometry::state::STATE_DIM;
 use stablehand_geometry::world::{Carry, GapFill, fill_gaps_carried};
 use stablehand_geometry::{HandModel, HandPose, HandState, Vec3};
-use stablehand_metrics::{ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip};
+use stablehand_metrics::{
+    ClipMetrics, JointTrack, Protocol, Summary, aggregate, evaluate_clip, procrustes_error_mm,
+    wrist_relative_error_mm,
+};
 use stablehand_nets::clip::WorldClip;
 
 /// A method's per-frame world-space prediction for both hands, `None` where it has nothing.
@@ -204,6 +207,55 @@ pub fn wrist_error_by_ray(clip: &WorldClip, pred: &Prediction) -> [RaySplit; 2] 
     out
 }
 
+/// Predicted-quality bins of the by-quality table, [lo, hi): where the sampler regenerates
+/// most (q̂ < 0.5), partly, hardly, and not at all (q̂ = 1 freezes a channel at the observation).
+pub const QUALITY_BINS: [(f64, f64); 4] = [(0.0, 0.5), (0.5, 0.9), (0.9, 0.999), (0.999, 1.01)];
+
+/// Sums and counts of per-frame errors per [`QUALITY_BINS`] bin of the clip's predicted quality:
+/// `[0]` the wrist component's (the `release` WA of one frame: joints relative to the wrist in
+/// the world's orientation, mm) by q̂_W, `[1]` the fingers' (the PA of one frame, mm) by q̂_F.
+pub type QualityBins = [[(f64, usize); QUALITY_BINS.len()]; 2];
+
+/// [`QualityBins`] of `pred` on the detected, GT-valid frames of `clip`, binned by `quality`
+/// (per frame: left wrist, left fingers, right wrist, right fingers). Each method is binned by
+/// the same q̂, so the rows compare the same frames: where the sampler regenerates a component,
+/// whether it does better than the observation it was given.
+pub fn errors_by_quality(clip: &WorldClip, pred: &Prediction, quality: &[[f64; 4]]) -> QualityBins {
+    let mut out = [[(0.0, 0usize); QUALITY_BINS.len()]; 2];
+    let bin = |q: f64| {
+        QUALITY_BINS
+            .iter()
+            .position(|&(lo, hi)| (lo..hi).contains(&q))
+    };
+    for side in Side::BOTH {
+        let h = side.index();
+        for (t, q) in quality.iter().enumerate().take(clip.frames()) {
+            if !(clip.detected[t][h] && clip.gt_valid[t][h]) {
+                continue;
+            }
+            let (Some(g), Some(p)) = (
+                joints(side, &clip.gt[t][h]),
+                pred.get(t)
+                    .and_then(|p| p[h])
+                    .and_then(|s| joints(side, &s)),
+            ) else {
+                continue;
+            };
+            let errors = [
+                Some(wrist_relative_error_mm(&p, &g)),
+                procrustes_error_mm(&p, &g),
+            ];
+            for (c, e) in errors.into_iter().enumerate() {
+                if let (Some(e), Some(b)) = (e, bin(q[2 * h + c])) {
+                    out[c][b].0 += e;
+                    out[c][b].1 += 1;
+                }
+            }
+        }
+    }
+    out
+}
+
 /// One method's scores of one clip: every protocol's metrics (in [`Protocol::ALL`] order) and
 /// the fraction of frames each hand is missing.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -216,6 +268,9 @@ pub struct ClipScores {
     /// [`wrist_error_by_ray`] (absent from older ledgers: empty).
     #[serde(default)]
     pub by_ray: [RaySplit; 2],
+    /// [`errors_by_quality`] (empty without a quality stream, and in older ledgers).
+    #[serde(default)]
+    pub by_quality: QualityBins,
     /// What the method output, for the report without ground truth (absent from older
     /// ledgers: empty).
     #[serde(default)]
@@ -223,7 +278,13 @@ pub struct ClipScores {
 }
 
 impl ClipScores {
-    pub fn new(clip: &WorldClip, pred: &Prediction, fps: f64) -> Self {
+    /// `quality`: the clip's predicted quality per frame, where the run has a quality stream.
+    pub fn new(
+        clip: &WorldClip,
+        pred: &Prediction,
+        quality: Option<&[[f64; 4]]>,
+        fps: f64,
+    ) -> Self {
         let t = clip.frames().max(1) as f64;
         Self {
             missing: std::array::from_fn(|h| {
@@ -235,6 +296,7 @@ impl ClipScores {
                 .collect(),
             by_gap: errors_by_gap(clip, pred),
             by_ray: wrist_error_by_ray(clip, pred),
+            by_quality: quality.map_or_else(Default::default, |q| errors_by_quality(clip, pred, q)),
             motion: crate::motion_report::Motion::new(clip, pred, fps),
         }
     }
@@ -246,6 +308,7 @@ pub struct MethodScores {
     pub missing: Vec<[f64; 2]>,
     pub by_gap: [(f64, usize); 1 + GAP_BINS.len()],
     pub by_ray: [RaySplit; 2],
+    pub by_quality: QualityBins,
     pub motion: crate::motion_report::Motion,
 }
 
@@ -263,6 +326,12 @@ impl MethodScores {
         }
         for (acc, r) in self.by_ray.iter_mut().zip(c.by_ray) {
             acc.add(r);
+        }
+        for (acc, bins) in self.by_quality.iter_mut().zip(c.by_quality) {
+            for (a, (sum, n)) in acc.iter_mut().zip(bins) {
+                a.0 += sum;
+                a.1 += n;
+            }
         }
         for (k, m) in c
             .per_protocol
@@ -318,6 +387,9 @@ pub struct MethodResult {
     pub by_gap: Vec<(Option<f64>, usize)>,
     /// The wrist error along the viewing ray and across it: detected frames, gaps.
     pub by_ray: [RaySplit; 2],
+    /// Per component (wrist, fingers) and [`QUALITY_BINS`] bin of q̂: the frame-weighted mean
+    /// per-frame error (mm, as [`errors_by_quality`]) with the frames counted.
+    pub by_quality: [Vec<(Option<f64>, usize)>; 2],
 }
 
 impl MethodResult {
@@ -335,6 +407,11 @@ impl MethodResult {
                 .map(|&(sum, n)| ((n > 0).then(|| sum / n as f64), n))
                 .collect(),
             by_ray: scores.by_ray,
+            by_quality: scores.by_quality.map(|bins| {
+                bins.iter()
+                    .map(|&(sum, n)| ((n > 0).then(|| sum / n as f64), n))
+                    .collect()
+            }),
         }
     }
 }
@@ -360,6 +437,7 @@ pub fn gain(results: &[MethodResult], k: usize) -> Option<[Option<f64>; 4]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stablehand_geometry::Mat3;
     use stablehand_geometry::camera::CameraPose;
     use stablehand_geometry::rotation::axis_angle_to_matrix;
 
@@ -415,6 +493,80 @@ mod tests {
         let mut partial = pred.clone();
         partial[11][0] = None;
         assert_eq!(errors_by_gap(&clip, &partial)[1].1, 2);
+    }
+
+    #[test]
+    fn component_errors_land_in_the_bin_of_their_predicted_quality() {
+        let t = 30;
+        let rot = |f: usize| axis_angle_to_matrix(&Vec3::new(0.1, 0.02 * f as f64, 0.0));
+        let hand =
+            |f: usize| HandState::new(&Vec3::new(0.01 * f as f64, 0.2, 0.4), &rot(f), &[0.1; 45]);
+        let gt: Vec<[HandState; 2]> = (0..t).map(|f| [hand(f), hand(f)]).collect();
+        // The left hand turned by 0.2 rad about its wrist on frames 0..10 (a pure orientation
+        // error: WA grows, PA stays 0), and moved by 3 mm on every other frame (WA and PA 0).
+        let turn = axis_angle_to_matrix(&Vec3::new(0.0, 0.0, 0.2));
+        let pred: Prediction = gt
+            .iter()
+            .enumerate()
+            .map(|(f, g)| {
+                let left = match f < 10 {
+                    true => HandState::new(&g[0].wrist(), &(turn * rot(f)), &[0.1; 45]),
+                    false => {
+                        let mut s = g[0];
+                        s.shift_wrist(&Vec3::new(0.003, 0.0, 0.0));
+                        s
+                    }
+                };
+                [Some(left), Some(g[1])]
+            })
+            .collect();
+        // Left wrist quality 0.3 on frames 0..10, 0.95 after; fingers trusted; the right hand
+        // missed on frames 20..30 and without a quality row on frames 0..5.
+        let quality: Vec<[f64; 4]> = (0..t)
+            .map(|f| {
+                let right = if f < 5 { f64::NAN } else { 0.6 };
+                [if f < 10 { 0.3 } else { 0.95 }, 1.0, right, right]
+            })
+            .collect();
+        let detected: Vec<[bool; 2]> = (0..t).map(|f| [true, f < 20]).collect();
+        let clip = WorldClip {
+            id: "c".into(),
+            obs: gt.clone(),
+            detected,
+            camera: vec![CameraPose::IDENTITY; t],
+            gt: gt.clone(),
+            gt_valid: vec![[true, true]; t],
+            features: Default::default(),
+            first_frame: 0,
+            true_camera: None,
+        };
+        let [wrist, fingers] = errors_by_quality(&clip, &pred, &quality);
+        let counts = |b: &[(f64, usize); 4]| b.map(|(_, n)| n);
+        // Wrist: left 10 frames at q̂ 0.3, 20 at 0.95; right 15 frames (5..20) at 0.6.
+        assert_eq!(counts(&wrist), [10, 15, 20, 0]);
+        // Fingers: left 30 at q̂ 1; right 15 at 0.6.
+        assert_eq!(counts(&fingers), [0, 15, 0, 30]);
+        // The turned frames' WA: each joint's offset from the wrist turned by 0.2 rad.
+        let expected: f64 = (0..10)
+            .map(|f| {
+                let g = joints(Side::Left, &gt[f][0]).unwrap();
+                g.iter()
+                    .map(|j| ((turn - Mat3::identity()) * (j - g[0])).norm())
+                    .sum::<f64>()
+                    / g.len() as f64
+                    * 1000.0
+            })
+            .sum::<f64>()
+            / 10.0;
+        assert!(expected > 1.0, "{expected}");
+        assert!(
+            (wrist[0].0 / 10.0 - expected).abs() < 1e-6,
+            "{wrist:?} {expected}"
+        );
+        // Everything else is exact up to a translation or a rotation about the wrist.
+        for (sum, n) in wrist[1..].iter().chain(&fingers) {
+            assert!(*sum < 1e-6 * (*n).max(1) as f64, "{sum} over {n}");
+        }
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! Rendering an evaluation's results (`crate::eval`): `metrics.json` and the Markdown report.
 
-use crate::eval::{GAIN, GAP_BINS, MISSING_BINS, MethodResult, RaySplit, gain};
+use crate::eval::{GAIN, GAP_BINS, MISSING_BINS, MethodResult, QUALITY_BINS, RaySplit, gain};
 use serde::Serialize;
 use stablehand_metrics::{Protocol, Summary};
 use std::fmt::Write as _;
@@ -115,14 +115,43 @@ pub fn metrics_json(results: &[MethodResult], note: &str) -> serde_json::Value {
             (r.name.clone(), v)
         })
         .collect();
-    serde_json::json!({
+    let by_quality: serde_json::Map<_, _> = results
+        .iter()
+        .filter(|r| has_quality_bins(r))
+        .map(|r| {
+            let part = |c: usize, error: &str| -> Vec<serde_json::Value> {
+                r.by_quality[c]
+                    .iter()
+                    .zip(QUALITY_BINS)
+                    .map(|((v, n), (lo, hi))| {
+                        serde_json::json!({"q_from": lo, "q_to": hi.min(1.0), error: v, "count": n})
+                    })
+                    .collect()
+            };
+            let v = serde_json::json!({
+                "wrist": part(0, "wa_mpjpe_mm"),
+                "fingers": part(1, "pa_mpjpe_mm"),
+            });
+            (r.name.clone(), v)
+        })
+        .collect();
+    let mut doc = serde_json::json!({
         "note": note,
         "protocol": Protocol::ALL[0].name(),
         "methods": at(0),
         "protocols": protocols,
         "w_by_gap_length": by_gap,
         "wrist_error_by_ray": by_ray,
-    })
+    });
+    if !by_quality.is_empty() {
+        doc["error_by_quality"] = by_quality.into();
+    }
+    doc
+}
+
+/// Whether a method was scored by predicted quality (the run has a quality stream).
+fn has_quality_bins(r: &MethodResult) -> bool {
+    r.by_quality.iter().flatten().any(|(_, n)| *n > 0)
 }
 
 /// What a summary's `n` counts under `protocol`: (clip, hand) entries under `paper` and
@@ -257,6 +286,32 @@ pub fn report(title: &str, preamble: &str, results: &[MethodResult]) -> String {
             })
             .collect();
         let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
+    }
+    if results.iter().any(has_quality_bins) {
+        let _ = writeln!(
+            s,
+            "\n## Error by predicted quality\n\nOn detected frames, by the quality network's q̂ of each component: the wrist's per-frame `release` WA (joints relative to the wrist, in the world's orientation, mm) by q̂_W, the fingers' per-frame PA (mm) by q̂_F. Every method is binned by the same q̂, so a row against the no-learning pipeline's says whether what the sampler regenerates beats the observation it was given; frames in brackets:\n"
+        );
+        let head: Vec<String> = ["wrist", "fingers"]
+            .iter()
+            .flat_map(|c| {
+                QUALITY_BINS.iter().map(move |&(lo, hi)| match hi >= 1.0 {
+                    true => format!("{c}: q̂ ≥ {lo}"),
+                    false => format!("{c}: {lo}–{hi}"),
+                })
+            })
+            .collect();
+        let _ = writeln!(s, "| method | {} |", head.join(" | "));
+        let _ = writeln!(s, "|---|{}", "---:|".repeat(head.len()));
+        for r in results.iter().filter(|r| has_quality_bins(r)) {
+            let cells: Vec<String> = r
+                .by_quality
+                .iter()
+                .flatten()
+                .map(|(v, n)| format!("{} ({n})", f(*v)))
+                .collect();
+            let _ = writeln!(s, "| {} | {} |", r.name, cells.join(" | "));
+        }
     }
     s
 }

@@ -11,7 +11,9 @@
 pub mod calibration;
 mod protocol;
 
-pub use protocol::{evaluate_clip, evaluate_hand, mrrpe};
+pub use protocol::{
+    evaluate_clip, evaluate_hand, mrrpe, procrustes_error_mm, wrist_relative_error_mm,
+};
 
 use stablehand_geometry::Vec3;
 

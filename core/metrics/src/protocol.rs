@@ -19,7 +19,7 @@ fn frame_error_mm(sim: Option<&Sim3>, pred: &[Vec3], gt: &[Vec3]) -> f64 {
 }
 
 /// Release WA: e(P − P₀, G − G₀), wrist-relative per frame; the wrist row adds 0 but counts.
-fn wrist_relative_error_mm(pred: &[Vec3], gt: &[Vec3]) -> f64 {
+pub fn wrist_relative_error_mm(pred: &[Vec3], gt: &[Vec3]) -> f64 {
     let sum: f64 = pred
         .iter()
         .zip(gt)
@@ -31,8 +31,13 @@ fn wrist_relative_error_mm(pred: &[Vec3], gt: &[Vec3]) -> f64 {
 /// Per-frame PA: a separate Sim(3) on the joints of frame t (frames with a degenerate fit are
 /// not scored).
 fn pa_frame_mm(track: &Track, t: usize) -> Option<f64> {
-    let (p, g) = (track.pred_at(t), track.gt_at(t));
-    umeyama(p, g, Fit::Similarity).map(|s| frame_error_mm(Some(&s), p, g))
+    procrustes_error_mm(track.pred_at(t), track.gt_at(t))
+}
+
+/// One frame's PA error: the joints' mean error (mm) after their own Sim(3), prediction → GT;
+/// `None` where the fit is degenerate.
+pub fn procrustes_error_mm(pred: &[Vec3], gt: &[Vec3]) -> Option<f64> {
+    umeyama(pred, gt, Fit::Similarity).map(|s| frame_error_mm(Some(&s), pred, gt))
 }
 
 /// One Sim(3) fitted on all joints of `frames`, prediction → GT.

@@ -269,12 +269,16 @@ fn score_clip(
     first: bool,
     fps: f64,
 ) -> Result<Scored> {
-    let (quality, q_sums) = match q_in {
+    let (quality, q_sums, q_frames) = match q_in {
         Some(i) => {
             let q = i.take_clip_rows::<QualityRow>(clip)?.unwrap_or_default();
-            (Some(ClipSamples::new(w, &q)), Some(quality_sums(w, &q)))
+            (
+                Some(ClipSamples::new(w, &q)),
+                Some(quality_sums(w, &q)),
+                Some(per_frame(w.frames(), &q)),
+            )
         }
-        None => (None, None),
+        None => (None, None, None),
     };
     // The first clip's left-wrist paths (top-down x, y) for the trajectory figure, the
     // ground truth's where the clip has it.
@@ -314,11 +318,23 @@ fn score_clip(
                 .collect();
             paths.push((name.clone(), p));
         }
-        scored
-            .methods
-            .insert(name.clone(), ClipScores::new(w, &pred, fps));
+        scored.methods.insert(
+            name.clone(),
+            ClipScores::new(w, &pred, q_frames.as_deref(), fps),
+        );
     }
     Ok(scored)
+}
+
+/// q̂ per frame and channel from the quality stream's rows (NaN on a frame without one).
+fn per_frame(frames: usize, q: &[QualityRow]) -> Vec<[f64; 4]> {
+    let mut out = vec![[f64::NAN; 4]; frames];
+    for r in q {
+        if let Some(f) = out.get_mut(r.frame as usize) {
+            *f = r.quality.map(f64::from);
+        }
+    }
+    out
 }
 
 /// q̂ per channel summed over the frames where its hand is observed.

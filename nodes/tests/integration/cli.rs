@@ -1025,6 +1025,22 @@ assert np.abs(a["L_poses"] - b["L_poses"]).max() > 0.05, "the full set has no fi
     );
     let m: Value =
         serde_json::from_str(&std::fs::read_to_string(eval.join("metrics.json")).unwrap()).unwrap();
+    // The error by predicted quality bins every method by the same q̂: the same frames in each
+    // bin for the method and the no-learning pipeline, and every detected hand-frame counted.
+    let bins = |method: &str, part: &str| -> Vec<u64> {
+        m["error_by_quality"][method][part]
+            .as_array()
+            .unwrap_or_else(|| panic!("no error_by_quality.{method}.{part}: {m}"))
+            .iter()
+            .map(|b| b["count"].as_u64().unwrap())
+            .collect()
+    };
+    for part in ["wrist", "fingers"] {
+        let (ours, theirs) = (bins("stablehand", part), bins("no_learning", part));
+        assert_eq!(ours, theirs, "{part}");
+        assert_eq!(ours.len(), 4);
+        assert!(ours.iter().sum::<u64>() > 50, "{part}: {ours:?}");
+    }
     for method in ["stablehand", "slam_projection", "slam_projection_interp"] {
         let r = &m["protocols"]["release"]["methods"][method];
         assert_eq!(r["clips"], 3, "{method}: {r}");
