@@ -97,6 +97,26 @@ pub fn score(clip: &WorldClip, pred: &Prediction, protocol: Protocol, fps: f64) 
     evaluate_clip(protocol, &clip.id, l.as_ref(), r.as_ref(), fps)
 }
 
+/// The true and the predicted joints of `side` at frame `t`, where the frame is GT-valid and
+/// both exist (a method may not predict every frame; a GT frame without a rotation has none).
+fn scored_joints(
+    clip: &WorldClip,
+    pred: &Prediction,
+    side: Side,
+    t: usize,
+) -> Option<([Vec3; NUM_JOINTS], [Vec3; NUM_JOINTS])> {
+    let h = side.index();
+    if !clip.gt_valid.get(t).is_some_and(|v| v[h]) {
+        return None;
+    }
+    let g = joints(side, &clip.gt[t][h])?;
+    let p = pred
+        .get(t)
+        .and_then(|p| p[h])
+        .and_then(|s| joints(side, &s))?;
+    Some((g, p))
+}
+
 /// Missing-hand fraction bins of the stratified table (paper Fig. 4a), [lo, hi).
 pub const MISSING_BINS: [(f64, f64); 4] = [(0.0, 0.1), (0.1, 0.25), (0.25, 0.5), (0.5, 1.01)];
 
@@ -120,15 +140,7 @@ pub fn errors_by_gap(clip: &WorldClip, pred: &Prediction) -> [(f64, usize); 1 + 
             t = end + 1;
         }
         for (t, &len) in gap.iter().enumerate() {
-            if !clip.gt_valid.get(t).is_some_and(|v| v[h]) {
-                continue;
-            }
-            let (Some(g), Some(p)) = (
-                joints(side, &clip.gt[t][h]),
-                pred.get(t)
-                    .and_then(|p| p[h])
-                    .and_then(|s| joints(side, &s)),
-            ) else {
+            let Some((g, p)) = scored_joints(clip, pred, side, t) else {
                 continue;
             };
             let e = g.iter().zip(&p).map(|(g, p)| (g - p).norm()).sum::<f64>() * 1000.0
@@ -230,15 +242,10 @@ pub fn errors_by_quality(clip: &WorldClip, pred: &Prediction, quality: &[[f64; 4
     for side in Side::BOTH {
         let h = side.index();
         for (t, q) in quality.iter().enumerate().take(clip.frames()) {
-            if !(clip.detected[t][h] && clip.gt_valid[t][h]) {
+            if !clip.detected[t][h] {
                 continue;
             }
-            let (Some(g), Some(p)) = (
-                joints(side, &clip.gt[t][h]),
-                pred.get(t)
-                    .and_then(|p| p[h])
-                    .and_then(|s| joints(side, &s)),
-            ) else {
+            let Some((g, p)) = scored_joints(clip, pred, side, t) else {
                 continue;
             };
             let errors = [
@@ -441,6 +448,26 @@ mod tests {
     use stablehand_geometry::camera::CameraPose;
     use stablehand_geometry::rotation::axis_angle_to_matrix;
 
+    /// A clip observed exactly (observations = GT) with the given detections, GT mask and camera.
+    fn clip_of(
+        gt: &[[HandState; 2]],
+        detected: Vec<[bool; 2]>,
+        gt_valid: Vec<[bool; 2]>,
+        camera: Vec<CameraPose>,
+    ) -> WorldClip {
+        WorldClip {
+            id: "c".into(),
+            obs: gt.to_vec(),
+            detected,
+            camera,
+            gt: gt.to_vec(),
+            gt_valid,
+            features: Default::default(),
+            first_frame: 0,
+            true_camera: None,
+        }
+    }
+
     #[test]
     fn frame_errors_land_in_the_bin_of_their_gap_length() {
         let t = 60;
@@ -461,17 +488,7 @@ mod tests {
         for v in gt_valid.iter_mut().take(5) {
             v[1] = false;
         }
-        let clip = WorldClip {
-            id: "c".into(),
-            obs: gt.clone(),
-            detected,
-            camera: vec![CameraPose::IDENTITY; t],
-            gt: gt.clone(),
-            gt_valid,
-            features: Default::default(),
-            first_frame: 0,
-            true_camera: None,
-        };
+        let clip = clip_of(&gt, detected, gt_valid, vec![CameraPose::IDENTITY; t]);
         // Every joint off by 3 mm along x: every frame's error is 3 mm.
         let pred: Prediction = gt
             .iter()
@@ -529,17 +546,12 @@ mod tests {
             })
             .collect();
         let detected: Vec<[bool; 2]> = (0..t).map(|f| [true, f < 20]).collect();
-        let clip = WorldClip {
-            id: "c".into(),
-            obs: gt.clone(),
+        let clip = clip_of(
+            &gt,
             detected,
-            camera: vec![CameraPose::IDENTITY; t],
-            gt: gt.clone(),
-            gt_valid: vec![[true, true]; t],
-            features: Default::default(),
-            first_frame: 0,
-            true_camera: None,
-        };
+            vec![[true, true]; t],
+            vec![CameraPose::IDENTITY; t],
+        );
         let [wrist, fingers] = errors_by_quality(&clip, &pred, &quality);
         let counts = |b: &[(f64, usize); 4]| b.map(|(_, n)| n);
         // Wrist: left 10 frames at q̂ 0.3, 20 at 0.95; right 15 frames (5..20) at 0.6.
@@ -595,17 +607,7 @@ mod tests {
         let detected: Vec<[bool; 2]> = (0..t).map(|f| [f < 6, true]).collect();
         let mut gt_valid = vec![[true, true]; t];
         gt_valid[0][1] = false;
-        let clip = WorldClip {
-            id: "c".into(),
-            obs: gt.clone(),
-            detected,
-            camera: vec![cam; t],
-            gt,
-            gt_valid,
-            features: Default::default(),
-            first_frame: 0,
-            true_camera: None,
-        };
+        let clip = clip_of(&gt, detected, gt_valid, vec![cam; t]);
         let [seen, gaps] = wrist_error_by_ray(&clip, &pred);
         assert_eq!((seen.frames, gaps.frames), (6 + 9, 4));
         // Detected: 6 left frames (4, 3 mm) and 9 right ones (5, 2 mm), pooled in quadrature.
