@@ -296,9 +296,9 @@ pub struct FingerWander {
 
 /// Ground-truth world states of both hands for `frames` frames at `fps`. The scripted grips move
 /// the fingers together; real hands also move them one by one. So each digit closes and opens on
-/// its own, a slow wobble (0.2–0.8 Hz) of up to three times `wander.digit` of a full grip that
-/// flexes its joints together, and each hinge wanders on its own by up to three times
-/// `wander.hinge` radians. Both are drawn from `wander_rng` (the hinges' first), every other
+/// its own, a slow wobble ([`DIGIT_HZ`]) of up to three times `wander.digit` of a full grip that
+/// flexes its joints together, and each hinge wanders on its own (0.2–0.8 Hz) by up to three
+/// times `wander.hinge` radians. Both are drawn from `wander_rng` (the hinges' first), every other
 /// draw from `rng`: any wander gives the same script, wearer, camera and estimator, and none
 /// gives the grips alone.
 pub fn hand_motion(
